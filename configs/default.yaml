@@ -1,0 +1,126 @@
+# RAPID expert-data engine: default configuration.
+# Every value is the spec's default (Tables 2, 3, 4, 6, 14; sections 3.4, 7.3, 10.2.3).
+# The same file ships inside the package (rapid_app/configs/default.yaml); a config you
+# pass with --config only needs the keys you change. Units: m, s, rad, N, lux.
+# Pairs are [min, max] of a uniform range.
+device: auto
+scenes:
+  families:
+    office:
+      density: [5.0, 10.0]
+      illuminance_lux: [300.0, 500.0]
+      fog: [0.0, 0.0]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk, night]
+    warehouse:
+      density: [8.0, 15.0]
+      illuminance_lux: [250.0, 600.0]
+      fog: [0.0, 0.0]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk, night]
+    forest:
+      density: [20.0, 40.0]
+      illuminance_lux: [100.0, 50000.0]
+      fog: [0.0, 0.1]
+      rain_max: 0.2
+      times_of_day: [dawn, noon, dusk]
+    urban:
+      density: [15.0, 25.0]
+      illuminance_lux: [1000.0, 50000.0]
+      fog: [0.0, 0.1]
+      rain_max: 0.0
+      times_of_day: [noon, dusk]
+    cave:
+      density: [12.0, 18.0]
+      illuminance_lux: [5.0, 50.0]
+      fog: [0.0, 0.2]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk, night]
+    maze:
+      density: [20.0, 30.0]
+      illuminance_lux: [100.0, 400.0]
+      fog: [0.0, 0.0]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk, night]
+    mine:
+      density: [10.0, 15.0]
+      illuminance_lux: [1.0, 20.0]
+      fog: [0.0, 0.1]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk, night]
+    industrial:
+      density: [25.0, 40.0]
+      illuminance_lux: [500.0, 1000.0]
+      fog: [0.05, 0.15]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk, night]
+    ruins:
+      density: [30.0, 50.0]
+      illuminance_lux: [50.0, 500.0]
+      fog: [0.0, 0.1]
+      rain_max: 0.0
+      times_of_day: [dawn, noon, dusk]
+    jungle:
+      density: [40.0, 70.0]
+      illuminance_lux: [5000.0, 70000.0]
+      fog: [0.0, 0.3]
+      rain_max: 0.5
+      times_of_day: [dawn, noon, dusk]
+  seed: 0
+  num_maps: 2000
+  family_weights: {easy: 0.2, medium: 0.4, hard: 0.4}
+  size_easy_medium: [50.0, 50.0, 10.0]
+  size_hard: [100.0, 100.0, 15.0]
+  clearance: 0.5
+  scale: [0.7, 1.5]
+  tree_tilt_max_deg: 15.0
+  trap_share: 0.12
+  start_goal_distance: [30.0, 80.0]
+  start_goal_clearance: 0.5
+  dynamic_share: 0.1
+  dynamic_count: [1, 3]
+  linear_speed: [0.5, 3.0]
+  oscillation_amplitude: [1.0, 3.0]
+  oscillation_omega: [0.1, 0.5]
+  sun_angular_diameter_deg: [0.5, 2.0]
+  dynamic_light_share: 0.2
+  albedo: [0.1, 0.9]
+  roughness: [0.2, 0.9]
+  metallic: [0.0, 0.3]
+planner:
+  esdf_resolution: 0.2
+  esdf_rate_hz: 20.0
+  local_replan_hz: 10.0
+  horizon_s: 1.5
+  v_max: 8.0
+  a_max: 10.0
+  j_max: 30.0
+  omega_max: 4.0
+  d_min: 0.5
+  f_max: 35.0
+  bspline_degree: 3
+  knot_dt: 0.1
+  topo_paths: [3, 5]
+  global_trajectories_per_map: [5, 10]
+data:
+  avg_velocity: 7.0
+  logging_hz: 20.0
+  controller_hz: 50.0
+  physics_hz: 500.0
+  episode_duration_s: [20.0, 60.0]
+  timeout_s: 60.0
+  perturbation_rad: 0.3
+  drone_mass_kg: 1.1
+action:
+  dr_range: [0.0, 0.8]
+  horizon_n: 10
+  horizon_n_range: [10, 20]
+  dt: 0.1
+randomization:
+  depth_noise_sigma: [0.02, 0.05]
+  dropout: [0.1, 0.3]
+  gain_scale: 0.15
+  motor_tau: [0.015, 0.025]
+  mass: [1.0, 1.2]
+  inertia_scale: 0.1
+  wind_speed: [0.0, 5.0]

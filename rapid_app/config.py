@@ -1,0 +1,377 @@
+"""Typed configuration with the spec's tables as defaults, loaded from YAML.
+
+Sources of the defaults: Table 2 (planner), Table 3 (scene families), Section 3.4 and
+Table 4 (environment and data generation), Table 6 (action space), Table 14 (domain
+randomisation). ``configs/default.yaml`` spells out the same values and is shipped inside
+the package (``rapid_app/configs/default.yaml``).
+
+Every field declares what is allowed (a numeric range, a set of choices, or an ordered
+pair inside a range); loading rejects unknown keys and bad values with a
+:class:`ConfigError` naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import yaml
+
+FAMILIES = ("office", "warehouse", "forest", "urban", "cave", "maze", "mine", "industrial", "ruins", "jungle")
+DIFFICULTY = {"office": "easy", "warehouse": "easy", "forest": "medium", "urban": "medium", "cave": "medium",
+              "maze": "medium", "mine": "hard", "industrial": "hard", "ruins": "hard", "jungle": "hard"}
+TIMES_OF_DAY = ("dawn", "noon", "dusk", "night")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key that is not allowed; the message names both."""
+
+
+def _f(default, *, range=None, choices=None, pair=None, doc=""):
+    """A field with its allowed values: range=(lo, hi) inclusive, choices, or pair=(lo, hi)
+    for an ordered [min, max] pair within (lo, hi)."""
+    meta = {"range": range, "choices": choices, "pair": pair, "doc": doc}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: copy.deepcopy(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+INF = math.inf
+
+
+@dataclass
+class FamilyParams:
+    """Table 3 row of one scene family."""
+
+    density: list = _f([5.0, 10.0], pair=(0.0, 200.0), doc="obstacles per 100 m^2, [min, max]")
+    illuminance_lux: list = _f([300.0, 500.0], pair=(0.0, 200000.0), doc="scene illuminance, [min, max] lux")
+    fog: list = _f([0.0, 0.0], pair=(0.0, 1.0), doc="fog density, [min, max] (fraction)")
+    rain_max: float = _f(0.0, range=(0.0, 1.0), doc="rain intensity upper bound")
+    times_of_day: list = _f(list(TIMES_OF_DAY), doc="allowed times of day")
+
+
+def _fam(density, lux, fog=(0.0, 0.0), rain=0.0, tod=TIMES_OF_DAY):
+    return FamilyParams(density=[float(v) for v in density], illuminance_lux=[float(v) for v in lux],
+                        fog=[float(v) for v in fog], rain_max=float(rain),
+                        times_of_day=list(tod))
+
+
+def _default_families() -> dict:
+    # Table 3. Rain only where the table names it (forest "light", jungle "rain"); the
+    # spec's global cap is U(0, 0.5) (section 3.4).
+    return {
+        "office": _fam((5, 10), (300, 500)),
+        "warehouse": _fam((8, 15), (250, 600)),
+        "forest": _fam((20, 40), (100, 50000), (0.0, 0.10), 0.2, ("dawn", "noon", "dusk")),
+        "urban": _fam((15, 25), (1000, 50000), (0.0, 0.10), 0.0, ("noon", "dusk")),
+        "cave": _fam((12, 18), (5, 50), (0.0, 0.20)),
+        "maze": _fam((20, 30), (100, 400)),
+        "mine": _fam((10, 15), (1, 20), (0.0, 0.10)),
+        "industrial": _fam((25, 40), (500, 1000), (0.05, 0.15)),
+        "ruins": _fam((30, 50), (50, 500), (0.0, 0.10), 0.0, ("dawn", "noon", "dusk")),
+        "jungle": _fam((40, 70), (5000, 70000), (0.0, 0.30), 0.5, ("dawn", "noon", "dusk")),
+    }
+
+
+@dataclass
+class ScenesConfig:
+    """Procedural environments: Table 3, section 3.4, Table 4 and section 7.3."""
+
+    families: dict = field(default_factory=_default_families, metadata={"doc": "Table 3 per family"})
+    seed: int = _f(0, range=(0, 2**63 - 1), doc="base seed of the scene sequence")
+    num_maps: int = _f(2000, range=(1, 10**7), doc="training maps (Table 4: 2,000-5,000)")
+    family_weights: dict = _f({"easy": 0.2, "medium": 0.4, "hard": 0.4}, doc="Table 10 difficulty shares")
+    size_easy_medium: list = _f([50.0, 50.0, 10.0], doc="map L x L x H (m), easy and medium")
+    size_hard: list = _f([100.0, 100.0, 15.0], doc="map L x L x H (m), hard")
+    clearance: float = _f(0.5, range=(0.0, 5.0), doc="Poisson-disk clearance d_min (m)")
+    scale: list = _f([0.7, 1.5], pair=(0.01, 10.0), doc="per-object scale factor U(min, max)")
+    tree_tilt_max_deg: float = _f(15.0, range=(0.0, 45.0), doc="max tree tilt from vertical (deg)")
+    trap_share: float = _f(0.12, range=(0.0, 1.0), doc="share of maps with a hard trap (Table 4: >= 10%)")
+    start_goal_distance: list = _f([30.0, 80.0], pair=(1.0, 1000.0), doc="start-goal distance U(min, max) (m)")
+    start_goal_clearance: float = _f(0.5, range=(0.0, 5.0), doc="free-space margin of start and goal (m)")
+    dynamic_share: float = _f(0.10, range=(0.0, 1.0), doc="share of episodes with moving obstacles (7.3)")
+    dynamic_count: list = _f([1, 3], pair=(1, 100), doc="moving obstacles per such episode")
+    linear_speed: list = _f([0.5, 3.0], pair=(0.0, 50.0), doc="linear obstacle speed (m/s), eq. 47")
+    oscillation_amplitude: list = _f([1.0, 3.0], pair=(0.0, 50.0), doc="oscillation amplitude A (m), eq. 48")
+    oscillation_omega: list = _f([0.1, 0.5], pair=(0.0, 20.0), doc="oscillation frequency (rad/s), eq. 48")
+    sun_angular_diameter_deg: list = _f([0.5, 2.0], pair=(0.0, 10.0), doc="shadow sharpness (10.2.3)")
+    dynamic_light_share: float = _f(0.2, range=(0.0, 1.0), doc="episodes with moving lights (10.2.3)")
+    albedo: list = _f([0.1, 0.9], pair=(0.0, 1.0), doc="PBR albedo U(min, max) (eq. 78)")
+    roughness: list = _f([0.2, 0.9], pair=(0.0, 1.0), doc="PBR roughness U(min, max)")
+    metallic: list = _f([0.0, 0.3], pair=(0.0, 1.0), doc="PBR metallic U(min, max); glass/metal > 0.7")
+
+
+@dataclass
+class PlannerConfig:
+    """Table 2: Fast-Planner configuration."""
+
+    esdf_resolution: float = _f(0.2, range=(0.1, 0.2), doc="ESDF voxel size (m)")
+    esdf_rate_hz: float = _f(20.0, range=(1.0, 200.0))
+    local_replan_hz: float = _f(10.0, range=(10.0, 20.0), doc="Table 4: 10-20 Hz")
+    horizon_s: float = _f(1.5, range=(1.0, 2.0), doc="receding horizon T_h (s)")
+    v_max: float = _f(8.0, range=(0.1, 50.0), doc="m/s")
+    a_max: float = _f(10.0, range=(0.1, 100.0), doc="m/s^2")
+    j_max: float = _f(30.0, range=(0.1, 1000.0), doc="m/s^3")
+    omega_max: float = _f(4.0, range=(0.1, 50.0), doc="body rate (rad/s)")
+    d_min: float = _f(0.5, range=(0.0, 5.0), doc="min clearance (m)")
+    f_max: float = _f(35.0, range=(1.0, 500.0), doc="max thrust (N)")
+    bspline_degree: int = _f(3, range=(3, 3), doc="cubic B-splines")
+    knot_dt: float = _f(0.1, range=(0.01, 1.0), doc="B-spline knot span (s)")
+    topo_paths: list = _f([3, 5], pair=(1, 20), doc="topological paths per query")
+    global_trajectories_per_map: list = _f([5, 10], pair=(1, 100), doc="Table 4")
+
+
+@dataclass
+class DataConfig:
+    """Table 4: data collection."""
+
+    avg_velocity: float = _f(7.0, range=(0.1, 50.0), doc="m/s")
+    logging_hz: float = _f(20.0, range=(1.0, 200.0))
+    controller_hz: float = _f(50.0, range=(1.0, 1000.0))
+    physics_hz: float = _f(500.0, range=(50.0, 10000.0))
+    episode_duration_s: list = _f([20.0, 60.0], pair=(0.0, 3600.0), doc="complete episodes only")
+    timeout_s: float = _f(60.0, range=(1.0, 3600.0))
+    perturbation_rad: float = _f(0.3, range=(0.0, 3.1416), doc="roll/yaw perturbation +- (rad)")
+    drone_mass_kg: float = _f(1.1, range=(0.05, 100.0), doc="nominal platform mass (Table 4)")
+
+
+@dataclass
+class ActionConfig:
+    """Table 6: cylindrical action space."""
+
+    dr_range: list = _f([0.0, 0.8], pair=(0.0, 10.0), doc="waypoint step (m)")
+    horizon_n: int = _f(10, range=(10, 20), doc="waypoints per action")
+    horizon_n_range: list = _f([10, 20], pair=(1, 100))
+    dt: float = _f(0.1, range=(0.01, 1.0), doc="time per waypoint (s)")
+
+
+@dataclass
+class RandomizationConfig:
+    """Table 14: domain randomisation."""
+
+    depth_noise_sigma: list = _f([0.02, 0.05], pair=(0.0, 1.0), doc="m")
+    dropout: list = _f([0.10, 0.30], pair=(0.0, 1.0), doc="share of pixels")
+    gain_scale: float = _f(0.15, range=(0.0, 1.0), doc="controller gains +- fraction")
+    motor_tau: list = _f([0.015, 0.025], pair=(0.0, 1.0), doc="first-order motor lag (s)")
+    mass: list = _f([1.0, 1.2], pair=(0.05, 100.0), doc="kg")
+    inertia_scale: float = _f(0.10, range=(0.0, 1.0), doc="+- fraction")
+    wind_speed: list = _f([0.0, 5.0], pair=(0.0, 50.0), doc="m/s")
+
+
+@dataclass
+class Config:
+    device: str = _f("auto", doc="auto | cpu | cuda:N")
+    scenes: ScenesConfig = field(default_factory=ScenesConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    action: ActionConfig = field(default_factory=ActionConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+
+
+# ---- validation ------------------------------------------------------------------------
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_scalar(key: str, value, typ, meta: dict):
+    if typ is int:
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    elif typ is float:
+        if not _is_num(value) or not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        value = float(value)
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+    rng = meta.get("range")
+    if rng is not None and not (rng[0] <= value <= rng[1]):
+        raise ConfigError(f"{key}: {value!r} is out of range; allowed {rng[0]} <= {key.split('.')[-1]} <= {rng[1]}")
+    ch = meta.get("choices")
+    if ch is not None and value not in ch:
+        raise ConfigError(f"{key}: {value!r} is not allowed; choose one of {', '.join(map(str, ch))}")
+    return value
+
+
+def _check_pair(key: str, value, meta: dict, default):
+    lo, hi = meta["pair"]
+    want_int = all(isinstance(d, int) for d in default)
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(_is_num(v) for v in value):
+        raise ConfigError(f"{key}: expected a [min, max] pair of numbers, got {value!r}")
+    if want_int and not all(isinstance(v, int) for v in value):
+        raise ConfigError(f"{key}: expected a [min, max] pair of integers, got {value!r}")
+    a, b = value
+    if not (lo <= a <= hi and lo <= b <= hi):
+        raise ConfigError(f"{key}: {list(value)!r} is out of range; both ends must lie in [{lo}, {hi}]")
+    if a > b:
+        raise ConfigError(f"{key}: {list(value)!r} has min > max; write it as [min, max]")
+    return [type(d)(v) for d, v in zip(default, value)]
+
+
+def _build(cls, data: Any, prefix: str):
+    """Instantiate dataclass ``cls`` from ``data`` (a mapping), starting from its defaults."""
+    obj = cls()
+    if data is None:
+        return obj
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        full = f"{prefix}.{key}" if prefix else str(key)
+        if key not in fields:
+            raise ConfigError(f"unknown key '{full}'; allowed keys here: {', '.join(fields)}")
+        f = fields[key]
+        typ = hints[key]
+        default = getattr(obj, key)
+        if dataclasses.is_dataclass(typ):
+            setattr(obj, key, _build(typ, value, full))
+        elif key == "families" and cls is ScenesConfig:
+            setattr(obj, key, _build_families(value, full, default))
+        elif f.metadata.get("pair") is not None:
+            setattr(obj, key, _check_pair(full, value, f.metadata, default))
+        elif isinstance(default, dict):
+            setattr(obj, key, _check_dict(full, value, default))
+        elif isinstance(default, list):
+            setattr(obj, key, _check_list(full, value, default))
+        else:
+            setattr(obj, key, _check_scalar(full, value, typ, f.metadata))
+    return obj
+
+
+def _check_dict(key: str, value, default: dict) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a mapping, got {value!r}")
+    out = dict(default)
+    for k, v in value.items():
+        if k not in default:
+            raise ConfigError(f"unknown key '{key}.{k}'; allowed keys here: {', '.join(default)}")
+        out[k] = _check_scalar(f"{key}.{k}", v, float, {"range": (0.0, 1.0)})
+    return out
+
+
+def _check_list(key: str, value, default: list) -> list:
+    if not isinstance(value, (list, tuple)) or len(value) != len(default) or not all(_is_num(v) for v in value):
+        raise ConfigError(f"{key}: expected a list of {len(default)} numbers, got {value!r}")
+    if any(v <= 0 for v in value):
+        raise ConfigError(f"{key}: {list(value)!r}: every entry must be > 0")
+    return [float(v) for v in value]
+
+
+def _build_families(value, key: str, default: dict) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a mapping of family -> parameters, got {value!r}")
+    out = copy.deepcopy(default)
+    for fam, params in value.items():
+        if fam not in FAMILIES:
+            raise ConfigError(f"unknown scene family '{fam}' in {key}; families: {', '.join(FAMILIES)}")
+        if not isinstance(params, dict):
+            raise ConfigError(f"{key}.{fam}: expected a mapping, got {params!r}")
+        out[fam] = _merge(out[fam], params, f"{key}.{fam}")
+        tods = out[fam].times_of_day
+        if not tods or any(t not in TIMES_OF_DAY for t in tods):
+            raise ConfigError(f"{key}.{fam}.times_of_day: {tods!r}; allowed entries: {', '.join(TIMES_OF_DAY)}")
+    return out
+
+
+def _merge(obj, data: dict, prefix: str):
+    """Apply ``data`` onto an existing dataclass instance (validated like _build)."""
+    fresh = copy.deepcopy(obj)
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    for key, value in data.items():
+        full = f"{prefix}.{key}"
+        if key not in fields:
+            raise ConfigError(f"unknown key '{full}'; allowed keys here: {', '.join(fields)}")
+        f = fields[key]
+        if key == "times_of_day":
+            if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"{full}: expected a list of names, got {value!r}")
+            setattr(fresh, key, list(value))
+        elif f.metadata.get("pair") is not None:
+            setattr(fresh, key, _check_pair(full, value, f.metadata, getattr(fresh, key)))
+        else:
+            setattr(fresh, key, _check_scalar(full, value, get_type_hints(type(obj))[key], f.metadata))
+    return fresh
+
+
+def _validate_cross(cfg: Config):
+    w = cfg.scenes.family_weights
+    if abs(sum(w.values()) - 1.0) > 1e-6:
+        raise ConfigError(f"scenes.family_weights: {w!r} must sum to 1")
+    for name in ("size_easy_medium", "size_hard"):
+        s = getattr(cfg.scenes, name)
+        if s[0] != s[1]:
+            raise ConfigError(f"scenes.{name}: {s!r}: maps are square, L x L x H with equal first two entries")
+        if s[2] < 3.0:
+            raise ConfigError(f"scenes.{name}: {s!r}: height must be >= 3 m")
+    d = cfg.device
+    if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
+        raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Load the packaged default, then ``path`` (YAML) on top, then ``key=value`` overrides."""
+    data = default_config_dict()
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise ConfigError(f"config file {str(p)!r} cannot be read: {e.strerror or e}") from None
+        try:
+            user = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config file {str(p)!r} is not valid YAML: {e}") from None
+        if user is not None and not isinstance(user, dict):
+            raise ConfigError(f"config file {str(p)!r}: top level must be a mapping")
+        data = _deep_merge(data, user or {})
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r}: expected KEY=VALUE, e.g. scenes.trap_share=0.2")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        node = data
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            nxt = node.get(part) if isinstance(node, dict) else None
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"unknown key '{key}' in override {item!r}")
+            node = nxt
+        if parts[-1] not in node:
+            raise ConfigError(f"unknown key '{key}' in override {item!r}")
+        node[parts[-1]] = value
+    cfg = _build(Config, data, "")
+    _validate_cross(cfg)
+    return cfg
+
+
+def _deep_merge(base: dict, top: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "family_weights":
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def default_config_dict() -> dict:
+    """The packaged ``default.yaml`` as a dict."""
+    text = resources.files("rapid_app").joinpath("configs/default.yaml").read_text()
+    return yaml.safe_load(text) or {}
+
+
+def to_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def dump_yaml(cfg) -> str:
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None, width=100)

@@ -1,0 +1,306 @@
+"""Scene assembly: primitives, objects, and Poisson-disk placement with 3-D clearance.
+
+Map frame (ENU, metres): x, y in [-L/2, L/2], z in [0, H]. The floor slab fills
+z in [0, FLOOR_TOP]; enclosed families add boundary walls and a ceiling slab.
+
+Placement rule (spec 3.4, d_min = 0.5 m): every object carries a set of axis-aligned
+bounding "parts" (its primitives sliced along their long axis, each slice boxed). Two
+objects are in conflict when any part of one is closer than the clearance to any part of
+the other. Since the true surfaces lie inside the parts, a placement that passes keeps at
+least the clearance between the real shapes. Poisson-disk sampling is dart throwing
+against that rule: uniform candidates, rejected on conflict.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rapid_kernels.shapes import primitive_aabbs, quat_from_axis_angle, quat_mul, quat_to_matrix
+from rapid_kernels.types import BOX, CONE, CYLINDER, SPHERE
+
+FLOOR_TOP = 0.2  # m, top of the floor slab
+SLAB = 0.2  # m, thickness of floor, ceiling and boundary walls
+
+# Object roles. Only OBSTACLE objects count towards the density of Table 3.
+OBSTACLE, FLOOR, CEILING, WALL = 0, 1, 2, 3
+ROLE_NAMES = {OBSTACLE: "obstacle", FLOOR: "floor", CEILING: "ceiling", WALL: "wall"}
+
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
+
+
+def tilt_quat(yaw: float, tilt: float, tilt_dir: float) -> np.ndarray:
+    """Yaw about z, then tilt by ``tilt`` (rad) about a horizontal axis at angle tilt_dir."""
+    axis = np.array([math.cos(tilt_dir), math.sin(tilt_dir), 0.0])
+    return quat_mul(quat_from_axis_angle(axis, tilt), yaw_quat(yaw))
+
+
+def axis_quat(direction) -> np.ndarray:
+    """Quaternion turning local +z onto ``direction`` (shortest arc)."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / max(np.linalg.norm(d), 1e-12)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(np.dot(z, d))
+    if c > 1 - 1e-12:
+        return IDENTITY.copy()
+    if c < -1 + 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    ax = np.cross(z, d)
+    return quat_from_axis_angle(ax, math.acos(c))
+
+
+# ---- primitive constructors: each returns (kind, pos(3), quat(4), params(4)) --------------
+def box(c, h, yaw: float = 0.0, q=None):
+    return (BOX, np.asarray(c, float), yaw_quat(yaw) if q is None else np.asarray(q, float),
+            np.array([h[0], h[1], h[2], 0.0]))
+
+
+def cyl(c, r, hh, q=None):
+    return (CYLINDER, np.asarray(c, float), IDENTITY.copy() if q is None else np.asarray(q, float),
+            np.array([r, hh, 0.0, 0.0]))
+
+
+def sphere(c, r):
+    return (SPHERE, np.asarray(c, float), IDENTITY.copy(), np.array([r, 0.0, 0.0, 0.0]))
+
+
+def cone(c, r0, r1, hh, q=None):
+    return (CONE, np.asarray(c, float), IDENTITY.copy() if q is None else np.asarray(q, float),
+            np.array([r0, r1, hh, 0.0]))
+
+
+def seg_cyl(p0, p1, r):
+    """Cylinder of radius r between points p0 and p1."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = p1 - p0
+    return cyl(0.5 * (p0 + p1), r, 0.5 * np.linalg.norm(d), axis_quat(d))
+
+
+def seg_box(p0, p1, w, t, roll: float = 0.0):
+    """Beam of width w and thickness t (m) from p0 to p1 (local x along the beam)."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = p1 - p0
+    length = np.linalg.norm(d)
+    yaw = math.atan2(d[1], d[0])
+    pitch = -math.atan2(d[2], math.hypot(d[0], d[1]))
+    q = quat_mul(yaw_quat(yaw), quat_mul(quat_from_axis_angle([0, 1, 0], pitch),
+                                         quat_from_axis_angle([1, 0, 0], roll)))
+    return box(0.5 * (p0 + p1), (0.5 * length, 0.5 * w, 0.5 * t), q=q)
+
+
+def prim_parts(prims, slice_len: float = 1.0) -> np.ndarray:
+    """Bounding parts (K, 6) = (lo xyz, hi xyz) of a list of primitives.
+
+    Long primitives are cut along their longest local axis into slices of at most
+    ``max(slice_len, length / 8)`` and each slice is boxed, so a thin tilted beam does not
+    claim its whole bounding box.
+    """
+    out = []
+    for kind, c, q, p in prims:
+        R = quat_to_matrix(q)
+        if kind == SPHERE:
+            out.append(np.concatenate([c - p[0], c + p[0]]))
+            continue
+        if kind == BOX:
+            a = int(np.argmax(p[:3]))
+            length = 2 * p[a]
+            k = max(1, math.ceil(length / max(slice_len, length / 8)))
+            hsub = p[:3].copy()
+            hsub[a] = p[a] / k
+            half = np.abs(R) @ hsub
+            for s in range(k):
+                off = (-p[a] + (2 * s + 1) * hsub[a]) * R[:, a]
+                out.append(np.concatenate([c + off - half, c + off + half]))
+            continue
+        if kind == CYLINDER:
+            r0 = r1 = p[0]
+            hh = p[1]
+        else:
+            r0, r1, hh = p[0], p[1], p[2]
+        length = 2 * hh
+        k = 1 if length <= 2 * max(r0, r1) else max(1, math.ceil(length / max(slice_len, length / 8)))
+        a = R[:, 2]
+        disc = np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
+        for s in range(k):
+            z0 = -hh + length * s / k
+            z1 = -hh + length * (s + 1) / k
+            ra = r0 + (r1 - r0) * (z0 + hh) / length
+            rb = r0 + (r1 - r0) * (z1 + hh) / length
+            ca, cb = c + z0 * a, c + z1 * a
+            lo = np.minimum(ca - ra * disc, cb - rb * disc)
+            hi = np.maximum(ca + ra * disc, cb + rb * disc)
+            out.append(np.concatenate([lo, hi]))
+    return np.asarray(out, dtype=np.float64).reshape(-1, 6)
+
+
+def parts_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean gaps (Ka, Kb) between every part of a (Ka, 6) and of b (Kb, 6)."""
+    d = np.maximum(0.0, np.maximum(a[:, None, :3] - b[None, :, 3:], b[None, :, :3] - a[:, None, 3:]))
+    return np.sqrt((d * d).sum(-1))
+
+
+class PartGrid:
+    """2-D hash of placed parts for clearance queries (cells of ``cell`` m)."""
+
+    def __init__(self, clearance: float, cell: float = 2.0):
+        self.clearance = clearance
+        self.cell = cell
+        self.cells: dict[tuple[int, int], list[int]] = {}
+        self.parts: list[np.ndarray] = []
+        self.owner: list[int] = []
+
+    def _keys(self, part: np.ndarray, grow: float):
+        c = self.cell
+        x0, x1 = math.floor((part[0] - grow) / c), math.floor((part[3] + grow) / c)
+        y0, y1 = math.floor((part[1] - grow) / c), math.floor((part[4] + grow) / c)
+        return [(i, j) for i in range(x0, x1 + 1) for j in range(y0, y1 + 1)]
+
+    def conflicts(self, parts: np.ndarray) -> bool:
+        idx: set[int] = set()
+        for part in parts:
+            for key in self._keys(part, self.clearance):
+                lst = self.cells.get(key)
+                if lst:
+                    idx.update(lst)
+        if not idx:
+            return False
+        other = np.asarray([self.parts[i] for i in idx])
+        return bool((parts_gap(parts, other) < self.clearance).any())
+
+    def insert(self, parts: np.ndarray, owner: int):
+        for part in parts:
+            n = len(self.parts)
+            self.parts.append(part)
+            self.owner.append(owner)
+            for key in self._keys(part, 0.0):
+                self.cells.setdefault(key, []).append(n)
+
+
+class SceneBuilder:
+    """Collects the objects of one scene.
+
+    L, H: map side and height (m). clearance: minimum gap (m) between placed objects.
+    """
+
+    def __init__(self, rng: np.random.Generator, L: float, H: float, clearance: float,
+                 scale_range=(0.7, 1.5), tilt_max_deg: float = 15.0):
+        self.rng = rng
+        self.L = float(L)
+        self.H = float(H)
+        self.half = 0.5 * self.L
+        self.clearance = float(clearance)
+        self.scale_range = tuple(scale_range)
+        self.tilt_max = math.radians(tilt_max_deg)
+        self.prims: list = []
+        self.prim_obj: list[int] = []
+        self.objects: list[dict] = []
+        self.grid = PartGrid(self.clearance)
+        self.reserved: list[np.ndarray] = []  # parts of traps: layout objects avoid them
+
+    # ---- random helpers -----------------------------------------------------------------
+    def scale(self) -> float:
+        return float(self.rng.uniform(*self.scale_range))
+
+    def yaw(self) -> float:
+        return float(self.rng.uniform(0.0, 2.0 * math.pi))
+
+    def tilt(self) -> tuple[float, float]:
+        return float(self.rng.uniform(0.0, self.tilt_max)), float(self.rng.uniform(0.0, 2 * math.pi))
+
+    # ---- adding objects -------------------------------------------------------------------
+    def add(self, category: str, prims, *, role: int = OBSTACLE, poisson: bool = False,
+            keepout: bool = True, metal: bool = False, check_reserved: bool = False) -> int:
+        """Add an object made of ``prims``; returns its id, or -1 when it hits a trap."""
+        parts = None
+        if keepout or check_reserved:
+            parts = prim_parts(prims)
+        if check_reserved and self.reserved:
+            res = np.concatenate(self.reserved)
+            if (parts_gap(parts, res) < self.clearance).any():
+                return -1
+        oid = len(self.objects)
+        self.objects.append(dict(category=category, role=role, poisson=poisson, metal=metal,
+                                 parts=parts if parts is not None else prim_parts(prims)))
+        for p in prims:
+            self.prims.append(p)
+            self.prim_obj.append(oid)
+        if keepout:
+            self.grid.insert(parts, oid)
+        return oid
+
+    def reserve(self, prims):
+        self.reserved.append(prim_parts(prims))
+
+    def place(self, make, *, region=None, tries: int = 40, z_max: float | None = None, **kw) -> int:
+        """Poisson dart throwing: ``make()`` -> (category, prims at x = y = 0, options).
+
+        A new candidate position (uniform in ``region`` = (x0, y0, x1, y1), default the map)
+        is tried up to ``tries`` times; returns the object id or -1.
+        """
+        category, prims, opts = make()
+        parts = prim_parts(prims)
+        x0, y0, x1, y1 = region if region is not None else (-self.half, -self.half, self.half, self.half)
+        z_top = self.H if z_max is None else z_max
+        # Horizontal footprint relative to the object's origin: keep it inside the map.
+        plo, phi = parts[:, :3].min(0), parts[:, 3:].max(0)
+        if phi[2] > z_top + 1e-9:
+            return -1
+        lo_x, hi_x = max(x0, -self.half - plo[0]), min(x1, self.half - phi[0])
+        lo_y, hi_y = max(y0, -self.half - plo[1]), min(y1, self.half - phi[1])
+        if lo_x >= hi_x or lo_y >= hi_y:
+            return -1
+        for _ in range(tries):
+            x = self.rng.uniform(lo_x, hi_x)
+            y = self.rng.uniform(lo_y, hi_y)
+            shifted = parts + np.array([x, y, 0.0, x, y, 0.0])
+            if self.grid.conflicts(shifted):
+                continue
+            moved = [(k, c + np.array([x, y, 0.0]), q, p) for k, c, q, p in prims]
+            return self.add(category, moved, poisson=True, **{**kw, **opts})
+        return -1
+
+    # ---- structure helpers ------------------------------------------------------------
+    def floor(self):
+        h = self.half
+        self.add("floor", [box((0, 0, 0.5 * FLOOR_TOP), (h, h, 0.5 * FLOOR_TOP))], role=FLOOR, keepout=False)
+
+    def enclose(self, ceiling_z: float | None = None):
+        """Boundary walls (inside the map edge) and a ceiling slab below ``ceiling_z``."""
+        h, H = self.half, self.H
+        top = H if ceiling_z is None else ceiling_z
+        t = 0.5 * SLAB
+        zc = 0.5 * top
+        walls = [box((h - t, 0, zc), (t, h, zc)), box((-h + t, 0, zc), (t, h, zc)),
+                 box((0, h - t, zc), (h, t, zc)), box((0, -h + t, zc), (h, t, zc))]
+        for w in walls:
+            self.add("boundary", [w], role=WALL)
+        self.add("ceiling", [box((0, 0, top - t), (h, h, t))], role=CEILING, keepout=False)
+        if top < H:
+            # Solid rock (or roof) above a low ceiling, up to the map top.
+            self.add("ceiling", [box((0, 0, 0.5 * (top + H)), (h, h, 0.5 * (H - top)))],
+                     role=CEILING, keepout=False)
+
+    def counted(self) -> int:
+        return sum(1 for o in self.objects if o["role"] == OBSTACLE)
+
+    def arrays(self):
+        """(kind, pos, quat, params, obj) numpy arrays of all primitives."""
+        n = len(self.prims)
+        kind = np.array([p[0] for p in self.prims], dtype=np.int32).reshape(n)
+        pos = np.array([p[1] for p in self.prims], dtype=np.float64).reshape(n, 3)
+        quat = np.array([p[2] for p in self.prims], dtype=np.float64).reshape(n, 4)
+        quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+        params = np.array([p[3] for p in self.prims], dtype=np.float64).reshape(n, 4)
+        obj = np.array(self.prim_obj, dtype=np.int32).reshape(n)
+        return kind, pos, quat, params, obj
+
+
+def aabbs_of(prims) -> tuple[np.ndarray, np.ndarray]:
+    kind = np.array([p[0] for p in prims])
+    return primitive_aabbs(kind, np.array([p[1] for p in prims]), np.array([p[2] for p in prims]),
+                           np.array([p[3] for p in prims]))
