@@ -151,34 +151,40 @@ class PartGrid:
         self.clearance = clearance
         self.cell = cell
         self.cells: dict[tuple[int, int], list[int]] = {}
-        self.parts: list[np.ndarray] = []
-        self.owner: list[int] = []
+        self.parts = np.zeros((1024, 6))
+        self.n = 0
 
-    def _keys(self, part: np.ndarray, grow: float):
+    def _keys(self, part, grow: float):
         c = self.cell
         x0, x1 = math.floor((part[0] - grow) / c), math.floor((part[3] + grow) / c)
         y0, y1 = math.floor((part[1] - grow) / c), math.floor((part[4] + grow) / c)
         return [(i, j) for i in range(x0, x1 + 1) for j in range(y0, y1 + 1)]
 
     def conflicts(self, parts: np.ndarray) -> bool:
-        idx: set[int] = set()
-        for part in parts:
-            for key in self._keys(part, self.clearance):
-                lst = self.cells.get(key)
-                if lst:
-                    idx.update(lst)
+        # One cell lookup over the candidate's whole footprint, then one vectorised test.
+        lo = parts[:, :3].min(0)
+        hi = parts[:, 3:].max(0)
+        idx: list[int] = []
+        for key in self._keys((lo[0], lo[1], 0, hi[0], hi[1], 0), self.clearance):
+            lst = self.cells.get(key)
+            if lst:
+                idx.extend(lst)
         if not idx:
             return False
-        other = np.asarray([self.parts[i] for i in idx])
+        other = self.parts[np.unique(np.asarray(idx))]
         return bool((parts_gap(parts, other) < self.clearance).any())
 
     def insert(self, parts: np.ndarray, owner: int):
-        for part in parts:
-            n = len(self.parts)
-            self.parts.append(part)
-            self.owner.append(owner)
+        k = parts.shape[0]
+        if self.n + k > self.parts.shape[0]:
+            grown = np.zeros((max(2 * self.parts.shape[0], self.n + k), 6))
+            grown[: self.n] = self.parts[: self.n]
+            self.parts = grown
+        self.parts[self.n:self.n + k] = parts
+        for i, part in enumerate(parts):
             for key in self._keys(part, 0.0):
-                self.cells.setdefault(key, []).append(n)
+                self.cells.setdefault(key, []).append(self.n + i)
+        self.n += k
 
 
 class SceneBuilder:
@@ -201,6 +207,11 @@ class SceneBuilder:
         self.objects: list[dict] = []
         self.grid = PartGrid(self.clearance)
         self.reserved: list[np.ndarray] = []  # parts of traps: layout objects avoid them
+        self.free_regions: list[np.ndarray] = []  # boxes kept free around traps
+        self.ceiling_z = self.H  # underside of the ceiling (H when open to the sky)
+        self.enclosed = False
+        self._counted = 0
+        self.trap_hook = lambda: None  # set by the generator; families call it after enclosing
 
     # ---- random helpers -----------------------------------------------------------------
     def scale(self) -> float:
@@ -224,6 +235,7 @@ class SceneBuilder:
             if (parts_gap(parts, res) < self.clearance).any():
                 return -1
         oid = len(self.objects)
+        self._counted += role == OBSTACLE
         self.objects.append(dict(category=category, role=role, poisson=poisson, metal=metal,
                                  parts=parts if parts is not None else prim_parts(prims)))
         for p in prims:
@@ -234,7 +246,23 @@ class SceneBuilder:
         return oid
 
     def reserve(self, prims):
+        """Keep layout objects away from these primitives (trap walls)."""
         self.reserved.append(prim_parts(prims))
+
+    def reserve_region(self, lo_xy, hi_xy):
+        """Keep the full-height box over [lo_xy, hi_xy] free of layout and fill objects."""
+        part = np.array([[lo_xy[0], lo_xy[1], 0.0, hi_xy[0], hi_xy[1], self.H]])
+        self.reserved.append(part)
+        self.grid.insert(part, -1)
+        self.free_regions.append(part[0])
+
+    def in_reserved_region(self, x, y, pad: float = 0.0) -> np.ndarray:
+        """Boolean mask of points (x, y) within ``pad`` of a reserved region."""
+        x, y = np.asarray(x), np.asarray(y)
+        out = np.zeros(np.broadcast(x, y).shape, bool)
+        for r in self.free_regions:
+            out |= (x >= r[0] - pad) & (x <= r[3] + pad) & (y >= r[1] - pad) & (y <= r[4] + pad)
+        return out
 
     def place(self, make, *, region=None, tries: int = 40, z_max: float | None = None, **kw) -> int:
         """Poisson dart throwing: ``make()`` -> (category, prims at x = y = 0, options).
@@ -269,10 +297,14 @@ class SceneBuilder:
         h = self.half
         self.add("floor", [box((0, 0, 0.5 * FLOOR_TOP), (h, h, 0.5 * FLOOR_TOP))], role=FLOOR, keepout=False)
 
-    def enclose(self, ceiling_z: float | None = None):
-        """Boundary walls (inside the map edge) and a ceiling slab below ``ceiling_z``."""
+    def enclose(self, ceiling_top: float | None = None):
+        """Boundary walls (inside the map edge) and a ceiling slab [top - SLAB, top].
+
+        Sets ``ceiling_z`` to the slab's underside; above a low ceiling the map is solid."""
         h, H = self.half, self.H
-        top = H if ceiling_z is None else ceiling_z
+        top = H if ceiling_top is None else ceiling_top
+        self.ceiling_z = top - SLAB
+        self.enclosed = True
         t = 0.5 * SLAB
         zc = 0.5 * top
         walls = [box((h - t, 0, zc), (t, h, zc)), box((-h + t, 0, zc), (t, h, zc)),
@@ -286,7 +318,8 @@ class SceneBuilder:
                      role=CEILING, keepout=False)
 
     def counted(self) -> int:
-        return sum(1 for o in self.objects if o["role"] == OBSTACLE)
+        """Number of objects that count towards the density (role OBSTACLE)."""
+        return self._counted
 
     def arrays(self):
         """(kind, pos, quat, params, obj) numpy arrays of all primitives."""

@@ -1,0 +1,102 @@
+"""Kernel and pipeline micro-benchmarks: ``rapid-app bench [NAME...]``.
+
+A benchmark declares its sizes and, where one exists, a peer implementation (scipy,
+OpenCV, numpy reference, Newton). For every size the runner builds the inputs once,
+warms both up (so Warp compiles and caches first), synchronises the device around each
+repeat, and reports the median and the spread (interquartile range) of the repeats, and
+``ratio = peer median / ours median`` (> 1: ours is faster).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from ..device import synchronize
+
+
+@dataclass
+class Case:
+    """One prepared size: ``run()`` is ours, ``peer()`` the comparison (or None)."""
+
+    size: str
+    work: str
+    run: Callable[[], object]
+    peer: Callable[[], object] | None = None
+
+
+@dataclass
+class Benchmark:
+    name: str
+    description: str
+    sizes: list[str]
+    peer_name: str | None
+    prepare: Callable[[str, str], Case]  # (size, device) -> Case
+    quick_sizes: list[str] = field(default_factory=list)
+
+
+REGISTRY: dict[str, Benchmark] = {}
+
+
+def register(bench: Benchmark) -> Benchmark:
+    REGISTRY[bench.name] = bench
+    return bench
+
+
+def _time(fn, device: str, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        synchronize(device)
+        t0 = time.perf_counter()
+        fn()
+        synchronize(device)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def _stats(ts: list[float]) -> dict:
+    q = statistics.quantiles(ts, n=4) if len(ts) >= 2 else [ts[0]] * 3
+    return {"median_s": statistics.median(ts), "iqr_s": q[2] - q[0], "min_s": min(ts), "repeats": len(ts)}
+
+
+def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: int = 1, quick: bool = False,
+                   sizes: list[str] | None = None, peer: bool = True) -> list[dict]:
+    """Run the named benchmarks; returns one result row per (benchmark, size)."""
+    from . import cases  # noqa: F401  (registers the benchmarks)
+
+    rows = []
+    for name in names:
+        bench = REGISTRY[name]
+        use = sizes or (bench.quick_sizes if quick and bench.quick_sizes else bench.sizes)
+        for size in use:
+            if size not in bench.sizes:
+                raise ValueError(f"benchmark {name}: unknown size {size!r}; sizes: {', '.join(bench.sizes)}")
+            case = bench.prepare(size, device)
+            for _ in range(warmup):
+                case.run()
+            ours = _stats(_time(case.run, device, repeats))
+            row = {"benchmark": name, "device": device, "size": size, "work": case.work, **ours,
+                   "peer": bench.peer_name if (peer and case.peer) else None}
+            if peer and case.peer is not None:
+                for _ in range(min(warmup, 1)):
+                    case.peer()
+                p = _stats(_time(case.peer, "cpu", max(1, min(repeats, 3))))
+                row.update(peer_median_s=p["median_s"], peer_iqr_s=p["iqr_s"], ratio=p["median_s"] / ours["median_s"])
+            rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    head = ["benchmark", "device", "size", "median", "iqr", "peer", "peer median", "ratio"]
+    lines = []
+    for r in rows:
+        lines.append([r["benchmark"], r["device"], r["size"], f"{r['median_s'] * 1e3:.2f} ms", f"{r['iqr_s'] * 1e3:.2f} ms",
+                      r.get("peer") or "-",
+                      f"{r['peer_median_s'] * 1e3:.2f} ms" if "peer_median_s" in r else "-",
+                      f"{r['ratio']:.2f}x" if "ratio" in r else "-"])
+    w = [max(len(h), *(len(x[i]) for x in lines)) if lines else len(h) for i, h in enumerate(head)]
+    out = ["  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * v for v in w)]
+    out += ["  ".join(x[i].ljust(w[i]) for i in range(len(head))) for x in lines]
+    return "\n".join(out)

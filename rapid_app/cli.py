@@ -1,0 +1,215 @@
+"""``rapid-app``: command-line entry point.
+
+Commands built so far: ``scenes``, ``config show``, ``bench``. Exit codes: 0 success,
+2 bad input (argument, config value, unwritable output), 1 unexpected failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .config import FAMILIES, ConfigError, dump_yaml, load_config, to_dict
+
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(Exception):
+    """Bad input found after argument parsing (exit 2)."""
+
+
+def _common(p: argparse.ArgumentParser, device: bool = True):
+    p.add_argument("--config", metavar="FILE", help="YAML config applied on top of the packaged default")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                   help="override one config value, e.g. --set scenes.trap_share=0.2 (repeatable)")
+    if device:
+        p.add_argument("--device", metavar="DEV", default=None,
+                       help="auto | cpu | cuda:N (default: the config's device, 'auto': CUDA when present)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rapid-app",
+        description="RAPID expert-data engine: procedural worlds, Warp kernels and expert datasets for "
+                    "vision-based quadrotor navigation.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    sc = sub.add_parser("scenes", help="generate scenes; write the registry and top-down PNGs",
+                        description="Generate procedural scenes from (family, seed), append them to "
+                                    "DIR/scene_registry.json and write one top-down picture per scene.")
+    sc.add_argument("--family", action="append", choices=FAMILIES, metavar="FAMILY",
+                    help=f"scene family (repeatable; default: all ten). One of: {', '.join(FAMILIES)}")
+    sc.add_argument("--seed", type=int, default=None, help="first seed (default: config scenes.seed)")
+    sc.add_argument("--count", type=int, default=1, help="scenes per family, seeds seed..seed+count-1")
+    sc.add_argument("--out", default="rapid_scenes", metavar="DIR", help="output directory (default: rapid_scenes)")
+    sc.add_argument("--density", type=float, default=None,
+                    help="obstacle density override, obstacles per 100 m^2 (default: U(Table 3 range))")
+    sc.add_argument("--trap", choices=["none", "corridor", "cul_de_sac", "s_curve"], default=None,
+                    help="force a hard trap kind (default: by seed, share scenes.trap_share)")
+    sc.add_argument("--pixels", type=int, default=800, help="top-down picture size (px)")
+    sc.add_argument("--no-picture", action="store_true", help="registry entries only")
+    _common(sc)
+
+    cf = sub.add_parser("config", help="configuration tools", description="Configuration tools.")
+    cfs = cf.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    show = cfs.add_parser("show", help="print the effective config", description="Print the effective config "
+                          "(packaged default, then --config, then --set).")
+    show.add_argument("--format", choices=["yaml", "json"], default="yaml")
+    _common(show, device=False)
+
+    bn = sub.add_parser("bench", help="kernel micro-benchmarks", description="Run benchmarks: device, sizes, "
+                        "median and spread of repeats, and the ratio to the peer (peer median / ours).")
+    bn.add_argument("names", nargs="*", metavar="NAME", help="benchmarks to run (default: all; --list shows them)")
+    bn.add_argument("--list", action="store_true", help="list benchmarks and their sizes")
+    bn.add_argument("--size", action="append", default=None, help="run only this size (repeatable)")
+    bn.add_argument("--repeats", type=int, default=5)
+    bn.add_argument("--warmup", type=int, default=1)
+    bn.add_argument("--quick", action="store_true", help="smallest sizes only")
+    bn.add_argument("--no-peer", action="store_true", help="skip the peer implementations")
+    bn.add_argument("--format", choices=["table", "json"], default="table")
+    _common(bn)
+    return parser
+
+
+def _writable_dir(path: str) -> Path:
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=p, prefix=".write-test-")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise UsageError(f"output directory {path!r} is not writable: {e.strerror or e}") from None
+    return p
+
+
+def _device(args, cfg) -> str:
+    from .device import resolve_device
+
+    return resolve_device(args.device or cfg.device)
+
+
+def cmd_scenes(args) -> int:
+    cfg = load_config(args.config, args.overrides)
+    if args.count < 1:
+        raise UsageError(f"--count: {args.count} must be >= 1")
+    if args.pixels < 64 or args.pixels > 8192:
+        raise UsageError(f"--pixels: {args.pixels} must be in [64, 8192]")
+    seed0 = cfg.scenes.seed if args.seed is None else args.seed
+    if seed0 < 0:
+        raise UsageError(f"--seed: {seed0} must be >= 0")
+    if args.density is not None and not (0.0 <= args.density <= 200.0):
+        raise UsageError(f"--density: {args.density} is not allowed; obstacles per 100 m^2 must be in [0, 200]")
+    device = _device(args, cfg)
+    out = _writable_dir(args.out)
+    import numpy as np
+
+    from .scenes import generate_scene
+    from .scenes.registry import add_entries
+
+    families = args.family or list(FAMILIES)
+    entries = []
+    for fam in families:
+        for seed in range(seed0, seed0 + args.count):
+            t0 = time.perf_counter()
+            scene = generate_scene(fam, seed, cfg.scenes, density=args.density, trap=args.trap)
+            entry = scene.registry_entry()
+            msg = (f"{entry['scene_id']}: {entry['num_obstacles']} obstacles ({scene.density:.1f}/100 m^2), "
+                   f"{entry['num_primitives']} primitives, hash {scene.scene_hash}"
+                   + (f", trap {scene.trap['kind']}" if scene.trap else ""))
+            if not args.no_picture:
+                import cv2
+
+                from .scenes.render import topdown_image
+                from .scenes.startgoal import sample_start_goal
+
+                rng = np.random.default_rng(np.random.SeedSequence([FAMILIES.index(fam), seed, 7]))
+                start, goal = sample_start_goal(scene, rng, cfg.scenes, device=device)
+                entry["example_start_goal"] = [np.round(start, 3).tolist(), np.round(goal, 3).tolist()]
+                img = topdown_image(scene, pixels=args.pixels, device=device, start=start, goal=goal)
+                png = out / f"{entry['scene_id']}.png"
+                tmp = out / f".{entry['scene_id']}.tmp.png"
+                if not cv2.imwrite(str(tmp), img):
+                    raise UsageError(f"cannot write {str(png)!r}")
+                os.replace(tmp, png)
+                entry["picture"] = png.name
+                msg += f" -> {png}"
+            entries.append(entry)
+            print(f"{msg}  [{time.perf_counter() - t0:.1f} s]", flush=True)
+    add_entries(out / "scene_registry.json", entries)
+    print(f"registry: {out / 'scene_registry.json'} ({len(entries)} scene(s) on {device})")
+    return 0
+
+
+def cmd_config(args) -> int:
+    cfg = load_config(args.config, args.overrides)
+    if args.format == "json":
+        print(json.dumps(to_dict(cfg), indent=1))
+    else:
+        print(dump_yaml(cfg), end="")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import REGISTRY, cases, format_table, run_benchmarks  # noqa: F401
+
+    if args.list:
+        for b in REGISTRY.values():
+            print(f"{b.name:12s} {b.description}\n{'':12s} sizes: {', '.join(b.sizes)}; peer: {b.peer_name or '-'}")
+        return 0
+    names = args.names or list(REGISTRY)
+    for n in names:
+        if n not in REGISTRY:
+            raise UsageError(f"unknown benchmark {n!r}; benchmarks: {', '.join(REGISTRY)}")
+    if args.repeats < 1 or args.warmup < 0:
+        raise UsageError("--repeats must be >= 1 and --warmup >= 0")
+    if args.size:
+        for n in names:
+            bad = [s for s in args.size if s not in REGISTRY[n].sizes]
+            if bad:
+                raise UsageError(f"benchmark {n}: unknown size {bad[0]!r}; sizes: {', '.join(REGISTRY[n].sizes)}")
+    cfg = load_config(args.config, args.overrides)
+    device = _device(args, cfg)
+    rows = run_benchmarks(names, device, repeats=args.repeats, warmup=args.warmup, quick=args.quick,
+                          sizes=args.size, peer=not args.no_peer)
+    if args.format == "json":
+        print(json.dumps({"device": device, "device_name": _device_name(device), "results": rows}, indent=1))
+    else:
+        print(f"device: {device} ({_device_name(device)})")
+        print(format_table(rows))
+    return 0
+
+
+def _device_name(device: str) -> str:
+    import warp as wp
+
+    try:
+        return str(wp.get_device(device).name)
+    except Exception:  # noqa: BLE001 - a name is only decoration
+        return device
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handlers = {"scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench}
+    try:
+        import rapid_kernels  # noqa: F401  (quiet Warp before first use)
+
+        return handlers[args.command](args)
+    except (ConfigError, UsageError) as e:
+        print(f"rapid-app: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("rapid-app: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

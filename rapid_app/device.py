@@ -1,0 +1,50 @@
+"""The one place that turns ``--device auto|cpu|cuda:N`` into a Warp device name.
+
+Everything that computes is handed the resolved name; nothing else looks for a GPU.
+"""
+
+from __future__ import annotations
+
+import re
+
+from .config import ConfigError
+
+_CUDA = re.compile(r"^cuda(:(\d+))?$")
+
+
+def cuda_count() -> int:
+    import warp as wp
+
+    wp.init()
+    return int(wp.get_cuda_device_count())
+
+
+def resolve_device(spec: str) -> str:
+    """'auto' -> 'cuda:0' when a CUDA device exists, else 'cpu'; validates 'cpu' / 'cuda:N'."""
+    spec = (spec or "auto").strip()
+    if spec == "auto":
+        return "cuda:0" if cuda_count() > 0 else "cpu"
+    if spec == "cpu":
+        return "cpu"
+    m = _CUDA.match(spec)
+    if not m:
+        raise ConfigError(f"device: {spec!r} is not allowed; use auto, cpu or cuda:N")
+    idx = int(m.group(2) or 0)
+    n = cuda_count()
+    if idx >= n:
+        have = f"{n} CUDA device(s)" if n else "no CUDA device"
+        raise ConfigError(f"device: {spec!r} is not available; this machine has {have} (use --device cpu or auto)")
+    return f"cuda:{idx}"
+
+
+def synchronize(device: str) -> None:
+    """Wait for all work queued on ``device`` (a no-op on the CPU)."""
+    import warp as wp
+
+    if device.startswith("cuda"):
+        wp.synchronize_device(device)
+
+
+def available_devices() -> list[str]:
+    """'cpu' and every CUDA device: what tests parametrise over."""
+    return ["cpu"] + [f"cuda:{i}" for i in range(cuda_count())]

@@ -1,0 +1,99 @@
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rapid_app.config import FAMILIES, Config, ConfigError, dump_yaml, load_config, to_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_yaml_defaults_equal_dataclass_defaults():
+    assert to_dict(load_config()) == to_dict(Config())
+    # The repo copy and the packaged copy are the same file content.
+    assert (ROOT / "configs/default.yaml").read_text() == (ROOT / "rapid_app/configs/default.yaml").read_text()
+
+
+def test_spec_table_values():
+    c = load_config()
+    p = c.planner  # Table 2
+    assert (p.v_max, p.a_max, p.j_max, p.omega_max, p.d_min, p.f_max) == (8.0, 10.0, 30.0, 4.0, 0.5, 35.0)
+    assert p.bspline_degree == 3 and p.knot_dt == 0.1 and p.topo_paths == [3, 5]
+    fam = c.scenes.families  # Table 3
+    expected = {"office": [5, 10], "warehouse": [8, 15], "forest": [20, 40], "urban": [15, 25], "cave": [12, 18],
+                "maze": [20, 30], "mine": [10, 15], "industrial": [25, 40], "ruins": [30, 50], "jungle": [40, 70]}
+    assert {f: fam[f].density for f in FAMILIES} == expected
+    assert fam["cave"].illuminance_lux == [5, 50] and fam["jungle"].fog == [0.0, 0.3]
+    assert c.scenes.size_easy_medium == [50, 50, 10] and c.scenes.size_hard == [100, 100, 15]  # 3.4
+    assert c.scenes.scale == [0.7, 1.5] and c.scenes.tree_tilt_max_deg == 15 and c.scenes.clearance == 0.5
+    assert c.scenes.trap_share >= 0.10 and c.scenes.dynamic_share == 0.10  # Table 4, 7.3
+    d = c.data  # Table 4
+    assert (d.avg_velocity, d.logging_hz, d.controller_hz, d.timeout_s) == (7.0, 20.0, 50.0, 60.0)
+    assert c.action.dr_range == [0.0, 0.8] and c.action.dt == 0.1  # Table 6
+    r = c.randomization  # Table 14
+    assert r.motor_tau == [0.015, 0.025] and r.mass == [1.0, 1.2] and r.wind_speed == [0.0, 5.0]
+
+
+@pytest.mark.parametrize("override, words", [
+    ("scenes.families.forest.density=[-1, 5]", ["scenes.families.forest.density", "-1", "[0.0, 200.0]"]),
+    ("planner.v_max=-2", ["planner.v_max", "-2", "0.1"]),
+    ("scenes.bogus=1", ["unknown key", "scenes.bogus"]),
+    ("scenes.families.lava={}", ["unknown key", "lava"]),
+    ("action.horizon_n=2.5", ["action.horizon_n", "integer", "2.5"]),
+    ("scenes.scale=[1.5, 0.7]", ["scenes.scale", "min > max"]),
+    ("device=gpu", ["device", "gpu", "cuda:N"]),
+])
+def test_bad_values_name_key_value_and_range(override, words):
+    with pytest.raises(ConfigError) as e:
+        load_config(overrides=[override])
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_unknown_key_in_file(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("planner:\n  v_maxx: 3\n")
+    with pytest.raises(ConfigError, match="unknown key 'planner.v_maxx'"):
+        load_config(f)
+
+
+def test_file_override_and_show_roundtrip(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("scenes:\n  families:\n    forest:\n      density: [25, 30]\nplanner:\n  v_max: 6\n")
+    c = load_config(f)
+    assert c.scenes.families["forest"].density == [25.0, 30.0] and c.planner.v_max == 6.0
+    assert c.scenes.families["jungle"].density == [40.0, 70.0]  # untouched
+    out = subprocess.run([sys.executable, "-m", "rapid_app.cli", "config", "show", "--config", str(f)],
+                         capture_output=True, text=True, check=True).stdout
+    again = tmp_path / "again.yaml"
+    again.write_text(out)
+    assert to_dict(load_config(again)) == to_dict(c)
+    assert yaml.safe_load(dump_yaml(c))["planner"]["v_max"] == 6.0
+
+
+def test_bad_config_file_exit_2(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("scenes: [1, 2\n")
+    r = subprocess.run([sys.executable, "-m", "rapid_app.cli", "config", "show", "--config", str(f)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "not valid YAML" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "rapid_app.cli", "config", "show", "--config", str(tmp_path / "nope.yaml")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "cannot be read" in r.stderr
+
+
+def test_every_field_declares_what_is_allowed():
+    def walk(cls):
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(f.type) or f.name in ("families", "times_of_day", "family_weights",
+                                                               "size_easy_medium", "size_hard", "device"):
+                continue
+            meta = f.metadata
+            assert meta.get("range") is not None or meta.get("pair") is not None or meta.get("choices"), \
+                f"{cls.__name__}.{f.name} has no allowed range"
+    from rapid_app import config as m
+    for cls in (m.ScenesConfig, m.PlannerConfig, m.DataConfig, m.ActionConfig, m.RandomizationConfig, m.FamilyParams):
+        walk(cls)
