@@ -211,6 +211,9 @@ class SceneBuilder:
         self.ceiling_z = self.H  # underside of the ceiling (H when open to the sky)
         self.enclosed = False
         self._counted = 0
+        self.trap_area = 0.0  # m^2 of floor taken by a trap barrier and its free strips
+        self.rho = None  # target density (obstacles per 100 m^2), set by the generator
+        self.rho_bounds = None  # the family's [min, max] density when rho was drawn from it
         self.trap_hook = lambda: None  # set by the generator; families call it after enclosing
 
     # ---- random helpers -----------------------------------------------------------------
@@ -225,8 +228,13 @@ class SceneBuilder:
 
     # ---- adding objects -------------------------------------------------------------------
     def add(self, category: str, prims, *, role: int = OBSTACLE, poisson: bool = False,
-            keepout: bool = True, metal: bool = False, check_reserved: bool = False) -> int:
-        """Add an object made of ``prims``; returns its id, or -1 when it hits a trap."""
+            keepout: bool = True, metal: bool = False, check_reserved: bool | None = None) -> int:
+        """Add an object made of ``prims``; returns its id, or -1 when it hits a trap.
+
+        By default obstacles and walls (but not the boundary and the trap itself) are
+        dropped when they come closer than the clearance to a trap's reserved space."""
+        if check_reserved is None:
+            check_reserved = role in (OBSTACLE, WALL) and category not in ("trap_wall", "boundary")
         parts = None
         if keepout or check_reserved:
             parts = prim_parts(prims)
@@ -316,6 +324,22 @@ class SceneBuilder:
             # Solid rock (or roof) above a low ceiling, up to the map top.
             self.add("ceiling", [box((0, 0, 0.5 * (top + H)), (h, h, 0.5 * (H - top)))],
                      role=CEILING, keepout=False)
+
+    def open_fraction(self) -> float:
+        """Share of the map floor outside trap barriers: densities are per open area."""
+        return max(0.0, 1.0 - self.trap_area / (self.L * self.L))
+
+    def fill_target(self, nominal: int) -> int:
+        """Obstacle count for ``rho`` per 100 m^2 of open floor, kept inside ``rho_bounds``
+        (the family's range) despite rounding; ``nominal`` is used when rho is unset."""
+        if self.rho is None:
+            return int(round(nominal * self.open_fraction()))
+        area = self.L * self.L * self.open_fraction() / 100.0
+        n = int(round(self.rho * area))
+        if self.rho_bounds is not None:
+            lo, hi = self.rho_bounds
+            n = min(max(n, math.ceil(lo * area - 1e-9)), math.floor(hi * area + 1e-9))
+        return n
 
     def counted(self) -> int:
         """Number of objects that count towards the density (role OBSTACLE)."""

@@ -34,6 +34,8 @@ def fill(b: SceneBuilder, target: int, makers, fallback, *, tries: int = 25, z_m
     When a drawn object finds no free spot in ``tries`` darts, the smaller ``fallback``
     objects are tried; the loop gives up after many consecutive failures (the map is full).
     """
+    # Densities are per open floor area: a trap barrier's footprint holds no obstacles.
+    target = b.fill_target(target)
     w = np.array([m[0] for m in makers], dtype=np.float64)
     w /= w.sum()
     misses = 0
@@ -89,12 +91,12 @@ def make_bush(b):
     s = b.scale()
     prims = []
     for _ in range(int(b.rng.integers(1, 4))):
-        r = b.rng.uniform(0.25, 0.55) * s
-        prims.append(sphere((b.rng.uniform(-0.4, 0.4) * s, b.rng.uniform(-0.4, 0.4) * s, Z0 + 0.7 * r), r))
+        r = b.rng.uniform(0.2, 0.45) * s
+        prims.append(sphere((b.rng.uniform(-0.3, 0.3) * s, b.rng.uniform(-0.3, 0.3) * s, Z0 + 0.7 * r), r))
     return "bush", prims, {}
 
 
-def make_log(b, r_range=(0.12, 0.3), l_range=(1.5, 4.0)):
+def make_log(b, r_range=(0.12, 0.3), l_range=(1.2, 3.0)):
     s = b.scale()
     r = b.rng.uniform(*r_range) * s
     length = b.rng.uniform(*l_range) * s

@@ -69,9 +69,14 @@ class Scene:
         return int((self.roles == OBSTACLE).sum())
 
     @property
+    def open_area(self) -> float:
+        """Map floor area (m^2) outside a trap barrier and its free strips."""
+        return float(self.params.get("open_area_m2", self.L * self.L))
+
+    @property
     def density(self) -> float:
-        """Counted obstacles per 100 m^2 of map floor area (Table 3's unit)."""
-        return self.num_obstacles / (self.L * self.L / 100.0)
+        """Counted obstacles per 100 m^2 of open map floor (Table 3's unit)."""
+        return self.num_obstacles / (self.open_area / 100.0)
 
     def primitives(self, device: str = "cpu"):
         """Device-resident :class:`rapid_kernels.geometry.PrimitiveSet` (cached per device)."""
@@ -151,6 +156,8 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
     b = SceneBuilder(rng, L, H, cfg.clearance, cfg.scale, cfg.tree_tilt_max_deg)
     rho = float(rng.uniform(*fp.density)) if density is None else float(density)
     target = int(round(rho * L * L / 100.0))
+    b.rho = rho
+    b.rho_bounds = tuple(fp.density) if density is None else None
     if trap is None:
         trap_kind = TRAP_KINDS[int(rng.integers(len(TRAP_KINDS)))] if has_trap(int(seed), cfg.trap_share) else None
     elif trap == "none":
@@ -173,7 +180,8 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
     appearance = sample_appearance(fp, cfg, mat_rng)
     scene_params = {
         "density_target": round(rho, 6),
-        "target_obstacles": target,
+        "target_obstacles": b.fill_target(target),
+        "open_area_m2": round(L * L * b.open_fraction(), 6),
         "clearance": cfg.clearance,
         "scale": list(cfg.scale),
         "tree_tilt_max_deg": cfg.tree_tilt_max_deg,

@@ -10,7 +10,8 @@ so every start-goal pair on opposite sides must pass through it:
   side, centred where the straight line would cross.
 
 Which maps get one is decided by a Weyl sequence of the seed, frac(seed * phi) < share,
-so every run of consecutive seeds meets the share (not only on average).
+so runs of consecutive seeds meet the share closely, not only on average: with the
+default share 0.12, every 50 consecutive seeds hold at least 5 trap maps (10 %).
 """
 
 from __future__ import annotations
@@ -82,12 +83,14 @@ def apply_trap(b: SceneBuilder, kind: str) -> dict:
         b.add("trap_wall", prims, role=WALL)
         b.reserve(prims)
 
-    def keep_free(u_lo, u_hi, v_lo=-h, v_hi=h):
+    def keep_free(u_lo, u_hi, v_lo=-h, v_hi=h, count_area=True):
         # Free strips along both faces of the barrier (and the pocket of a cul-de-sac):
         # layout objects there are dropped and fill objects kept out, so the channel mouth
         # is reachable from every part of the map on its side.
         x_lo, y_lo = to_xy(u_lo, v_lo)
         x_hi, y_hi = to_xy(u_hi, v_hi)
+        if count_area:
+            b.trap_area += (u_hi - u_lo) * (v_hi - v_lo)
         b.reserve_region((x_lo, y_lo), (x_hi, y_hi))
 
     if kind in ("corridor", "s_curve"):
@@ -102,6 +105,7 @@ def apply_trap(b: SceneBuilder, kind: str) -> dict:
         if kind == "corridor":
             channel = np.abs(V - v1) <= 0.5 * width
             info["path"] = [[u0 - 0.5 * thick, v1], [u0 + 0.5 * thick, v1]]
+            keep_free(u0 - 0.5 * thick, u0 + 0.5 * thick, v1 - 0.5 * width, v1 + 0.5 * width, count_area=False)
         else:
             shift = float(rng.uniform(4.0, 7.0)) * (1 if rng.random() < 0.5 else -1)
             if abs(v1 + shift) > 0.4 * b.L:
@@ -114,9 +118,11 @@ def apply_trap(b: SceneBuilder, kind: str) -> dict:
                 ulo, uhi = min(pa[0], pb[0]) - 0.5 * width, max(pa[0], pb[0]) + 0.5 * width
                 vlo, vhi = min(pa[1], pb[1]) - 0.5 * width, max(pa[1], pb[1]) + 0.5 * width
                 channel |= (U >= ulo) & (U <= uhi) & (V >= vlo) & (V <= vhi)
+                keep_free(max(ulo, u0 - 0.5 * thick), min(uhi, u0 + 0.5 * thick), vlo, vhi, count_area=False)
             info["path"] = [list(p) for p in pts]
         for r in _raster_boxes(~channel, u0 - 0.5 * thick, -h, cell):
             add_rect(*r)
+        b.trap_area += thick * b.L
         info.update(thickness=thick, width=width)
         info["entry"] = [u0 - 0.5 * thick, v1]
         info["aim"] = list(to_xy(u0, v1))
@@ -132,6 +138,7 @@ def apply_trap(b: SceneBuilder, kind: str) -> dict:
         depth = float(rng.uniform(6.0, 12.0))
         wp = float(rng.uniform(3.0, 5.0))
         lo_open, hi_open = vo - 0.5 * opening, vo + 0.5 * opening
+        b.trap_area += t * b.L
         add_rect(u0 - 0.5 * t, -h, u0 + 0.5 * t, lo_open)
         add_rect(u0 - 0.5 * t, hi_open, u0 + 0.5 * t, h)
         for s in (-1, 1):  # pocket side walls towards the start side (u < u0)

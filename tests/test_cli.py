@@ -1,0 +1,89 @@
+"""The rapid-app command line: scenes, config show, bench, and the exit-2 errors."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import pytest
+
+from scene_cache import scene
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "rapid_app.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_scenes_writes_registry_and_picture(tmp_path):
+    out = tmp_path / "out"
+    r = run("scenes", "--family", "forest", "--seed", "3", "--out", str(out), "--pixels", "400", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    reg = json.loads((out / "scene_registry.json").read_text())
+    e = reg["scenes"]["forest_000003"]
+    assert e["scene_hash"] == scene("forest", 3).scene_hash and e["family"] == "forest" and e["seed"] == 3
+    img = cv2.imread(str(out / e["picture"]))
+    assert img.shape == (400, 400, 3) and img.std() > 10
+    # A second run adds to the registry instead of replacing it.
+    r = run("scenes", "--family", "maze", "--seed", "3", "--out", str(out), "--no-picture", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    reg = json.loads((out / "scene_registry.json").read_text())
+    assert set(reg["scenes"]) == {"forest_000003", "maze_000003"}
+    assert not list(out.glob(".*tmp*"))
+
+
+@pytest.mark.parametrize("args, words", [
+    (["scenes", "--family", "lava"], ["invalid choice", "lava"]),
+    (["scenes", "--family", "forest", "--density", "-3"], ["--density", "-3"]),
+    (["scenes", "--family", "forest", "--set", "scenes.families.forest.density=[-2, 10]"],
+     ["scenes.families.forest.density", "-2"]),
+    (["scenes", "--family", "forest", "--count", "0"], ["--count"]),
+    (["scenes", "--family", "forest", "--device", "cuda:7"], ["cuda:7"]),
+    (["bench", "nosuch"], ["unknown benchmark", "nosuch"]),
+    (["bench", "voxelize", "--size", "1x1x1"], ["unknown size", "1x1x1"]),
+    (["config", "show", "--set", "planner.nope=1"], ["unknown key", "planner.nope"]),
+])
+def test_bad_input_exits_2_with_clear_message(args, words, tmp_path):
+    r = run(*args, "--out", str(tmp_path / "o")) if args[0] == "scenes" else run(*args)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    for w in words:
+        assert w in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "o" / "scene_registry.json").exists()
+
+
+def test_unwritable_output_directory_exits_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = run("scenes", "--family", "office", "--out", str(blocker / "sub"))
+    assert r.returncode == 2 and "not writable" in r.stderr and str(blocker / "sub") in r.stderr
+
+
+def test_help_reads_well():
+    r = run("--help")
+    assert r.returncode == 0 and "scenes" in r.stdout and "bench" in r.stdout and "config" in r.stdout
+    for cmd in ("scenes", "bench"):
+        r = run(cmd, "--help")
+        assert r.returncode == 0 and "--device" in r.stdout
+    r = run("generate")  # not built yet, so not offered
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_config_show_prints_effective_config():
+    r = run("config", "show", "--set", "planner.v_max=6", "--format", "json")
+    assert r.returncode == 0
+    cfg = json.loads(r.stdout)
+    assert cfg["planner"]["v_max"] == 6.0 and cfg["scenes"]["families"]["jungle"]["density"] == [40.0, 70.0]
+
+
+def test_bench_json_reports_device_sizes_median_and_ratio():
+    r = run("bench", "voxelize", "scenes", "--quick", "--repeats", "2", "--format", "json", "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["device"] == "cpu"
+    rows = {(x["benchmark"], x["size"]): x for x in res["results"]}
+    v = rows[("voxelize", "125x125x25")]
+    assert v["median_s"] > 0 and v["iqr_s"] >= 0 and v["peer"] == "numpy stamp" and v["ratio"] > 0
+    assert "M voxels" in v["work"]
+    assert rows[("scenes", "office:1")]["median_s"] > 0
+    r = run("bench", "--list")
+    assert r.returncode == 0 and "voxelize" in r.stdout and "500x500x75" in r.stdout
