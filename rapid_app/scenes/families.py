@@ -415,10 +415,12 @@ def urban(b: SceneBuilder, target: int):
                 lots = int(b.rng.integers(1, 4))
                 lot = block / lots
                 for k in range(lots):
-                    cx, cy = x0 + (k + 0.5) * lot, y0 + 0.5 * block
-                    hx, hy = 0.5 * lot - 0.3, 0.5 * block - 0.3
-                    if abs(cx) + hx > h - 0.5 or abs(cy) + hy > h - 0.5:
+                    # The lot, clipped to the map; slivers under 3 m are left open.
+                    ax0, ax1 = max(x0 + k * lot + 0.3, -h + 0.5), min(x0 + (k + 1) * lot - 0.3, h - 0.5)
+                    ay0, ay1 = max(y0 + 0.3, -h + 0.5), min(y0 + block - 0.3, h - 0.5)
+                    if ax1 - ax0 < 3.0 or ay1 - ay0 < 3.0:
                         continue
+                    cx, cy, hx, hy = 0.5 * (ax0 + ax1), 0.5 * (ay0 + ay1), 0.5 * (ax1 - ax0), 0.5 * (ay1 - ay0)
                     cat, prims, glass = _building(b, cx, cy, hx, hy, 0.0)
                     if b.add(cat, prims, metal=glass, check_reserved=True) >= 0:
                         count_b += 1
@@ -426,10 +428,10 @@ def urban(b: SceneBuilder, target: int):
         for _ in range(400):
             if count_b >= 0.08 * target:
                 break
-            hx, hy = b.rng.uniform(3.0, 8.0), b.rng.uniform(3.0, 8.0)
+            hx, hy = b.rng.uniform(2.5, 6.0), b.rng.uniform(2.5, 6.0)
             yaw = b.yaw()
             cat, prims, glass = _building(b, 0.0, 0.0, hx, hy, yaw)
-            if b.place(lambda c=cat, p=prims, g=glass: (c, p, {"metal": g}), tries=5) >= 0:
+            if b.place(lambda c=cat, p=prims, g=glass: (c, p, {"metal": g}), tries=30) >= 0:
                 count_b += 1
     makers = [(3, lambda: make_pole(b)), (2, lambda: make_sign(b)), (2, lambda: make_bench(b)),
               (2, lambda: make_bin(b)), (2, lambda: make_car(b)), (0.5, lambda: make_shelter(b)),
@@ -661,7 +663,7 @@ def mine(b: SceneBuilder, target: int):
                     pr.append(box((s + k * seg, c, Z0 + 0.04), (0.1, 0.75, 0.04)))
                 if axis == 1:
                     pr = [(kk, np.array([cc[1], cc[0], cc[2]]), yaw_quat(0.5 * math.pi), pp) for kk, cc, _, pp in pr]
-                b.add("rail", pr, check_reserved=True)
+                b.add("rail", pr, metal=True)
             s += seg
         # Timber support sets across the corridor, every 4-7 m.
         s = -half_in + b.rng.uniform(2, 6)
