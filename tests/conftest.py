@@ -18,6 +18,7 @@ def warm_kernels():
     """Compile (or load from ~/.cache/warp) every kernel module once per session and device."""
     from rapid_kernels.geometry import PrimitiveSet
     from rapid_kernels.raycast import MeshHandle
+    from rapid_kernels.dynamic import obstacle_positions
     from rapid_kernels.types import BOX, GridSpec
 
     for dev in DEVICES:
@@ -25,6 +26,7 @@ def warm_kernels():
         ps.occupancy(GridSpec((-1, -1, -1), 0.5, (4, 4, 4)))
         ps.distance(np.zeros((1, 3)))
         MeshHandle(np.eye(3), [[0, 1, 2]], device=dev).cast(np.zeros((1, 3)), [[1, 1, 1]])
+        obstacle_positions([[0, 0, 0]], [[1, 0, 0]], [0.0], [0.0], [0.0], [[1, 0, 0]], [0.0], device=dev)
     yield
 
 

@@ -262,3 +262,43 @@ def test_bad_family_density_seed():
     with pytest.raises(ConfigError, match="seed"):
         generate_scene("forest", -3)
     assert math.isfinite(scene("maze", 0).density)
+
+
+def test_raster_rects_cover_exactly():
+    from rapid_app.scenes.builder import raster_rects
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        a = rng.random((17, 23)) < 0.6
+        cover = np.zeros(a.shape, int)
+        for i0, i1, j0, j1 in raster_rects(a):
+            cover[i0:i1, j0:j1] += 1
+        assert np.array_equal(cover, a.astype(int))
+
+
+def test_dynamic_positions_kernel_matches_numpy(device):
+    from rapid_kernels.dynamic import obstacle_positions
+    rng = np.random.default_rng(4)
+    dyn = sample_dynamic_obstacles(CFG, rng, [0, 0, 2], [40, 10, 2], force=True)
+    t = np.linspace(0, 60, 121)
+    got = obstacle_positions(dyn.p0, dyn.vel, dyn.amp, dyn.omega, dyn.phase, dyn.direction, t, device=device)
+    np.testing.assert_allclose(got, dyn.positions(t), atol=2e-4)
+
+
+def test_newton_static_shapes_match_primitives():
+    import newton
+    from rapid_app.sim.static_scene import add_scene_shapes
+    sc = scene("cave", 3)  # boxes, spheres, cylinders and cones
+    builder = newton.ModelBuilder()
+    ids = add_scene_shapes(builder, sc)
+    model = builder.finalize(device="cpu")
+    assert model.shape_count == len(sc.prim_kind) and len(set(ids.tolist())) == len(ids)
+    types = model.shape_type.numpy()[ids]
+    want = {0: int(newton.GeoType.BOX), 1: int(newton.GeoType.CYLINDER), 2: int(newton.GeoType.SPHERE),
+            3: int(newton.GeoType.CONVEX_MESH)}
+    assert (types == np.array([want[int(k)] for k in sc.prim_kind])).all()
+    xf = model.shape_transform.numpy()[ids]
+    np.testing.assert_allclose(xf[:, :3], sc.prim_pos, atol=1e-5)
+    np.testing.assert_allclose(np.abs(np.sum(xf[:, 3:] * sc.prim_quat, axis=1)), 1.0, atol=1e-5)
+    box = sc.prim_kind == 0
+    np.testing.assert_allclose(model.shape_scale.numpy()[ids][box], sc.prim_params[box, :3], atol=1e-6)
+    assert float(model.body_mass.numpy().sum()) == 0.0 if model.body_count else True

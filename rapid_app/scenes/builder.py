@@ -144,6 +144,37 @@ def parts_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt((d * d).sum(-1))
 
 
+def raster_rects(solid: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Rectangles (i0, i1, j0, j1), half-open, covering the True cells of a 2-D raster:
+    runs along j, each merged with the same run in the following rows."""
+    nx, ny = solid.shape
+    rows = []
+    for i in range(nx):
+        row = []
+        j = 0
+        while j < ny:
+            if solid[i, j]:
+                k = j
+                while k < ny and solid[i, k]:
+                    k += 1
+                row.append((j, k))
+                j = k
+            else:
+                j += 1
+        rows.append(set(row))
+    open_: dict[tuple[int, int], int] = {}
+    rects = []
+    for i in range(nx + 1):
+        cur = rows[i] if i < nx else set()
+        for r in list(open_):
+            if r not in cur:
+                rects.append((open_.pop(r), i, r[0], r[1]))
+        for r in cur:
+            if r not in open_:
+                open_[r] = i
+    return rects
+
+
 class PartGrid:
     """2-D hash of placed parts for clearance queries (cells of ``cell`` m)."""
 
@@ -160,19 +191,28 @@ class PartGrid:
         y0, y1 = math.floor((part[1] - grow) / c), math.floor((part[4] + grow) / c)
         return [(i, j) for i in range(x0, x1 + 1) for j in range(y0, y1 + 1)]
 
-    def conflicts(self, parts: np.ndarray) -> bool:
-        # One cell lookup over the candidate's whole footprint, then one vectorised test.
-        lo = parts[:, :3].min(0)
-        hi = parts[:, 3:].max(0)
+    def conflicts(self, parts: np.ndarray, lo=None, hi=None) -> bool:
+        """True when any of ``parts`` (K, 6) is closer than the clearance to a stored part.
+
+        lo, hi: the parts' overall xy bounds when the caller has them."""
+        if lo is None:
+            lo = parts[:, :3].min(0)
+            hi = parts[:, 3:].max(0)
+        c = self.cell
+        g = self.clearance
         idx: list[int] = []
-        for key in self._keys((lo[0], lo[1], 0, hi[0], hi[1], 0), self.clearance):
-            lst = self.cells.get(key)
-            if lst:
-                idx.extend(lst)
+        get = self.cells.get
+        for i in range(math.floor((lo[0] - g) / c), math.floor((hi[0] + g) / c) + 1):
+            for j in range(math.floor((lo[1] - g) / c), math.floor((hi[1] + g) / c) + 1):
+                lst = get((i, j))
+                if lst:
+                    idx.extend(lst)
         if not idx:
             return False
-        other = self.parts[np.unique(np.asarray(idx))]
-        return bool((parts_gap(parts, other) < self.clearance).any())
+        # Duplicates in idx are harmless for an any-test; squared gaps avoid the sqrt.
+        other = self.parts[idx]
+        d = np.maximum(0.0, np.maximum(parts[:, None, :3] - other[None, :, 3:], other[None, :, :3] - parts[:, None, 3:]))
+        return bool(((d * d).sum(-1) < g * g).any())
 
     def insert(self, parts: np.ndarray, owner: int):
         k = parts.shape[0]
@@ -294,7 +334,7 @@ class SceneBuilder:
             x = self.rng.uniform(lo_x, hi_x)
             y = self.rng.uniform(lo_y, hi_y)
             shifted = parts + np.array([x, y, 0.0, x, y, 0.0])
-            if self.grid.conflicts(shifted):
+            if self.grid.conflicts(shifted, (plo[0] + x, plo[1] + y), (phi[0] + x, phi[1] + y)):
                 continue
             moved = [(k, c + np.array([x, y, 0.0]), q, p) for k, c, q, p in prims]
             return self.add(category, moved, poisson=True, **{**kw, **opts})

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from .builder import (CEILING, FLOOR, FLOOR_TOP, OBSTACLE, SLAB, WALL, SceneBuilder, box, cone, cyl,
+from .builder import (CEILING, FLOOR, FLOOR_TOP, SLAB, WALL, SceneBuilder, box, cone, cyl, raster_rects,
                       seg_box, seg_cyl, sphere, tilt_quat, yaw_quat)
 
 Z0 = FLOOR_TOP
@@ -441,39 +441,14 @@ def urban(b: SceneBuilder, target: int):
 
 # ---------------------------------------------------------------- cave (medium)
 def _runs_to_boxes(b, solid, x0, y0, cell, z0, z1, category, role):
-    """Merge a 2-D boolean raster into boxes (runs along y, merged across equal x rows)."""
-    nx, ny = solid.shape
-    runs = {}
-    for i in range(nx):
-        j = 0
-        row = []
-        while j < ny:
-            if solid[i, j]:
-                k = j
-                while k < ny and solid[i, k]:
-                    k += 1
-                row.append((j, k))
-                j = k
-            else:
-                j += 1
-        runs[i] = row
-    open_ = {}
-    rects = []
-    for i in range(nx + 1):
-        cur = set(runs.get(i, [])) if i < nx else set()
-        for r in list(open_):
-            if r not in cur:
-                rects.append((open_.pop(r), i, r[0], r[1]))
-        for r in cur:
-            if r not in open_:
-                open_[r] = i
+    """Boxes from z0 to z1 covering the True cells of a 2-D raster (cell m, corner x0, y0)."""
     ids = []
-    for i0, i1, j0, j1 in rects:
+    for i0, i1, j0, j1 in raster_rects(solid):
         cx = x0 + 0.5 * (i0 + i1) * cell
         cy = y0 + 0.5 * (j0 + j1) * cell
         ids.append(b.add(category, [box((cx, cy, 0.5 * (z0 + z1)), (0.5 * (i1 - i0) * cell,
                                                                      0.5 * (j1 - j0) * cell, 0.5 * (z1 - z0)))],
-                         role=role, check_reserved=True))
+                         role=role))
     return ids
 
 

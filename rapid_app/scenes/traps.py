@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .builder import FLOOR_TOP, WALL, SceneBuilder, box
+from .builder import FLOOR_TOP, WALL, SceneBuilder, box, raster_rects
 
 TRAP_KINDS = ("corridor", "cul_de_sac", "s_curve")
 _PHI = 0.6180339887498949
@@ -30,35 +30,6 @@ STRIP = 2.0  # m of free strip kept along each face of a trap barrier
 def has_trap(seed: int, share: float) -> bool:
     """Low-discrepancy choice: any N consecutive seeds hold about share*N traps."""
     return math.fmod(seed * _PHI, 1.0) < share
-
-
-def _raster_boxes(solid: np.ndarray, u0: float, v0: float, cell: float):
-    """Rectangles (u_lo, v_lo, u_hi, v_hi) covering a boolean raster [iu, iv]."""
-    rects = []
-    nu, nv = solid.shape
-    rows = []
-    for i in range(nu):
-        runs = []
-        j = 0
-        while j < nv:
-            if solid[i, j]:
-                k = j
-                while k < nv and solid[i, k]:
-                    k += 1
-                runs.append((j, k))
-                j = k
-            else:
-                j += 1
-        rows.append(tuple(runs))
-    i = 0
-    while i < nu:
-        k = i
-        while k + 1 < nu and rows[k + 1] == rows[i]:
-            k += 1
-        for j0, j1 in rows[i]:
-            rects.append((u0 + i * cell, v0 + j0 * cell, u0 + (k + 1) * cell, v0 + j1 * cell))
-        i = k + 1
-    return rects
 
 
 def apply_trap(b: SceneBuilder, kind: str) -> dict:
@@ -120,8 +91,9 @@ def apply_trap(b: SceneBuilder, kind: str) -> dict:
                 channel |= (U >= ulo) & (U <= uhi) & (V >= vlo) & (V <= vhi)
                 keep_free(max(ulo, u0 - 0.5 * thick), min(uhi, u0 + 0.5 * thick), vlo, vhi, count_area=False)
             info["path"] = [list(p) for p in pts]
-        for r in _raster_boxes(~channel, u0 - 0.5 * thick, -h, cell):
-            add_rect(*r)
+        ub = u0 - 0.5 * thick
+        for i0, i1, j0, j1 in raster_rects(~channel):
+            add_rect(ub + i0 * cell, -h + j0 * cell, ub + i1 * cell, -h + j1 * cell)
         b.trap_area += thick * b.L
         info.update(thickness=thick, width=width)
         info["entry"] = [u0 - 0.5 * thick, v1]

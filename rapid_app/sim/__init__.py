@@ -1,0 +1,1 @@
+"""Newton simulation: static scene collision shapes now; quadrotor fleets later."""
