@@ -1,0 +1,257 @@
+"""Exact Euclidean signed distance fields of voxel occupancy (Felzenszwalb-Huttenlocher).
+
+Signed distance, metres, at voxel centres: for a free voxel the distance to the nearest
+occupied voxel centre, for an occupied voxel minus the distance to the nearest free voxel
+centre; this equals ``res * (edt(free) - edt(occupied))`` with scipy's
+``distance_transform_edt``. Grids are batched: arrays of shape (B, nx, ny, nz), C order.
+
+Occupancy codes: 0 free, 1 occupied, 2 unknown. Unknown voxels count as free
+(optimistic) or as occupied (pessimistic), chosen per call. A map with no occupied voxel
+reads ``+far`` everywhere, one with no free voxel ``-far`` (``far`` defaults to the grid
+diagonal); ``truncation`` clamps the result to [-truncation, truncation].
+
+Algorithm: the squared distance is separable. Pass 1 runs along z with two sweeps per
+line (distance to the nearest site on the line); passes 2 and 3 (y, x) take the lower
+envelope of parabolas per line, one thread per line, in O(n). Both sign channels
+(distance to occupied, distance to free) are carried together. All squared distances
+are integers below 2^24, so float32 holds them exactly; breakpoints use float64.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+_NONE = 1.0e30  # "no site on this line" (never used in arithmetic)
+_BIG = 1.0e30
+
+
+@wp.kernel
+def _sweep_first_axis(
+    # Data in:
+    occ_in: wp.array(dtype=wp.uint8),
+    unknown_occupied: int,
+    n: int,
+    # Out:
+    d_occ_out: wp.array(dtype=float),
+    d_free_out: wp.array(dtype=float),
+):
+    # One thread per z line (contiguous): squared distance along the line to the nearest
+    # occupied (d_occ) and the nearest free (d_free) voxel.
+    line = wp.tid()
+    base = line * n
+    last_o = int(-1)
+    last_f = int(-1)
+    for k in range(n):
+        c = int(occ_in[base + k])
+        o = c == 1 or (c == 2 and unknown_occupied != 0)
+        if o:
+            last_o = k
+        else:
+            last_f = k
+        do = _NONE
+        df = _NONE
+        if last_o >= 0:
+            do = float((k - last_o) * (k - last_o))
+        if last_f >= 0:
+            df = float((k - last_f) * (k - last_f))
+        d_occ_out[base + k] = do
+        d_free_out[base + k] = df
+    last_o = int(-1)
+    last_f = int(-1)
+    for kk in range(n):
+        k = n - 1 - kk
+        c = int(occ_in[base + k])
+        o = c == 1 or (c == 2 and unknown_occupied != 0)
+        if o:
+            last_o = k
+        else:
+            last_f = k
+        if last_o >= 0:
+            d_occ_out[base + k] = wp.min(d_occ_out[base + k], float((k - last_o) * (k - last_o)))
+        if last_f >= 0:
+            d_free_out[base + k] = wp.min(d_free_out[base + k], float((k - last_f) * (k - last_f)))
+
+
+@wp.func
+def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.array(dtype=wp.int32),
+              z: wp.array(dtype=wp.float64), base: int, stride: int, n: int, sbase: int):
+    # Lower envelope of parabolas f[q] + (x - q)^2 over the finite entries of one line.
+    k = int(-1)
+    for q in range(n):
+        fq = f_in[base + q * stride]
+        if fq >= 1.0e29:
+            continue
+        if k < 0:
+            k = 0
+            v[sbase] = q
+            z[sbase] = wp.float64(-1.0e30)
+            z[sbase + 1] = wp.float64(1.0e30)
+            continue
+        fqq = wp.float64(fq) + wp.float64(q * q)
+        vk = int(v[sbase + k])
+        s = (fqq - (wp.float64(f_in[base + vk * stride]) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
+        while s <= z[sbase + k]:
+            k -= 1
+            vk = int(v[sbase + k])
+            s = (fqq - (wp.float64(f_in[base + vk * stride]) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
+        k += 1
+        v[sbase + k] = q
+        z[sbase + k] = s
+        z[sbase + k + 1] = wp.float64(1.0e30)
+    if k < 0:
+        for q in range(n):
+            d_out[base + q * stride] = _NONE
+        return
+    j = int(0)
+    for q in range(n):
+        while z[sbase + j + 1] < wp.float64(q):
+            j += 1
+        vj = int(v[sbase + j])
+        d_out[base + q * stride] = float((q - vj) * (q - vj)) + f_in[base + vj * stride]
+
+
+@wp.kernel
+def _envelope_pass(
+    # Data in:
+    f_occ_in: wp.array(dtype=float),
+    f_free_in: wp.array(dtype=float),
+    n: int,
+    stride: int,
+    inner: int,
+    inner_stride: int,
+    outer_stride: int,
+    # Scratch:
+    v_tmp: wp.array(dtype=wp.int32),
+    z_tmp: wp.array(dtype=wp.float64),
+    # Out:
+    d_occ_out: wp.array(dtype=float),
+    d_free_out: wp.array(dtype=float),
+):
+    # Thread -> one line along the pass axis: base = outer * outer_stride + inner * inner_stride.
+    line = wp.tid()
+    o = line // inner
+    i = line - o * inner
+    base = o * outer_stride + i * inner_stride
+    _envelope(f_occ_in, d_occ_out, v_tmp, z_tmp, base, stride, n, line * (n + 1))
+    _envelope(f_free_in, d_free_out, v_tmp, z_tmp, base, stride, n, line * (n + 1))
+
+
+@wp.kernel
+def _combine(
+    # Data in:
+    occ_in: wp.array(dtype=wp.uint8),
+    d_occ_in: wp.array(dtype=float),
+    d_free_in: wp.array(dtype=float),
+    unknown_occupied: int,
+    resolution: float,
+    far: float,
+    truncation: float,
+    # Out:
+    esdf_out: wp.array(dtype=float),
+):
+    t = wp.tid()
+    c = int(occ_in[t])
+    o = c == 1 or (c == 2 and unknown_occupied != 0)
+    d = float(0.0)
+    if o:
+        d = -far
+        if d_free_in[t] < 1.0e29:
+            d = -resolution * wp.sqrt(d_free_in[t])
+    else:
+        d = far
+        if d_occ_in[t] < 1.0e29:
+            d = resolution * wp.sqrt(d_occ_in[t])
+    if truncation > 0.0:
+        d = wp.clamp(d, -truncation, truncation)
+    esdf_out[t] = d
+
+
+def check_grid_size(shape, batch: int = 1, *, device: str = "cpu", bytes_per_voxel: int = 40):
+    """Refuse grids that overflow int32 indexing or the device's memory, naming the fix."""
+    nx, ny, nz = (int(s) for s in shape)
+    total = int(batch) * nx * ny * nz
+    names = {"batch": int(batch), "nx": nx, "ny": ny, "nz": nz}
+    if total >= 2**31 - 1:
+        biggest = max(names, key=names.get)
+        raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} has {total} voxels, more than int32 indexing allows "
+                         f"(2^31 - 1); reduce {biggest} (now {names[biggest]})")
+    if str(device).startswith("cuda"):
+        free = wp.get_device(device).free_memory if hasattr(wp.get_device(device), "free_memory") else None
+        need = total * bytes_per_voxel
+        if free is not None and need > free:
+            biggest = max(names, key=names.get)
+            raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} needs about {need / 2**30:.1f} GiB on {device} but "
+                             f"{free / 2**30:.1f} GiB are free; reduce {biggest} (now {names[biggest]})")
+
+
+class ExactEsdf:
+    """Exact signed distance for a batch of B grids of shape (nx, ny, nz) on one device.
+
+    Owns its scratch buffers (allocated once). ``compute(occ)`` takes a uint8 array of
+    shape (B, nx, ny, nz) (wp.array or numpy) and returns the float32 ESDF (B, nx, ny, nz)
+    in metres, as a wp.array on the device (``out`` reused when given).
+    """
+
+    def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu"):
+        self.shape = tuple(int(s) for s in shape)
+        self.batch = int(batch)
+        self.resolution = float(resolution)
+        self.device = device
+        check_grid_size(self.shape, self.batch, device=device)
+        nx, ny, nz = self.shape
+        total = self.batch * nx * ny * nz
+        self.total = total
+        lines = max(self.batch * ny * nz, self.batch * nx * nz)
+        nmax = max(nx, ny)
+        self._a = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
+        self._b = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
+        self._v = wp.empty(lines * (nmax + 1), dtype=wp.int32, device=device)
+        self._z = wp.empty(lines * (nmax + 1), dtype=wp.float64, device=device)
+        self.far = self.resolution * math.sqrt(nx * nx + ny * ny + nz * nz)
+
+    def compute(self, occ, *, unknown_occupied: bool = False, truncation: float | None = None, far=None, out=None):
+        nx, ny, nz = self.shape
+        B = self.batch
+        if isinstance(occ, np.ndarray):
+            if occ.dtype != np.uint8:
+                raise ValueError(f"ExactEsdf: occupancy must be uint8 codes, got {occ.dtype}")
+            occ = wp.array(np.ascontiguousarray(occ).reshape(-1), dtype=wp.uint8, device=self.device)
+        flat = occ.reshape((self.total,)) if occ.ndim != 1 else occ
+        if flat.shape[0] != self.total:
+            raise ValueError(f"ExactEsdf: occupancy has {flat.shape[0]} voxels, expected {B}x{nx}x{ny}x{nz}")
+        dev = self.device
+        a_o, a_f = self._a
+        b_o, b_f = self._b
+        wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
+                  outputs=[a_o, a_f], device=dev)
+        # y pass: lines (b, x, z), stride nz; outer = (b, x) with stride ny*nz, inner = z.
+        wp.launch(_envelope_pass, dim=B * nx * nz, inputs=[a_o, a_f, ny, nz, nz, 1, ny * nz, self._v, self._z],
+                  outputs=[b_o, b_f], device=dev)
+        # x pass: lines (b, y, z), stride ny*nz; outer = b with stride nx*ny*nz, inner = (y, z).
+        wp.launch(_envelope_pass, dim=B * ny * nz, inputs=[b_o, b_f, nx, ny * nz, ny * nz, 1, nx * ny * nz,
+                                                          self._v, self._z],
+                  outputs=[a_o, a_f], device=dev)
+        if out is None:
+            out = wp.empty(self.total, dtype=float, device=dev)
+        out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
+        wp.launch(_combine, dim=self.total,
+                  inputs=[flat, a_o, a_f, int(unknown_occupied), self.resolution,
+                          float(self.far if far is None else far), float(truncation or 0.0)],
+                  outputs=[out_flat], device=dev)
+        return out_flat.reshape((B, nx, ny, nz))
+
+
+def esdf_reference(occ: np.ndarray, resolution: float, *, unknown_occupied: bool = False) -> np.ndarray:
+    """scipy reference: res * (edt(free) - edt(occupied)) for one grid (nx, ny, nz)."""
+    from scipy import ndimage
+
+    o = (occ == OCCUPIED) | ((occ == UNKNOWN) & unknown_occupied)
+    d_out = ndimage.distance_transform_edt(~o)  # free voxels: distance to nearest occupied
+    d_in = ndimage.distance_transform_edt(o)  # occupied voxels: distance to nearest free
+    return (resolution * np.where(o, -d_in, d_out)).astype(np.float32)

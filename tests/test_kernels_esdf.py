@@ -1,0 +1,65 @@
+"""Exact ESDF kernel against scipy's distance_transform_edt, on every device."""
+
+import numpy as np
+import pytest
+
+from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, esdf_reference
+
+
+@pytest.mark.parametrize("shape", [(7, 9, 5), (40, 33, 21), (64, 3, 2), (1, 1, 6), (2, 50, 1)])
+@pytest.mark.parametrize("p", [0.01, 0.2, 0.7])
+def test_exact_esdf_equals_scipy(device, shape, p):
+    rng = np.random.default_rng(hash((shape, p)) % 2**32)
+    B = 3
+    occ = (rng.random((B,) + shape) < p).astype(np.uint8)
+    occ[0] = np.where(rng.random(shape) < 0.3, UNKNOWN, occ[0])
+    occ[1].flat[rng.integers(occ[1].size)] = OCCUPIED  # at least one obstacle
+    occ[2].flat[rng.integers(occ[2].size)] = 0  # at least one free voxel
+    e = ExactEsdf(shape, 0.15, batch=B, device=device)
+    for unknown_occupied in (False, True):
+        got = e.compute(occ, unknown_occupied=unknown_occupied).numpy()
+        for b in range(B):
+            o = (occ[b] == OCCUPIED) | ((occ[b] == UNKNOWN) & unknown_occupied)
+            if o.all() or (~o).all():
+                continue  # scipy's result is not defined there: see the dedicated test
+            ref = esdf_reference(occ[b], 0.15, unknown_occupied=unknown_occupied)
+            np.testing.assert_allclose(got[b], ref, rtol=1e-6, atol=1e-6)
+
+
+def test_single_voxel_all_free_all_occupied(device):
+    shape = (11, 8, 6)
+    occ = np.zeros((3,) + shape, np.uint8)
+    occ[0, 5, 3, 2] = OCCUPIED
+    occ[2] = OCCUPIED
+    e = ExactEsdf(shape, 0.2, batch=3, device=device)
+    got = e.compute(occ).numpy()
+    idx = np.indices(shape).transpose(1, 2, 3, 0)
+    want = 0.2 * np.linalg.norm(idx - np.array([5, 3, 2]), axis=-1)
+    want[5, 3, 2] = -0.2  # the obstacle voxel: one voxel to the nearest free centre
+    np.testing.assert_allclose(got[0], want, atol=1e-6)
+    np.testing.assert_allclose(got[1], e.far)  # no obstacle anywhere: +far
+    np.testing.assert_allclose(got[2], -e.far)  # no free voxel: -far
+    trunc = e.compute(occ, truncation=0.5).numpy()
+    assert trunc.max() == pytest.approx(0.5) and trunc.min() == pytest.approx(-0.5)
+    np.testing.assert_allclose(trunc[0], np.clip(want, -0.5, 0.5), atol=1e-6)
+
+
+def test_unknown_optimistic_vs_pessimistic(device):
+    occ = np.zeros((1, 20, 20, 4), np.uint8)
+    occ[0, 10:, :, :] = UNKNOWN
+    occ[0, 2, 2, 1] = OCCUPIED
+    e = ExactEsdf((20, 20, 4), 0.1, device=device)
+    opt = e.compute(occ).numpy()[0]
+    pes = e.compute(occ, unknown_occupied=True).numpy()[0]
+    # Optimistic: unknown space is free, the only obstacle is the voxel at (2, 2, 1).
+    assert opt[9, 2, 1] == pytest.approx(0.7) and opt[15, 2, 1] > 0
+    # Pessimistic: unknown space is an obstacle one voxel beyond x = 9.
+    assert pes[9, 2, 1] == pytest.approx(0.1) and pes[15, 2, 1] < 0
+
+
+def test_refuses_grids_that_cannot_fit():
+    with pytest.raises(ValueError, match="reduce batch"):
+        check_grid_size((100, 100, 30), 1024 * 1024)
+    with pytest.raises(ValueError, match="reduce nx"):
+        check_grid_size((2**20, 2**10, 4), 1)
+    check_grid_size((500, 500, 100), 1)
