@@ -1,0 +1,264 @@
+"""Occupancy integration of depth images with free-space carving (log-odds), batched.
+
+Each of B maps (one per drone) has a grid (nx, ny, nz) with its own world origin (the
+rolling local maps move) and one depth image per update. A depth pixel (u, v) with
+z-depth d in [min_range, max_range] gives the world point
+``p = R (d * ((u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, 1)) + t`` with the camera pose
+(t, R) of the optical frame (x right, y down, z forward) in the world. The ray from t to p
+is walked voxel by voxel (Amanatides-Woo); voxels it passes are *missed*, the voxel of p is
+*hit*. A pixel with no return (d <= 0 or d > max_range) carves free space up to max_range
+and hits nothing. Pixels nearer than min_range are ignored.
+
+Like OctoMap, each voxel is updated at most once per frame, hit winning over miss: a
+first pass marks per-frame flags with atomic max, a second pass applies
+``L += l_hit`` or ``L += l_miss``, clamps to [l_min, l_max] and clears the flag. The
+result does not depend on thread order. ``observed`` marks voxels ever updated;
+never-observed voxels are UNKNOWN. State: OCCUPIED when L > l_occ, else FREE.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+MISS, HIT = 1, 2
+
+
+@dataclass(frozen=True)
+class OccupancyParams:
+    """Log-odds model (OctoMap defaults: p_hit 0.7, p_miss 0.4, clamp 0.12-0.97)."""
+
+    l_hit: float = math.log(0.7 / 0.3)
+    l_miss: float = math.log(0.4 / 0.6)
+    l_min: float = math.log(0.12 / 0.88)
+    l_max: float = math.log(0.97 / 0.03)
+    l_occ: float = 0.0
+    min_range: float = 0.3
+    max_range: float = 10.0
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels for an image of width x height."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+
+@wp.func
+def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int):
+    if i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]:
+        wp.atomic_max(flags, ((b * dims[0] + i) * dims[1] + j) * dims[2] + k, value)
+
+
+@wp.kernel
+def _cast_rays(
+    # Model:
+    origins: wp.array(dtype=wp.vec3),
+    res: float,
+    dims: wp.vec3i,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    width: int,
+    npix: int,
+    min_range: float,
+    max_range: float,
+    # Data in:
+    depth_in: wp.array(dtype=float),
+    cam_pos_in: wp.array(dtype=wp.vec3),
+    cam_rot_in: wp.array(dtype=wp.quat),
+    # Out:
+    flags_out: wp.array(dtype=wp.int32),
+):
+    b, pix = wp.tid()
+    v = pix // width
+    u = pix - v * width
+    d = depth_in[b * npix + pix]
+    if d > 0.0 and d < min_range:
+        return
+    hit = d > 0.0 and d <= max_range
+    dz = d
+    if not hit:
+        dz = max_range
+    ray_c = wp.vec3((float(u) + 0.5 - cx) / fx, (float(v) + 0.5 - cy) / fy, 1.0)
+    rot = cam_rot_in[b]
+    t0 = cam_pos_in[b]
+    p = wp.quat_rotate(rot, ray_c * dz) + t0
+    if not hit:
+        # No return: carve along the ray up to max_range (Euclidean) only.
+        dirn = wp.normalize(p - t0)
+        p = t0 + dirn * max_range
+    # Grid coordinates (voxel units) of both ends.
+    org = origins[b]
+    a = (t0 - org) / res
+    e = (p - org) / res
+    i = int(wp.floor(a[0]))
+    j = int(wp.floor(a[1]))
+    k = int(wp.floor(a[2]))
+    ie = int(wp.floor(e[0]))
+    je = int(wp.floor(e[1]))
+    ke = int(wp.floor(e[2]))
+    dvec = e - a
+    si = 1
+    sj = 1
+    sk = 1
+    if dvec[0] < 0.0:
+        si = -1
+    if dvec[1] < 0.0:
+        sj = -1
+    if dvec[2] < 0.0:
+        sk = -1
+    inf = 1.0e30
+    tdx = inf
+    tdy = inf
+    tdz = inf
+    tmx = inf
+    tmy = inf
+    tmz = inf
+    if wp.abs(dvec[0]) > 1.0e-12:
+        tdx = 1.0 / wp.abs(dvec[0])
+        nxt = float(i + 1)
+        if si < 0:
+            nxt = float(i)
+        tmx = (nxt - a[0]) / dvec[0]
+    if wp.abs(dvec[1]) > 1.0e-12:
+        tdy = 1.0 / wp.abs(dvec[1])
+        nxt = float(j + 1)
+        if sj < 0:
+            nxt = float(j)
+        tmy = (nxt - a[1]) / dvec[1]
+    if wp.abs(dvec[2]) > 1.0e-12:
+        tdz = 1.0 / wp.abs(dvec[2])
+        nxt = float(k + 1)
+        if sk < 0:
+            nxt = float(k)
+        tmz = (nxt - a[2]) / dvec[2]
+    steps = wp.abs(ie - i) + wp.abs(je - j) + wp.abs(ke - k)
+    for _s in range(steps):
+        if i == ie and j == je and k == ke:
+            break
+        _mark(flags_out, b, i, j, k, dims, 1)
+        if tmx < tmy and tmx < tmz:
+            i += si
+            tmx += tdx
+        elif tmy < tmz:
+            j += sj
+            tmy += tdy
+        else:
+            k += sk
+            tmz += tdz
+    if hit:
+        _mark(flags_out, b, ie, je, ke, dims, 2)
+    else:
+        _mark(flags_out, b, ie, je, ke, dims, 1)
+
+
+@wp.kernel
+def _apply_flags(
+    l_hit: float,
+    l_miss: float,
+    l_min: float,
+    l_max: float,
+    # Data in/out:
+    flags: wp.array(dtype=wp.int32),
+    logodds: wp.array(dtype=float),
+    observed: wp.array(dtype=wp.uint8),
+):
+    t = wp.tid()
+    f = flags[t]
+    if f == 0:
+        return
+    lo = logodds[t]
+    if f == 2:
+        lo += l_hit
+    else:
+        lo += l_miss
+    logodds[t] = wp.clamp(lo, l_min, l_max)
+    observed[t] = wp.uint8(1)
+    flags[t] = 0
+
+
+@wp.kernel
+def _state(
+    l_occ: float,
+    logodds: wp.array(dtype=float),
+    observed: wp.array(dtype=wp.uint8),
+    # Out:
+    state_out: wp.array(dtype=wp.uint8),
+):
+    t = wp.tid()
+    s = wp.uint8(2)
+    if observed[t] != wp.uint8(0):
+        s = wp.uint8(0)
+        if logodds[t] > l_occ:
+            s = wp.uint8(1)
+    state_out[t] = s
+
+
+class OccupancyMaps:
+    """B log-odds occupancy grids of one shape, resident on a device.
+
+    logodds (B*nx*ny*nz,) float32, observed (B*nx*ny*nz,) uint8, origins (B, 3) m.
+    """
+
+    def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu",
+                 params: OccupancyParams | None = None, origins=None):
+        self.shape = tuple(int(s) for s in shape)
+        self.batch = int(batch)
+        self.res = float(resolution)
+        self.device = device
+        self.params = params or OccupancyParams()
+        from .esdf import check_grid_size
+
+        check_grid_size(self.shape, self.batch, device=device, bytes_per_voxel=10)
+        n = self.batch * int(np.prod(self.shape))
+        self.size = n
+        self.logodds = wp.zeros(n, dtype=float, device=device)
+        self.observed = wp.zeros(n, dtype=wp.uint8, device=device)
+        self.flags = wp.zeros(n, dtype=wp.int32, device=device)
+        self.origins = wp.array(np.zeros((self.batch, 3)) if origins is None else
+                                np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=device)
+        self.dims = wp.vec3i(*self.shape)
+
+    def set_origins(self, origins):
+        self.origins.assign(wp.array(np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3,
+                                     device=self.device))
+
+    def integrate(self, depth, cam_pos, cam_quat, intr: Intrinsics):
+        """One depth image per map: depth (B, H, W) m (z-depth), cam_pos (B, 3) m, cam_quat
+        (B, 4) xyzw of the optical frame in the world. Arrays may be numpy or Warp."""
+        p = self.params
+        dev = self.device
+        npix = intr.width * intr.height
+        if isinstance(depth, np.ndarray):
+            if depth.shape != (self.batch, intr.height, intr.width):
+                raise ValueError(f"integrate: depth {depth.shape}, expected {(self.batch, intr.height, intr.width)}")
+            depth = wp.array(np.ascontiguousarray(depth, np.float32).reshape(-1), dtype=float, device=dev)
+        if isinstance(cam_pos, np.ndarray):
+            cam_pos = wp.array(np.asarray(cam_pos, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=dev)
+        if isinstance(cam_quat, np.ndarray):
+            cam_quat = wp.array(np.asarray(cam_quat, np.float32).reshape(self.batch, 4), dtype=wp.quat, device=dev)
+        wp.launch(_cast_rays, dim=(self.batch, npix),
+                  inputs=[self.origins, self.res, self.dims, intr.fx, intr.fy, intr.cx, intr.cy, intr.width, npix,
+                          p.min_range, p.max_range, depth.reshape((depth.size,)), cam_pos, cam_quat],
+                  outputs=[self.flags], device=dev)
+        wp.launch(_apply_flags, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max],
+                  outputs=[self.flags, self.logodds, self.observed], device=dev)
+
+    def state(self, out=None):
+        """uint8 codes (B*nx*ny*nz,): 0 free, 1 occupied, 2 unknown (never observed)."""
+        out = wp.empty(self.size, dtype=wp.uint8, device=self.device) if out is None else out
+        wp.launch(_state, dim=self.size, inputs=[self.params.l_occ, self.logodds, self.observed], outputs=[out],
+                  device=self.device)
+        return out

@@ -1,0 +1,109 @@
+"""Occupancy integration: a rendered depth image of a known box gives that box."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rapid_app.scenes.mesh import tessellate
+from rapid_kernels.geometry import PrimitiveSet
+from rapid_kernels.occupancy import Intrinsics, OccupancyMaps, OccupancyParams
+from rapid_kernels.raycast import MeshHandle
+from rapid_kernels.shapes import quat_from_axis_angle
+from rapid_kernels.types import BOX, GridSpec
+
+RES = 0.1
+SHAPE = (60, 60, 30)
+ORIGIN = np.array([-3.0, -3.0, 0.0])
+BOX_C = np.array([0.5, 0.2, 1.2])
+BOX_H = np.array([0.4, 0.6, 0.5])
+BOX_Q = quat_from_axis_angle([0, 0, 1], 0.3)
+
+
+def optical_to_world(yaw):
+    """Rotation (xyzw) of a camera optical frame (x right, y down, z forward) looking
+    along world heading ``yaw`` with world z up."""
+    fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    down = np.array([0.0, 0.0, -1.0])
+    return Rotation.from_matrix(np.stack([right, down, fwd], axis=1)).as_quat()
+
+
+def render_depth(cam_pos, cam_q, intr, device):
+    mesh = tessellate([BOX], [BOX_C], [BOX_Q], [[*BOX_H, 0]], [0])
+    h = MeshHandle(mesh.vertices, mesh.faces, device=device)
+    u, v = np.meshgrid(np.arange(intr.width) + 0.5, np.arange(intr.height) + 0.5)
+    dc = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    R = Rotation.from_quat(cam_q).as_matrix()
+    dw = dc @ R.T
+    t, f = h.cast(np.broadcast_to(cam_pos, dw.shape), dw, max_t=100.0)
+    z = t / np.linalg.norm(dc, axis=1)
+    z[f < 0] = 0.0  # no return
+    return z.reshape(intr.height, intr.width).astype(np.float32)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.35])
+def test_depth_of_a_known_box_gives_the_box(device, yaw):
+    intr = Intrinsics(fx=60.0, fy=60.0, cx=40.0, cy=30.0, width=80, height=60)
+    cam_pos = np.array([-2.0, 0.1 - 2.0 * math.sin(yaw), 1.3])
+    cam_q = optical_to_world(yaw)
+    depth = render_depth(cam_pos, cam_q, intr, device)
+    assert (depth > 0).mean() > 0.1
+    maps = OccupancyMaps(SHAPE, RES, batch=2, device=device, origins=[ORIGIN, ORIGIN + 0.05],
+                         params=OccupancyParams(max_range=4.0))
+    maps.integrate(np.stack([depth, depth]), np.stack([cam_pos, cam_pos]), np.stack([cam_q, cam_q]), intr)
+    state = maps.state().numpy().reshape((2,) + SHAPE)[0]
+    lo = maps.logodds.numpy().reshape((2,) + SHAPE)[0]
+    grid = GridSpec(tuple(ORIGIN), RES, SHAPE)
+    centres = grid.centres()
+    box = PrimitiveSet([BOX], [BOX_C], [BOX_Q], [[*BOX_H, 0]], device=device)
+    occ_idx = np.argwhere(state == 1)
+    free_idx = np.argwhere(state == 0)
+    half_diag = RES * math.sqrt(3) / 2
+    # Occupied voxels are exactly the voxels of the depth points (surface of the box).
+    d_occ = box.distance(centres[tuple(occ_idx.T)], cutoff=1.0)
+    assert len(occ_idx) > 100 and np.abs(d_occ).max() <= half_diag + 1e-4
+    u, v = np.meshgrid(np.arange(intr.width) + 0.5, np.arange(intr.height) + 0.5)
+    dc = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    pts = (dc * depth.reshape(-1, 1)) @ Rotation.from_quat(cam_q).as_matrix().T + cam_pos
+    pts = pts[depth.reshape(-1) > 0]
+    want = {tuple(i) for i in grid.index_of(pts)}
+    frac = (pts - ORIGIN) / RES
+    near_face = (np.abs(frac - np.round(frac)) < 1e-3).any(1)
+    got = {tuple(i) for i in occ_idx}
+    strict = {tuple(i) for i in grid.index_of(pts[~near_face])}
+    # Points farther than 1e-3 voxel from a voxel face land in their voxel; the few on a
+    # face may land on either side (float32 in the kernel, float64 here).
+    assert strict <= got
+    assert len(got - want) <= near_face.sum()
+    # Free voxels are never inside the box; voxels hidden behind it stay unknown.
+    d_free = box.distance(centres[tuple(free_idx.T)], cutoff=1.0)
+    assert len(free_idx) > 1000 and d_free.min() > -half_diag
+    behind = grid.index_of([BOX_C + np.array([math.cos(yaw), math.sin(yaw), 0]) * 0.8])[0]
+    assert state[tuple(behind)] == 2
+    assert lo[tuple(occ_idx[0])] == pytest.approx(maps.params.l_hit)
+    # The second map sees the same frame with a shifted origin: its own voxels.
+    st2 = maps.state().numpy().reshape((2,) + SHAPE)[1]
+    assert abs(int((st2 == 1).sum()) - len(occ_idx)) < 0.2 * len(occ_idx)
+
+
+def test_repeated_frames_clamp_and_no_return_carves(device):
+    intr = Intrinsics(fx=40.0, fy=40.0, cx=20.0, cy=15.0, width=40, height=30)
+    cam_pos = np.array([-2.0, 0.2, 1.3])
+    cam_q = optical_to_world(0.0)
+    depth = render_depth(cam_pos, cam_q, intr, device)
+    maps = OccupancyMaps(SHAPE, RES, device=device, origins=[ORIGIN], params=OccupancyParams(max_range=4.0))
+    for _ in range(12):
+        maps.integrate(depth[None], cam_pos[None], cam_q[None], intr)
+    lo = maps.logodds.numpy()
+    p = maps.params
+    assert lo.max() == pytest.approx(p.l_max) and lo.min() == pytest.approx(p.l_min)
+    # Sky pixels (no return) carve free space up to max_range and mark nothing occupied.
+    empty = np.zeros_like(depth)
+    m2 = OccupancyMaps(SHAPE, RES, device=device, origins=[ORIGIN], params=OccupancyParams(max_range=2.0))
+    m2.integrate(empty[None], cam_pos[None], cam_q[None], intr)
+    st = m2.state().numpy().reshape(SHAPE)
+    assert (st == 1).sum() == 0 and (st == 0).sum() > 500
+    free_c = GridSpec(tuple(ORIGIN), RES, SHAPE).centres()[st == 0]
+    assert np.linalg.norm(free_c - cam_pos, axis=1).max() <= 2.0 + RES * math.sqrt(3)
