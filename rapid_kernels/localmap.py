@@ -1,0 +1,225 @@
+"""Rolling local maps (spec 5.4.1, Algorithm 6): shift by whole voxels, BEV projection,
+and the incremental (windowed exact) ESDF update.
+
+Each of B drones owns a grid (default 100 x 100 x 30 at 0.2 m = 20 x 20 x 6 m) whose
+world origin moves in whole voxels. :func:`shift_maps` moves the content of every map by
+its own integer offset in one launch; voxels shifted in from outside are UNKNOWN
+(log-odds 0, never observed).
+
+Incremental ESDF. With truncation T, the value at x depends only on occupancy within T
+of x. If the occupancy state changed only inside a box S, values can change only within
+S grown by T + 1 voxel (the write box), and those are fixed by the occupancy within the
+write box grown by T (the read box). The update therefore recomputes the exact
+transform on the read box alone and writes back the write box; nothing outside it is
+touched, and the result equals a full recompute.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from .esdf import ExactEsdf
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def _shift_kernel(
+    dims: wp.vec3i,
+    shift_in: wp.array(dtype=wp.vec3i),
+    # Data in:
+    lo_in: wp.array(dtype=float),
+    obs_in: wp.array(dtype=wp.uint8),
+    # Out:
+    lo_out: wp.array(dtype=float),
+    obs_out: wp.array(dtype=wp.uint8),
+):
+    b, i, j, k = wp.tid()
+    s = shift_in[b]
+    si = i + s[0]
+    sj = j + s[1]
+    sk = k + s[2]
+    dst = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
+    if si >= 0 and sj >= 0 and sk >= 0 and si < dims[0] and sj < dims[1] and sk < dims[2]:
+        src = ((b * dims[0] + si) * dims[1] + sj) * dims[2] + sk
+        lo_out[dst] = lo_in[src]
+        obs_out[dst] = obs_in[src]
+    else:
+        lo_out[dst] = 0.0
+        obs_out[dst] = wp.uint8(0)
+
+
+@wp.kernel
+def _bev_kernel(
+    dims: wp.vec3i,
+    esdf_in: wp.array(dtype=float),
+    # Out:
+    bev_out: wp.array(dtype=float),
+):
+    b, i, j = wp.tid()
+    base = ((b * dims[0] + i) * dims[1] + j) * dims[2]
+    m = esdf_in[base]
+    for k in range(1, dims[2]):
+        m = wp.min(m, esdf_in[base + k])
+    bev_out[(b * dims[0] + i) * dims[1] + j] = m
+
+
+@wp.kernel
+def _diff_box(
+    dims: wp.vec3i,
+    # Data in:
+    new_in: wp.array(dtype=wp.uint8),
+    old_in: wp.array(dtype=wp.uint8),
+    unknown_occupied: int,
+    # Out: per map [min i, min j, min k, max i, max j, max k] (atomic)
+    box_out: wp.array2d(dtype=wp.int32),
+):
+    b, i, j, k = wp.tid()
+    t = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
+    a = int(new_in[t])
+    c = int(old_in[t])
+    oa = a == 1 or (a == 2 and unknown_occupied != 0)
+    oc = c == 1 or (c == 2 and unknown_occupied != 0)
+    if oa != oc:
+        wp.atomic_min(box_out, b, 0, i)
+        wp.atomic_min(box_out, b, 1, j)
+        wp.atomic_min(box_out, b, 2, k)
+        wp.atomic_max(box_out, b, 3, i)
+        wp.atomic_max(box_out, b, 4, j)
+        wp.atomic_max(box_out, b, 5, k)
+
+
+@wp.kernel
+def _gather_box(
+    dims: wp.vec3i,
+    lo: wp.vec3i,
+    sub: wp.vec3i,
+    b: int,
+    src: wp.array(dtype=wp.uint8),
+    dst: wp.array(dtype=wp.uint8),
+):
+    i, j, k = wp.tid()
+    dst[(i * sub[1] + j) * sub[2] + k] = src[((b * dims[0] + lo[0] + i) * dims[1] + lo[1] + j) * dims[2] + lo[2] + k]
+
+
+@wp.kernel
+def _scatter_box(
+    dims: wp.vec3i,
+    read_lo: wp.vec3i,
+    sub: wp.vec3i,
+    write_lo: wp.vec3i,
+    b: int,
+    src: wp.array(dtype=float),
+    dst: wp.array(dtype=float),
+):
+    i, j, k = wp.tid()
+    gi = write_lo[0] + i
+    gj = write_lo[1] + j
+    gk = write_lo[2] + k
+    li = gi - read_lo[0]
+    lj = gj - read_lo[1]
+    lk = gk - read_lo[2]
+    dst[((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk] = src[(li * sub[1] + lj) * sub[2] + lk]
+
+
+def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=None):
+    """Move each map's content by -shift voxels (new[i] = old[i + shift]).
+
+    shifts (B, 3) int: the origin moves by +shift * res. Returns (logodds, observed) in
+    new (or ``out``) buffers; shifted-in voxels are UNKNOWN.
+    """
+    sh = wp.array(np.asarray(shifts, np.int32).reshape(batch, 3), dtype=wp.vec3i, device=device)
+    if out is None:
+        out = (wp.empty_like(logodds), wp.empty_like(observed))
+    wp.launch(_shift_kernel, dim=(batch,) + tuple(shape), inputs=[wp.vec3i(*shape), sh, logodds, observed],
+              outputs=list(out), device=device)
+    return out
+
+
+def bev_min(esdf, shape, batch, *, device="cpu", out=None):
+    """BEV of eq. 25: min over z of each map's ESDF, (B, nx, ny) float32."""
+    nx, ny, _ = shape
+    out = wp.empty(batch * nx * ny, dtype=float, device=device) if out is None else out
+    flat = esdf.reshape((esdf.size,)) if esdf.ndim != 1 else esdf
+    wp.launch(_bev_kernel, dim=(batch, nx, ny), inputs=[wp.vec3i(*shape), flat], outputs=[out], device=device)
+    return out.reshape((batch, nx, ny))
+
+
+class IncrementalEsdf:
+    """Truncated ESDF of B maps kept up to date from occupancy state changes.
+
+    update(state) compares ``state`` (uint8 codes, B*nx*ny*nz) with the state of the
+    previous update, and recomputes only each map's affected window (see module doc).
+    ``esdf`` holds the current (B*nx*ny*nz,) float32 field in metres, in [-T, T].
+    """
+
+    def __init__(self, shape, resolution: float, truncation: float, *, batch: int = 1, device: str = "cpu",
+                 unknown_occupied: bool = False):
+        self.shape = tuple(int(s) for s in shape)
+        self.batch = int(batch)
+        self.res = float(resolution)
+        self.trunc = float(truncation)
+        self.device = device
+        self.unknown_occupied = bool(unknown_occupied)
+        n = self.batch * int(np.prod(self.shape))
+        self.full = ExactEsdf(self.shape, self.res, batch=self.batch, device=device)
+        self.esdf = wp.empty(n, dtype=float, device=device)
+        self.prev = wp.zeros(n, dtype=wp.uint8, device=device)
+        self.box = wp.zeros((self.batch, 6), dtype=wp.int32, device=device)
+        self.r = int(math.ceil(self.trunc / self.res))  # truncation in voxels
+        self._sub: dict = {}
+        self.initialised = False
+        self.last_window_voxels = 0
+
+    def reset(self, state):
+        """Full exact recompute from ``state``."""
+        self.full.compute(state, unknown_occupied=self.unknown_occupied, truncation=self.trunc, far=self.trunc,
+                          out=self.esdf)
+        wp.copy(self.prev, state)
+        self.initialised = True
+        self.last_window_voxels = self.esdf.size
+
+    def _engine(self, sub):
+        if sub not in self._sub:
+            self._sub[sub] = (ExactEsdf(sub, self.res, device=self.device),
+                              wp.empty(int(np.prod(sub)), dtype=wp.uint8, device=self.device),
+                              wp.empty(int(np.prod(sub)), dtype=float, device=self.device))
+        return self._sub[sub]
+
+    def update(self, state):
+        """Bring ``esdf`` up to date with ``state``; returns the number of voxels rewritten."""
+        if not self.initialised:
+            self.reset(state)
+            return self.last_window_voxels
+        dims = wp.vec3i(*self.shape)
+        big = 1 << 30
+        self.box.assign(np.tile(np.array([big, big, big, -1, -1, -1], np.int32), (self.batch, 1)))
+        wp.launch(_diff_box, dim=(self.batch,) + self.shape, inputs=[dims, state, self.prev, int(self.unknown_occupied)],
+                  outputs=[self.box], device=self.device)
+        boxes = self.box.numpy()
+        shape = np.array(self.shape)
+        touched = 0
+        for b in range(self.batch):
+            if boxes[b, 3] < 0:
+                continue
+            lo, hi = boxes[b, :3], boxes[b, 3:] + 1
+            w_lo = np.maximum(lo - self.r - 1, 0)
+            w_hi = np.minimum(hi + self.r + 1, shape)
+            r_lo = np.maximum(w_lo - self.r - 1, 0)
+            r_hi = np.minimum(w_hi + self.r + 1, shape)
+            sub = tuple(int(v) for v in r_hi - r_lo)
+            eng, occ_sub, esdf_sub = self._engine(sub)
+            wp.launch(_gather_box, dim=sub, inputs=[dims, wp.vec3i(*r_lo), wp.vec3i(*sub), b, state, occ_sub],
+                      device=self.device)
+            eng.compute(occ_sub, unknown_occupied=self.unknown_occupied, truncation=self.trunc, far=self.trunc,
+                        out=esdf_sub)
+            wsz = tuple(int(v) for v in w_hi - w_lo)
+            wp.launch(_scatter_box, dim=wsz, inputs=[dims, wp.vec3i(*r_lo), wp.vec3i(*sub), wp.vec3i(*w_lo), b,
+                                                     esdf_sub, self.esdf], device=self.device)
+            touched += int(np.prod(wsz))
+        wp.copy(self.prev, state)
+        self.last_window_voxels = touched
+        return touched

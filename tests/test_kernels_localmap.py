@@ -1,0 +1,64 @@
+"""Rolling local maps: shift, BEV, and the incremental ESDF equal to a full recompute."""
+
+import numpy as np
+import pytest
+
+from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, esdf_reference
+from rapid_kernels.localmap import IncrementalEsdf, bev_min, shift_maps
+
+import warp as wp
+
+
+def test_shift_preserves_overlap_and_marks_unknown(device):
+    rng = np.random.default_rng(0)
+    shape, B = (20, 16, 8), 3
+    lo = rng.normal(size=(B,) + shape).astype(np.float32)
+    obs = rng.integers(0, 2, (B,) + shape).astype(np.uint8)
+    shifts = np.array([[2, -3, 1], [0, 0, 0], [-25, 0, 0]])
+    lo_w = wp.array(lo.reshape(-1), dtype=float, device=device)
+    obs_w = wp.array(obs.reshape(-1), dtype=wp.uint8, device=device)
+    nlo, nobs = shift_maps(lo_w, obs_w, shifts, shape, B, device=device)
+    nlo = nlo.numpy().reshape((B,) + shape)
+    nobs = nobs.numpy().reshape((B,) + shape)
+    # new[i] = old[i + s]: overlap copied bit for bit, the rest unknown (0, unobserved).
+    s = shifts[0]
+    np.testing.assert_array_equal(nlo[0, :18, 3:, :7], lo[0, 2:, :13, 1:])
+    np.testing.assert_array_equal(nobs[0, :18, 3:, :7], obs[0, 2:, :13, 1:])
+    assert (nlo[0, 18:] == 0).all() and (nobs[0, :, :3] == 0).all() and (nobs[0, :, :, 7] == 0).all()
+    np.testing.assert_array_equal(nlo[1], lo[1])
+    assert (nobs[2] == 0).all()  # shifted farther than the map: all unknown
+    assert s.shape == (3,)
+
+
+def test_bev_is_min_over_z(device):
+    rng = np.random.default_rng(1)
+    e = rng.normal(size=(2, 10, 7, 5)).astype(np.float32)
+    got = bev_min(wp.array(e.reshape(-1), dtype=float, device=device), (10, 7, 5), 2, device=device).numpy()
+    np.testing.assert_array_equal(got, e.min(axis=3))
+
+
+@pytest.mark.parametrize("unknown_occupied", [False, True])
+def test_incremental_update_equals_full_recompute(device, unknown_occupied):
+    rng = np.random.default_rng(2)
+    shape, B, res, trunc = (40, 36, 16), 2, 0.2, 1.0
+    occ = (rng.random((B,) + shape) < 0.03).astype(np.uint8)
+    occ[rng.random((B,) + shape) < 0.05] = UNKNOWN
+    inc = IncrementalEsdf(shape, res, trunc, batch=B, device=device, unknown_occupied=unknown_occupied)
+    full = ExactEsdf(shape, res, batch=B, device=device)
+    state = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
+    inc.update(state)
+    for step in range(6):
+        # Random local edits: a few blobs added or cleared in one map, none in the other.
+        b = step % B
+        c = rng.integers(0, np.array(shape))
+        sl = tuple(slice(max(0, c[d] - 2), c[d] + 3) for d in range(3))
+        occ[(b,) + sl] = OCCUPIED if step % 3 else 0
+        state = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
+        touched = inc.update(state)
+        assert 0 < touched < B * np.prod(shape)
+        want = full.compute(state, unknown_occupied=unknown_occupied, truncation=trunc, far=trunc).numpy()
+        np.testing.assert_allclose(inc.esdf.numpy().reshape((B,) + shape), want, atol=1e-6)
+        ref = np.clip(esdf_reference(occ[b], res, unknown_occupied=unknown_occupied), -trunc, trunc)
+        np.testing.assert_allclose(want[b], ref, atol=1e-6)
+    # No change: nothing is rewritten.
+    assert inc.update(state) == 0
