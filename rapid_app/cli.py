@@ -111,9 +111,14 @@ def cmd_scenes(args) -> int:
     import numpy as np
 
     from .scenes import generate_scene
-    from .scenes.registry import add_entries
+    from .scenes.registry import add_entries, read_registry
 
     families = args.family or list(FAMILIES)
+    registry = out / "scene_registry.json"
+    try:  # fail before any work when the registry there is not ours
+        read_registry(registry)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     entries = []
     for fam in families:
         for seed in range(seed0, seed0 + args.count):
@@ -142,8 +147,8 @@ def cmd_scenes(args) -> int:
                 msg += f" -> {png}"
             entries.append(entry)
             print(f"{msg}  [{time.perf_counter() - t0:.1f} s]", flush=True)
-    add_entries(out / "scene_registry.json", entries)
-    print(f"registry: {out / 'scene_registry.json'} ({len(entries)} scene(s) on {device})")
+    add_entries(registry, entries)
+    print(f"registry: {registry} ({len(entries)} scene(s) on {device})")
     return 0
 
 
@@ -157,23 +162,26 @@ def cmd_config(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import REGISTRY, cases, format_table, run_benchmarks  # noqa: F401
+    from .bench import GROUPS, REGISTRY, cases, expand, format_table, run_benchmarks  # noqa: F401
 
     if args.list:
         for b in REGISTRY.values():
-            print(f"{b.name:12s} {b.description}\n{'':12s} sizes: {', '.join(b.sizes)}; peer: {b.peer_name or '-'}")
+            print(f"{b.name:17s} {b.description}\n{'':17s} sizes: {', '.join(b.sizes)}; peer: {b.peer_name or '-'}")
+        for g, members in GROUPS.items():
+            print(f"{g:17s} group: {', '.join(members)}")
         return 0
-    names = args.names or list(REGISTRY)
-    for n in names:
-        if n not in REGISTRY:
-            raise UsageError(f"unknown benchmark {n!r}; benchmarks: {', '.join(REGISTRY)}")
+    for n in args.names:
+        if n not in REGISTRY and n not in GROUPS:
+            raise UsageError(f"unknown benchmark {n!r}; benchmarks: {', '.join(REGISTRY)}; groups: {', '.join(GROUPS)}")
+    names = expand(args.names) if args.names else list(REGISTRY)
     if args.repeats < 1 or args.warmup < 0:
         raise UsageError("--repeats must be >= 1 and --warmup >= 0")
     if args.size:
-        for n in names:
-            bad = [s for s in args.size if s not in REGISTRY[n].sizes]
-            if bad:
-                raise UsageError(f"benchmark {n}: unknown size {bad[0]!r}; sizes: {', '.join(REGISTRY[n].sizes)}")
+        # A size applies to the named benchmarks that have it; one that none has is an error.
+        for size in args.size:
+            if not any(size in REGISTRY[n].sizes for n in names):
+                known = "; ".join(f"{n}: {', '.join(REGISTRY[n].sizes)}" for n in names)
+                raise UsageError(f"unknown size {size!r}; sizes: {known}")
     cfg = load_config(args.config, args.overrides)
     device = _device(args, cfg)
     rows = run_benchmarks(names, device, repeats=args.repeats, warmup=args.warmup, quick=args.quick,

@@ -103,7 +103,10 @@ class ScenesConfig:
     dynamic_light_share: float = _f(0.2, range=(0.0, 1.0), doc="episodes with moving lights (10.2.3)")
     albedo: list = _f([0.1, 0.9], pair=(0.0, 1.0), doc="PBR albedo U(min, max) (eq. 78)")
     roughness: list = _f([0.2, 0.9], pair=(0.0, 1.0), doc="PBR roughness U(min, max)")
-    metallic: list = _f([0.0, 0.3], pair=(0.0, 1.0), doc="PBR metallic U(min, max); glass/metal > 0.7")
+    metallic: list = _f([0.0, 0.3], pair=(0.0, 1.0), doc="PBR metallic U(min, max) (eq. 78)")
+    metallic_metal: list = _f([0.7, 1.0], pair=(0.0, 1.0),
+                              doc="metallic of glass and metal categories (our extension of eq. 78: "
+                                  "Table 3's glass reflections, Table 14's specular dropout)")
 
 
 @dataclass
@@ -307,8 +310,10 @@ def _validate_cross(cfg: Config):
         s = getattr(cfg.scenes, name)
         if s[0] != s[1]:
             raise ConfigError(f"scenes.{name}: {s!r}: maps are square, L x L x H with equal first two entries")
-        if s[2] < 3.0:
-            raise ConfigError(f"scenes.{name}: {s!r}: height must be >= 3 m")
+        if s[0] < 40.0 or s[0] > 1000.0:
+            raise ConfigError(f"scenes.{name}: {s!r}: side L must be in [40, 1000] m (layouts need room)")
+        if s[2] < 6.0 or s[2] > 100.0:
+            raise ConfigError(f"scenes.{name}: {s!r}: height must be in [6, 100] m")
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")

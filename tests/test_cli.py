@@ -39,7 +39,7 @@ def test_scenes_writes_registry_and_picture(tmp_path):
     (["scenes", "--family", "forest", "--count", "0"], ["--count"]),
     (["scenes", "--family", "forest", "--device", "cuda:7"], ["cuda:7"]),
     (["bench", "nosuch"], ["unknown benchmark", "nosuch"]),
-    (["bench", "voxelize", "--size", "1x1x1"], ["unknown size", "1x1x1"]),
+    (["bench", "voxelize", "--size", "1x1x1"], ["unknown size", "1x1x1", "125x125x25"]),
     (["config", "show", "--set", "planner.nope=1"], ["unknown key", "planner.nope"]),
 ])
 def test_bad_input_exits_2_with_clear_message(args, words, tmp_path):
@@ -49,6 +49,21 @@ def test_bad_input_exits_2_with_clear_message(args, words, tmp_path):
         assert w in r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "o" / "scene_registry.json").exists()
+
+
+def test_runs_from_any_directory_on_the_packaged_default(tmp_path):
+    # No --config: the default comes from the package data, whatever the working directory.
+    r = run("scenes", "--family", "maze", "--seed", "1", "--no-picture", "--out", "o", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "o" / "scene_registry.json").exists()
+
+
+def test_corrupt_registry_and_small_maps_exit_2(tmp_path):
+    (tmp_path / "scene_registry.json").write_text("{not json")
+    r = run("scenes", "--family", "maze", "--no-picture", "--out", str(tmp_path))
+    assert r.returncode == 2 and "not valid JSON" in r.stderr and "Traceback" not in r.stderr
+    r = run("scenes", "--family", "cave", "--out", str(tmp_path / "x"), "--set", "scenes.size_easy_medium=[8, 8, 10]")
+    assert r.returncode == 2 and "scenes.size_easy_medium" in r.stderr and "[40, 1000]" in r.stderr
 
 
 def test_unwritable_output_directory_exits_2(tmp_path):

@@ -62,3 +62,35 @@ def test_incremental_update_equals_full_recompute(device, unknown_occupied):
         np.testing.assert_allclose(want[b], ref, atol=1e-6)
     # No change: nothing is rewritten.
     assert inc.update(state) == 0
+
+
+def test_global_map_with_moving_obstacles_equals_full_recompute(device):
+    from rapid_app.config import ScenesConfig
+    from rapid_app.mapping.global_map import GlobalMap
+    from rapid_app.scenes import generate_scene
+    from rapid_app.scenes.dynamic import sample_dynamic_obstacles
+    from rapid_kernels.reference import occupancy_reference
+
+    sc = generate_scene("office", 5)
+    gm = GlobalMap(sc, 0.4, truncation=2.0, device=device)
+    static = occupancy_reference(sc.prim_kind, sc.prim_pos, sc.prim_quat, sc.prim_params, gm.grid)
+    amb = occupancy_reference(sc.prim_kind, sc.prim_pos, sc.prim_quat, sc.prim_params, gm.grid, 1e-4) != \
+        occupancy_reference(sc.prim_kind, sc.prim_pos, sc.prim_quat, sc.prim_params, gm.grid, -1e-4)
+    assert np.array_equal(gm.static.numpy().reshape(gm.grid.shape)[~amb], static[~amb])
+    rng = np.random.default_rng(3)
+    dyn = sample_dynamic_obstacles(ScenesConfig(), rng, [-15, -10, 2], [15, 12, 3], L=50.0, force=True)
+    full = ExactEsdf(gm.grid.shape, 0.4, device=device)
+    for t in (0.0, 0.5, 1.0, 4.0):
+        touched = gm.update_dynamic(dyn, t)
+        assert touched < gm.grid.num_voxels
+        want = full.compute(gm.state, truncation=2.0, far=2.0).numpy().reshape(gm.grid.shape)
+        np.testing.assert_allclose(gm.distance_field(), want, atol=1e-6)
+        # The state is the static map plus the obstacles' voxels at their positions p(t).
+        pos = dyn.positions(t)
+        kind = np.where(dyn.shape == 0, 2, 0)
+        prm = np.zeros((dyn.count, 4))
+        prm[:, :3] = dyn.size
+        moving = occupancy_reference(kind, pos, np.tile([0, 0, 0, 1.0], (dyn.count, 1)), prm, gm.grid)
+        state = gm.state.numpy().reshape(gm.grid.shape)
+        assert moving.any()
+        assert np.array_equal(state[~amb], (static | moving)[~amb])

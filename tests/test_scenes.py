@@ -26,8 +26,8 @@ from scene_cache import scene
 
 CFG = ScenesConfig()
 # Seeds per family for the density sweep: more where generation is cheap.
-SWEEP = {"office": 12, "warehouse": 10, "forest": 8, "urban": 6, "cave": 10, "maze": 12, "mine": 6,
-         "industrial": 4, "ruins": 4, "jungle": 3}
+SWEEP = {"office": 16, "warehouse": 12, "forest": 10, "urban": 8, "cave": 12, "maze": 16, "mine": 8,
+         "industrial": 6, "ruins": 6, "jungle": 4}
 
 DIGEST = ("import sys, hashlib, numpy as np; import rapid_kernels; from rapid_app.scenes import generate_scene\n"
           "for a in sys.argv[1:]:\n"
@@ -80,8 +80,9 @@ def _other_geometry(sc, device):
 
 
 @pytest.mark.parametrize("family", FAMILIES)
-def test_poisson_clearance(family, device):
-    sc = scene(family, 1)
+@pytest.mark.parametrize("seed", [1, 2])
+def test_poisson_clearance(family, seed, device):
+    sc = scene(family, seed)
     c = CFG.clearance
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(sc.parts)])
     parts = np.concatenate(sc.parts)
@@ -155,8 +156,12 @@ def test_trap_share_by_seed():
     # With the default share every 50 consecutive seeds hold at least 10 % trap maps.
     flags = np.array([has_trap(s, CFG.trap_share) for s in range(100000)])
     assert (np.convolve(flags, np.ones(50), "valid") >= 5).all()
-    n_trap = sum(scene(f, s).trap is not None for f in ("office", "cave", "maze") for s in range(10))
-    assert n_trap >= 3
+    for f in ("office", "cave", "maze"):
+        for s in range(10):
+            assert (scene(f, s).trap is not None) == has_trap(s, CFG.trap_share)
+    # Exact for seeds beyond float precision too (no fmod of a huge product).
+    big = np.array([has_trap(2**62 + s, CFG.trap_share) for s in range(1000)])
+    assert abs(big.mean() - CFG.trap_share) < 0.02
 
 
 @pytest.mark.parametrize("family, kind", [("office", "corridor"), ("forest", "cul_de_sac"), ("maze", "s_curve"),
@@ -171,11 +176,10 @@ def test_trap_is_built_and_crossed(family, kind, device):
     # Start before the barrier, goal beyond it, in one connected free component: the
     # channel (or the far opening) is passable with the clearance.
     assert start[ax] < sc.trap["span"][0] and goal[ax] > sc.trap["span"][1]
-    # The barrier spans the map: a straight line between them hits trap walls unless it
-    # runs through the opening.
     walls = [i for i, c in enumerate(sc.categories) if c == "trap_wall"]
     assert len(walls) >= 2
-    with pytest.raises(Exception):
+    from rapid_app.config import ConfigError
+    with pytest.raises(ConfigError, match="trap"):
         generate_scene(family, 7, trap="moat")
 
 
@@ -185,7 +189,7 @@ def test_dynamic_obstacles_are_functions_of_time():
     start, goal = np.array([-20.0, 0, 2]), np.array([20.0, 0, 2])
     kinds = set()
     for _ in range(40):
-        dyn = sample_dynamic_obstacles(cfg, rng, start, goal, speed=7.0, force=True)
+        dyn = sample_dynamic_obstacles(cfg, rng, start, goal, L=50.0, speed=7.0, force=True)
         assert 1 <= dyn.count <= 3
         t = np.array([0.0, 1.0, 2.5])
         p = dyn.positions(t)
@@ -208,7 +212,7 @@ def test_dynamic_obstacles_are_functions_of_time():
                 assert abs(tc - (q[0] + 20) / 7.0) < 1e-6
     assert kinds == {LINEAR, OSCILLATORY, CROSSING}
     # About the configured share of episodes have moving obstacles.
-    on = [sample_dynamic_obstacles(cfg, rng, start, goal).count > 0 for _ in range(4000)]
+    on = [sample_dynamic_obstacles(cfg, rng, start, goal, L=50.0).count > 0 for _ in range(4000)]
     assert abs(np.mean(on) - 0.10) < 0.02
 
 
@@ -222,7 +226,8 @@ def test_appearance_and_materials_in_ranges(family):
     assert a["time_of_day"] in fp.times_of_day and 0.5 <= a["sun_angular_diameter_deg"] <= 2.0
     m = sc.materials
     n = len(sc.categories)
-    assert m["albedo"].shape == (n, 3) and (m["albedo"] >= 0).all() and (m["albedo"] <= 1).all()
+    assert m["albedo"].shape == (n,) and (m["albedo"] >= 0.1).all() and (m["albedo"] <= 0.9).all()
+    assert m["tint"].shape == (n, 3)
     assert (m["roughness"] >= 0.2).all() and (m["roughness"] <= 0.9).all()
     metal = np.array([c in ("glass_facade", "scaffold_pole", "container", "tank", "rail") for c in sc.categories])
     if metal.any():
@@ -232,10 +237,14 @@ def test_appearance_and_materials_in_ranges(family):
 
 
 def test_registry_entry_replays_the_scene():
+    for sc in (scene("urban", 4), scene("forest", 4, density=33.0, trap="s_curve")):
+        entry = json.loads(json.dumps(sc.registry_entry()))
+        f = entry["params"]["forced"]
+        again = generate_scene(entry["family"], entry["seed"], density=f["density"], trap=f["trap"])
+        assert again.scene_hash == entry["scene_hash"] == sc.scene_hash
+    assert entry["scene_id"] == "forest_000004_d33_trap-s_curve" and entry["numpy_version"] == np.__version__
     sc = scene("urban", 4)
-    entry = json.loads(json.dumps(sc.registry_entry()))
-    again = generate_scene(entry["family"], entry["seed"])
-    assert again.scene_hash == entry["scene_hash"] == sc.scene_hash
+    entry = sc.registry_entry()
     assert entry["num_obstacles"] == sc.num_obstacles and entry["generator_version"] >= 1
     assert entry["density"] == pytest.approx(sc.density, abs=1e-3)
 
@@ -278,7 +287,7 @@ def test_raster_rects_cover_exactly():
 def test_dynamic_positions_kernel_matches_numpy(device):
     from rapid_kernels.dynamic import obstacle_positions
     rng = np.random.default_rng(4)
-    dyn = sample_dynamic_obstacles(CFG, rng, [0, 0, 2], [40, 10, 2], force=True)
+    dyn = sample_dynamic_obstacles(CFG, rng, [0, 0, 2], [40, 10, 2], L=100.0, force=True)
     t = np.linspace(0, 60, 121)
     got = obstacle_positions(dyn.p0, dyn.vel, dyn.amp, dyn.omega, dyn.phase, dyn.direction, t, device=device)
     np.testing.assert_allclose(got, dyn.positions(t), atol=2e-4)
@@ -301,4 +310,6 @@ def test_newton_static_shapes_match_primitives():
     np.testing.assert_allclose(np.abs(np.sum(xf[:, 3:] * sc.prim_quat, axis=1)), 1.0, atol=1e-5)
     box = sc.prim_kind == 0
     np.testing.assert_allclose(model.shape_scale.numpy()[ids][box], sc.prim_params[box, :3], atol=1e-6)
-    assert float(model.body_mass.numpy().sum()) == 0.0 if model.body_count else True
+    assert model.body_count == 0  # all static: attached to the world, no mass
+    cones = sc.prim_kind == 3
+    assert cones.any()

@@ -35,9 +35,22 @@ class Benchmark:
     peer_name: str | None
     prepare: Callable[[str, str], Case]  # (size, device) -> Case
     quick_sizes: list[str] = field(default_factory=list)
+    heavy: list[str] = field(default_factory=list)  # skipped on the CPU unless named with --size
 
 
 REGISTRY: dict[str, Benchmark] = {}
+# Named groups: ``rapid-app bench mapping`` runs all the mapping benchmarks.
+GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf"],
+                                "scenes-all": ["scenes", "voxelize"]}
+
+
+def expand(names: list[str]) -> list[str]:
+    out: list[str] = []
+    for n in names:
+        for m in GROUPS.get(n, [n]):
+            if m not in out:
+                out.append(m)
+    return out
 
 
 def register(bench: Benchmark) -> Benchmark:
@@ -69,10 +82,13 @@ def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: i
     rows = []
     for name in names:
         bench = REGISTRY[name]
-        use = sizes or (bench.quick_sizes if quick and bench.quick_sizes else bench.sizes)
+        use = [s for s in sizes if s in bench.sizes] if sizes else \
+            (bench.quick_sizes if quick and bench.quick_sizes else bench.sizes)
         for size in use:
-            if size not in bench.sizes:
-                raise ValueError(f"benchmark {name}: unknown size {size!r}; sizes: {', '.join(bench.sizes)}")
+            if device == "cpu" and size in bench.heavy and not (sizes and size in sizes):
+                rows.append({"benchmark": name, "device": device, "size": size, "skipped": "heavy on the CPU; "
+                             "name it with --size to run it"})
+                continue
             case = bench.prepare(size, device)
             for _ in range(warmup):
                 case.run()
@@ -80,9 +96,9 @@ def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: i
             row = {"benchmark": name, "device": device, "size": size, "work": case.work, **ours,
                    "peer": bench.peer_name if (peer and case.peer) else None}
             if peer and case.peer is not None:
-                for _ in range(min(warmup, 1)):
+                for _ in range(warmup):
                     case.peer()
-                p = _stats(_time(case.peer, "cpu", max(1, min(repeats, 3))))
+                p = _stats(_time(case.peer, "cpu", repeats))
                 row.update(peer_median_s=p["median_s"], peer_iqr_s=p["iqr_s"], ratio=p["median_s"] / ours["median_s"])
             rows.append(row)
     return rows
@@ -92,6 +108,9 @@ def format_table(rows: list[dict]) -> str:
     head = ["benchmark", "device", "size", "median", "iqr", "peer", "peer median", "ratio"]
     lines = []
     for r in rows:
+        if "skipped" in r:
+            lines.append([r["benchmark"], r["device"], r["size"], "skipped", "-", "-", "-", "-"])
+            continue
         lines.append([r["benchmark"], r["device"], r["size"], f"{r['median_s'] * 1e3:.2f} ms", f"{r['iqr_s'] * 1e3:.2f} ms",
                       r.get("peer") or "-",
                       f"{r['peer_median_s'] * 1e3:.2f} ms" if "peer_median_s" in r else "-",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 
 
 from . import Benchmark, Case, register
@@ -55,3 +57,173 @@ register(Benchmark(
 ))
 
 
+
+
+def _scene_occupancy(size: str, device: str):
+    """uint8 occupancy codes (1, nx, ny, nz) of a voxelised scene, on ``device``."""
+    from rapid_kernels.types import GridSpec
+
+    from ..scenes import generate_scene
+
+    family, extent = {"250x250x50": ("forest", (50.0, 50.0, 10.0)), "500x500x100": ("jungle", (100.0, 100.0, 20.0))}[size]
+    scene = generate_scene(family, 1)
+    grid = GridSpec.covering((-0.5 * extent[0], -0.5 * extent[1], 0.0), (0.5 * extent[0], 0.5 * extent[1], extent[2]),
+                             0.2)
+    occ = scene.primitives(device).occupancy(grid)
+    return grid, occ.reshape((grid.num_voxels,)), family
+
+
+def _esdf_case(size: str, device: str) -> Case:
+    from rapid_kernels.esdf import ExactEsdf, esdf_reference
+
+    grid, occ, family = _scene_occupancy(size, device)
+    eng = ExactEsdf(grid.shape, grid.resolution, device=device)
+    out = eng.compute(occ)
+    host = occ.numpy().reshape(grid.shape)
+    return Case(size=size, work=f"{grid.num_voxels / 1e6:.2f} M voxels ({family} at 0.2 m), signed",
+                run=lambda: eng.compute(occ, out=out), peer=lambda: esdf_reference(host, grid.resolution))
+
+
+register(Benchmark(
+    name="esdf",
+    description="full exact signed ESDF (Warp Felzenszwalb passes) vs scipy distance_transform_edt (x2, signed)",
+    sizes=["250x250x50", "500x500x100"],
+    quick_sizes=["250x250x50"],
+    heavy=["500x500x100"],
+    peer_name="scipy edt",
+    prepare=_esdf_case,
+))
+
+
+def _incremental_case(size: str, device: str) -> Case:
+    from rapid_kernels.esdf import esdf_reference
+
+    from ..config import ScenesConfig
+    from ..mapping.global_map import GlobalMap
+    from ..scenes import generate_scene
+    from ..scenes.dynamic import sample_dynamic_obstacles
+
+    family, height, L = {"250x250x50": ("forest", None, 50.0), "500x500x100": ("jungle", 20.0, 100.0)}[size]
+    scene = generate_scene(family, 1)
+    gm = GlobalMap(scene, 0.2, truncation=2.0, device=device, height=height)
+    rng = np.random.default_rng(0)
+    h = 0.3 * L
+    dyn = sample_dynamic_obstacles(ScenesConfig(), rng, [-h, -h, 2], [h, h, 3], L=L, force=True)
+    clock = {"t": 0.0}
+
+    def tick():
+        clock["t"] += 0.1  # 10 Hz (spec 7.3.2)
+        return gm.update_dynamic(dyn, clock["t"])
+
+    host = gm.state.numpy().reshape(gm.grid.shape)
+    return Case(size=size, work=f"{gm.grid.num_voxels / 1e6:.2f} M voxels, {dyn.count} moving obstacle(s), "
+                                f"truncation 2 m: stamp + windowed exact update",
+                run=tick, peer=lambda: esdf_reference(host, 0.2))
+
+
+register(Benchmark(
+    name="esdf-incremental",
+    description="global ESDF update per 10 Hz tick with moving obstacles (Algorithm 10) vs scipy full recompute",
+    sizes=["250x250x50", "500x500x100"],
+    quick_sizes=["250x250x50"],
+    peer_name="scipy edt",
+    prepare=_incremental_case,
+))
+
+
+def _depth_frames(n, h, w, device, seed=0):
+    rng = np.random.default_rng(seed)
+    # Synthetic frames: depth U(1, 8) m with 5 % no-return pixels; the work per ray is the
+    # voxel walk, which this exercises at realistic lengths.
+    d = rng.uniform(1.0, 8.0, (n, h, w)).astype(np.float32)
+    d[rng.random((n, h, w)) < 0.05] = 0.0
+    return d
+
+
+def _occupancy_case(size: str, device: str) -> Case:
+    import math
+
+    from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
+
+    img, maps = size.split(":")
+    w, h = (int(v) for v in img.split("x"))
+    dims = [int(v) for v in maps.split("x")]
+    batch, shape = (dims[0], tuple(dims[1:])) if len(dims) == 4 else (1, tuple(dims))
+    res = 0.2
+    ext = np.array(shape) * res
+    om = OccupancyMaps(shape, res, batch=batch, device=device, origins=np.tile(-0.5 * ext * [1, 1, 0], (batch, 1)))
+    f = 0.5 * w / math.tan(math.radians(36.0))  # 72 deg horizontal FOV (spec 3.5.1)
+    intr = Intrinsics(f, f, 0.5 * w, 0.5 * h, w, h)
+    import warp as wp
+
+    depth = wp.array(_depth_frames(batch, h, w, device).reshape(-1), dtype=float, device=device)
+    rng = np.random.default_rng(1)
+    yaw = rng.uniform(0, 2 * math.pi, batch)
+    # Optical frame looking along yaw, z up: columns right, down, forward.
+    R = np.stack([np.stack([np.sin(yaw), -np.cos(yaw), 0 * yaw], 1), np.tile([0, 0, -1.0], (batch, 1)),
+                  np.stack([np.cos(yaw), np.sin(yaw), 0 * yaw], 1)], axis=2)
+    from scipy.spatial.transform import Rotation
+
+    quat = wp.array(Rotation.from_matrix(R).as_quat().astype(np.float32), dtype=wp.quat, device=device)
+    pos = wp.array(np.tile([0.0, 0.0, 0.5 * ext[2]], (batch, 1)).astype(np.float32), dtype=wp.vec3, device=device)
+    return Case(size=size, work=f"{batch} map(s) {'x'.join(map(str, shape))}, {batch * w * h / 1e6:.2f} M rays",
+                run=lambda: om.integrate(depth, pos, quat, intr))
+
+
+register(Benchmark(
+    name="occupancy",
+    description="depth integration with free-space carving (log-odds), one frame per map",
+    sizes=["640x480:250x250x50", "640x480:500x500x100", "64x64:16x100x100x30", "64x64:1024x100x100x30",
+           "640x480:1024x100x100x30"],
+    quick_sizes=["64x64:16x100x100x30"],
+    heavy=["64x64:1024x100x100x30", "640x480:1024x100x100x30", "640x480:500x500x100"],
+    peer_name=None,
+    prepare=_occupancy_case,
+))
+
+
+def _local_esdf_case(size: str, device: str) -> Case:
+    import warp as wp
+
+    from rapid_kernels.esdf import ExactEsdf, esdf_reference
+    from rapid_kernels.localmap import IncrementalEsdf
+
+    mode, dims = size.split(":")
+    batch, nx, ny, nz = (int(v) for v in dims.split("x"))
+    rng = np.random.default_rng(2)
+    occ = (rng.random((batch, nx, ny, nz)) < 0.02).astype(np.uint8)
+    occ_w = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
+    if mode == "full":
+        eng = ExactEsdf((nx, ny, nz), 0.2, batch=batch, device=device)
+        out = eng.compute(occ_w, truncation=2.0, far=2.0)
+        peer = (lambda: [esdf_reference(occ[b], 0.2) for b in range(batch)]) if batch <= 16 else None
+        return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, truncated 2 m",
+                    run=lambda: eng.compute(occ_w, truncation=2.0, far=2.0, out=out), peer=peer)
+    inc = IncrementalEsdf((nx, ny, nz), 0.2, 2.0, batch=batch, device=device)
+    inc.update(occ_w)
+    states = []
+    for k in range(2):  # alternate two states that differ by one 1 m blob per map
+        o = occ.copy()
+        c = rng.integers(5, np.array([nx, ny, nz]) - 5)
+        o[:, c[0] - 2:c[0] + 3, c[1] - 2:c[1] + 3, c[2] - 2:c[2] + 3] = 1 - k
+        states.append(wp.array(o.reshape(-1), dtype=wp.uint8, device=device))
+    flip = {"k": 0}
+
+    def step():
+        flip["k"] ^= 1
+        return inc.update(states[flip["k"]])
+
+    return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, one 1 m blob changed per map",
+                run=step, peer=(lambda: [esdf_reference(occ[b], 0.2) for b in range(batch)]) if batch <= 16 else None)
+
+
+register(Benchmark(
+    name="local-esdf",
+    description="ESDF of N rolling local maps: batched full recompute vs per-map windowed incremental update",
+    sizes=["full:16x100x100x30", "incremental:16x100x100x30", "full:1024x100x100x30",
+           "incremental:1024x100x100x30"],
+    quick_sizes=["full:16x100x100x30"],
+    heavy=["full:1024x100x100x30", "incremental:1024x100x100x30"],
+    peer_name="scipy edt",
+    prepare=_local_esdf_case,
+))

@@ -87,6 +87,7 @@ scenes:
   albedo: [0.1, 0.9]
   roughness: [0.2, 0.9]
   metallic: [0.0, 0.3]
+  metallic_metal: [0.7, 1.0]
 planner:
   esdf_resolution: 0.2
   esdf_rate_hz: 20.0

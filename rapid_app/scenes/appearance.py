@@ -66,16 +66,16 @@ CATEGORY_TINT = {
 
 
 def sample_materials(categories, metal_flags, cfg: ScenesConfig, rng: np.random.Generator) -> dict:
-    """Per-object PBR material (eq. 78): albedo, roughness, metallic and a texture seed.
-
-    Glass and metal categories draw metallic from U(0.7, 1.0); all others from cfg.metallic.
-    albedo is RGB (O, 3): the category tint scaled so its mean is the U(albedo) draw.
+    """Per-object PBR material (eq. 78): albedo U(0.1, 0.9), roughness U(0.2, 0.9),
+    metallic U(0, 0.3) (glass and metal categories: cfg.metallic_metal), a texture seed,
+    and the category's RGB tint (for colour renders; the albedo is its brightness).
+    Shapes: albedo, roughness, metallic, texture_seed (O,); tint (O, 3).
     """
     n = len(categories)
-    a = rng.uniform(*cfg.albedo, size=n)
+    albedo = rng.uniform(*cfg.albedo, size=n)
     tint = np.array([CATEGORY_TINT.get(c, (0.6, 0.6, 0.6)) for c in categories], dtype=np.float64).reshape(n, 3)
-    albedo = np.clip(tint / np.maximum(tint.mean(1, keepdims=True), 1e-6) * a[:, None], 0.0, 1.0)
     rough = rng.uniform(*cfg.roughness, size=n)
-    metal = np.where(np.asarray(metal_flags, bool), rng.uniform(0.7, 1.0, size=n), rng.uniform(*cfg.metallic, size=n))
+    metal = np.where(np.asarray(metal_flags, bool), rng.uniform(*cfg.metallic_metal, size=n),
+                     rng.uniform(*cfg.metallic, size=n))
     tex = rng.integers(0, 2**31 - 1, size=n, dtype=np.int64)
-    return {"albedo": albedo, "roughness": rough, "metallic": metal, "texture_seed": tex}
+    return {"albedo": albedo, "tint": tint, "roughness": rough, "metallic": metal, "texture_seed": tex}

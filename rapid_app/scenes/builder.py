@@ -169,10 +169,10 @@ def raster_rects(solid: np.ndarray) -> list[tuple[int, int, int, int]]:
         for r in list(open_):
             if r not in cur:
                 rects.append((open_.pop(r), i, r[0], r[1]))
-        for r in cur:
+        for r in sorted(cur):
             if r not in open_:
                 open_[r] = i
-    return rects
+    return sorted(rects)
 
 
 class PartGrid:
@@ -191,15 +191,14 @@ class PartGrid:
         y0, y1 = math.floor((part[1] - grow) / c), math.floor((part[4] + grow) / c)
         return [(i, j) for i in range(x0, x1 + 1) for j in range(y0, y1 + 1)]
 
-    def conflicts(self, parts: np.ndarray, lo=None, hi=None) -> bool:
-        """True when any of ``parts`` (K, 6) is closer than the clearance to a stored part.
-
-        lo, hi: the parts' overall xy bounds when the caller has them."""
+    def conflicts(self, parts: np.ndarray, lo=None, hi=None, gap: float | None = None) -> bool:
+        """True when any of ``parts`` (K, 6) is closer than ``gap`` (default: the
+        clearance) to a stored part. lo, hi: the parts' xy bounds when the caller has them."""
         if lo is None:
             lo = parts[:, :3].min(0)
             hi = parts[:, 3:].max(0)
         c = self.cell
-        g = self.clearance
+        g = self.clearance if gap is None else gap
         idx: list[int] = []
         get = self.cells.get
         for i in range(math.floor((lo[0] - g) / c), math.floor((hi[0] + g) / c) + 1):
@@ -292,6 +291,10 @@ class SceneBuilder:
         if keepout:
             self.grid.insert(parts, oid)
         return oid
+
+    def overlaps(self, prims, gap: float = 0.01) -> bool:
+        """True when ``prims`` come within ``gap`` of any object already kept out."""
+        return self.grid.conflicts(prim_parts(prims), gap=gap)
 
     def reserve(self, prims):
         """Keep layout objects away from these primitives (trap walls)."""

@@ -62,13 +62,15 @@ def empty() -> DynamicObstacles:
 
 
 def sample_dynamic_obstacles(cfg: ScenesConfig, rng: np.random.Generator, start, goal, *,
-                             speed: float = 7.0, L: float = 50.0, force: bool | None = None) -> DynamicObstacles:
+                             L: float, speed: float = 7.0, force: bool | None = None) -> DynamicObstacles:
     """Draw this episode's moving obstacles.
 
     With probability ``cfg.dynamic_share`` (or when ``force``) the episode gets
     U{dynamic_count} obstacles, each linear, oscillatory or crossing. Crossing obstacles
     meet the straight start-goal line at the time a drone flying at ``speed`` m/s gets
-    there. start, goal: (3,) m. Returns an empty set otherwise.
+    there. start, goal: (3,) m; L: the map side (m), which bounds the linear obstacles'
+    start offsets. Returns an empty set otherwise. Moving obstacles are not kept out of
+    static geometry: they may pass through it, and the maps stamp both.
     """
     on = (rng.random() < cfg.dynamic_share) if force is None else force
     if not on:

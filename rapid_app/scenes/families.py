@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
-from .builder import (CEILING, FLOOR, FLOOR_TOP, SLAB, WALL, SceneBuilder, box, cone, cyl, raster_rects,
-                      seg_box, seg_cyl, sphere, tilt_quat, yaw_quat)
+from .builder import (CEILING, FLOOR, FLOOR_TOP, SLAB, WALL, SceneBuilder, box, cone, cyl, parts_gap, prim_parts,
+                      raster_rects, seg_box, seg_cyl, sphere, tilt_quat, yaw_quat)
 
 Z0 = FLOOR_TOP
 
@@ -31,9 +31,11 @@ def _rot2(x, y, yaw):
 def fill(b: SceneBuilder, target: int, makers, fallback, *, tries: int = 25, z_max=None, region=None):
     """Poisson-place objects from ``makers`` [(weight, make)] until ``target`` counted objects.
 
-    When a drawn object finds no free spot in ``tries`` darts, the smaller ``fallback``
-    objects are tried; the loop gives up after many consecutive failures (the map is full).
+    When a drawn object finds no free spot in ``tries`` darts, one of the smaller
+    ``fallback`` objects (a make function or a list of them) is tried; the loop gives up
+    after many consecutive failures (the map is full).
     """
+    fallbacks = fallback if isinstance(fallback, (list, tuple)) else [fallback]
     # Densities are per open floor area: a trap barrier's footprint holds no obstacles.
     target = b.fill_target(target)
     w = np.array([m[0] for m in makers], dtype=np.float64)
@@ -44,7 +46,8 @@ def fill(b: SceneBuilder, target: int, makers, fallback, *, tries: int = 25, z_m
         if b.place(make, tries=tries, z_max=z_max, region=region) >= 0:
             misses = 0
             continue
-        if b.place(fallback, tries=2 * tries, z_max=z_max, region=region) >= 0:
+        small = fallbacks[int(b.rng.integers(len(fallbacks)))]
+        if b.place(small, tries=2 * tries, z_max=z_max, region=region) >= 0:
             misses = 0
         else:
             misses += 1
@@ -110,7 +113,7 @@ def make_tree(b, h_range=(5.0, 9.0), trunk=(0.12, 0.3), canopy=(0.9, 1.8), z_top
     """Trunk (tapered cone) tilted up to the family limit, broadleaf or conifer canopy."""
     s = b.scale()
     top = (b.H if z_top is None else z_top) - 0.3
-    h = min(b.rng.uniform(*h_range) * min(s, 1.2), top - Z0)
+    h = min(b.rng.uniform(*h_range) * s, top - Z0)
     r0 = b.rng.uniform(*trunk) * s
     tilt, tdir = b.tilt()
     q = tilt_quat(0.0, tilt, tdir)
@@ -144,7 +147,7 @@ def make_sapling(b):
 
 def make_pole(b, category="lamp_post", h_range=(3.5, 6.0)):
     s = b.scale()
-    h = min(b.rng.uniform(*h_range) * min(s, 1.2), b.H - 0.5)
+    h = min(b.rng.uniform(*h_range) * s, b.H - 0.5)
     r = 0.07 * s
     yaw = b.yaw()
     arm = np.array([math.cos(yaw), math.sin(yaw), 0.0]) * 0.9 * s
@@ -216,7 +219,7 @@ def _wall_with_doors(b, p0, p1, top, junctions, category="wall", role=WALL, n_do
 
 def make_desk(b):
     s = b.scale()
-    w, d, h = 0.7 * s, 0.4 * s, 0.75 * min(s, 1.1)
+    w, d, h = 0.7 * s, 0.4 * s, 0.75 * s
     prims = [box((0, 0, Z0 + h), (w, d, 0.025)),
              box((w - 0.03, 0, Z0 + 0.5 * h), (0.02, d, 0.5 * h)),
              box((-w + 0.03, 0, Z0 + 0.5 * h), (0.02, d, 0.5 * h))]
@@ -224,7 +227,7 @@ def make_desk(b):
 
 
 def make_chair(b):
-    s = min(b.scale(), 1.2)
+    s = b.scale()
     prims = [box((0, 0, Z0 + 0.45 * s), (0.23 * s, 0.23 * s, 0.03)),
              box((0, -0.22 * s, Z0 + 0.75 * s), (0.22 * s, 0.02, 0.27 * s)),
              cyl((0, 0, Z0 + 0.22 * s), 0.03, 0.22 * s)]
@@ -233,14 +236,14 @@ def make_chair(b):
 
 def make_partition(b):
     s = b.scale()
-    h = b.rng.uniform(1.2, 1.8) * min(s, 1.3)
+    h = b.rng.uniform(1.2, 1.8) * s
     w = b.rng.uniform(0.6, 1.0) * s
     return "partition", _local([box((0, 0, Z0 + 0.5 * h), (w, 0.03, 0.5 * h))], _yaw90(b)), {}
 
 
 def make_cabinet(b):
     s = b.scale()
-    h = b.rng.uniform(1.0, 2.0) * min(s, 1.2)
+    h = b.rng.uniform(1.0, 2.0) * s
     return "cabinet", _local([box((0, 0, Z0 + 0.5 * h), (0.45 * s, 0.25 * s, 0.5 * h))], _yaw90(b)), {"metal": True}
 
 
@@ -302,7 +305,7 @@ def _shelf_unit(b, x, y, length, depth, height, yaw):
 
 
 def make_forklift(b):
-    s = min(b.scale(), 1.2)
+    s = b.scale()
     prims = [box((0, 0, Z0 + 0.6 * s), (1.1 * s, 0.6 * s, 0.5 * s)),
              box((1.2 * s, 0, Z0 + 1.2 * s), (0.08, 0.5 * s, 1.2 * s)),
              box((1.6 * s, 0, Z0 + 0.1), (0.4 * s, 0.45 * s, 0.03)),
@@ -350,7 +353,7 @@ def forest(b: SceneBuilder, target: int):
     b.trap_hook()
     makers = [(3, lambda: make_tree(b)), (2, lambda: make_sapling(b)), (2, lambda: make_log(b)),
               (3, lambda: make_bush(b)), (1.5, lambda: make_rock(b))]
-    fill(b, target, makers, lambda: make_rock(b))
+    fill(b, target, makers, [lambda: make_rock(b), lambda: make_sapling(b), lambda: make_bush(b)])
 
 
 # ---------------------------------------------------------------- urban (medium)
@@ -367,20 +370,20 @@ def _building(b, cx, cy, hx, hy, yaw):
 
 
 def make_bench(b):
-    s = min(b.scale(), 1.3)
+    s = b.scale()
     prims = [box((0, 0, Z0 + 0.45), (0.8 * s, 0.22, 0.03)), box((0, -0.2, Z0 + 0.75), (0.8 * s, 0.02, 0.2)),
              box((0.7 * s, 0, Z0 + 0.22), (0.03, 0.2, 0.22)), box((-0.7 * s, 0, Z0 + 0.22), (0.03, 0.2, 0.22))]
     return "bench", _local(prims, b.yaw()), {}
 
 
 def make_car(b):
-    s = min(b.scale(), 1.2)
+    s = b.scale()
     prims = [box((0, 0, Z0 + 0.65), (2.1 * s, 0.9, 0.4)), box((-0.2 * s, 0, Z0 + 1.3), (1.1 * s, 0.8, 0.28))]
     return "car", _local(prims, b.yaw()), {"metal": True}
 
 
 def make_sign(b):
-    s = min(b.scale(), 1.3)
+    s = b.scale()
     h = b.rng.uniform(2.0, 3.0)
     yaw = b.yaw()
     return "traffic_sign", _local([cyl((0, 0, Z0 + 0.5 * h), 0.04, 0.5 * h),
@@ -388,12 +391,12 @@ def make_sign(b):
 
 
 def make_bin(b):
-    s = min(b.scale(), 1.3)
+    s = b.scale()
     return "bin", [cyl((0, 0, Z0 + 0.45 * s), 0.28 * s, 0.45 * s)], {}
 
 
 def make_shelter(b):
-    s = min(b.scale(), 1.2)
+    s = b.scale()
     prims = [box((0, 0, Z0 + 2.4), (1.6 * s, 0.8, 0.05)), box((1.55 * s, 0, Z0 + 1.2), (0.03, 0.75, 1.15)),
              box((0, 0.75, Z0 + 1.2), (1.5 * s, 0.03, 1.15))]
     return "bus_shelter", _local(prims, b.yaw()), {"metal": True}
@@ -436,7 +439,7 @@ def urban(b: SceneBuilder, target: int):
     makers = [(3, lambda: make_pole(b)), (2, lambda: make_sign(b)), (2, lambda: make_bench(b)),
               (2, lambda: make_bin(b)), (2, lambda: make_car(b)), (0.5, lambda: make_shelter(b)),
               (1.5, lambda: make_tree(b, (4.0, 7.0), (0.1, 0.2), (0.8, 1.4)))]
-    fill(b, target, makers, lambda: make_bin(b))
+    fill(b, target, makers, [lambda: make_bin(b), lambda: make_sign(b), lambda: make_pole(b), lambda: make_bench(b)])
 
 
 # ---------------------------------------------------------------- cave (medium)
@@ -608,8 +611,10 @@ def mine(b: SceneBuilder, target: int):
     wc = b.rng.uniform(4.0, 5.5)
     n = int((b.L - 2 * SLAB) // pitch)
     x0 = -0.5 * n * pitch
-    main_rows = set(b.rng.choice(np.arange(1, n), size=2, replace=False).tolist())
-    main_cols = set(b.rng.choice(np.arange(1, n), size=2, replace=False).tolist())
+    k_main = min(2, n - 1)
+    main_rows = set(b.rng.choice(np.arange(1, n), size=k_main, replace=False).tolist())  # axis-0 lines
+    main_cols = set(b.rng.choice(np.arange(1, n), size=k_main, replace=False).tolist())  # axis-1 lines
+    pillar_parts = []
     lines = []  # corridor centre lines (axis, coordinate)
     for i in range(n + 1):
         lines.append((0, x0 + i * pitch))
@@ -620,13 +625,22 @@ def mine(b: SceneBuilder, target: int):
             ps = 0.5 * (pitch - wc)
             cx, cy = x0 + (i + 0.5) * pitch, x0 + (j + 0.5) * pitch
             hx, hy = ps, ps
-            if i + 1 < n and (i + 1) not in main_cols and b.rng.random() < 0.3:
+            if i + 1 < n and (i + 1) not in main_cols and b.rng.random() < 0.3:  # never across rails
                 cx += 0.5 * pitch
                 hx += 0.5 * pitch
-            b.add("pillar", [box((cx, cy, 0.5 * (Z0 + top)), (hx, hy, 0.5 * (top - Z0)))], check_reserved=True)
+            pillar = [box((cx, cy, 0.5 * (Z0 + top)), (hx, hy, 0.5 * (top - Z0)))]
+            if b.add("pillar", pillar) >= 0:
+                pillar_parts.append(prim_parts(pillar))
+    pillar_parts = np.concatenate(pillar_parts) if pillar_parts else np.zeros((0, 6))
+
+    def in_pillar(prims):
+        # Corridor furniture on a line that a merged pillar closes is left out.
+        return pillar_parts.size > 0 and bool((parts_gap(prim_parts(prims), pillar_parts) < 0.01).any())
+
     half_in = b.half - SLAB
     for axis, c in lines:
-        main = (c - x0) / pitch in main_rows | main_cols
+        line_index = int(round((c - x0) / pitch))
+        main = line_index in (main_rows if axis == 0 else main_cols)
         s = -half_in + 1.0
         while s < half_in - 3.0:
             seg = 3.0
@@ -648,7 +662,8 @@ def mine(b: SceneBuilder, target: int):
                  box((s, c, top - 0.15), (0.12, 0.5 * wc - 0.5, 0.12))]
             if axis == 1:
                 p = [(kk, np.array([cc[1], cc[0], cc[2]]), yaw_quat(0.5 * math.pi), pp) for kk, cc, _, pp in p]
-            b.add("timber_set", p, check_reserved=True, keepout=True)
+            if not in_pillar(p):
+                b.add("timber_set", p)
             s += b.rng.uniform(4.0, 7.0)
         # Ventilation duct along the corridor roof.
         if b.rng.random() < 0.3:
@@ -657,10 +672,11 @@ def mine(b: SceneBuilder, target: int):
             p1 = np.array([half_in - 2, c + 0.5 * wc - 1.0, top - 0.7])
             if axis == 1:
                 p0, p1 = p0[[1, 0, 2]], p1[[1, 0, 2]]
-            b.add("duct", [seg_cyl(p0, p1, r)], check_reserved=True)
+            if not in_pillar([seg_cyl(p0, p1, r)]):
+                b.add("duct", [seg_cyl(p0, p1, r)])
 
     def cart():
-        s = min(b.scale(), 1.2)
+        s = b.scale()
         return "mine_cart", _local([box((0, 0, Z0 + 0.6), (0.9 * s, 0.5 * s, 0.45))], b.yaw()), {"metal": True}
 
     def pile():
@@ -673,8 +689,8 @@ def mine(b: SceneBuilder, target: int):
         d = b.rng.uniform(0.5, 2.0)
         return "cable", [cyl((0, 0, top - 0.5 * d), 0.02, 0.5 * d)], {}
 
-    fill(b, target, [(2, cart), (3, pile), (2, lambda: make_barrel(b)), (2, lambda: make_crate(b)), (2, cable)],
-         lambda: make_barrel(b), z_max=top)
+    fill(b, target, [(2, cart), (4, pile), (1, lambda: make_barrel(b)), (1, lambda: make_crate(b)), (3, cable)],
+         [cable, pile, lambda: make_barrel(b)], z_max=top)
 
 
 # ---------------------------------------------------------------- industrial plant (hard)
@@ -854,8 +870,8 @@ def ruins(b: SceneBuilder, target: int):
         z = b.rng.uniform(1.5, b.H - 1.0)
         return "falling_debris", [box((0, 0, z), hx, q=tilt_quat(b.yaw(), b.rng.uniform(0, 1.5), b.yaw()))], {}
 
-    fill(b, target, [(5, rubble), (2, beam), (2, slab), (2, rebar), (1, broken_column), (4, falling_debris)],
-         falling_debris)
+    fill(b, target, [(6, rubble), (2, beam), (2, slab), (2, rebar), (1, broken_column), (2, falling_debris)],
+         [falling_debris, rubble, rebar])
 
 
 # ---------------------------------------------------------------- jungle (hard)
@@ -870,7 +886,7 @@ def jungle(b: SceneBuilder, target: int):
         return make_tree(b, (5.0, 9.0), (0.12, 0.25), (1.0, 1.8))
 
     def palm():
-        s = min(b.scale(), 1.3)
+        s = b.scale()
         h = b.rng.uniform(4.0, 8.0) * s
         tilt, tdir = b.tilt()
         q = tilt_quat(0.0, tilt, tdir)

@@ -31,7 +31,7 @@ class Scene:
     prim_quat (P, 4) xyzw, prim_params (P, 4), prim_obj (P,) object id.
     Objects (O,): categories, roles (0 obstacle, 1 floor, 2 ceiling, 3 wall),
     poisson (placed by Poisson-disk sampling), parts (list of (K, 6) bounds) and
-    materials (albedo (O, 3), roughness (O,), metallic (O,), texture_seed (O,)).
+    materials (albedo (O,), tint (O, 3), roughness (O,), metallic (O,), texture_seed (O,)).
     """
 
     family: str
@@ -90,10 +90,24 @@ class Scene:
     def bounds(self):
         return np.array([-0.5 * self.L, -0.5 * self.L, 0.0]), np.array([0.5 * self.L, 0.5 * self.L, self.H])
 
+    @property
+    def scene_id(self) -> str:
+        """family_seed, with the overrides appended when density or trap were forced."""
+        sid = f"{self.family}_{self.seed:06d}"
+        forced = self.params.get("forced", {})
+        if forced.get("density") is not None:
+            sid += f"_d{forced['density']:g}"
+        if forced.get("trap") is not None:
+            sid += f"_trap-{forced['trap']}"
+        return sid
+
     def registry_entry(self) -> dict:
-        """The scene registry record (spec 8.2.1): enough to replay the map exactly."""
+        """The scene registry record (spec 8.2.1): enough to replay the map exactly with
+        ``generate_scene(family, seed, density=forced.density, trap=forced.trap)`` under
+        the recorded scene parameters and numpy version."""
         return {
-            "scene_id": f"{self.family}_{self.seed:06d}",
+            "scene_id": self.scene_id,
+            "numpy_version": np.__version__,
             "family": self.family,
             "seed": int(self.seed),
             "scene_hash": self.scene_hash,
@@ -154,7 +168,9 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
     rng = scene_rng(family, seed)
     L, _, H = map_size(family, cfg)
     b = SceneBuilder(rng, L, H, cfg.clearance, cfg.scale, cfg.tree_tilt_max_deg)
-    rho = float(rng.uniform(*fp.density)) if density is None else float(density)
+    rho = float(rng.uniform(*fp.density))  # drawn even when overridden: same stream after
+    if density is not None:
+        rho = float(density)
     target = int(round(rho * L * L / 100.0))
     b.rho = rho
     b.rho_bounds = tuple(fp.density) if density is None else None
@@ -187,7 +203,13 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
         "tree_tilt_max_deg": cfg.tree_tilt_max_deg,
         "trap_share": cfg.trap_share,
         "family_params": {"density": list(fp.density), "illuminance_lux": list(fp.illuminance_lux),
-                          "fog": list(fp.fog), "rain_max": fp.rain_max},
+                          "fog": list(fp.fog), "rain_max": fp.rain_max, "times_of_day": list(fp.times_of_day)},
+        "size": [L, L, H],
+        "materials": {"albedo": list(cfg.albedo), "roughness": list(cfg.roughness), "metallic": list(cfg.metallic),
+                      "metallic_metal": list(cfg.metallic_metal)},
+        "lighting": {"sun_angular_diameter_deg": list(cfg.sun_angular_diameter_deg),
+                     "dynamic_light_share": cfg.dynamic_light_share},
+        "forced": {"density": density, "trap": trap},
     }
     trap_rec = _jsonable(trap_info) if trap_kind is not None else None
     scene = Scene(

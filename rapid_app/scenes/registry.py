@@ -18,7 +18,7 @@ def read_registry(path: str | Path) -> dict:
     try:
         data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"scene registry {str(p)!r} is not valid JSON: {e}") from None
+        raise ValueError(f"scene registry {str(p)!r} is not valid JSON ({e}); move it away or pick another --out") from None
     if not isinstance(data, dict) or not isinstance(data.get("scenes"), dict):
         raise ValueError(f"scene registry {str(p)!r}: expected an object with a 'scenes' mapping")
     return data

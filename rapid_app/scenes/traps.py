@@ -27,9 +27,14 @@ _PHI = 0.6180339887498949
 STRIP = 2.0  # m of free strip kept along each face of a trap barrier
 
 
+_PHI64 = 11400714819323198485  # round(phi * 2^64), odd: exact for every 64-bit seed
+
+
 def has_trap(seed: int, share: float) -> bool:
-    """Low-discrepancy choice: any N consecutive seeds hold about share*N traps."""
-    return math.fmod(seed * _PHI, 1.0) < share
+    """Low-discrepancy choice: any N consecutive seeds hold about share*N traps.
+
+    frac(seed * phi) in 64-bit fixed point, exact for seeds of any size."""
+    return ((int(seed) * _PHI64) % (1 << 64)) / float(1 << 64) < share
 
 
 def apply_trap(b: SceneBuilder, kind: str) -> dict:

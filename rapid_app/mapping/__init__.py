@@ -1,0 +1,1 @@
+"""Maps for the planner and the state: the privileged global ESDF and rolling local maps."""
