@@ -19,6 +19,10 @@ def warm_kernels():
     from rapid_kernels.geometry import PrimitiveSet
     from rapid_kernels.raycast import MeshHandle
     from rapid_kernels.dynamic import obstacle_positions
+    from rapid_kernels.esdf import ExactEsdf
+    from rapid_kernels.localmap import IncrementalEsdf
+    from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
+    from rapid_kernels.query import EsdfQuery
     from rapid_kernels.types import BOX, GridSpec
 
     for dev in DEVICES:
@@ -27,6 +31,14 @@ def warm_kernels():
         ps.distance(np.zeros((1, 3)))
         MeshHandle(np.eye(3), [[0, 1, 2]], device=dev).cast(np.zeros((1, 3)), [[1, 1, 1]])
         obstacle_positions([[0, 0, 0]], [[1, 0, 0]], [0.0], [0.0], [0.0], [[1, 0, 0]], [0.0], device=dev)
+        occ = np.zeros((1, 4, 4, 4), np.uint8)
+        occ[0, 1, 1, 1] = 1
+        esdf = ExactEsdf((4, 4, 4), 0.1, device=dev).compute(occ)
+        EsdfQuery((4, 4, 4), 0.1, device=dev).distance(esdf, [[0, 0, 0]], [[0.2, 0.2, 0.2]], [0])
+        om = OccupancyMaps((4, 4, 4), 0.1, device=dev)
+        om.integrate(np.ones((1, 2, 2), np.float32), np.zeros((1, 3)), np.array([[0, 0, 0, 1.0]]),
+                     Intrinsics(1.0, 1.0, 1.0, 1.0, 2, 2))
+        IncrementalEsdf((4, 4, 4), 0.1, 0.2, device=dev).update(om.state())
     yield
 
 
