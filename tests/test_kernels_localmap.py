@@ -94,3 +94,44 @@ def test_global_map_with_moving_obstacles_equals_full_recompute(device):
         state = gm.state.numpy().reshape(gm.grid.shape)
         assert moving.any()
         assert np.array_equal(state[~amb], (static | moving)[~amb])
+
+
+@pytest.mark.parametrize("incremental", [False, True])
+def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device, incremental):
+    import math
+
+    from scipy.spatial.transform import Rotation
+
+    from rapid_app.mapping.local_map import LocalMapFleet
+    from rapid_kernels.occupancy import Intrinsics
+    from rapid_kernels.types import GridSpec
+
+    fleet = LocalMapFleet(2, shape=(50, 50, 20), resolution=0.2, device=device, incremental=incremental)
+    intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
+    R = Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat()  # looking along +x
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(2.0, 4.0, (2, 24, 32)).astype(np.float32)
+    pos = np.array([[0.0, 0.0, 2.0], [10.0, 5.0, 2.0]])
+    quat = np.stack([R, R])
+    fleet.update(pos, depth, pos, quat, intr)
+    st0 = fleet.state.numpy().reshape(2, 50, 50, 20).copy()  # numpy() aliases device memory on the CPU
+    org0 = fleet.origins.copy()
+    # Move drone 0 by 1.3 m in x (a roll of 6-7 voxels), drone 1 by 0.1 m (no roll).
+    pos2 = pos + np.array([[1.3, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    shift = fleet.update(pos2, np.zeros_like(depth), pos2, quat, intr)  # no returns: free carving only
+    assert shift[0, 0] in (6, 7) and not shift[1].any()
+    st1 = fleet.state.numpy().reshape(2, 50, 50, 20)
+    s = shift[0, 0]
+    # Occupied voxels seen before keep their world position unless carved by the new rays.
+    g0 = GridSpec(tuple(org0[0]), 0.2, (50, 50, 20))
+    occ0 = np.argwhere(st0[0] == 1)
+    occ0 = occ0[occ0[:, 0] >= s]
+    moved = st1[0][occ0[:, 0] - s, occ0[:, 1], occ0[:, 2]]
+    assert np.isin(moved, [0, 1]).all() and (moved == 1).mean() > 0.5
+    assert (st1[0, 50 - s:] == 2).any()  # shifted-in voxels are unknown unless just carved
+    np.testing.assert_allclose(fleet.origins[0], org0[0] + [s * 0.2, 0, 0], atol=1e-9)
+    # ESDF and BEV equal the references on the current state.
+    ref = np.stack([np.clip(esdf_reference(st1[b], 0.2), -2, 2) for b in range(2)])
+    np.testing.assert_allclose(fleet.esdf.numpy().reshape(ref.shape), ref, atol=1e-6)
+    np.testing.assert_allclose(fleet.bev.numpy(), ref.min(axis=3), atol=1e-6)
+    assert g0.resolution == 0.2 and math.isfinite(float(fleet.bev.numpy().min()))

@@ -1,0 +1,107 @@
+"""Rolling local maps for a fleet (spec 5.4.1, Algorithm 6), one launch per stage.
+
+Per drone a 20 x 20 x 6 m grid at 0.2 m (100 x 100 x 30) centred on the drone. Each
+update: (1) when the drone has moved more than a voxel from the map centre, the map rolls
+by whole voxels so the drone is central again (shifted-in voxels UNKNOWN); (2) the depth
+frame is integrated (free along rays, occupied at returns); (3) the truncated ESDF
+([-2, 2] m) is recomputed for all maps in one batched launch, or with the windowed
+incremental update (``incremental=True``); (4) the BEV min-projection of eq. 25.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from rapid_kernels.esdf import ExactEsdf
+from rapid_kernels.localmap import IncrementalEsdf, bev_min, shift_maps
+from rapid_kernels.occupancy import Intrinsics, OccupancyMaps, OccupancyParams
+
+
+class LocalMapFleet:
+    """B rolling local maps on one device.
+
+    shape voxels, resolution m, truncation m. ``origins`` (B, 3) numpy: world position of
+    each map's lower corner, always a multiple of ``resolution`` from ``anchor``.
+    """
+
+    def __init__(self, batch: int, *, shape=(100, 100, 30), resolution: float = 0.2, truncation: float = 2.0,
+                 device: str = "cpu", unknown_occupied: bool = False, incremental: bool = False,
+                 params: OccupancyParams | None = None):
+        self.batch = int(batch)
+        self.shape = tuple(int(s) for s in shape)
+        self.res = float(resolution)
+        self.trunc = float(truncation)
+        self.device = device
+        self.unknown_occupied = bool(unknown_occupied)
+        self.occ = OccupancyMaps(self.shape, self.res, batch=self.batch, device=device, params=params)
+        self._spare = (wp.empty_like(self.occ.logodds), wp.empty_like(self.occ.observed))
+        self.incremental = bool(incremental)
+        if self.incremental:
+            self._inc = IncrementalEsdf(self.shape, self.res, self.trunc, batch=self.batch, device=device,
+                                        unknown_occupied=self.unknown_occupied)
+        else:
+            self._full = ExactEsdf(self.shape, self.res, batch=self.batch, device=device)
+            self._esdf = wp.empty(self.occ.size, dtype=float, device=device)
+        self._state = wp.empty(self.occ.size, dtype=wp.uint8, device=device)
+        self._bev = wp.empty(self.batch * self.shape[0] * self.shape[1], dtype=float, device=device)
+        self.origins = None
+
+    def _centred_origin(self, pos) -> np.ndarray:
+        half = 0.5 * np.asarray(self.shape) * self.res
+        return np.round((np.asarray(pos, np.float64) - half) / self.res) * self.res
+
+    def reset(self, positions):
+        """Empty (UNKNOWN) maps centred on ``positions`` (B, 3) m."""
+        self.origins = self._centred_origin(np.asarray(positions).reshape(self.batch, 3))
+        self.occ.set_origins(self.origins)
+        self.occ.logodds.zero_()
+        self.occ.observed.zero_()
+
+    def update(self, positions, depth, cam_pos, cam_quat, intr: Intrinsics):
+        """Roll, integrate one depth frame per drone, and refresh ESDF and BEV.
+
+        positions (B, 3) m drone positions; depth (B, H, W) m; cam_pos (B, 3) m;
+        cam_quat (B, 4) xyzw (optical frame in the world). Returns the shifts (B, 3) int.
+        """
+        pos = np.asarray(positions, np.float64).reshape(self.batch, 3)
+        if self.origins is None:
+            self.reset(pos)
+        want = self._centred_origin(pos)
+        shift = np.round((want - self.origins) / self.res).astype(np.int32)
+        # Algorithm 6: roll only when the drone is more than a voxel off centre.
+        shift[np.abs(shift).max(axis=1) <= 1] = 0
+        if shift.any():
+            shift_maps(self.occ.logodds, self.occ.observed, shift, self.shape, self.batch, device=self.device,
+                       out=self._spare)
+            old = (self.occ.logodds, self.occ.observed)
+            self.occ.logodds, self.occ.observed = self._spare
+            self._spare = old
+            self.origins = self.origins + shift * self.res
+            self.occ.set_origins(self.origins)
+        self.occ.integrate(depth, cam_pos, cam_quat, intr)
+        self.occ.state(out=self._state)
+        if self.incremental:
+            if shift.any():
+                self._inc.reset(self._state)  # a roll moves every voxel
+            else:
+                self._inc.update(self._state)
+        else:
+            self._full.compute(self._state, unknown_occupied=self.unknown_occupied, truncation=self.trunc,
+                               far=self.trunc, out=self._esdf)
+        bev_min(self.esdf, self.shape, self.batch, device=self.device, out=self._bev)
+        return shift
+
+    @property
+    def esdf(self):
+        """(B*nx*ny*nz,) float32 truncated ESDF, metres."""
+        return self._inc.esdf if self.incremental else self._esdf
+
+    @property
+    def state(self):
+        return self._state
+
+    @property
+    def bev(self):
+        """(B, nx, ny) float32 min over z of the ESDF (eq. 25)."""
+        return self._bev.reshape((self.batch, self.shape[0], self.shape[1]))
