@@ -227,3 +227,43 @@ register(Benchmark(
     peer_name="scipy edt",
     prepare=_local_esdf_case,
 ))
+
+
+def _fleet_case(size: str, device: str) -> Case:
+    import math
+
+    import warp as wp
+    from scipy.spatial.transform import Rotation
+
+    from rapid_kernels.occupancy import Intrinsics
+
+    from ..mapping.local_map import LocalMapFleet
+
+    img, n = size.split(":")
+    w, h = (int(v) for v in img.split("x"))
+    batch = int(n)
+    fleet = LocalMapFleet(batch, device=device)
+    f = 0.5 * w / math.tan(math.radians(36.0))
+    intr = Intrinsics(f, f, 0.5 * w, 0.5 * h, w, h)
+    depth = wp.array(_depth_frames(batch, h, w, device).reshape(-1), dtype=float, device=device)
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-20, 20, (batch, 3))
+    yaw = rng.uniform(0, 2 * math.pi, batch)
+    R = np.stack([np.stack([np.sin(yaw), -np.cos(yaw), 0 * yaw], 1), np.tile([0, 0, -1.0], (batch, 1)),
+                  np.stack([np.cos(yaw), np.sin(yaw), 0 * yaw], 1)], axis=2)
+    quat = wp.array(Rotation.from_matrix(R).as_quat().astype(np.float32), dtype=wp.quat, device=device)
+    cam = wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device)
+    fleet.update(pos, depth, cam, quat, intr)
+    return Case(size=size, work=f"{batch} drones: integrate a {w}x{h} frame each + ESDF (T 2 m) + BEV of 100x100x30 maps",
+                run=lambda: fleet.update(pos, depth, cam, quat, intr))
+
+
+register(Benchmark(
+    name="local-fleet",
+    description="one 10 Hz local-map update of a fleet (Algorithm 6): integrate, ESDF, BEV",
+    sizes=["64x64:16", "64x64:1024"],
+    quick_sizes=["64x64:16"],
+    heavy=["64x64:1024"],
+    peer_name=None,
+    prepare=_fleet_case,
+))
