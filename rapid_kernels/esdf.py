@@ -79,9 +79,57 @@ def _sweep_first_axis(
 
 
 @wp.func
+def _is_occ(c: int, unknown_occupied: int) -> bool:
+    return c == 1 or (c == 2 and unknown_occupied != 0)
+
+
+@wp.kernel
+def _scan_first_axis(
+    # Data in:
+    occ_in: wp.array(dtype=wp.uint8),
+    unknown_occupied: int,
+    n: int,
+    # Out:
+    d_occ_out: wp.array(dtype=float),
+    d_free_out: wp.array(dtype=float),
+):
+    # One thread per voxel: scan outwards along z for the nearest voxel of the other kind
+    # (the nearest of the same kind is the voxel itself, distance 0). Neighbouring threads
+    # read neighbouring bytes, which the GPU coalesces; lines are short (nz <= a few 100).
+    t = wp.tid()
+    k = t % n
+    base = t - k
+    me = _is_occ(int(occ_in[t]), unknown_occupied)
+    best = _NONE
+    for d in range(1, n):
+        lo = k - d
+        hi = k + d
+        if lo < 0 and hi >= n:
+            break
+        found = False
+        if lo >= 0:
+            if _is_occ(int(occ_in[base + lo]), unknown_occupied) != me:
+                found = True
+        if hi < n:
+            if _is_occ(int(occ_in[base + hi]), unknown_occupied) != me:
+                found = True
+        if found:
+            best = float(d * d)
+            break
+    if me:
+        d_occ_out[t] = 0.0
+        d_free_out[t] = best
+    else:
+        d_occ_out[t] = best
+        d_free_out[t] = 0.0
+
+
+@wp.func
 def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.array(dtype=wp.int32),
-              z: wp.array(dtype=wp.float64), base: int, stride: int, n: int, sbase: int):
+              z: wp.array(dtype=wp.float64), base: int, stride: int, n: int, line: int, nlines: int):
     # Lower envelope of parabolas f[q] + (x - q)^2 over the finite entries of one line.
+    # Scratch entry k of this line lives at k * nlines + line, so that neighbouring threads
+    # (neighbouring lines) touch neighbouring addresses: coalesced on the GPU.
     k = int(-1)
     for q in range(n):
         fq = f_in[base + q * stride]
@@ -89,30 +137,30 @@ def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.a
             continue
         if k < 0:
             k = 0
-            v[sbase] = q
-            z[sbase] = wp.float64(-1.0e30)
-            z[sbase + 1] = wp.float64(1.0e30)
+            v[line] = q
+            z[line] = wp.float64(-1.0e30)
+            z[nlines + line] = wp.float64(1.0e30)
             continue
         fqq = wp.float64(fq) + wp.float64(q * q)
-        vk = int(v[sbase + k])
+        vk = int(v[k * nlines + line])
         s = (fqq - (wp.float64(f_in[base + vk * stride]) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
-        while s <= z[sbase + k]:
+        while s <= z[k * nlines + line]:
             k -= 1
-            vk = int(v[sbase + k])
+            vk = int(v[k * nlines + line])
             s = (fqq - (wp.float64(f_in[base + vk * stride]) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
         k += 1
-        v[sbase + k] = q
-        z[sbase + k] = s
-        z[sbase + k + 1] = wp.float64(1.0e30)
+        v[k * nlines + line] = q
+        z[k * nlines + line] = s
+        z[(k + 1) * nlines + line] = wp.float64(1.0e30)
     if k < 0:
         for q in range(n):
             d_out[base + q * stride] = _NONE
         return
     j = int(0)
     for q in range(n):
-        while z[sbase + j + 1] < wp.float64(q):
+        while z[(j + 1) * nlines + line] < wp.float64(q):
             j += 1
-        vj = int(v[sbase + j])
+        vj = int(v[j * nlines + line])
         d_out[base + q * stride] = float((q - vj) * (q - vj)) + f_in[base + vj * stride]
 
 
@@ -126,6 +174,7 @@ def _envelope_pass(
     inner: int,
     inner_stride: int,
     outer_stride: int,
+    nlines: int,
     # Scratch:
     v_tmp: wp.array(dtype=wp.int32),
     z_tmp: wp.array(dtype=wp.float64),
@@ -138,8 +187,8 @@ def _envelope_pass(
     o = line // inner
     i = line - o * inner
     base = o * outer_stride + i * inner_stride
-    _envelope(f_occ_in, d_occ_out, v_tmp, z_tmp, base, stride, n, line * (n + 1))
-    _envelope(f_free_in, d_free_out, v_tmp, z_tmp, base, stride, n, line * (n + 1))
+    _envelope(f_occ_in, d_occ_out, v_tmp, z_tmp, base, stride, n, line, nlines)
+    _envelope(f_free_in, d_free_out, v_tmp, z_tmp, base, stride, n, line, nlines)
 
 
 @wp.kernel
@@ -228,14 +277,19 @@ class ExactEsdf:
         dev = self.device
         a_o, a_f = self._a
         b_o, b_f = self._b
-        wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
-                  outputs=[a_o, a_f], device=dev)
+        if str(dev).startswith("cuda"):
+            wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz],
+                      outputs=[a_o, a_f], device=dev)
+        else:  # one thread: two sweeps per line do less work than scanning per voxel
+            wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
+                      outputs=[a_o, a_f], device=dev)
         # y pass: lines (b, x, z), stride nz; outer = (b, x) with stride ny*nz, inner = z.
-        wp.launch(_envelope_pass, dim=B * nx * nz, inputs=[a_o, a_f, ny, nz, nz, 1, ny * nz, self._v, self._z],
+        wp.launch(_envelope_pass, dim=B * nx * nz,
+                  inputs=[a_o, a_f, ny, nz, nz, 1, ny * nz, B * nx * nz, self._v, self._z],
                   outputs=[b_o, b_f], device=dev)
         # x pass: lines (b, y, z), stride ny*nz; outer = b with stride nx*ny*nz, inner = (y, z).
-        wp.launch(_envelope_pass, dim=B * ny * nz, inputs=[b_o, b_f, nx, ny * nz, ny * nz, 1, nx * ny * nz,
-                                                          self._v, self._z],
+        wp.launch(_envelope_pass, dim=B * ny * nz,
+                  inputs=[b_o, b_f, nx, ny * nz, ny * nz, 1, nx * ny * nz, B * ny * nz, self._v, self._z],
                   outputs=[a_o, a_f], device=dev)
         if out is None:
             out = wp.empty(self.total, dtype=float, device=dev)

@@ -63,3 +63,21 @@ def test_refuses_grids_that_cannot_fit():
     with pytest.raises(ValueError, match="reduce nx"):
         check_grid_size((2**20, 2**10, 4), 1)
     check_grid_size((500, 500, 100), 1)
+
+
+def test_both_first_pass_kernels_agree(device):
+    # The GPU path scans per voxel, the CPU path sweeps per line: same squared distances.
+    import warp as wp
+
+    from rapid_kernels.esdf import _scan_first_axis, _sweep_first_axis
+    rng = np.random.default_rng(5)
+    occ = rng.integers(0, 3, (6, 7, 13)).astype(np.uint8)
+    flat = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
+    outs = []
+    for kern, dim in ((_scan_first_axis, occ.size), (_sweep_first_axis, 6 * 7)):
+        a = wp.empty(occ.size, dtype=float, device=device)
+        b = wp.empty(occ.size, dtype=float, device=device)
+        wp.launch(kern, dim=dim, inputs=[flat, 1, 13], outputs=[a, b], device=device)
+        outs.append((a.numpy().copy(), b.numpy().copy()))
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])
