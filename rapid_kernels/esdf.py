@@ -192,6 +192,45 @@ def _envelope_pass(
 
 
 @wp.kernel
+def _scan_pass(
+    # Data in:
+    f_occ_in: wp.array(dtype=float),
+    f_free_in: wp.array(dtype=float),
+    n: int,
+    stride: int,
+    cap: float,
+    # Out:
+    d_occ_out: wp.array(dtype=float),
+    d_free_out: wp.array(dtype=float),
+):
+    # One thread per voxel: d(q) = min_q' f(q') + (q - q')^2 by scanning outwards until
+    # (q - q')^2 reaches the best value so far (exact: farther q' cannot do better).
+    # Values are capped at ``cap``; min(cap, .) commutes with this min-plus step, so a
+    # capped input gives the exactly capped output and bounds the scan.
+    t = wp.tid()
+    q = (t // stride) % n
+    base = t - q * stride
+    bo = wp.min(f_occ_in[t], cap)
+    bf = wp.min(f_free_in[t], cap)
+    d = int(1)
+    while d < n:
+        dd = float(d * d)
+        if dd >= bo and dd >= bf:
+            break
+        lo = q - d
+        hi = q + d
+        if lo >= 0:
+            bo = wp.min(bo, f_occ_in[base + lo * stride] + dd)
+            bf = wp.min(bf, f_free_in[base + lo * stride] + dd)
+        if hi < n:
+            bo = wp.min(bo, f_occ_in[base + hi * stride] + dd)
+            bf = wp.min(bf, f_free_in[base + hi * stride] + dd)
+        d += 1
+    d_occ_out[t] = bo
+    d_free_out[t] = bf
+
+
+@wp.kernel
 def _combine(
     # Data in:
     occ_in: wp.array(dtype=wp.uint8),
@@ -247,7 +286,7 @@ class ExactEsdf:
     in metres, as a wp.array on the device (``out`` reused when given).
     """
 
-    def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu"):
+    def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto"):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -263,6 +302,11 @@ class ExactEsdf:
         self._v = wp.empty(lines * (nmax + 1), dtype=wp.int32, device=device)
         self._z = wp.empty(lines * (nmax + 1), dtype=wp.float64, device=device)
         self.far = self.resolution * math.sqrt(nx * nx + ny * ny + nz * nz)
+        # "scan": per-voxel passes (many threads, work bounded by the distance or the
+        # truncation: the GPU's choice); "envelope": per-line O(n) passes (one CPU thread).
+        if method not in ("auto", "scan", "envelope"):
+            raise ValueError(f"ExactEsdf: method {method!r}; use auto, scan or envelope")
+        self.method = ("scan" if str(device).startswith("cuda") else "envelope") if method == "auto" else method
 
     def compute(self, occ, *, unknown_occupied: bool = False, truncation: float | None = None, far=None, out=None):
         nx, ny, nz = self.shape
@@ -277,12 +321,16 @@ class ExactEsdf:
         dev = self.device
         a_o, a_f = self._a
         b_o, b_f = self._b
-        if str(dev).startswith("cuda"):
+        if self.method == "scan":
             wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz],
                       outputs=[a_o, a_f], device=dev)
-        else:  # one thread: two sweeps per line do less work than scanning per voxel
-            wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
-                      outputs=[a_o, a_f], device=dev)
+            # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
+            cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
+            wp.launch(_scan_pass, dim=self.total, inputs=[a_o, a_f, ny, nz, cap], outputs=[b_o, b_f], device=dev)
+            wp.launch(_scan_pass, dim=self.total, inputs=[b_o, b_f, nx, ny * nz, cap], outputs=[a_o, a_f], device=dev)
+            return self._finish(flat, a_o, a_f, unknown_occupied, truncation, far, out)
+        wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
+                  outputs=[a_o, a_f], device=dev)
         # y pass: lines (b, x, z), stride nz; outer = (b, x) with stride ny*nz, inner = z.
         wp.launch(_envelope_pass, dim=B * nx * nz,
                   inputs=[a_o, a_f, ny, nz, nz, 1, ny * nz, B * nx * nz, self._v, self._z],
@@ -291,6 +339,12 @@ class ExactEsdf:
         wp.launch(_envelope_pass, dim=B * ny * nz,
                   inputs=[b_o, b_f, nx, ny * nz, ny * nz, 1, nx * ny * nz, B * ny * nz, self._v, self._z],
                   outputs=[a_o, a_f], device=dev)
+        return self._finish(flat, a_o, a_f, unknown_occupied, truncation, far, out)
+
+    def _finish(self, flat, a_o, a_f, unknown_occupied, truncation, far, out):
+        nx, ny, nz = self.shape
+        B = self.batch
+        dev = self.device
         if out is None:
             out = wp.empty(self.total, dtype=float, device=dev)
         out_flat = out.reshape((self.total,)) if out.ndim != 1 else out

@@ -6,16 +6,17 @@ import pytest
 from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, esdf_reference
 
 
+@pytest.mark.parametrize("method", ["envelope", "scan"])
 @pytest.mark.parametrize("shape", [(7, 9, 5), (40, 33, 21), (64, 3, 2), (1, 1, 6), (2, 50, 1)])
 @pytest.mark.parametrize("p", [0.01, 0.2, 0.7])
-def test_exact_esdf_equals_scipy(device, shape, p):
+def test_exact_esdf_equals_scipy(device, shape, p, method):
     rng = np.random.default_rng(hash((shape, p)) % 2**32)
     B = 3
     occ = (rng.random((B,) + shape) < p).astype(np.uint8)
     occ[0] = np.where(rng.random(shape) < 0.3, UNKNOWN, occ[0])
     occ[1].flat[rng.integers(occ[1].size)] = OCCUPIED  # at least one obstacle
     occ[2].flat[rng.integers(occ[2].size)] = 0  # at least one free voxel
-    e = ExactEsdf(shape, 0.15, batch=B, device=device)
+    e = ExactEsdf(shape, 0.15, batch=B, device=device, method=method)
     for unknown_occupied in (False, True):
         got = e.compute(occ, unknown_occupied=unknown_occupied).numpy()
         for b in range(B):
@@ -26,12 +27,23 @@ def test_exact_esdf_equals_scipy(device, shape, p):
             np.testing.assert_allclose(got[b], ref, rtol=1e-6, atol=1e-6)
 
 
-def test_single_voxel_all_free_all_occupied(device):
+@pytest.mark.parametrize("method", ["envelope", "scan"])
+def test_truncated_scan_equals_clamped_reference(device, method):
+    rng = np.random.default_rng(8)
+    occ = (rng.random((2, 30, 25, 12)) < 0.01).astype(np.uint8)
+    e = ExactEsdf((30, 25, 12), 0.2, batch=2, device=device, method=method)
+    got = e.compute(occ, truncation=0.6, far=0.6).numpy()
+    for b in range(2):
+        np.testing.assert_allclose(got[b], np.clip(esdf_reference(occ[b], 0.2), -0.6, 0.6), atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["envelope", "scan"])
+def test_single_voxel_all_free_all_occupied(device, method):
     shape = (11, 8, 6)
     occ = np.zeros((3,) + shape, np.uint8)
     occ[0, 5, 3, 2] = OCCUPIED
     occ[2] = OCCUPIED
-    e = ExactEsdf(shape, 0.2, batch=3, device=device)
+    e = ExactEsdf(shape, 0.2, batch=3, device=device, method=method)
     got = e.compute(occ).numpy()
     idx = np.indices(shape).transpose(1, 2, 3, 0)
     want = 0.2 * np.linalg.norm(idx - np.array([5, 3, 2]), axis=-1)
