@@ -89,9 +89,8 @@ def _scan_first_axis(
     occ_in: wp.array(dtype=wp.uint8),
     unknown_occupied: int,
     n: int,
-    # Out:
-    d_occ_out: wp.array(dtype=float),
-    d_free_out: wp.array(dtype=float),
+    # Out: (squared distance to the nearest occupied, to the nearest free) per voxel
+    d_out: wp.array(dtype=wp.vec2),
 ):
     # One thread per voxel: scan outwards along z for the nearest voxel of the other kind
     # (the nearest of the same kind is the voxel itself, distance 0). Neighbouring threads
@@ -117,11 +116,9 @@ def _scan_first_axis(
             best = float(d * d)
             break
     if me:
-        d_occ_out[t] = 0.0
-        d_free_out[t] = best
+        d_out[t] = wp.vec2(0.0, best)
     else:
-        d_occ_out[t] = best
-        d_free_out[t] = 0.0
+        d_out[t] = wp.vec2(best, 0.0)
 
 
 @wp.func
@@ -193,15 +190,13 @@ def _envelope_pass(
 
 @wp.kernel
 def _scan_pass(
-    # Data in:
-    f_occ_in: wp.array(dtype=float),
-    f_free_in: wp.array(dtype=float),
+    # Data in: (to occupied, to free) squared distances, interleaved: one 8-byte load
+    f_in: wp.array(dtype=wp.vec2),
     n: int,
     stride: int,
     cap: float,
     # Out:
-    d_occ_out: wp.array(dtype=float),
-    d_free_out: wp.array(dtype=float),
+    d_out: wp.array(dtype=wp.vec2),
 ):
     # One thread per voxel: d(q) = min_q' f(q') + (q - q')^2 by scanning outwards until
     # (q - q')^2 reaches the best value so far (exact: farther q' cannot do better).
@@ -210,8 +205,9 @@ def _scan_pass(
     t = wp.tid()
     q = (t // stride) % n
     base = t - q * stride
-    bo = wp.min(f_occ_in[t], cap)
-    bf = wp.min(f_free_in[t], cap)
+    f = f_in[t]
+    bo = wp.min(f[0], cap)
+    bf = wp.min(f[1], cap)
     d = int(1)
     while d < n:
         dd = float(d * d)
@@ -220,14 +216,31 @@ def _scan_pass(
         lo = q - d
         hi = q + d
         if lo >= 0:
-            bo = wp.min(bo, f_occ_in[base + lo * stride] + dd)
-            bf = wp.min(bf, f_free_in[base + lo * stride] + dd)
+            g = f_in[base + lo * stride]
+            bo = wp.min(bo, g[0] + dd)
+            bf = wp.min(bf, g[1] + dd)
         if hi < n:
-            bo = wp.min(bo, f_occ_in[base + hi * stride] + dd)
-            bf = wp.min(bf, f_free_in[base + hi * stride] + dd)
+            g = f_in[base + hi * stride]
+            bo = wp.min(bo, g[0] + dd)
+            bf = wp.min(bf, g[1] + dd)
         d += 1
-    d_occ_out[t] = bo
-    d_free_out[t] = bf
+    d_out[t] = wp.vec2(bo, bf)
+
+
+@wp.func
+def _signed(o: bool, d_occ: float, d_free: float, resolution: float, far: float, truncation: float) -> float:
+    d = float(0.0)
+    if o:
+        d = -far
+        if d_free < 1.0e29:
+            d = -resolution * wp.sqrt(d_free)
+    else:
+        d = far
+        if d_occ < 1.0e29:
+            d = resolution * wp.sqrt(d_occ)
+    if truncation > 0.0:
+        d = wp.clamp(d, -truncation, truncation)
+    return d
 
 
 @wp.kernel
@@ -244,20 +257,26 @@ def _combine(
     esdf_out: wp.array(dtype=float),
 ):
     t = wp.tid()
-    c = int(occ_in[t])
-    o = c == 1 or (c == 2 and unknown_occupied != 0)
-    d = float(0.0)
-    if o:
-        d = -far
-        if d_free_in[t] < 1.0e29:
-            d = -resolution * wp.sqrt(d_free_in[t])
-    else:
-        d = far
-        if d_occ_in[t] < 1.0e29:
-            d = resolution * wp.sqrt(d_occ_in[t])
-    if truncation > 0.0:
-        d = wp.clamp(d, -truncation, truncation)
-    esdf_out[t] = d
+    o = _is_occ(int(occ_in[t]), unknown_occupied)
+    esdf_out[t] = _signed(o, d_occ_in[t], d_free_in[t], resolution, far, truncation)
+
+
+@wp.kernel
+def _combine_pairs(
+    # Data in:
+    occ_in: wp.array(dtype=wp.uint8),
+    d_in: wp.array(dtype=wp.vec2),
+    unknown_occupied: int,
+    resolution: float,
+    far: float,
+    truncation: float,
+    # Out:
+    esdf_out: wp.array(dtype=float),
+):
+    t = wp.tid()
+    o = _is_occ(int(occ_in[t]), unknown_occupied)
+    p = d_in[t]
+    esdf_out[t] = _signed(o, p[0], p[1], resolution, far, truncation)
 
 
 def check_grid_size(shape, batch: int = 1, *, device: str = "cpu", bytes_per_voxel: int = 40):
@@ -297,16 +316,19 @@ class ExactEsdf:
         self.total = total
         lines = max(self.batch * ny * nz, self.batch * nx * nz)
         nmax = max(nx, ny)
-        self._a = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
-        self._b = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
-        self._v = wp.empty(lines * (nmax + 1), dtype=wp.int32, device=device)
-        self._z = wp.empty(lines * (nmax + 1), dtype=wp.float64, device=device)
         self.far = self.resolution * math.sqrt(nx * nx + ny * ny + nz * nz)
         # "scan": per-voxel passes (many threads, work bounded by the distance or the
         # truncation: the GPU's choice); "envelope": per-line O(n) passes (one CPU thread).
         if method not in ("auto", "scan", "envelope"):
             raise ValueError(f"ExactEsdf: method {method!r}; use auto, scan or envelope")
         self.method = ("scan" if str(device).startswith("cuda") else "envelope") if method == "auto" else method
+        if self.method == "scan":
+            self._pairs = [wp.empty(total, dtype=wp.vec2, device=device) for _ in range(2)]
+        else:
+            self._a = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
+            self._b = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
+            self._v = wp.empty(lines * (nmax + 1), dtype=wp.int32, device=device)
+            self._z = wp.empty(lines * (nmax + 1), dtype=wp.float64, device=device)
 
     def compute(self, occ, *, unknown_occupied: bool = False, truncation: float | None = None, far=None, out=None):
         nx, ny, nz = self.shape
@@ -319,16 +341,17 @@ class ExactEsdf:
         if flat.shape[0] != self.total:
             raise ValueError(f"ExactEsdf: occupancy has {flat.shape[0]} voxels, expected {B}x{nx}x{ny}x{nz}")
         dev = self.device
-        a_o, a_f = self._a
-        b_o, b_f = self._b
         if self.method == "scan":
-            wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz],
-                      outputs=[a_o, a_f], device=dev)
+            p0, p1 = self._pairs
+            wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz], outputs=[p0],
+                      device=dev)
             # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
             cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
-            wp.launch(_scan_pass, dim=self.total, inputs=[a_o, a_f, ny, nz, cap], outputs=[b_o, b_f], device=dev)
-            wp.launch(_scan_pass, dim=self.total, inputs=[b_o, b_f, nx, ny * nz, cap], outputs=[a_o, a_f], device=dev)
-            return self._finish(flat, a_o, a_f, unknown_occupied, truncation, far, out)
+            wp.launch(_scan_pass, dim=self.total, inputs=[p0, ny, nz, cap], outputs=[p1], device=dev)
+            wp.launch(_scan_pass, dim=self.total, inputs=[p1, nx, ny * nz, cap], outputs=[p0], device=dev)
+            return self._finish(flat, p0, None, unknown_occupied, truncation, far, out)
+        a_o, a_f = self._a
+        b_o, b_f = self._b
         wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                   outputs=[a_o, a_f], device=dev)
         # y pass: lines (b, x, z), stride nz; outer = (b, x) with stride ny*nz, inner = z.
@@ -348,10 +371,15 @@ class ExactEsdf:
         if out is None:
             out = wp.empty(self.total, dtype=float, device=dev)
         out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
-        wp.launch(_combine, dim=self.total,
-                  inputs=[flat, a_o, a_f, int(unknown_occupied), self.resolution,
-                          float(self.far if far is None else far), float(truncation or 0.0)],
-                  outputs=[out_flat], device=dev)
+        far = float(self.far if far is None else far)
+        if a_f is None:  # interleaved (to occupied, to free) pairs from the scan passes
+            wp.launch(_combine_pairs, dim=self.total,
+                      inputs=[flat, a_o, int(unknown_occupied), self.resolution, far, float(truncation or 0.0)],
+                      outputs=[out_flat], device=dev)
+        else:
+            wp.launch(_combine, dim=self.total,
+                      inputs=[flat, a_o, a_f, int(unknown_occupied), self.resolution, far, float(truncation or 0.0)],
+                      outputs=[out_flat], device=dev)
         return out_flat.reshape((B, nx, ny, nz))
 
 

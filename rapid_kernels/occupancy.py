@@ -55,6 +55,18 @@ class Intrinsics:
 
 
 @wp.func
+def _dda_axis(start: float, delta: float, cell: int, step: int):
+    # Ray parameter per voxel crossed (tdelta) and to the first face crossed (tmax) along
+    # one axis, for a ray start + t * delta, t in [0, 1] (Amanatides-Woo).
+    if wp.abs(delta) <= 1.0e-12:
+        return 1.0e30, 1.0e30
+    face = float(cell + 1)
+    if step < 0:
+        face = float(cell)
+    return 1.0 / wp.abs(delta), (face - start) / delta
+
+
+@wp.func
 def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int):
     if i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]:
         wp.atomic_max(flags, ((b * dims[0] + i) * dims[1] + j) * dims[2] + k, value)
@@ -119,31 +131,9 @@ def _cast_rays(
         sj = -1
     if dvec[2] < 0.0:
         sk = -1
-    inf = 1.0e30
-    tdx = inf
-    tdy = inf
-    tdz = inf
-    tmx = inf
-    tmy = inf
-    tmz = inf
-    if wp.abs(dvec[0]) > 1.0e-12:
-        tdx = 1.0 / wp.abs(dvec[0])
-        nxt = float(i + 1)
-        if si < 0:
-            nxt = float(i)
-        tmx = (nxt - a[0]) / dvec[0]
-    if wp.abs(dvec[1]) > 1.0e-12:
-        tdy = 1.0 / wp.abs(dvec[1])
-        nxt = float(j + 1)
-        if sj < 0:
-            nxt = float(j)
-        tmy = (nxt - a[1]) / dvec[1]
-    if wp.abs(dvec[2]) > 1.0e-12:
-        tdz = 1.0 / wp.abs(dvec[2])
-        nxt = float(k + 1)
-        if sk < 0:
-            nxt = float(k)
-        tmz = (nxt - a[2]) / dvec[2]
+    tdx, tmx = _dda_axis(a[0], dvec[0], i, si)
+    tdy, tmy = _dda_axis(a[1], dvec[1], j, sj)
+    tdz, tmz = _dda_axis(a[2], dvec[2], k, sk)
     steps = wp.abs(ie - i) + wp.abs(je - j) + wp.abs(ke - k)
     for _s in range(steps):
         if i == ie and j == je and k == ke:

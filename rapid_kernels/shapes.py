@@ -103,3 +103,18 @@ def primitive_aabbs(kind, pos, quat, params) -> tuple[np.ndarray, np.ndarray]:
         lo[m] += np.minimum(c0 - r0[:, None] * disc, c1 - r1[:, None] * disc)
         hi[m] += np.maximum(c0 + r0[:, None] * disc, c1 + r1[:, None] * disc)
     return lo, hi
+
+
+def optical_quat_from_yaw(yaw) -> np.ndarray:
+    """Quaternions (x, y, z, w), shape (..., 4), of camera optical frames (x right, y down,
+    z forward) looking horizontally along world heading ``yaw`` (rad), world z up."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    z = np.zeros_like(yaw)
+    right = np.stack([s, -c, z], -1)
+    down = np.stack([z, z, z - 1.0], -1)
+    fwd = np.stack([c, s, z], -1)
+    R = np.stack([right, down, fwd], axis=-1)  # columns: the optical axes in the world
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat().reshape(yaw.shape + (4,))

@@ -10,7 +10,7 @@ from rapid_app.scenes.mesh import tessellate
 from rapid_kernels.geometry import PrimitiveSet
 from rapid_kernels.occupancy import Intrinsics, OccupancyMaps, OccupancyParams
 from rapid_kernels.raycast import MeshHandle
-from rapid_kernels.shapes import quat_from_axis_angle
+from rapid_kernels.shapes import optical_quat_from_yaw, quat_from_axis_angle
 from rapid_kernels.types import BOX, GridSpec
 
 RES = 0.1
@@ -22,12 +22,7 @@ BOX_Q = quat_from_axis_angle([0, 0, 1], 0.3)
 
 
 def optical_to_world(yaw):
-    """Rotation (xyzw) of a camera optical frame (x right, y down, z forward) looking
-    along world heading ``yaw`` with world z up."""
-    fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-    down = np.array([0.0, 0.0, -1.0])
-    return Rotation.from_matrix(np.stack([right, down, fwd], axis=1)).as_quat()
+    return optical_quat_from_yaw(yaw)
 
 
 def render_depth(cam_pos, cam_q, intr, device):
@@ -107,3 +102,11 @@ def test_repeated_frames_clamp_and_no_return_carves(device):
     assert (st == 1).sum() == 0 and (st == 0).sum() > 500
     free_c = GridSpec(tuple(ORIGIN), RES, SHAPE).centres()[st == 0]
     assert np.linalg.norm(free_c - cam_pos, axis=1).max() <= 2.0 + RES * math.sqrt(3)
+
+
+def test_optical_frame_quaternion():
+    from scipy.spatial.transform import Rotation
+    R = Rotation.from_quat(optical_quat_from_yaw(0.5)).as_matrix()
+    np.testing.assert_allclose(R @ [0, 0, 1], [math.cos(0.5), math.sin(0.5), 0], atol=1e-12)  # forward
+    np.testing.assert_allclose(R @ [0, 1, 0], [0, 0, -1], atol=1e-12)  # image down = world down
+    np.testing.assert_allclose(R @ [1, 0, 0], [math.sin(0.5), -math.cos(0.5), 0], atol=1e-12)  # right

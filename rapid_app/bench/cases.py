@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rapid_kernels.shapes import optical_quat_from_yaw
+
 
 
 from . import Benchmark, Case, register
@@ -159,12 +161,7 @@ def _occupancy_case(size: str, device: str) -> Case:
     depth = wp.array(_depth_frames(batch, h, w, device).reshape(-1), dtype=float, device=device)
     rng = np.random.default_rng(1)
     yaw = rng.uniform(0, 2 * math.pi, batch)
-    # Optical frame looking along yaw, z up: columns right, down, forward.
-    R = np.stack([np.stack([np.sin(yaw), -np.cos(yaw), 0 * yaw], 1), np.tile([0, 0, -1.0], (batch, 1)),
-                  np.stack([np.cos(yaw), np.sin(yaw), 0 * yaw], 1)], axis=2)
-    from scipy.spatial.transform import Rotation
-
-    quat = wp.array(Rotation.from_matrix(R).as_quat().astype(np.float32), dtype=wp.quat, device=device)
+    quat = wp.array(optical_quat_from_yaw(yaw).astype(np.float32), dtype=wp.quat, device=device)
     pos = wp.array(np.tile([0.0, 0.0, 0.5 * ext[2]], (batch, 1)).astype(np.float32), dtype=wp.vec3, device=device)
     return Case(size=size, work=f"{batch} map(s) {'x'.join(map(str, shape))}, {batch * w * h / 1e6:.2f} M rays",
                 run=lambda: om.integrate(depth, pos, quat, intr))
@@ -233,7 +230,6 @@ def _fleet_case(size: str, device: str) -> Case:
     import math
 
     import warp as wp
-    from scipy.spatial.transform import Rotation
 
     from rapid_kernels.occupancy import Intrinsics
 
@@ -249,9 +245,7 @@ def _fleet_case(size: str, device: str) -> Case:
     rng = np.random.default_rng(3)
     pos = rng.uniform(-20, 20, (batch, 3))
     yaw = rng.uniform(0, 2 * math.pi, batch)
-    R = np.stack([np.stack([np.sin(yaw), -np.cos(yaw), 0 * yaw], 1), np.tile([0, 0, -1.0], (batch, 1)),
-                  np.stack([np.cos(yaw), np.sin(yaw), 0 * yaw], 1)], axis=2)
-    quat = wp.array(Rotation.from_matrix(R).as_quat().astype(np.float32), dtype=wp.quat, device=device)
+    quat = wp.array(optical_quat_from_yaw(yaw).astype(np.float32), dtype=wp.quat, device=device)
     cam = wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device)
     fleet.update(pos, depth, cam, quat, intr)
     return Case(size=size, work=f"{batch} drones: integrate a {w}x{h} frame each + ESDF (T 2 m) + BEV of 100x100x30 maps",
