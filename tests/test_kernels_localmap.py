@@ -64,7 +64,8 @@ def test_incremental_update_equals_full_recompute(device, unknown_occupied):
     assert inc.update(state) == 0
 
 
-def test_global_map_with_moving_obstacles_equals_full_recompute(device):
+@pytest.mark.parametrize("res", [0.4, 0.2])
+def test_global_map_with_moving_obstacles_equals_full_recompute(device, res):
     from rapid_app.config import ScenesConfig
     from rapid_app.mapping.global_map import GlobalMap
     from rapid_app.scenes import generate_scene
@@ -72,14 +73,14 @@ def test_global_map_with_moving_obstacles_equals_full_recompute(device):
     from rapid_kernels.reference import occupancy_reference
 
     sc = generate_scene("office", 5)
-    gm = GlobalMap(sc, 0.4, truncation=2.0, device=device)
+    gm = GlobalMap(sc, res, truncation=2.0, device=device)
     static = occupancy_reference(sc.prim_kind, sc.prim_pos, sc.prim_quat, sc.prim_params, gm.grid)
     amb = occupancy_reference(sc.prim_kind, sc.prim_pos, sc.prim_quat, sc.prim_params, gm.grid, 1e-4) != \
         occupancy_reference(sc.prim_kind, sc.prim_pos, sc.prim_quat, sc.prim_params, gm.grid, -1e-4)
     assert np.array_equal(gm.static.numpy().reshape(gm.grid.shape)[~amb], static[~amb])
     rng = np.random.default_rng(3)
     dyn = sample_dynamic_obstacles(ScenesConfig(), rng, [-15, -10, 2], [15, 12, 3], L=50.0, force=True)
-    full = ExactEsdf(gm.grid.shape, 0.4, device=device)
+    full = ExactEsdf(gm.grid.shape, res, device=device)
     for t in (0.0, 0.5, 1.0, 4.0):
         touched = gm.update_dynamic(dyn, t)
         assert touched < gm.grid.num_voxels
