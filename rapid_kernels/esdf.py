@@ -314,8 +314,9 @@ class ExactEsdf:
         nx, ny, nz = self.shape
         total = self.batch * nx * ny * nz
         self.total = total
-        lines = max(self.batch * ny * nz, self.batch * nx * nz)
-        nmax = max(nx, ny)
+        # Envelope scratch: the y pass has B*nx*nz lines of ny (+1) entries, the x pass
+        # B*ny*nz lines of nx (+1); size for the larger of the two, not the product of maxima.
+        scratch = max(self.batch * nx * nz * (ny + 1), self.batch * ny * nz * (nx + 1))
         self.far = self.resolution * math.sqrt(nx * nx + ny * ny + nz * nz)
         # "scan": per-voxel passes (many threads, work bounded by the distance or the
         # truncation: the GPU's choice); "envelope": per-line O(n) passes (one CPU thread).
@@ -327,8 +328,8 @@ class ExactEsdf:
         else:
             self._a = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
             self._b = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
-            self._v = wp.empty(lines * (nmax + 1), dtype=wp.int32, device=device)
-            self._z = wp.empty(lines * (nmax + 1), dtype=wp.float64, device=device)
+            self._v = wp.empty(scratch, dtype=wp.int32, device=device)
+            self._z = wp.empty(scratch, dtype=wp.float64, device=device)
 
     def compute(self, occ, *, unknown_occupied: bool = False, truncation: float | None = None, far=None, out=None):
         nx, ny, nz = self.shape
@@ -341,6 +342,11 @@ class ExactEsdf:
         if flat.shape[0] != self.total:
             raise ValueError(f"ExactEsdf: occupancy has {flat.shape[0]} voxels, expected {B}x{nx}x{ny}x{nz}")
         dev = self.device
+        if truncation is not None and truncation <= 0:
+            raise ValueError(f"ExactEsdf: truncation {truncation!r} must be > 0 (or None)")
+        if truncation and far is not None and far < truncation:
+            # Both methods then agree: voxels with no site and voxels farther than T read +-T.
+            raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
             p0, p1 = self._pairs
             wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz], outputs=[p0],

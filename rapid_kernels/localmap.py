@@ -131,6 +131,9 @@ def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=Non
     shifts (B, 3) int: the origin moves by +shift * res. Returns (logodds, observed) in
     new (or ``out``) buffers; shifted-in voxels are UNKNOWN.
     """
+    n = batch * int(np.prod(shape))
+    if logodds.size != n or observed.size != n:
+        raise ValueError(f"shift_maps: arrays hold {logodds.size} / {observed.size} voxels, expected {n}")
     sh = wp.array(np.asarray(shifts, np.int32).reshape(batch, 3), dtype=wp.vec3i, device=device)
     if out is None:
         out = (wp.empty_like(logodds), wp.empty_like(observed))
@@ -142,6 +145,8 @@ def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=Non
 def bev_min(esdf, shape, batch, *, device="cpu", out=None):
     """BEV of eq. 25: min over z of each map's ESDF, (B, nx, ny) float32."""
     nx, ny, _ = shape
+    if esdf.size != batch * int(np.prod(shape)):
+        raise ValueError(f"bev_min: ESDF holds {esdf.size} voxels, expected {batch * int(np.prod(shape))}")
     out = wp.empty(batch * nx * ny, dtype=float, device=device) if out is None else out
     flat = esdf.reshape((esdf.size,)) if esdf.ndim != 1 else esdf
     wp.launch(_bev_kernel, dim=(batch, nx, ny), inputs=[wp.vec3i(*shape), flat], outputs=[out], device=device)
@@ -189,8 +194,13 @@ class IncrementalEsdf:
                               wp.empty(int(np.prod(sub)), dtype=float, device=self.device))
         return self._sub[sub]
 
-    def update(self, state):
-        """Bring ``esdf`` up to date with ``state``; returns the number of voxels rewritten."""
+    def update(self, state, *, full=None):
+        """Bring ``esdf`` up to date with ``state``; returns the number of voxels rewritten.
+
+        full: optional (B,) bool, maps to recompute whole (e.g. after a roll moved every voxel).
+        """
+        if state.size != self.esdf.size:
+            raise ValueError(f"IncrementalEsdf: state holds {state.size} voxels, expected {self.esdf.size}")
         if not self.initialised:
             self.reset(state)
             return self.last_window_voxels
@@ -199,8 +209,12 @@ class IncrementalEsdf:
         self.box.assign(np.tile(np.array([big, big, big, -1, -1, -1], np.int32), (self.batch, 1)))
         wp.launch(_diff_box, dim=(self.batch,) + self.shape, inputs=[dims, state, self.prev, int(self.unknown_occupied)],
                   outputs=[self.box], device=self.device)
-        boxes = self.box.numpy()
+        boxes = self.box.numpy().copy()
         shape = np.array(self.shape)
+        if full is not None:
+            f = np.asarray(full, bool).reshape(self.batch)
+            boxes[f, :3] = 0
+            boxes[f, 3:] = shape - 1
         touched = 0
         for b in range(self.batch):
             if boxes[b, 3] < 0:

@@ -7,7 +7,7 @@ z-depth d in [min_range, max_range] gives the world point
 (t, R) of the optical frame (x right, y down, z forward) in the world. The ray from t to p
 is walked voxel by voxel (Amanatides-Woo); voxels it passes are *missed*, the voxel of p is
 *hit*. A pixel with no return (d <= 0 or d > max_range) carves free space up to max_range
-and hits nothing. Pixels nearer than min_range are ignored.
+and hits nothing. Pixels nearer than min_range, and NaN pixels, are ignored.
 
 Like OctoMap, each voxel is updated at most once per frame, hit winning over miss: a
 first pass marks per-frame flags with atomic max, a second pass applies
@@ -97,6 +97,8 @@ def _cast_rays(
     v = pix // width
     u = pix - v * width
     d = depth_in[b * npix + pix]
+    if d != d:
+        return  # NaN: an invalid pixel says nothing, it must not carve free space
     if d > 0.0 and d < min_range:
         return
     hit = d > 0.0 and d <= max_range
@@ -239,6 +241,9 @@ class OccupancyMaps:
             cam_pos = wp.array(np.asarray(cam_pos, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=dev)
         if isinstance(cam_quat, np.ndarray):
             cam_quat = wp.array(np.asarray(cam_quat, np.float32).reshape(self.batch, 4), dtype=wp.quat, device=dev)
+        if depth.size != self.batch * npix or cam_pos.shape[0] != self.batch or cam_quat.shape[0] != self.batch:
+            raise ValueError(f"integrate: need {self.batch} frames of {intr.width}x{intr.height} and {self.batch} "
+                             f"poses, got {depth.size} depth values, {cam_pos.shape[0]} / {cam_quat.shape[0]} poses")
         wp.launch(_cast_rays, dim=(self.batch, npix),
                   inputs=[self.origins, self.res, self.dims, intr.fx, intr.fy, intr.cx, intr.cy, intr.width, npix,
                           p.min_range, p.max_range, depth.reshape((depth.size,)), cam_pos, cam_quat],

@@ -23,6 +23,13 @@ def _at(esdf: wp.array(dtype=float), b: int, i: int, j: int, k: int, ny: int, nz
 
 
 @wp.func
+def _axis_ok(u: float, n: int) -> bool:
+    if n == 1:
+        return u >= -0.5 and u <= 0.5
+    return u >= 0.0 and u <= float(n - 1)
+
+
+@wp.func
 def trilinear(esdf: wp.array(dtype=float), b: int, origin: wp.vec3, res: float, dims: wp.vec3i,
               p: wp.vec3, outside: float):
     """(distance, gradient) of map b at world point p."""
@@ -30,23 +37,28 @@ def trilinear(esdf: wp.array(dtype=float), b: int, origin: wp.vec3, res: float, 
     ny = dims[1]
     nz = dims[2]
     u = (p - origin) / res - wp.vec3(0.5, 0.5, 0.5)
-    i = int(wp.floor(u[0]))
-    j = int(wp.floor(u[1]))
-    k = int(wp.floor(u[2]))
-    if i < 0 or j < 0 or k < 0 or i > nx - 2 or j > ny - 2 or k > nz - 2:
+    # Inside the lattice of centres, the last centre included; an axis of one voxel is
+    # constant across that voxel.
+    if not (_axis_ok(u[0], nx) and _axis_ok(u[1], ny) and _axis_ok(u[2], nz)):
         return outside, wp.vec3(0.0, 0.0, 0.0)
-    tx = u[0] - float(i)
-    ty = u[1] - float(j)
-    tz = u[2] - float(k)
+    i = wp.clamp(int(wp.floor(u[0])), 0, wp.max(nx - 2, 0))
+    j = wp.clamp(int(wp.floor(u[1])), 0, wp.max(ny - 2, 0))
+    k = wp.clamp(int(wp.floor(u[2])), 0, wp.max(nz - 2, 0))
+    tx = wp.clamp(u[0] - float(i), 0.0, 1.0)
+    ty = wp.clamp(u[1] - float(j), 0.0, 1.0)
+    tz = wp.clamp(u[2] - float(k), 0.0, 1.0)
+    i1 = wp.min(i + 1, nx - 1)
+    j1 = wp.min(j + 1, ny - 1)
+    k1 = wp.min(k + 1, nz - 1)
     nxyz = nx * ny * nz
     c000 = _at(esdf, b, i, j, k, ny, nz, nxyz)
-    c100 = _at(esdf, b, i + 1, j, k, ny, nz, nxyz)
-    c010 = _at(esdf, b, i, j + 1, k, ny, nz, nxyz)
-    c110 = _at(esdf, b, i + 1, j + 1, k, ny, nz, nxyz)
-    c001 = _at(esdf, b, i, j, k + 1, ny, nz, nxyz)
-    c101 = _at(esdf, b, i + 1, j, k + 1, ny, nz, nxyz)
-    c011 = _at(esdf, b, i, j + 1, k + 1, ny, nz, nxyz)
-    c111 = _at(esdf, b, i + 1, j + 1, k + 1, ny, nz, nxyz)
+    c100 = _at(esdf, b, i1, j, k, ny, nz, nxyz)
+    c010 = _at(esdf, b, i, j1, k, ny, nz, nxyz)
+    c110 = _at(esdf, b, i1, j1, k, ny, nz, nxyz)
+    c001 = _at(esdf, b, i, j, k1, ny, nz, nxyz)
+    c101 = _at(esdf, b, i1, j, k1, ny, nz, nxyz)
+    c011 = _at(esdf, b, i, j1, k1, ny, nz, nxyz)
+    c111 = _at(esdf, b, i1, j1, k1, ny, nz, nxyz)
     c00 = c000 + (c100 - c000) * tx
     c10 = c010 + (c110 - c010) * tx
     c01 = c001 + (c101 - c001) * tx
@@ -139,6 +151,10 @@ class EsdfQuery:
     def _flat(self, esdf):
         if isinstance(esdf, np.ndarray):
             esdf = wp.array(np.ascontiguousarray(esdf, dtype=np.float32).reshape(-1), dtype=float, device=self.device)
+        want = self.batch * int(np.prod(self.shape))
+        if esdf.size != want:
+            raise ValueError(f"EsdfQuery: ESDF has {esdf.size} values, expected {self.batch}x"
+                             f"{'x'.join(map(str, self.shape))} = {want}")
         return esdf.reshape((esdf.size,)) if esdf.ndim != 1 else esdf
 
     def _origins(self, origins):

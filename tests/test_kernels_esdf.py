@@ -93,3 +93,21 @@ def test_both_first_pass_kernels_agree(device):
     p = pairs.numpy()
     np.testing.assert_array_equal(p[:, 0], a.numpy())
     np.testing.assert_array_equal(p[:, 1], b.numpy())
+
+
+def test_bad_truncation_and_far_are_refused(device):
+    e = ExactEsdf((4, 4, 4), 0.1, device=device)
+    occ = np.zeros((1, 4, 4, 4), np.uint8)
+    with pytest.raises(ValueError, match="truncation"):
+        e.compute(occ, truncation=-0.5)
+    with pytest.raises(ValueError, match="far"):
+        e.compute(occ, truncation=1.0, far=0.3)
+    # No site anywhere: both methods read +T under truncation.
+    for method in ("envelope", "scan"):
+        got = ExactEsdf((4, 4, 4), 0.1, device=device, method=method).compute(occ, truncation=0.2).numpy()
+        np.testing.assert_allclose(got, 0.2)
+
+
+def test_scratch_is_sized_per_pass():
+    e = ExactEsdf((500, 4, 50), 0.2, method="envelope")
+    assert e._v.size <= 500 * 50 * 5 + 4 * 50 * 501

@@ -119,7 +119,9 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
     org0 = fleet.origins.copy()
     # Move drone 0 by 1.3 m in x (a roll of 6-7 voxels), drone 1 by 0.1 m (no roll).
     pos2 = pos + np.array([[1.3, 0.0, 0.0], [0.1, 0.0, 0.0]])
-    shift = fleet.update(pos2, np.zeros_like(depth), pos2, quat, intr)  # no returns: free carving only
+    depth2 = np.zeros_like(depth)  # drone 0: no returns, free carving only
+    depth2[1] = rng.uniform(1.0, 1.5, (24, 32))  # drone 1: new, nearer returns
+    shift = fleet.update(pos2, depth2, pos2, quat, intr)
     assert shift[0, 0] in (6, 7) and not shift[1].any()
     st1 = fleet.state.numpy().reshape(2, 50, 50, 20)
     s = shift[0, 0]
@@ -131,6 +133,8 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
     assert np.isin(moved, [0, 1]).all() and (moved == 1).mean() > 0.5
     assert (st1[0, 50 - s:] == 2).any()  # shifted-in voxels are unknown unless just carved
     np.testing.assert_allclose(fleet.origins[0], org0[0] + [s * 0.2, 0, 0], atol=1e-9)
+    if incremental:  # drone 0 rolled (whole map), drone 1 did not (a window only)
+        assert 50 * 50 * 20 < fleet._inc.last_window_voxels < 2 * 50 * 50 * 20
     # ESDF and BEV equal the references on the current state.
     ref = np.stack([np.clip(esdf_reference(st1[b], 0.2), -2, 2) for b in range(2)])
     np.testing.assert_allclose(fleet.esdf.numpy().reshape(ref.shape), ref, atol=1e-6)

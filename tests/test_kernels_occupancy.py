@@ -110,3 +110,14 @@ def test_optical_frame_quaternion():
     np.testing.assert_allclose(R @ [0, 0, 1], [math.cos(0.5), math.sin(0.5), 0], atol=1e-12)  # forward
     np.testing.assert_allclose(R @ [0, 1, 0], [0, 0, -1], atol=1e-12)  # image down = world down
     np.testing.assert_allclose(R @ [1, 0, 0], [math.sin(0.5), -math.cos(0.5), 0], atol=1e-12)  # right
+
+
+def test_nan_pixels_are_ignored_and_sizes_checked(device):
+    intr = Intrinsics(fx=10.0, fy=10.0, cx=5.0, cy=5.0, width=10, height=10)
+    m = OccupancyMaps(SHAPE, RES, device=device, origins=[ORIGIN], params=OccupancyParams(max_range=2.0))
+    cam_pos = np.array([[-2.0, 0.0, 1.0]])
+    cam_q = optical_to_world(0.0)[None]
+    m.integrate(np.full((1, 10, 10), np.nan, np.float32), cam_pos, cam_q, intr)
+    assert m.observed.numpy().sum() == 0  # nothing carved by invalid pixels
+    with pytest.raises(ValueError, match="depth"):
+        m.integrate(np.zeros((1, 5, 10), np.float32), cam_pos, cam_q, intr)

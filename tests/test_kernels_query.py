@@ -76,3 +76,14 @@ def test_cone_clearance_matches_brute_force(device):
             inside &= (cosang >= math.cos(math.radians(30))) | (dist < 1e-6)
         want = esdf[b].reshape(-1)[inside].min()
         assert got[b] == pytest.approx(want, abs=1e-6)
+
+
+def test_last_centre_single_voxel_axis_and_size_checks(device):
+    q = EsdfQuery((5, 4, 1), 0.5, device=device)
+    esdf = np.arange(20, dtype=np.float32).reshape(1, 5, 4, 1)
+    # The last centre (4, 3) is inside the lattice; a one-voxel z axis is constant across it.
+    d, g = q.distance(esdf, [[0, 0, 0]], [[2.25, 1.75, 0.1], [0.25, 0.25, 0.4]], [0, 0], outside=-1.0)
+    np.testing.assert_allclose(d, [19.0, 0.0])
+    assert g[0, 2] == 0.0
+    with pytest.raises(ValueError, match="expected 1x5x4x1"):
+        q.distance(np.zeros(7, np.float32), [[0, 0, 0]], [[0, 0, 0]], [0])

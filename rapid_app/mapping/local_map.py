@@ -82,10 +82,8 @@ class LocalMapFleet:
         self.occ.integrate(depth, cam_pos, cam_quat, intr)
         self.occ.state(out=self._state)
         if self.incremental:
-            if shift.any():
-                self._inc.reset(self._state)  # a roll moves every voxel
-            else:
-                self._inc.update(self._state)
+            # A roll moves every voxel of that map: recompute those maps whole, window the rest.
+            self._inc.update(self._state, full=shift.any(axis=1))
         else:
             self._full.compute(self._state, unknown_occupied=self.unknown_occupied, truncation=self.trunc,
                                far=self.trunc, out=self._esdf)
