@@ -28,7 +28,6 @@ wp.set_module_options({"enable_backward": False})
 
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 _NONE = 1.0e30  # "no site on this line" (never used in arithmetic)
-_BIG = 1.0e30
 
 
 @wp.kernel

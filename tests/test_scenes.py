@@ -16,7 +16,7 @@ from rapid_app.scenes.dynamic import CROSSING, LINEAR, OSCILLATORY, sample_dynam
 from rapid_app.scenes.generate import generate_scene
 from rapid_app.scenes.mesh import scene_mesh
 from rapid_app.scenes.startgoal import sample_start_goal
-from rapid_app.scenes.traps import TRAP_KINDS, has_trap
+from rapid_app.scenes.traps import has_trap
 from rapid_kernels.geometry import PrimitiveSet
 from rapid_kernels.reference import inside_primitive, occupancy_reference
 from rapid_kernels.shapes import quat_to_matrix

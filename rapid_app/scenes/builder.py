@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from rapid_kernels.shapes import primitive_aabbs, quat_from_axis_angle, quat_mul, quat_to_matrix
+from rapid_kernels.shapes import quat_from_axis_angle, quat_mul, quat_to_matrix
 from rapid_kernels.types import BOX, CONE, CYLINDER, SPHERE
 
 FLOOR_TOP = 0.2  # m, top of the floor slab
@@ -398,9 +398,3 @@ class SceneBuilder:
         params = np.array([p[3] for p in self.prims], dtype=np.float64).reshape(n, 4)
         obj = np.array(self.prim_obj, dtype=np.int32).reshape(n)
         return kind, pos, quat, params, obj
-
-
-def aabbs_of(prims) -> tuple[np.ndarray, np.ndarray]:
-    kind = np.array([p[0] for p in prims])
-    return primitive_aabbs(kind, np.array([p[1] for p in prims]), np.array([p[2] for p in prims]),
-                           np.array([p[3] for p in prims]))

@@ -16,14 +16,12 @@ default share 0.12, every 50 consecutive seeds hold at least 5 trap maps (10 %).
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from .builder import FLOOR_TOP, WALL, SceneBuilder, box, raster_rects
 
 TRAP_KINDS = ("corridor", "cul_de_sac", "s_curve")
-_PHI = 0.6180339887498949
 STRIP = 2.0  # m of free strip kept along each face of a trap barrier
 
 
