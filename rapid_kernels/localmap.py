@@ -93,36 +93,47 @@ def _diff_box(
 
 
 @wp.kernel
-def _gather_box(
+def _gather_windows(
     dims: wp.vec3i,
-    lo: wp.vec3i,
     sub: wp.vec3i,
-    b: int,
-    src: wp.array(dtype=wp.uint8),
-    dst: wp.array(dtype=wp.uint8),
+    maps_in: wp.array(dtype=wp.int32),
+    read_lo_in: wp.array(dtype=wp.vec3i),
+    state_in: wp.array(dtype=wp.uint8),
+    # Out: (n, sx, sy, sz) windows, one per changed map
+    sub_out: wp.array(dtype=wp.uint8),
 ):
-    i, j, k = wp.tid()
-    dst[(i * sub[1] + j) * sub[2] + k] = src[((b * dims[0] + lo[0] + i) * dims[1] + lo[1] + j) * dims[2] + lo[2] + k]
+    w, i, j, k = wp.tid()
+    b = maps_in[w]
+    lo = read_lo_in[w]
+    sub_out[((w * sub[0] + i) * sub[1] + j) * sub[2] + k] = \
+        state_in[((b * dims[0] + lo[0] + i) * dims[1] + lo[1] + j) * dims[2] + lo[2] + k]
 
 
 @wp.kernel
-def _scatter_box(
+def _scatter_windows(
     dims: wp.vec3i,
-    read_lo: wp.vec3i,
     sub: wp.vec3i,
-    write_lo: wp.vec3i,
-    b: int,
-    src: wp.array(dtype=float),
-    dst: wp.array(dtype=float),
+    maps_in: wp.array(dtype=wp.int32),
+    read_lo_in: wp.array(dtype=wp.vec3i),
+    write_lo_in: wp.array(dtype=wp.vec3i),
+    write_hi_in: wp.array(dtype=wp.vec3i),
+    sub_esdf_in: wp.array(dtype=float),
+    # Out:
+    esdf_out: wp.array(dtype=float),
 ):
-    i, j, k = wp.tid()
-    gi = write_lo[0] + i
-    gj = write_lo[1] + j
-    gk = write_lo[2] + k
-    li = gi - read_lo[0]
-    lj = gj - read_lo[1]
-    lk = gk - read_lo[2]
-    dst[((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk] = src[(li * sub[1] + lj) * sub[2] + lk]
+    # Window voxel (i, j, k) of changed map w goes back only if it lies in that map's
+    # write box (the part the read window determines exactly).
+    w, i, j, k = wp.tid()
+    b = maps_in[w]
+    lo = read_lo_in[w]
+    gi = lo[0] + i
+    gj = lo[1] + j
+    gk = lo[2] + k
+    wl = write_lo_in[w]
+    wh = write_hi_in[w]
+    if gi < wl[0] or gj < wl[1] or gk < wl[2] or gi >= wh[0] or gj >= wh[1] or gk >= wh[2]:
+        return
+    esdf_out[((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk] = sub_esdf_in[((w * sub[0] + i) * sub[1] + j) * sub[2] + k]
 
 
 def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=None):
@@ -187,16 +198,23 @@ class IncrementalEsdf:
         self.initialised = True
         self.last_window_voxels = self.esdf.size
 
-    def _engine(self, sub):
-        if sub not in self._sub:
-            self._sub[sub] = (ExactEsdf(sub, self.res, device=self.device),
-                              wp.empty(int(np.prod(sub)), dtype=wp.uint8, device=self.device),
-                              wp.empty(int(np.prod(sub)), dtype=float, device=self.device))
-        return self._sub[sub]
+    def _engine(self, n: int, sub: tuple):
+        """Batched exact transform for n windows of shape sub (cached; n rounded up to a
+        power of two and sub to multiples of 8 so that few engines are ever built)."""
+        key = (n, sub)
+        if key not in self._sub:
+            total = n * int(np.prod(sub))
+            self._sub[key] = (ExactEsdf(sub, self.res, batch=n, device=self.device),
+                              wp.zeros(total, dtype=wp.uint8, device=self.device),
+                              wp.empty(total, dtype=float, device=self.device))
+        return self._sub[key]
 
     def update(self, state, *, full=None):
         """Bring ``esdf`` up to date with ``state``; returns the number of voxels rewritten.
 
+        All changed maps are handled together: one gather, one batched exact transform of
+        equally sized windows (each placed to contain its map's read window; a larger
+        window is still exact), one scatter of each map's write box.
         full: optional (B,) bool, maps to recompute whole (e.g. after a roll moved every voxel).
         """
         if state.size != self.esdf.size:
@@ -215,25 +233,37 @@ class IncrementalEsdf:
             f = np.asarray(full, bool).reshape(self.batch)
             boxes[f, :3] = 0
             boxes[f, 3:] = shape - 1
+        changed = np.nonzero(boxes[:, 3] >= 0)[0]
         touched = 0
-        for b in range(self.batch):
-            if boxes[b, 3] < 0:
-                continue
-            lo, hi = boxes[b, :3], boxes[b, 3:] + 1
+        if changed.size:
+            lo, hi = boxes[changed, :3], boxes[changed, 3:] + 1
             w_lo = np.maximum(lo - self.r - 1, 0)
             w_hi = np.minimum(hi + self.r + 1, shape)
             r_lo = np.maximum(w_lo - self.r - 1, 0)
             r_hi = np.minimum(w_hi + self.r + 1, shape)
-            sub = tuple(int(v) for v in r_hi - r_lo)
-            eng, occ_sub, esdf_sub = self._engine(sub)
-            wp.launch(_gather_box, dim=sub, inputs=[dims, wp.vec3i(*r_lo), wp.vec3i(*sub), b, state, occ_sub],
-                      device=self.device)
+            need = (r_hi - r_lo).max(axis=0)
+            sub = np.minimum(((need + 7) // 8) * 8, shape)
+            r_lo = np.minimum(r_lo, shape - sub)  # same-size windows, each holding its read box
+            n = 1 << int(np.ceil(np.log2(changed.size)))
+            eng, occ_sub, esdf_sub = self._engine(n, tuple(int(v) for v in sub))
+            pad = n - changed.size  # padding windows repeat the last map; nothing is written for them
+            maps = np.concatenate([changed, np.repeat(changed[-1:], pad)]).astype(np.int32)
+            r_lo_p = np.concatenate([r_lo, np.repeat(r_lo[-1:], pad, axis=0)]).astype(np.int32)
+            w_lo_p = np.concatenate([w_lo, np.zeros((pad, 3), np.int64)]).astype(np.int32)
+            w_hi_p = np.concatenate([w_hi, np.zeros((pad, 3), np.int64)]).astype(np.int32)
+            dev = self.device
+            maps_w = wp.array(maps, dtype=wp.int32, device=dev)
+            r_lo_w = wp.array(r_lo_p, dtype=wp.vec3i, device=dev)
+            subv = wp.vec3i(*(int(v) for v in sub))
+            wp.launch(_gather_windows, dim=(n,) + tuple(int(v) for v in sub),
+                      inputs=[dims, subv, maps_w, r_lo_w, state], outputs=[occ_sub], device=dev)
             eng.compute(occ_sub, unknown_occupied=self.unknown_occupied, truncation=self.trunc, far=self.trunc,
                         out=esdf_sub)
-            wsz = tuple(int(v) for v in w_hi - w_lo)
-            wp.launch(_scatter_box, dim=wsz, inputs=[dims, wp.vec3i(*r_lo), wp.vec3i(*sub), wp.vec3i(*w_lo), b,
-                                                     esdf_sub, self.esdf], device=self.device)
-            touched += int(np.prod(wsz))
+            wp.launch(_scatter_windows, dim=(n,) + tuple(int(v) for v in sub),
+                      inputs=[dims, subv, maps_w, r_lo_w, wp.array(w_lo_p, dtype=wp.vec3i, device=dev),
+                              wp.array(w_hi_p, dtype=wp.vec3i, device=dev), esdf_sub],
+                      outputs=[self.esdf], device=dev)
+            touched = int(np.prod(w_hi - w_lo, axis=1).sum())
         wp.copy(self.prev, state)
         self.last_window_voxels = touched
         return touched
