@@ -102,3 +102,16 @@ def test_bench_json_reports_device_sizes_median_and_ratio():
     assert rows[("scenes", "office:1")]["median_s"] > 0
     r = run("bench", "--list")
     assert r.returncode == 0 and "voxelize" in r.stdout and "500x500x75" in r.stdout
+
+
+def test_bench_mapping_group_runs_and_skips_heavy_sizes_on_cpu():
+    r = run("bench", "mapping", "--quick", "--repeats", "1", "--warmup", "0", "--no-peer", "--format", "json",
+            "--device", "cpu")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["results"]
+    names = {x["benchmark"] for x in rows}
+    assert names == {"esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"}
+    assert all(x["median_s"] > 0 for x in rows if "skipped" not in x)
+    r = run("bench", "esdf", "--repeats", "1", "--warmup", "0", "--no-peer", "--format", "json", "--device", "cpu")
+    skipped = [x for x in json.loads(r.stdout)["results"] if "skipped" in x]
+    assert [x["size"] for x in skipped] == ["500x500x100"]
