@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .camera import Intrinsics  # noqa: F401  (re-exported: the one camera model)
+
 wp.set_module_options({"enable_backward": False})
 
 MISS, HIT = 1, 2
@@ -40,18 +42,6 @@ class OccupancyParams:
     l_occ: float = 0.0
     min_range: float = 0.3
     max_range: float = 10.0
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels for an image of width x height."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
 
 
 @wp.func

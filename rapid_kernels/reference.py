@@ -83,3 +83,54 @@ def occupancy_reference(kind, pos, quat, params, grid: GridSpec, pad: float = 0.
         hit = inside_primitive(int(kind[n]), params[n], local, pad).reshape(i1 - i0)
         occ[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]] |= hit.astype(np.uint8)
     return occ
+
+
+def ray_hit_reference(kind, pos, quat, params, origins, dirs) -> np.ndarray:
+    """Nearest hit distance t > 0 of unit rays (M, 3) with boxes, spheres and cylinders
+    (float64 closed forms, every primitive against every ray); inf where nothing is hit."""
+    kind = np.asarray(kind)
+    pos = np.asarray(pos, dtype=np.float64)
+    params = np.asarray(params, dtype=np.float64)
+    R = quat_to_matrix(quat)
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    best = np.full(o.shape[0], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for n in range(kind.shape[0]):
+            ol = (o - pos[n]) @ R[n]
+            dl = d @ R[n]
+            cands = []
+            if kind[n] == BOX:
+                h = params[n, :3]
+                t1 = (-h - ol) / dl
+                t2 = (h - ol) / dl
+                tn = np.nanmax(np.minimum(t1, t2), axis=1)
+                tf = np.nanmin(np.maximum(t1, t2), axis=1)
+                ok = tn <= tf
+                cands += [np.where(ok & (tn > 0), tn, np.inf), np.where(ok & (tn <= 0) & (tf > 0), tf, np.inf)]
+            elif kind[n] == SPHERE:
+                b = (ol * dl).sum(1)
+                c = (ol * ol).sum(1) - params[n, 0] ** 2
+                disc = b * b - c
+                s = np.sqrt(np.where(disc >= 0, disc, np.nan))
+                for t in (-b - s, -b + s):
+                    cands.append(np.where(t > 0, t, np.inf))
+            elif kind[n] == CYLINDER:
+                r, hh = params[n, 0], params[n, 1]
+                a = dl[:, 0] ** 2 + dl[:, 1] ** 2
+                b = 2 * (ol[:, 0] * dl[:, 0] + ol[:, 1] * dl[:, 1])
+                c = ol[:, 0] ** 2 + ol[:, 1] ** 2 - r * r
+                disc = b * b - 4 * a * c
+                s = np.sqrt(np.where(disc >= 0, disc, np.nan))
+                for t in ((-b - s) / (2 * a), (-b + s) / (2 * a)):
+                    z = ol[:, 2] + t * dl[:, 2]
+                    cands.append(np.where((t > 0) & (np.abs(z) <= hh), t, np.inf))
+                for zc in (-hh, hh):
+                    t = (zc - ol[:, 2]) / dl[:, 2]
+                    x, y = ol[:, 0] + t * dl[:, 0], ol[:, 1] + t * dl[:, 1]
+                    cands.append(np.where((t > 0) & (x * x + y * y <= r * r), t, np.inf))
+            else:
+                raise ValueError("ray_hit_reference: cones are not covered")
+            for c_ in cands:
+                best = np.minimum(best, np.nan_to_num(c_, nan=np.inf))
+    return best

@@ -1,0 +1,96 @@
+"""Batched depth rendering against analytic references (planes, boxes, spheres, cylinders)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rapid_kernels.camera import Intrinsics
+from rapid_kernels.depth import DepthRenderer
+from rapid_kernels.reference import ray_hit_reference
+from rapid_kernels.shapes import optical_quat_from_yaw, quat_from_axis_angle, quat_to_matrix
+from rapid_kernels.types import BOX, CONE, CYLINDER, SPHERE
+
+
+def scene_prims(rng, n=25):
+    kind = rng.choice([BOX, SPHERE, CYLINDER], n)
+    pos = np.c_[rng.uniform(2, 9, n), rng.uniform(-4, 4, n), rng.uniform(0.5, 3, n)]
+    quat = quat_from_axis_angle(rng.normal(size=(n, 3)), rng.uniform(0, 2 * np.pi, n))
+    params = np.zeros((n, 4))
+    params[:, :3] = rng.uniform(0.1, 0.8, (n, 3))
+    # A ground plane: a thin, wide box.
+    kind = np.r_[kind, BOX]
+    pos = np.r_[pos, [[5, 0, -0.1]]]
+    quat = np.r_[quat, [[0, 0, 0, 1.0]]]
+    params = np.r_[params, [[20, 20, 0.1, 0]]]
+    return kind, pos, quat, params, np.arange(n + 1)
+
+
+def test_intrinsics_from_fov():
+    i = Intrinsics.from_fov(640, 480, 72.0)
+    assert i.fx == pytest.approx(440.442, abs=1e-3) and i.fx == i.fy and (i.cx, i.cy) == (320, 240)
+    assert i.vfov_deg == pytest.approx(57.17, abs=0.01) and i.hfov_deg == pytest.approx(72.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_depth_equals_analytic_reference(device, seed):
+    rng = np.random.default_rng(seed)
+    kind, pos, quat, params, obj = scene_prims(rng)
+    intr = Intrinsics.from_fov(64, 48, 72.0)
+    cams = np.array([[0.0, 0.0, 1.5], [0.5, -1.0, 2.0], [-1.0, 1.0, 1.0]])
+    yaws = np.array([0.0, 0.3, -0.2])
+    q = optical_quat_from_yaw(yaws)
+    r = DepthRenderer(kind, pos, quat, params, obj, intr, device=device, max_range=10.0)
+    depth, hit = r.render(cams, q)
+    rays = intr.rays().reshape(-1, 3)
+    for c in range(3):
+        Rc = quat_to_matrix(q[c])
+        dw = (rays / np.linalg.norm(rays, axis=1, keepdims=True)) @ Rc.T
+        t = ray_hit_reference(kind, pos, quat, params, np.broadcast_to(cams[c], dw.shape), dw)
+        z = t / np.linalg.norm(rays, axis=1)
+        want = np.where((z >= 0.3) & (z <= 10.0), z, 0.0).reshape(48, 64)
+        got = depth[c]
+        assert (want > 0).mean() > 0.3
+        np.testing.assert_allclose(got, want, atol=1e-4)
+        assert ((hit[c] >= 0) == (want > 0)).all()
+
+
+def test_self_body_excluded_and_moving_obstacles(device):
+    intr = Intrinsics.from_fov(32, 24, 72.0)
+    # A wall 5 m ahead, the drone's own body box around the camera (object 1).
+    kind = [BOX, BOX]
+    pos = [[5.0, 0, 1.5], [0.0, 0, 1.5]]
+    params = [[0.1, 5, 5, 0], [0.15, 0.15, 0.05, 0]]
+    r = DepthRenderer(kind, pos, [[0, 0, 0, 1.0]] * 2, params, [0, 1], intr, device=device, min_range=0.0)
+    q = optical_quat_from_yaw([0.0])
+    d_in, h_in = r.render([[0.0, 0, 1.5]], q)
+    d_ex, h_ex = r.render([[0.0, 0, 1.5]], q, exclude_obj=[1])
+    assert (h_in == 1).all()  # the camera inside its own body sees the body
+    assert (h_ex == 0).all() and np.allclose(d_ex[0, 12, 16], 4.9, atol=1e-4)
+    # A moving sphere of radius 0.5 at 3 m straight ahead.
+    d_dyn, h_dyn = r.render([[0.0, 0, 1.5]], q, exclude_obj=[1], dyn_kind=[SPHERE], dyn_pos=[[3.0, 0, 1.5]],
+                            dyn_size=[[0.5, 0.5, 0.5]])
+    assert h_dyn[0, 12, 16] == -2 and d_dyn[0].min() == pytest.approx(2.5 * math.cos(0), abs=0.05)
+    assert (h_dyn == 0).any()
+
+
+def test_cone_hits_lie_on_the_cone(device):
+    # Capped cones have no closed-form reference here: check every hit is on the surface.
+    from rapid_kernels.geometry import PrimitiveSet
+
+    rng = np.random.default_rng(3)
+    n = 8
+    kind = np.full(n, CONE)
+    pos = np.c_[rng.uniform(3, 6, n), rng.uniform(-2, 2, n), rng.uniform(1, 2, n)]
+    quat = quat_from_axis_angle(rng.normal(size=(n, 3)), rng.uniform(0, 6, n))
+    params = np.c_[rng.uniform(0.1, 0.6, n), rng.uniform(0.0, 0.6, n), rng.uniform(0.2, 0.8, n), np.zeros(n)]
+    intr = Intrinsics.from_fov(48, 36, 72.0)
+    cam = np.array([[0.0, 0.0, 1.5]])
+    q = optical_quat_from_yaw([0.0])
+    depth, hit = DepthRenderer(kind, pos, quat, params, np.arange(n), intr, device=device).render(cam, q)
+    rays = intr.rays()
+    pts = cam + (rays * depth[0][..., None]).reshape(-1, 3) @ quat_to_matrix(q[0]).T
+    pts = pts[depth[0].reshape(-1) > 0]
+    assert len(pts) > 50
+    d = PrimitiveSet(kind, pos, quat, params, device=device).distance(pts, cutoff=1.0)
+    assert np.abs(d).max() < 2e-4
