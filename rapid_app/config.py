@@ -167,6 +167,34 @@ class RandomizationConfig:
 
 
 @dataclass
+class SensorConfig:
+    """Depth camera (section 3.5, Table 12) and its noise model (10.2.2). Intrinsics are
+    derived from the horizontal FOV (rapid_kernels.camera): fx = fy = 440.4 px at 640 px."""
+
+    width: int = _f(640, range=(16, 4096), doc="raw image width (px)")
+    height: int = _f(480, range=(16, 4096), doc="raw image height (px)")
+    hfov_deg: float = _f(72.0, range=(10.0, 170.0), doc="horizontal field of view (deg)")
+    baseline: float = _f(0.075, range=(0.01, 1.0), doc="stereo baseline (m)")
+    min_range: float = _f(0.3, range=(0.0, 5.0), doc="m")
+    max_range: float = _f(10.0, range=(0.5, 100.0), doc="m")
+    rate_hz: float = _f(20.0, range=(1.0, 200.0))
+    output_size: int = _f(64, choices=[64, 128], doc="downsampled depth for training (px)")
+    depth_mode: str = _f("sgm", choices=["sgm", "analytic"], doc="stereo matching or ray-cast + eq. 77 noise")
+    sigma0: float = _f(0.02, range=(0.0, 1.0), doc="eq. 77 base noise (m)")
+    k_d: float = _f(0.001, range=(0.0, 0.1), doc="eq. 77 depth-proportional noise")
+    sigma0_low_light: float = _f(0.05, range=(0.0, 1.0), doc="sigma0 below low_light_lux (m)")
+    low_light_lux: float = _f(100.0, range=(0.0, 1e6))
+    dropout: float = _f(0.05, range=(0.0, 1.0), doc="random dropout share (3.5.1)")
+    specular_dropout: float = _f(0.30, range=(0.0, 1.0), doc="extra dropout where metallic > specular_metallic")
+    specular_metallic: float = _f(0.7, range=(0.0, 1.0))
+    textureless_dropout: float = _f(0.10, range=(0.0, 1.0), doc="dropout where |grad I| < textureless_gradient")
+    textureless_gradient: float = _f(5.0, range=(0.0, 255.0))
+    edge_jump_m: float = _f(2.0, range=(0.0, 100.0), doc="edge fattening at depth jumps above this (m)")
+    frame_delay_s: float = _f(0.05, range=(0.0, 1.0))
+    rolling_shutter_s: float = _f(0.03, range=(0.0, 0.2))
+
+
+@dataclass
 class Config:
     device: str = _f("auto", doc="auto | cpu | cuda:N")
     scenes: ScenesConfig = field(default_factory=ScenesConfig)
@@ -174,6 +202,7 @@ class Config:
     data: DataConfig = field(default_factory=DataConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
 
 
 # ---- validation ------------------------------------------------------------------------
@@ -182,6 +211,10 @@ def _is_num(v) -> bool:
 
 
 def _check_scalar(key: str, value, typ, meta: dict):
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
     if typ is int:
         if not (isinstance(value, int) and not isinstance(value, bool)):
             raise ConfigError(f"{key}: expected an integer, got {value!r}")

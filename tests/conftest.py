@@ -18,7 +18,9 @@ def warm_kernels():
     """Compile (or load from ~/.cache/warp) every kernel module once per session and device."""
     from rapid_kernels.geometry import PrimitiveSet
     from rapid_kernels.raycast import MeshHandle
+    from rapid_kernels.depth import DepthRenderer
     from rapid_kernels.dynamic import obstacle_positions
+    from rapid_kernels.noise import add_depth_noise
     from rapid_kernels.esdf import ExactEsdf
     from rapid_kernels.localmap import IncrementalEsdf
     from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
@@ -39,6 +41,9 @@ def warm_kernels():
         om.integrate(np.ones((1, 2, 2), np.float32), np.zeros((1, 3)), np.array([[0, 0, 0, 1.0]]),
                      Intrinsics(1.0, 1.0, 1.0, 1.0, 2, 2))
         IncrementalEsdf((4, 4, 4), 0.1, 0.2, device=dev).update(om.state())
+        r = DepthRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], Intrinsics(1, 1, 1, 1, 2, 2), device=dev)
+        d, h = r.render([[0, 0, 0]], [[0, 0, 0, 1]])
+        add_depth_noise(d, h, [0.0], device=dev)
     yield
 
 

@@ -35,6 +35,10 @@ def test_spec_table_values():
     assert c.action.dr_range == [0.0, 0.8] and c.action.dt == 0.1  # Table 6
     r = c.randomization  # Table 14
     assert r.motor_tau == [0.015, 0.025] and r.mass == [1.0, 1.2] and r.wind_speed == [0.0, 5.0]
+    s = c.sensor  # Table 12, 3.5.1, 10.2.2
+    assert (s.width, s.height, s.hfov_deg, s.baseline, s.min_range, s.max_range) == (640, 480, 72.0, 0.075, 0.3, 10.0)
+    assert (s.sigma0, s.k_d, s.sigma0_low_light, s.dropout, s.specular_dropout) == (0.02, 0.001, 0.05, 0.05, 0.3)
+    assert s.depth_mode == "sgm" and s.output_size == 64
 
 
 @pytest.mark.parametrize("override, words", [
@@ -45,6 +49,7 @@ def test_spec_table_values():
     ("action.horizon_n=2.5", ["action.horizon_n", "integer", "2.5"]),
     ("scenes.scale=[1.5, 0.7]", ["scenes.scale", "min > max"]),
     ("device=gpu", ["device", "gpu", "cuda:N"]),
+    ("sensor.depth_mode=lidar", ["sensor.depth_mode", "lidar", "sgm"]),
 ])
 def test_bad_values_name_key_value_and_range(override, words):
     with pytest.raises(ConfigError) as e:
@@ -95,5 +100,6 @@ def test_every_field_declares_what_is_allowed():
             assert meta.get("range") is not None or meta.get("pair") is not None or meta.get("choices"), \
                 f"{cls.__name__}.{f.name} has no allowed range"
     from rapid_app import config as m
-    for cls in (m.ScenesConfig, m.PlannerConfig, m.DataConfig, m.ActionConfig, m.RandomizationConfig, m.FamilyParams):
+    for cls in (m.ScenesConfig, m.PlannerConfig, m.DataConfig, m.ActionConfig, m.RandomizationConfig, m.FamilyParams,
+                m.SensorConfig):
         walk(cls)

@@ -94,3 +94,37 @@ def test_cone_hits_lie_on_the_cone(device):
     assert len(pts) > 50
     d = PrimitiveSet(kind, pos, quat, params, device=device).distance(pts, cutoff=1.0)
     assert np.abs(d).max() < 2e-4
+
+
+@pytest.mark.parametrize("dist", [0.5, 2.0, 5.0, 8.0])
+def test_analytic_noise_on_a_flat_wall(device, dist):
+    from rapid_kernels.noise import NoiseParams, add_depth_noise
+
+    intr = Intrinsics.from_fov(256, 192, 72.0)
+    # Two walls facing the camera side by side: matte (object 0) and metallic (object 1).
+    kind = [BOX, BOX]
+    pos = [[dist + 0.05, 10.0, 1.5], [dist + 0.05, -10.0, 1.5]]
+    params = [[0.05, 10, 10, 0], [0.05, 10, 10, 0]]
+    r = DepthRenderer(kind, pos, [[0, 0, 0, 1.0]] * 2, params, [0, 1], intr, device=device)
+    depth, hit = r.render([[0.0, 0.0, 1.5]], optical_quat_from_yaw([0.0]))
+    assert (depth[0] > 0).all()
+    np.testing.assert_allclose(depth[0], dist, atol=1e-4)
+    metallic = np.array([0.1, 0.9])
+    for lux, sigma0 in ((1e4, 0.02), (50.0, 0.05)):
+        noisy = add_depth_noise(depth, hit, metallic, illuminance_lux=lux, seed=1, device=device)[0]
+        matte = hit[0] == 0
+        valid = noisy > 0
+        sigma = noisy[matte & valid].std()
+        want = sigma0 + 0.001 * dist
+        assert abs(sigma - want) < 0.1 * want, (lux, sigma, want)
+        assert abs(noisy[matte & valid].mean() - dist) < 0.1 * want
+        # Dropout rates within one point: 5 % everywhere, 30 % more on the metallic wall.
+        assert abs((~valid[matte]).mean() - 0.05) < 0.01
+        if dist - 3 * want > 0.3:  # near 0.3 m the range clip adds dropouts too
+            assert abs((~valid[~matte]).mean() - (1 - 0.95 * 0.7)) < 0.01
+    # Same seed and frame, same noise; another frame, other noise.
+    a = add_depth_noise(depth, hit, metallic, seed=1, frame=3, device=device)
+    b = add_depth_noise(depth, hit, metallic, seed=1, frame=3, device=device)
+    c = add_depth_noise(depth, hit, metallic, seed=1, frame=4, device=device)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert NoiseParams().p_drop == 0.05

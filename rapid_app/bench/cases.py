@@ -261,3 +261,38 @@ register(Benchmark(
     peer_name=None,
     prepare=_fleet_case,
 ))
+
+
+def _depth_case(size: str, device: str) -> Case:
+    from rapid_kernels.camera import Intrinsics
+    from rapid_kernels.depth import DepthRenderer
+
+    from ..scenes import generate_scene
+    from ..scenes.startgoal import safe_mask
+
+    img, n = size.split(":")
+    w, h = (int(v) for v in img.split("x"))
+    n = int(n)
+    scene = generate_scene("forest", 1)
+    intr = Intrinsics.from_fov(w, h, 72.0)
+    r = DepthRenderer.for_scene(scene, intr, device=device)
+    # Cameras at free positions of the map (clearance 0.5 m), random headings.
+    free, _, grid = safe_mask(scene, clearance=0.5, device=device)
+    idx = np.argwhere(free)
+    rng = np.random.default_rng(4)
+    pick = idx[rng.integers(len(idx), size=n)]
+    pos = np.asarray(grid.origin) + (pick + 0.5) * grid.resolution
+    quat = optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n))
+    return Case(size=size, work=f"{n} cameras x {w}x{h} = {n * w * h / 1e6:.2f} M rays, forest ({len(scene.prim_kind)} "
+                                f"primitives)", run=lambda: r.render(pos, quat))
+
+
+register(Benchmark(
+    name="depth",
+    description="batched depth ray casting against the exact scene primitives (BVH), N cameras per launch",
+    sizes=["64x64:16", "64x64:1024", "640x480:64"],
+    quick_sizes=["64x64:16"],
+    heavy=["64x64:1024", "640x480:64"],
+    peer_name=None,
+    prepare=_depth_case,
+))

@@ -1,5 +1,5 @@
 # RAPID expert-data engine: default configuration.
-# Every value is the spec's default (Tables 2, 3, 4, 6, 14; sections 3.4, 7.3, 10.2.3).
+# Every value is the spec's default (Tables 2, 3, 4, 6, 12, 14; sections 3.4, 3.5, 7.3, 10.2).
 # The same file ships inside the package (rapid_app/configs/default.yaml); a config you
 # pass with --config only needs the keys you change. Units: m, s, rad, N, lux.
 # Pairs are [min, max] of a uniform range.
@@ -125,3 +125,7 @@ randomization:
   mass: [1.0, 1.2]
   inertia_scale: 0.1
   wind_speed: [0.0, 5.0]
+sensor: {width: 640, height: 480, hfov_deg: 72.0, baseline: 0.075, min_range: 0.3, max_range: 10.0, rate_hz: 20.0,
+  output_size: 64, depth_mode: sgm, sigma0: 0.02, k_d: 0.001, sigma0_low_light: 0.05, low_light_lux: 100.0,
+  dropout: 0.05, specular_dropout: 0.3, specular_metallic: 0.7, textureless_dropout: 0.1, textureless_gradient: 5.0,
+  edge_jump_m: 2.0, frame_delay_s: 0.05, rolling_shutter_s: 0.03}
