@@ -192,6 +192,11 @@ class SensorConfig:
     edge_jump_m: float = _f(2.0, range=(0.0, 100.0), doc="edge fattening at depth jumps above this (m)")
     frame_delay_s: float = _f(0.05, range=(0.0, 1.0))
     rolling_shutter_s: float = _f(0.03, range=(0.0, 0.2))
+    imu_rate_hz: float = _f(200.0, range=(10.0, 2000.0), doc="IMU rate (3.5)")
+    sigma_acc: float = _f(0.01, range=(0.0, 10.0), doc="accelerometer white noise (m/s^2)")
+    sigma_gyro: float = _f(0.001, range=(0.0, 1.0), doc="gyroscope white noise (rad/s)")
+    bias_acc_rw: float = _f(0.001, range=(0.0, 1.0), doc="accelerometer bias random walk (m/s^2/sqrt(s)), ours")
+    bias_gyro_rw: float = _f(0.0001, range=(0.0, 1.0), doc="gyroscope bias random walk (rad/s/sqrt(s)), ours")
 
 
 @dataclass

@@ -20,6 +20,7 @@ def warm_kernels():
     from rapid_kernels.raycast import MeshHandle
     from rapid_kernels.depth import DepthRenderer
     from rapid_kernels.dynamic import obstacle_positions
+    from rapid_kernels.imu import Imu
     from rapid_kernels.noise import add_depth_noise
     from rapid_kernels.esdf import ExactEsdf
     from rapid_kernels.localmap import IncrementalEsdf
@@ -44,6 +45,7 @@ def warm_kernels():
         r = DepthRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], Intrinsics(1, 1, 1, 1, 2, 2), device=dev)
         d, h = r.render([[0, 0, 0]], [[0, 0, 0, 1]])
         add_depth_noise(d, h, [0.0], device=dev)
+        Imu(1, device=dev).sample([[0, 0, 0, 1.0]], [[0, 0, 0.0]], [[0, 0, 0.0]])
     yield
 
 
