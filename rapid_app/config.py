@@ -191,6 +191,7 @@ class SensorConfig:
     textureless_gradient: float = _f(5.0, range=(0.0, 255.0))
     edge_jump_m: float = _f(2.0, range=(0.0, 100.0), doc="edge fattening at depth jumps above this (m)")
     frame_delay_s: float = _f(0.05, range=(0.0, 1.0))
+    motion_blur_px_per_mps: float = _f(0.3, range=(0.0, 10.0), doc="blur sigma (px) per m/s of speed, ours")
     rolling_shutter_s: float = _f(0.03, range=(0.0, 0.2))
     imu_rate_hz: float = _f(200.0, range=(10.0, 2000.0), doc="IMU rate (3.5)")
     sigma_acc: float = _f(0.01, range=(0.0, 10.0), doc="accelerometer white noise (m/s^2)")

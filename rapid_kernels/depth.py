@@ -137,9 +137,11 @@ def _depth_kernel(
     height: int,
     min_range: float,
     max_range: float,
-    # Data in:
+    # Data in: pose at the first row and at the last row (rolling shutter; equal: global)
     cam_pos_in: wp.array(dtype=wp.vec3),
     cam_rot_in: wp.array(dtype=wp.quat),
+    cam_pos_end_in: wp.array(dtype=wp.vec3),
+    cam_rot_end_in: wp.array(dtype=wp.quat),
     exclude_in: wp.array(dtype=wp.int32),
     dyn_kind_in: wp.array(dtype=wp.int32),
     dyn_pos_in: wp.array(dtype=wp.vec3),
@@ -154,8 +156,14 @@ def _depth_kernel(
     u = pix - v * width
     rc = wp.vec3((float(u) + 0.5 - cx) / fx, (float(v) + 0.5 - cy) / fy, 1.0)
     inv_len = 1.0 / wp.length(rc)
-    o = cam_pos_in[c]
-    d = wp.quat_rotate(cam_rot_in[c], rc * inv_len)
+    # Rolling shutter: row v is exposed at fraction v / (H - 1) of the readout; its pose
+    # is interpolated between the first-row and last-row poses (lerp, slerp).
+    a = float(0.0)
+    if height > 1:
+        a = float(v) / float(height - 1)
+    o = cam_pos_in[c] * (1.0 - a) + cam_pos_end_in[c] * a
+    rot = wp.quat_slerp(cam_rot_in[c], cam_rot_end_in[c], a)
+    d = wp.quat_rotate(rot, rc * inv_len)
     # Search up to the Euclidean distance of max z-depth on this ray.
     best = max_range / inv_len
     hit_obj = int(-1)
@@ -221,15 +229,22 @@ class DepthRenderer:
         return DepthRenderer(scene.prim_kind, scene.prim_pos, scene.prim_quat, scene.prim_params, scene.prim_obj,
                              intr, **kw)
 
-    def render(self, cam_pos, cam_quat, *, exclude_obj=None, dyn_kind=None, dyn_pos=None, dyn_size=None):
+    def render(self, cam_pos, cam_quat, *, exclude_obj=None, dyn_kind=None, dyn_pos=None, dyn_size=None,
+               cam_pos_end=None, cam_quat_end=None):
         """Depth (N, H, W) m and hit object id (N, H, W) int32 (-1 none, -2-k moving k).
 
         dyn_kind (K,) 2 sphere (size[0] = radius) or 0 box (size = half extents, axis
-        aligned); dyn_pos (K, 3) centres at this frame's time."""
+        aligned); dyn_pos (K, 3) centres at this frame's time. cam_pos_end / cam_quat_end:
+        the pose when the last row is read (rolling shutter, e.g. 30 ms later); rows in
+        between interpolate. Default: a global shutter."""
         dev = self.device
         cp = np.asarray(cam_pos, np.float32).reshape(-1, 3)
         n = cp.shape[0]
         cq = np.asarray(cam_quat, np.float32).reshape(n, 4)
+        cpe = cp if cam_pos_end is None else np.asarray(cam_pos_end, np.float32).reshape(n, 3)
+        cqe = cq if cam_quat_end is None else np.asarray(cam_quat_end, np.float32).reshape(n, 4)
+        # The shorter arc: slerp between q and -q' otherwise turns the long way round.
+        cqe = np.where((np.sum(cq * cqe, axis=1) < 0)[:, None], -cqe, cqe)
         ex = np.full(n, -1, np.int32) if exclude_obj is None else np.asarray(exclude_obj, np.int32).reshape(n)
         if dyn_kind is not None and len(dyn_kind):
             k = len(dyn_kind)
@@ -247,6 +262,7 @@ class DepthRenderer:
                   inputs=[self.bvh.id, self.kind, self.pos, self.rot, self.params, self.obj, i.fx, i.fy, i.cx, i.cy,
                           i.width, i.height, self.min_range, self.max_range,
                           wp.array(cp, dtype=wp.vec3, device=dev), wp.array(cq, dtype=wp.quat, device=dev),
+                          wp.array(cpe, dtype=wp.vec3, device=dev), wp.array(cqe, dtype=wp.quat, device=dev),
                           wp.array(ex, dtype=wp.int32, device=dev), dk, dp, ds, k],
                   outputs=[depth, objs], device=dev)
         return depth.numpy().reshape(n, i.height, i.width), objs.numpy().reshape(n, i.height, i.width)

@@ -88,3 +88,126 @@ def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, 
                       wp.array(met, dtype=float, device=device)],
               outputs=[out], device=device)
     return out.numpy().reshape(d.shape)
+
+
+@wp.kernel
+def _edge_fatten_kernel(
+    width: int,
+    height: int,
+    jump: float,
+    depth_in: wp.array(dtype=float),
+    depth_out: wp.array(dtype=float),
+):
+    # Where the valid depths of a pixel's 3x3 window differ by more than ``jump`` (m), the
+    # pixel takes the window's median (edges replicated): SGM's edge fattening (10.2.2).
+    c, pix = wp.tid()
+    v = pix // width
+    u = pix - v * width
+    base = c * width * height
+    vals = wp.vector(dtype=float, length=9)
+    lo = float(1.0e30)
+    hi = float(-1.0e30)
+    n = int(0)
+    for dv in range(-1, 2):
+        for du in range(-1, 2):
+            vv = wp.clamp(v + dv, 0, height - 1)
+            uu = wp.clamp(u + du, 0, width - 1)
+            z = depth_in[base + vv * width + uu]
+            vals[n] = z
+            n += 1
+            if z > 0.0:
+                lo = wp.min(lo, z)
+                hi = wp.max(hi, z)
+    out = depth_in[base + pix]
+    if hi - lo > jump:
+        # Insertion sort of the nine values; the median is the fifth.
+        for i in range(1, 9):
+            x = vals[i]
+            j = i - 1
+            while j >= 0 and vals[j] > x:
+                vals[j + 1] = vals[j]
+                j -= 1
+            vals[j + 1] = x
+        out = vals[4]
+    depth_out[base + pix] = out
+
+
+@wp.kernel
+def _blur_pass(
+    width: int,
+    height: int,
+    horizontal: int,
+    sigma_in: wp.array(dtype=float),
+    num_in: wp.array(dtype=float),
+    den_in: wp.array(dtype=float),
+    num_out: wp.array(dtype=float),
+    den_out: wp.array(dtype=float),
+):
+    # One separable Gaussian pass (edges replicated) of a normalised convolution: numerator
+    # (valid depth) and denominator (validity) are blurred alike, so holes stay holes.
+    c, pix = wp.tid()
+    v = pix // width
+    u = pix - v * width
+    base = c * width * height
+    sigma = sigma_in[c]
+    if sigma <= 0.0:
+        num_out[base + pix] = num_in[base + pix]
+        den_out[base + pix] = den_in[base + pix]
+        return
+    r = int(3.0 * sigma + 0.5)
+    sn = float(0.0)
+    sd = float(0.0)
+    sw = float(0.0)
+    for k in range(-r, r + 1):
+        w = wp.exp(-0.5 * float(k * k) / (sigma * sigma))
+        uu = u
+        vv = v
+        if horizontal != 0:
+            uu = wp.clamp(u + k, 0, width - 1)
+        else:
+            vv = wp.clamp(v + k, 0, height - 1)
+        q = base + vv * width + uu
+        sn += w * num_in[q]
+        sd += w * den_in[q]
+        sw += w
+    num_out[base + pix] = sn / sw
+    den_out[base + pix] = sd / sw
+
+
+@wp.kernel
+def _blur_finish(depth_in: wp.array(dtype=float), num_in: wp.array(dtype=float), den_in: wp.array(dtype=float),
+                 depth_out: wp.array(dtype=float)):
+    t = wp.tid()
+    z = float(0.0)
+    if depth_in[t] > 0.0 and den_in[t] > 1.0e-6:
+        z = num_in[t] / den_in[t]
+    depth_out[t] = z
+
+
+def edge_fatten(depth, *, jump: float = 2.0, device: str = "cpu") -> np.ndarray:
+    """3x3 median where valid depths in the window jump by more than ``jump`` m; (N, H, W)."""
+    d = np.ascontiguousarray(depth, np.float32)
+    n, h, w = d.shape
+    src = wp.array(d.reshape(-1), dtype=float, device=device)
+    out = wp.empty_like(src)
+    wp.launch(_edge_fatten_kernel, dim=(n, h * w), inputs=[w, h, float(jump), src], outputs=[out], device=device)
+    return out.numpy().reshape(d.shape)
+
+
+def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu") -> np.ndarray:
+    """Gaussian blur of width sigma = px_per_mps * |v| pixels per camera (10.2.2: kernel
+    width proportional to speed), as a normalised convolution over valid pixels.
+    depth (N, H, W) m, speed (N,) m/s."""
+    d = np.ascontiguousarray(depth, np.float32)
+    n, h, w = d.shape
+    sig = wp.array((px_per_mps * np.abs(np.asarray(speed, np.float32).reshape(n))).astype(np.float32), dtype=float,
+                   device=device)
+    z = wp.array(d.reshape(-1), dtype=float, device=device)
+    num = wp.array((d * (d > 0)).reshape(-1), dtype=float, device=device)
+    den = wp.array((d > 0).astype(np.float32).reshape(-1), dtype=float, device=device)
+    tn, td = wp.empty_like(num), wp.empty_like(den)
+    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, num, den], outputs=[tn, td], device=device)
+    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, tn, td], outputs=[num, den], device=device)
+    out = wp.empty_like(z)
+    wp.launch(_blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
+    return out.numpy().reshape(d.shape)

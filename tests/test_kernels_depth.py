@@ -128,3 +128,62 @@ def test_analytic_noise_on_a_flat_wall(device, dist):
     c = add_depth_noise(depth, hit, metallic, seed=1, frame=4, device=device)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     assert NoiseParams().p_drop == 0.05
+
+
+def test_rolling_shutter_rows_use_their_own_pose(device):
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(6)
+    kind, pos, quat, params, obj = scene_prims(rng)
+    intr = Intrinsics.from_fov(40, 30, 72.0)
+    r = DepthRenderer(kind, pos, quat, params, obj, intr, device=device)
+    p0, p1 = np.array([0.0, -0.3, 1.5]), np.array([0.0, 0.3, 1.6])  # 20 m/s sideways over 30 ms
+    q0, q1 = optical_quat_from_yaw([0.0])[0], optical_quat_from_yaw([0.25])[0]  # and a fast yaw
+    rs, _ = r.render([p0], [q0], cam_pos_end=[p1], cam_quat_end=[q1])
+    slerp = Slerp([0, 1], Rotation.from_quat([q0, q1]))
+    for row in (0, 7, 15, 29):
+        a = row / 29
+        d, _ = r.render([p0 * (1 - a) + p1 * a], [slerp([a]).as_quat()[0]])
+        np.testing.assert_allclose(rs[0, row], d[0, row], atol=2e-4)
+    g, _ = r.render([p0], [q0])
+    assert np.abs(rs[0, -1] - g[0, -1]).max() > 0.05  # the last row really moved
+    np.testing.assert_allclose(rs[0, 0], g[0, 0], atol=1e-5)
+
+
+def test_edge_fattening_matches_median_reference(device):
+    from scipy import ndimage
+
+    from rapid_kernels.noise import edge_fatten
+    rng = np.random.default_rng(7)
+    d = np.full((2, 20, 30), 6.0, np.float32)
+    d[:, 5:14, 8:20] = 1.5  # a foreground box: jumps of 4.5 m at its edges
+    d += rng.normal(0, 0.01, d.shape).astype(np.float32)
+    d[:, 0, :4] = 0.0  # some invalid pixels
+    got = edge_fatten(d, jump=2.0, device=device)
+    for c in range(2):
+        med = ndimage.median_filter(d[c], size=3, mode="nearest")
+        valid = np.where(d[c] > 0, d[c], np.nan)
+        lo = ndimage.minimum_filter(np.nan_to_num(valid, nan=1e30), size=3, mode="nearest")
+        hi = ndimage.maximum_filter(np.nan_to_num(valid, nan=-1e30), size=3, mode="nearest")
+        want = np.where(hi - lo > 2.0, med, d[c])
+        np.testing.assert_allclose(got[c], want, atol=1e-6)
+        assert (hi - lo > 2.0).sum() > 40  # the edges were really touched
+
+
+def test_motion_blur_matches_normalised_gaussian_reference(device):
+    from scipy import ndimage
+
+    from rapid_kernels.noise import motion_blur
+    rng = np.random.default_rng(8)
+    d = rng.uniform(1, 8, (3, 24, 32)).astype(np.float32)
+    d[rng.random(d.shape) < 0.1] = 0.0
+    speed = np.array([0.0, 5.0, 8.0])
+    got = motion_blur(d, speed, px_per_mps=0.3, device=device)
+    np.testing.assert_array_equal(got[0], d[0])  # hovering: no blur
+    for c in (1, 2):
+        s = 0.3 * speed[c]
+        valid = (d[c] > 0).astype(np.float64)
+        num = ndimage.gaussian_filter(d[c] * valid, s, mode="nearest", truncate=3.0)
+        den = ndimage.gaussian_filter(valid, s, mode="nearest", truncate=3.0)
+        want = np.where(d[c] > 0, num / den, 0.0)
+        np.testing.assert_allclose(got[c], want, atol=2e-4)
