@@ -150,6 +150,7 @@ def _depth_kernel(
     # Out:
     depth_out: wp.array(dtype=float),
     obj_out: wp.array(dtype=wp.int32),
+    prim_out: wp.array(dtype=wp.int32),
 ):
     c, pix = wp.tid()
     v = pix // width
@@ -167,6 +168,7 @@ def _depth_kernel(
     # Search up to the Euclidean distance of max z-depth on this ray.
     best = max_range / inv_len
     hit_obj = int(-1)
+    hit_prim = int(-1)
     skip = exclude_in[c]
     query = wp.bvh_query_ray(bvh, o, d)
     item = int(0)
@@ -176,6 +178,7 @@ def _depth_kernel(
             if t < best:
                 best = t
                 hit_obj = prim_obj[item]
+                hit_prim = item
     for k in range(n_dyn):
         t = float(_MISS)
         if dyn_kind_in[k] == 2:
@@ -185,14 +188,17 @@ def _depth_kernel(
         if t < best:
             best = t
             hit_obj = -2 - k  # moving obstacle k
+            hit_prim = -1
     z = best * inv_len
     out = c * width * height + pix
     if hit_obj == -1 or z < min_range or z > max_range:
         depth_out[out] = 0.0
         obj_out[out] = -1
+        prim_out[out] = -1
     else:
         depth_out[out] = z
         obj_out[out] = hit_obj
+        prim_out[out] = hit_prim
 
 
 class DepthRenderer:
@@ -258,11 +264,13 @@ class DepthRenderer:
         npix = i.width * i.height
         depth = wp.empty(n * npix, dtype=float, device=dev)
         objs = wp.empty(n * npix, dtype=wp.int32, device=dev)
+        prims = wp.empty(n * npix, dtype=wp.int32, device=dev)
         wp.launch(_depth_kernel, dim=(n, npix),
                   inputs=[self.bvh.id, self.kind, self.pos, self.rot, self.params, self.obj, i.fx, i.fy, i.cx, i.cy,
                           i.width, i.height, self.min_range, self.max_range,
                           wp.array(cp, dtype=wp.vec3, device=dev), wp.array(cq, dtype=wp.quat, device=dev),
                           wp.array(cpe, dtype=wp.vec3, device=dev), wp.array(cqe, dtype=wp.quat, device=dev),
                           wp.array(ex, dtype=wp.int32, device=dev), dk, dp, ds, k],
-                  outputs=[depth, objs], device=dev)
+                  outputs=[depth, objs, prims], device=dev)
+        self.last_prims = prims  # hit primitive per pixel (-1 none or moving), for shading
         return depth.numpy().reshape(n, i.height, i.width), objs.numpy().reshape(n, i.height, i.width)

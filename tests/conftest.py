@@ -26,6 +26,7 @@ def warm_kernels():
     from rapid_kernels.localmap import IncrementalEsdf
     from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
     from rapid_kernels.query import EsdfQuery
+    from rapid_kernels.stereo import StereoRenderer
     from rapid_kernels.types import BOX, GridSpec
 
     for dev in DEVICES:
@@ -46,6 +47,8 @@ def warm_kernels():
         d, h = r.render([[0, 0, 0]], [[0, 0, 0, 1]])
         add_depth_noise(d, h, [0.0], device=dev)
         Imu(1, device=dev).sample([[0, 0, 0, 1.0]], [[0, 0, 0.0]], [[0, 0, 0.0]])
+        StereoRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], [0.5], [1], Intrinsics(1, 1, 1, 1, 2, 2),
+                       device=dev).render_pair([[0, 0, 0]], [[0, 0, 0, 1]])
     yield
 
 
