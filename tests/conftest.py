@@ -26,6 +26,7 @@ def warm_kernels():
     from rapid_kernels.localmap import IncrementalEsdf
     from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
     from rapid_kernels.query import EsdfQuery
+    from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth
     from rapid_kernels.stereo import StereoRenderer
     from rapid_kernels.types import BOX, GridSpec
 
@@ -49,6 +50,8 @@ def warm_kernels():
         Imu(1, device=dev).sample([[0, 0, 0, 1.0]], [[0, 0, 0.0]], [[0, 0, 0.0]])
         StereoRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], [0.5], [1], Intrinsics(1, 1, 1, 1, 2, 2),
                        device=dev).render_pair([[0, 0, 0]], [[0, 0, 0, 1]])
+        Sgm(1, 8, 8, params=SgmParams(num_disp=4), device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))
+        disparity_to_depth(np.ones((1, 8, 8)), 10.0, 0.1, out_size=4, device=dev)
     yield
 
 

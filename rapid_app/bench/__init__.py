@@ -41,7 +41,7 @@ class Benchmark:
 REGISTRY: dict[str, Benchmark] = {}
 # Named groups: ``rapid-app bench mapping`` runs all the mapping benchmarks.
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
-                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth"]}
+                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm"]}
 
 
 def expand(names: list[str]) -> list[str]:

@@ -296,3 +296,43 @@ register(Benchmark(
     peer_name=None,
     prepare=_depth_case,
 ))
+
+
+def _sgm_case(size: str, device: str) -> Case:
+    import cv2
+
+    from rapid_kernels.camera import Intrinsics
+    from rapid_kernels.sgm import Sgm
+    from rapid_kernels.stereo import StereoRenderer
+
+    from ..scenes import generate_scene
+    from ..scenes.startgoal import safe_mask
+
+    img, n = size.split(":")
+    w, h = (int(v) for v in img.split("x"))
+    n = int(n)
+    scene = generate_scene("forest", 1)
+    intr = Intrinsics.from_fov(w, h, 72.0)
+    r = StereoRenderer.for_scene(scene, intr, device=device)
+    free, _, grid = safe_mask(scene, clearance=0.5, device=device)
+    idx = np.argwhere(free)
+    rng = np.random.default_rng(5)
+    cams = np.asarray(grid.origin) + (idx[rng.integers(len(idx), size=n)] + 0.5) * grid.resolution
+    L, R, _ = r.render_pair(cams, optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n)))
+    sgm = Sgm(n, h, w, device=device)
+    cv = cv2.StereoSGBM_create(minDisparity=0, numDisparities=64, blockSize=5, P1=600, P2=2400, disp12MaxDiff=1,
+                               uniquenessRatio=0, mode=cv2.STEREO_SGBM_MODE_HH)
+    Lu, Ru = L.astype(np.uint8), R.astype(np.uint8)
+    return Case(size=size, work=f"{n} pair(s) {w}x{h}, 64 disparities, 8 paths (census 5x5)",
+                run=lambda: sgm.disparity(L, R), peer=lambda: [cv.compute(Lu[c], Ru[c]) for c in range(n)])
+
+
+register(Benchmark(
+    name="sgm",
+    description="semi-global matching, batched pairs, vs OpenCV StereoSGBM (8 paths, same P1/P2/block/range) on the CPU",
+    sizes=["160x120:4", "640x480:1", "640x480:64", "640x480:512"],
+    quick_sizes=["160x120:4"],
+    heavy=["640x480:1", "640x480:64", "640x480:512"],
+    peer_name="cv2 StereoSGBM",
+    prepare=_sgm_case,
+))

@@ -1,0 +1,66 @@
+"""SGM on stereo pairs rendered from known geometry, against ground truth and OpenCV."""
+
+import cv2
+import numpy as np
+import pytest
+
+from rapid_app.scenes import generate_scene
+from rapid_app.scenes.startgoal import safe_mask
+from rapid_kernels.camera import Intrinsics
+from rapid_kernels.sgm import Sgm, disparity_to_depth
+from rapid_kernels.shapes import optical_quat_from_yaw
+from rapid_kernels.stereo import StereoRenderer
+
+INTR = Intrinsics.from_fov(160, 120, 72.0)
+
+
+def pairs(family, device, n=3, seed=1):
+    sc = generate_scene(family, 2)
+    r = StereoRenderer.for_scene(sc, INTR, device=device)
+    free, _, grid = safe_mask(sc, clearance=0.5, device=device)
+    idx = np.argwhere(free)
+    rng = np.random.default_rng(seed)
+    cams = np.asarray(grid.origin) + (idx[rng.integers(len(idx), size=n)] + 0.5) * grid.resolution
+    L, R, D = r.render_pair(cams, optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n)))
+    gt = np.where(D > 0, INTR.fx * 0.075 / np.maximum(D, 1e-6), -1.0)
+    return L, R, gt
+
+
+@pytest.mark.parametrize("family", ["forest", "warehouse"])
+def test_sgm_against_ground_truth_and_opencv(device, family):
+    L, R, gt = pairs(family, device)
+    disp = Sgm(len(L), 120, 160, device=device).disparity(L, R)
+    cv = cv2.StereoSGBM_create(minDisparity=0, numDisparities=64, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
+                               disp12MaxDiff=1, uniquenessRatio=0, mode=cv2.STEREO_SGBM_MODE_HH)
+    bad_ours = bad_cv = total = 0
+    for c in range(len(L)):
+        cvd = cv.compute(L[c].astype(np.uint8), R[c].astype(np.uint8)).astype(np.float32) / 16.0
+        ok = (gt[c] > 0) & (gt[c] < 63)
+        ok[:, :64] = False  # OpenCV leaves the first num_disp columns invalid
+        bad_ours += (ok & ((disp[c] < 0) | (np.abs(disp[c] - gt[c]) > 1.0))).sum()
+        bad_cv += (ok & ((cvd < 0) | (np.abs(cvd - gt[c]) > 1.0))).sum()
+        total += ok.sum()
+    rate_ours, rate_cv = bad_ours / total, bad_cv / total
+    print(f"{family}: bad-pixel rate (>1 px or invalid) ours {rate_ours:.4f}, OpenCV {rate_cv:.4f}")
+    assert total > 10000
+    assert rate_ours < 0.05 and rate_ours <= rate_cv + 0.005
+
+
+def test_disparity_to_depth_median_clip_and_downsample(device):
+    fx, b = 100.0, 0.075
+    d = np.full((1, 40, 60), 5.0, np.float32)
+    d[0, 10, 10] = 30.0  # a speckle: the median removes it
+    d[0, 30:, :] = -1.0  # invalid rows
+    z = disparity_to_depth(d, fx, b, out_size=None, device=device)[0]
+    assert z[10, 10] == pytest.approx(fx * b / 5.0, rel=1e-5)
+    assert (z[31:, :] == 0).all() and z[5, 5] == pytest.approx(1.5, rel=1e-5)
+    far = disparity_to_depth(np.full((1, 8, 8), 0.2, np.float32), fx, b, out_size=None, device=device)
+    assert (far == 0).all()  # 37.5 m: beyond max_range
+    # Downsampling a fully valid field equals OpenCV's bilinear resize.
+    rng = np.random.default_rng(0)
+    field = rng.uniform(1.0, 2.0, (1, 48, 64)).astype(np.float32)
+    disp = fx * b / field
+    small = disparity_to_depth(disp, fx, b, out_size=16, device=device)[0]
+    full = disparity_to_depth(disp, fx, b, out_size=None, device=device)[0]
+    ref = cv2.resize(full, (16, 16), interpolation=cv2.INTER_LINEAR)
+    np.testing.assert_allclose(small, ref, atol=1e-3)
