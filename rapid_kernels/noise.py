@@ -211,3 +211,51 @@ def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu") -
     out = wp.empty_like(z)
     wp.launch(_blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
     return out.numpy().reshape(d.shape)
+
+
+@wp.kernel
+def _textureless_kernel(
+    width: int,
+    height: int,
+    grad_min: float,
+    p_drop: float,
+    seed: int,
+    frame: int,
+    image_in: wp.array(dtype=float),
+    depth_in: wp.array(dtype=float),
+    depth_out: wp.array(dtype=float),
+):
+    # Stereo matching fails on flat intensity: where the central-difference gradient of
+    # the (left) image is below grad_min (grey levels per pixel), drop with p_drop.
+    c, pix = wp.tid()
+    v = pix // width
+    u = pix - v * width
+    base = c * width * height
+    ul = wp.max(u - 1, 0)
+    ur = wp.min(u + 1, width - 1)
+    vu = wp.max(v - 1, 0)
+    vd = wp.min(v + 1, height - 1)
+    gx = (image_in[base + v * width + ur] - image_in[base + v * width + ul]) / float(wp.max(ur - ul, 1))
+    gy = (image_in[base + vd * width + u] - image_in[base + vu * width + u]) / float(wp.max(vd - vu, 1))
+    z = depth_in[base + pix]
+    if z > 0.0 and wp.sqrt(gx * gx + gy * gy) < grad_min:
+        state = wp.rand_init(seed, frame * 1000003 + base + pix + 7777777)
+        if wp.randf(state) < p_drop:
+            z = 0.0
+    depth_out[base + pix] = z
+
+
+def textureless_dropout(depth, image, *, grad_min: float = 5.0, p_drop: float = 0.10, seed: int = 0,
+                        frame: int = 0, device: str = "cpu") -> np.ndarray:
+    """Spec 10.2.2: 10 % dropout where |grad I| < 5. depth, image (N, H, W), same size."""
+    d = np.ascontiguousarray(depth, np.float32)
+    im = np.ascontiguousarray(image, np.float32)
+    if d.shape != im.shape:
+        raise ValueError(f"textureless_dropout: depth {d.shape} and image {im.shape} differ")
+    n, h, w = d.shape
+    out = wp.empty(d.size, dtype=float, device=device)
+    wp.launch(_textureless_kernel, dim=(n, h * w),
+              inputs=[w, h, float(grad_min), float(p_drop), int(seed), int(frame),
+                      wp.array(im.reshape(-1), dtype=float, device=device),
+                      wp.array(d.reshape(-1), dtype=float, device=device)], outputs=[out], device=device)
+    return out.numpy().reshape(d.shape)

@@ -187,3 +187,18 @@ def test_motion_blur_matches_normalised_gaussian_reference(device):
         den = ndimage.gaussian_filter(valid, s, mode="nearest", truncate=3.0)
         want = np.where(d[c] > 0, num / den, 0.0)
         np.testing.assert_allclose(got[c], want, atol=2e-4)
+
+
+def test_textureless_dropout_rate(device):
+    from rapid_kernels.noise import textureless_dropout
+    rng = np.random.default_rng(9)
+    img = np.full((1, 200, 300), 120.0, np.float32)
+    img[0, :, 150:] += rng.uniform(0, 80, (200, 150)).astype(np.float32)  # textured right half
+    depth = np.full(img.shape, 3.0, np.float32)
+    out = textureless_dropout(depth, img, device=device)[0]
+    flat = out[2:-2, 2:148]
+    tex = out[2:-2, 152:-2]
+    assert abs((flat == 0).mean() - 0.10) < 0.01
+    gy, gx = np.gradient(img[0])
+    weak = (np.hypot(gx, gy) < 5.0)[2:-2, 152:-2]  # the few flat spots of the texture
+    assert abs((tex == 0).mean() - 0.10 * weak.mean()) < 0.01 and weak.mean() < 0.2
