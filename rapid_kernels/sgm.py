@@ -322,3 +322,14 @@ def disparity_to_depth(disp, fx: float, baseline: float, *, min_range: float = 0
     wp.launch(_downsample, dim=(n, out_size * out_size), inputs=[z, w, h, out_size, out_size], outputs=[out],
               device=device)
     return out.numpy().reshape(n, out_size, out_size)
+
+
+def downsample_depth(depth, out_size: int = 64, *, device: str = "cpu") -> np.ndarray:
+    """Hole-aware bilinear downsample of depth (N, H, W) m to (N, out, out)."""
+    d = np.ascontiguousarray(depth, np.float32)
+    n, h, w = d.shape
+    out = wp.empty(n * out_size * out_size, dtype=float, device=device)
+    wp.launch(_downsample, dim=(n, out_size * out_size),
+              inputs=[wp.array(d.reshape(-1), dtype=float, device=device), w, h, out_size, out_size], outputs=[out],
+              device=device)
+    return out.numpy().reshape(n, out_size, out_size)

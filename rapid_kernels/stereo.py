@@ -122,16 +122,26 @@ class StereoRenderer:
                   outputs=[out], device=self.device)
         return out.numpy().reshape(n, i.height, i.width)
 
-    def render_pair(self, cam_pos, cam_quat, *, sun=(0.3, 0.2, 0.93), ambient: float = 0.35, fog: float = 0.0,
+    def render_left(self, cam_pos, cam_quat, *, sun=(0.3, 0.2, 0.93), ambient: float = 0.35, fog: float = 0.0,
                     haze: float = 180.0, exclude_obj=None):
-        """(left (N, H, W), right (N, H, W), left depth (N, H, W) m) for left-eye poses."""
+        """(left image (N, H, W), depth (N, H, W) m, hit object (N, H, W)) of one eye."""
+        cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
+        cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
+        sun = np.asarray(sun, np.float64)
+        sun = sun / np.linalg.norm(sun)
+        dl, ol = self.depth.render(cp, cq, exclude_obj=exclude_obj)
+        return self._shade(cp, cq, dl, sun, ambient, fog, haze), dl, ol
+
+    def render_pair(self, cam_pos, cam_quat, *, sun=(0.3, 0.2, 0.93), ambient: float = 0.35, fog: float = 0.0,
+                    haze: float = 180.0, exclude_obj=None, return_objects: bool = False):
+        """(left (N, H, W), right (N, H, W), left depth (N, H, W) m[, left hit objects])."""
         cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
         cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
         sun = np.asarray(sun, np.float64)
         sun = sun / np.linalg.norm(sun)
         right_pos = cp + quat_to_matrix(cq)[:, :, 0] * self.baseline  # +x of the optical frame
-        dl, _ = self.depth.render(cp, cq, exclude_obj=exclude_obj)
+        dl, ol = self.depth.render(cp, cq, exclude_obj=exclude_obj)
         left = self._shade(cp, cq, dl, sun, ambient, fog, haze)
         dr, _ = self.depth.render(right_pos, cq, exclude_obj=exclude_obj)
         right = self._shade(right_pos, cq, dr, sun, ambient, fog, haze)
-        return left, right, dl
+        return (left, right, dl, ol) if return_objects else (left, right, dl)

@@ -1,0 +1,1 @@
+"""Sensors: the depth camera pipeline (stereo + SGM or analytic) and the IMU."""

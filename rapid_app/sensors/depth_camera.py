@@ -1,0 +1,71 @@
+"""The depth camera of spec 3.5 as one stage for N drones (``sensor`` config section).
+
+``sgm`` mode (default, 3.5.2): render the stereo pair, run SGM, convert disparity to
+depth (3x3 median, clip to [0.3, 10] m); the matching supplies the noise, and the
+artefacts of 10.2.2 apply on top (random and specular dropout, textureless dropout, edge
+fattening, motion blur). ``analytic`` mode: ray-cast depth with the eq. 77 Gaussian and
+the same dropouts and artefacts. Both end with the hole-aware bilinear downsample to
+``output_size`` (64 or 128). Frames are reproducible from (seed, frame).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rapid_kernels.camera import Intrinsics
+from rapid_kernels.noise import NoiseParams, add_depth_noise, edge_fatten, motion_blur, textureless_dropout
+from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
+from rapid_kernels.stereo import StereoRenderer
+
+from ..config import SensorConfig
+
+
+class DepthCamera:
+    """Depth frames for N drones in one scene. capture(...) -> (N, out, out) m, 0 = no data."""
+
+    def __init__(self, scene, n: int, cfg: SensorConfig | None = None, *, device: str = "cpu", seed: int = 0):
+        self.cfg = cfg or SensorConfig()
+        c = self.cfg
+        self.n = int(n)
+        self.device = device
+        self.seed = int(seed)
+        self.intr = Intrinsics.from_fov(c.width, c.height, c.hfov_deg)
+        self.stereo = StereoRenderer.for_scene(scene, self.intr, baseline=c.baseline, device=device,
+                                               min_range=c.min_range, max_range=c.max_range)
+        self.metallic = np.asarray(scene.materials["metallic"])
+        self.illuminance = float(scene.appearance.get("illuminance_lux", 1e4))
+        self.fog = float(scene.appearance.get("fog_density", 0.0))
+        self.sgm = Sgm(self.n, c.height, c.width, params=SgmParams(), device=device) if c.depth_mode == "sgm" else None
+
+    def _noise(self, sigma: bool) -> NoiseParams:
+        c = self.cfg
+        return NoiseParams(sigma0=c.sigma0 if sigma else 0.0, k_d=c.k_d if sigma else 0.0,
+                           sigma0_low_light=c.sigma0_low_light if sigma else 0.0, low_light_lux=c.low_light_lux,
+                           p_drop=c.dropout, p_specular=c.specular_dropout, specular_metallic=c.specular_metallic,
+                           min_range=c.min_range, max_range=c.max_range)
+
+    def capture(self, cam_pos, cam_quat, *, frame: int = 0, speed=None, exclude_obj=None, full_resolution=False):
+        """cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames; speed (N,) m/s
+        for motion blur. Returns depth (N, out, out) (or (N, H, W) with full_resolution)."""
+        c = self.cfg
+        dev = self.device
+        if c.depth_mode == "sgm":
+            left, right, _, obj = self.stereo.render_pair(cam_pos, cam_quat, fog=self.fog, exclude_obj=exclude_obj,
+                                                          return_objects=True)
+            disp = self.sgm.disparity(left, right)
+            depth = disparity_to_depth(disp, self.intr.fx, c.baseline, min_range=c.min_range, max_range=c.max_range,
+                                       out_size=None, device=dev)
+            noise = self._noise(sigma=False)  # matching is the noise; dropouts on top
+        else:
+            left, depth, obj = self.stereo.render_left(cam_pos, cam_quat, fog=self.fog, exclude_obj=exclude_obj)
+            noise = self._noise(sigma=True)
+        depth = add_depth_noise(depth, obj, self.metallic, params=noise, illuminance_lux=self.illuminance,
+                                seed=self.seed, frame=frame, device=dev)
+        depth = textureless_dropout(depth, left, grad_min=c.textureless_gradient, p_drop=c.textureless_dropout,
+                                    seed=self.seed, frame=frame, device=dev)
+        depth = edge_fatten(depth, jump=c.edge_jump_m, device=dev)
+        if speed is not None:
+            depth = motion_blur(depth, speed, px_per_mps=c.motion_blur_px_per_mps, device=dev)
+        if full_resolution:
+            return depth
+        return downsample_depth(depth, c.output_size, device=dev)
