@@ -145,3 +145,34 @@ class StereoRenderer:
         dr, _ = self.depth.render(right_pos, cq, exclude_obj=exclude_obj)
         right = self._shade(right_pos, cq, dr, sun, ambient, fog, haze)
         return (left, right, dl, ol) if return_objects else (left, right, dl)
+
+
+@wp.kernel
+def _image_noise_kernel(gain: float, read: float, seed: int, frame: int, image_in: wp.array(dtype=float),
+                        image_out: wp.array(dtype=float)):
+    t = wp.tid()
+    x = image_in[t]
+    state = wp.rand_init(seed, frame * 1000003 + t + 424242)
+    sigma = wp.sqrt(gain * wp.max(x, 0.0) + read * read)
+    image_out[t] = wp.clamp(x + sigma * wp.randn(state), 0.0, 255.0)
+
+
+def image_noise_params(illuminance_lux: float, *, read: float = 1.0, gain_at_1000_lux: float = 0.05):
+    """(gain, read) of the sensor noise model: shot noise variance gain * I (grey levels),
+    with the gain (the amplification the camera needs) growing as light falls,
+    gain = gain_at_1000_lux * 1000 / lux, capped at 100 lux-equivalents below 1 lux."""
+    lux = max(float(illuminance_lux), 1.0)
+    return gain_at_1000_lux * 1000.0 / lux, float(read)
+
+
+def add_image_noise(image, illuminance_lux: float, *, seed: int = 0, frame: int = 0, device: str = "cpu",
+                    read: float = 1.0, gain_at_1000_lux: float = 0.05) -> np.ndarray:
+    """Photon (shot) + read noise on grey images (N, H, W) in [0, 255]:
+    I + N(0, gain * I + read^2), gain from ``image_noise_params``."""
+    im = np.ascontiguousarray(image, np.float32)
+    gain, rd = image_noise_params(illuminance_lux, read=read, gain_at_1000_lux=gain_at_1000_lux)
+    out = wp.empty(im.size, dtype=float, device=device)
+    wp.launch(_image_noise_kernel, dim=im.size, inputs=[float(gain), float(rd), int(seed), int(frame),
+                                                         wp.array(im.reshape(-1), dtype=float, device=device)],
+              outputs=[out], device=device)
+    return out.numpy().reshape(im.shape)

@@ -42,3 +42,14 @@ def test_texture_follows_the_object_and_fog_attenuates(device):
     c, _, _ = r.render_pair([[1.0, 0.0, 1.5]], q, haze=180.0)
     np.testing.assert_allclose(c[0], a[0], atol=0.05)
     assert (~hit).any() and np.allclose(a[0][~hit], 180.0)
+
+
+def test_image_noise_grows_as_light_falls(device):
+    from rapid_kernels.stereo import add_image_noise, image_noise_params
+    img = np.full((1, 200, 200), 100.0, np.float32)
+    for lux in (10000.0, 1000.0, 20.0):
+        gain, read = image_noise_params(lux)
+        out = add_image_noise(img, lux, seed=2, device=device)
+        want = np.sqrt(gain * 100.0 + read * read)
+        assert abs(out.std() - want) < 0.05 * want and abs(out.mean() - 100.0) < 0.1 * want
+    assert image_noise_params(20.0)[0] > image_noise_params(1000.0)[0] > image_noise_params(10000.0)[0]

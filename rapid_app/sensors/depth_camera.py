@@ -1,6 +1,7 @@
 """The depth camera of spec 3.5 as one stage for N drones (``sensor`` config section).
 
-``sgm`` mode (default, 3.5.2): render the stereo pair, run SGM, convert disparity to
+``sgm`` mode (default, 3.5.2): render the stereo pair, add the image sensor noise (shot
++ read, stronger in low light), run SGM, convert disparity to
 depth (3x3 median, clip to [0.3, 10] m); the matching supplies the noise, and the
 artefacts of 10.2.2 apply on top (random and specular dropout, textureless dropout, edge
 fattening, motion blur). ``analytic`` mode: ray-cast depth with the eq. 77 Gaussian and
@@ -15,7 +16,7 @@ import numpy as np
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.noise import NoiseParams, add_depth_noise, edge_fatten, motion_blur, textureless_dropout
 from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
-from rapid_kernels.stereo import StereoRenderer
+from rapid_kernels.stereo import StereoRenderer, add_image_noise
 
 from ..config import SensorConfig
 
@@ -52,6 +53,9 @@ class DepthCamera:
         if c.depth_mode == "sgm":
             left, right, _, obj = self.stereo.render_pair(cam_pos, cam_quat, fog=self.fog, exclude_obj=exclude_obj,
                                                           return_objects=True)
+            # Sensor noise of both eyes (shot + read, stronger in low light), then matching.
+            left = add_image_noise(left, self.illuminance, seed=self.seed, frame=2 * frame, device=dev)
+            right = add_image_noise(right, self.illuminance, seed=self.seed, frame=2 * frame + 1, device=dev)
             disp = self.sgm.disparity(left, right)
             depth = disparity_to_depth(disp, self.intr.fx, c.baseline, min_range=c.min_range, max_range=c.max_range,
                                        out_size=None, device=dev)
