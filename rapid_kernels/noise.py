@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .imageops import sort_prefix, vec9
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -104,7 +106,7 @@ def _edge_fatten_kernel(
     v = pix // width
     u = pix - v * width
     base = c * width * height
-    vals = wp.vector(dtype=float, length=9)
+    vals = vec9()
     lo = float(1.0e30)
     hi = float(-1.0e30)
     n = int(0)
@@ -120,15 +122,7 @@ def _edge_fatten_kernel(
                 hi = wp.max(hi, z)
     out = depth_in[base + pix]
     if hi - lo > jump:
-        # Insertion sort of the nine values; the median is the fifth.
-        for i in range(1, 9):
-            x = vals[i]
-            j = i - 1
-            while j >= 0 and vals[j] > x:
-                vals[j + 1] = vals[j]
-                j -= 1
-            vals[j + 1] = x
-        out = vals[4]
+        out = sort_prefix(vals, 9)[4]  # the median of the nine
     depth_out[base + pix] = out
 
 

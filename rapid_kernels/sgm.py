@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .imageops import sort_prefix, vec9
+
 wp.set_module_options({"enable_backward": False})
 
 INVALID = -1.0
@@ -242,7 +244,7 @@ def _to_depth(disp: wp.array(dtype=float), width: int, height: int, fb: float, z
     v = pix // width
     u = pix - v * width
     base = c * width * height
-    vals = wp.vector(dtype=float, length=9)
+    vals = vec9()
     n = int(0)
     for dv in range(-1, 2):
         for du in range(-1, 2):
@@ -255,13 +257,7 @@ def _to_depth(disp: wp.array(dtype=float), width: int, height: int, fb: float, z
                     n += 1
     d = disp[base + pix]
     if d >= 0.0 and n >= 5:
-        for i in range(1, n):
-            x = vals[i]
-            j = i - 1
-            while j >= 0 and vals[j] > x:
-                vals[j + 1] = vals[j]
-                j -= 1
-            vals[j + 1] = x
+        vals = sort_prefix(vals, n)
         if n % 2 == 1:
             d = vals[n // 2]
         else:

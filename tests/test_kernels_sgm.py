@@ -5,10 +5,9 @@ import numpy as np
 import pytest
 
 from rapid_app.scenes import generate_scene
-from rapid_app.scenes.startgoal import safe_mask
+from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.sgm import Sgm, disparity_to_depth
-from rapid_kernels.shapes import optical_quat_from_yaw
 from rapid_kernels.stereo import StereoRenderer
 
 INTR = Intrinsics.from_fov(160, 120, 72.0)
@@ -17,11 +16,8 @@ INTR = Intrinsics.from_fov(160, 120, 72.0)
 def pairs(family, device, n=3, seed=1):
     sc = generate_scene(family, 2)
     r = StereoRenderer.for_scene(sc, INTR, device=device)
-    free, _, grid = safe_mask(sc, clearance=0.5, device=device)
-    idx = np.argwhere(free)
-    rng = np.random.default_rng(seed)
-    cams = np.asarray(grid.origin) + (idx[rng.integers(len(idx), size=n)] + 0.5) * grid.resolution
-    L, R, D = r.render_pair(cams, optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n)))
+    cams, quat = free_camera_poses(sc, n, seed=seed, device=device)
+    L, R, D = r.render_pair(cams, quat)
     gt = np.where(D > 0, INTR.fx * 0.075 / np.maximum(D, 1e-6), -1.0)
     return L, R, gt
 

@@ -1,7 +1,6 @@
 """Stereo intensity rendering: texture fixed on the surface, disparity f b / z between eyes."""
 
 import numpy as np
-import pytest
 
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.shapes import optical_quat_from_yaw

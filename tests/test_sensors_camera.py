@@ -5,9 +5,8 @@ import pytest
 
 from rapid_app.config import SensorConfig
 from rapid_app.scenes import generate_scene
-from rapid_app.scenes.startgoal import safe_mask
+from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_app.sensors.depth_camera import DepthCamera
-from rapid_kernels.shapes import optical_quat_from_yaw
 
 
 @pytest.mark.parametrize("mode", ["sgm", "analytic"])
@@ -16,11 +15,7 @@ def test_depth_camera_frames_follow_the_scene(device, mode):
     # 320 x 240: f = 220 px, so f b = 16.5 px m; stereo depth error grows as z^2 / (f b).
     cfg = SensorConfig(width=320, height=240, depth_mode=mode)
     cam = DepthCamera(sc, 2, cfg, device=device, seed=3)
-    free, _, grid = safe_mask(sc, clearance=0.5, device=device)
-    idx = np.argwhere(free)
-    rng = np.random.default_rng(2)
-    pos = np.asarray(grid.origin) + (idx[rng.integers(len(idx), size=2)] + 0.5) * grid.resolution
-    q = optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, 2))
+    pos, q = free_camera_poses(sc, 2, seed=2, device=device)
     d = cam.capture(pos, q, frame=1)
     assert d.shape == (2, 64, 64)
     truth = cam.stereo.depth.render(pos, q)[0]

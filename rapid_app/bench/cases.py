@@ -268,7 +268,7 @@ def _depth_case(size: str, device: str) -> Case:
     from rapid_kernels.depth import DepthRenderer
 
     from ..scenes import generate_scene
-    from ..scenes.startgoal import safe_mask
+    from ..scenes.startgoal import free_camera_poses
 
     img, n = size.split(":")
     w, h = (int(v) for v in img.split("x"))
@@ -276,13 +276,7 @@ def _depth_case(size: str, device: str) -> Case:
     scene = generate_scene("forest", 1)
     intr = Intrinsics.from_fov(w, h, 72.0)
     r = DepthRenderer.for_scene(scene, intr, device=device)
-    # Cameras at free positions of the map (clearance 0.5 m), random headings.
-    free, _, grid = safe_mask(scene, clearance=0.5, device=device)
-    idx = np.argwhere(free)
-    rng = np.random.default_rng(4)
-    pick = idx[rng.integers(len(idx), size=n)]
-    pos = np.asarray(grid.origin) + (pick + 0.5) * grid.resolution
-    quat = optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n))
+    pos, quat = free_camera_poses(scene, n, seed=4, device=device)
     return Case(size=size, work=f"{n} cameras x {w}x{h} = {n * w * h / 1e6:.2f} M rays, forest ({len(scene.prim_kind)} "
                                 f"primitives)", run=lambda: r.render(pos, quat))
 
@@ -306,7 +300,7 @@ def _sgm_case(size: str, device: str) -> Case:
     from rapid_kernels.stereo import StereoRenderer
 
     from ..scenes import generate_scene
-    from ..scenes.startgoal import safe_mask
+    from ..scenes.startgoal import free_camera_poses
 
     img, n = size.split(":")
     w, h = (int(v) for v in img.split("x"))
@@ -314,11 +308,8 @@ def _sgm_case(size: str, device: str) -> Case:
     scene = generate_scene("forest", 1)
     intr = Intrinsics.from_fov(w, h, 72.0)
     r = StereoRenderer.for_scene(scene, intr, device=device)
-    free, _, grid = safe_mask(scene, clearance=0.5, device=device)
-    idx = np.argwhere(free)
-    rng = np.random.default_rng(5)
-    cams = np.asarray(grid.origin) + (idx[rng.integers(len(idx), size=n)] + 0.5) * grid.resolution
-    L, R, _ = r.render_pair(cams, optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n)))
+    cams, quat = free_camera_poses(scene, n, seed=5, device=device)
+    L, R, _ = r.render_pair(cams, quat)
     sgm = Sgm(n, h, w, device=device)
     cv = cv2.StereoSGBM_create(minDisparity=0, numDisparities=64, blockSize=5, P1=600, P2=2400, disp12MaxDiff=1,
                                uniquenessRatio=0, mode=cv2.STEREO_SGBM_MODE_HH)

@@ -95,3 +95,17 @@ def sample_start_goal(scene, rng: np.random.Generator, cfg: ScenesConfig | None 
             return start, goal
     raise ConfigError(f"scene {scene.family}/{scene.seed}: no start/goal pair {d_lo}-{d_hi} m apart "
                       f"in connected free space after {tries} tries")
+
+
+def free_camera_poses(scene, n: int, *, seed: int = 0, clearance: float = 0.5, device: str = "cpu"):
+    """n camera poses in free space: positions (n, 3) m at centres of safe voxels (see
+    ``safe_mask``) and optical-frame quaternions (n, 4) xyzw looking at random headings."""
+    from rapid_kernels.shapes import optical_quat_from_yaw
+
+    free, _, grid = safe_mask(scene, clearance=clearance, device=device)
+    idx = np.argwhere(free)
+    if idx.size == 0:
+        raise ConfigError(f"scene {scene.family}/{scene.seed}: no free space with clearance {clearance} m")
+    rng = np.random.default_rng(seed)
+    pos = np.asarray(grid.origin) + (idx[rng.integers(len(idx), size=n)] + 0.5) * grid.resolution
+    return pos, optical_quat_from_yaw(rng.uniform(0, 2 * np.pi, n))
