@@ -115,6 +115,30 @@ def optical_quat_from_yaw(yaw) -> np.ndarray:
     down = np.stack([z, z, z - 1.0], -1)
     fwd = np.stack([c, s, z], -1)
     R = np.stack([right, down, fwd], axis=-1)  # columns: the optical axes in the world
-    from scipy.spatial.transform import Rotation
+    return quat_from_matrix(R)
 
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat().reshape(yaw.shape + (4,))
+
+def quat_from_matrix(R) -> np.ndarray:
+    """Unit quaternions (x, y, z, w), shape (..., 4), of rotation matrices (..., 3, 3)
+    (Shepperd's method: the largest of w, x, y, z is taken from the diagonal)."""
+    R = np.asarray(R, dtype=np.float64)
+    m = R.reshape(-1, 3, 3)
+    q = np.zeros((m.shape[0], 4))
+    tr = np.trace(m, axis1=1, axis2=2)
+    for n in range(m.shape[0]):
+        a = m[n]
+        k = int(np.argmax([tr[n], a[0, 0], a[1, 1], a[2, 2]]))
+        if k == 0:
+            s = 2.0 * np.sqrt(1.0 + tr[n])
+            q[n] = [(a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s, 0.25 * s]
+        elif k == 1:
+            s = 2.0 * np.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2])
+            q[n] = [0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s, (a[2, 1] - a[1, 2]) / s]
+        elif k == 2:
+            s = 2.0 * np.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2])
+            q[n] = [(a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s, (a[0, 2] - a[2, 0]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1])
+            q[n] = [(a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s, (a[1, 0] - a[0, 1]) / s]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q.reshape(R.shape[:-2] + (4,))

@@ -159,3 +159,12 @@ def test_grid_spec_centres_and_errors():
     assert np.array_equal(g.index_of([[0.74, 0.76, 3.26]]), [[3, 1, 2]])
     with pytest.raises(ValueError, match="resolution"):
         GridSpec((0, 0, 0), 0.0, (1, 1, 1))
+
+
+def test_quat_from_matrix_round_trip():
+    from rapid_kernels.shapes import quat_from_matrix
+    rng = np.random.default_rng(12)
+    q = quat_from_axis_angle(rng.normal(size=(200, 3)), rng.uniform(0, 2 * np.pi, 200))
+    back = quat_from_matrix(quat_to_matrix(q))
+    np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-12)  # same rotation (q or -q)
+    np.testing.assert_allclose(quat_to_matrix(back), quat_to_matrix(q), atol=1e-12)
