@@ -30,6 +30,11 @@ FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 _NONE = 1.0e30  # "no site on this line" (never used in arithmetic)
 
 
+@wp.func
+def _is_occ(c: int, unknown_occupied: int) -> bool:
+    return c == 1 or (c == 2 and unknown_occupied != 0)
+
+
 @wp.kernel
 def _sweep_first_axis(
     # Data in:
@@ -48,7 +53,7 @@ def _sweep_first_axis(
     last_f = int(-1)
     for k in range(n):
         c = int(occ_in[base + k])
-        o = c == 1 or (c == 2 and unknown_occupied != 0)
+        o = _is_occ(c, unknown_occupied)
         if o:
             last_o = k
         else:
@@ -66,7 +71,7 @@ def _sweep_first_axis(
     for kk in range(n):
         k = n - 1 - kk
         c = int(occ_in[base + k])
-        o = c == 1 or (c == 2 and unknown_occupied != 0)
+        o = _is_occ(c, unknown_occupied)
         if o:
             last_o = k
         else:
@@ -75,11 +80,6 @@ def _sweep_first_axis(
             d_occ_out[base + k] = wp.min(d_occ_out[base + k], float((k - last_o) * (k - last_o)))
         if last_f >= 0:
             d_free_out[base + k] = wp.min(d_free_out[base + k], float((k - last_f) * (k - last_f)))
-
-
-@wp.func
-def _is_occ(c: int, unknown_occupied: int) -> bool:
-    return c == 1 or (c == 2 and unknown_occupied != 0)
 
 
 @wp.kernel

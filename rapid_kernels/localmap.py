@@ -21,7 +21,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .esdf import ExactEsdf
+from .esdf import ExactEsdf, _is_occ
 
 wp.set_module_options({"enable_backward": False})
 
@@ -81,8 +81,8 @@ def _diff_box(
     t = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
     a = int(new_in[t])
     c = int(old_in[t])
-    oa = a == 1 or (a == 2 and unknown_occupied != 0)
-    oc = c == 1 or (c == 2 and unknown_occupied != 0)
+    oa = _is_occ(a, unknown_occupied)
+    oc = _is_occ(c, unknown_occupied)
     if oa != oc:
         wp.atomic_min(box_out, b, 0, i)
         wp.atomic_min(box_out, b, 1, j)
