@@ -24,6 +24,7 @@ def warm_kernels():
     from rapid_kernels.noise import add_depth_noise
     from rapid_kernels.esdf import ExactEsdf
     from rapid_kernels.localmap import IncrementalEsdf
+    from rapid_kernels.wavefront import WavefrontEsdf
     from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
     from rapid_kernels.query import EsdfQuery
     from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth
@@ -44,6 +45,9 @@ def warm_kernels():
         om.integrate(np.ones((1, 2, 2), np.float32), np.zeros((1, 3)), np.array([[0, 0, 0, 1.0]]),
                      Intrinsics(1.0, 1.0, 1.0, 1.0, 2, 2))
         IncrementalEsdf((4, 4, 4), 0.1, 0.2, device=dev).update(om.state())
+        wf = WavefrontEsdf((4, 4, 4), 0.1, 0.2, device=dev)
+        wf.update(om.state())
+        wf.update(om.state(), shifts=[[1, 0, 0]])
         r = DepthRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], Intrinsics(1, 1, 1, 1, 2, 2), device=dev)
         d, h = r.render([[0, 0, 0]], [[0, 0, 0, 1]])
         add_depth_noise(d, h, [0.0], device=dev)

@@ -97,8 +97,8 @@ def test_global_map_with_moving_obstacles_equals_full_recompute(device, res):
         assert np.array_equal(state[~amb], (static | moving)[~amb])
 
 
-@pytest.mark.parametrize("incremental", [False, True])
-def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device, incremental):
+@pytest.mark.parametrize("method", ["full", "windowed", "wavefront"])
+def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device, method):
     import math
 
     from scipy.spatial.transform import Rotation
@@ -107,7 +107,7 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
     from rapid_kernels.occupancy import Intrinsics
     from rapid_kernels.types import GridSpec
 
-    fleet = LocalMapFleet(2, shape=(50, 50, 20), resolution=0.2, device=device, incremental=incremental)
+    fleet = LocalMapFleet(2, shape=(50, 50, 20), resolution=0.2, device=device, esdf_method=method)
     intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
     R = Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat()  # looking along +x
     rng = np.random.default_rng(0)
@@ -133,7 +133,7 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
     assert np.isin(moved, [0, 1]).all() and (moved == 1).mean() > 0.5
     assert (st1[0, 50 - s:] == 2).any()  # shifted-in voxels are unknown unless just carved
     np.testing.assert_allclose(fleet.origins[0], org0[0] + [s * 0.2, 0, 0], atol=1e-9)
-    if incremental:  # drone 0 rolled (whole map), drone 1 did not (a window only)
+    if method == "windowed":  # drone 0 rolled (whole map), drone 1 did not (a window only)
         assert 50 * 50 * 20 < fleet._inc.last_window_voxels < 2 * 50 * 50 * 20
     # ESDF and BEV equal the references on the current state.
     ref = np.stack([np.clip(esdf_reference(st1[b], 0.2), -2, 2) for b in range(2)])

@@ -196,7 +196,12 @@ def _local_esdf_case(size: str, device: str) -> Case:
         peer = (lambda: [esdf_reference(occ[b], 0.2) for b in range(batch)]) if batch <= 16 else None
         return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, truncated 2 m",
                     run=lambda: eng.compute(occ_w, truncation=2.0, far=2.0, out=out), peer=peer)
-    inc = IncrementalEsdf((nx, ny, nz), 0.2, 2.0, batch=batch, device=device)
+    if mode == "wavefront":
+        from rapid_kernels.wavefront import WavefrontEsdf
+
+        inc = WavefrontEsdf((nx, ny, nz), 0.2, 2.0, batch=batch, device=device)
+    else:
+        inc = IncrementalEsdf((nx, ny, nz), 0.2, 2.0, batch=batch, device=device)
     inc.update(occ_w)
     states = []
     for k in range(2):  # alternate two states that differ by one 1 m blob per map
@@ -216,11 +221,11 @@ def _local_esdf_case(size: str, device: str) -> Case:
 
 register(Benchmark(
     name="local-esdf",
-    description="ESDF of N rolling local maps: batched full recompute vs per-map windowed incremental update",
-    sizes=["full:16x100x100x30", "incremental:16x100x100x30", "full:1024x100x100x30",
-           "incremental:1024x100x100x30"],
-    quick_sizes=["full:16x100x100x30"],
-    heavy=["full:1024x100x100x30", "incremental:1024x100x100x30"],
+    description="ESDF of N local maps: batched full recompute vs windowed exact vs wavefront incremental update",
+    sizes=["full:16x100x100x30", "incremental:16x100x100x30", "wavefront:16x100x100x30", "full:1024x100x100x30",
+           "incremental:1024x100x100x30", "wavefront:1024x100x100x30"],
+    quick_sizes=["full:16x100x100x30", "wavefront:16x100x100x30"],
+    heavy=["full:1024x100x100x30", "incremental:1024x100x100x30", "wavefront:1024x100x100x30"],
     peer_name="scipy edt",
     prepare=_local_esdf_case,
 ))
@@ -235,29 +240,40 @@ def _fleet_case(size: str, device: str) -> Case:
 
     from ..mapping.local_map import LocalMapFleet
 
-    img, n = size.split(":")
+    method, img, n = size.split(":")
     w, h = (int(v) for v in img.split("x"))
     batch = int(n)
-    fleet = LocalMapFleet(batch, device=device)
+    fleet = LocalMapFleet(batch, device=device, esdf_method=method)
     f = 0.5 * w / math.tan(math.radians(36.0))
     intr = Intrinsics(f, f, 0.5 * w, 0.5 * h, w, h)
-    depth = wp.array(_depth_frames(batch, h, w, device).reshape(-1), dtype=float, device=device)
+    depths = [wp.array(_depth_frames(batch, h, w, device, seed=s).reshape(-1), dtype=float, device=device)
+              for s in (0, 1)]
     rng = np.random.default_rng(3)
-    pos = rng.uniform(-20, 20, (batch, 3))
+    pos0 = rng.uniform(-20, 20, (batch, 3))
     yaw = rng.uniform(0, 2 * math.pi, batch)
     quat = wp.array(optical_quat_from_yaw(yaw).astype(np.float32), dtype=wp.quat, device=device)
-    cam = wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device)
-    fleet.update(pos, depth, cam, quat, intr)
-    return Case(size=size, work=f"{batch} drones: integrate a {w}x{h} frame each + ESDF (T 2 m) + BEV of 100x100x30 maps",
-                run=lambda: fleet.update(pos, depth, cam, quat, intr))
+    # Every update the drones move 0.4 m (2 voxels: every map rolls) and see a new frame,
+    # as at 7 m/s and 20 Hz; they shuttle between two positions so the maps stay busy.
+    poses = [pos0, pos0 + np.array([0.4, 0.0, 0.0])]
+    cams = [wp.array(p.astype(np.float32), dtype=wp.vec3, device=device) for p in poses]
+    fleet.update(poses[0], depths[0], cams[0], quat, intr)
+    k = {"i": 0}
+
+    def step():
+        k["i"] ^= 1
+        i = k["i"]
+        return fleet.update(poses[i], depths[i], cams[i], quat, intr)
+
+    return Case(size=size, work=f"{batch} drones moving 0.4 m (a 2-voxel roll) per update: integrate a {w}x{h} frame "
+                                f"each + {method} ESDF (T 2 m) + BEV of 100x100x30 maps", run=step)
 
 
 register(Benchmark(
     name="local-fleet",
     description="one 10 Hz local-map update of a fleet (Algorithm 6): integrate, ESDF, BEV",
-    sizes=["64x64:16", "64x64:1024"],
-    quick_sizes=["64x64:16"],
-    heavy=["64x64:1024"],
+    sizes=[f"{m}:64x64:{n}" for n in (16, 1024) for m in ("wavefront", "full", "windowed")],
+    quick_sizes=["wavefront:64x64:16"],
+    heavy=[f"{m}:64x64:1024" for m in ("wavefront", "full", "windowed")],
     peer_name=None,
     prepare=_fleet_case,
 ))

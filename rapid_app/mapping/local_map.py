@@ -4,8 +4,16 @@ Per drone a 20 x 20 x 6 m grid at 0.2 m (100 x 100 x 30) centred on the drone. E
 update: (1) when the drone has moved more than a voxel from the map centre, the map rolls
 by whole voxels so the drone is central again (shifted-in voxels UNKNOWN); (2) the depth
 frame is integrated (free along rays, occupied at returns); (3) the truncated ESDF
-([-2, 2] m) is recomputed for all maps in one batched launch, or with the windowed
-incremental update (``incremental=True``); (4) the BEV min-projection of eq. 25.
+([-2, 2] m) is brought up to date by one of three methods (``esdf_method``):
+
+- ``"wavefront"`` (default): the nearest-site wavefront of :mod:`rapid_kernels.wavefront`;
+  it follows the rolls (keys hold relative site offsets) and touches only the change
+  boxes of the new frame, so a moving drone does not cost a full recompute;
+- ``"full"``: the exact transform of every map, batched in one pass;
+- ``"windowed"``: the exact windowed update (:class:`IncrementalEsdf`); rolled maps are
+  recomputed whole.
+
+(4) the BEV min-projection of eq. 25.
 """
 
 from __future__ import annotations
@@ -16,6 +24,9 @@ import warp as wp
 from rapid_kernels.esdf import ExactEsdf
 from rapid_kernels.localmap import IncrementalEsdf, bev_min, shift_maps
 from rapid_kernels.occupancy import Intrinsics, OccupancyMaps, OccupancyParams
+from rapid_kernels.wavefront import WavefrontEsdf
+
+ESDF_METHODS = ("wavefront", "full", "windowed")
 
 
 class LocalMapFleet:
@@ -26,7 +37,7 @@ class LocalMapFleet:
     """
 
     def __init__(self, batch: int, *, shape=(100, 100, 30), resolution: float = 0.2, truncation: float = 2.0,
-                 device: str = "cpu", unknown_occupied: bool = False, incremental: bool = False,
+                 device: str = "cpu", unknown_occupied: bool = False, esdf_method: str = "wavefront",
                  params: OccupancyParams | None = None):
         self.batch = int(batch)
         self.shape = tuple(int(s) for s in shape)
@@ -36,8 +47,13 @@ class LocalMapFleet:
         self.unknown_occupied = bool(unknown_occupied)
         self.occ = OccupancyMaps(self.shape, self.res, batch=self.batch, device=device, params=params)
         self._spare = (wp.empty_like(self.occ.logodds), wp.empty_like(self.occ.observed))
-        self.incremental = bool(incremental)
-        if self.incremental:
+        if esdf_method not in ESDF_METHODS:
+            raise ValueError(f"LocalMapFleet: esdf_method {esdf_method!r} is not one of {', '.join(ESDF_METHODS)}")
+        self.esdf_method = esdf_method
+        if esdf_method == "wavefront":
+            self._inc = WavefrontEsdf(self.shape, self.res, self.trunc, batch=self.batch, device=device,
+                                      unknown_occupied=self.unknown_occupied)
+        elif esdf_method == "windowed":
             self._inc = IncrementalEsdf(self.shape, self.res, self.trunc, batch=self.batch, device=device,
                                         unknown_occupied=self.unknown_occupied)
         else:
@@ -81,7 +97,9 @@ class LocalMapFleet:
             self.occ.set_origins(self.origins)
         self.occ.integrate(depth, cam_pos, cam_quat, intr)
         self.occ.state(out=self._state)
-        if self.incremental:
+        if self.esdf_method == "wavefront":
+            self._inc.update(self._state, shifts=shift)
+        elif self.esdf_method == "windowed":
             # A roll moves every voxel of that map: recompute those maps whole, window the rest.
             self._inc.update(self._state, full=shift.any(axis=1))
         else:
@@ -93,7 +111,7 @@ class LocalMapFleet:
     @property
     def esdf(self):
         """(B*nx*ny*nz,) float32 truncated ESDF, metres."""
-        return self._inc.esdf if self.incremental else self._esdf
+        return self._esdf if self.esdf_method == "full" else self._inc.esdf
 
     @property
     def state(self):

@@ -1,0 +1,628 @@
+"""Incremental truncated ESDF by nearest-site wavefronts (spec 5.4, Algorithm 6).
+
+The fast-marching / wavefront alternative to the windowed exact update of
+:mod:`rapid_kernels.localmap`. Every voxel keeps, per sign channel, the nearest *site*
+found so far (channel 0: occupied voxels, the distance of free space; channel 1: free
+voxels, the depth inside obstacles) as one int32 key::
+
+    key = d2 << 3 nb | (ox + R) << 2 nb | (oy + R) << nb | (oz + R)
+
+with d2 the squared distance in voxels and (ox, oy, oz) the offset to the site, |o| <= R
+= ceil(T / res). Keys order by distance first, so ``atomic_min`` keeps the nearest site,
+and ties break the same way whatever the thread order. Relative offsets make a rolled
+map's keys valid after a plain shift. Only sites within the truncation T are kept
+(d2 <= (T / res)^2); voxels with none read +-T.
+
+An update works on what changed since the last one (the state diff, bounded per map by a
+box kept on the device):
+
+1. raise: voxels whose site stopped being a site (freed / newly occupied) drop their key
+   and flag their neighbours (FIESTA's deletion step, done as a data-parallel pass over
+   each map's change box grown by R, the only place such voxels can be);
+2. lower: new sites and the still-valid neighbours of dropped voxels seed a wavefront;
+   each round, every queued voxel offers its site to its 26 neighbours (atomic min), and
+   the improved ones form the next round's queue, until no voxel improves;
+3. the signed distance is rewritten inside the change box.
+
+Nearest-site propagation on the 26-neighbourhood is the classic fast approximation
+(Danielsson / FIESTA / voxblox): it equals the exact transform except in rare
+configurations where a voxel's nearest site reaches it through no neighbour that holds
+the same site, where it is off by a small fraction of a voxel. The tests measure that
+against scipy; :class:`rapid_kernels.localmap.IncrementalEsdf` is the exact variant.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from .esdf import _is_occ, check_grid_size
+from .localmap import _diff_box
+
+wp.set_module_options({"enable_backward": False})
+
+NOSITE = wp.constant(0x7FFFFFFF)
+
+
+@wp.func
+def _lin(i: int, j: int, k: int, ny: int, nz: int) -> int:
+    return (i * ny + j) * nz + k
+
+
+@wp.func
+def _push(e: int, stamp: int, qmark: wp.array(dtype=wp.int32), q: wp.array(dtype=wp.int32),
+          cnt: wp.array(dtype=wp.int32)):
+    # One queue slot per entry and round: the first thread to stamp the entry enqueues it.
+    old = wp.atomic_max(qmark, e, stamp)
+    if old < stamp:
+        slot = wp.atomic_add(cnt, 0, 1)
+        q[slot] = e
+
+
+@wp.func
+def _is_site(c: int, channel: int, unknown_occupied: int) -> bool:
+    o = _is_occ(c, unknown_occupied)
+    if channel == 0:
+        return o
+    return not o
+
+
+@wp.kernel
+def _wf_init(
+    dims: wp.vec3i,
+    total: int,
+    unknown_occupied: int,
+    self_key: int,
+    stamp: int,
+    # Data in:
+    state_in: wp.array(dtype=wp.uint8),
+    # Out:
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+    qmark_out: wp.array(dtype=wp.int32),
+    q_out: wp.array(dtype=wp.int32),
+    cnt_out: wp.array(dtype=wp.int32),
+):
+    # Every voxel is its own site in the channel it belongs to; only sites with a
+    # neighbour of the other kind start the wavefront (interior sites cannot improve anyone).
+    t = wp.tid()
+    nx = dims[0]
+    ny = dims[1]
+    nz = dims[2]
+    V = nx * ny * nz
+    b = t / V
+    l = t - b * V
+    i = l / (ny * nz)
+    j = (l / nz) % ny
+    k = l % nz
+    o = _is_occ(int(state_in[t]), unknown_occupied)
+    prev_out[t] = state_in[t]
+    border = bool(False)
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                a = i + dx
+                c = j + dy
+                d = k + dz
+                if a >= 0 and c >= 0 and d >= 0 and a < nx and c < ny and d < nz:
+                    if _is_occ(int(state_in[b * V + _lin(a, c, d, ny, nz)]), unknown_occupied) != o:
+                        border = True
+    e0 = t
+    e1 = total + t
+    if o:
+        keys_out[e0] = self_key
+        keys_out[e1] = NOSITE
+        if border:
+            _push(e0, stamp, qmark_out, q_out, cnt_out)
+    else:
+        keys_out[e0] = NOSITE
+        keys_out[e1] = self_key
+        if border:
+            _push(e1, stamp, qmark_out, q_out, cnt_out)
+
+
+@wp.kernel
+def _wf_boxes(
+    dims: wp.vec3i,
+    grow: int,
+    # Data in:
+    box_in: wp.array2d(dtype=wp.int32),
+    rolled_in: wp.array(dtype=wp.int32),
+    # Out:
+    a_lo_out: wp.array(dtype=wp.vec3i),
+    a_hi_out: wp.array(dtype=wp.vec3i),
+    c_lo_out: wp.array(dtype=wp.vec3i),
+    c_hi_out: wp.array(dtype=wp.vec3i),
+):
+    # A box: where a voxel's state or its site's state can have changed (changes + R).
+    # C box: A grown by one (neighbours of dropped voxels), or the whole map after a roll.
+    b = wp.tid()
+    zero = wp.vec3i(0, 0, 0)
+    if box_in[b, 3] < 0:
+        a_lo_out[b] = zero
+        a_hi_out[b] = zero
+    else:
+        a_lo_out[b] = wp.vec3i(wp.max(box_in[b, 0] - grow, 0), wp.max(box_in[b, 1] - grow, 0),
+                               wp.max(box_in[b, 2] - grow, 0))
+        a_hi_out[b] = wp.vec3i(wp.min(box_in[b, 3] + 1 + grow, dims[0]), wp.min(box_in[b, 4] + 1 + grow, dims[1]),
+                               wp.min(box_in[b, 5] + 1 + grow, dims[2]))
+    if rolled_in[b] != 0:
+        c_lo_out[b] = zero
+        c_hi_out[b] = dims
+    elif box_in[b, 3] < 0:
+        c_lo_out[b] = zero
+        c_hi_out[b] = zero
+    else:
+        g = grow + 1
+        c_lo_out[b] = wp.vec3i(wp.max(box_in[b, 0] - g, 0), wp.max(box_in[b, 1] - g, 0), wp.max(box_in[b, 2] - g, 0))
+        c_hi_out[b] = wp.vec3i(wp.min(box_in[b, 3] + 1 + g, dims[0]), wp.min(box_in[b, 4] + 1 + g, dims[1]),
+                               wp.min(box_in[b, 5] + 1 + g, dims[2]))
+
+
+@wp.func
+def _in_box(i: int, j: int, k: int, lo: wp.vec3i, hi: wp.vec3i) -> bool:
+    return i >= lo[0] and j >= lo[1] and k >= lo[2] and i < hi[0] and j < hi[1] and k < hi[2]
+
+
+@wp.func
+def _mark_around(b: int, V: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark: wp.array(dtype=wp.int32)):
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                a = i + dx
+                c = j + dy
+                d = k + dz
+                if a >= 0 and c >= 0 and d >= 0 and a < dims[0] and c < dims[1] and d < dims[2]:
+                    nbmark[b * V + _lin(a, c, d, dims[1], dims[2])] = u
+
+
+@wp.kernel
+def _wf_raise(
+    dims: wp.vec3i,
+    total: int,
+    unknown_occupied: int,
+    R: int,
+    nb: int,
+    self_key: int,
+    u: int,
+    stamp: int,
+    # Data in:
+    state_in: wp.array(dtype=wp.uint8),
+    a_lo_in: wp.array(dtype=wp.vec3i),
+    a_hi_in: wp.array(dtype=wp.vec3i),
+    # Out:
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+    nbmark_out: wp.array(dtype=wp.int32),
+    qmark_out: wp.array(dtype=wp.int32),
+    q_out: wp.array(dtype=wp.int32),
+    cnt_out: wp.array(dtype=wp.int32),
+):
+    t = wp.tid()
+    nx = dims[0]
+    ny = dims[1]
+    nz = dims[2]
+    V = nx * ny * nz
+    b = t / V
+    l = t - b * V
+    i = l / (ny * nz)
+    j = (l / nz) % ny
+    k = l % nz
+    if not _in_box(i, j, k, a_lo_in[b], a_hi_in[b]):
+        return
+    cs = int(state_in[t])
+    prev_out[t] = state_in[t]  # outside the box the states are equal already
+    mask = (1 << nb) - 1
+    for ch in range(2):
+        e = ch * total + t
+        key = keys_out[e]
+        if _is_site(cs, ch, unknown_occupied):
+            if key != self_key:  # a new site: it starts a wave
+                keys_out[e] = self_key
+                _push(e, stamp, qmark_out, q_out, cnt_out)
+        elif key != NOSITE:
+            si = i + ((key >> (2 * nb)) & mask) - R
+            sj = j + ((key >> nb) & mask) - R
+            sk = k + (key & mask) - R
+            if not _is_site(int(state_in[b * V + _lin(si, sj, sk, ny, nz)]), ch, unknown_occupied):
+                keys_out[e] = NOSITE
+                _mark_around(b, V, i, j, k, dims, u, nbmark_out)
+
+
+@wp.kernel
+def _wf_reseed(
+    dims: wp.vec3i,
+    total: int,
+    u: int,
+    stamp: int,
+    # Data in:
+    c_lo_in: wp.array(dtype=wp.vec3i),
+    c_hi_in: wp.array(dtype=wp.vec3i),
+    nbmark_in: wp.array(dtype=wp.int32),
+    keys_in: wp.array(dtype=wp.int32),
+    # Out:
+    qmark_out: wp.array(dtype=wp.int32),
+    q_out: wp.array(dtype=wp.int32),
+    cnt_out: wp.array(dtype=wp.int32),
+):
+    # Voxels next to a dropped one offer their (still valid) sites again.
+    t = wp.tid()
+    if nbmark_in[t] != u:
+        return
+    ny = dims[1]
+    nz = dims[2]
+    V = dims[0] * ny * nz
+    b = t / V
+    l = t - b * V
+    if not _in_box(l / (ny * nz), (l / nz) % ny, l % nz, c_lo_in[b], c_hi_in[b]):
+        return
+    for ch in range(2):
+        e = ch * total + t
+        if keys_in[e] != NOSITE:
+            _push(e, stamp, qmark_out, q_out, cnt_out)
+
+
+@wp.kernel
+def _wf_lower(
+    dims: wp.vec3i,
+    total: int,
+    R: int,
+    nb: int,
+    cap: int,
+    stamp: int,
+    # Data in:
+    q_in: wp.array(dtype=wp.int32),
+    # Out:
+    keys_out: wp.array(dtype=wp.int32),
+    qmark_out: wp.array(dtype=wp.int32),
+    q_out: wp.array(dtype=wp.int32),
+    cnt_out: wp.array(dtype=wp.int32),
+):
+    e = q_in[wp.tid()]
+    key = keys_out[e]
+    if key == NOSITE:
+        return
+    ch = e / total
+    t = e - ch * total
+    nx = dims[0]
+    ny = dims[1]
+    nz = dims[2]
+    V = nx * ny * nz
+    b = t / V
+    l = t - b * V
+    i = l / (ny * nz)
+    j = (l / nz) % ny
+    k = l % nz
+    mask = (1 << nb) - 1
+    ox = ((key >> (2 * nb)) & mask) - R
+    oy = ((key >> nb) & mask) - R
+    oz = (key & mask) - R
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                a = i + dx
+                c = j + dy
+                d = k + dz
+                if a >= 0 and c >= 0 and d >= 0 and a < nx and c < ny and d < nz:
+                    # The same site seen from the neighbour: offset o - dn.
+                    px = ox - dx
+                    py = oy - dy
+                    pz = oz - dz
+                    d2 = px * px + py * py + pz * pz
+                    if d2 <= cap:
+                        cand = (d2 << (3 * nb)) | ((px + R) << (2 * nb)) | ((py + R) << nb) | (pz + R)
+                        en = ch * total + b * V + _lin(a, c, d, ny, nz)
+                        old = wp.atomic_min(keys_out, en, cand)
+                        if cand < old:
+                            _push(en, stamp, qmark_out, q_out, cnt_out)
+
+
+@wp.kernel
+def _wf_combine(
+    dims: wp.vec3i,
+    total: int,
+    unknown_occupied: int,
+    nb: int,
+    resolution: float,
+    truncation: float,
+    # Data in:
+    state_in: wp.array(dtype=wp.uint8),
+    keys_in: wp.array(dtype=wp.int32),
+    c_lo_in: wp.array(dtype=wp.vec3i),
+    c_hi_in: wp.array(dtype=wp.vec3i),
+    # Out:
+    esdf_out: wp.array(dtype=float),
+):
+    t = wp.tid()
+    ny = dims[1]
+    nz = dims[2]
+    V = dims[0] * ny * nz
+    b = t / V
+    l = t - b * V
+    if not _in_box(l / (ny * nz), (l / nz) % ny, l % nz, c_lo_in[b], c_hi_in[b]):
+        return
+    d = float(0.0)
+    key = int(0)
+    if _is_occ(int(state_in[t]), unknown_occupied):
+        key = keys_in[total + t]
+        d = -truncation
+        if key != NOSITE:
+            d = -resolution * wp.sqrt(float(key >> (3 * nb)))
+    else:
+        key = keys_in[t]
+        d = truncation
+        if key != NOSITE:
+            d = resolution * wp.sqrt(float(key >> (3 * nb)))
+    esdf_out[t] = wp.clamp(d, -truncation, truncation)
+
+
+@wp.kernel
+def _wf_shift(
+    dims: wp.vec3i,
+    total: int,
+    unknown_occupied: int,
+    R: int,
+    nb: int,
+    self_key: int,
+    u: int,
+    # Model:
+    maps_in: wp.array(dtype=wp.int32),
+    shift_in: wp.array(dtype=wp.vec3i),
+    # Data in:
+    keys_in: wp.array(dtype=wp.int32),
+    prev_in: wp.array(dtype=wp.uint8),
+    # Out: (n, V) scratch for the rolled maps, and the neighbour flags
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+    nbmark_out: wp.array(dtype=wp.int32),
+):
+    # new[i] = old[i + s]. Shifted-in voxels are UNKNOWN; keys whose site left the map are
+    # dropped; both flag their neighbourhood for re-seeding.
+    w, i, j, k = wp.tid()
+    nx = dims[0]
+    ny = dims[1]
+    nz = dims[2]
+    V = nx * ny * nz
+    n = maps_in.shape[0]
+    b = maps_in[w]
+    s = shift_in[w]
+    si = i + s[0]
+    sj = j + s[1]
+    sk = k + s[2]
+    dst = w * V + _lin(i, j, k, ny, nz)
+    mask = (1 << nb) - 1
+    lost = bool(False)
+    if si >= 0 and sj >= 0 and sk >= 0 and si < nx and sj < ny and sk < nz:
+        src = b * V + _lin(si, sj, sk, ny, nz)
+        prev_out[dst] = prev_in[src]
+        for ch in range(2):
+            key = keys_in[ch * total + src]
+            if key != NOSITE:
+                a = i + ((key >> (2 * nb)) & mask) - R
+                c = j + ((key >> nb) & mask) - R
+                d = k + (key & mask) - R
+                if a < 0 or c < 0 or d < 0 or a >= nx or c >= ny or d >= nz:
+                    key = NOSITE
+                    lost = True
+            keys_out[ch * n * V + dst] = key
+    else:
+        prev_out[dst] = wp.uint8(2)
+        lost = True
+        for ch in range(2):
+            key = NOSITE
+            if _is_site(2, ch, unknown_occupied):
+                key = self_key
+            keys_out[ch * n * V + dst] = key
+    if lost:
+        _mark_around(b, V, i, j, k, dims, u, nbmark_out)
+
+
+@wp.kernel
+def _wf_unshift(
+    V: int,
+    total: int,
+    # Model:
+    maps_in: wp.array(dtype=wp.int32),
+    # Data in:
+    keys_in: wp.array(dtype=wp.int32),
+    prev_in: wp.array(dtype=wp.uint8),
+    # Out:
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+):
+    w, l = wp.tid()
+    n = maps_in.shape[0]
+    dst = maps_in[w] * V + l
+    src = w * V + l
+    prev_out[dst] = prev_in[src]
+    keys_out[dst] = keys_in[src]
+    keys_out[total + dst] = keys_in[n * V + src]
+
+
+class WavefrontEsdf:
+    """Truncated signed ESDF of B maps, kept up to date by nearest-site wavefronts.
+
+    shape (nx, ny, nz) voxels, resolution m, truncation T m (> 0; T / res <= 31 voxels,
+    so a key fits int32). ``esdf`` is the (B*nx*ny*nz,) float32 field in metres, in
+    [-T, T], positive in free space; occupancy codes as in :mod:`rapid_kernels.esdf`
+    (unknown counts as free, or as occupied with ``unknown_occupied``).
+
+    ``update(state, shifts=...)`` follows the maps' rolls (the state must already be the
+    rolled one) and the occupancy changes since the last update. The rounds of the
+    wavefront read one counter back to the host each (so the update is not yet
+    capturable in a CUDA graph); ``last_rounds`` and ``last_window_voxels`` say how much
+    work the last update did.
+    """
+
+    def __init__(self, shape, resolution: float, truncation: float, *, batch: int = 1, device: str = "cpu",
+                 unknown_occupied: bool = False, max_rounds: int | None = None):
+        self.shape = tuple(int(s) for s in shape)
+        self.batch = int(batch)
+        self.res = float(resolution)
+        self.trunc = float(truncation)
+        if not self.trunc > 0:
+            raise ValueError(f"WavefrontEsdf: truncation {truncation!r} must be > 0")
+        self.R = int(math.ceil(self.trunc / self.res - 1e-9))
+        if self.R > 31:
+            raise ValueError(f"WavefrontEsdf: truncation / resolution = {self.trunc / self.res:g} voxels, at most 31 "
+                             f"fit the int32 key; reduce truncation or use IncrementalEsdf")
+        check_grid_size(self.shape, self.batch, device=device, bytes_per_voxel=30)
+        self.nb = int(2 * self.R).bit_length()
+        self.cap = int(math.floor((self.trunc / self.res) ** 2 + 1e-6))
+        self.self_key = (self.R << (2 * self.nb)) | (self.R << self.nb) | self.R
+        self.device = device
+        self.unknown_occupied = bool(unknown_occupied)
+        self.V = int(np.prod(self.shape))
+        self.total = self.batch * self.V
+        # A wave travels one voxel (Chebyshev) a round and no farther than R; the bound only
+        # stops a runaway loop, a converged update needs about R + 2 rounds.
+        self.max_rounds = int(max_rounds) if max_rounds else 8 * (self.R + 2)
+        n = self.total
+        dev = device
+        self.keys = wp.empty(2 * n, dtype=wp.int32, device=dev)
+        self.prev = wp.zeros(n, dtype=wp.uint8, device=dev)
+        self.esdf = wp.empty(n, dtype=float, device=dev)
+        self.nbmark = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.qmark = wp.zeros(2 * n, dtype=wp.int32, device=dev)
+        self.q = (wp.empty(2 * n, dtype=wp.int32, device=dev), wp.empty(2 * n, dtype=wp.int32, device=dev))
+        self.cnt = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.box = wp.zeros((self.batch, 6), dtype=wp.int32, device=dev)
+        self.rolled = wp.zeros(self.batch, dtype=wp.int32, device=dev)
+        self.boxes = tuple(wp.zeros(self.batch, dtype=wp.vec3i, device=dev) for _ in range(4))
+        self._full_boxes = (wp.zeros(self.batch, dtype=wp.vec3i, device=dev),
+                            wp.array(np.tile(self.shape, (self.batch, 1)).astype(np.int32), dtype=wp.vec3i,
+                                     device=dev))
+        self._box_init = np.tile(np.array([1 << 30] * 3 + [-1] * 3, np.int32), (self.batch, 1))
+        self._scratch: dict = {}
+        self.stamp = 0
+        self.u = 0
+        self.initialised = False
+        self.last_rounds = 0
+        self.last_window_voxels = 0
+
+    @property
+    def dims(self):
+        return wp.vec3i(*self.shape)
+
+    def _check(self, state):
+        if state.size != self.total:
+            raise ValueError(f"WavefrontEsdf: state holds {state.size} voxels, expected {self.total}")
+        if state.dtype != wp.uint8:
+            raise ValueError(f"WavefrontEsdf: state must be uint8 codes, got {state.dtype}")
+
+    def _waves(self):
+        """Run lower rounds from the queue in q[0] (count in cnt) until nothing improves."""
+        dev = self.device
+        n = int(self.cnt.numpy()[0])
+        rounds = 0
+        cur, nxt = self.q
+        while n > 0:
+            if rounds >= self.max_rounds:
+                raise RuntimeError(f"WavefrontEsdf: no convergence after {rounds} rounds ({n} voxels still improving)")
+            self.stamp += 1
+            self.cnt.zero_()
+            wp.launch(_wf_lower, dim=n, inputs=[self.dims, self.total, self.R, self.nb, self.cap, self.stamp, cur],
+                      outputs=[self.keys, self.qmark, nxt, self.cnt], device=dev)
+            cur, nxt = nxt, cur
+            n = int(self.cnt.numpy()[0])
+            rounds += 1
+        self.q = (cur, nxt)
+        self.last_rounds = rounds
+
+    def reset(self, state):
+        """Rebuild the whole field from ``state`` (a full wavefront transform)."""
+        self._check(state)
+        dev = self.device
+        self.stamp += 1
+        self.cnt.zero_()
+        wp.launch(_wf_init, dim=self.total,
+                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.self_key, self.stamp, state],
+                  outputs=[self.keys, self.prev, self.qmark, self.q[0], self.cnt], device=dev)
+        self._waves()
+        lo, hi = self._full_boxes
+        wp.launch(_wf_combine, dim=self.total,
+                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, state,
+                          self.keys, lo, hi], outputs=[self.esdf], device=dev)
+        self.initialised = True
+        self.last_window_voxels = self.total
+        return self.total
+
+    def _shift(self, shifts):
+        s = np.asarray(shifts, np.int64).reshape(self.batch, 3)
+        rolled = np.nonzero(np.abs(s).max(axis=1) > 0)[0]
+        self.rolled.assign(np.isin(np.arange(self.batch), rolled).astype(np.int32))
+        if rolled.size == 0:
+            return 0
+        dev = self.device
+        m = int(rolled.size)
+        args = [self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u]
+        if 2 * m > self.batch:
+            # Most maps rolled (a moving fleet): one pass over all maps into spare buffers
+            # (a plain copy for the maps that did not roll), then swap.
+            if "all" not in self._scratch:
+                self._scratch["all"] = (wp.empty_like(self.keys), wp.empty_like(self.prev),
+                                        wp.array(np.arange(self.batch, dtype=np.int32), dtype=wp.int32, device=dev))
+            k_s, p_s, maps = self._scratch["all"]
+            sh = wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev)
+            wp.launch(_wf_shift, dim=(self.batch,) + self.shape, inputs=args + [maps, sh, self.keys, self.prev],
+                      outputs=[k_s, p_s, self.nbmark], device=dev)
+            self._scratch["all"] = (self.keys, self.prev, maps)
+            self.keys, self.prev = k_s, p_s
+            return m
+        n = 1 << int(np.ceil(np.log2(m)))  # few scratch sizes
+        if n not in self._scratch:
+            self._scratch[n] = (wp.empty(2 * n * self.V, dtype=wp.int32, device=dev),
+                                wp.empty(n * self.V, dtype=wp.uint8, device=dev))
+        k_s, p_s = self._scratch[n]
+        maps = wp.array(rolled.astype(np.int32), dtype=wp.int32, device=dev)
+        sh = wp.array(s[rolled].astype(np.int32), dtype=wp.vec3i, device=dev)
+        # Scratch holds n map slots; the kernel indexes the first m with stride m.
+        k_s = k_s[: 2 * m * self.V]
+        p_s = p_s[: m * self.V]
+        wp.launch(_wf_shift, dim=(m,) + self.shape, inputs=args + [maps, sh, self.keys, self.prev],
+                  outputs=[k_s, p_s, self.nbmark], device=dev)
+        wp.launch(_wf_unshift, dim=(m, self.V), inputs=[self.V, self.total, maps, k_s, p_s],
+                  outputs=[self.keys, self.prev], device=dev)
+        return m
+
+    def update(self, state, *, shifts=None):
+        """Bring ``esdf`` up to date with ``state`` (uint8 codes, B*nx*ny*nz).
+
+        shifts: optional (B, 3) int, the whole-voxel roll of each map since the last
+        update (new[i] = old[i + shift], as :func:`rapid_kernels.localmap.shift_maps`).
+        Returns the number of voxels inside the rewritten boxes.
+        """
+        self._check(state)
+        if not self.initialised:
+            return self.reset(state)
+        dev = self.device
+        self.u += 1
+        if shifts is not None:
+            self._shift(shifts)
+        else:
+            self.rolled.zero_()
+        self.box.assign(self._box_init)
+        wp.launch(_diff_box, dim=(self.batch,) + self.shape,
+                  inputs=[self.dims, state, self.prev, int(self.unknown_occupied)], outputs=[self.box], device=dev)
+        a_lo, a_hi, c_lo, c_hi = self.boxes
+        wp.launch(_wf_boxes, dim=self.batch, inputs=[self.dims, self.R + 1, self.box, self.rolled],
+                  outputs=[a_lo, a_hi, c_lo, c_hi], device=dev)
+        self.stamp += 1
+        self.cnt.zero_()
+        wp.launch(_wf_raise, dim=self.total,
+                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
+                          self.stamp, state, a_lo, a_hi],
+                  outputs=[self.keys, self.prev, self.nbmark, self.qmark, self.q[0], self.cnt], device=dev)
+        wp.launch(_wf_reseed, dim=self.total, inputs=[self.dims, self.total, self.u, self.stamp, c_lo, c_hi,
+                                                      self.nbmark, self.keys],
+                  outputs=[self.qmark, self.q[0], self.cnt], device=dev)
+        self._waves()
+        wp.launch(_wf_combine, dim=self.total,
+                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, state,
+                          self.keys, c_lo, c_hi], outputs=[self.esdf], device=dev)
+        lo = c_lo.numpy().astype(np.int64)
+        hi = c_hi.numpy().astype(np.int64)
+        self.last_window_voxels = int(np.prod(np.maximum(hi - lo, 0), axis=1).sum())
+        return self.last_window_voxels
