@@ -1,25 +1,75 @@
-"""Stereo intensity rendering (spec 3.5.2 step 1): left and right grey images of the
-exact scene primitives, for N camera pairs.
+"""Stereo intensity rendering (spec 3.5.2 step 1): left and right grey images (and the
+left RGB image) of the exact scene primitives, for N camera pairs.
 
 Each eye is ray cast with :class:`DepthRenderer` (the right eye sits ``baseline`` metres
-along the left optical frame's +x). A hit is shaded from its object's material: albedo
-times a Perlin texture fixed in the *primitive's* frame (so both eyes and every frame see
-the same pattern on the surface), Lambert shading from the surface normal (the signed
-distance gradient) under a sun direction plus ambient light, and exponential fog
-``I = I * exp(-fog * z) + haze * (1 - exp(-fog * z))``. Images are 8-bit-scaled floats in
-[0, 255]; sensor noise is added by the caller (see ``add_image_noise``).
+along the left optical frame's +x). A hit is shaded from its object's material (eq. 78:
+albedo, roughness, metallic; the category tint for RGB):
+
+- base colour ``c = albedo * tex`` (grey) or ``albedo * tex * tint`` (RGB channels), with
+  ``tex = 1 - contrast + contrast * perlin`` a Perlin texture evaluated in the
+  *primitive's* frame, so both eyes and every frame see the same pattern on the surface;
+- ``shading="pbr"`` (default): ``I = ambient * c + (1 - ambient) * n.l * (c (1 - metallic)
+  + pi * D G F / (4 n.l n.v))``, a Lambert diffuse term scaled by (1 - metallic) plus a
+  GGX (Trowbridge-Reitz) specular lobe: D with alpha = roughness^2, Smith-Schlick G with
+  k = (roughness + 1)^2 / 8, Schlick F with F0 = 0.04 (1 - metallic) + c metallic. The sun
+  (unit vector ``l`` towards it) has irradiance scaled so that a white Lambert surface
+  facing it reads 1; ``ambient`` is the sky's share. The specular lobe depends on the view
+  direction ``v``, so the eyes differ slightly on glossy surfaces, as real ones do;
+- ``shading="lambert"``: ``I = c (ambient + (1 - ambient) n.l)`` (no specular);
+- exponential fog ``I = I exp(-fog z) + haze (1 - exp(-fog z))``.
+
+The normal ``n`` is the gradient of the primitive's exact signed distance. Images are
+8-bit-scaled floats in [0, 255] (grey (N, H, W), RGB (N, H, W, 3)); rain streaks
+(:mod:`rapid_kernels.rain`) are composited on request; sensor noise is added by the
+caller (see ``add_image_noise``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
 from .depth import DepthRenderer
 from .geometry import sdf_primitive
+from .rain import RainParams, add_rain, sample_drops
 from .shapes import quat_to_matrix
 
 wp.set_module_options({"enable_backward": False})
+
+SHADING_MODELS = ("pbr", "lambert")
+
+
+@wp.func
+def ggx_terms(n: wp.vec3, l: wp.vec3, v: wp.vec3, roughness: float) -> wp.vec3:
+    """(n.l, D G / (4 n.l n.v), (1 - v.h)^5) of the GGX lobe for unit normal n, light l
+    and view v (all pointing away from the surface). Roughness is clamped to [0.03, 1]
+    (a perfect mirror's D is a delta that a pixel cannot sample)."""
+    nl = wp.max(wp.dot(n, l), 0.0)
+    nv = wp.max(wp.dot(n, v), 1.0e-4)
+    h = wp.normalize(l + v)
+    nh = wp.max(wp.dot(n, h), 0.0)
+    vh = wp.max(wp.dot(v, h), 0.0)
+    r = wp.clamp(roughness, 0.03, 1.0)
+    a2 = r * r * r * r  # alpha = roughness^2 (perceptual roughness), D uses alpha^2
+    den = nh * nh * (a2 - 1.0) + 1.0
+    dist = a2 / (wp.pi * den * den)
+    k = (r + 1.0) * (r + 1.0) / 8.0
+    geo = (nl / (nl * (1.0 - k) + k)) * (nv / (nv * (1.0 - k) + k))
+    spec = dist * geo / (4.0 * wp.max(nl, 1.0e-4) * nv)
+    f = 1.0 - vh
+    return wp.vec3(nl, spec, f * f * f * f * f)
+
+
+@wp.func
+def shade_channel(c: float, metallic: float, terms: wp.vec3, ambient: float, pbr: int) -> float:
+    """Radiance (1 = white Lambert facing the sun) of one colour channel of base colour c."""
+    if pbr == 0:
+        return c * (ambient + (1.0 - ambient) * terms[0])
+    f0 = 0.04 * (1.0 - metallic) + c * metallic
+    fres = f0 + (1.0 - f0) * terms[2]
+    return ambient * c + (1.0 - ambient) * terms[0] * (c * (1.0 - metallic) + wp.pi * terms[1] * fres)
 
 
 @wp.kernel
@@ -31,6 +81,9 @@ def _shade_kernel(
     prim_params: wp.array(dtype=wp.vec4),
     prim_obj: wp.array(dtype=wp.int32),
     albedo: wp.array(dtype=float),
+    roughness: wp.array(dtype=float),
+    metallic: wp.array(dtype=float),
+    tint: wp.array(dtype=wp.vec3),
     tex_seed: wp.array(dtype=wp.int32),
     fx: float,
     fy: float,
@@ -38,10 +91,13 @@ def _shade_kernel(
     cy: float,
     width: int,
     tex_scale: float,
+    tex_contrast: float,
     sun: wp.vec3,
     ambient: float,
     fog: float,
     haze: float,
+    pbr: int,
+    want_rgb: int,
     # Data in:
     cam_pos_in: wp.array(dtype=wp.vec3),
     cam_rot_in: wp.array(dtype=wp.quat),
@@ -49,6 +105,7 @@ def _shade_kernel(
     prim_in: wp.array(dtype=wp.int32),
     # Out:
     image_out: wp.array(dtype=float),
+    rgb_out: wp.array(dtype=wp.vec3),
 ):
     c, pix = wp.tid()
     t = c * (depth_in.shape[0] // cam_pos_in.shape[0]) + pix
@@ -56,6 +113,8 @@ def _shade_kernel(
     p = prim_in[t]
     if z <= 0.0 or p < 0:
         image_out[t] = haze
+        if want_rgb != 0:
+            rgb_out[t] = wp.vec3(haze, haze, haze)
         return
     v = pix // width
     u = pix - v * width
@@ -65,7 +124,7 @@ def _shade_kernel(
     local = wp.quat_rotate_inv(prim_rot[p], x - prim_pos[p])
     o = prim_obj[p]
     state = wp.rand_init(tex_seed[o])
-    tex = 0.6 + 0.4 * wp.noise(state, local / tex_scale)
+    tex = 1.0 - tex_contrast + tex_contrast * wp.noise(state, local / tex_scale)
     # Normal: gradient of the primitive's exact signed distance (central differences).
     e = 1.0e-3
     k = prim_kind[p]
@@ -77,74 +136,169 @@ def _shade_kernel(
         sdf_primitive(k, pp, q, prm, x + wp.vec3(0.0, e, 0.0)) - sdf_primitive(k, pp, q, prm, x - wp.vec3(0.0, e, 0.0)),
         sdf_primitive(k, pp, q, prm, x + wp.vec3(0.0, 0.0, e)) - sdf_primitive(k, pp, q, prm, x - wp.vec3(0.0, 0.0, e)))
     nrm = wp.normalize(nrm)
-    shade = ambient + (1.0 - ambient) * wp.max(wp.dot(nrm, sun), 0.0)
-    i = 255.0 * wp.clamp(albedo[o] * tex * shade, 0.0, 1.0)
+    view = wp.normalize(cam_pos_in[c] - x)
+    terms = ggx_terms(nrm, sun, view, roughness[o])
+    base = albedo[o] * tex
+    m = metallic[o]
     att = wp.exp(-fog * z)
+    i = 255.0 * wp.clamp(shade_channel(base, m, terms, ambient, pbr), 0.0, 1.0)
     image_out[t] = i * att + haze * (1.0 - att)
+    if want_rgb != 0:
+        tn = tint[o]
+        r = 255.0 * wp.clamp(shade_channel(base * tn[0], m, terms, ambient, pbr), 0.0, 1.0)
+        g = 255.0 * wp.clamp(shade_channel(base * tn[1], m, terms, ambient, pbr), 0.0, 1.0)
+        b = 255.0 * wp.clamp(shade_channel(base * tn[2], m, terms, ambient, pbr), 0.0, 1.0)
+        rgb_out[t] = wp.vec3(r, g, b) * att + wp.vec3(haze, haze, haze) * (1.0 - att)
+
+
+def shade_reference(base, metallic, roughness, normal, light, view, ambient: float, *, pbr: bool = True):
+    """numpy (float64) reference of the shading: radiance (1 = white Lambert facing the sun,
+    before the 255 scale, clipping and fog) of base colour ``base`` (...,) with per-pixel
+    metallic, roughness (...,) and unit vectors normal, light, view (..., 3)."""
+    base = np.asarray(base, np.float64)
+    n, lt, v = (np.asarray(a, np.float64) for a in (normal, light, view))
+    nl = np.maximum(np.sum(n * lt, -1), 0.0)
+    if not pbr:
+        return base * (ambient + (1.0 - ambient) * nl)
+    nv = np.maximum(np.sum(n * v, -1), 1e-4)
+    h = lt + v
+    h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-30)
+    nh = np.maximum(np.sum(n * h, -1), 0.0)
+    vh = np.maximum(np.sum(v * h, -1), 0.0)
+    r = np.clip(roughness, 0.03, 1.0)
+    a2 = r ** 4
+    dist = a2 / (np.pi * (nh * nh * (a2 - 1.0) + 1.0) ** 2)
+    k = (r + 1.0) ** 2 / 8.0
+    geo = nl / (nl * (1 - k) + k) * nv / (nv * (1 - k) + k)
+    spec = dist * geo / (4.0 * np.maximum(nl, 1e-4) * nv)
+    f0 = 0.04 * (1.0 - metallic) + base * metallic
+    fres = f0 + (1.0 - f0) * (1.0 - vh) ** 5
+    return ambient * base + (1.0 - ambient) * nl * (base * (1.0 - metallic) + np.pi * spec * fres)
+
+
+@dataclass
+class StereoFrame:
+    """One rendered frame of N cameras. Images are floats in [0, 255]; depth is the ray-cast
+    z-depth (m, 0 = no return) of the eye; objects are hit object ids (-1 none)."""
+
+    left: np.ndarray  # (N, H, W) grey, left eye
+    depth: np.ndarray  # (N, H, W) m, left eye
+    objects: np.ndarray  # (N, H, W) int32, left eye
+    right: np.ndarray | None = None  # (N, H, W) grey, right eye
+    right_depth: np.ndarray | None = None  # (N, H, W) m, right eye
+    rgb: np.ndarray | None = None  # (N, H, W, 3) RGB, left eye
+
+
+def _per_object(values, n: int, default, name: str, width: int = 1) -> np.ndarray:
+    if values is None:
+        values = np.full((n, width) if width > 1 else n, default, np.float64)
+    a = np.asarray(values, np.float64)
+    want = (n, width) if width > 1 else (n,)
+    if a.shape != want:
+        raise ValueError(f"StereoRenderer: {name} must have shape {want}, got {a.shape}")
+    return a.astype(np.float32)
 
 
 class StereoRenderer:
-    """Left/right intensity (and left depth) for N camera pairs over fixed primitives.
+    """Left/right intensity (and left depth, left RGB) for N camera pairs over fixed primitives.
 
-    albedo (O,), texture_seed (O,) per object (the scene's materials). baseline m.
+    Per object (O = max object id + 1): albedo (O,) in [0, 1], texture_seed (O,) int;
+    keyword-only roughness (O,) in [0, 1] (default 0.5), metallic (O,) in [0, 1] (default
+    0), tint (O, 3) RGB in [0, 1] (default grey 1). baseline m. shading "pbr" | "lambert".
+    tex_scale (m) is the Perlin cell size on the surface, tex_contrast the texture's share
+    of the base colour.
     """
 
-    def __init__(self, kind, pos, quat, params, obj, albedo, texture_seed, intr, *, baseline: float = 0.075,
-                 device: str = "cpu", tex_scale: float = 0.08, min_range: float = 0.3, max_range: float = 10.0):
+    def __init__(self, kind, pos, quat, params, obj, albedo, texture_seed, intr, *, roughness=None, metallic=None,
+                 tint=None, baseline: float = 0.075, device: str = "cpu", tex_scale: float = 0.08,
+                 tex_contrast: float = 0.4, shading: str = "pbr", min_range: float = 0.3, max_range: float = 10.0):
+        if shading not in SHADING_MODELS:
+            raise ValueError(f"StereoRenderer: shading must be one of {SHADING_MODELS}, got {shading!r}")
+        if not 0.0 <= tex_contrast <= 1.0:
+            raise ValueError(f"StereoRenderer: tex_contrast must lie in [0, 1], got {tex_contrast}")
         self.depth = DepthRenderer(kind, pos, quat, params, obj, intr, device=device, min_range=min_range,
                                    max_range=max_range)
         self.intr = intr
         self.baseline = float(baseline)
         self.device = device
         self.tex_scale = float(tex_scale)
-        self.albedo = wp.array(np.asarray(albedo, np.float32), dtype=float, device=device)
+        self.tex_contrast = float(tex_contrast)
+        self.shading = shading
+        alb = np.asarray(albedo, np.float64).reshape(-1)
+        n = alb.shape[0]
+        self.albedo = wp.array(alb.astype(np.float32), dtype=float, device=device)
+        self.roughness = wp.array(_per_object(roughness, n, 0.5, "roughness"), dtype=float, device=device)
+        self.metallic = wp.array(_per_object(metallic, n, 0.0, "metallic"), dtype=float, device=device)
+        self.tint = wp.array(_per_object(tint, n, 1.0, "tint", 3), dtype=wp.vec3, device=device)
         self.tex_seed = wp.array((np.asarray(texture_seed, np.int64) % (2**31 - 1)).astype(np.int32), dtype=wp.int32,
                                  device=device)
+        self._no_rgb = wp.zeros(1, dtype=wp.vec3, device=device)
 
     @staticmethod
     def for_scene(scene, intr, **kw) -> "StereoRenderer":
+        """From a scene's primitives and materials (roughness, metallic, tint where present)."""
         m = scene.materials
         return StereoRenderer(scene.prim_kind, scene.prim_pos, scene.prim_quat, scene.prim_params, scene.prim_obj,
-                              m["albedo"], m["texture_seed"], intr, **kw)
+                              m["albedo"], m["texture_seed"], intr, roughness=m.get("roughness"),
+                              metallic=m.get("metallic"), tint=m.get("tint"), **kw)
 
-    def _shade(self, cam_pos, cam_quat, depth, sun, ambient, fog, haze):
+    def _shade(self, cam_pos, cam_quat, depth, sun, ambient, fog, haze, rgb: bool):
         d = self.depth
         i = self.intr
         n = cam_pos.shape[0]
         out = wp.empty(n * i.width * i.height, dtype=float, device=self.device)
+        rgb_out = wp.empty(n * i.width * i.height, dtype=wp.vec3, device=self.device) if rgb else self._no_rgb
         wp.launch(_shade_kernel, dim=(n, i.width * i.height),
-                  inputs=[d.kind, d.pos, d.rot, d.params, d.obj, self.albedo, self.tex_seed, i.fx, i.fy, i.cx, i.cy,
-                          i.width, self.tex_scale, wp.vec3(*sun), float(ambient), float(fog), float(haze),
+                  inputs=[d.kind, d.pos, d.rot, d.params, d.obj, self.albedo, self.roughness, self.metallic, self.tint,
+                          self.tex_seed, i.fx, i.fy, i.cx, i.cy, i.width, self.tex_scale, self.tex_contrast,
+                          wp.vec3(*sun), float(ambient), float(fog), float(haze), int(self.shading == "pbr"), int(rgb),
                           wp.array(cam_pos.astype(np.float32), dtype=wp.vec3, device=self.device),
                           wp.array(cam_quat.astype(np.float32), dtype=wp.quat, device=self.device),
                           wp.array(depth.reshape(-1).astype(np.float32), dtype=float, device=self.device),
                           d.last_prims],
-                  outputs=[out], device=self.device)
-        return out.numpy().reshape(n, i.height, i.width)
+                  outputs=[out, rgb_out], device=self.device)
+        grey = out.numpy().reshape(n, i.height, i.width)
+        return grey, (rgb_out.numpy().reshape(n, i.height, i.width, 3) if rgb else None)
 
-    def render_left(self, cam_pos, cam_quat, *, sun=(0.3, 0.2, 0.93), ambient: float = 0.35, fog: float = 0.0,
-                    haze: float = 180.0, exclude_obj=None):
+    def render(self, cam_pos, cam_quat, *, right: bool = True, rgb: bool = False, sun=(0.3, 0.2, 0.93),
+               ambient: float = 0.35, fog: float = 0.0, haze: float = 180.0, exclude_obj=None, rain: float = 0.0,
+               rain_params: RainParams | None = None, seed: int = 0, frame: int = 0) -> StereoFrame:
+        """Render N cameras: cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames
+        in the world; sun (3,) world direction towards the sun (normalised here); ambient in
+        [0, 1]; fog 1/m; haze grey level. rain in [0, 1] composites rain streaks (the same
+        drops in both eyes, see :mod:`rapid_kernels.rain`), keyed by (seed, frame)."""
+        cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
+        cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
+        sun = np.asarray(sun, np.float64)
+        sun = sun / np.linalg.norm(sun)
+        # Copies: on the CPU, .numpy() aliases device memory the next render would reuse.
+        dl, ol = (a.copy() for a in self.depth.render(cp, cq, exclude_obj=exclude_obj))
+        left, col = self._shade(cp, cq, dl, sun, ambient, fog, haze, rgb)
+        fr = StereoFrame(left=left, depth=dl, objects=ol, rgb=col)
+        if right:
+            right_pos = cp + quat_to_matrix(cq)[:, :, 0] * self.baseline  # +x of the optical frame
+            dr, _ = (a.copy() for a in self.depth.render(right_pos, cq, exclude_obj=exclude_obj))
+            fr.right, _ = self._shade(right_pos, cq, dr, sun, ambient, fog, haze, False)
+            fr.right_depth = dr
+        if rain > 0.0:
+            # One set of drops for both eyes; each eye projects it from its own position.
+            drops = sample_drops(cp.shape[0], rain, self.intr, baseline=self.baseline, params=rain_params, seed=seed,
+                                 frame=frame, device=self.device)
+            kw = dict(params=rain_params, drops=drops, device=self.device)
+            fr.left, fr.rgb = add_rain(fr.left, dl, cq, rain, self.intr, eye_offset=0.0, rgb=fr.rgb, **kw)
+            if right:
+                fr.right, _ = add_rain(fr.right, fr.right_depth, cq, rain, self.intr, eye_offset=self.baseline, **kw)
+        return fr
+
+    def render_left(self, cam_pos, cam_quat, **kw):
         """(left image (N, H, W), depth (N, H, W) m, hit object (N, H, W)) of one eye."""
-        cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
-        cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
-        sun = np.asarray(sun, np.float64)
-        sun = sun / np.linalg.norm(sun)
-        dl, ol = self.depth.render(cp, cq, exclude_obj=exclude_obj)
-        return self._shade(cp, cq, dl, sun, ambient, fog, haze), dl, ol
+        fr = self.render(cam_pos, cam_quat, right=False, **kw)
+        return fr.left, fr.depth, fr.objects
 
-    def render_pair(self, cam_pos, cam_quat, *, sun=(0.3, 0.2, 0.93), ambient: float = 0.35, fog: float = 0.0,
-                    haze: float = 180.0, exclude_obj=None, return_objects: bool = False):
+    def render_pair(self, cam_pos, cam_quat, *, return_objects: bool = False, **kw):
         """(left (N, H, W), right (N, H, W), left depth (N, H, W) m[, left hit objects])."""
-        cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
-        cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
-        sun = np.asarray(sun, np.float64)
-        sun = sun / np.linalg.norm(sun)
-        right_pos = cp + quat_to_matrix(cq)[:, :, 0] * self.baseline  # +x of the optical frame
-        dl, ol = self.depth.render(cp, cq, exclude_obj=exclude_obj)
-        left = self._shade(cp, cq, dl, sun, ambient, fog, haze)
-        dr, _ = self.depth.render(right_pos, cq, exclude_obj=exclude_obj)
-        right = self._shade(right_pos, cq, dr, sun, ambient, fog, haze)
-        return (left, right, dl, ol) if return_objects else (left, right, dl)
+        fr = self.render(cam_pos, cam_quat, right=True, **kw)
+        return (fr.left, fr.right, fr.depth, fr.objects) if return_objects else (fr.left, fr.right, fr.depth)
 
 
 @wp.kernel

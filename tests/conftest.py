@@ -18,6 +18,7 @@ def warm_kernels():
     """Compile (or load from ~/.cache/warp) every kernel module once per session and device."""
     from rapid_kernels.geometry import PrimitiveSet
     from rapid_kernels.raycast import MeshHandle
+    from rapid_kernels.delay import FrameDelay
     from rapid_kernels.depth import DepthRenderer
     from rapid_kernels.dynamic import obstacle_positions
     from rapid_kernels.imu import Imu
@@ -53,7 +54,8 @@ def warm_kernels():
         add_depth_noise(d, h, [0.0], device=dev)
         Imu(1, device=dev).sample([[0, 0, 0, 1.0]], [[0, 0, 0.0]], [[0, 0, 0.0]])
         StereoRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], [0.5], [1], Intrinsics(1, 1, 1, 1, 2, 2),
-                       device=dev).render_pair([[0, 0, 0]], [[0, 0, 0, 1]])
+                       device=dev).render([[0, 0, 0]], [[0, 0, 0, 1]], rgb=True, rain=1.0)
+        FrameDelay(1, 2, 2, 1, device=dev).push(np.zeros((1, 2, 2)))
         Sgm(1, 8, 8, params=SgmParams(num_disp=4), device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))
         disparity_to_depth(np.ones((1, 8, 8)), 10.0, 0.1, out_size=4, device=dev)
     yield
