@@ -7,6 +7,15 @@ artefacts of 10.2.2 apply on top (random and specular dropout, textureless dropo
 fattening, motion blur). ``analytic`` mode: ray-cast depth with the eq. 77 Gaussian and
 the same dropouts and artefacts. Both end with the hole-aware bilinear downsample to
 ``output_size`` (64 or 128). Frames are reproducible from (seed, frame).
+
+The stereo images are shaded from each object's material (``shading``: PBR Lambert +
+GGX, or Lambert), with the scene's fog and, when ``rain`` is on, rain streaks at the
+scene's ``rain_intensity`` (the same drops in both eyes). With ``rgb`` on, each capture
+also keeps the left camera's RGB image (N, H, W, 3) uint8 in ``self.rgb`` (same lighting,
+fog, rain, and its own shot + read noise). ``step`` runs ``capture`` through the
+``frame_delay_s`` ring buffer: what the policy sees at tick t is the frame captured at
+t - delay (zeros, "no return", until a drone has a delayed frame; see
+``rapid_kernels.delay``).
 """
 
 from __future__ import annotations
@@ -14,8 +23,10 @@ from __future__ import annotations
 import numpy as np
 
 from rapid_kernels.camera import Intrinsics
+from rapid_kernels.delay import FrameDelay, delay_frames
 from rapid_kernels.noise import NoiseParams, add_depth_noise, edge_fatten, motion_blur, textureless_dropout
 from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
+from rapid_kernels.rain import RainParams
 from rapid_kernels.stereo import StereoRenderer, add_image_noise
 
 from ..config import SensorConfig
@@ -32,11 +43,16 @@ class DepthCamera:
         self.seed = int(seed)
         self.intr = Intrinsics.from_fov(c.width, c.height, c.hfov_deg)
         self.stereo = StereoRenderer.for_scene(scene, self.intr, baseline=c.baseline, device=device,
-                                               min_range=c.min_range, max_range=c.max_range)
+                                               min_range=c.min_range, max_range=c.max_range, shading=c.shading)
         self.metallic = np.asarray(scene.materials["metallic"])
         self.illuminance = float(scene.appearance.get("illuminance_lux", 1e4))
         self.fog = float(scene.appearance.get("fog_density", 0.0))
+        self.rain = float(scene.appearance.get("rain_intensity", 0.0)) if c.rain else 0.0
+        self.rain_params = RainParams(drops=c.rain_drops, alpha=c.rain_alpha, exposure=c.rain_exposure_s)
         self.sgm = Sgm(self.n, c.height, c.width, params=SgmParams(), device=device) if c.depth_mode == "sgm" else None
+        self.delay = FrameDelay(self.n, c.output_size, c.output_size, delay_frames(c.frame_delay_s, c.rate_hz),
+                                device=device)
+        self.rgb = None  # (N, H, W, 3) uint8 of the last capture when cfg.rgb
 
     def _noise(self, sigma: bool) -> NoiseParams:
         c = self.cfg
@@ -50,9 +66,18 @@ class DepthCamera:
         for motion blur. Returns depth (N, out, out) (or (N, H, W) with full_resolution)."""
         c = self.cfg
         dev = self.device
+        fr = self.stereo.render(cam_pos, cam_quat, right=c.depth_mode == "sgm", rgb=c.rgb, fog=self.fog,
+                                exclude_obj=exclude_obj, rain=self.rain, rain_params=self.rain_params, seed=self.seed,
+                                frame=frame)
+        left, obj = fr.left, fr.objects
+        if c.rgb:
+            # Its own noise stream (seed + 1): the RGB sensor is not the left mono sensor.
+            n, h, w = left.shape
+            col = add_image_noise(fr.rgb.reshape(n, h, w * 3), self.illuminance, seed=self.seed + 1, frame=frame,
+                                  device=dev)
+            self.rgb = np.rint(col).reshape(n, h, w, 3).astype(np.uint8)
         if c.depth_mode == "sgm":
-            left, right, _, obj = self.stereo.render_pair(cam_pos, cam_quat, fog=self.fog, exclude_obj=exclude_obj,
-                                                          return_objects=True)
+            right = fr.right
             # Sensor noise of both eyes (shot + read, stronger in low light), then matching.
             left = add_image_noise(left, self.illuminance, seed=self.seed, frame=2 * frame, device=dev)
             right = add_image_noise(right, self.illuminance, seed=self.seed, frame=2 * frame + 1, device=dev)
@@ -61,7 +86,7 @@ class DepthCamera:
                                        out_size=None, device=dev)
             noise = self._noise(sigma=False)  # matching is the noise; dropouts on top
         else:
-            left, depth, obj = self.stereo.render_left(cam_pos, cam_quat, fog=self.fog, exclude_obj=exclude_obj)
+            depth = fr.depth
             noise = self._noise(sigma=True)
         depth = add_depth_noise(depth, obj, self.metallic, params=noise, illuminance_lux=self.illuminance,
                                 seed=self.seed, frame=frame, device=dev)
@@ -73,3 +98,16 @@ class DepthCamera:
         if full_resolution:
             return depth
         return downsample_depth(depth, c.output_size, device=dev)
+
+    def step(self, cam_pos, cam_quat, **kw) -> np.ndarray:
+        """capture(...) through the frame-delay ring: returns the (N, out, out) depth captured
+        ``frame_delay_s`` earlier (round(delay * rate_hz) calls ago; zeros while a drone has
+        none yet, see ``self.delay.valid``). Call once per sensor tick; keyword arguments as
+        for capture (full_resolution is not allowed: the ring holds output-size frames)."""
+        if kw.get("full_resolution"):
+            raise ValueError("DepthCamera.step: full_resolution frames are not delayed; use capture")
+        return self.delay.push(self.capture(cam_pos, cam_quat, **kw))
+
+    def reset(self, mask=None) -> None:
+        """Start drones over (mask (N,) bool, all when None): their delayed frames are dropped."""
+        self.delay.reset(mask)
