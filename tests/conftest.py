@@ -31,6 +31,8 @@ def warm_kernels():
     from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth
     from rapid_kernels.stereo import StereoRenderer
     from rapid_kernels.types import BOX, GridSpec
+    from rapid_kernels import bspline
+    from rapid_kernels.feasibility import EsdfGrids, FeasibilityGate
 
     for dev in DEVICES:
         ps = PrimitiveSet([BOX], [[0, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], device=dev)
@@ -58,6 +60,10 @@ def warm_kernels():
         FrameDelay(1, 2, 2, 1, device=dev).push(np.zeros((1, 2, 2)))
         Sgm(1, 8, 8, params=SgmParams(num_disp=4), device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))
         disparity_to_depth(np.ones((1, 8, 8)), 10.0, 0.1, out_size=4, device=dev)
+        bspline.evaluate(np.zeros((1, 4, 3)), [0.0], 0.1, device=dev)
+        grids = EsdfGrids(np.ones((1, 4, 4, 4), np.float32), np.zeros((1, 3)), 0.1)
+        FeasibilityGate(device=dev).check_bspline(np.zeros((1, 4, 3)), 0.1, esdf=grids)
+        FeasibilityGate(device=dev).check_waypoints(np.zeros((1, 4, 3)), 0.1, esdf=grids)
     yield
 
 
