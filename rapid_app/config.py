@@ -127,6 +127,30 @@ class PlannerConfig:
     knot_dt: float = _f(0.1, range=(0.01, 1.0), doc="B-spline knot span (s)")
     topo_paths: list = _f([3, 5], pair=(1, 20), doc="topological paths per query")
     global_trajectories_per_map: list = _f([5, 10], pair=(1, 100), doc="Table 4")
+    f_min: float = _f(5.0, range=(0.0, 500.0), doc="min thrust (N), section 3.6.1")
+    heading_speed_min: float = _f(0.5, range=(0.0, 10.0),
+                                  doc="ours: below this horizontal speed (m/s) the heading is held (yaw rate 0)")
+    lambda_time: float = _f(10.0, range=(0.0, 10000.0), doc="eq. 1 time weight (Fast-Planner's w_time)")
+    kino_resolution: float = _f(0.5, range=(0.02, 2.0),
+                                doc="closed-set position grid (m); Algorithm 1 says 0.2, see docs/planner.md")
+    kino_durations: list = _f([0.5, 0.5], pair=(0.01, 5.0), doc="primitive durations tried (s): [short, long]")
+    kino_acc_levels: int = _f(2, range=(1, 5), doc="acceleration levels per half axis (inputs a_max * k / L)")
+    kino_max_expansions: int = _f(20000, range=(1, 10**8), doc="search budget (nodes expanded)")
+    kino_geodesic_heuristic: bool = _f(True, choices=[True, False],
+                                       doc="raise the heuristic's time bound by a coarse obstacle-aware path length")
+    kino_heuristic_weight: float = _f(5.0, range=(1.0, 20.0), doc="weighted A* factor (1: admissible A*; Fast-Planner uses 5)")
+    kino_goal_tolerance: float = _f(0.3, range=(0.0, 10.0), doc="epsilon_goal of Algorithm 1 (m)")
+    kino_shot_radius: float = _f(10.0, range=(0.0, 1000.0), doc="try the analytic shot within this distance (m)")
+    guide_tube: float = _f(2.0, range=(0.1, 100.0), doc="max distance of the search from a guide path (m)")
+    lambda_obs: list = _f([0.5, 2.0], pair=(0.0, 100.0), doc="obstacle weight U(min, max) per episode (7.2.2)")
+    opt_w_smooth: float = _f(1.0, range=(0.0, 1e6), doc="lambda_s of eq. 10")
+    opt_w_collision: float = _f(20.0, range=(0.0, 1e6), doc="lambda_c of eq. 10 (times lambda_obs)")
+    opt_w_feasibility: float = _f(0.1, range=(0.0, 1e6), doc="lambda_d of eq. 10 (velocity, acc, jerk terms)")
+    opt_clearance_margin: float = _f(0.3, range=(0.0, 5.0), doc="eq. 12 uses d_min + this (m)")
+    opt_max_iter: int = _f(200, range=(1, 100000), doc="L-BFGS iterations per optimisation")
+    opt_retries: int = _f(3, range=(0, 20), doc="Algorithm 4 line 26 retries")
+    opt_retry_factor: float = _f(0.85, range=(0.1, 0.99), doc="v_max factor per retry")
+    gate_samples_per_span: int = _f(10, range=(1, 1000), doc="feasibility samples per knot span")
 
 
 @dataclass

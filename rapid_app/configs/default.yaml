@@ -103,6 +103,27 @@ planner:
   knot_dt: 0.1
   topo_paths: [3, 5]
   global_trajectories_per_map: [5, 10]
+  f_min: 5.0
+  heading_speed_min: 0.5
+  lambda_time: 10.0
+  kino_resolution: 0.5
+  kino_durations: [0.5, 0.5]
+  kino_acc_levels: 2
+  kino_max_expansions: 20000
+  kino_geodesic_heuristic: true
+  kino_heuristic_weight: 5.0
+  kino_goal_tolerance: 0.3
+  kino_shot_radius: 10.0
+  guide_tube: 2.0
+  lambda_obs: [0.5, 2.0]
+  opt_w_smooth: 1.0
+  opt_w_collision: 20.0
+  opt_w_feasibility: 0.1
+  opt_clearance_margin: 0.3
+  opt_max_iter: 200
+  opt_retries: 3
+  opt_retry_factor: 0.85
+  gate_samples_per_span: 10
 data:
   avg_velocity: 7.0
   logging_hz: 20.0

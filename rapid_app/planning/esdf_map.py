@@ -1,0 +1,158 @@
+"""The planner's view of one ESDF: trilinear distance and gradient in numpy (float64), a
+conservative voxel-cell safety mask for the search, and connectivity of the safe space.
+
+Grid convention (rapid_kernels.types.GridSpec): values at voxel centres
+``origin + (index + 0.5) * res``, indexed [ix, iy, iz]; world frame ENU, metres. Between
+centres the field is trilinear (the same interpolant as rapid_kernels.query and the
+feasibility gate); points outside the lattice of centres read ``outside`` (-1 m: leaving
+the map is never allowed).
+
+A *lattice cell* is the cube between 8 neighbouring voxel centres. A cell is *safe* at
+threshold d when all 8 corners are >= d; then the trilinear field is >= d everywhere in
+it (it is a convex combination of the corners). The search tests points by their cell,
+one gather per point, and never accepts a point whose interpolated distance is < d.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rapid_kernels.feasibility import EsdfGrids, trilinear_reference
+from rapid_kernels.types import GridSpec
+
+
+class EsdfMap:
+    """values (nx, ny, nz) m; grid: GridSpec of the values."""
+
+    def __init__(self, values, grid: GridSpec, *, outside: float = -1.0):
+        v = np.asarray(values, dtype=np.float64)
+        if v.shape != tuple(grid.shape):
+            raise ValueError(f"EsdfMap: values {v.shape} do not match grid {grid.shape}")
+        if min(grid.shape) < 2:
+            raise ValueError(f"EsdfMap: every axis needs >= 2 voxels, got {grid.shape}")
+        self.values = v
+        self.grid = grid
+        self.res = float(grid.resolution)
+        self.origin = np.asarray(grid.origin, dtype=np.float64)
+        self.outside = float(outside)
+        self._safe = {}
+        self._labels = {}
+
+    # ---- construction -------------------------------------------------------------------
+    @classmethod
+    def from_global_map(cls, gm) -> "EsdfMap":
+        """From rapid_app.mapping.global_map.GlobalMap (its current, truncated ESDF)."""
+        return cls(gm.distance_field(), gm.grid)
+
+    @classmethod
+    def from_scene(cls, scene, resolution: float = 0.2, *, lo=None, hi=None, device: str = "cpu") -> "EsdfMap":
+        """Exact ESDF (rapid_kernels.esdf.ExactEsdf) of the scene's primitives on the box
+        [lo, hi] (default: the whole map). A window keeps tests and CPU workers small;
+        obstacles outside the window are not seen, so keep it a few metres larger than
+        the region the plan may use."""
+        from rapid_kernels.esdf import ExactEsdf
+
+        blo, bhi = scene.bounds()
+        lo = blo if lo is None else np.maximum(np.asarray(lo, float), blo)
+        hi = bhi if hi is None else np.minimum(np.asarray(hi, float), bhi)
+        grid = GridSpec.covering(lo, hi, resolution)
+        occ = scene.primitives(device).occupancy(grid)
+        esdf = ExactEsdf(grid.shape, resolution, device=device).compute(occ.reshape((grid.num_voxels,)))
+        return cls(esdf.numpy().reshape(grid.shape).copy(), grid)
+
+    def gate_grids(self) -> EsdfGrids:
+        """This map for rapid_kernels.feasibility.FeasibilityGate."""
+        return EsdfGrids(self.values.astype(np.float32)[None], self.origin[None], self.res, self.outside)
+
+    # ---- queries --------------------------------------------------------------------------
+    def distance(self, points) -> np.ndarray:
+        return trilinear_reference(self.values, self.origin, self.res, points, self.outside)[0]
+
+    def distance_gradient(self, points):
+        """(d (M,), grad (M, 3)) of the trilinear field; zero gradient outside."""
+        return trilinear_reference(self.values, self.origin, self.res, points, self.outside)
+
+    def cell_of(self, points):
+        """(cell index (M, 3) int, inside (M,) bool) of the lattice cell holding each point."""
+        u = (np.asarray(points, np.float64).reshape(-1, 3) - self.origin) / self.res - 0.5
+        n = np.array(self.grid.shape)
+        inside = ((u >= 0.0) & (u <= n - 1.0)).all(axis=1)
+        idx = np.clip(np.floor(u).astype(np.int64), 0, n - 2)
+        return idx, inside
+
+    def safe_cells(self, threshold: float) -> np.ndarray:
+        """(nx-1, ny-1, nz-1) bool: all 8 corners >= threshold (cached per threshold)."""
+        key = round(float(threshold), 9)
+        if key not in self._safe:
+            ok = self.values >= threshold
+            c = ok[:-1, :-1, :-1] & ok[1:, :-1, :-1] & ok[:-1, 1:, :-1] & ok[1:, 1:, :-1]
+            c &= ok[:-1, :-1, 1:] & ok[1:, :-1, 1:] & ok[:-1, 1:, 1:] & ok[1:, 1:, 1:]
+            self._safe[key] = c
+        return self._safe[key]
+
+    def is_safe(self, points, threshold: float) -> np.ndarray:
+        """(M,) bool: the point lies in the map in a safe cell (so d(p) >= threshold)."""
+        idx, inside = self.cell_of(points)
+        safe = self.safe_cells(threshold)
+        return inside & safe[idx[:, 0], idx[:, 1], idx[:, 2]]
+
+    def component_labels(self, threshold: float) -> np.ndarray:
+        """26-connected components of the safe cells (0: not safe). Two points sampled on a
+        continuous motion at most res/2 apart lie in 26-adjacent cells, so points of
+        different components cannot be joined by any path the search accepts."""
+        key = round(float(threshold), 9)
+        if key not in self._labels:
+            from scipy import ndimage
+
+            lab, _ = ndimage.label(self.safe_cells(threshold), structure=np.ones((3, 3, 3), bool))
+            self._labels[key] = lab
+        return self._labels[key]
+
+    def component_of(self, point, threshold: float) -> int:
+        idx, inside = self.cell_of(point)
+        if not inside[0]:
+            return 0
+        return int(self.component_labels(threshold)[tuple(idx[0])])
+
+    def geodesic_steps(self, goal, threshold: float, coarse: int = 3):
+        """(steps (cx, cy, cz) int32, coarse cell size m): 26-connected breadth-first step
+        counts from the goal's coarse cell over coarse cells of ``coarse`` lattice cells
+        that hold at least one safe cell (-1: not reachable). A coarse cell is free when
+        any part of it is, so the free coarse set covers every path the search accepts.
+        Cached per (goal cell, threshold)."""
+        from scipy import ndimage
+
+        safe = self.safe_cells(threshold)
+        n = np.array(safe.shape)
+        cn = -(-n // coarse)
+        pad = np.zeros(cn * coarse, bool)
+        pad[:n[0], :n[1], :n[2]] = safe
+        free = pad.reshape(cn[0], coarse, cn[1], coarse, cn[2], coarse).any(axis=(1, 3, 5))
+        idx, inside = self.cell_of(np.asarray(goal, np.float64).reshape(1, 3))
+        gc = tuple(int(v) for v in idx[0] // coarse)
+        key = (gc, round(float(threshold), 9), coarse)
+        if key in self._labels:
+            return self._labels[key]
+        steps = np.full(free.shape, -1, np.int32)
+        if inside[0] and free[gc]:
+            front = np.zeros(free.shape, bool)
+            front[gc] = True
+            seen = front.copy()
+            st = np.ones((3, 3, 3), bool)
+            k = 0
+            while front.any():
+                steps[front] = k
+                k += 1
+                nxt = ndimage.binary_dilation(front, structure=st) & free & ~seen
+                seen |= nxt
+                front = nxt
+        out = (steps, coarse * self.res)
+        self._labels[key] = out
+        return out
+
+    def coarse_index(self, points, coarse: int = 3):
+        idx, inside = self.cell_of(points)
+        return idx // coarse, inside
+
+    def contains(self, points) -> np.ndarray:
+        return self.cell_of(points)[1]

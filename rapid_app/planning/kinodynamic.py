@@ -1,0 +1,410 @@
+"""Kinodynamic A* (spec 2.1.2, Algorithm 1): a search over (p, v) with piecewise-constant
+acceleration inputs, on the ESDF, with an analytic shot to the goal.
+
+World frame ENU, SI units. State x = (p, v); a motion primitive applies input u (m/s^2)
+for tau seconds: p' = p + v tau + u tau^2 / 2, v' = v + u tau.
+
+* Inputs: per axis ``a_max * {-L..L} / L`` (L = ``kino_acc_levels``), kept where
+  |u| <= a_max (eq. 6, Algorithm 1 line 10); durations ``kino_durations``.
+* Limits: |v'| <= v_max at the primitive's end (velocity is linear in t, so its norm is
+  largest at an end: the whole primitive obeys eq. 5); clearance d >= d_min (eq. 4)
+  at samples no more than res/2 apart along the primitive, tested by lattice cell
+  (EsdfMap.safe_cells: all 8 corners >= d_min, hence the trilinear field too).
+* Cost (eq. 1 with acceleration as the input, as Fast-Planner's search does):
+  g = sum over primitives of (|u|^2 + lambda_time) tau = int |a|^2 dt + lambda_time t_f.
+* Heuristic: the exact optimum of a relaxation. Reaching p_goal from (p, v) with any
+  final velocity, no obstacles and no acceleration limit, the least int |a|^2 over a
+  duration T is 3 |d - v T|^2 / T^3 (d = p_goal - p; a(t) linear, zero at T). Any
+  motion the search can produce keeps |v| <= v_max, so T >= |d| / v_max. Hence
+  h = min over T >= |d|/v_max of 3 |d - v T|^2 / T^3 + lambda_time T is a lower bound
+  on the cost-to-go of every path the search can return that ends at p_goal (all of
+  them are feasible for the relaxation): admissible. The minimum is at T = |d|/v_max or
+  at a real root of lambda T^4 - 3|v|^2 T^2 + 12 (d.v) T - 9 |d|^2 = 0 (dJ/dT = 0),
+  found per batch of children from 4x4 companion matrices.
+  ``kino_heuristic_weight`` > 1 turns this into weighted A* (faster, cost within that
+  factor of the best path the discretisation allows); 1 keeps A* admissible.
+* Analytic shot: from a popped node within ``kino_shot_radius`` of the goal, the cubic
+  with p(T) = p_goal, v(T) = 0 and T minimising int |a|^2 + lambda_time T (root of
+  lambda T^4 - 4|v|^2 T^2 + 24 (d.v) T - 36 |d|^2), tried at T, 1.5 T, 2 T; accepted
+  when its speed, acceleration and clearance pass at fine samples.
+* Closed set by position cell of ``kino_resolution`` (Algorithm 1 line 1).
+* Guide path (Algorithm 4 line 15): children farther than ``guide_tube`` m from the
+  guide polyline are pruned, so the search stays in the guide's homotopy class.
+
+Failures are results, never exceptions: ``KinoResult.status`` says which.
+"""
+
+from __future__ import annotations
+
+import enum
+import heapq
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import PlannerConfig
+from .esdf_map import EsdfMap
+
+
+class KinoStatus(enum.IntEnum):
+    SUCCESS = 0
+    NO_PATH = 1             # search space exhausted
+    BUDGET = 2              # kino_max_expansions reached
+    START_IN_COLLISION = 3  # start closer than d_min to an obstacle
+    GOAL_IN_COLLISION = 4
+    START_OUTSIDE_MAP = 5
+    GOAL_OUTSIDE_MAP = 6
+    UNREACHABLE = 7         # goal not in the start's connected safe space
+    INFEASIBLE_START = 8    # |v0| > v_max
+
+
+@dataclass
+class KinoParams:
+    v_max: float = 8.0
+    a_max: float = 10.0
+    d_min: float = 0.5
+    lambda_time: float = 10.0
+    resolution: float = 0.5
+    durations: tuple = (0.5,)
+    acc_levels: int = 2
+    max_expansions: int = 20000
+    heuristic_weight: float = 5.0
+    goal_tolerance: float = 0.3
+    shot_radius: float = 10.0
+    guide_tube: float = 2.0
+    geodesic: bool = True
+    shot_every: int = 4
+
+    @staticmethod
+    def from_config(p: PlannerConfig, *, v_max: float | None = None) -> "KinoParams":
+        return KinoParams(v_max=p.v_max if v_max is None else v_max, a_max=p.a_max, d_min=p.d_min,
+                          lambda_time=p.lambda_time, resolution=p.kino_resolution,
+                          durations=tuple(p.kino_durations), acc_levels=p.kino_acc_levels,
+                          max_expansions=p.kino_max_expansions, heuristic_weight=p.kino_heuristic_weight,
+                          goal_tolerance=p.kino_goal_tolerance, shot_radius=p.kino_shot_radius,
+                          guide_tube=p.guide_tube, geodesic=p.kino_geodesic_heuristic)
+
+
+@dataclass
+class KinoResult:
+    """A path of cubic pieces: ``coef`` (S, 4, 3), p(t) = sum_k coef[s, k] t^k on piece s,
+    t in [0, durations[s]] s. The last piece is the analytic shot when ``shot`` is true."""
+
+    status: KinoStatus
+    reason: str
+    coef: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 3)))
+    durations: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cost: float = math.inf
+    heuristic_start: float = math.nan
+    expansions: int = 0
+    shot: bool = False
+    time_s: float = 0.0
+    node_g: np.ndarray = field(default_factory=lambda: np.zeros(0))   # g at each piece start
+    node_h: np.ndarray = field(default_factory=lambda: np.zeros(0))   # h (unweighted) there
+
+    @property
+    def ok(self) -> bool:
+        return self.status == KinoStatus.SUCCESS
+
+    @property
+    def duration(self) -> float:
+        return float(self.durations.sum())
+
+    def state_at(self, t):
+        """(p, v, a) (M, 3) at times t (M,) s from the start, clamped to [0, duration]."""
+        t = np.clip(np.atleast_1d(np.asarray(t, np.float64)), 0.0, self.duration)
+        ends = np.cumsum(self.durations)
+        s = np.minimum(np.searchsorted(ends, t, side="right"), len(self.durations) - 1)
+        tl = t - (ends[s] - self.durations[s])
+        c = self.coef[s]
+        tl1 = tl[:, None]
+        p = c[:, 0] + c[:, 1] * tl1 + c[:, 2] * tl1 ** 2 + c[:, 3] * tl1 ** 3
+        v = c[:, 1] + 2 * c[:, 2] * tl1 + 3 * c[:, 3] * tl1 ** 2
+        a = 2 * c[:, 2] + 6 * c[:, 3] * tl1
+        return p, v, a
+
+    def sample(self, dt: float):
+        """(t, p, v, a) at t = 0, dt, ..., and the end time."""
+        n = int(math.floor(self.duration / dt + 1e-9))
+        t = np.append(np.arange(n + 1) * dt, self.duration) if self.duration - n * dt > 1e-9 else np.arange(n + 1) * dt
+        return (t, *self.state_at(t))
+
+
+def heuristic(d, v, lambda_time: float, v_max: float, length_lb=None) -> np.ndarray:
+    """Admissible cost-to-go (module docstring): d (M, 3) = p_goal - p, v (M, 3).
+    length_lb (M,): optional lower bound (m) on the remaining path length (>= |d| is
+    used where larger); it raises the bound on the remaining time T >= length / v_max."""
+    d = np.atleast_2d(np.asarray(d, np.float64))
+    v = np.atleast_2d(np.asarray(v, np.float64))
+    rho = float(lambda_time)
+    dd = (d * d).sum(1)
+    dv = (d * v).sum(1)
+    vv = (v * v).sum(1)
+    M = d.shape[0]
+    comp = np.zeros((M, 4, 4))
+    comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
+    # monic T^4 + 0 T^3 - 3 vv/rho T^2 + 12 dv/rho T - 9 dd/rho
+    comp[:, 0, 3] = 9 * dd / rho
+    comp[:, 1, 3] = -12 * dv / rho
+    comp[:, 2, 3] = 3 * vv / rho
+    roots = np.linalg.eigvals(comp)
+    t_lb = np.sqrt(dd) / v_max
+    if length_lb is not None:
+        t_lb = np.maximum(t_lb, np.asarray(length_lb, np.float64).reshape(-1) / v_max)
+    real = np.abs(roots.imag) < 1e-7 * np.maximum(1.0, np.abs(roots.real))
+    T = np.where(real & (roots.real >= t_lb[:, None]) & (roots.real > 0), roots.real, np.nan)
+    T = np.concatenate([T, np.where(t_lb > 0, t_lb, np.nan)[:, None]], axis=1)
+
+    def J(T):
+        e = d[:, None, :] - v[:, None, :] * T[..., None]
+        return 3 * (e * e).sum(-1) / T ** 3 + rho * T
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.nanmin(np.where(np.isnan(T), np.inf, J(T)), axis=1)
+    # d = 0: h = min_T 3 |v|^2 / T + rho T = 2 sqrt(3 rho) |v| (0 at rest on the goal).
+    h = np.where(dd < 1e-18, 2 * np.sqrt(3 * rho * vv), h)
+    return h
+
+
+def _shot_coef(d, v0, T):
+    """Cubic (4, 3) from p = 0, v = v0 to p = d, v = 0 in T s (p relative to the start)."""
+    c2 = (3 * d - 2 * v0 * T) / T ** 2
+    c3 = (v0 * T - 2 * d) / T ** 3
+    return np.stack([np.zeros(3), v0, c2, c3])
+
+
+def _shot_time(d, v0, rho, t_lb):
+    dd, dv, vv = d @ d, d @ v0, v0 @ v0
+    roots = np.roots([rho, 0.0, -4 * vv, 24 * dv, -36 * dd])
+    cand = [r.real for r in roots if abs(r.imag) < 1e-7 * max(1.0, abs(r.real)) and r.real > 0]
+    cand = [max(t, t_lb) for t in cand] + ([t_lb] if t_lb > 0 else [])
+    if not cand:
+        return max(t_lb, 1e-3)
+
+    def J(T):
+        return 12 * dd / T ** 3 - 12 * dv / T ** 2 + 4 * vv / T + rho * T
+
+    return min(cand, key=J)
+
+
+def _shot_cost(coef, T, rho):
+    # int |a|^2 of a = 2 c2 + 6 c3 t over [0, T], plus rho T
+    c2, c3 = coef[2], coef[3]
+    return float(4 * (c2 @ c2) * T + 12 * (c2 @ c3) * T ** 2 + 12 * (c3 @ c3) * T ** 3 + rho * T)
+
+
+def _seg_dist(points, poly):
+    """Distance (M,) of points (M, 3) to the polyline (K, 3)."""
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    ll = np.maximum((ab * ab).sum(1), 1e-12)
+    ap = points[:, None, :] - a[None]
+    t = np.clip((ap * ab[None]).sum(-1) / ll, 0.0, 1.0)
+    q = a[None] + t[..., None] * ab[None]
+    return np.sqrt(((points[:, None, :] - q) ** 2).sum(-1)).min(1)
+
+
+class KinodynamicAstar:
+    """Kinodynamic A* on one EsdfMap. ``search(start, v0, goal)`` returns a KinoResult."""
+
+    def __init__(self, esdf: EsdfMap, params: KinoParams | None = None):
+        self.map = esdf
+        self.p = params or KinoParams()
+        P = self.p
+        L = int(P.acc_levels)
+        lv = np.arange(-L, L + 1) / L * P.a_max
+        U = np.stack(np.meshgrid(lv, lv, lv, indexing="ij"), -1).reshape(-1, 3)
+        U = U[np.linalg.norm(U, axis=1) <= P.a_max * (1 + 1e-9)]
+        taus = np.unique(np.asarray(P.durations, np.float64))
+        self.U = np.repeat(U, len(taus), axis=0)
+        self.tau = np.tile(taus, len(U))
+        # Samples along a primitive no more than res/2 apart at v_max (the cell test needs
+        # consecutive samples in 26-adjacent cells).
+        self.K = int(math.ceil(P.v_max * taus.max() / (0.5 * esdf.res))) + 1
+        self.frac = np.arange(1, self.K + 1) / self.K
+
+    # ---- helpers --------------------------------------------------------------------------
+    def _safe(self, pts):
+        return self.map.is_safe(pts, self.p.d_min)
+
+    def _h(self, d, v, length_lb=None):
+        return heuristic(d, v, self.p.lambda_time, self.p.v_max, length_lb)
+
+    def _length_lb(self, pts):
+        """(lower bound on the remaining path length (M,) m, reachable (M,) bool)."""
+        if self._geo is None:
+            return None, np.ones(len(pts), bool)
+        steps, c = self._geo
+        ci, inside = self.map.coarse_index(pts)
+        s = steps[ci[:, 0], ci[:, 1], ci[:, 2]]
+        reach = inside & (s >= 0)
+        return np.maximum(s - 2, 0) * c, reach
+
+    def _try_shot(self, p, v, goal, guide):
+        P = self.p
+        d = goal - p
+        dist = float(np.linalg.norm(d))
+        t0 = _shot_time(d, v, P.lambda_time, dist / P.v_max)
+        for T in (t0, 1.5 * t0, 2.0 * t0):
+            c = _shot_coef(d, v, T)
+            a0, a1 = 2 * c[2], 2 * c[2] + 6 * c[3] * T
+            if max(np.linalg.norm(a0), np.linalg.norm(a1)) > P.a_max * (1 + 1e-9):
+                continue  # acceleration is linear in t: its norm peaks at an end
+            path_len_bound = (np.linalg.norm(v) + P.a_max * T) * T
+            n = int(math.ceil(path_len_bound / (0.5 * self.map.res))) + 2
+            t = np.linspace(0.0, T, n)[:, None]
+            vel = c[1] + 2 * c[2] * t + 3 * c[3] * t ** 2
+            if np.linalg.norm(vel, axis=1).max() > P.v_max * (1 + 1e-9):
+                continue
+            pts = p + c[1] * t + c[2] * t ** 2 + c[3] * t ** 3
+            if not self._safe(pts).all():
+                continue
+            if guide is not None and _seg_dist(pts, guide).max() > P.guide_tube:
+                continue
+            c = c.copy()
+            c[0] = p
+            return c, T
+        return None
+
+    # ---- search ---------------------------------------------------------------------------
+    def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None) -> KinoResult:
+        """start, goal (3,) m; v0 (3,) m/s; guide (K, 3) m polyline or None."""
+        t_begin = time.perf_counter()
+        P = self.p
+        start = np.asarray(start, np.float64).reshape(3)
+        goal = np.asarray(goal, np.float64).reshape(3)
+        v0 = np.asarray(v0, np.float64).reshape(3)
+        guide = None if guide is None else np.asarray(guide, np.float64).reshape(-1, 3)
+
+        def fail(status, reason, **kw):
+            return KinoResult(status, reason, time_s=time.perf_counter() - t_begin, **kw)
+
+        if not np.all(np.isfinite(np.concatenate([start, goal, v0]))):
+            return fail(KinoStatus.START_OUTSIDE_MAP, "start, goal or v0 is not finite")
+        if not self.map.contains(start[None])[0]:
+            return fail(KinoStatus.START_OUTSIDE_MAP, f"start {start.tolist()} is outside the map")
+        if not self.map.contains(goal[None])[0]:
+            return fail(KinoStatus.GOAL_OUTSIDE_MAP, f"goal {goal.tolist()} is outside the map")
+        if np.linalg.norm(v0) > P.v_max * (1 + 1e-9):
+            return fail(KinoStatus.INFEASIBLE_START, f"|v0| = {np.linalg.norm(v0):.3f} m/s > v_max {P.v_max}")
+        if not self._safe(start[None])[0]:
+            return fail(KinoStatus.START_IN_COLLISION,
+                        f"start is within d_min = {P.d_min} m of an obstacle (d = {self.map.distance(start[None])[0]:.3f} m)")
+        if not self._safe(goal[None])[0]:
+            return fail(KinoStatus.GOAL_IN_COLLISION,
+                        f"goal is within d_min = {P.d_min} m of an obstacle (d = {self.map.distance(goal[None])[0]:.3f} m)")
+        if self.map.component_of(start[None], P.d_min) != self.map.component_of(goal[None], P.d_min):
+            return fail(KinoStatus.UNREACHABLE, "goal is not connected to the start through space with clearance d_min")
+
+        res = P.resolution
+        org = self.map.origin
+        self._geo = self.map.geodesic_steps(goal, P.d_min) if P.geodesic else None
+
+        def key(p):
+            i = np.floor((p - org) / res).astype(np.int64)
+            return (i[..., 0] * 1000003 + i[..., 1]) * 1000003 + i[..., 2]
+
+        nodes_p = [start]
+        nodes_v = [v0]
+        nodes_g = [0.0]
+        nodes_par = [-1]
+        nodes_u = [np.zeros(3)]
+        nodes_tau = [0.0]
+        h0 = float(self._h((goal - start)[None], v0[None], self._length_lb(start[None])[0])[0])
+        w = float(P.heuristic_weight)
+        heap = [(w * h0, 0, 0)]
+        best = {int(key(start)): 0.0}
+        closed = set()
+        expansions = 0
+        rho = P.lambda_time
+        end_node, shot = -1, None
+        shots = 0
+        while heap:
+            _, _, n = heapq.heappop(heap)
+            kn = int(key(nodes_p[n]))
+            if kn in closed:
+                continue
+            closed.add(kn)
+            p, v = nodes_p[n], nodes_v[n]
+            dist = float(np.linalg.norm(goal - p))
+            if dist <= P.shot_radius or n == 0:
+                # Shots are the costliest test per node: try every shot_every-th candidate.
+                shots += 1
+                if n == 0 or dist <= 2.0 or shots % P.shot_every == 1 or P.shot_every <= 1:
+                    shot = self._try_shot(p, v, goal, guide)
+                    if shot is not None:
+                        end_node = n
+                        break
+            if dist <= P.goal_tolerance:
+                end_node = n
+                break
+            if expansions >= P.max_expansions:
+                return fail(KinoStatus.BUDGET, f"no path within {P.max_expansions} expansions",
+                            expansions=expansions, heuristic_start=h0)
+            expansions += 1
+            U, tau = self.U, self.tau
+            v1 = v + U * tau[:, None]
+            ok = np.linalg.norm(v1, axis=1) <= P.v_max * (1 + 1e-9)
+            U, tau, v1 = U[ok], tau[ok], v1[ok]
+            p1 = p + v * tau[:, None] + 0.5 * U * tau[:, None] ** 2
+            keys = key(p1)
+            fresh = np.array([int(k) not in closed for k in keys], bool)
+            if not fresh.any():
+                continue
+            U, tau, v1, p1, keys = U[fresh], tau[fresh], v1[fresh], p1[fresh], keys[fresh]
+            s = (tau[:, None] * self.frac[None])[..., None]                     # (C, K, 1)
+            pts = p + v * s + 0.5 * U[:, None, :] * s ** 2                       # (C, K, 3)
+            safe = self._safe(pts.reshape(-1, 3)).reshape(len(U), self.K).all(1)
+            if guide is not None:
+                safe &= _seg_dist(p1, guide) <= P.guide_tube
+            lb, reach = self._length_lb(p1)
+            safe &= reach
+            if not safe.any():
+                continue
+            U, tau, v1, p1, keys = U[safe], tau[safe], v1[safe], p1[safe], keys[safe]
+            lb = None if lb is None else lb[safe]
+            g1 = nodes_g[n] + ((U * U).sum(1) + rho) * tau
+            h1 = self._h(goal - p1, v1, lb)
+            for c in range(len(U)):
+                kc = int(keys[c])
+                if g1[c] >= best.get(kc, math.inf):
+                    continue
+                best[kc] = float(g1[c])
+                nodes_p.append(p1[c])
+                nodes_v.append(v1[c])
+                nodes_g.append(float(g1[c]))
+                nodes_par.append(n)
+                nodes_u.append(U[c])
+                nodes_tau.append(float(tau[c]))
+                heapq.heappush(heap, (float(g1[c] + w * h1[c]), len(nodes_g) - 1, len(nodes_g) - 1))
+        if end_node < 0:
+            return fail(KinoStatus.NO_PATH, "search space exhausted", expansions=expansions, heuristic_start=h0)
+        chain = []
+        n = end_node
+        while n > 0:
+            chain.append(n)
+            n = nodes_par[n]
+        chain.reverse()
+        coefs, durs, gs, hs = [], [], [], []
+        prev = 0
+        for n in chain:
+            c = np.stack([nodes_p[prev], nodes_v[prev], 0.5 * nodes_u[n], np.zeros(3)])
+            coefs.append(c)
+            durs.append(nodes_tau[n])
+            gs.append(nodes_g[prev])
+            prev = n
+        cost = nodes_g[end_node]
+        if shot is not None:
+            c, T = shot
+            coefs.append(c)
+            durs.append(T)
+            gs.append(nodes_g[end_node])
+            cost += _shot_cost(c, T, rho)
+        starts = np.array([c[0] for c in coefs]) if coefs else np.zeros((0, 3))
+        vels = np.array([c[1] for c in coefs]) if coefs else np.zeros((0, 3))
+        hs = self._h(goal - starts, vels, self._length_lb(starts)[0]) if len(coefs) else np.zeros(0)
+        return KinoResult(KinoStatus.SUCCESS, "shot to the goal" if shot is not None else "within goal tolerance",
+                          np.array(coefs).reshape(-1, 4, 3), np.array(durs), float(cost), h0, expansions,
+                          shot is not None, time.perf_counter() - t_begin, np.array(gs), hs)

@@ -1,0 +1,128 @@
+"""Kinodynamic A*: paths on generated scenes keep the clearance (exact ESDF, fine
+sampling) and the limits; the heuristic is a lower bound; failures are results."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planning_cases import case
+from rapid_app.config import PlannerConfig
+from rapid_app.planning.esdf_map import EsdfMap
+from rapid_app.planning.kinodynamic import KinodynamicAstar, KinoParams, KinoStatus, heuristic
+from rapid_kernels.types import GridSpec
+
+P = KinoParams.from_config(PlannerConfig())
+
+
+def _open_map(size=(30.0, 30.0, 10.0), res=0.4, value=5.0):
+    grid = GridSpec((0.0, 0.0, 0.0), res, tuple(int(s / res) for s in size))
+    return EsdfMap(np.full(grid.shape, value), grid)
+
+
+def _check_path(r, m, goal, p=P, dt=0.01):
+    t, pos, vel, acc = r.sample(dt)
+    assert np.linalg.norm(pos[-1] - goal) <= p.goal_tolerance + 1e-9
+    assert np.linalg.norm(vel, axis=1).max() <= p.v_max + 1e-6
+    assert np.linalg.norm(acc, axis=1).max() <= p.a_max + 1e-6
+    d = m.distance(pos)
+    assert d.min() >= p.d_min, d.min()
+    return pos
+
+
+@pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("cave", 3, 0),
+                                              ("warehouse", 4, 0), ("office", 3, 2)])
+def test_paths_on_scenes_keep_clearance_and_limits(family, seed, pair):
+    sc, m, start, goal = case(family, seed, pair)
+    r = KinodynamicAstar(m, P).search(start, goal)
+    assert r.ok, (r.status, r.reason, r.expansions)
+    pos = _check_path(r, m, goal)
+    # against the primitives themselves: the ESDF is exact at voxel centres, so the true
+    # distance may be lower by up to half a voxel diagonal
+    d_true = sc.primitives().distance(pos[::5], cutoff=3.0)
+    assert d_true.min() >= P.d_min - 0.2 * np.sqrt(3) / 2 - 1e-3, d_true.min()
+    assert r.cost >= r.heuristic_start
+
+
+def test_heuristic_is_a_lower_bound():
+    rng = np.random.default_rng(0)
+    d = rng.normal(0, 8, (200, 3))
+    v = rng.normal(0, 3, (200, 3))
+    h = heuristic(d, v, 10.0, 8.0)
+    # brute force over T of the relaxation's cost (the same bound, found by search)
+    T = np.linspace(1e-3, 30, 30001)[None, :]
+    dn = np.linalg.norm(d, axis=1)
+    e = d[:, None, :] - v[:, None, :] * T[..., None]
+    J = 3 * (e * e).sum(-1) / T ** 3 + 10.0 * T
+    J = np.where(T >= dn[:, None] / 8.0, J, np.inf)
+    np.testing.assert_allclose(h, J.min(1), rtol=1e-3)
+    # and h is below the cost of a real motion: constant acceleration d = v T + a T^2/2
+    Tm = rng.uniform(0.5, 5, 200)
+    a = 2 * (d - v * Tm[:, None]) / Tm[:, None] ** 2
+    vend = np.linalg.norm(v + a * Tm[:, None], axis=1)
+    ok = np.maximum(vend, np.linalg.norm(v, axis=1)) <= 8.0
+    cost = (a * a).sum(1) * Tm + 10.0 * Tm
+    assert (h[ok] <= cost[ok] + 1e-9).all()
+
+
+@pytest.mark.parametrize("v0", [(0.0, 0.0, 0.0), (3.0, -2.0, 0.5)])
+def test_admissible_search_on_open_space(v0):
+    m = _open_map()
+    p = dataclasses.replace(P, heuristic_weight=1.0, geodesic=False, shot_radius=0.0, goal_tolerance=0.6,
+                            resolution=0.6)
+    r = KinodynamicAstar(m, p).search([5, 5, 5], [20, 14, 4], v0)
+    assert r.ok, r.reason
+    _check_path(r, m, np.array([20, 14, 4.0]), p)
+    # every node's heuristic is below the cost the path still had to pay from it
+    assert r.heuristic_start <= r.cost
+    togo = r.cost - r.node_g
+    assert (r.node_h <= togo + 1e-9).all(), (r.node_h, togo)
+
+
+def test_analytic_shot_reaches_the_goal_exactly_in_open_space():
+    m = _open_map()
+    r = KinodynamicAstar(m, P).search([5, 5, 5], [25, 20, 6])
+    assert r.ok and r.shot and r.expansions <= 1
+    t, pos, vel, _ = r.sample(0.01)
+    np.testing.assert_allclose(pos[-1], [25, 20, 6], atol=1e-9)
+    np.testing.assert_allclose(vel[-1], 0.0, atol=1e-9)
+
+
+def test_failures_are_clear_results():
+    m = _open_map()
+    vals = m.values.copy()
+    # a hollow box around the goal: walls 0.8 m thick, inside free
+    c = m.grid.centres()
+    inner = (np.abs(c - [20, 20, 5]) < 2.0).all(-1)
+    outer = (np.abs(c - [20, 20, 5]) < 2.8).all(-1)
+    vals[outer & ~inner] = -0.4
+    from rapid_kernels.esdf import esdf_reference
+    occ = (vals < 0).astype(np.uint8)
+    shell = EsdfMap(esdf_reference(occ, m.res), m.grid)
+    s = KinodynamicAstar(shell, P)
+    r = s.search([5, 5, 5], [20, 20, 5])
+    assert r.status == KinoStatus.UNREACHABLE and not r.ok and "not connected" in r.reason
+    assert s.search([20, 17.6, 5], [5, 5, 5]).status == KinoStatus.START_IN_COLLISION
+    assert s.search([5, 5, 5], [20, 17.6, 5]).status == KinoStatus.GOAL_IN_COLLISION
+    assert s.search([5, 5, 5], [50, 5, 5]).status == KinoStatus.GOAL_OUTSIDE_MAP
+    assert s.search([-1, 5, 5], [5, 5, 5]).status == KinoStatus.START_OUTSIDE_MAP
+    assert s.search([5, 5, 5], [10, 5, 5], v0=[9, 0, 0]).status == KinoStatus.INFEASIBLE_START
+    # the shot from the start is blocked by the shell: 3 expansions cannot reach the goal
+    tiny = dataclasses.replace(P, max_expansions=3)
+    r = KinodynamicAstar(shell, tiny).search([5, 5, 5], [26, 26, 5])
+    assert r.status == KinoStatus.BUDGET and r.cost == np.inf and "3 expansions" in r.reason
+
+
+def test_guide_path_keeps_the_search_in_its_tube():
+    # A wall across the map with two gaps; the guide goes through the far one.
+    m = _open_map(size=(30.0, 30.0, 6.0))
+    c = m.grid.centres()
+    wall = (np.abs(c[..., 0] - 15) < 0.6) & ~(np.abs(c[..., 1] - 6) < 2.0) & ~(np.abs(c[..., 1] - 24) < 2.0)
+    from rapid_kernels.esdf import esdf_reference
+    mm = EsdfMap(esdf_reference(wall.astype(np.uint8), m.res), m.grid)
+    guide = np.array([[5, 15, 3], [15, 24, 3], [25, 15, 3.0]])
+    r = KinodynamicAstar(mm, P).search([5, 15, 3], [25, 15, 3], guide=guide)
+    assert r.ok, r.reason
+    pos = _check_path(r, mm, np.array([25, 15, 3.0]))
+    crossing = pos[np.argmin(np.abs(pos[:, 0] - 15))]
+    assert crossing[1] > 20  # through the guide's gap, not the near one
