@@ -1,0 +1,218 @@
+"""B-spline refinement of a kinodynamic path (spec 2.1.3, eq. 9-13; Algorithm 4 lines
+19-26; 7.2.2).
+
+World frame ENU, SI units; the spline convention is rapid_kernels.bspline's (uniform
+cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
+
+1. Fit: the kinodynamic path is sampled at K + 1 evenly spaced times over its duration
+   T (K = ceil(T / dt), so the spline's duration K dt >= T: the path is slowed by
+   T / (K dt) <= 1) and fitted by least squares (bspline.fit). The first and last three
+   control points are then set exactly from the start state (p0, v0, a0) and the goal at
+   rest: they stay fixed during the optimisation.
+2. Optimise, with scipy's L-BFGS (imported lazily), the inner control points on
+
+       J = w_s J_s + w_c lambda_obs J_c + w_d J_d                          (eq. 10)
+       J_s = sum |q_{i+1} - 2 q_i + q_{i-1}|^2                              (eq. 11)
+       J_c = sum max(0, d_thr - d(q_i))^2, d_thr = d_min + margin          (eq. 12)
+       J_d = sum max(0, |dq_i/dt| - v_lim)^2 + sum max(0, |d2q_i/dt^2| - a_lim)^2
+             + sum max(0, |d3q_i/dt^3| - j_lim)^2                           (eq. 13 + jerk)
+
+   d is the trilinear ESDF with its analytic gradient. The jerk term is ours: eq. 13 has
+   none, but the gate checks jerk (30 m/s^3) and a fitted kinodynamic path (acceleration
+   jumps between primitives) violates it. By the convex hull property the spline's
+   velocity and acceleration never exceed the largest control-point differences, so
+   v_lim, a_lim below the gate's limits leave the whole curve feasible; jerk is exact
+   (constant per span). Clearance between control points is not guaranteed by eq. 12:
+   the margin buys it and the gate checks it.
+3. Gate (rapid_kernels.feasibility, fine sampling) and retry (Algorithm 4 line 26): on a
+   velocity, acceleration, jerk, thrust or body-rate violation, v_max *= 0.85 and the
+   path is re-timed (stretched by 1 / 0.85: acceleration falls by 0.85^2, jerk by
+   0.85^3); on a clearance violation the margin grows by 0.1 m and w_c doubles. At most
+   ``opt_retries`` retries; the result says whether the last attempt passed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rapid_kernels import bspline as bs
+from rapid_kernels.feasibility import OK, VIOLATION_NAMES, CLEARANCE, FeasibilityGate, GateResult, Limits
+
+from ..config import PlannerConfig
+from .esdf_map import EsdfMap
+from .kinodynamic import KinoResult
+
+
+@dataclass
+class OptParams:
+    dt: float = 0.1
+    w_smooth: float = 1.0
+    w_collision: float = 20.0
+    w_feasibility: float = 0.1
+    lambda_obs: float = 1.0
+    d_min: float = 0.5
+    margin: float = 0.3
+    v_lim: float = 7.2
+    a_lim: float = 9.0
+    j_lim: float = 27.0
+    max_iter: int = 200
+
+
+def sample_lambda_obs(rng: np.random.Generator, cfg: PlannerConfig | None = None) -> float:
+    """lambda_obs ~ U(lambda_obs range) (7.2.2), drawn once per episode from its rng."""
+    lo, hi = (cfg or PlannerConfig()).lambda_obs
+    return float(rng.uniform(lo, hi))
+
+
+def end_control_points(p, v, a, dt: float) -> np.ndarray:
+    """The 3 control points (3, 3) that give position p, velocity v, acceleration a at the
+    spline's first knot (the same three, last, give them at its last knot)."""
+    p, v, a = (np.asarray(x, np.float64) for x in (p, v, a))
+    q1 = p - a * dt * dt / 6.0
+    s = a * dt * dt + 2.0 * q1
+    delta = 2.0 * dt * v
+    return np.stack([(s - delta) / 2.0, q1, (s + delta) / 2.0])
+
+
+def cost_and_grad(Q: np.ndarray, free: slice, esdf: EsdfMap, P: OptParams):
+    """(J, dJ/dQ (n, 3), parts dict) of eq. 10 at control points Q (n, 3). Only the rows
+    in ``free`` enter the collision term (the fixed ends are not moved)."""
+    g = np.zeros_like(Q)
+    parts = {}
+    # eq. 11: smoothness on second differences
+    d2 = Q[2:] - 2 * Q[1:-1] + Q[:-2]
+    parts["smooth"] = float((d2 * d2).sum())
+    gs = np.zeros_like(Q)
+    gs[2:] += 2 * d2
+    gs[1:-1] -= 4 * d2
+    gs[:-2] += 2 * d2
+    g += P.w_smooth * gs
+    # eq. 12: collision at the free control points
+    q = Q[free]
+    dist, grad = esdf.distance_gradient(q)
+    r = np.maximum(0.0, P.d_min + P.margin - dist)
+    parts["collision"] = float((r * r).sum())
+    gc = np.zeros_like(Q)
+    gc[free] = -2 * r[:, None] * grad
+    wc = P.w_collision * P.lambda_obs
+    g += wc * gc
+    # eq. 13 (+ jerk): penalties on control-point velocity, acceleration, jerk
+    feas = 0.0
+    gf = np.zeros_like(Q)
+    for order, lim in ((1, P.v_lim), (2, P.a_lim), (3, P.j_lim)):
+        coef = {1: [-1.0, 1.0], 2: [1.0, -2.0, 1.0], 3: [-1.0, 3.0, -3.0, 1.0]}[order]
+        n = len(Q) - order
+        D = sum(c * Q[k:k + n] for k, c in enumerate(coef)) / P.dt ** order
+        nrm = np.linalg.norm(D, axis=1)
+        e = np.maximum(0.0, nrm - lim)
+        feas += float((e * e).sum())
+        dD = (2 * e / np.maximum(nrm, 1e-12))[:, None] * D / P.dt ** order
+        for k, c in enumerate(coef):
+            gf[k:k + n] += c * dD
+    parts["feasibility"] = feas
+    g += P.w_feasibility * gf
+    J = P.w_smooth * parts["smooth"] + wc * parts["collision"] + P.w_feasibility * feas
+    return J, g, parts
+
+
+def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams):
+    """L-BFGS over the inner control points (the first and last 3 stay). Returns
+    (Q (n, 3), scipy OptimizeResult)."""
+    from scipy.optimize import minimize  # scipy is a core dependency; import lazily
+
+    n = len(Q0)
+    free = slice(3, n - 3)
+    if n <= 6:
+        return Q0.copy(), None
+    Q = Q0.copy()
+
+    def fun(x):
+        Q[free] = x.reshape(-1, 3)
+        J, g, _ = cost_and_grad(Q, free, esdf, P)
+        return J, g[free].reshape(-1)
+
+    res = minimize(fun, Q0[free].reshape(-1), jac=True, method="L-BFGS-B",
+                   options={"maxiter": int(P.max_iter), "maxcor": 10, "gtol": 1e-8, "ftol": 1e-12})
+    Q[free] = res.x.reshape(-1, 3)
+    return Q, res
+
+
+@dataclass
+class BsplineResult:
+    """ok: the last attempt passed the gate. ctrl (n, 3) m, dt s; gate: that attempt's
+    GateResult (one candidate); attempts: list of (v_scale, margin, violation name)."""
+
+    ok: bool
+    ctrl: np.ndarray
+    dt: float
+    gate: GateResult | None
+    lambda_obs: float
+    attempts: list = field(default_factory=list)
+    time_s: float = 0.0
+    reason: str = ""
+
+    @property
+    def duration(self) -> float:
+        return (len(self.ctrl) - 3) * self.dt
+
+    def evaluate(self, t):
+        """(p, v, a, j) (M, 3) at times t (M,) s."""
+        return tuple(x[0] for x in bs.evaluate_reference(self.ctrl, np.atleast_1d(t), self.dt))
+
+
+def fit_kino(kino: KinoResult, dt: float, *, a0=None, stretch: float = 1.0) -> np.ndarray:
+    """Control points of the kinodynamic path slowed by ``stretch`` >= 1, ends exact."""
+    T = kino.duration
+    K = max(1, int(math.ceil(T * stretch / dt - 1e-9)))
+    s = (K * dt) / T  # actual time scale: spline time = s * path time
+    t = np.linspace(0.0, T, K + 1)
+    p, v, a = kino.state_at(t)
+    a_start = a[0] if a0 is None else np.asarray(a0, np.float64)
+    Q = bs.fit(p, dt, start_vel=v[0] / s, start_acc=a_start / s ** 2, end_vel=np.zeros(3), end_acc=np.zeros(3))
+    Q[:3] = end_control_points(p[0], v[0] / s, a_start / s ** 2, dt)
+    Q[-3:] = end_control_points(p[-1], np.zeros(3), np.zeros(3), dt)
+    return Q
+
+
+def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *, lambda_obs: float = 1.0,
+           mass: float = 1.1, a0=None, device: str = "cpu", gate: FeasibilityGate | None = None) -> BsplineResult:
+    """Fit, optimise, gate and retry (module docstring). Returns a BsplineResult; never
+    raises for an infeasible case (ok is False and reason says why)."""
+    t0 = time.perf_counter()
+    cfg = cfg or PlannerConfig()
+    dt = cfg.knot_dt
+    if not kino.ok or kino.duration <= 0:
+        return BsplineResult(False, np.zeros((0, 3)), dt, None, lambda_obs, reason=f"no kinodynamic path: {kino.reason}")
+    limits = Limits(v_max=cfg.v_max, a_max=cfg.a_max, j_max=cfg.j_max, f_max=cfg.f_max, f_min=cfg.f_min, mass=mass,
+                    omega_max=cfg.omega_max, d_min=cfg.d_min, heading_speed_min=cfg.heading_speed_min)
+    gate = gate or FeasibilityGate(limits, device=device, samples_per_span=cfg.gate_samples_per_span)
+    grids = esdf.gate_grids()
+    v_scale, margin, wc = 1.0, cfg.opt_clearance_margin, cfg.opt_w_collision
+    # Start no faster than the kinodynamic path allows, and slower when it exceeds the
+    # optimiser's limits (v_lim = 0.9 v_max): the retries then have less to do.
+    stretch = 1.0
+    attempts = []
+    Q, r = None, None
+    for attempt in range(cfg.opt_retries + 1):
+        P = OptParams(dt=dt, w_smooth=cfg.opt_w_smooth, w_collision=wc, w_feasibility=cfg.opt_w_feasibility,
+                      lambda_obs=lambda_obs, d_min=cfg.d_min, margin=margin, v_lim=0.9 * cfg.v_max * v_scale,
+                      a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max, max_iter=cfg.opt_max_iter)
+        Q0 = fit_kino(kino, dt, a0=a0, stretch=stretch)
+        Q, _ = optimize(Q0, esdf, P)
+        r = gate.check_bspline(Q[None], dt, esdf=grids)
+        code = int(r.code[0])
+        attempts.append((v_scale, margin, VIOLATION_NAMES[code]))
+        if code == OK:
+            return BsplineResult(True, Q, dt, r, lambda_obs, attempts, time.perf_counter() - t0, "feasible")
+        if code == CLEARANCE:
+            margin += 0.1
+            wc *= 2.0
+        else:
+            v_scale *= cfg.opt_retry_factor
+            stretch /= cfg.opt_retry_factor
+    return BsplineResult(False, Q, dt, r, lambda_obs, attempts, time.perf_counter() - t0,
+                         f"infeasible after {len(attempts)} attempts: {attempts[-1][2]} at t = {float(r.time[0]):.2f} s")

@@ -1,0 +1,70 @@
+"""B-spline optimisation: analytic gradient against finite differences; refined plans on
+scenes pass the feasibility gate at fine sampling (kernel and, finer, the reference)."""
+
+import numpy as np
+import pytest
+
+from planning_cases import case
+from rapid_app.config import PlannerConfig
+from rapid_app.planning.bspline_opt import OptParams, cost_and_grad, end_control_points, refine, sample_lambda_obs
+from rapid_app.planning.kinodynamic import KinodynamicAstar, KinoParams
+from rapid_kernels import bspline as bs
+from rapid_kernels import feasibility as fe
+
+CFG = PlannerConfig()
+
+
+def test_gradient_matches_finite_differences():
+    _, m, start, goal = case("forest", 1, 0)
+    rng = np.random.default_rng(0)
+    n = 30
+    t = np.linspace(0, 1, n)[:, None]
+    Q = start + (goal - start) * t + rng.normal(0, 0.8, (n, 3))
+    P = OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=1.3, margin=2.0)  # every term active
+    free = slice(3, n - 3)
+    J, g, parts = cost_and_grad(Q, free, m, P)
+    assert parts["collision"] > 0 and parts["feasibility"] > 0
+    h = 1e-6
+    for _ in range(40):
+        i, k = rng.integers(3, n - 3), rng.integers(3)
+        Qp, Qm = Q.copy(), Q.copy()
+        Qp[i, k] += h
+        Qm[i, k] -= h
+        fd = (cost_and_grad(Qp, free, m, P)[0] - cost_and_grad(Qm, free, m, P)[0]) / (2 * h)
+        assert fd == pytest.approx(g[i, k], rel=1e-4, abs=1e-4 * (1 + abs(J)) * 1e-2)
+
+
+def test_end_control_points_give_the_state():
+    p, v, a = np.array([1.0, 2, 3]), np.array([2.0, -1, 0.5]), np.array([0.3, 4, -2])
+    q = end_control_points(p, v, a, 0.1)
+    pp, vv, aa, _ = (x[0, 0] for x in bs.evaluate_reference(np.vstack([q, q[-1:] * 0 + 99]), [0.0], 0.1))
+    np.testing.assert_allclose([pp, vv, aa], [p, v, a], atol=1e-10)
+
+
+@pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("cave", 3, 0), ("office", 3, 2)])
+def test_refined_plans_pass_the_gate_at_fine_sampling(device, family, seed, pair):
+    sc, m, start, goal = case(family, seed, pair)
+    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+    assert kino.ok, kino.reason
+    lam = sample_lambda_obs(np.random.default_rng(seed), CFG)
+    assert 0.5 <= lam <= 2.0
+    r = refine(kino, m, CFG, lambda_obs=lam, device=device)
+    assert r.ok, (r.reason, r.attempts)
+    p, v, a, _ = r.evaluate([0.0, r.duration])
+    np.testing.assert_allclose(p[0], start, atol=1e-6)
+    np.testing.assert_allclose(p[1], goal, atol=1e-6)
+    np.testing.assert_allclose(v, 0.0, atol=1e-6)
+    # independent check: the numpy reference gate at 5x the kernel's sampling
+    lim = fe.Limits(f_min=CFG.f_min, heading_speed_min=CFG.heading_speed_min)
+    code, t = fe.check_bspline_reference(r.ctrl, r.dt, limits=lim, esdf=m.gate_grids(), samples_per_span=50)
+    assert code[0] == fe.OK, (fe.VIOLATION_NAMES[code[0]], t)
+    tt = np.linspace(0, r.duration, 2000)
+    assert m.distance(r.evaluate(tt)[0]).min() >= CFG.d_min
+
+
+def test_refine_reports_a_failed_kinodynamic_path():
+    from rapid_app.planning.kinodynamic import KinoResult, KinoStatus
+
+    _, m, _, _ = case("forest", 1, 0)
+    r = refine(KinoResult(KinoStatus.NO_PATH, "search space exhausted"), m, CFG)
+    assert not r.ok and "no kinodynamic path" in r.reason
