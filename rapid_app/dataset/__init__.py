@@ -1,0 +1,10 @@
+"""The episode-first dataset of spec section 8: schema, QC, crash-safe writer, reader."""
+
+from .qc import difficulty, episode_qc, validate_metadata
+from .reader import Dataset, load_episode, open_dataset
+from .schema import ABSORBING_REWARD, QC_FLAGS, TERMINAL_TYPES, Schema, bucket_of, episode_uuid
+from .writer import DatasetError, DatasetWriter, Episode
+
+__all__ = ["ABSORBING_REWARD", "QC_FLAGS", "TERMINAL_TYPES", "Dataset", "DatasetError", "DatasetWriter", "Episode",
+           "Schema", "bucket_of", "difficulty", "episode_qc", "episode_uuid", "load_episode", "open_dataset",
+           "validate_metadata"]

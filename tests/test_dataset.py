@@ -1,0 +1,184 @@
+"""Dataset storage: schema, QC, shards + Parquet index, reading back, crash safety."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import h5py
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from rapid_app.dataset import DatasetError, DatasetWriter, difficulty, episode_uuid, open_dataset
+from rapid_app.dataset.schema import Schema
+
+from dataset_fixtures import SMALL, make_episode
+
+
+def test_episode_ids_are_deterministic_uuids():
+    a = episode_uuid("forest", 3, 1, 2)
+    assert a == episode_uuid("forest", 3, 1, 2) and a != episode_uuid("forest", 3, 1, 3)
+    import uuid
+
+    assert str(uuid.UUID(a)) == a
+
+
+def test_difficulty_matches_eqs_54_to_58():
+    d = difficulty("mine", 4.0, 2, 2.5)
+    assert d["D_scene"] == 0.9 and d["D_speed"] == 0.5 and d["D_dynamic"] == 1.0 and d["D_wind"] == 0.5
+    assert d["difficulty_score"] == pytest.approx(0.4 * 0.9 + 0.3 * 0.5 + 0.2 * 1.0 + 0.1 * 0.5)
+    assert difficulty("office", 0.0, 0, 0.0)["difficulty_score"] == pytest.approx(0.04)
+    assert difficulty("forest", 1.0, 1, 0.0)["D_dynamic"] == 0.5
+    with pytest.raises(ValueError, match="family"):
+        difficulty("moon", 1.0, 0, 0.0)
+
+
+@pytest.mark.parametrize("compression", ["lz4", "gzip"])
+def test_write_and_read_back(tmp_path, compression):
+    w = DatasetWriter(tmp_path / "ds", SMALL, compression=compression, episodes_per_shard=3)
+    eps = [make_episode(SMALL, s, family=f, reason=r, wind=wind, moving=mv)
+           for s, (f, r, wind, mv) in enumerate([("office", "GOAL_REACHED", 0, 0), ("office", "COLLISION", 2, 0),
+                                                 ("office", "GOAL_REACHED", 0, 0), ("office", "TIMEOUT", 0, 0),
+                                                 ("mine", "GOAL_REACHED", 4, 3), ("forest", "GOAL_REACHED", 0, 0)])]
+    for ep in eps:
+        assert w.add(ep) == (True, "valid")
+    w.close()
+    root = tmp_path / "ds"
+    shards = sorted(p.relative_to(root).as_posix() for p in (root / "shards").rglob("*.h5"))
+    # Three easy office episodes fill one shard; the fourth starts the next.
+    assert "shards/easy/shard_office_d0.0-0.3_0000.h5" in shards
+    assert "shards/easy/shard_office_d0.0-0.3_0001.h5" in shards
+    assert any(s.startswith("shards/hard/shard_mine_d0.6-1.0_") for s in shards)
+    assert not list((root / "staging").iterdir())
+    ds = open_dataset(root)
+    assert len(ds) == 6
+    idx = pq.read_table(root / "metadata" / "global_index.parquet")
+    assert {"episode_id", "shard_path", "shard_offset", "difficulty_score", "num_steps",
+            "data_size_bytes"} <= set(idx.column_names)
+    for ep in eps:
+        got = ds.load(ep.meta["episode_id"])
+        for k, v in ep.steps.items():
+            np.testing.assert_array_equal(got.steps[k], np.asarray(v).astype(got.steps[k].dtype))
+        assert got.meta["controller_profile"] == ep.meta["controller_profile"]
+        assert got.meta["terminal_reason"] == ep.meta["terminal_reason"]
+    assert ds.verify() == []
+    assert [r["episode_id"] for r in ds.query(success=False)] == [eps[1].meta["episode_id"], eps[3].meta["episode_id"]]
+    assert len(ds.query(difficulty=(0.6, 1.0))) == 1
+    stats = json.loads((root / "metadata" / "dataset_stats.json").read_text())
+    assert stats["episodes"] == 6 and stats["by_terminal_reason"]["COLLISION"] == 1
+    with h5py.File(root / shards[0], "r") as f:
+        assert f["shard_metadata"].attrs["num_episodes"] >= 1
+        ds0 = next(iter(f["episodes"].values()))["depth_seq"]
+        assert ds0.chunks[1:] == ds0.shape[1:]  # chunked along time, whole frames together
+        if compression == "gzip":
+            assert ds0.compression == "gzip"
+    schema = (root / "documentation" / "schema.yaml").read_text()
+    assert "depth_seq" in schema and "terminal_types" in schema
+
+
+def test_qc_rejects_and_counts_by_reason(tmp_path):
+    w = DatasetWriter(tmp_path / "ds", SMALL)
+    assert w.add(make_episode(SMALL, 1, T=60)) == (False, "too_short")
+    assert w.add(make_episode(SMALL, 2, invalid_steps=10)) == (False, "low_valid_ratio")
+    bad = make_episode(SMALL, 3)
+    bad.steps["terminal_flags"][-1] = False
+    assert w.add(bad) == (False, "terminal_not_last_step")
+    bad = make_episode(SMALL, 4)
+    bad.meta["success"] = False
+    assert w.add(bad) == (False, "inconsistent_failure_flag")
+    assert w.add(make_episode(SMALL, 5, invalid_steps=5))[0]  # 5 of 101 invalid: ratio 0.95 passes
+    w.close()
+    stats = json.loads((tmp_path / "ds" / "metadata" / "dataset_stats.json").read_text())
+    assert stats["episodes"] == 1 and stats["rejected"] == 4
+    assert stats["rejected_by_reason"] == {"too_short": 1, "low_valid_ratio": 1, "terminal_not_last_step": 1,
+                                           "inconsistent_failure_flag": 1}
+    # Rejections are remembered: a resumed run does not redo them.
+    assert len(DatasetWriter(tmp_path / "ds", SMALL).rejected) == 4
+
+
+def test_malformed_episode_is_an_error_naming_the_field(tmp_path):
+    w = DatasetWriter(tmp_path / "ds", SMALL)
+    ep = make_episode(SMALL, 1)
+    ep.steps["depth_seq"] = ep.steps["depth_seq"][:, :1]
+    with pytest.raises(ValueError, match="depth_seq"):
+        w.add(ep)
+    ep = make_episode(SMALL, 2)
+    ep.steps["goal_vector"][3, 0] = np.nan
+    with pytest.raises(ValueError, match="goal_vector"):
+        w.add(ep)
+    ep = make_episode(SMALL, 3)
+    del ep.meta["wind_speed"]
+    with pytest.raises(ValueError, match="wind_speed"):
+        w.add(ep)
+
+
+def test_bad_directories_give_clear_errors(tmp_path):
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "a.txt").write_text("x")
+    with pytest.raises(DatasetError, match="not a RAPID dataset"):
+        DatasetWriter(tmp_path / "junk", SMALL)
+    with pytest.raises(DatasetError, match="not a RAPID dataset"):
+        open_dataset(tmp_path / "junk")
+    with pytest.raises(DatasetError, match="does not exist"):
+        open_dataset(tmp_path / "nowhere")
+    DatasetWriter(tmp_path / "ds", SMALL)
+    with pytest.raises(DatasetError, match="depth_size"):
+        DatasetWriter(tmp_path / "ds", Schema(depth_size=64))
+    with pytest.raises(DatasetError, match="compression"):
+        DatasetWriter(tmp_path / "ds2", SMALL, compression="zip")
+    w = DatasetWriter(tmp_path / "ds3", SMALL, episodes_per_shard=1)
+    w.add(make_episode(SMALL, 1))
+    shard = next((tmp_path / "ds3" / "shards").rglob("*.h5"))
+    shard.unlink()
+    with pytest.raises(DatasetError, match="does not exist"):
+        DatasetWriter(tmp_path / "ds3", SMALL)
+
+
+_KILL_CHILD = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {tests!r})
+    from dataset_fixtures import SMALL, make_episode
+    from rapid_app.dataset import DatasetWriter
+    w = DatasetWriter({root!r}, SMALL, episodes_per_shard=4)
+    for seed in range({n}):
+        ep = make_episode(SMALL, seed, family=["office", "forest"][seed % 2])
+        if ep.meta["episode_id"] in w.done_ids or ep.meta["episode_id"] in w.rejected:
+            continue
+        w.add(ep)
+        print(ep.meta["episode_id"], flush=True)
+    w.close()
+    print("DONE", flush=True)
+""")
+
+
+def test_killed_writer_loses_and_duplicates_nothing(tmp_path):
+    """SIGKILL the writer at arbitrary moments, reopen, repeat, then finish: every episode
+    reported finished before a kill survives, none twice, and every file is complete."""
+    root = str(tmp_path / "ds")
+    n = 240
+    code = _KILL_CHILD.format(tests=os.path.dirname(__file__), root=root, n=n)
+    finished = set()
+    rng = np.random.default_rng(0)
+    kills = 0
+    for attempt in range(6):
+        p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+        time.sleep(rng.uniform(0.8, 2.0))  # after start-up, somewhere inside the writing loop
+        p.send_signal(signal.SIGKILL)
+        out = p.communicate()[0].split()
+        kills += "DONE" not in out
+        finished |= {x for x in out if x != "DONE"}
+        w = DatasetWriter(root, SMALL, episodes_per_shard=4)
+        assert finished <= w.done_ids, "an episode reported finished was lost"
+        assert len(w.rows) == len({r["episode_id"] for r in w.rows}), "duplicate index rows"
+    assert kills >= 3  # the kills really landed mid-run
+    p = subprocess.run([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, check=True)
+    assert p.stdout.split()[-1] == "DONE"
+    ds = open_dataset(root)
+    ids = [r["episode_id"] for r in ds.rows]
+    assert len(ids) == len(set(ids)) == n
+    assert ds.verify() == []
+    assert not list((tmp_path / "ds").rglob("*.tmp")) and not list((tmp_path / "ds" / "staging").iterdir())
