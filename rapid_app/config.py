@@ -231,6 +231,39 @@ class SensorConfig:
 
 
 @dataclass
+class SimConfig:
+    """Quadrotor fleet in Newton (3.6, 7.4, 10.3; rapid_app.sim, docs/sim.md). Rates are
+    data.physics_hz / data.controller_hz; per-episode ranges live in ``randomization``."""
+
+    thrust_range: list = _f([5.0, 35.0], pair=(0.0, 1000.0), doc="collective thrust limits (N), eq. 89")
+    rate_limit: float = _f(4.0, range=(0.01, 100.0), doc="body-rate command clip (rad/s), eq. 90")
+    rate_loop_gain: float = _f(40.0, range=(0.1, 1000.0), doc="body-rate inner loop bandwidth (1/s), ours")
+    torque_limit: list = _f([1.0, 1.0, 0.3], range=(0.0, 100.0), doc="body torque clip (N m), ours")
+    inertia: list = _f([0.00971, 0.00971, 0.01922], range=(1e-6, 100.0),
+                       doc="nominal inertia diagonal (kg m^2) of the 1.1 kg airframe, see docs/sim.md")
+    motor_tau: float = _f(0.02, range=(0.0005, 1.0), doc="nominal motor lag (s), 3.6.1")
+    kp: list = _f([5.0, 5.0, 8.0], range=(0.0, 1000.0), doc="nominal position gain (1/s^2), eq. 87")
+    kv: list = _f([3.0, 3.0, 4.0], range=(0.0, 1000.0), doc="nominal velocity gain (1/s), eq. 87")
+    kr: list = _f([2.5, 2.5, 1.5], range=(0.0, 1000.0), doc="nominal attitude gain (1/s), eq. 87")
+    attitude_gain_scale: float = _f(0.10, range=(0.0, 1.0), doc="K_R sigma fraction, eq. 86")
+    wind_light_share: float = _f(0.3, range=(0.0, 1.0), doc="episodes with light wind (7.4.2)")
+    wind_strong_share: float = _f(0.1, range=(0.0, 1.0), doc="episodes with strong wind (7.4.2)")
+    wind_light: list = _f([1.0, 3.0], pair=(0.0, 50.0), doc="light wind speed (m/s)")
+    wind_strong: list = _f([3.0, 5.0], pair=(0.0, 50.0), doc="strong wind speed (m/s)")
+    turbulence: bool = _f(True, choices=[True, False], doc="Dryden turbulence on top of the mean wind")
+    air_density: float = _f(1.225, range=(0.0, 10.0), doc="kg/m^3, eq. 51")
+    drag_cd: float = _f(0.5, range=(0.0, 10.0), doc="eq. 51")
+    drag_area: float = _f(0.04, range=(0.0, 10.0), doc="m^2, eq. 51")
+    vio_drift_rate: float = _f(0.08, range=(0.0, 100.0), doc="VIO drift (m/min), Table 15 real v2")
+    vio_sigma_pos: float = _f(0.01, range=(0.0, 10.0), doc="VIO position noise (m), ours")
+    vio_sigma_vel: float = _f(0.02, range=(0.0, 10.0), doc="VIO velocity noise (m/s), ours")
+    vio_sigma_att: float = _f(0.005, range=(0.0, 1.0), doc="VIO attitude noise (rad), ours")
+    vio_drift_walk: float = _f(1e-4, range=(0.0, 1.0), doc="drift velocity random walk (m/s/sqrt(s)), ours")
+    collision_distance: float = _f(0.3, range=(0.0, 10.0), doc="terminal: true ESDF distance below this (m)")
+    controller_feedback: str = _f("truth", choices=["truth", "vio"], doc="state the controller sees")
+
+
+@dataclass
 class Config:
     device: str = _f("auto", doc="auto | cpu | cuda:N")
     scenes: ScenesConfig = field(default_factory=ScenesConfig)
@@ -239,6 +272,7 @@ class Config:
     action: ActionConfig = field(default_factory=ActionConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
 
 
 # ---- validation ------------------------------------------------------------------------

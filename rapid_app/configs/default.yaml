@@ -1,5 +1,5 @@
 # RAPID expert-data engine: default configuration.
-# Every value is the spec's default (Tables 2, 3, 4, 6, 12, 14; sections 3.4, 3.5, 7.3, 10.2).
+# Every value is the spec's default (Tables 2, 3, 4, 6, 12, 14; sections 3.4, 3.5, 3.6, 7.3, 7.4, 10.2, 10.3).
 # The same file ships inside the package (rapid_app/configs/default.yaml); a config you
 # pass with --config only needs the keys you change. Units: m, s, rad, N, lux.
 # Pairs are [min, max] of a uniform range.
@@ -152,3 +152,29 @@ sensor: {width: 640, height: 480, hfov_deg: 72.0, baseline: 0.075, min_range: 0.
   edge_jump_m: 2.0, frame_delay_s: 0.05, motion_blur_px_per_mps: 0.3, rolling_shutter_s: 0.03, shading: pbr,
   rgb: true, rain: true, rain_drops: 1500, rain_alpha: 0.35, rain_exposure_s: 0.008, imu_rate_hz: 200.0,
   sigma_acc: 0.01, sigma_gyro: 0.001, bias_acc_rw: 0.001, bias_gyro_rw: 0.0001}
+sim:
+  thrust_range: [5.0, 35.0]
+  rate_limit: 4.0
+  rate_loop_gain: 40.0
+  torque_limit: [1.0, 1.0, 0.3]
+  inertia: [0.00971, 0.00971, 0.01922]
+  motor_tau: 0.02
+  kp: [5.0, 5.0, 8.0]
+  kv: [3.0, 3.0, 4.0]
+  kr: [2.5, 2.5, 1.5]
+  attitude_gain_scale: 0.1
+  wind_light_share: 0.3
+  wind_strong_share: 0.1
+  wind_light: [1.0, 3.0]
+  wind_strong: [3.0, 5.0]
+  turbulence: true
+  air_density: 1.225
+  drag_cd: 0.5
+  drag_area: 0.04
+  vio_drift_rate: 0.08
+  vio_sigma_pos: 0.01
+  vio_sigma_vel: 0.02
+  vio_sigma_att: 0.005
+  vio_drift_walk: 0.0001
+  collision_distance: 0.3
+  controller_feedback: truth
