@@ -1,19 +1,30 @@
 """Semi-global matching (spec 3.5.2): census cost, 8-path aggregation, winner-take-all,
 subpixel refinement, left-right check, 3x3 median, disparity -> depth. Batched over N
-rectified pairs (grey images, float 0-255, shape (N, H, W)).
+rectified pairs (grey images, 0-255, shape (N, H, W)).
 
-Cost: Hamming distance of 5x5 census signatures (24 bits), C(p, d) between left pixel p
-and right pixel p - d. Aggregation along each of the 8 directions r:
+Cost: Hamming distance of 5x5 census signatures (24 bits), C(p, d) in 0..24 between left
+pixel p and right pixel p - d (24 where p - d leaves the image). Aggregation along each
+of the 8 directions r:
 L_r(p, d) = C(p, d) + min(L_r(p-r, d), L_r(p-r, d+-1) + P1, min_k L_r(p-r, k) + P2)
-- min_k L_r(p-r, k), summed into S. One launch per direction, a thread per path (line
-of pixels along r), so every pixel is visited once per launch. P1 = 8*3*5^2 and
-P2 = 32*3*5^2 are OpenCV's SAD-scaled penalties from the spec; with census costs (0-24)
-they are rescaled by ``penalty_scale`` (default 24 / (3*5^2*255) in the spirit of
-keeping P2/P1 = 4), see ``SgmParams``.
+- min_k L_r(p-r, k), and S(p, d) = sum_r L_r(p, d). P1 = 8*3*5^2 and P2 = 32*3*5^2 are
+OpenCV's SAD-scaled penalties from the spec; census costs (0-24) get them rescaled by
+``penalty_scale`` and rounded to integers (19 and 75 by default, P2/P1 ~ 4), see
+``SgmParams``.
+
+Everything is integer, so every stage is exact and deterministic, and small:
+C and L_r are uint8 (0 <= L_r <= 24 + P2 <= 255: the subtraction of the previous minimum
+bounds it), S is uint16 (<= 8 * 255). Work per pair at W x H, D disparities:
+W H D cost cells, 8 W H D path updates (one thread per path line keeps the previous
+pixel's D costs in registers: no cross-thread traffic), and the bytes are
+W H D (cost, written once, read 8x) + 8 W H D (one uint8 volume per direction, written
+once, no read-modify-write) + 2 W H D (S, uint16) -- see docs/benchmarks.md.
+Pipeline: census (both eyes, one launch) -> cost -> 8 path launches -> WTA + subpixel
+(writes S) -> LR check with the right-image WTA computed on the fly from S.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +35,9 @@ from .imageops import sort_prefix, vec9
 wp.set_module_options({"enable_backward": False})
 
 INVALID = -1.0
+CENSUS_MAX = 24  # bits in a 5x5 census signature (centre excluded)
+# (du, dv) of the 8 aggregation directions; the index is the path volume's slot.
+DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1))
 
 
 @dataclass(frozen=True)
@@ -37,14 +51,21 @@ class SgmParams:
     lr_max_diff: float = 1.0
     uniqueness: float = 0.0
 
+    def int_penalties(self) -> tuple[int, int]:
+        """(P1, P2) in census-cost units, rounded to integers (default 19, 75)."""
+        p1 = int(round(self.p1 * self.penalty_scale))
+        p2 = int(round(self.p2 * self.penalty_scale))
+        if not 0 <= p1 <= p2 or CENSUS_MAX + p2 > 255:
+            raise ValueError(f"SgmParams: scaled penalties P1={p1}, P2={p2} must satisfy 0 <= P1 <= P2 <= "
+                             f"{255 - CENSUS_MAX} (path costs are uint8)")
+        if not 1 <= self.num_disp <= 256:
+            raise ValueError(f"SgmParams.num_disp={self.num_disp}: allowed 1-256")
+        return p1, p2
 
-@wp.kernel
-def _census(img: wp.array(dtype=float), width: int, height: int, out: wp.array(dtype=wp.uint32)):
-    c, pix = wp.tid()
-    v = pix // width
-    u = pix - v * width
-    base = c * width * height
-    centre = img[base + pix]
+
+@wp.func
+def _census_at(img: wp.array3d(dtype=float), c: int, u: int, v: int, width: int, height: int) -> wp.uint32:
+    centre = img[c, v, u]
     sig = wp.uint32(0)
     bit = int(0)
     for dv in range(-2, 3):
@@ -53,186 +74,404 @@ def _census(img: wp.array(dtype=float), width: int, height: int, out: wp.array(d
                 continue
             vv = wp.clamp(v + dv, 0, height - 1)
             uu = wp.clamp(u + du, 0, width - 1)
-            if img[base + vv * width + uu] < centre:
+            if img[c, vv, uu] < centre:
                 sig = sig | (wp.uint32(1) << wp.uint32(bit))
             bit += 1
-    out[base + pix] = sig
+    return sig
+
+
+@wp.kernel
+def _census(
+    # Data in:
+    left_in: wp.array3d(dtype=float),
+    right_in: wp.array3d(dtype=float),
+    # Out:
+    cl_out: wp.array3d(dtype=wp.uint32),
+    cr_out: wp.array3d(dtype=wp.uint32),
+):
+    # Both eyes in one launch (eye = 0 left, 1 right); border pixels replicate the edge.
+    eye, c, pix = wp.tid()
+    height = left_in.shape[1]
+    width = left_in.shape[2]
+    v = pix // width
+    u = pix - v * width
+    if eye == 0:
+        cl_out[c, v, u] = _census_at(left_in, c, u, v, width, height)
+    else:
+        cr_out[c, v, u] = _census_at(right_in, c, u, v, width, height)
 
 
 @wp.func
 def _popcount(x: wp.uint32) -> int:
-    n = int(0)
-    y = x
-    while y != wp.uint32(0):
-        y = y & (y - wp.uint32(1))
-        n += 1
-    return n
+    # Branch-free SWAR popcount (no data-dependent loop: the same instruction count for
+    # every lane of a warp).
+    y = x - ((x >> wp.uint32(1)) & wp.uint32(0x55555555))
+    y = (y & wp.uint32(0x33333333)) + ((y >> wp.uint32(2)) & wp.uint32(0x33333333))
+    y = (y + (y >> wp.uint32(4))) & wp.uint32(0x0F0F0F0F)
+    return int((y * wp.uint32(0x01010101)) >> wp.uint32(24))
 
 
-@wp.kernel
-def _cost(cl: wp.array(dtype=wp.uint32), cr: wp.array(dtype=wp.uint32), width: int, height: int, nd: int,
-          cost: wp.array(dtype=float)):
-    c, pix, d = wp.tid()
-    v = pix // width
-    u = pix - v * width
-    base = c * width * height
-    ur = u - d
-    x = float(24.0)  # no match possible: the worst census cost
-    if ur >= 0:
-        x = float(_popcount(cl[base + pix] ^ cr[base + v * width + ur]))
-    cost[(base + pix) * nd + d] = x
+@wp.func
+def _line_start(s: int, du: int, dv: int, width: int, height: int) -> wp.vec2i:
+    """First pixel (u, v) of path line s of direction (du, dv): the pixels whose
+    predecessor p - r lies outside the image, enumerated as the entry row (W of them,
+    when dv != 0) then the entry column (H, or H - 1 when the row already holds the corner)."""
+    u_in = 0
+    if du < 0:
+        u_in = width - 1
+    v_in = 0
+    if dv < 0:
+        v_in = height - 1
+    if dv == 0:
+        return wp.vec2i(u_in, s)
+    if du == 0:
+        return wp.vec2i(s, v_in)
+    if s < width:
+        return wp.vec2i(s, v_in)
+    return wp.vec2i(u_in, v_in + dv * (s - width + 1))
 
 
-@wp.kernel
-def _aggregate(
-    cost: wp.array(dtype=float),
-    width: int,
-    height: int,
-    nd: int,
-    du: int,
-    dv: int,
-    p1: float,
-    p2: float,
-    lr: wp.array(dtype=float),
-    total: wp.array(dtype=float),
-):
-    # Thread -> pixel s; only pixels whose predecessor along (du, dv) lies outside the
-    # image start a path (each pixel then lies on exactly one path per direction).
-    c, s = wp.tid()
-    v0 = s // width
-    u0 = s - v0 * width
-    pu0 = u0 - du
-    pv0 = v0 - dv
-    if pu0 >= 0 and pu0 < width and pv0 >= 0 and pv0 < height:
-        return
-    base = c * width * height
-    u = u0
-    v = v0
-    prev_min = float(0.0)
-    first = int(1)
-    pu = int(0)
-    pv = int(0)
-    while u >= 0 and u < width and v >= 0 and v < height:
-        pix = base + v * width + u
-        cur_min = float(1.0e30)
-        for d in range(nd):
-            x = cost[pix * nd + d]
-            if first == 0:
-                q = (base + pv * width + pu) * nd
-                best = lr[q + d]
-                if d > 0:
-                    best = wp.min(best, lr[q + d - 1] + p1)
-                if d < nd - 1:
-                    best = wp.min(best, lr[q + d + 1] + p1)
-                best = wp.min(best, prev_min + p2)
-                x = x + best - prev_min
-            lr[pix * nd + d] = x
-            total[pix * nd + d] = total[pix * nd + d] + x
-            cur_min = wp.min(cur_min, x)
-        prev_min = cur_min
-        first = 0
-        pu = u
-        pv = v
-        u += du
-        v += dv
+def num_lines(du: int, dv: int, width: int, height: int) -> int:
+    """Path lines of direction (du, dv) in a W x H image (each pixel lies on exactly one)."""
+    if dv == 0:
+        return height
+    if du == 0:
+        return width
+    return width + height - 1
 
 
-@wp.kernel
-def _wta(total: wp.array(dtype=float), width: int, height: int, nd: int, uniqueness: float,
-         disp_l: wp.array(dtype=float), disp_r: wp.array(dtype=float)):
-    c, pix = wp.tid()
-    base = c * width * height
-    v = pix // width
-    u = pix - v * width
-    t = (base + pix) * nd
-    bd = int(0)
-    bc = total[t]
-    for d in range(1, nd):
-        if total[t + d] < bc:
-            bc = total[t + d]
-            bd = d
-    ok = bool(True)
-    if uniqueness > 0.0:
-        for d in range(nd):
-            if wp.abs(d - bd) > 1 and total[t + d] * (1.0 - uniqueness) < bc:
-                ok = False
-    out = float(INVALID)
-    if ok and bd < u + 1:
-        out = float(bd)
-        if bd > 0 and bd < nd - 1:  # parabola through the three costs around the minimum
-            a = total[t + bd - 1]
-            b = total[t + bd + 1]
-            den = a - 2.0 * bc + b
-            if den > 0.0:
-                out = float(bd) + 0.5 * (a - b) / den
-    disp_l[base + pix] = out
-    # Right-image disparity from the same volume: q = u matches left pixel q + d.
-    rb = int(-1)
-    rc = float(1.0e30)
-    for d in range(nd):
-        ul = u + d
-        if ul < width:
-            x = total[(base + v * width + ul) * nd + d]
-            if x < rc:
-                rc = x
-                rb = d
-    disp_r[base + pix] = float(rb)
+class _Kernels:
+    """The stages specialised to nd disparities (a compile-time constant: the loops over
+    disparities unroll, so per-disparity values live in registers, not local memory)."""
+
+    def __init__(self, nd: int):
+        vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
+
+        def cost(
+            # Data in:
+            cl_in: wp.array3d(dtype=wp.uint32),
+            cr_in: wp.array3d(dtype=wp.uint32),
+            # Out:
+            cost_out: wp.array3d(dtype=wp.uint8),
+        ):
+            # Thread per (pair, pixel): the left signature once, nd right signatures of
+            # the same row (cached), nd consecutive bytes out.
+            c, pix = wp.tid()
+            width = cl_in.shape[2]
+            v = pix // width
+            u = pix - v * width
+            sl = cl_in[c, v, u]
+            for d in range(wp.static(nd)):
+                x = int(CENSUS_MAX)  # no match possible: the worst census cost
+                if u - d >= 0:
+                    x = _popcount(sl ^ cr_in[c, v, u - d])
+                cost_out[c, pix, d] = wp.uint8(x)
+
+        def aggregate(
+            # Data in:
+            cost_in: wp.array3d(dtype=wp.uint8),
+            width: int,
+            height: int,
+            du: int,
+            dv: int,
+            slot: int,
+            p1: int,
+            p2: int,
+            # Out:
+            paths_out: wp.array4d(dtype=wp.uint8),
+        ):
+            # Thread per (pair, path line): walk the line, L_r of the previous pixel in
+            # registers (prev), so each step reads nd cost bytes and writes nd path bytes.
+            c, s = wp.tid()
+            st = _line_start(s, du, dv, width, height)
+            u = st[0]
+            v = st[1]
+            pix = v * width + u
+            prev = vec_nd()
+            prev_min = int(1 << 30)
+            for d in range(wp.static(nd)):
+                x = int(cost_in[c, pix, d])
+                prev[d] = x
+                prev_min = wp.min(prev_min, x)
+                paths_out[c, slot, pix, d] = wp.uint8(x)
+            u += du
+            v += dv
+            while u >= 0 and u < width and v >= 0 and v < height:
+                pix = v * width + u
+                jump = prev_min + p2
+                cur_min = int(1 << 30)
+                left = int(0)  # prev[d - 1] before this step overwrote it
+                for d in range(wp.static(nd)):
+                    here = prev[d]
+                    best = wp.min(here, jump)
+                    if d > 0:
+                        best = wp.min(best, left + p1)
+                    if d < nd - 1:
+                        best = wp.min(best, prev[d + 1] + p1)
+                    x = int(cost_in[c, pix, d]) + best - prev_min
+                    left = here
+                    prev[d] = x
+                    cur_min = wp.min(cur_min, x)
+                    paths_out[c, slot, pix, d] = wp.uint8(x)
+                prev_min = cur_min
+                u += du
+                v += dv
+
+        def wta(
+            # Data in:
+            paths_in: wp.array4d(dtype=wp.uint8),
+            width: int,
+            uniqueness: float,
+            # Out:
+            total_out: wp.array3d(dtype=wp.uint16),
+            disp_out: wp.array3d(dtype=float),
+        ):
+            # Thread per (pair, pixel): S = sum of the 8 path volumes (written for the LR
+            # check), winner-take-all (first minimum), uniqueness, parabola subpixel. The
+            # neighbours a = S(bd - 1), b = S(bd + 1) are tracked during the sweep.
+            c, pix = wp.tid()
+            u = pix - (pix // width) * width
+            bd = int(0)
+            bc = int(1 << 30)
+            a = int(0)
+            b = int(0)
+            last = int(0)
+            tot = vec_nd()
+            for r in range(8):  # slot by slot: nd contiguous bytes per read burst
+                for d in range(wp.static(nd)):
+                    tot[d] = tot[d] + int(paths_in[c, r, pix, d])
+            for d in range(wp.static(nd)):
+                s = tot[d]
+                total_out[c, pix, d] = wp.uint16(s)
+                if d > 0 and bd == d - 1:
+                    b = s
+                if s < bc:
+                    bc = s
+                    bd = d
+                    a = last
+                last = s
+            ok = bool(True)
+            if uniqueness > 0.0:
+                for d in range(nd):
+                    if wp.abs(d - bd) > 1 and float(total_out[c, pix, d]) * (1.0 - uniqueness) < float(bc):
+                        ok = False
+            out = float(INVALID)
+            if ok and bd < u + 1:
+                out = float(bd)
+                if bd > 0 and bd < nd - 1:  # parabola through the three costs around the minimum
+                    den = a - 2 * bc + b
+                    if den > 0:
+                        out = float(bd) + 0.5 * float(a - b) / float(den)
+            disp_out[c, pix // width, u] = out
+
+        def lr_check(
+            # Data in:
+            total_in: wp.array3d(dtype=wp.uint16),
+            disp_in: wp.array3d(dtype=float),
+            max_diff: float,
+            # Out:
+            disp_out: wp.array3d(dtype=float),
+        ):
+            # The right image's disparity at q = u - round(d) is argmin_k S(q + k, k) (right
+            # pixel q matches left pixel q + k, first minimum), computed here from S for the
+            # one q each left pixel needs, instead of a right-disparity image and a pass.
+            c, v, u = wp.tid()
+            width = disp_in.shape[2]
+            d = disp_in[c, v, u]
+            res = float(INVALID)
+            if d >= 0.0:
+                q = u - int(wp.round(d))
+                if q >= 0:
+                    row = v * width + q
+                    rb = int(-1)
+                    rc = int(1 << 30)
+                    for k in range(wp.static(nd)):
+                        if q + k < width:
+                            x = int(total_in[c, row + k, k])
+                            if x < rc:
+                                rc = x
+                                rb = k
+                    if wp.abs(float(rb) - d) <= max_diff:
+                        res = d
+            disp_out[c, v, u] = res
+
+        def make(f, name):
+            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}"
+            return wp.kernel(enable_backward=False, module="unique")(f)
+
+        self.cost = make(cost, "cost")
+        self.aggregate = make(aggregate, "aggregate")
+        self.wta = make(wta, "wta")
+        self.lr_check = make(lr_check, "lr_check")
 
 
-@wp.kernel
-def _lr_check(disp_l: wp.array(dtype=float), disp_r: wp.array(dtype=float), width: int, height: int,
-              max_diff: float, out: wp.array(dtype=float)):
-    c, pix = wp.tid()
-    base = c * width * height
-    v = pix // width
-    u = pix - v * width
-    d = disp_l[base + pix]
-    res = float(INVALID)
-    if d >= 0.0:
-        ur = u - int(wp.round(d))
-        if ur >= 0 and wp.abs(disp_r[base + v * width + ur] - d) <= max_diff:
-            res = d
-    out[base + pix] = res
+@functools.lru_cache(maxsize=None)
+def _kernels(nd: int) -> _Kernels:
+    return _Kernels(nd)
+
+
+def _bytes_per_pair(h: int, w: int, nd: int) -> int:
+    # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity
+    return h * w * nd * (1 + 8 + 2) + h * w * (4 * 2 + 4 * 4)
 
 
 class Sgm:
-    """SGM for N rectified pairs of shape (H, W); buffers allocated once."""
+    """SGM for N rectified pairs of shape (H, W); every buffer allocated once.
 
-    def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu"):
+    Pairs are processed in chunks of ``chunk`` pairs (default: as many as fit in
+    ``max_bytes`` of volumes, 11 bytes per pixel and disparity), so that N = 512 VGA pairs
+    need not hold 512 cost volumes at once. ``disparity_device`` allocates nothing and
+    launches only (graph-capturable for a fixed N); ``disparity`` wraps it for host arrays.
+    """
+
+    def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
+                 chunk: int | None = None, max_bytes: int = 12 << 30):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
+        self.p1, self.p2 = self.p.int_penalties()
         self.device = device
-        npx = self.n * self.h * self.w
         nd = self.p.num_disp
-        self.cl = wp.empty(npx, dtype=wp.uint32, device=device)
-        self.cr = wp.empty(npx, dtype=wp.uint32, device=device)
-        self.cost = wp.empty(npx * nd, dtype=float, device=device)
-        self.lr = wp.empty(npx * nd, dtype=float, device=device)
-        self.total = wp.empty(npx * nd, dtype=float, device=device)
-        self.dl = wp.empty(npx, dtype=float, device=device)
-        self.dr = wp.empty(npx, dtype=float, device=device)
-        self.out = wp.empty(npx, dtype=float, device=device)
+        per = _bytes_per_pair(self.h, self.w, nd)
+        self.chunk = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
+        if self.chunk < 1:
+            raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
+        k, h, w = self.chunk, self.h, self.w
+        self.left = wp.empty((self.n, h, w), dtype=float, device=device)
+        self.right = wp.empty((self.n, h, w), dtype=float, device=device)
+        self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
+        self.cr = wp.empty((k, h, w), dtype=wp.uint32, device=device)
+        self.cost = wp.empty((k, h * w, nd), dtype=wp.uint8, device=device)
+        self.paths = wp.empty((k, 8, h * w, nd), dtype=wp.uint8, device=device)
+        self.total = wp.empty((k, h * w, nd), dtype=wp.uint16, device=device)
+        self.dl = wp.empty((k, h, w), dtype=float, device=device)
+        self.out = wp.empty((self.n, h, w), dtype=float, device=device)
+        self.kernels = _kernels(nd)
+
+    def disparity_device(self, left: wp.array, right: wp.array, out: wp.array | None = None) -> wp.array:
+        """Disparity of the left images, (N, H, W) px float32 on the device, -1 where
+        invalid (LR check failed, or no match inside the right image). left, right:
+        (N, H, W) float32 grey 0-255 on ``self.device``."""
+        dev, h, w = self.device, self.h, self.w
+        for a in (left, right):
+            if tuple(a.shape) != (self.n, h, w) or a.dtype != wp.float32:
+                raise ValueError(f"Sgm: images must be float32 {(self.n, h, w)}, got {a.dtype} {tuple(a.shape)}")
+        out = self.out if out is None else out
+        for i0 in range(0, self.n, self.chunk):
+            i1 = min(self.n, i0 + self.chunk)
+            k = i1 - i0
+            cl, cr, cost, paths, total, dl = (a if k == self.chunk else a[:k] for a in
+                                              (self.cl, self.cr, self.cost, self.paths, self.total, self.dl))
+            wp.launch(_census, dim=(2, k, h * w), inputs=[left[i0:i1], right[i0:i1]], outputs=[cl, cr], device=dev)
+            kn = self.kernels
+            wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr], outputs=[cost], device=dev)
+            for slot, (du, dv) in enumerate(DIRECTIONS):
+                wp.launch(kn.aggregate, dim=(k, num_lines(du, dv, w, h)),
+                          inputs=[cost, w, h, du, dv, slot, self.p1, self.p2], outputs=[paths], device=dev)
+            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths, w, float(self.p.uniqueness)], outputs=[total, dl],
+                      device=dev)
+            wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total, dl, float(self.p.lr_max_diff)],
+                      outputs=[out[i0:i1]], device=dev)
+        return out
 
     def disparity(self, left, right) -> np.ndarray:
-        """Disparity (N, H, W) px of the left image, -1 where invalid (LR check failed)."""
-        dev = self.device
-        h, w, nd = self.h, self.w, self.p.num_disp
-        L = wp.array(np.ascontiguousarray(left, np.float32).reshape(-1), dtype=float, device=dev)
-        R = wp.array(np.ascontiguousarray(right, np.float32).reshape(-1), dtype=float, device=dev)
-        wp.launch(_census, dim=(self.n, h * w), inputs=[L, w, h], outputs=[self.cl], device=dev)
-        wp.launch(_census, dim=(self.n, h * w), inputs=[R, w, h], outputs=[self.cr], device=dev)
-        wp.launch(_cost, dim=(self.n, h * w, nd), inputs=[self.cl, self.cr, w, h, nd], outputs=[self.cost], device=dev)
-        self.total.zero_()
-        p1 = self.p.p1 * self.p.penalty_scale
-        p2 = self.p.p2 * self.p.penalty_scale
-        for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)):
-            wp.launch(_aggregate, dim=(self.n, h * w), inputs=[self.cost, w, h, nd, du, dv, p1, p2, self.lr],
-                      outputs=[self.total], device=dev)
-        wp.launch(_wta, dim=(self.n, h * w), inputs=[self.total, w, h, nd, self.p.uniqueness],
-                  outputs=[self.dl, self.dr], device=dev)
-        wp.launch(_lr_check, dim=(self.n, h * w), inputs=[self.dl, self.dr, w, h, self.p.lr_max_diff],
-                  outputs=[self.out], device=dev)
-        return self.out.numpy().reshape(self.n, h, w)
+        """Disparity (N, H, W) px of the left images (host copy), -1 where invalid."""
+        shape = (self.n, self.h, self.w)
+        self.left.assign(np.ascontiguousarray(left, np.float32).reshape(shape))
+        self.right.assign(np.ascontiguousarray(right, np.float32).reshape(shape))
+        # .numpy() of a CPU array aliases its memory: copy, or the next call overwrites it.
+        return self.disparity_device(self.left, self.right).numpy().copy()
+
+
+def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
+    """Numpy reference of every stage above, same integer arithmetic: census (N, H, W)
+    uint32 of both eyes, cost (N, H*W, D) uint8, paths (N, 8, H*W, D) uint8 (slots as in
+    DIRECTIONS), total (N, H*W, D) and disparities before ("wta") and after ("disp") the
+    LR check, (N, H, W) float32 px with -1 invalid."""
+    p = params or SgmParams()
+    p1, p2 = p.int_penalties()
+    nd = p.num_disp
+    L = np.asarray(left, np.float32)
+    R = np.asarray(right, np.float32)
+    n, h, w = L.shape
+
+    def census(img):
+        pad = np.pad(img, ((0, 0), (2, 2), (2, 2)), mode="edge")
+        sig = np.zeros((n, h, w), np.uint32)
+        bit = 0
+        for dv in range(-2, 3):
+            for du in range(-2, 3):
+                if du == 0 and dv == 0:
+                    continue
+                sig |= (pad[:, 2 + dv:2 + dv + h, 2 + du:2 + du + w] < img).astype(np.uint32) << np.uint32(bit)
+                bit += 1
+        return sig
+
+    cl, cr = census(L), census(R)
+    cost = np.full((n, h, w, nd), CENSUS_MAX, np.int32)
+    for d in range(min(nd, w)):
+        x = cl[:, :, d:] ^ cr[:, :, :w - d]
+        cost[:, :, d:, d] = np.unpackbits(x.view(np.uint8).reshape(*x.shape, 4), axis=-1).sum(-1)
+
+    def step(c, prev):
+        # prev (..., D) path costs of the predecessors, c (..., D) costs here
+        m = prev.min(-1, keepdims=True)
+        best = np.minimum(prev, m + p2)
+        best[..., 1:] = np.minimum(best[..., 1:], prev[..., :-1] + p1)
+        best[..., :-1] = np.minimum(best[..., :-1], prev[..., 1:] + p1)
+        return c + best - m
+
+    paths = np.zeros((n, 8, h, w, nd), np.int32)
+    for slot, (du, dv) in enumerate(DIRECTIONS):
+        Lr = paths[:, slot]
+        if dv == 0:  # walk the columns; each column's predecessor is the previous column
+            cols = range(w) if du > 0 else range(w - 1, -1, -1)
+            prev = None
+            for u in cols:
+                Lr[:, :, u] = cost[:, :, u] if prev is None else step(cost[:, :, u], prev)
+                prev = Lr[:, :, u]
+            continue
+        rows = range(h) if dv > 0 else range(h - 1, -1, -1)
+        prev = None
+        for v in rows:  # walk the rows; the predecessor of (u, v) is (u - du, v - dv)
+            if prev is None:
+                Lr[:, v] = cost[:, v]
+            else:
+                if du == 0:
+                    src, has = prev, np.ones(w, bool)
+                else:
+                    src = np.roll(prev, du, axis=1)  # src[:, u] = prev[:, u - du]
+                    has = np.ones(w, bool)
+                    has[0 if du > 0 else w - 1] = False  # predecessor outside: a path starts
+                Lr[:, v] = np.where(has[None, :, None], step(cost[:, v], src), cost[:, v])
+            prev = Lr[:, v]
+    assert paths.max() <= 255
+    total = paths.sum(1)
+    bd = total.argmin(-1)
+    bc = np.take_along_axis(total, bd[..., None], -1)[..., 0]
+    ok = np.ones((n, h, w), bool)
+    if p.uniqueness > 0:
+        far = np.abs(np.arange(nd) - bd[..., None]) > 1
+        ok = ~(far & (total.astype(np.float32) * np.float32(1.0 - p.uniqueness) < bc[..., None])).any(-1)
+    u = np.arange(w)[None, None, :]
+    wta = np.where(ok & (bd < u + 1), bd, -1).astype(np.float32)
+    inner = (bd > 0) & (bd < nd - 1) & (wta >= 0)
+    a = np.take_along_axis(total, np.clip(bd - 1, 0, nd - 1)[..., None], -1)[..., 0]
+    b = np.take_along_axis(total, np.clip(bd + 1, 0, nd - 1)[..., None], -1)[..., 0]
+    den = a - 2 * bc + b
+    sub = inner & (den > 0)
+    wta[sub] = (bd[sub] + np.float32(0.5) * (a[sub] - b[sub]).astype(np.float32) / den[sub].astype(np.float32))
+    # Right-image WTA: right pixel q matches left q + k; first minimum over valid k.
+    tr = np.full((n, h, w, nd), np.iinfo(np.int32).max, np.int64)
+    for k in range(min(nd, w)):
+        tr[:, :, :w - k, k] = total[:, :, k:, k]
+    disp_r = tr.argmin(-1)
+    q = u - np.floor(wta + 0.5).astype(np.int64)  # wp.round: halves away from zero (wta >= 0 here)
+    valid = (wta >= 0) & (q >= 0)
+    dr = np.take_along_axis(disp_r, np.clip(q, 0, w - 1), -1)
+    disp = np.where(valid & (np.abs(dr - wta) <= p.lr_max_diff), wta, np.float32(INVALID)).astype(np.float32)
+    return {"census_left": cl, "census_right": cr, "cost": cost.reshape(n, h * w, nd).astype(np.uint8),
+            "paths": paths.reshape(n, 8, h * w, nd).astype(np.uint8), "total": total.reshape(n, h * w, nd),
+            "wta": wta, "disp": disp}
 
 
 @wp.kernel

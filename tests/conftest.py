@@ -59,6 +59,7 @@ def warm_kernels():
                        device=dev).render([[0, 0, 0]], [[0, 0, 0, 1]], rgb=True, rain=1.0)
         FrameDelay(1, 2, 2, 1, device=dev).push(np.zeros((1, 2, 2)))
         Sgm(1, 8, 8, params=SgmParams(num_disp=4), device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))
+        Sgm(1, 8, 8, device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))  # default 64: own kernels
         disparity_to_depth(np.ones((1, 8, 8)), 10.0, 0.1, out_size=4, device=dev)
         bspline.evaluate(np.zeros((1, 4, 3)), [0.0], 0.1, device=dev)
         grids = EsdfGrids(np.ones((1, 4, 4, 4), np.float32), np.zeros((1, 3)), 0.1)

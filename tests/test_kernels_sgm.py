@@ -7,7 +7,7 @@ import pytest
 from rapid_app.scenes import generate_scene
 from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_kernels.camera import Intrinsics
-from rapid_kernels.sgm import Sgm, disparity_to_depth
+from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, sgm_reference
 from rapid_kernels.stereo import StereoRenderer
 
 INTR = Intrinsics.from_fov(160, 120, 72.0)
@@ -60,3 +60,51 @@ def test_disparity_to_depth_median_clip_and_downsample(device):
     full = disparity_to_depth(disp, fx, b, out_size=None, device=device)[0]
     ref = cv2.resize(full, (16, 16), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_allclose(small, ref, atol=1e-3)
+
+
+def _check_stages(sgm, ref):
+    # Integer stages must be bitwise equal; the subpixel step is one float division on
+    # both sides (same operands), so equal to float32 rounding.
+    np.testing.assert_array_equal(sgm.cl.numpy()[:len(ref["cost"])], ref["census_left"])
+    np.testing.assert_array_equal(sgm.cr.numpy()[:len(ref["cost"])], ref["census_right"])
+    np.testing.assert_array_equal(sgm.cost.numpy(), ref["cost"])
+    np.testing.assert_array_equal(sgm.paths.numpy(), ref["paths"])
+    np.testing.assert_array_equal(sgm.total.numpy(), ref["total"])
+    np.testing.assert_allclose(sgm.dl.numpy(), ref["wta"], rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("nd,h,w,uniq,seed", [(8, 12, 20, 0.0, 0), (16, 21, 30, 0.1, 1), (64, 30, 80, 0.0, 2)])
+def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed):
+    """Every stage (census, cost, 8 path volumes, S, WTA + subpixel, LR) against the
+    numpy reference on fresh random pairs: a textured image shifted by a few pixels plus noise."""
+    rng = np.random.default_rng(seed)
+    L = rng.uniform(0, 255, (2, h, w)).astype(np.float32)
+    R = np.roll(L, -rng.integers(1, min(nd, 6)), axis=2) + rng.normal(0, 8, L.shape).astype(np.float32)
+    params = SgmParams(num_disp=nd, uniqueness=uniq)
+    sgm = Sgm(2, h, w, params=params, device=device)
+    disp = sgm.disparity(L, R)
+    ref = sgm_reference(L, R, params)
+    _check_stages(sgm, ref)
+    np.testing.assert_allclose(disp, ref["disp"], rtol=0, atol=1e-5)
+    assert (disp >= 0).mean() > 0.5  # the check is not vacuous
+
+
+def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
+    """A rendered 160x120 pair at the default 64 disparities equals the reference, and
+    processing pairs in chunks of 2 gives the same disparities as one batch."""
+    L, R, _ = pairs("forest", device, n=3)
+    ref = sgm_reference(L[:1], R[:1])
+    one = Sgm(1, 120, 160, device=device)
+    d1 = one.disparity(L[:1], R[:1])
+    _check_stages(one, ref)
+    np.testing.assert_allclose(d1, ref["disp"], rtol=0, atol=1e-5)
+    full = Sgm(3, 120, 160, device=device).disparity(L, R)
+    chunked = Sgm(3, 120, 160, device=device, chunk=2)
+    assert chunked.chunk == 2
+    np.testing.assert_array_equal(chunked.disparity(L, R), full)
+    np.testing.assert_array_equal(full[:1], d1)
+
+
+def test_sgm_rejects_penalties_that_overflow_uint8():
+    with pytest.raises(ValueError, match="P2"):
+        Sgm(1, 8, 8, params=SgmParams(p2=32 * 3 * 5**2 * 4))
