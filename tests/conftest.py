@@ -26,6 +26,7 @@ def warm_kernels():
     from rapid_kernels.esdf import ExactEsdf
     from rapid_kernels.localmap import IncrementalEsdf
     from rapid_kernels.wavefront import WavefrontEsdf
+    from rapid_kernels.temporal import DepthHistory, MotionHistory
     from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
     from rapid_kernels.query import EsdfQuery
     from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth
@@ -51,6 +52,10 @@ def warm_kernels():
         wf = WavefrontEsdf((4, 4, 4), 0.1, 0.2, device=dev)
         wf.update(om.state())
         wf.update(om.state(), shifts=[[1, 0, 0]])
+        dh = DepthHistory(1, 2, Intrinsics(2.0, 2.0, 1.0, 1.0, 2, 2), device=dev)
+        dh.push(np.ones((1, 2, 2), np.float32), [[0, 0, 0]], [[0, 0, 0, 1.0]])
+        dh.aligned()
+        MotionHistory(1, 2, device=dev).push([[0, 0, 0]], [[0, 0, 0]], [[0, 0, 0, 1.0]])
         r = DepthRenderer([BOX], [[3, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], [0], Intrinsics(1, 1, 1, 1, 2, 2), device=dev)
         d, h = r.render([[0, 0, 0]], [[0, 0, 0, 1]])
         add_depth_noise(d, h, [0.0], device=dev)
