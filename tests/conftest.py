@@ -66,6 +66,16 @@ def warm_kernels():
         Sgm(1, 8, 8, params=SgmParams(num_disp=4), device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))
         Sgm(1, 8, 8, device=dev).disparity(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)))  # default 64: own kernels
         disparity_to_depth(np.ones((1, 8, 8)), 10.0, 0.1, out_size=4, device=dev)
+        # Quadrotor fleet: Newton's solver modules and our controller/actuator/wind/odometry/
+        # collision kernels, plain and captured (Newton compiles 20-40 s cold).
+        from rapid_app.sim.fleet import QuadrotorFleet
+        from rapid_kernels.collision import CollisionMonitor
+
+        fleet = QuadrotorFleet(2, device=dev, collision=CollisionMonitor(2, esdf, (4, 4, 4), 0.1, [[0, 0, 0]],
+                                                                          device=dev))
+        fleet.step(1)
+        fleet.capture()
+        fleet.step(1)
         bspline.evaluate(np.zeros((1, 4, 3)), [0.0], 0.1, device=dev)
         grids = EsdfGrids(np.ones((1, 4, 4, 4), np.float32), np.zeros((1, 3)), 0.1)
         FeasibilityGate(device=dev).check_bspline(np.zeros((1, 4, 3)), 0.1, esdf=grids)
