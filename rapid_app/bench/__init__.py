@@ -41,7 +41,8 @@ class Benchmark:
 REGISTRY: dict[str, Benchmark] = {}
 # Named groups: ``rapid-app bench mapping`` runs all the mapping benchmarks.
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
-                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm"]}
+                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm"],
+                                "sim": ["sim-fleet"]}
 
 
 def expand(names: list[str]) -> list[str]:
@@ -78,6 +79,7 @@ def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: i
                    sizes: list[str] | None = None, peer: bool = True) -> list[dict]:
     """Run the named benchmarks; returns one result row per (benchmark, size)."""
     from . import cases  # noqa: F401  (registers the benchmarks)
+    from . import sim_cases  # noqa: F401  (registers the quadrotor fleet benchmark)
 
     rows = []
     for name in names:
