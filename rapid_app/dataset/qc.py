@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..config import DIFFICULTY
 from .schema import ABSORBING_REWARD, QC_FLAGS, TERMINAL_TYPES
 
-D_SCENE = {"office": 0.1, "warehouse": 0.1, "forest": 0.5, "urban": 0.5, "cave": 0.5, "maze": 0.5,
-           "mine": 0.9, "shipyard": 0.9, "ruins": 0.9, "jungle": 0.9}
+# Eq. 55 by difficulty tier (our hard "industrial" family is the spec's shipyard).
+D_SCENE = {f: {"easy": 0.1, "medium": 0.5, "hard": 0.9}[tier] for f, tier in DIFFICULTY.items()}
 WEIGHTS = {"scene": 0.4, "speed": 0.3, "dynamic": 0.2, "wind": 0.1}
 
 

@@ -1,0 +1,1 @@
+"""The data-collection loop (spec Algorithm 5) and its work plan."""
