@@ -19,12 +19,22 @@ from ..device import synchronize
 
 @dataclass
 class Case:
-    """One prepared size: ``run()`` is ours, ``peer()`` the comparison (or None)."""
+    """One prepared size: ``run()`` is ours, ``peer()`` the comparison (or None).
+
+    ``items`` (with its ``unit``, e.g. rays) is the work of one run, so the table can show
+    a throughput (``items / median``, e.g. "1.2 G rays/s") and the JSON ``per_item_s``;
+    the peer does ``peer_items`` of them (default: the same), and then ``ratio`` compares
+    the time per item. ``peer_device`` is where the peer runs (its synchronisation), the
+    CPU unless the peer is a GPU library."""
 
     size: str
     work: str
     run: Callable[[], object]
     peer: Callable[[], object] | None = None
+    items: int | None = None
+    unit: str = ""
+    peer_device: str = "cpu"
+    peer_items: int | None = None
 
 
 @dataclass
@@ -41,7 +51,7 @@ class Benchmark:
 REGISTRY: dict[str, Benchmark] = {}
 # Named groups: ``rapid-app bench mapping`` runs all the mapping benchmarks.
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
-                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm"],
+                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm", "stereo-sgm"],
                                 "sim": ["sim-fleet"]}
 
 
@@ -97,25 +107,44 @@ def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: i
             ours = _stats(_time(case.run, device, repeats))
             row = {"benchmark": name, "device": device, "size": size, "work": case.work, **ours,
                    "peer": bench.peer_name if (peer and case.peer) else None}
+            if case.items:
+                row.update(items=case.items, unit=case.unit, throughput=case.items / ours["median_s"],
+                           per_item_s=ours["median_s"] / case.items)
             if peer and case.peer is not None:
                 for _ in range(warmup):
                     case.peer()
-                p = _stats(_time(case.peer, "cpu", repeats))
-                row.update(peer_median_s=p["median_s"], peer_iqr_s=p["iqr_s"], ratio=p["median_s"] / ours["median_s"])
+                p = _stats(_time(case.peer, case.peer_device, repeats))
+                share = case.peer_items / case.items if (case.items and case.peer_items) else 1.0
+                row.update(peer_device=case.peer_device, peer_median_s=p["median_s"], peer_iqr_s=p["iqr_s"],
+                           ratio=p["median_s"] / share / ours["median_s"])
+                if case.items:
+                    row.update(peer_items=case.peer_items or case.items,
+                               peer_throughput=(case.peer_items or case.items) / p["median_s"])
             rows.append(row)
     return rows
 
 
+def format_rate(per_s: float, unit: str) -> str:
+    """Throughput with an SI prefix: 1.23e9 rays/s -> '1.23 G rays/s'."""
+    for scale, prefix in ((1e9, "G "), (1e6, "M "), (1e3, "k ")):
+        if per_s >= scale:
+            return f"{per_s / scale:.3g} {prefix}{unit or 'items'}/s"
+    return f"{per_s:.3g} {unit or 'items'}/s"
+
+
 def format_table(rows: list[dict]) -> str:
-    head = ["benchmark", "device", "size", "median", "iqr", "peer", "peer median", "ratio"]
+    head = ["benchmark", "device", "size", "median", "iqr", "throughput", "peer", "peer median", "peer throughput",
+            "ratio"]
     lines = []
     for r in rows:
         if "skipped" in r:
-            lines.append([r["benchmark"], r["device"], r["size"], "skipped", "-", "-", "-", "-"])
+            lines.append([r["benchmark"], r["device"], r["size"], "skipped"] + ["-"] * 6)
             continue
         lines.append([r["benchmark"], r["device"], r["size"], f"{r['median_s'] * 1e3:.2f} ms", f"{r['iqr_s'] * 1e3:.2f} ms",
+                      format_rate(r["throughput"], r["unit"]) if "throughput" in r else "-",
                       r.get("peer") or "-",
                       f"{r['peer_median_s'] * 1e3:.2f} ms" if "peer_median_s" in r else "-",
+                      format_rate(r["peer_throughput"], r["unit"]) if "peer_throughput" in r else "-",
                       f"{r['ratio']:.2f}x" if "ratio" in r else "-"])
     w = [max(len(h), *(len(x[i]) for x in lines)) if lines else len(h) for i, h in enumerate(head)]
     out = ["  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * v for v in w)]

@@ -279,6 +279,99 @@ register(Benchmark(
 ))
 
 
+# --- sensors: depth ray casting (peer: Newton's SensorCamera) and SGM (peer: OpenCV) ---
+
+# Newton's camera frame is the USD/OpenGL one (x right, y up, looking along -z); ours is the
+# optical frame (x right, y down, z forward): R_newton = R_optical * Rx(pi).
+_RX_PI_XYZW = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def _quat_mul_xyzw(a, b) -> np.ndarray:
+    """Hamilton product a * b of (..., 4) xyzw quaternions."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, np.float64), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
+class NewtonDepthPeer:
+    """Newton's ``SensorCamera`` forward (z) depth of a scene's static primitives
+    (``rapid_app.sim.static_scene``: boxes, cylinders, spheres exact; cones as 16-sided
+    convex hulls) for N cameras with our pinhole intrinsics. Poses as ours: position
+    (N, 3) m and optical-frame quaternion (N, 4) xyzw in the world. ``render()`` launches
+    into the preallocated ``depth`` (N, H, W) m (0: no hit within ``max_distance``, which
+    covers z = max_range on the image corners). Newton is imported here, lazily."""
+
+    def __init__(self, scene, intr, pos, quat, *, device: str, max_range: float = 10.0):
+        import newton
+        import warp as wp
+        from newton.sensors import SensorCamera
+
+        from ..sim.static_scene import add_scene_shapes
+
+        builder = newton.ModelBuilder()
+        add_scene_shapes(builder, scene)
+        self.model = builder.finalize(device=device)
+        self.state = self.model.state()
+        n = len(pos)
+        corner = np.sqrt(1.0 + (max(intr.cx, intr.width - intr.cx) / intr.fx) ** 2
+                         + (max(intr.cy, intr.height - intr.cy) / intr.fy) ** 2)
+        # Depth only: no lights, shadows or textures (the renderer still shades nothing
+        # unless a colour output is asked for).
+        cfg = SensorCamera.RenderConfig(enable_shadows=False, enable_ambient_lighting=False, enable_textures=False,
+                                        enable_particles=False, max_distance=float(max_range * corner))
+        self.camera = SensorCamera(self.model, load_textures=False, default_render_config=cfg)
+        self.rays = SensorCamera.compute_camera_rays_pinhole_opencv(intr.width, intr.height, intr.fx, intr.fy, intr.cx,
+                                                                    intr.cy, device=device)
+        q = _quat_mul_xyzw(np.asarray(quat, np.float64).reshape(n, 4), _RX_PI_XYZW)
+        xf = np.concatenate([np.asarray(pos, np.float64).reshape(n, 3), q], axis=1).astype(np.float32)
+        self.transforms = wp.array(xf, dtype=wp.transformf, device=device)
+        # All views render the one world the static shapes live in (world -1: global).
+        self.worlds = wp.zeros(n, dtype=wp.int32, device=device)
+        self.depth = self.camera.allocate_image_depth_forward(n, intr.width, intr.height)
+
+    def render(self):
+        self.camera.update(self.state, self.transforms, self.rays, forward_depth_image=self.depth,
+                           world_indices=self.worlds, sync_deformables=False)
+        return self.depth
+
+
+class DepthLaunch:
+    """Our depth kernel launched into preallocated device buffers: the same launch as
+    ``DepthRenderer.render`` without its per-call allocation, pose upload and host copy,
+    so that it times the ray casting as the Newton peer's ``render`` does."""
+
+    def __init__(self, renderer, pos, quat):
+        import warp as wp
+
+        from rapid_kernels.depth import _depth_kernel
+
+        self.kernel = _depth_kernel
+        # Hold the renderer: the launch takes its BVH by id, and the BVH dies with it.
+        self.renderer = r = renderer
+        dev = r.device
+        i = r.intr
+        n = len(pos)
+        cp = wp.array(np.asarray(pos, np.float32).reshape(n, 3), dtype=wp.vec3, device=dev)
+        cq = wp.array(np.asarray(quat, np.float32).reshape(n, 4), dtype=wp.quat, device=dev)
+        ex = wp.full(n, -1, dtype=wp.int32, device=dev)
+        dk, dp, ds = r._empty_dyn
+        self.depth = wp.empty((n, i.height, i.width), dtype=float, device=dev)
+        self.objs = wp.empty(n * i.width * i.height, dtype=wp.int32, device=dev)
+        self.prims = wp.empty(n * i.width * i.height, dtype=wp.int32, device=dev)
+        self.dim = (n, i.width * i.height)
+        self.inputs = [r.bvh.id, r.kind, r.pos, r.rot, r.params, r.obj, i.fx, i.fy, i.cx, i.cy, i.width, i.height,
+                       r.min_range, r.max_range, cp, cq, cp, cq, ex, dk, dp, ds, 0]
+        self.device = dev
+
+    def render(self):
+        import warp as wp
+
+        wp.launch(self.kernel, dim=self.dim, inputs=self.inputs,
+                  outputs=[self.depth.reshape(-1), self.objs, self.prims], device=self.device)
+        return self.depth
+
+
 def _depth_case(size: str, device: str) -> Case:
     from rapid_kernels.camera import Intrinsics
     from rapid_kernels.depth import DepthRenderer
@@ -293,26 +386,27 @@ def _depth_case(size: str, device: str) -> Case:
     intr = Intrinsics.from_fov(w, h, 72.0)
     r = DepthRenderer.for_scene(scene, intr, device=device)
     pos, quat = free_camera_poses(scene, n, seed=4, device=device)
+    ours = DepthLaunch(r, pos, quat)
+    peer = NewtonDepthPeer(scene, intr, pos, quat, device=device, max_range=r.max_range)
     return Case(size=size, work=f"{n} cameras x {w}x{h} = {n * w * h / 1e6:.2f} M rays, forest ({len(scene.prim_kind)} "
-                                f"primitives)", run=lambda: r.render(pos, quat))
+                                f"primitives)", run=ours.render, peer=peer.render, items=n * w * h, unit="rays",
+                peer_device=device)
 
 
 register(Benchmark(
     name="depth",
-    description="batched depth ray casting against the exact scene primitives (BVH), N cameras per launch",
+    description="batched depth ray casting against the exact scene primitives (BVH), N cameras per launch, vs "
+                "Newton's SensorCamera forward depth of the same shapes on the same device",
     sizes=["64x64:16", "64x64:1024", "640x480:64"],
     quick_sizes=["64x64:16"],
     heavy=["64x64:1024", "640x480:64"],
-    peer_name=None,
+    peer_name="newton SensorCamera",
     prepare=_depth_case,
 ))
 
 
-def _sgm_case(size: str, device: str) -> Case:
-    import cv2
-
+def _stereo_inputs(size: str, device: str):
     from rapid_kernels.camera import Intrinsics
-    from rapid_kernels.sgm import Sgm
     from rapid_kernels.stereo import StereoRenderer
 
     from ..scenes import generate_scene
@@ -325,21 +419,74 @@ def _sgm_case(size: str, device: str) -> Case:
     intr = Intrinsics.from_fov(w, h, 72.0)
     r = StereoRenderer.for_scene(scene, intr, device=device)
     cams, quat = free_camera_poses(scene, n, seed=5, device=device)
+    return n, h, w, r, cams, quat
+
+
+def _opencv_peer(L, R, n: int):
+    """cv2.StereoSGBM with the spec's P1, P2, 5x5 block, 64 disparities, 8 paths (HH),
+    LR check 1 px, on at most 64 of the pairs (its time per pair does not depend on N;
+    the ratio is per pair)."""
+    import cv2
+
+    cv = cv2.StereoSGBM_create(minDisparity=0, numDisparities=64, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
+                               disp12MaxDiff=1, uniquenessRatio=0, mode=cv2.STEREO_SGBM_MODE_HH)
+    k = min(n, 64)
+    Lu, Ru = L[:k].astype(np.uint8), R[:k].astype(np.uint8)
+    return (lambda: [cv.compute(Lu[c], Ru[c]) for c in range(k)]), k
+
+
+def _sgm_case(size: str, device: str) -> Case:
+    import warp as wp
+
+    from rapid_kernels.sgm import Sgm
+
+    n, h, w, r, cams, quat = _stereo_inputs(size, device)
     L, R, _ = r.render_pair(cams, quat)
     sgm = Sgm(n, h, w, device=device)
-    cv = cv2.StereoSGBM_create(minDisparity=0, numDisparities=64, blockSize=5, P1=600, P2=2400, disp12MaxDiff=1,
-                               uniquenessRatio=0, mode=cv2.STEREO_SGBM_MODE_HH)
-    Lu, Ru = L.astype(np.uint8), R.astype(np.uint8)
-    return Case(size=size, work=f"{n} pair(s) {w}x{h}, 64 disparities, 8 paths (census 5x5)",
-                run=lambda: sgm.disparity(L, R), peer=lambda: [cv.compute(Lu[c], Ru[c]) for c in range(n)])
+    Lw = wp.array(L.astype(np.float32), dtype=float, device=device)
+    Rw = wp.array(R.astype(np.float32), dtype=float, device=device)
+    peer, k = _opencv_peer(L, R, n)
+    return Case(size=size, work=f"{n} pair(s) {w}x{h}, 64 disparities, 8 paths (census 5x5), chunks of "
+                                f"{sgm.chunk}; OpenCV on {k} pair(s)",
+                run=lambda: sgm.disparity_device(Lw, Rw), peer=peer, items=n, unit="pairs", peer_items=k)
 
 
 register(Benchmark(
     name="sgm",
-    description="semi-global matching, batched pairs, vs OpenCV StereoSGBM (8 paths, same P1/P2/block/range) on the CPU",
+    description="semi-global matching of device-resident pairs, batched, vs OpenCV StereoSGBM (8 paths, same "
+                "P1/P2/block/range) on the CPU, per pair",
     sizes=["160x120:4", "640x480:1", "640x480:64", "640x480:512"],
     quick_sizes=["160x120:4"],
     heavy=["640x480:1", "640x480:64", "640x480:512"],
     peer_name="cv2 StereoSGBM",
     prepare=_sgm_case,
+))
+
+
+def _stereo_sgm_case(size: str, device: str) -> Case:
+    from rapid_kernels.sgm import Sgm
+
+    n, h, w, r, cams, quat = _stereo_inputs(size, device)
+    sgm = Sgm(n, h, w, device=device)
+
+    def run():
+        # As DepthCamera does today: the renderer returns host images, SGM uploads them.
+        L, R, _ = r.render_pair(cams, quat)
+        return sgm.disparity(L, R)
+
+    L, R, _ = r.render_pair(cams, quat)
+    peer, k = _opencv_peer(L, R, n)
+    return Case(size=size, work=f"{n} pair(s) {w}x{h}: render both eyes (forest) + SGM 64 disparities, 8 paths, host "
+                                f"round trip; OpenCV SGBM alone on {k} pair(s)",
+                run=run, peer=peer, items=n, unit="pairs", peer_items=k)
+
+
+register(Benchmark(
+    name="stereo-sgm",
+    description="stereo pair render + SGM per batch (the sgm depth mode's core), vs OpenCV StereoSGBM alone, per pair",
+    sizes=["160x120:4", "640x480:64", "640x480:512"],
+    quick_sizes=["160x120:4"],
+    heavy=["640x480:64", "640x480:512"],
+    peer_name="cv2 StereoSGBM",
+    prepare=_stereo_sgm_case,
 ))
