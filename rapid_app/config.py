@@ -231,6 +231,23 @@ class SensorConfig:
 
 
 @dataclass
+class GenerateConfig:
+    """``rapid-app generate``: where and how the dataset is written (spec 8.2)."""
+
+    out: str = _f("rapid_v2_dataset", doc="dataset directory (created; an existing one is resumed)")
+    compression: str = _f("lz4", choices=["lz4", "gzip", "none"], doc="HDF5 filter; gzip needs no plugin to read")
+    episodes_per_shard: int = _f(150, range=(1, 100000), doc="spec 8.2.1: ~100-200")
+    max_shard_gb: float = _f(2.0, range=(0.001, 2.0), doc="spec 8.2.1: at most 2 GB")
+    families: list = _f([], doc="restrict the run to these families (empty: all ten, Table 10 shares)")
+    max_episodes: int = _f(0, range=(0, 10**9), doc="stop after this many committed episodes (0: the whole plan)")
+    depth_history_k: int = _f(4, range=(1, 16), doc="K depth frames in the state (Table 5: 3-5)")
+    motion_history_l: int = _f(8, range=(1, 64), doc="L motion-history rows (Table 5: 5-10)")
+    log_bev: bool = _f(True, choices=[True, False], doc="store the 100 x 100 local ESDF BEV per step")
+    min_episode_s: float = _f(5.0, range=(0.0, 3600.0), doc="episode QC minimum duration (eq. 71)")
+    min_valid_ratio: float = _f(0.95, range=(0.0, 1.0), doc="episode QC valid-step ratio (eq. 72)")
+
+
+@dataclass
 class SimConfig:
     """Quadrotor fleet in Newton (3.6, 7.4, 10.3; rapid_app.sim, docs/sim.md). Rates are
     data.physics_hz / data.controller_hz; per-episode ranges live in ``randomization``."""
@@ -273,6 +290,7 @@ class Config:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    generate: GenerateConfig = field(default_factory=GenerateConfig)
 
 
 # ---- validation ------------------------------------------------------------------------

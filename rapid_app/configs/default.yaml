@@ -178,3 +178,15 @@ sim:
   vio_drift_walk: 0.0001
   collision_distance: 0.3
   controller_feedback: truth
+generate:
+  out: rapid_v2_dataset
+  compression: lz4
+  episodes_per_shard: 150
+  max_shard_gb: 2.0
+  families: []
+  max_episodes: 0
+  depth_history_k: 4
+  motion_history_l: 8
+  log_bev: true
+  min_episode_s: 5.0
+  min_valid_ratio: 0.95
