@@ -94,12 +94,12 @@ def test_every_field_declares_what_is_allowed():
     def walk(cls):
         for f in dataclasses.fields(cls):
             if dataclasses.is_dataclass(f.type) or f.name in ("families", "times_of_day", "family_weights",
-                                                               "size_easy_medium", "size_hard", "device"):
+                                                               "size_easy_medium", "size_hard", "device", "out"):
                 continue
             meta = f.metadata
             assert meta.get("range") is not None or meta.get("pair") is not None or meta.get("choices"), \
                 f"{cls.__name__}.{f.name} has no allowed range"
     from rapid_app import config as m
     for cls in (m.ScenesConfig, m.PlannerConfig, m.DataConfig, m.ActionConfig, m.RandomizationConfig, m.FamilyParams,
-                m.SensorConfig):
+                m.SensorConfig, m.GenerateConfig):
         walk(cls)
