@@ -28,8 +28,12 @@ for tau seconds: p' = p + v tau + u tau^2 / 2, v' = v + u tau.
   lambda T^4 - 4|v|^2 T^2 + 24 (d.v) T - 36 |d|^2), tried at T, 1.5 T, 2 T; accepted
   when its speed, acceleration and clearance pass at fine samples.
 * Closed set by position cell of ``kino_resolution`` (Algorithm 1 line 1).
-* Guide path (Algorithm 4 line 15): children farther than ``guide_tube`` m from the
-  guide polyline are pruned, so the search stays in the guide's homotopy class.
+* Guide path (Algorithm 4 line 15): every node carries its progress s along the guide
+  (arc length of the nearest guide point); a child farther than ``guide_tube`` m from
+  the guide's window [s - tube, s + v_max tau + tube] is pruned, and a shot must be
+  within the tube of the guide and cover the rest of it (two-sided), so the search
+  follows the guide in order and stays in its homotopy class. (A one-sided tube let a
+  straight shot pass near the start and the end of a long detour and skip it.)
 
 Failures are results, never exceptions: ``KinoResult.status`` says which.
 """
@@ -206,6 +210,37 @@ def _seg_dist(points, poly):
     return np.sqrt(((points[:, None, :] - q) ** 2).sum(-1)).min(1)
 
 
+class _Guide:
+    """A guide polyline densified every ``spacing`` m: points (n, 3), arc length s (n,) m.
+    Distances to the dense points overstate those to the polyline by <= spacing / 2."""
+
+    def __init__(self, poly, spacing: float = 0.25):
+        poly = np.asarray(poly, np.float64).reshape(-1, 3)
+        pts, s = [poly[:1]], [np.zeros(1)]
+        acc = 0.0
+        for a, b in zip(poly[:-1], poly[1:]):
+            ln = float(np.linalg.norm(b - a))
+            n = max(1, int(math.ceil(ln / spacing)))
+            f = np.arange(1, n + 1) / n
+            pts.append(a + f[:, None] * (b - a))
+            s.append(acc + f * ln)
+            acc += ln
+        self.pts = np.concatenate(pts)
+        self.s = np.concatenate(s)
+        self.length = acc
+        self.poly = poly
+
+    def project(self, points, s_lo: float = -math.inf, s_hi: float = math.inf):
+        """(distance (M,), arc length (M,)) of the nearest dense point with s in [s_lo, s_hi]."""
+        i0 = int(np.searchsorted(self.s, s_lo, side="left"))
+        i1 = max(int(np.searchsorted(self.s, s_hi, side="right")), i0 + 1)
+        i0 = min(i0, len(self.s) - 1)
+        g = self.pts[i0:i1]
+        d2 = ((points[:, None, :] - g[None]) ** 2).sum(-1)
+        k = d2.argmin(1)
+        return np.sqrt(d2[np.arange(len(points)), k]), self.s[i0:i1][k]
+
+
 class KinodynamicAstar:
     """Kinodynamic A* on one EsdfMap. ``search(start, v0, goal)`` returns a KinoResult."""
 
@@ -242,7 +277,7 @@ class KinodynamicAstar:
         reach = inside & (s >= 0)
         return np.maximum(s - 2, 0) * c, reach
 
-    def _try_shot(self, p, v, goal, guide):
+    def _try_shot(self, p, v, goal, guide, s_par=0.0):
         P = self.p
         d = goal - p
         dist = float(np.linalg.norm(d))
@@ -261,12 +296,27 @@ class KinodynamicAstar:
             pts = p + c[1] * t + c[2] * t ** 2 + c[3] * t ** 3
             if not self._safe(pts).all():
                 continue
-            if guide is not None and _seg_dist(pts, guide).max() > P.guide_tube:
+            if guide is not None and not self._shot_in_tube(pts, guide, s_par):
                 continue
             c = c.copy()
             c[0] = p
             return c, T
         return None
+
+    def _shot_in_tube(self, pts, guide: "_Guide", s_par: float) -> bool:
+        """Two-sided tube test of a shot from a node at guide progress s_par: every shot
+        sample is within guide_tube of the guide from s_par - tube on, and every guide point
+        from s_par + tube on is within guide_tube of the shot, so a shot cannot skip a
+        detour of the guide by running near a later part of it."""
+        tube = self.p.guide_tube
+        d, _ = guide.project(pts, s_par - tube)
+        if d.max() > tube:
+            return False
+        rest = guide.pts[guide.s >= s_par + tube]
+        if len(rest) == 0:
+            return True
+        d2 = ((rest[:, None, :] - pts[None]) ** 2).sum(-1).min(1)
+        return bool(np.sqrt(d2).max() <= tube)
 
     # ---- search ---------------------------------------------------------------------------
     def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None) -> KinoResult:
@@ -276,7 +326,7 @@ class KinodynamicAstar:
         start = np.asarray(start, np.float64).reshape(3)
         goal = np.asarray(goal, np.float64).reshape(3)
         v0 = np.asarray(v0, np.float64).reshape(3)
-        guide = None if guide is None else np.asarray(guide, np.float64).reshape(-1, 3)
+        guide = None if guide is None else _Guide(guide)
 
         def fail(status, reason, **kw):
             return KinoResult(status, reason, time_s=time.perf_counter() - t_begin, **kw)
@@ -312,6 +362,11 @@ class KinodynamicAstar:
         nodes_par = [-1]
         nodes_u = [np.zeros(3)]
         nodes_tau = [0.0]
+        # Progress along the guide (arc length m of the nearest guide point): children are
+        # projected onto a window of the guide around their parent's progress, so the
+        # search follows the guide in order instead of only staying near some part of it.
+        nodes_s = [float(guide.project(start[None])[1][0]) if guide is not None else 0.0]
+        ahead = P.v_max * float(np.max(self.tau)) + P.guide_tube
         h0 = float(self._h((goal - start)[None], v0[None], self._length_lb(start[None])[0])[0])
         w = float(P.heuristic_weight)
         heap = [(w * h0, 0, 0)]
@@ -333,7 +388,7 @@ class KinodynamicAstar:
                 # Shots are the costliest test per node: try every shot_every-th candidate.
                 shots += 1
                 if n == 0 or dist <= 2.0 or shots % P.shot_every == 1 or P.shot_every <= 1:
-                    shot = self._try_shot(p, v, goal, guide)
+                    shot = self._try_shot(p, v, goal, guide, nodes_s[n])
                     if shot is not None:
                         end_node = n
                         break
@@ -358,12 +413,15 @@ class KinodynamicAstar:
             pts = p + v * s + 0.5 * U[:, None, :] * s ** 2                       # (C, K, 3)
             safe = self._safe(pts.reshape(-1, 3)).reshape(len(U), self.K).all(1)
             if guide is not None:
-                safe &= _seg_dist(p1, guide) <= P.guide_tube
+                gd, s1 = guide.project(p1, nodes_s[n] - P.guide_tube, nodes_s[n] + ahead)
+                safe &= gd <= P.guide_tube
+            else:
+                s1 = np.zeros(len(p1))
             lb, reach = self._length_lb(p1)
             safe &= reach
             if not safe.any():
                 continue
-            U, tau, v1, p1, keys = U[safe], tau[safe], v1[safe], p1[safe], keys[safe]
+            U, tau, v1, p1, keys, s1 = U[safe], tau[safe], v1[safe], p1[safe], keys[safe], s1[safe]
             lb = None if lb is None else lb[safe]
             g1 = nodes_g[n] + ((U * U).sum(1) + rho) * tau
             h1 = self._h(goal - p1, v1, lb)
@@ -378,6 +436,7 @@ class KinodynamicAstar:
                 nodes_par.append(n)
                 nodes_u.append(U[c])
                 nodes_tau.append(float(tau[c]))
+                nodes_s.append(float(s1[c]))
                 heapq.heappush(heap, (float(g1[c] + w * h1[c]), len(nodes_g) - 1, len(nodes_g) - 1))
         if end_node < 0:
             return fail(KinoStatus.NO_PATH, "search space exhausted", expansions=expansions, heuristic_start=h0)
