@@ -124,6 +124,14 @@ planner:
   opt_retries: 3
   opt_retry_factor: 0.85
   gate_samples_per_span: 10
+  topo_k_easy: 5
+  topo_k_medium: 8
+  topo_k_hard: 10
+  topo_max_samples: 1000
+  topo_sample_inflate: [3.0, 6.0, 2.0]
+  topo_max_raw_paths: 300
+  topo_vd_clearance: 0.25
+  topo_length_ratio: 2.5
 data:
   avg_velocity: 7.0
   logging_hz: 20.0

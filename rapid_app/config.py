@@ -151,6 +151,15 @@ class PlannerConfig:
     opt_retries: int = _f(3, range=(0, 20), doc="Algorithm 4 line 26 retries")
     opt_retry_factor: float = _f(0.85, range=(0.1, 0.99), doc="v_max factor per retry")
     gate_samples_per_span: int = _f(10, range=(1, 1000), doc="feasibility samples per knot span")
+    topo_k_easy: int = _f(5, range=(1, 50), doc="topological classes K per query, easy families (7.1.1: 3-5)")
+    topo_k_medium: int = _f(8, range=(1, 50), doc="K, medium families (7.1.1: 5-8)")
+    topo_k_hard: int = _f(10, range=(1, 50), doc="K, hard families (7.1.1: 6-10)")
+    topo_max_samples: int = _f(1000, range=(1, 10**6), doc="roadmap samples per query (Algorithm 2's N_sample)")
+    topo_sample_inflate: list = _f([3.0, 6.0, 2.0], range=(0.0, 100.0),
+                                   doc="sampling box growth (m): along start-goal, lateral, vertical (half-extents)")
+    topo_max_raw_paths: int = _f(300, range=(1, 10**5), doc="roadmap paths enumerated by the depth-first search")
+    topo_vd_clearance: float = _f(0.25, range=(0.0, 5.0), doc="visibility threshold of the VD equivalence test (m)")
+    topo_length_ratio: float = _f(2.5, range=(1.0, 100.0), doc="drop classes longer than this x the shortest")
 
 
 @dataclass

@@ -1,0 +1,404 @@
+"""Topological paths (spec 2.2, Algorithm 2; 7.1): a visibility-deformation roadmap on the
+ESDF, the K shortest pairwise VD-inequivalent start-goal paths, each with a homotopy id,
+then each class refined by guided kinodynamic A* and B-spline optimisation (Algorithm 4
+lines 13-26).
+
+World frame ENU, metres. Free space is the ESDF's *safe* space at ``clearance`` (default
+d_min): a point is free when it lies in a lattice cell whose 8 corner values are all
+>= clearance (EsdfMap.is_safe), so the trilinear distance there is >= clearance.
+
+* Visibility: a straight segment is visible when samples along it, at most ``step``
+  (res / 2) apart, are all free. Between samples the trilinear field can dip by at most
+  sqrt(3) * step / 2 (its gradient norm is <= sqrt(3) for a 1-Lipschitz grid), so a
+  visible segment keeps distance >= clearance - sqrt(3) res / 4 (0.087 m at 0.2 m) at
+  every point; the tests check that bound at fine sampling.
+* Roadmap (Algorithm 2, as Fast-Planner's topo_prm builds it): guards at start and goal;
+  points sampled uniformly in the free part of a box around the start-goal segment
+  (axis along it, half-extents L/2 + inflate[0], inflate[1], inflate[2]). A sample that
+  sees no guard becomes a guard; one that sees two or more links the first two (in guard
+  order) as a connector. Algorithm 2 writes "|V| = 2"; Fast-Planner stops its visibility
+  scan at two guards, which is what we do. A connector between guards already linked
+  by a VD-equivalent connector is not added; it replaces that one when shorter.
+* Guards other than start and goal with one neighbour are dead ends and are pruned;
+  simple paths start -> goal are enumerated by depth-first search (neighbours nearest
+  the goal first) up to ``max_raw_paths``; a start that sees the goal adds the straight
+  path. When no path exists the sampling box and the sample count are doubled, up to
+  ``retries`` times (Algorithm 4 line 10: retry relaxed).
+* Shortening (line of sight): the path is densified at ``res`` and walked greedily; from
+  each anchor the next anchor is the last dense point before the first one the anchor
+  cannot see. Every new segment replaces a sub-path between two of its own points, so
+  the length never grows (triangle inequality).
+* VD equivalence: two paths are equivalent when, resampled at ``vd_points`` uniform
+  arc-length parameters, every pair of corresponding points is mutually visible, here
+  at the lower threshold ``vd_clearance`` (0.25 m; Fast-Planner also tests this on the
+  obstacles with a small inflation, not at the drone's clearance). At d_min two
+  near-identical paths round the same corner were declared distinct: their
+  corresponding points are a few cm apart along the path and the chord between them
+  cuts the corner at d ~ 0.3-0.45 m. The price: two paths either side of a gap narrower
+  than 2 x 0.25 m are one class (the drone cannot use such a gap anyway).
+  Paths are taken shortest first; a path equivalent to a kept one is dropped, so the kept
+  set is pairwise inequivalent and each class keeps its shortest member. Classes longer
+  than ``length_ratio`` x the shortest are dropped (Fast-Planner's ratio_to_short), the
+  first ``max_classes`` remain, with homotopy ids 1..K by length.
+
+Failures are results: ``TopoResult.reason`` says why a query has no class.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import DIFFICULTY, PlannerConfig
+from .bspline_opt import BsplineResult, refine
+from .esdf_map import EsdfMap
+from .kinodynamic import KinodynamicAstar, KinoParams, KinoResult
+
+
+@dataclass
+class TopoParams:
+    """clearance m (None: d_min); inflate (along, lateral, vertical) m; step m (None: res/2)."""
+
+    clearance: float = 0.5
+    vd_clearance: float = 0.25   # visibility threshold of the VD test (m)
+    max_samples: int = 1000
+    inflate: tuple = (3.0, 6.0, 2.0)
+    max_raw_paths: int = 300
+    max_classes: int = 5
+    length_ratio: float = 2.5
+    vd_points: int = 0           # 0: one per 2 voxels of the longer path, at least 10
+    step: float | None = None
+    max_path_nodes: int = 40     # DFS depth limit (nodes on a raw path)
+    retries: int = 2             # regrow the sampling box x2 when no path is found
+
+    @staticmethod
+    def from_config(p: PlannerConfig, *, family: str | None = None, max_classes: int | None = None) -> "TopoParams":
+        k = max_classes if max_classes is not None else max_classes_for(family, p)
+        return TopoParams(clearance=p.d_min, vd_clearance=p.topo_vd_clearance, max_samples=p.topo_max_samples, inflate=tuple(p.topo_sample_inflate),
+                          max_raw_paths=p.topo_max_raw_paths, max_classes=k, length_ratio=p.topo_length_ratio)
+
+
+def max_classes_for(family: str | None, p: PlannerConfig | None = None) -> int:
+    """K for a scene family by its difficulty (7.1.1: easy 3-5, medium 5-8, hard 6-10)."""
+    p = p or PlannerConfig()
+    diff = DIFFICULTY.get(family, "medium") if family is not None else "medium"
+    return {"easy": p.topo_k_easy, "medium": p.topo_k_medium, "hard": p.topo_k_hard}[diff]
+
+
+@dataclass
+class TopoClass:
+    """One VD class: homotopy_id 1..K (by length), path (P, 3) m from start to goal."""
+
+    homotopy_id: int
+    path: np.ndarray
+    length: float
+
+
+@dataclass
+class TopoResult:
+    classes: list
+    reason: str
+    guards: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    connectors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    raw_paths: int = 0
+    samples: int = 0
+    time_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return len(self.classes) > 0
+
+
+def path_length(path) -> float:
+    p = np.asarray(path, np.float64)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def resample(path, n: int) -> np.ndarray:
+    """(n, 3) points at uniform arc-length parameters s = 0 .. 1 of a polyline (P, 3)."""
+    p = np.asarray(path, np.float64)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    if cum[-1] <= 0:
+        return np.repeat(p[:1], n, axis=0)
+    s = np.linspace(0.0, cum[-1], n)
+    return np.stack([np.interp(s, cum, p[:, k]) for k in range(3)], axis=1)
+
+
+class TopoPlanner:
+    """Topological roadmap queries on one EsdfMap (module docstring)."""
+
+    def __init__(self, esdf: EsdfMap, params: TopoParams | None = None):
+        self.map = esdf
+        self.p = params or TopoParams()
+        self.step = float(self.p.step) if self.p.step else 0.5 * esdf.res
+
+    # ---- geometry ---------------------------------------------------------------------------
+    def free(self, pts, threshold: float | None = None) -> np.ndarray:
+        th = self.p.clearance if threshold is None else threshold
+        return self.map.is_safe(np.asarray(pts, np.float64).reshape(-1, 3), th)
+
+    def visible(self, a, b, threshold: float | None = None) -> np.ndarray:
+        """(M,) bool: segments a[i] -> b[i] ((M, 3) each, or (3,) broadcast) are free at
+        samples at most ``step`` apart, both ends included; free at ``threshold`` m
+        (default: the roadmap clearance)."""
+        a = np.atleast_2d(np.asarray(a, np.float64))
+        b = np.atleast_2d(np.asarray(b, np.float64))
+        a, b = np.broadcast_arrays(a, b)
+        m = len(a)
+        if m == 0:
+            return np.zeros(0, bool)
+        d = b - a
+        n = np.ceil(np.linalg.norm(d, axis=1) / self.step).astype(np.int64) + 1   # samples per segment
+        seg = np.repeat(np.arange(m), n)
+        first = np.concatenate([[0], np.cumsum(n)[:-1]])
+        k = np.arange(seg.size) - first[seg]
+        t = k / np.maximum(n[seg] - 1, 1)
+        ok = self.free(a[seg] + t[:, None] * d[seg], threshold)
+        return np.logical_and.reduceat(ok, first)
+
+    def equivalent(self, p1, p2) -> bool:
+        """VD equivalence: corresponding points at uniform parameters mutually visible."""
+        n = self.p.vd_points or max(10, int(math.ceil(max(path_length(p1), path_length(p2)) / (2 * self.map.res))))
+        return bool(self.visible(resample(p1, n), resample(p2, n), self.p.vd_clearance).all())
+
+    def shorten(self, path, passes: int = 2) -> np.ndarray:
+        """Line-of-sight shortening (module docstring), repeated ``passes`` times (a second
+        pass starts from the first's corners); never longer than ``path``."""
+        p = np.asarray(path, np.float64)
+        for _ in range(passes):
+            q = self._shorten_once(p)
+            if len(q) == len(p) and np.allclose(q, p):
+                break
+            p = q
+        return p
+
+    def _shorten_once(self, p) -> np.ndarray:
+        dense = [p[:1]]
+        for a, b in zip(p[:-1], p[1:]):
+            n = max(1, int(math.ceil(np.linalg.norm(b - a) / self.map.res)))
+            dense.append(a + (np.arange(1, n + 1) / n)[:, None] * (b - a))
+        dense = np.concatenate(dense)
+        out = [dense[0]]
+        i, last = 0, len(dense) - 1
+        while i < last:
+            j = last
+            # Look ahead in chunks: the first invisible dense point ends the chord.
+            for lo in range(i + 1, last + 1, 32):
+                hi = min(lo + 32, last + 1)
+                vis = self.visible(dense[i], dense[lo:hi])
+                if not vis.all():
+                    j = lo + int(np.argmin(vis)) - 1
+                    break
+            j = max(j, i + 1)  # the next dense point is visible: consecutive points share a segment
+            out.append(dense[j])
+            i = j
+        return np.array(out)
+
+    # ---- roadmap -----------------------------------------------------------------------------
+    def _samples(self, start, goal, rng, n, inflate):
+        d = goal - start
+        L = float(np.linalg.norm(d))
+        e1 = d / L if L > 1e-9 else np.array([1.0, 0.0, 0.0])
+        e2 = np.cross([0.0, 0.0, 1.0], e1)
+        e2 = e2 / np.linalg.norm(e2) if np.linalg.norm(e2) > 1e-6 else np.array([0.0, 1.0, 0.0])
+        e3 = np.cross(e1, e2)
+        half = np.array([0.5 * L + inflate[0], inflate[1], inflate[2]])
+        u = rng.uniform(-1.0, 1.0, (n, 3)) * half
+        pts = 0.5 * (start + goal) + u[:, :1] * e1 + u[:, 1:2] * e2 + u[:, 2:3] * e3
+        return pts[self.free(pts)]
+
+    def _connector_path(self, guards, g1, g2, c):
+        return np.stack([guards[g1], c, guards[g2]])
+
+    def build_roadmap(self, start, goal, rng, *, inflate=None, samples: int | None = None):
+        """(guards (G, 3), connectors list of [position (3,), g1, g2], free samples used)."""
+        guards = [start, goal]
+        conns = []
+        by_pair = {}
+        inflate = np.asarray(self.p.inflate if inflate is None else inflate, np.float64)
+        pts = self._samples(start, goal, rng, self.p.max_samples if samples is None else samples, inflate)
+        for q in pts:
+            vis = self.visible(q, np.array(guards))
+            idx = np.flatnonzero(vis)
+            if idx.size == 0:
+                guards.append(q)
+                continue
+            if idx.size < 2:
+                continue
+            g1, g2 = int(idx[0]), int(idx[1])
+            key = (g1, g2)
+            new = self._connector_path(guards, g1, g2, q)
+            redundant = False
+            for ci in by_pair.get(key, []):
+                old = self._connector_path(guards, g1, g2, conns[ci][0])
+                if self.equivalent(new, old):
+                    if path_length(new) < path_length(old):
+                        conns[ci][0] = q
+                    redundant = True
+                    break
+            if not redundant:
+                by_pair.setdefault(key, []).append(len(conns))
+                conns.append([q, g1, g2])
+        return np.array(guards), conns, len(pts)
+
+    def raw_paths(self, guards, conns, start, goal):
+        """Simple roadmap paths start (guard 0) -> goal (guard 1), polylines (P, 3)."""
+        G = len(guards)
+        # Graph nodes: guards 0..G-1, connector c is node G + c, edges guard - connector.
+        adj = {i: set() for i in range(G + len(conns))}
+        for c, (_, g1, g2) in enumerate(conns):
+            adj[G + c] |= {g1, g2}
+            adj[g1].add(G + c)
+            adj[g2].add(G + c)
+        # Prune dead ends (guards other than start and goal with one neighbour, and the
+        # connectors left hanging): no simple start-goal path uses them.
+        changed = True
+        while changed:
+            changed = False
+            for v in list(adj):
+                if v in (0, 1) or v not in adj:
+                    continue
+                if len(adj[v]) <= 1:
+                    for u in adj[v]:
+                        adj[u].discard(v)
+                    del adj[v]
+                    changed = True
+        if 0 not in adj or 1 not in adj:
+            return []
+        pos = {v: (guards[v] if v < G else conns[v - G][0]) for v in adj}
+        order = {v: sorted(adj[v], key=lambda u: float(np.linalg.norm(pos[u] - goal))) for v in adj}
+        paths = []
+        # Iterative DFS over simple paths: its[i] iterates the neighbours of path[i].
+        path = [0]
+        on_path = {0}
+        its = [iter(order[0])]
+        while path and len(paths) < self.p.max_raw_paths:
+            u = next(its[-1], None)
+            if u is None:
+                on_path.discard(path.pop())
+                its.pop()
+                continue
+            if u in on_path:
+                continue
+            if u == 1:
+                paths.append(np.array([pos[w] for w in path + [1]]))
+                continue
+            if len(path) >= self.p.max_path_nodes:
+                continue
+            path.append(u)
+            on_path.add(u)
+            its.append(iter(order[u]))
+        return paths
+
+    # ---- query --------------------------------------------------------------------------------
+    def search(self, start, goal, *, rng: np.random.Generator) -> TopoResult:
+        """start, goal (3,) m. rng: the episode's generator (sampling is its only randomness)."""
+        t0 = time.perf_counter()
+        start = np.asarray(start, np.float64).reshape(3)
+        goal = np.asarray(goal, np.float64).reshape(3)
+
+        def done(classes, reason, **kw):
+            return TopoResult(classes, reason, time_s=time.perf_counter() - t0, **kw)
+
+        if not self.free(start[None])[0]:
+            return done([], f"start is not in free space (clearance {self.p.clearance} m)")
+        if not self.free(goal[None])[0]:
+            return done([], f"goal is not in free space (clearance {self.p.clearance} m)")
+        # Algorithm 4 line 10 (retry relaxed): a box too small to hold a start-goal path
+        # (rooms, mazes) is grown x2 with x2 samples, up to ``retries`` times.
+        inflate, nsamp, ns_total = np.asarray(self.p.inflate, np.float64), self.p.max_samples, 0
+        for attempt in range(self.p.retries + 1):
+            guards, conns, ns = self.build_roadmap(start, goal, rng, inflate=inflate, samples=nsamp)
+            ns_total += ns
+            raw = self.raw_paths(guards, conns, start, goal)
+            if raw:
+                break
+            inflate, nsamp = 2.0 * inflate, 2 * nsamp
+        ns = ns_total
+        if self.visible(start, goal)[0]:
+            raw.append(np.stack([start, goal]))
+        conn_pos = np.array([c[0] for c in conns]).reshape(-1, 3)
+        info = dict(guards=guards, connectors=conn_pos, raw_paths=len(raw), samples=ns)
+        if not raw:
+            return done([], "no roadmap path from start to goal", **info)
+        raw.sort(key=path_length)
+        kept = []   # [path, length]
+        best = math.inf
+        for r in raw:
+            if path_length(r) > self.p.length_ratio * best:
+                break  # raw lengths only grow from here; shortening cannot beat the ratio
+            s = self.shorten(r)
+            ls = path_length(s)
+            if ls > self.p.length_ratio * best:
+                continue
+            for k in kept:
+                if self.equivalent(s, k[0]):
+                    if ls < k[1]:
+                        k[0], k[1] = s, ls
+                    break
+            else:
+                kept.append([s, ls])
+            best = min(best, ls)
+        kept = [k for k in kept if k[1] <= self.p.length_ratio * best]
+        kept.sort(key=lambda k: k[1])
+        # Representatives may have changed: keep the sorted set pairwise inequivalent.
+        final = []
+        for s, ls in kept:
+            if all(not self.equivalent(s, f[0]) for f in final):
+                final.append((s, ls))
+        final = final[: self.p.max_classes]
+        classes = [TopoClass(i + 1, s, ls) for i, (s, ls) in enumerate(final)]
+        return done(classes, f"{len(classes)} classes", **info)
+
+
+# ---- classes -> trajectories (Algorithm 4 lines 13-26) --------------------------------------------
+@dataclass
+class ClassPlan:
+    """One homotopy class refined: kino (KinoResult), bspline (BsplineResult or None);
+    ok when the B-spline passed the feasibility gate; reason says why not."""
+
+    homotopy_id: int
+    path: np.ndarray
+    kino: KinoResult
+    bspline: BsplineResult | None
+    ok: bool
+    reason: str
+    in_class: bool = False   # the refined trajectory is VD-equivalent to the class path
+
+
+def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *, rng: np.random.Generator,
+                 lambda_obs: float = 1.0, v0=(0.0, 0.0, 0.0), family: str | None = None,
+                 max_classes: int | None = None, device: str = "cpu", gate=None):
+    """(TopoResult, [ClassPlan per class]): topological classes, each searched by
+    kinodynamic A* with the class path as guide and refined into a gated B-spline."""
+    cfg = cfg or PlannerConfig()
+    topo = TopoPlanner(esdf, TopoParams.from_config(cfg, family=family, max_classes=max_classes))
+    res = topo.search(start, goal, rng=rng)
+    kp = KinoParams.from_config(cfg)
+    astar = KinodynamicAstar(esdf, kp)
+    narrow = KinodynamicAstar(esdf, dataclasses.replace(kp, guide_tube=0.5 * kp.guide_tube))
+    plans = []
+    for c in res.classes:
+        plan = None
+        # A trajectory that left its class (the tube is 2 m wide, classes can be closer)
+        # is searched once more in a tube half as wide.
+        for search in (astar, narrow):
+            kino = search.search(start, goal, v0, guide=c.path)
+            if not kino.ok:
+                plan = plan or ClassPlan(c.homotopy_id, c.path, kino, None, False, f"kinodynamic search: {kino.reason}")
+                continue
+            b = refine(kino, esdf, cfg, lambda_obs=lambda_obs, device=device, gate=gate)
+            pos = b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
+            cand = ClassPlan(c.homotopy_id, c.path, kino, b, b.ok, b.reason if not b.ok else "feasible",
+                             topo.equivalent(pos, c.path))
+            if plan is None or plan.bspline is None or (cand.ok and cand.in_class) or (cand.ok and not plan.ok):
+                plan = cand
+            if plan.ok and plan.in_class:
+                break
+        plans.append(plan)
+    return res, plans

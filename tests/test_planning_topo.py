@@ -1,0 +1,115 @@
+"""Topological paths (Algorithm 2): class paths are collision-free against the exact
+ESDF at fine sampling, pairwise VD-inequivalent, sorted by length with ids 1..K; an
+obstacle between start and goal gives a class on each side; shortening never lengthens;
+the classes refine into gated trajectories."""
+
+import math
+
+import numpy as np
+import pytest
+
+from planning_cases import case, covered_case, pillar_map
+from rapid_app.config import PlannerConfig
+from rapid_app.planning.topo import TopoParams, TopoPlanner, max_classes_for, path_length, plan_classes, resample
+
+CFG = PlannerConfig()
+
+
+def _fine(path, step=0.02):
+    return resample(path, max(2, int(math.ceil(path_length(path) / step)) + 1))
+
+
+def _check_classes(tp, r, start, goal, k_max):
+    m = tp.map
+    assert r.ok, r.reason
+    assert 1 <= len(r.classes) <= k_max
+    assert [c.homotopy_id for c in r.classes] == list(range(1, len(r.classes) + 1))
+    lengths = [c.length for c in r.classes]
+    assert lengths == sorted(lengths)
+    # Lipschitz slack of the sampled visibility test (module docstring of topo)
+    slack = math.sqrt(3) * m.res / 4 + 1e-9
+    for c in r.classes:
+        np.testing.assert_allclose(c.path[0], start)
+        np.testing.assert_allclose(c.path[-1], goal)
+        assert abs(path_length(c.path) - c.length) < 1e-9
+        d = m.distance(_fine(c.path))
+        assert d.min() >= tp.p.clearance - slack, d.min()
+    for i in range(len(r.classes)):
+        for j in range(i + 1, len(r.classes)):
+            assert not tp.equivalent(r.classes[i].path, r.classes[j].path), (i, j)
+
+
+@pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("office", 3, 2), ("maze", 2, 0)])
+def test_classes_on_scenes(family, seed, pair):
+    # covered_case: occupancy covers shapes thinner than a voxel (planning_cases), so the
+    # primitives themselves can be checked too
+    sc, m, start, goal = covered_case(family, seed, pair)
+    if not (m.is_safe(start[None], CFG.d_min)[0] and m.is_safe(goal[None], CFG.d_min)[0]):
+        pytest.skip("start or goal too close to a sub-voxel shape in the covering map")
+    tp = TopoPlanner(m, TopoParams.from_config(CFG, family=family))
+    r = tp.search(start, goal, rng=np.random.default_rng(seed))
+    _check_classes(tp, r, start, goal, max_classes_for(family, CFG))
+    # against the primitives: true distance >= map distance - half a voxel diagonal
+    pts = np.concatenate([_fine(c.path, 0.05) for c in r.classes])
+    d_true = sc.primitives().distance(pts, cutoff=3.0)
+    assert d_true.min() >= CFG.d_min - math.sqrt(3) * m.res * (0.25 + 0.5) - 1e-3, d_true.min()
+
+
+def test_obstacle_between_start_and_goal_gives_a_class_each_side():
+    m, start, goal = pillar_map()
+    tp = TopoPlanner(m, TopoParams(max_classes=5))
+    r = tp.search(start, goal, rng=np.random.default_rng(0))
+    _check_classes(tp, r, start, goal, 5)
+    assert len(r.classes) >= 2
+    # side of the pillar (centre y = 5) where each class crosses x = 8
+    sides = set()
+    for c in r.classes:
+        p = _fine(c.path)
+        sides.add(np.sign(p[np.argmin(np.abs(p[:, 0] - 8.0)), 1] - 5.0))
+    assert sides == {-1.0, 1.0}
+    # the two ways round are not equivalent, two paths on the same side are
+    a = np.array([start, [8.0, 2.5, 1.5], goal])
+    b = np.array([start, [8.0, 7.5, 1.5], goal])
+    a2 = np.array([start, [7.0, 2.2, 1.2], [9.0, 2.6, 1.6], goal])
+    assert not tp.equivalent(a, b) and tp.equivalent(a, a2)
+
+
+def test_shortening_never_increases_length():
+    sc, m, start, goal = case("forest", 1, 0)
+    tp = TopoPlanner(m, TopoParams.from_config(CFG, family="forest"))
+    guards, conns, _ = tp.build_roadmap(start, goal, np.random.default_rng(3))
+    raw = tp.raw_paths(guards, conns, start, goal)
+    assert len(raw) >= 3
+    for p in raw[:40]:
+        s = tp.shorten(p)
+        assert path_length(s) <= path_length(p) + 1e-9
+        np.testing.assert_allclose(s[0], p[0])
+        np.testing.assert_allclose(s[-1], p[-1])
+        assert m.distance(_fine(s)).min() >= tp.p.clearance - math.sqrt(3) * m.res / 4 - 1e-9
+
+
+def test_same_seed_same_classes_and_failures_are_results():
+    m, start, goal = pillar_map()
+    tp = TopoPlanner(m, TopoParams())
+    r1 = tp.search(start, goal, rng=np.random.default_rng(5))
+    r2 = tp.search(start, goal, rng=np.random.default_rng(5))
+    assert len(r1.classes) == len(r2.classes)
+    for a, b in zip(r1.classes, r2.classes):
+        np.testing.assert_array_equal(a.path, b.path)
+    bad = tp.search([8.0, 5.0, 1.5], goal, rng=np.random.default_rng(0))  # inside the pillar
+    assert not bad.ok and "start" in bad.reason
+    out = tp.search(start, [50.0, 5.0, 1.5], rng=np.random.default_rng(0))
+    assert not out.ok and "goal" in out.reason
+
+
+def test_classes_refine_into_gated_trajectories_in_their_class():
+    m, start, goal = pillar_map()
+    r, plans = plan_classes(m, start, goal, CFG, rng=np.random.default_rng(0), max_classes=3)
+    assert len(plans) == len(r.classes) >= 2
+    for p in plans:
+        assert p.ok, p.reason
+        assert p.in_class
+        b = p.bspline
+        pos = b.evaluate(np.linspace(0.0, b.duration, 400))[0]
+        assert m.distance(pos).min() >= CFG.d_min - 1e-6
+        np.testing.assert_allclose(pos[-1], goal, atol=1e-6)
