@@ -200,3 +200,24 @@ def test_bad_sim_config_is_named():
     cfg.data.controller_hz = 70.0
     with pytest.raises(ValueError, match="whole number"):
         QuadrotorFleet(1, cfg=cfg)
+
+
+def test_physics_granular_stepping_equals_control_periods(device):
+    """advance_physics (sensing at non-tick times) runs the same controller schedule as
+    whole control periods: 20 periods == 200 physics steps taken 25 at a time."""
+    outs = []
+    for granular in (False, True):
+        f = _fleet(3, device)
+        f.reset(sample_episode([1, 2, 3]), pos=np.zeros((3, 3)) + [0, 0, 2.0])
+        z = np.zeros((3, 30, 3))
+        p = z + [0, 0, 2.0]
+        p[:, :, 1] = np.linspace(0, 2, 30)
+        f.set_reference(p, z, z, np.zeros((3, 30)))
+        if granular:
+            for _ in range(8):
+                f.advance_physics(25)
+        else:
+            f.step(20)
+        outs.append((f.state_0.body_q.numpy().copy(), f.controller.tick.numpy().copy(), f.phys_steps))
+    np.testing.assert_allclose(outs[0][0], outs[1][0], atol=1e-6)
+    assert outs[0][1][0] == outs[1][1][0] == 20 and outs[0][2] == outs[1][2] == 200

@@ -161,6 +161,7 @@ class QuadrotorFleet:
         self.wind.set_episode(params.wind_mean, turbulence=self.cfg.sim.turbulence)
         self.odometry.set_episode(params.drift_vel)
         self.step_counter.zero_()
+        self.phys_steps = 0  # host copy of step_counter for advance_physics
         if self.collision is not None:
             self.collision.reset()
         z = np.zeros((n, 1, 3))
@@ -214,6 +215,34 @@ class QuadrotorFleet:
             wp.copy(self.state_0.body_q, s0.body_q)
             wp.copy(self.state_0.body_qd, s0.body_qd)
 
+    def advance_physics(self, n: int):
+        """Advance ``n`` physics steps, running the controller whenever a control tick is
+        due (every ``substeps`` physics steps since the reset). Sensing and logging can then
+        happen at times that are not control ticks (20 Hz logging against the 50 Hz
+        controller: a log step is 25 physics steps, 2.5 control periods). Plain launches;
+        the end state is always in ``state_0``."""
+        s0, s1 = self.state_0, self.state_1
+        od = self.odometry
+        for _ in range(int(n)):
+            if self.phys_steps % self.substeps == 0:
+                od.update(s0.body_q, s0.body_qd, self.dt_ctrl, self.controller.tick)
+                if not self.open_loop:
+                    if self.feedback == "vio":
+                        self.controller.update(od.est_pos, od.est_vel, od.est_rot)
+                    else:
+                        self.controller.update(od.pos, od.vel, od.rot)
+                advance(self.controller.tick, self.device)
+            self.wind.step(s0.body_q, s0.body_qd, self.dt, self.step_counter)
+            self.actuators.step(self.model.body_inertia, s0.body_q, s0.body_qd, self.controller.thrust,
+                                self.controller.rate, self.wind.force, s0.body_f, self.dt)
+            self.solver.step(s0, s1, self.control, None, self.dt)
+            if self.collision is not None:
+                self.collision.update(s1.body_q, self.step_counter)
+            advance(self.step_counter, self.device)
+            wp.copy(s0.body_q, s1.body_q)
+            wp.copy(s0.body_qd, s1.body_qd)
+            self.phys_steps += 1
+
     def capture(self):
         """Record one control period into a graph (CUDA graph on GPUs; Warp's CPU capture
         elsewhere); :meth:`step` replays it. One period runs first so that module loading
@@ -245,6 +274,7 @@ class QuadrotorFleet:
                 wp.capture_launch(self.graph)
             else:
                 self._control_period()
+            self.phys_steps += self.substeps
 
     # ---- host helpers ----------------------------------------------------------------
     def positions(self) -> np.ndarray:
