@@ -1,0 +1,145 @@
+"""Batched local B-spline optimiser (rapid_kernels.local_opt): cost and gradient against
+the numpy reference and finite differences; optimised plans clear a pillar across the
+straight line at fine sampling; the preallocated gate equals FeasibilityGate."""
+
+import numpy as np
+import pytest
+
+from local_cases import esdf_of, pillar_maps
+from rapid_kernels import bspline as bs
+from rapid_kernels import local_opt as lo
+from rapid_kernels.feasibility import EsdfGrids, FeasibilityGate, Limits, trilinear_reference
+
+SHAPE = (24, 20, 12)
+RES = 0.2
+
+
+def _random_problem(rng, B, n=12):
+    esdf = rng.uniform(-0.6, 1.5, (B,) + SHAPE).astype(np.float32)
+    origins = rng.uniform(-3, 3, (B, 3)).astype(np.float32)
+    centre = origins + np.array(SHAPE) * RES / 2
+    # smooth-ish splines through the map, some limits violated, some points near obstacles
+    steps = rng.normal(0, 0.12, (B, n, 3)) + rng.normal(0, 0.15, (B, 1, 3))
+    Q = centre[:, None] - steps.cumsum(1).mean(1, keepdims=True) + steps.cumsum(1)
+    par = np.stack([lo.LocalOptParams().row(rng.uniform(0.5, 2.0)) for _ in range(B)])
+    par[:, lo.PAR_VLIM] = rng.uniform(0.5, 3.0, B)
+    par[:, lo.PAR_ALIM] = rng.uniform(1.0, 10.0, B)
+    par[:, lo.PAR_JLIM] = rng.uniform(5.0, 50.0, B)
+    target = Q[:, -1] + rng.normal(0, 0.5, (B, 3))
+    target_v = rng.normal(0, 1.0, (B, 3))
+    return esdf, origins, Q, par, target, target_v
+
+
+def test_cost_and_grad_match_reference(device):
+    rng = np.random.default_rng(3)
+    B, n = 40, 12
+    esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
+    opt = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device)
+    costs, grad = opt.cost_and_grad(esdf, org, Q, par, tg, tv)
+    Q32 = Q.astype(np.float32).astype(np.float64)
+    for b in range(B):
+        c_ref, g_ref = lo.cost_and_grad_reference(Q32[b], par[b].astype(np.float32), tg[b].astype(np.float32),
+                                                  tv[b].astype(np.float32), esdf[b], org[b], RES)
+        np.testing.assert_allclose(costs[b], c_ref, rtol=2e-4, atol=1e-4)
+        scale = np.abs(g_ref).max() + 1.0
+        np.testing.assert_allclose(grad[b], g_ref, atol=2e-4 * scale)
+        assert not grad[b, :lo.N_FIXED].any()
+
+
+def test_reference_gradient_is_the_derivative():
+    """Central differences of the float64 reference cost, every term active."""
+    rng = np.random.default_rng(4)
+    esdf, org, Q, par, tg, tv = _random_problem(rng, 6)
+    eps = 1e-6
+    checked = 0
+    for b in range(6):
+        c, g = lo.cost_and_grad_reference(Q[b], par[b], tg[b], tv[b], esdf[b], org[b], RES)
+        assert c[1] > 0 and c[2] > 0  # collision and dynamics terms are active
+        fd = np.zeros_like(Q[b])
+        for i in range(lo.N_FIXED, Q.shape[1]):
+            for j in range(3):
+                e = np.zeros_like(Q[b])
+                e[i, j] = eps
+                fp = lo.cost_and_grad_reference(Q[b] + e, par[b], tg[b], tv[b], esdf[b], org[b], RES)[0][4]
+                fm = lo.cost_and_grad_reference(Q[b] - e, par[b], tg[b], tv[b], esdf[b], org[b], RES)[0][4]
+                fd[i, j] = (fp - fm) / (2 * eps)
+        np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-4 * (np.abs(fd).max() + 1))
+        checked += 1
+    assert checked == 6
+
+
+def _straight_guess(pos, vel, n, dt=0.1):
+    k = np.arange(n) - 1.0
+    return pos[:, None] + vel[:, None] * (k[None, :, None] * dt)
+
+
+def test_lbfgs_lowers_the_cost_and_keeps_the_start(device):
+    rng = np.random.default_rng(5)
+    B, n = 16, 18
+    occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
+    esdf = esdf_of(occ, device=device)
+    Q0 = _straight_guess(pos, vel, n)
+    target = Q0[:, -2]
+    par = np.tile(lo.LocalOptParams().row(1.0), (B, 1))
+    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device)
+    c0, _ = opt.cost_and_grad(esdf, org, Q0, par, target, vel)
+    Q, c, iters = opt.optimize(esdf, org, Q0, par, target, vel)
+    assert (iters > 0).all()
+    assert (c[:, 4] < c0[:, 4]).all()
+    np.testing.assert_array_equal(Q[:, :lo.N_FIXED], Q0[:, :lo.N_FIXED].astype(np.float32))
+
+
+def test_optimised_splines_clear_a_pillar(device):
+    """A pillar (r 0.3-0.6 m) 4-5 m ahead across the straight line of a drone at 3.5 m/s
+    (a sidestep that the limits allow): the optimiser alone, from the straight line,
+    returns splines whose ESDF stays >= d_min at 0.0015 s samples, for nearly every drone,
+    and the line itself collides for every one."""
+    rng = np.random.default_rng(6)
+    B, n = 24, 18
+    occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
+    esdf = esdf_of(occ, device=device)
+    E = esdf.numpy().copy().reshape(occ.shape)
+    Q0 = _straight_guess(pos, vel, n)
+    par = np.tile(lo.LocalOptParams().row(1.0), (B, 1))
+    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device)
+    Q, c, _ = opt.optimize(esdf, org, Q0, par, Q0[:, -2], vel)
+    t = np.linspace(0.0, (n - 3) * 0.1, 1001)
+    clear_line, clear = [], []
+    for b in range(B):
+        p_line = bs.evaluate_reference(Q0[b], t, 0.1)[0][0]
+        p = bs.evaluate_reference(Q[b], t, 0.1)[0][0]
+        clear_line.append(trilinear_reference(E[b], org[b], RES, p_line)[0].min())
+        clear.append(trilinear_reference(E[b], org[b], RES, p)[0].min())
+    clear_line, clear = np.array(clear_line), np.array(clear)
+    assert (clear_line < 0).all()
+    assert (clear >= 0.5).mean() >= 0.9, clear.round(2)
+    assert clear.min() > 0.0  # none of them hits the pillar
+
+
+def test_gate_buffers_equal_feasibility_gate(device):
+    rng = np.random.default_rng(7)
+    B, n = 32, 18
+    occ, org, pos, vel, ref, _ = pillar_maps(B, rng)
+    esdf = esdf_of(occ, device=device)
+    Q = _straight_guess(pos, vel, n) + rng.normal(0, 0.01, (B, n, 3))
+    lim = Limits()
+    import warp as wp
+
+    gb = lo.GateBuffers(B, n, lim, map_shape=occ.shape[1:], resolution=RES, device=device)
+    gb.launch(wp.array(Q.astype(np.float32), dtype=wp.vec3, device=device), esdf,
+              wp.array(org.astype(np.float32), dtype=wp.vec3, device=device), 0.1)
+    first = gb.first.numpy().copy()
+    code = np.where(first == lo._NONE, 0, first % 8)
+    r = FeasibilityGate(lim, device=device).check_bspline(
+        Q, 0.1, esdf=EsdfGrids(esdf.numpy().copy().reshape(occ.shape), org, RES), map_index=np.arange(B))
+    np.testing.assert_array_equal(code, r.code)
+    np.testing.assert_allclose(gb.stats.numpy(), r.stats, rtol=1e-6)
+
+
+def test_bad_sizes_are_refused():
+    with pytest.raises(ValueError, match="n_ctrl"):
+        lo.LocalOptimizer(2, 4, map_shape=SHAPE, resolution=RES)
+    opt = lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES)
+    with pytest.raises(ValueError, match="ESDF has"):
+        opt.optimize(np.zeros((1,) + SHAPE, np.float32), np.zeros((2, 3)), np.zeros((2, 8, 3)),
+                     np.zeros((2, lo.NPAR)), np.zeros((2, 3)), np.zeros((2, 3)))
