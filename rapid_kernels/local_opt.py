@@ -707,31 +707,32 @@ def _estop_kernel(
     ctrl_out: wp.array2d(dtype=wp.vec3),
     cost_out: wp.array2d(dtype=float),
 ):
-    # EmergencyStop: decelerate at a_stop along the current velocity, then hover. Control
-    # point k = p(t) - a(t) dt^2 / 6 at t = (k - 1) dt (the quadratic extended before 0),
-    # exact on the braking span; the spline rounds the corner where it stops.
-    b, k = wp.tid()
+    # EmergencyStop, one thread per drone: decelerate at a_stop along the current velocity,
+    # then hover. Built on control-point differences: the first three points give (p, v,
+    # -a_stop u) at t = 0, then each control-point velocity loses a_stop dt along u until
+    # it reaches zero. Control-point accelerations are then <= a_stop and control-point
+    # speeds fall monotonically, so by the convex hull property the spline's acceleration
+    # stays <= a_stop and its speed <= |v| (sampling p - a dt^2 / 6 of the ideal profile
+    # overshoots a_max where it stops).
+    b = wp.tid()
     if status_in[b] != sel_status:
         return
+    n = ctrl_out.shape[1]
     p0 = pos_in[b]
     v0 = vel_in[b]
     sp = wp.length(v0)
     u = wp.vec3(0.0, 0.0, 0.0)
     if sp > 1.0e-6:
         u = v0 / sp
-    ts = sp / a_stop
-    t = float(k - 1) * dt
-    p = wp.vec3(0.0, 0.0, 0.0)
-    a = wp.vec3(0.0, 0.0, 0.0)
-    if t < ts:
-        a = u * (-a_stop)
-        p = p0 + v0 * t + a * (0.5 * t * t)
-    else:
-        p = p0 + v0 * (0.5 * ts)
-    ctrl_out[b, k] = p - a * (dt * dt / 6.0)
-    if k == 0:
-        for c in range(NCOST):
-            cost_out[b, c] = 0.0
+    a0 = u * (-a_stop)
+    for k in range(N_FIXED):
+        ctrl_out[b, k] = _state_ctrl(p0, v0, a0, k, dt)
+    w = wp.dot(ctrl_out[b, 2] - ctrl_out[b, 1], u) / dt
+    for k in range(N_FIXED, n):
+        w = wp.max(0.0, w - a_stop * dt)
+        ctrl_out[b, k] = ctrl_out[b, k - 1] + u * (w * dt)
+    for c in range(NCOST):
+        cost_out[b, c] = 0.0
 
 
 @wp.kernel
