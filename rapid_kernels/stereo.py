@@ -31,10 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .depth import DepthRenderer
+from .depth import DepthRenderer, Obstacles, Pinhole, PrimScene, RowPoses, pixel_dir, row_fraction, row_pose
 from .geometry import sdf_primitive
 from .rain import RainParams, add_rain, sample_drops
-from .shapes import quat_to_matrix
 
 wp.set_module_options({"enable_backward": False})
 
@@ -72,24 +71,37 @@ def shade_channel(c: float, metallic: float, terms: wp.vec3, ambient: float, pbr
     return ambient * c + (1.0 - ambient) * terms[0] * (c * (1.0 - metallic) + wp.pi * terms[1] * fres)
 
 
+@wp.struct
+class Materials:
+    """Per-object (static objects) or per-obstacle (moving ones) materials, each (O,):
+    albedo, roughness, metallic in [0, 1], RGB tint in [0, 1], Perlin texture seed."""
+
+    albedo: wp.array(dtype=float)
+    roughness: wp.array(dtype=float)
+    metallic: wp.array(dtype=float)
+    tint: wp.array(dtype=wp.vec3)
+    seed: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def sdf_normal(kind: int, pos: wp.vec3, rot: wp.quat, prm: wp.vec4, x: wp.vec3) -> wp.vec3:
+    """Unit outward normal at x: the gradient of the shape's exact signed distance (central differences)."""
+    e = 1.0e-3
+    ex = wp.vec3(e, 0.0, 0.0)
+    ey = wp.vec3(0.0, e, 0.0)
+    ez = wp.vec3(0.0, 0.0, e)
+    return wp.normalize(wp.vec3(
+        sdf_primitive(kind, pos, rot, prm, x + ex) - sdf_primitive(kind, pos, rot, prm, x - ex),
+        sdf_primitive(kind, pos, rot, prm, x + ey) - sdf_primitive(kind, pos, rot, prm, x - ey),
+        sdf_primitive(kind, pos, rot, prm, x + ez) - sdf_primitive(kind, pos, rot, prm, x - ez)))
+
+
 @wp.kernel
 def _shade_kernel(
     # Model:
-    prim_kind: wp.array(dtype=wp.int32),
-    prim_pos: wp.array(dtype=wp.vec3),
-    prim_rot: wp.array(dtype=wp.quat),
-    prim_params: wp.array(dtype=wp.vec4),
-    prim_obj: wp.array(dtype=wp.int32),
-    albedo: wp.array(dtype=float),
-    roughness: wp.array(dtype=float),
-    metallic: wp.array(dtype=float),
-    tint: wp.array(dtype=wp.vec3),
-    tex_seed: wp.array(dtype=wp.int32),
-    fx: float,
-    fy: float,
-    cx: float,
-    cy: float,
-    width: int,
+    scene: PrimScene,
+    mats: Materials,
+    cam: Pinhole,
     tex_scale: float,
     tex_contrast: float,
     sun: wp.vec3,
@@ -98,53 +110,79 @@ def _shade_kernel(
     haze: float,
     pbr: int,
     want_rgb: int,
-    # Data in:
-    cam_pos_in: wp.array(dtype=wp.vec3),
-    cam_rot_in: wp.array(dtype=wp.quat),
+    # Data in: the poses, obstacles and hits of the eye's last cast (DepthRenderer.render)
+    poses: RowPoses,
+    obs: Obstacles,
+    obs_mats: Materials,
     depth_in: wp.array(dtype=float),
+    obj_in: wp.array(dtype=wp.int32),
     prim_in: wp.array(dtype=wp.int32),
     # Out:
     image_out: wp.array(dtype=float),
     rgb_out: wp.array(dtype=wp.vec3),
 ):
     c, pix = wp.tid()
-    t = c * (depth_in.shape[0] // cam_pos_in.shape[0]) + pix
+    t = c * (cam.width * cam.height) + pix
     z = depth_in[t]
     p = prim_in[t]
-    if z <= 0.0 or p < 0:
+    h = obj_in[t]
+    if z <= 0.0 or (p < 0 and h > -2):
         image_out[t] = haze
         if want_rgb != 0:
             rgb_out[t] = wp.vec3(haze, haze, haze)
         return
-    v = pix // width
-    u = pix - v * width
-    rc = wp.vec3((float(u) + 0.5 - cx) / fx, (float(v) + 0.5 - cy) / fy, 1.0)
-    x = cam_pos_in[c] + wp.quat_rotate(cam_rot_in[c], rc * z)
-    # Texture in the primitive's own frame: the same surface point, the same value.
-    local = wp.quat_rotate_inv(prim_rot[p], x - prim_pos[p])
-    o = prim_obj[p]
-    state = wp.rand_init(tex_seed[o])
+    v = pix // cam.width
+    u = pix - v * cam.width
+    # The hit point from the same row pose (rolling shutter, eye offset) the cast used.
+    a = row_fraction(v, cam.height)
+    eye, rot = row_pose(poses.pos[c], poses.pos_end[c], poses.rot[c], poses.rot_end[c], a, poses.eye_offset)
+    x = eye + wp.quat_rotate(rot, pixel_dir(cam.fx, cam.fy, cam.cx, cam.cy, u, v) * z)
+    # The hit shape and its material: a static primitive, or moving obstacle k (hit id
+    # -2 - k; axis-aligned, at its centre at this row's time; its own material arrays).
+    kind = int(0)
+    pp = wp.vec3()
+    q = wp.quat_identity()
+    prm = wp.vec4()
+    alb = float(0.0)
+    rough = float(0.0)
+    m = float(0.0)
+    tn = wp.vec3()
+    seed = int(0)
+    if p >= 0:
+        o = scene.obj[p]
+        kind = scene.kind[p]
+        pp = scene.pos[p]
+        q = scene.rot[p]
+        prm = scene.params[p]
+        alb = mats.albedo[o]
+        rough = mats.roughness[o]
+        m = mats.metallic[o]
+        tn = mats.tint[o]
+        seed = mats.seed[o]
+    else:
+        k = -2 - h
+        kind = obs.kind[k]
+        pp = obs.pos[k] * (1.0 - a) + obs.pos_end[k] * a
+        sz = obs.size[k]
+        prm = wp.vec4(sz[0], sz[1], sz[2], 0.0)
+        alb = obs_mats.albedo[k]
+        rough = obs_mats.roughness[k]
+        m = obs_mats.metallic[k]
+        tn = obs_mats.tint[k]
+        seed = obs_mats.seed[k]
+    # Texture in the shape's own frame: the same surface point, the same value, whatever
+    # the eye, the frame or (for moving obstacles) where the obstacle has moved.
+    local = wp.quat_rotate_inv(q, x - pp)
+    state = wp.rand_init(seed)
     tex = 1.0 - tex_contrast + tex_contrast * wp.noise(state, local / tex_scale)
-    # Normal: gradient of the primitive's exact signed distance (central differences).
-    e = 1.0e-3
-    k = prim_kind[p]
-    q = prim_rot[p]
-    pp = prim_pos[p]
-    prm = prim_params[p]
-    nrm = wp.vec3(
-        sdf_primitive(k, pp, q, prm, x + wp.vec3(e, 0.0, 0.0)) - sdf_primitive(k, pp, q, prm, x - wp.vec3(e, 0.0, 0.0)),
-        sdf_primitive(k, pp, q, prm, x + wp.vec3(0.0, e, 0.0)) - sdf_primitive(k, pp, q, prm, x - wp.vec3(0.0, e, 0.0)),
-        sdf_primitive(k, pp, q, prm, x + wp.vec3(0.0, 0.0, e)) - sdf_primitive(k, pp, q, prm, x - wp.vec3(0.0, 0.0, e)))
-    nrm = wp.normalize(nrm)
-    view = wp.normalize(cam_pos_in[c] - x)
-    terms = ggx_terms(nrm, sun, view, roughness[o])
-    base = albedo[o] * tex
-    m = metallic[o]
+    nrm = sdf_normal(kind, pp, q, prm, x)
+    view = wp.normalize(eye - x)
+    terms = ggx_terms(nrm, sun, view, rough)
+    base = alb * tex
     att = wp.exp(-fog * z)
     i = 255.0 * wp.clamp(shade_channel(base, m, terms, ambient, pbr), 0.0, 1.0)
     image_out[t] = i * att + haze * (1.0 - att)
     if want_rgb != 0:
-        tn = tint[o]
         r = 255.0 * wp.clamp(shade_channel(base * tn[0], m, terms, ambient, pbr), 0.0, 1.0)
         g = 255.0 * wp.clamp(shade_channel(base * tn[1], m, terms, ambient, pbr), 0.0, 1.0)
         b = 255.0 * wp.clamp(shade_channel(base * tn[2], m, terms, ambient, pbr), 0.0, 1.0)
@@ -199,6 +237,46 @@ def _per_object(values, n: int, default, name: str, width: int = 1) -> np.ndarra
     return a.astype(np.float32)
 
 
+def _materials(albedo, texture_seed, roughness, metallic, tint, device) -> Materials:
+    alb = np.asarray(albedo, np.float64).reshape(-1)
+    n = alb.shape[0]
+    m = Materials()
+    m.albedo = wp.array(_per_object(alb, n, 0.0, "albedo"), dtype=float, device=device)
+    m.roughness = wp.array(_per_object(roughness, n, 0.5, "roughness"), dtype=float, device=device)
+    m.metallic = wp.array(_per_object(metallic, n, 0.0, "metallic"), dtype=float, device=device)
+    m.tint = wp.array(_per_object(tint, n, 1.0, "tint", 3), dtype=wp.vec3, device=device)
+    seeds = np.asarray(texture_seed, np.int64).reshape(-1)
+    if seeds.shape != (n,):
+        raise ValueError(f"StereoRenderer: texture_seed must have shape {(n,)}, got {seeds.shape}")
+    m.seed = wp.array((seeds % (2**31 - 1)).astype(np.int32), dtype=wp.int32, device=device)
+    return m
+
+
+# Moving obstacles' default material (ours: the spec gives none): a mid-grey, fairly rough
+# dielectric, textured like the static objects so that SGM can match it; seeds distinct
+# per obstacle and from the scenes' object seeds' usual range.
+OBSTACLE_MATERIAL = dict(albedo=0.55, roughness=0.6, metallic=0.0, tint=(1.0, 1.0, 1.0), texture_seed=7_000_003)
+
+
+def _obstacle_materials(k: int, material: dict | None, device) -> Materials:
+    """Materials of K moving obstacles: each key of ``material`` (albedo, roughness,
+    metallic, tint, texture_seed) a scalar (tint a (3,)) for all or a (K,) ((K, 3)) array;
+    missing keys take OBSTACLE_MATERIAL (seeds: texture_seed + 7919 k)."""
+    material = dict(material or {})
+    bad = set(material) - set(OBSTACLE_MATERIAL)
+    if bad:
+        raise ValueError(f"StereoRenderer: unknown dyn_material keys {sorted(bad)}; allowed {sorted(OBSTACLE_MATERIAL)}")
+    d = OBSTACLE_MATERIAL
+
+    def per(key, width=1):
+        v = np.asarray(material.get(key, d[key]), np.float64)
+        return np.broadcast_to(v, (k, width) if width > 1 else (k,))
+
+    seed = material.get("texture_seed", d["texture_seed"] + 7919 * np.arange(k))
+    return _materials(per("albedo"), np.broadcast_to(np.asarray(seed, np.int64), (k,)), per("roughness"),
+                      per("metallic"), per("tint", 3), device)
+
+
 class StereoRenderer:
     """Left/right intensity (and left depth, left RGB) for N camera pairs over fixed primitives.
 
@@ -224,15 +302,11 @@ class StereoRenderer:
         self.tex_scale = float(tex_scale)
         self.tex_contrast = float(tex_contrast)
         self.shading = shading
-        alb = np.asarray(albedo, np.float64).reshape(-1)
-        n = alb.shape[0]
-        self.albedo = wp.array(alb.astype(np.float32), dtype=float, device=device)
-        self.roughness = wp.array(_per_object(roughness, n, 0.5, "roughness"), dtype=float, device=device)
-        self.metallic = wp.array(_per_object(metallic, n, 0.0, "metallic"), dtype=float, device=device)
-        self.tint = wp.array(_per_object(tint, n, 1.0, "tint", 3), dtype=wp.vec3, device=device)
-        self.tex_seed = wp.array((np.asarray(texture_seed, np.int64) % (2**31 - 1)).astype(np.int32), dtype=wp.int32,
-                                 device=device)
+        self.materials = _materials(albedo, texture_seed, roughness, metallic, tint, device)
+        self.albedo, self.tex_seed = self.materials.albedo, self.materials.seed
+        self.roughness, self.metallic, self.tint = self.materials.roughness, self.materials.metallic, self.materials.tint
         self._no_rgb = wp.zeros(1, dtype=wp.vec3, device=device)
+        self._no_obstacle_materials = _obstacle_materials(1, None, device)
 
     @staticmethod
     def for_scene(scene, intr, **kw) -> "StereoRenderer":
@@ -242,43 +316,58 @@ class StereoRenderer:
                               m["albedo"], m["texture_seed"], intr, roughness=m.get("roughness"),
                               metallic=m.get("metallic"), tint=m.get("tint"), **kw)
 
-    def _shade(self, cam_pos, cam_quat, depth, sun, ambient, fog, haze, rgb: bool):
+    def _shade(self, obs_mats: Materials, sun, ambient, fog, haze, rgb: bool):
+        """Shade the hits of the depth renderer's last cast (its poses, obstacles, hits)."""
         d = self.depth
         i = self.intr
-        n = cam_pos.shape[0]
+        n = d.last_poses.pos.shape[0]
         out = wp.empty(n * i.width * i.height, dtype=float, device=self.device)
         rgb_out = wp.empty(n * i.width * i.height, dtype=wp.vec3, device=self.device) if rgb else self._no_rgb
         wp.launch(_shade_kernel, dim=(n, i.width * i.height),
-                  inputs=[d.kind, d.pos, d.rot, d.params, d.obj, self.albedo, self.roughness, self.metallic, self.tint,
-                          self.tex_seed, i.fx, i.fy, i.cx, i.cy, i.width, self.tex_scale, self.tex_contrast,
+                  inputs=[d.scene_struct(), self.materials, d.pinhole(), self.tex_scale, self.tex_contrast,
                           wp.vec3(*sun), float(ambient), float(fog), float(haze), int(self.shading == "pbr"), int(rgb),
-                          wp.array(cam_pos.astype(np.float32), dtype=wp.vec3, device=self.device),
-                          wp.array(cam_quat.astype(np.float32), dtype=wp.quat, device=self.device),
-                          wp.array(depth.reshape(-1).astype(np.float32), dtype=float, device=self.device),
-                          d.last_prims],
+                          d.last_poses, d.last_obstacles, obs_mats, d.last_depth, d.last_objs, d.last_prims],
                   outputs=[out, rgb_out], device=self.device)
-        grey = out.numpy().reshape(n, i.height, i.width)
-        return grey, (rgb_out.numpy().reshape(n, i.height, i.width, 3) if rgb else None)
+        # Copies: on the CPU, .numpy() aliases device memory that a later launch may reuse.
+        grey = out.numpy().reshape(n, i.height, i.width).copy()
+        return grey, (rgb_out.numpy().reshape(n, i.height, i.width, 3).copy() if rgb else None)
 
     def render(self, cam_pos, cam_quat, *, right: bool = True, rgb: bool = False, sun=(0.3, 0.2, 0.93),
                ambient: float = 0.35, fog: float = 0.0, haze: float = 180.0, exclude_obj=None, rain: float = 0.0,
-               rain_params: RainParams | None = None, seed: int = 0, frame: int = 0) -> StereoFrame:
+               rain_params: RainParams | None = None, seed: int = 0, frame: int = 0, dyn_kind=None, dyn_pos=None,
+               dyn_size=None, dyn_pos_end=None, dyn_material: dict | None = None, cam_pos_end=None,
+               cam_quat_end=None) -> StereoFrame:
         """Render N cameras: cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames
-        in the world; sun (3,) world direction towards the sun (normalised here); ambient in
-        [0, 1]; fog 1/m; haze grey level. rain in [0, 1] composites rain streaks (the same
-        drops in both eyes, see :mod:`rapid_kernels.rain`), keyed by (seed, frame)."""
+        in the world (at the first row's read-out); sun (3,) world direction towards the sun
+        (normalised here); ambient in [0, 1]; fog 1/m; haze grey level. rain in [0, 1]
+        composites rain streaks (the same drops in both eyes, see :mod:`rapid_kernels.rain`),
+        keyed by (seed, frame).
+
+        Moving obstacles, as for :meth:`DepthRenderer.render`: dyn_kind (K,) 2 sphere / 0
+        axis-aligned box, dyn_pos (K, 3) m centres at the first row's time (dyn_pos_end at
+        the last row's, default the same), dyn_size (K, 3) m (radius in [0] or half extents);
+        hit ids -2 - k. dyn_material: optional dict of albedo, roughness, metallic, tint,
+        texture_seed (scalars or (K,) / (K, 3) arrays; defaults OBSTACLE_MATERIAL); the
+        texture is fixed in the obstacle's frame, so it moves with it.
+
+        Rolling shutter: cam_pos_end / cam_quat_end (N, 3) / (N, 4) are the left eye's pose
+        when the last row is read; row v of *each* eye is cast from the pose interpolated to
+        v / (H - 1), the right eye one baseline along that row's own optical +x."""
         cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
         cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
         sun = np.asarray(sun, np.float64)
         sun = sun / np.linalg.norm(sun)
+        k = 0 if dyn_kind is None else len(dyn_kind)
+        obs_mats = _obstacle_materials(k, dyn_material, self.device) if k else self._no_obstacle_materials
+        cast = dict(exclude_obj=exclude_obj, dyn_kind=dyn_kind, dyn_pos=dyn_pos, dyn_size=dyn_size,
+                    dyn_pos_end=dyn_pos_end, cam_pos_end=cam_pos_end, cam_quat_end=cam_quat_end)
         # Copies: on the CPU, .numpy() aliases device memory the next render would reuse.
-        dl, ol = (a.copy() for a in self.depth.render(cp, cq, exclude_obj=exclude_obj))
-        left, col = self._shade(cp, cq, dl, sun, ambient, fog, haze, rgb)
+        dl, ol = (a.copy() for a in self.depth.render(cp, cq, **cast))
+        left, col = self._shade(obs_mats, sun, ambient, fog, haze, rgb)
         fr = StereoFrame(left=left, depth=dl, objects=ol, rgb=col)
         if right:
-            right_pos = cp + quat_to_matrix(cq)[:, :, 0] * self.baseline  # +x of the optical frame
-            dr, _ = (a.copy() for a in self.depth.render(right_pos, cq, exclude_obj=exclude_obj))
-            fr.right, _ = self._shade(right_pos, cq, dr, sun, ambient, fog, haze, False)
+            dr, _ = (a.copy() for a in self.depth.render(cp, cq, eye_offset=self.baseline, **cast))
+            fr.right, _ = self._shade(obs_mats, sun, ambient, fog, haze, False)
             fr.right_depth = dr
         if rain > 0.0:
             # One set of drops for both eyes; each eye projects it from its own position.
