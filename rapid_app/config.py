@@ -184,6 +184,15 @@ class ActionConfig:
     horizon_n: int = _f(10, range=(10, 20), doc="waypoints per action")
     horizon_n_range: list = _f([10, 20], pair=(1, 100))
     dt: float = _f(0.1, range=(0.01, 1.0), doc="time per waypoint (s)")
+    cone_length: float = _f(5.0, range=(0.1, 50.0), doc="eq. 31 forward cone length (m)")
+    cone_half_angle_deg: float = _f(30.0, range=(1.0, 90.0), doc="eq. 31 cone half-angle (deg)")
+    horizon_clearance: list = _f([3.0, 6.0], pair=(0.0, 100.0), doc="eq. 30 d_clear thresholds (m)")
+    horizon_speed: list = _f([5.0, 6.0], pair=(0.0, 100.0), doc="eq. 30 speed thresholds (m/s): long, short")
+    straight_heading: float = _f(0.1, range=(0.0, 3.1416), doc="eq. 34: |dpsi| at or below this is straight (rad)")
+    clear_speed_distance: list = _f([1.0, 2.0], pair=(0.0, 100.0), doc="eq. 35 clearance thresholds (m)")
+    clear_speed_factor: list = _f([0.5, 0.75], pair=(0.0, 1.0), doc="eq. 35 speed factors of v_max")
+    speed_cap_to_path: bool = _f(True, choices=[True, False],
+                                 doc="ours: the speed profile never exceeds the trajectory's own speed")
 
 
 @dataclass
@@ -247,7 +256,8 @@ class GenerateConfig:
     compression: str = _f("lz4", choices=["lz4", "gzip", "none"], doc="HDF5 filter; gzip needs no plugin to read")
     episodes_per_shard: int = _f(150, range=(1, 100000), doc="spec 8.2.1: ~100-200")
     max_shard_gb: float = _f(2.0, range=(0.001, 2.0), doc="spec 8.2.1: at most 2 GB")
-    families: list = _f([], doc="restrict the run to these families (empty: all ten, Table 10 shares)")
+    families: list = _f([], choices=list(FAMILIES), doc="restrict the run to these families (empty: all ten, "
+                                                            "Table 10 shares)")
     max_episodes: int = _f(0, range=(0, 10**9), doc="stop after this many committed episodes (0: the whole plan)")
     depth_history_k: int = _f(4, range=(1, 16), doc="K depth frames in the state (Table 5: 3-5)")
     motion_history_l: int = _f(8, range=(1, 64), doc="L motion-history rows (Table 5: 5-10)")
@@ -370,6 +380,8 @@ def _build(cls, data: Any, prefix: str):
             setattr(obj, key, _check_pair(full, value, f.metadata, default))
         elif isinstance(default, dict):
             setattr(obj, key, _check_dict(full, value, default))
+        elif isinstance(default, list) and f.metadata.get("choices"):
+            setattr(obj, key, _check_choice_list(full, value, f.metadata["choices"]))
         elif isinstance(default, list):
             setattr(obj, key, _check_list(full, value, default))
         else:
@@ -386,6 +398,12 @@ def _check_dict(key: str, value, default: dict) -> dict:
             raise ConfigError(f"unknown key '{key}.{k}'; allowed keys here: {', '.join(default)}")
         out[k] = _check_scalar(f"{key}.{k}", v, float, {"range": (0.0, 1.0)})
     return out
+
+
+def _check_choice_list(key: str, value, choices) -> list:
+    if not isinstance(value, (list, tuple)) or any(v not in choices for v in value):
+        raise ConfigError(f"{key}: {value!r} is not a list of allowed values ({', '.join(map(str, choices))})")
+    return list(value)
 
 
 def _check_list(key: str, value, default: list) -> list:

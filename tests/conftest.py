@@ -34,6 +34,7 @@ def warm_kernels():
     from rapid_kernels.types import BOX, GridSpec
     from rapid_kernels import bspline
     from rapid_kernels.feasibility import EsdfGrids, FeasibilityGate
+    from rapid_kernels.actions import ActionKernels
 
     for dev in DEVICES:
         ps = PrimitiveSet([BOX], [[0, 0, 0]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], device=dev)
@@ -80,6 +81,13 @@ def warm_kernels():
         grids = EsdfGrids(np.ones((1, 4, 4, 4), np.float32), np.zeros((1, 3)), 0.1)
         FeasibilityGate(device=dev).check_bspline(np.zeros((1, 4, 3)), 0.1, esdf=grids)
         FeasibilityGate(device=dev).check_waypoints(np.zeros((1, 4, 3)), 0.1, esdf=grids)
+        ak = ActionKernels(1, device=dev)
+        ak.horizon([1.0], [1.0])
+        ak.to_cylindrical(np.zeros((1, 20, 3)), np.zeros((1, 3)), [0.0], [10])
+        ak.to_cartesian(np.zeros((1, 20)), np.zeros((1, 20)), np.zeros((1, 3)), [0.0], [10])
+        ak.speed_profile(np.ones((1, 4, 4, 4), np.float32), np.zeros((1, 3)), 0.1, (4, 4, 4), np.zeros((1, 20, 3)),
+                         np.zeros((1, 3)), [10], [0.0], v_max=8.0, a_max=10.0)
+        ak.perturb(np.array([[1.0, 0, 0, 0]]), [0.0], np.zeros((1, 20)), np.zeros((1, 2)))
     yield
 
 

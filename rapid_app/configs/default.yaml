@@ -146,6 +146,14 @@ action:
   horizon_n: 10
   horizon_n_range: [10, 20]
   dt: 0.1
+  cone_length: 5.0
+  cone_half_angle_deg: 30.0
+  horizon_clearance: [3.0, 6.0]
+  horizon_speed: [5.0, 6.0]
+  straight_heading: 0.1
+  clear_speed_distance: [1.0, 2.0]
+  clear_speed_factor: [0.5, 0.75]
+  speed_cap_to_path: true
 randomization:
   depth_noise_sigma: [0.02, 0.05]
   dropout: [0.1, 0.3]
