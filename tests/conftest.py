@@ -88,6 +88,13 @@ def warm_kernels():
         ak.speed_profile(np.ones((1, 4, 4, 4), np.float32), np.zeros((1, 3)), 0.1, (4, 4, 4), np.zeros((1, 20, 3)),
                          np.zeros((1, 3)), [10], [0.0], v_max=8.0, a_max=10.0)
         ak.perturb(np.array([[1.0, 0, 0, 0]]), [0.0], np.zeros((1, 20)), np.zeros((1, 2)))
+        from rapid_app.planning.local import LocalReplanner
+
+        lr = LocalReplanner(1, map_shape=(4, 4, 4), resolution=0.1, global_fallback=False, device=dev)
+        lr.replan([True], [[0.2, 0.2, 0.2]], np.zeros((1, 3)), np.zeros((1, 3)), [0.0], np.ones((1, 4, 4, 4)),
+                  np.zeros((1, 3)))
+        lr.opt.cost_and_grad(np.ones((1, 4, 4, 4)), np.zeros((1, 3)), np.zeros((1, lr.n, 3)),
+                             np.zeros((1, 10)), np.zeros((1, 3)), np.zeros((1, 3)))
     yield
 
 

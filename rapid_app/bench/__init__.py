@@ -52,6 +52,7 @@ REGISTRY: dict[str, Benchmark] = {}
 # Named groups: ``rapid-app bench mapping`` runs all the mapping benchmarks.
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
                                 "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm", "stereo-sgm"],
+                                "planner": ["local-replan", "gate", "global-plan"],
                                 "sim": ["sim-fleet"]}
 
 
@@ -88,7 +89,7 @@ def _stats(ts: list[float]) -> dict:
 def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: int = 1, quick: bool = False,
                    sizes: list[str] | None = None, peer: bool = True) -> list[dict]:
     """Run the named benchmarks; returns one result row per (benchmark, size)."""
-    from . import cases  # noqa: F401  (registers the benchmarks)
+    from . import cases, planner_cases  # noqa: F401  (registers the benchmarks)
     from . import sim_cases  # noqa: F401  (registers the quadrotor fleet benchmark)
 
     rows = []
