@@ -155,3 +155,106 @@ def _two_object_texture_free(r, intr, device):
     flat = StereoRenderer(d.kind.numpy(), d.pos.numpy(), d.rot.numpy(), d.params.numpy(), d.obj.numpy(), [1.0],
                           r.tex_seed.numpy(), intr, device=device)
     return flat.render([[0.0, 0.0, 1.5]], optical_quat_from_yaw([0.0]), right=False, ambient=1.0).left[0] / 255.0
+
+
+# ---- moving obstacles and the rolling shutter ---------------------------------------------
+def test_moving_sphere_in_both_eyes_at_its_depth_and_texture_moves_with_it(device):
+    from sensor_cases import CAM_Z, sphere_depth
+
+    intr = Intrinsics.from_fov(128, 96, 72.0)
+    b = 0.075
+    wall = StereoRenderer([BOX], [[8.05, 0.0, CAM_Z]], [[0, 0, 0, 1.0]], [[0.05, 20, 20, 0]], [0], [0.6], [1234],
+                          intr, device=device)
+    cam = np.array([0.0, 0.0, CAM_Z])
+    q = optical_quat_from_yaw([0.0])
+    for centre in ([2.0, 0.0, CAM_Z], [2.4, 0.3, CAM_Z - 0.1]):  # the obstacle at two times
+        fr = wall.render([cam], q, dyn_kind=[SPHERE], dyn_pos=[centre], dyn_size=[[0.4] * 3], ambient=1.0)
+        for eye, depth, ox in (("left", fr.depth[0], 0.0), ("right", fr.right_depth[0], b)):
+            ref = sphere_depth(intr, cam + np.array([0.0, -ox, 0.0]), centre, 0.4)  # optical +x is world -y
+            on = ref > 0
+            np.testing.assert_allclose(depth[on], ref[on], atol=1e-4, err_msg=eye)  # rim pixels included
+            assert np.allclose(depth[~on], 8.0, atol=0.05)  # the wall behind, where the sphere is not
+        assert (fr.objects[0] == -2).sum() == (sphere_depth(intr, cam, centre, 0.4) > 0).sum()
+        sph = fr.objects[0] == -2
+        assert fr.left[0][sph].std() > 5.0  # textured: SGM has something to match
+        # Disparity: the sphere's silhouette shifts by about f b / z between the eyes.
+        rsph = fr.right_depth[0] < 7.0
+        shift = np.argwhere(sph)[:, 1].mean() - np.argwhere(rsph)[:, 1].mean()
+        zc = np.linalg.norm(np.array(centre) - cam)
+        assert abs(shift - intr.fx * b / zc) < 0.15 * intr.fx * b / zc
+    # The texture is fixed in the obstacle's frame: move camera and obstacle by the same step
+    # and the sphere's pixels do not change (the wall's texture stays put, so skip it).
+    d = np.array([0.3, -0.2, 0.1])
+    a = wall.render([cam], q, right=False, dyn_kind=[SPHERE], dyn_pos=[[2.0, 0, CAM_Z]], dyn_size=[[0.4] * 3])
+    c = wall.render([cam + d], q, right=False, dyn_kind=[SPHERE], dyn_pos=[np.array([2.0, 0, CAM_Z]) + d],
+                    dyn_size=[[0.4] * 3])
+    sph = (a.objects[0] == -2) & (c.objects[0] == -2)
+    assert sph.sum() > 500
+    np.testing.assert_allclose(c.left[0][sph], a.left[0][sph], atol=0.05)
+    # A box obstacle and its material: albedo scales the image, moving obstacle = hit id -2 - k.
+    fb = wall.render([cam], q, right=False, dyn_kind=[SPHERE, BOX], dyn_pos=[[2.0, 0.8, CAM_Z], [3.0, -0.8, CAM_Z]],
+                     dyn_size=[[0.3] * 3, [0.2, 0.3, 0.4]], dyn_material=dict(albedo=[0.3, 0.9]), ambient=1.0)
+    box = fb.objects[0] == -3
+    assert box.any() and (fb.objects[0] == -2).any()
+    np.testing.assert_allclose(fb.depth[0][box].min(), 2.8 * np.ones(1), atol=1e-4)  # its face at x = 2.8
+    assert fb.left[0][box].mean() > 2.0 * fb.left[0][fb.objects[0] == -2].mean()
+    with pytest.raises(ValueError, match="dyn_material"):
+        wall.render([cam], q, dyn_kind=[SPHERE], dyn_pos=[[2, 0, CAM_Z]], dyn_size=[[0.3] * 3],
+                    dyn_material=dict(colour=1.0))
+
+
+def test_rolling_shutter_edge_rows_shift_linearly_in_both_eyes(device):
+    from sensor_cases import CAM_Z, edge_scene, near_columns
+
+    intr = Intrinsics.from_fov(160, 120, 72.0)
+    b, D = 0.075, 8
+    z_near = intr.fx * b / D  # a whole-pixel disparity on the near wall
+    kind, pos, quat, params, obj = edge_scene(z_near, 3.0)
+    r = StereoRenderer(kind, pos, quat, params, obj, [0.7, 0.5], [1234, 4321], intr, device=device)
+    q = optical_quat_from_yaw([0.0])
+    p0 = np.array([0.0, 0.0, CAM_Z])
+    s = 0.2  # metres along optical +x (world -y) during the read-out: f s / z_near = 21 px
+    p1 = p0 + np.array([0.0, -s, 0.0])
+    fr = r.render([p0], q, cam_pos_end=[p1], cam_quat_end=q, ambient=1.0)
+    rows = np.arange(intr.height)
+    cam_x = s * rows / (intr.height - 1)
+    for depth, ox in ((fr.depth[0], 0.0), (fr.right_depth[0], b)):
+        got = (np.abs(depth - z_near) < 1e-3).sum(axis=1)  # pixels on the near wall's face
+        want = near_columns(intr, z_near, cam_x + ox)
+        assert np.abs(got - want).max() <= 1 and (got != want).mean() < 0.05
+        slope = np.polyfit(rows, got, 1)[0]
+        assert abs(slope - (-intr.fx * s / z_near / (intr.height - 1))) < 0.02 * abs(slope)
+    # Both eyes were read at the same row times: on the near wall, each right row is its left
+    # row shifted by exactly the disparity D, whatever the rolling-shutter displacement.
+    nl = near_columns(intr, z_near, cam_x + b)  # columns where both eyes see the near wall
+    for v in range(0, intr.height, 7):
+        m = nl[v] - 2
+        np.testing.assert_allclose(fr.right[0][v, :m], fr.left[0][v, D:D + m], atol=0.5)
+    # A global shutter keeps the edge straight.
+    g = r.render([p0], q, ambient=1.0)
+    assert len(set(((g.depth[0] > 0) & (g.depth[0] < 2.0)).sum(axis=1))) == 1
+
+
+def test_rolling_shutter_right_eye_rows_follow_the_rotated_baseline(device):
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from rapid_kernels.shapes import quat_to_matrix
+    from sensor_cases import CAM_Z, edge_scene
+
+    intr = Intrinsics.from_fov(48, 36, 72.0)
+    r = StereoRenderer(*edge_scene(1.2, 3.0), [0.7, 0.5], [1234, 4321], intr, device=device)
+    p0, p1 = np.array([0.0, 0.1, CAM_Z]), np.array([0.1, -0.2, CAM_Z + 0.05])
+    q0, q1 = optical_quat_from_yaw([0.1])[0], optical_quat_from_yaw([-0.3])[0]  # a fast yaw over the read-out
+    fr = r.render([p0], [q0], cam_pos_end=[p1], cam_quat_end=[q1])
+    slerp = Slerp([0, 1], Rotation.from_quat([q0, q1]))
+    for row in (0, 9, 20, 35):
+        a = row / 35
+        qa = slerp([a]).as_quat()
+        pa = p0 * (1 - a) + p1 * a
+        st = r.render([pa], qa)  # a global-shutter pair from this row's pose
+        np.testing.assert_allclose(fr.depth[0, row], st.depth[0, row], atol=2e-4)
+        np.testing.assert_allclose(fr.right_depth[0, row], st.right_depth[0, row], atol=2e-4)
+        np.testing.assert_allclose(fr.right[0, row], st.right[0, row], atol=0.5)
+        # The right eye sits one baseline along this row's own optical x.
+        right = r.depth.render([pa + quat_to_matrix(qa)[:, :, 0] * 0.075], qa)[0]
+        np.testing.assert_allclose(fr.right_depth[0, row], right[0, row], atol=2e-4)
