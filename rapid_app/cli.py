@@ -1,6 +1,6 @@
 """``rapid-app``: command-line entry point.
 
-Commands built so far: ``scenes``, ``config show``, ``bench``. Exit codes: 0 success,
+Commands: ``generate``, ``scenes``, ``config show``, ``bench``. Exit codes: 0 success,
 2 bad input (argument, config value, unwritable output), 1 unexpected failure.
 """
 
@@ -39,6 +39,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "vision-based quadrotor navigation.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    ge = sub.add_parser("generate", help="generate the expert dataset (resumable)",
+                        description="Fly the expert through procedurally generated maps with the controller in "
+                                    "the loop and write HDF5 shards with a Parquet index. Running it again on the "
+                                    "same directory resumes.")
+    ge.add_argument("--out", default=None, metavar="DIR", help="dataset directory (default: config generate.out)")
+    ge.add_argument("--maps", type=int, default=None, help="number of maps (default: config scenes.num_maps)")
+    ge.add_argument("--family", action="append", choices=FAMILIES, metavar="FAMILY",
+                    help="restrict to these families (repeatable; default: all, Table 10 shares)")
+    ge.add_argument("--max-episodes", type=int, default=None, help="stop after this many committed episodes")
+    _common(ge)
 
     sc = sub.add_parser("scenes", help="generate scenes; write the registry and top-down PNGs",
                         description="Generate procedural scenes from (family, seed), append them to "
@@ -161,6 +172,35 @@ def cmd_config(args) -> int:
     return 0
 
 
+def cmd_generate(args) -> int:
+    from .dataset.writer import DatasetError
+    from .pipeline.run import generate
+
+    over = list(args.overrides)
+    if args.maps is not None:
+        if args.maps < 1:
+            raise UsageError(f"--maps: {args.maps} must be >= 1")
+        over.append(f"scenes.num_maps={args.maps}")
+    if args.max_episodes is not None:
+        if args.max_episodes < 0:
+            raise UsageError(f"--max-episodes: {args.max_episodes} must be >= 0")
+        over.append(f"generate.max_episodes={args.max_episodes}")
+    if args.family:
+        over.append(f"generate.families=[{','.join(args.family)}]")
+    cfg = load_config(args.config, over)
+    bad = [f for f in cfg.generate.families if f not in FAMILIES]
+    if bad:
+        raise UsageError(f"generate.families: unknown {bad}; families: {', '.join(FAMILIES)}")
+    out = args.out or cfg.generate.out
+    _writable_dir(out)
+    device = _device(args, cfg)
+    try:
+        generate(cfg, device=device, out=out)
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import GROUPS, REGISTRY, cases, expand, format_table, run_benchmarks  # noqa: F401
 
@@ -206,7 +246,7 @@ def _device_name(device: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench}
+    handlers = {"generate": cmd_generate, "scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench}
     try:
         import rapid_kernels  # noqa: F401  (quiet Warp before first use)
 

@@ -106,26 +106,28 @@ def _cone_kernel(
     # Data in:
     apex_in: wp.array(dtype=wp.vec3),
     dir_in: wp.array(dtype=wp.vec3),
+    map_in: wp.array(dtype=wp.int32),
     length: float,
     cos_half: float,
     reach: int,
     # Out:
     dclear_out: wp.array(dtype=float),
 ):
-    # One thread per (map, voxel offset within the cone's bounding cube around the apex):
+    # One thread per (cone, voxel offset within the cone's bounding cube around the apex):
     # voxel centres inside the cone contribute their ESDF value to an atomic minimum.
     b, a, c, e = wp.tid()
     nx = dims[0]
     ny = dims[1]
     nz = dims[2]
+    m = map_in[b]
     apex = apex_in[b]
-    base = (apex - origins[b]) / res - wp.vec3(0.5, 0.5, 0.5)
+    base = (apex - origins[m]) / res - wp.vec3(0.5, 0.5, 0.5)
     i = int(wp.round(base[0])) + a - reach
     j = int(wp.round(base[1])) + c - reach
     k = int(wp.round(base[2])) + e - reach
     if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
         return
-    x = origins[b] + (wp.vec3(float(i), float(j), float(k)) + wp.vec3(0.5, 0.5, 0.5)) * res
+    x = origins[m] + (wp.vec3(float(i), float(j), float(k)) + wp.vec3(0.5, 0.5, 0.5)) * res
     r = x - apex
     dist = wp.length(r)
     if dist > length:
@@ -135,7 +137,7 @@ def _cone_kernel(
     if nd > 1.0e-6 and dist > 1.0e-6:
         if wp.dot(r, d) < cos_half * dist * nd:
             return
-    wp.atomic_min(dclear_out, b, esdf[b * nx * ny * nz + (i * ny + j) * nz + k])
+    wp.atomic_min(dclear_out, b, esdf[m * nx * ny * nz + (i * ny + j) * nz + k])
 
 
 class EsdfQuery:
@@ -179,20 +181,27 @@ class EsdfQuery:
         return dist.numpy(), grad.numpy()
 
     def cone_clearance(self, esdf, origins, apex, direction, *, length: float = 5.0, half_angle_deg: float = 30.0,
-                       empty: float = 1.0e9, out=None):
-        """d_clear of eq. 31: min ESDF over voxel centres in the forward cone of each map.
+                       empty: float = 1.0e9, map_index=None, out=None):
+        """d_clear of eq. 31: min ESDF over voxel centres in each forward cone.
 
-        apex (B, 3) m, direction (B, 3) (velocity; zero: the whole ball), length m,
-        half-angle deg. Maps with no voxel in the cone read ``empty``. Returns (B,) numpy.
+        apex (C, 3) m, direction (C, 3) (velocity; zero: the whole ball), length m,
+        half-angle deg; cone c reads map ``map_index[c]`` (default: map c, one cone per
+        map). Cones with no voxel inside read ``empty``. Returns (C,) numpy.
         """
         reach = int(math.ceil(length / self.res)) + 1
-        out = wp.full(self.batch, float(empty), dtype=float, device=self.device) if out is None else out
-        if out is not None:
-            out.fill_(float(empty))
-        wp.launch(_cone_kernel, dim=(self.batch, 2 * reach + 1, 2 * reach + 1, 2 * reach + 1),
+        ap = np.asarray(apex, np.float32).reshape(-1, 3)
+        c = ap.shape[0]
+        mi = np.arange(c, dtype=np.int32) if map_index is None else np.broadcast_to(
+            np.asarray(map_index, np.int32), (c,)).copy()
+        if c and (mi.min() < 0 or mi.max() >= self.batch):
+            raise ValueError(f"EsdfQuery.cone_clearance: map_index outside [0, {self.batch})")
+        out = wp.full(c, float(empty), dtype=float, device=self.device) if out is None else out
+        out.fill_(float(empty))
+        wp.launch(_cone_kernel, dim=(c, 2 * reach + 1, 2 * reach + 1, 2 * reach + 1),
                   inputs=[self._flat(esdf), self._origins(origins), self.res, self.dims,
-                          wp.array(np.asarray(apex, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device),
+                          wp.array(ap, dtype=wp.vec3, device=self.device),
                           wp.array(np.asarray(direction, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device),
+                          wp.array(mi, dtype=wp.int32, device=self.device),
                           float(length), float(math.cos(math.radians(half_angle_deg))), reach],
                   outputs=[out], device=self.device)
         return out.numpy()

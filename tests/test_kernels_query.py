@@ -76,6 +76,15 @@ def test_cone_clearance_matches_brute_force(device):
             inside &= (cosang >= math.cos(math.radians(30))) | (dist < 1e-6)
         want = esdf[b].reshape(-1)[inside].min()
         assert got[b] == pytest.approx(want, abs=1e-6)
+    # Many cones on chosen maps (several drones sharing one map): cone c reads map_index[c].
+    mi = np.array([2, 2, 0, 3, 1, 2])
+    ap = origins[mi] + np.array([4.0, 4.0, 1.5]) + rng.uniform(-1, 1, (6, 3))
+    dr = rng.normal(size=(6, 3))
+    got = q.cone_clearance(esdf, origins, ap, dr, length=3.0, half_angle_deg=30.0, map_index=mi)
+    for c in range(6):
+        one = q.cone_clearance(esdf, origins, np.repeat(ap[c:c + 1], 4, 0), np.repeat(dr[c:c + 1], 4, 0),
+                               length=3.0, half_angle_deg=30.0)
+        assert got[c] == one[mi[c]]
 
 
 def test_last_centre_single_voxel_axis_and_size_checks(device):

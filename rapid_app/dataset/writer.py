@@ -337,11 +337,7 @@ class DatasetWriter:
         ok, reason = episode_qc(meta, ep.steps, min_duration_s=self.min_duration_s,
                                 min_valid_ratio=self.min_valid_ratio)
         if not ok:
-            self.rejected[ep_id] = reason
-            with open(self.meta_dir / "rejected.jsonl", "a") as f:
-                f.write(json.dumps({"episode_id": ep_id, "reason": reason}) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
+            self.reject(ep_id, reason)
             return False, reason
         path = self.root / "staging" / f"ep_{ep_id}.h5"
         tmp = path.with_name(path.name + ".tmp")
@@ -357,6 +353,17 @@ class DatasetWriter:
         self._add_pending(ep_id, path, meta, size, seq)
         self.flush(final=False)
         return True, "valid"
+
+    def reject(self, ep_id: str, reason: str):
+        """Record that episode ``ep_id`` is not in the dataset and why (QC, or no plan):
+        counted in the statistics and not attempted again on resume."""
+        if ep_id in self.done_ids:
+            raise ValueError(f"episode {ep_id} is already in the dataset")
+        self.rejected[ep_id] = reason
+        with open(self.meta_dir / "rejected.jsonl", "a") as f:
+            f.write(json.dumps({"episode_id": ep_id, "reason": reason}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
 
     def flush(self, *, final: bool = False):
         """Write shards from staged episodes: full shards only, or everything if ``final``."""

@@ -32,17 +32,22 @@ def _or_into(static_in: wp.array(dtype=wp.uint8), dyn_in: wp.array3d(dtype=wp.ui
 
 
 class GlobalMap:
-    """Global ESDF of a scene on one device. grid covers the map at ``resolution`` m."""
+    """Global ESDF of a scene on one device. grid covers the map at ``resolution`` m;
+    ``margin`` m grows the shapes before voxelising (see __init__)."""
 
     def __init__(self, scene, resolution: float = 0.2, *, truncation: float = 4.0, device: str = "cpu",
-                 height: float | None = None):
+                 height: float | None = None, margin: float = 0.0):
         self.scene = scene
         self.device = device
         lo, hi = scene.bounds()
         if height is not None:  # a taller grid than the map (free above it), e.g. for benchmarks
             hi = np.array([hi[0], hi[1], float(height)])
         self.grid = GridSpec.covering(lo, hi, resolution)
-        self.static = scene.primitives(device).occupancy(self.grid).reshape((self.grid.num_voxels,))
+        # margin > 0 marks voxels whose centre is within margin of a shape: with half the
+        # voxel diagonal no shape thinner than a voxel (poles, signs) falls between centres.
+        self.margin = float(margin)
+        self.static = scene.primitives(device).occupancy(self.grid, margin=self.margin).reshape(
+            (self.grid.num_voxels,))
         self.state = wp.clone(self.static)
         self.esdf = IncrementalEsdf(self.grid.shape, resolution, truncation, device=device)
         self.esdf.update(self.state)

@@ -88,18 +88,23 @@ class ExpertActions:
         return pos[:, 0].astype(np.float64), pos[:, 1:].astype(np.float64), vel[:, 0].astype(np.float64)
 
     def extract(self, p0, waypoints, vel, psi, esdf, origins, res: float, shape, *, q_wxyz=None,
-                delta=None) -> ActionBatch:
+                delta=None, d_clear=None) -> ActionBatch:
         """Steps 2-6 of the module docstring. p0 (B, 3), waypoints (B, 20, 3) at 0.1 s, vel (B, 3),
         psi (B,) rad; esdf (B, nx, ny, nz) local maps (m, float32) with origins (B, 3) m;
-        q_wxyz (B, 4) and delta (B, 2) for the perturbation (both or neither)."""
+        q_wxyz (B, 4) and delta (B, 2) for the perturbation (both or neither); d_clear (B,) m
+        replaces the cone clearance read from ``esdf`` (eq. 31's thresholds of 3 and 6 m
+        need a map truncated beyond 6 m; the local maps stop at 2 m)."""
         from rapid_kernels.query import EsdfQuery
 
         a, P = self.a, self.p
         speed = np.linalg.norm(np.asarray(vel, np.float64), axis=1)
         flat = np.ascontiguousarray(esdf, np.float32).reshape(-1)
         q = EsdfQuery(shape, res, batch=self.B, device=self.device)
-        d_clear = q.cone_clearance(flat, origins, np.asarray(p0, np.float32), np.asarray(vel, np.float32),
-                                   length=a.cone_length, half_angle_deg=a.cone_half_angle_deg).copy()
+        if d_clear is None:
+            d_clear = q.cone_clearance(flat, origins, np.asarray(p0, np.float32), np.asarray(vel, np.float32),
+                                       length=a.cone_length, half_angle_deg=a.cone_half_angle_deg).copy()
+        else:  # given by the caller, e.g. read from a map with a longer truncation than the local one
+            d_clear = np.asarray(d_clear, np.float64).reshape(self.B)
         n = self.k.horizon(d_clear, speed, clear=a.horizon_clearance, fast=a.horizon_speed)
         v, wpts, _, _ = self.k.speed_profile(flat, origins, res, shape, waypoints, p0, n, speed, v_max=P.v_max,
                                              a_max=P.a_max, dt=a.dt, cap_to_path=a.speed_cap_to_path,

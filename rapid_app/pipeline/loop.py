@@ -1,0 +1,471 @@
+"""Controller-in-the-loop data collection for one map (spec Algorithm 5, 4.2.2-4.2.3).
+
+A map job becomes episodes in three stages:
+
+1. ``plan_map``: the scene, its privileged ESDF, 5-10 start-goal pairs and for each pair
+   up to K homotopy classes (topological roadmap -> guided kinodynamic A* -> gated
+   B-spline, Algorithm 4). Each feasible class is one episode; its id is deterministic.
+2. ``fly``: every planned episode of the map flies at once as one fleet (one drone a
+   Newton world), on the time grid of DESIGN.md: physics 500 Hz, control 50 Hz, sensing
+   and logging 20 Hz, local replanning 10 Hz. Per logging step: the camera renders from
+   the true pose (stereo + SGM or analytic depth, delayed 50 ms), the local map integrates
+   the frame at the VIO pose and updates its ESDF and BEV, the temporal state is built,
+   every second step the fleet replans on its local maps (batched) and the controller
+   gets the new plan, and the step's record is taken. A drone stops logging at its
+   terminal state (goal within 1 m, true clearance below 0.3 m, 60 s, emergency stop).
+3. the records become :class:`rapid_app.dataset.Episode` objects for the writer, which
+   runs the episode QC of 9.2.
+
+Frames: world ENU, body FLU, camera optical (x right, y down, z forward) looking along
+body x; quaternions xyzw inside, [w, x, y, z] in the dataset.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rapid_kernels import bspline as bs
+
+from ..config import Config
+from ..dataset.qc import difficulty
+from ..dataset.schema import QC_FLAGS, TERMINAL_TYPES, Schema, episode_uuid
+from ..dataset.writer import Episode
+from .workplan import MapJob
+
+# Body FLU -> camera optical: optical x = -body y, optical y = -body z, optical z = body x.
+_R_BODY_OPT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def quat_mul(a, b):
+    """Hamilton product of xyzw quaternions, broadcast over leading axes."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, np.float64), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], -1)
+
+
+def quat_rotate(q, v):
+    """Rotate vectors v (..., 3) by xyzw quaternions q (..., 4)."""
+    q = np.asarray(q, np.float64)
+    u, w = q[..., :3], q[..., 3:4]
+    v = np.asarray(v, np.float64)
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_wxyz(q):
+    """xyzw -> [w, x, y, z] (the dataset convention, spec 5.5.2)."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 3:4], q[..., :3]], -1)
+
+
+def yaw_of(q):
+    x, y, z, w = np.moveaxis(np.asarray(q, np.float64), -1, 0)
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def yaw_quat(yaw):
+    yaw = np.asarray(yaw, np.float64)
+    z = np.zeros_like(yaw)
+    return np.stack([z, z, np.sin(0.5 * yaw), np.cos(0.5 * yaw)], -1)
+
+
+_Q_BODY_OPT = None
+
+
+def camera_pose(pos, quat, *, offset=(0.1, 0.0, 0.0)):
+    """Optical-frame pose (pos (N, 3), quat (N, 4) xyzw) of a body-mounted forward camera
+    ``offset`` m ahead of the body origin (body FLU)."""
+    global _Q_BODY_OPT
+    if _Q_BODY_OPT is None:
+        from rapid_kernels.shapes import quat_from_matrix
+
+        _Q_BODY_OPT = quat_from_matrix(_R_BODY_OPT)
+    return np.asarray(pos) + quat_rotate(quat, offset), quat_mul(quat, _Q_BODY_OPT)
+
+
+@dataclass
+class PlannedEpisode:
+    episode_id: str
+    pair_id: int
+    homotopy_id: int
+    start: np.ndarray
+    goal: np.ndarray
+    ctrl: np.ndarray  # global B-spline control points (n, 3) m, knot span dt
+    dt: float
+    lambda_obs: float
+    seed: int
+
+
+@dataclass
+class MapPlan:
+    job: MapJob
+    scene: object
+    gmap: object
+    dynamic: object
+    episodes: list = field(default_factory=list)
+    skipped: dict = field(default_factory=dict)  # episode id -> reason (no class, infeasible)
+
+
+def _pair_rng(job: MapJob, pair: int, salt: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([job.scene_seed, job.index, pair, salt]))
+
+
+def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", skip_ids=frozenset(), log=print) -> MapPlan:
+    """Stage 1: scene, privileged map, pairs, homotopy classes, global trajectories."""
+    from ..mapping.global_map import GlobalMap
+    from ..planning.bspline_opt import sample_lambda_obs
+    from ..planning.esdf_map import EsdfMap
+    from ..planning.topo import plan_classes
+    from ..scenes import generate_scene
+    from ..scenes.dynamic import empty, sample_dynamic_obstacles
+    from ..scenes.startgoal import sample_start_goal
+
+    scene = generate_scene(job.family, job.scene_seed, cfg.scenes)
+    res = cfg.planner.esdf_resolution
+    # The privileged map: shapes grown by half a voxel diagonal, so nothing thinner than a
+    # voxel falls between centres (conservative by at most that), truncated at 8 m so that
+    # eq. 30's 3 m and 6 m clearance thresholds can be read from it.
+    gmap = GlobalMap(scene, res, device=device, truncation=8.0, margin=0.5 * math.sqrt(3.0) * res)
+    emap = EsdfMap.from_global_map(gmap)
+    plan = MapPlan(job, scene, gmap, empty())
+    starts = []
+    for pair in range(job.num_pairs):
+        ids = [episode_uuid(job.family, job.scene_seed, pair, h) for h in range(1, job.classes_per_pair + 1)]
+        rng = _pair_rng(job, pair, 1)
+        start, goal = sample_start_goal(scene, rng, cfg.scenes, device=device)
+        starts.append((start, goal))
+        if all(i in skip_ids for i in ids):
+            continue
+        lam = sample_lambda_obs(_pair_rng(job, pair, 2), cfg.planner)
+        _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3), lambda_obs=lam,
+                                  family=job.family, max_classes=job.classes_per_pair, device=device)
+        found = {c.homotopy_id: c for c in classes}
+        for h, ep_id in enumerate(ids, start=1):
+            if ep_id in skip_ids:
+                continue
+            c = found.get(h)
+            if c is None:
+                plan.skipped[ep_id] = "no_homotopy_class"
+            elif not c.ok:
+                plan.skipped[ep_id] = "global_plan_infeasible"
+            else:
+                seed = int(np.random.SeedSequence([job.scene_seed, job.index, pair, h]).generate_state(1)[0])
+                plan.episodes.append(PlannedEpisode(ep_id, pair, h, np.asarray(start, float), np.asarray(goal, float),
+                                                    np.asarray(c.bspline.ctrl, float), float(c.bspline.dt), lam, seed))
+        log(f"map {job.index} ({job.family}/{job.scene_seed}) pair {pair}: {len(classes)} classes, "
+            f"{sum(c.ok for c in classes)} feasible")
+    # Moving obstacles (7.3): for dynamic_share of the maps, along the first pair's route.
+    if starts:
+        L = float(scene.bounds()[1][0] - scene.bounds()[0][0])
+        plan.dynamic = sample_dynamic_obstacles(cfg.scenes, _pair_rng(job, 0, 4), starts[0][0], starts[0][1], L=L,
+                                                speed=cfg.data.avg_velocity)
+    return plan
+
+
+@dataclass
+class _Track:
+    """Per-drone episode record (host lists, one entry per logging step)."""
+
+    steps: dict = field(default_factory=dict)
+    active: bool = True
+    terminal: str = "NONE"
+    t_ref: float = 0.0
+    replans: int = 0
+    bad_tracking: int = 0
+    frame_ok: list = field(default_factory=list)
+
+    def add(self, name, value):
+        self.steps.setdefault(name, []).append(np.asarray(value))
+
+
+def _plan_reference(ctrl, dt, t, yaw_prev, v_min=0.5):
+    """Sample a B-spline (n, 3) at times t (K,) from its start: p, v, a, j (K, 3), yaw and
+    yaw rate (K,) along the horizontal velocity (held below v_min m/s)."""
+    p, v, a, j = (x[0] for x in bs.evaluate_reference(ctrl, np.clip(t, 0.0, (len(ctrl) - 3) * dt), dt))
+    sp = np.hypot(v[:, 0], v[:, 1])
+    yaw = np.where(sp > v_min, np.arctan2(v[:, 1], v[:, 0]), np.nan)
+    # Hold the last heading where the plan is too slow to define one; unwrap for the controller.
+    last = yaw_prev
+    for k in range(len(yaw)):
+        if np.isnan(yaw[k]):
+            yaw[k] = last
+        else:
+            yaw[k] = last + math.remainder(yaw[k] - last, 2 * math.pi)
+        last = yaw[k]
+    yaw_rate = np.where(sp > v_min, (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(sp ** 2, 1e-9), 0.0)
+    return p, v, a, j, yaw, yaw_rate
+
+
+def _progress(ctrl, dt, pos, t_prev, window=2.0, step=0.02):
+    """Time on the global plan nearest to pos, searched forward from t_prev (monotone)."""
+    T = (len(ctrl) - 3) * dt
+    ts = np.arange(t_prev, min(T, t_prev + window) + 1e-9, step)
+    if ts.size == 0:
+        return T
+    p = bs.evaluate_reference(ctrl, ts, dt)[0][0]
+    return float(ts[int(np.argmin(np.linalg.norm(p - pos, axis=1)))])
+
+
+def _quat_rotate_inv(q, v):
+    qc = np.asarray(q, np.float64).copy()
+    qc[..., :3] *= -1.0
+    return quat_rotate(qc, v)
+
+
+def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print) -> list:
+    """Stage 2 + 3: fly every planned episode of the map as one fleet; returns Episodes."""
+    from rapid_kernels.camera import Intrinsics
+    from rapid_kernels.collision import CollisionMonitor
+    from rapid_kernels.query import EsdfQuery
+    from rapid_kernels.temporal import DepthHistory, MotionHistory
+
+    from ..mapping.local_map import LocalMapFleet
+    from ..planning.actions import ExpertActions
+    from ..planning.local import EMERGENCY_STOP, LocalReplanner
+    from ..sensors.depth_camera import DepthCamera
+    from ..sim.episode import sample_episode
+    from ..sim.fleet import QuadrotorFleet
+
+    eps = plan.episodes
+    n = len(eps)
+    if n == 0:
+        return []
+    d, p_cfg, s_cfg = cfg.data, cfg.planner, cfg.sensor
+    gm = plan.gmap
+    g = gm.grid
+    col = CollisionMonitor(n, gm.esdf.esdf, g.shape, g.resolution, [g.origin], threshold=cfg.sim.collision_distance,
+                           device=device)
+    params = sample_episode([e.seed for e in eps], cfg)
+    fleet = QuadrotorFleet(n, cfg=cfg, device=device, collision=col, seed=plan.job.scene_seed % (2**31 - 2))
+    starts = np.stack([e.start for e in eps])
+    goals = np.stack([e.goal for e in eps])
+    ctrl_g = [e.ctrl for e in eps]
+    dt_g = eps[0].dt
+    # Start heading: along the global plan's first half second.
+    head = np.stack([bs.evaluate_reference(c, np.array([min(0.5, (len(c) - 3) * dt_g)]), dt_g)[0][0, 0] for c in ctrl_g])
+    yaw0 = np.arctan2(head[:, 1] - starts[:, 1], head[:, 0] - starts[:, 0])
+    # 7.2.1: each episode flies its plan with its heading offset by delta_yaw ~ U(-0.3, 0.3)
+    # rad (the camera looks that much off the path); delta_roll is drawn and recorded, but
+    # a quadrotor's roll is the controller's to set, so it is not imposed.
+    pert = np.array([np.random.default_rng(e.seed).uniform(-d.perturbation_rad, d.perturbation_rad, 2)
+                     for e in eps])
+    yaw0 = yaw0 + pert[:, 1]
+    fleet.reset(params, pos=starts, yaw=yaw0)
+    # The estimate and the clearance exist from t = 0 (they are otherwise first written at
+    # the first control tick / physics step): the first replan starts from the drone.
+    fleet.odometry.update(fleet.state_0.body_q, fleet.state_0.body_qd, 0.0, fleet.controller.tick)
+    col.update(fleet.state_0.body_q, fleet.step_counter)
+    cam = DepthCamera(plan.scene, n, s_cfg, device=device, seed=plan.job.scene_seed % (2**31 - 2))
+    S = s_cfg.output_size
+    ci = cam.intr
+    intr_s = Intrinsics(ci.fx * S / ci.width, ci.fy * S / ci.height, ci.cx * S / ci.width, ci.cy * S / ci.height, S, S)
+    local = LocalMapFleet(n, device=device, esdf_method=cfg.planner.local_esdf_method
+                          if hasattr(cfg.planner, "local_esdf_method") else "wavefront")
+    lrp = LocalReplanner(n, map_shape=local.shape, resolution=local.res, truncation=local.trunc, cfg=p_cfg,
+                         mass=float(params.mass.mean()), device=device)
+    lrp.set_reference(ctrl_g)
+    lrp.set_lambda_obs(np.array([e.lambda_obs for e in eps]))
+    actions = ExpertActions(n, action=cfg.action, planner=p_cfg, device=device)
+    gq = EsdfQuery(g.shape, g.resolution, batch=1, device=device)
+    dh = DepthHistory(n, schema.K, intr_s, device=device, min_range=s_cfg.min_range, max_range=s_cfg.max_range)
+    mh = MotionHistory(n, schema.M, f_log=d.logging_hz, v_max=p_cfg.v_max, a_max=p_cfg.a_max,
+                       omega_max=p_cfg.omega_max, device=device)
+
+    phys_per_log = int(round(d.physics_hz / d.logging_hz))
+    ticks_per_log = d.controller_hz / d.logging_hz
+    replan_every = max(1, int(round(d.logging_hz / p_cfg.local_replan_hz)))
+    max_steps = int(math.ceil(d.timeout_s * d.logging_hz))
+    k_ref = int(round(p_cfg.horizon_s * d.controller_hz)) + 10
+    log_dt = 1.0 / d.logging_hz
+    tracks = [_Track() for _ in range(n)]
+    plan_ctrl = [None] * n
+    plan_t0 = np.zeros(n)
+    plan_costs = np.zeros((n, 4), np.float32)
+    plan_clear = np.zeros(n, np.float32)
+    plan_ok = np.zeros(n, bool)
+    yaw_ref_prev = yaw0.copy()
+    ref_tab = None
+    for k in range(max_steps + 1):
+        t = k * log_dt
+        alive = np.array([tr.active for tr in tracks])
+        if not alive.any():
+            break
+        if plan.dynamic.count:
+            gm.update_dynamic(plan.dynamic, t)
+        bq = fleet.state_0.body_q.numpy().copy()
+        bqd = fleet.state_0.body_qd.numpy().copy()
+        p_true, q_true, v_true = bq[:, :3], bq[:, 3:7], bqd[:, :3]
+        od = fleet.odometry
+        p_est, v_est, q_est = od.est_pos.numpy().copy(), od.est_vel.numpy().copy(), od.est_rot.numpy().copy()
+        omega = od.omega.numpy().copy()
+        speed = np.linalg.norm(v_true, axis=1)
+        # 1. sensing: the camera sees from where the drone really is.
+        cp, cq = camera_pose(p_true, q_true)
+        kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
+        depth = np.asarray(cam.step(cp, cq, frame=k, speed=speed, **kw))
+        delayed_ok = np.asarray(cam.delay.valid)
+        truth_valid = getattr(cam, "last_truth_valid", None)
+        # 2. mapping at the estimated pose (VIO), 3. the temporal state.
+        cpe, cqe = camera_pose(p_est, q_est)
+        local.update(p_est, depth, cpe, cqe, intr_s)
+        dh.push(depth, cpe, cqe)
+        seq = dh.aligned().numpy().copy()
+        v_body = _quat_rotate_inv(q_est, v_est)
+        hist = mh.push(p_est, v_body, q_est).numpy().copy()
+        bev = local.bev.numpy().copy()
+        # 4. local replanning at 10 Hz on the local maps (batched).
+        replanned = np.zeros(n, bool)
+        if k % replan_every == 0:
+            acc = np.zeros((n, 3))
+            for i in range(n):
+                if plan_ctrl[i] is not None:
+                    acc[i] = bs.evaluate_reference(plan_ctrl[i], np.array([t - plan_t0[i]]), lrp.dt)[2][0, 0]
+                tracks[i].t_ref = _progress(ctrl_g[i], dt_g, p_est[i], tracks[i].t_ref)
+            res = lrp.replan(alive, p_est, v_est, acc, np.array([tr.t_ref for tr in tracks]), local.esdf,
+                             local.origins)
+            tick = int(round(k * ticks_per_log))
+            if ref_tab is None:
+                ref_tab = [np.zeros((n, k_ref, 3)) for _ in range(4)] + [np.zeros((n, k_ref)), np.zeros((n, k_ref))]
+                offsets = np.zeros(n, np.int32)
+            tt = (np.arange(k_ref) + tick) / d.controller_hz - t
+            for i in np.flatnonzero(alive):
+                plan_ctrl[i] = res.ctrl[i]
+                plan_t0[i] = t
+                c = res.costs[i]
+                plan_costs[i] = (c[0], c[1], c[2], c[-1])
+                plan_clear[i] = res.clearance_min[i]
+                plan_ok[i] = res.final_code[i] == 0
+                replanned[i] = True
+                tracks[i].replans += 1
+                if res.status[i] == EMERGENCY_STOP:
+                    tracks[i].terminal = "EMERGENCY_STOP"
+                rows = _plan_reference(plan_ctrl[i], lrp.dt, np.maximum(tt, 0.0), yaw_ref_prev[i] - pert[i, 1])
+                rows[4][:] += pert[i, 1]
+                for dst, src in zip(ref_tab, rows):
+                    dst[i] = src
+                yaw_ref_prev[i] = rows[4][0]
+                offsets[i] = tick
+            fleet.set_reference(ref_tab[0], ref_tab[1], ref_tab[2], ref_tab[4], jerk=ref_tab[3],
+                                yaw_rate=ref_tab[5], offset=offsets)
+        # 5. the action: the current plan's waypoints at 0.1 s from now, adaptive horizon
+        # (eq. 30), speed profile (eqs. 33-37), cylindrical (Algorithm 9), padded to N.
+        nc = max(len(c) for c in plan_ctrl)
+        ctrl_arr = np.zeros((n, nc, 3))
+        for i, c in enumerate(plan_ctrl):
+            ctrl_arr[i, :len(c)] = c
+            ctrl_arr[i, len(c):] = c[-1]
+        p0, wps, vel0 = actions.sample(ctrl_arr, np.array([len(c) for c in plan_ctrl]), t - plan_t0, lrp.dt)
+        yaw_est = yaw_of(q_est)
+        # d_clear (eq. 31) from the privileged map: the local maps are truncated at 2 m, below
+        # eq. 30's thresholds (3 m, 6 m), so they would always give the short horizon.
+        d_clear = gq.cone_clearance(gm.esdf.esdf, [g.origin], p_est, v_est, length=cfg.action.cone_length,
+                                    half_angle_deg=cfg.action.cone_half_angle_deg, map_index=np.zeros(n, np.int32),
+                                    empty=8.0)
+        ab = actions.extract(p0, wps, vel0, yaw_est, local.esdf.numpy().reshape((n,) + local.shape), local.origins,
+                             local.res, local.shape, d_clear=d_clear)
+        # 6. safety, tracking, QC.
+        hit, _ = fleet.collisions()
+        dist_true = col.dist.numpy().copy()
+        ref_p, ref_v, ref_yaw = ref_tab[0], ref_tab[1], ref_tab[4]
+        row = np.clip(int(round(k * ticks_per_log)) - offsets, 0, k_ref - 1)
+        e_p = np.linalg.norm(ref_p[np.arange(n), row] - p_true, axis=1)
+        e_v = np.linalg.norm(ref_v[np.arange(n), row] - v_true, axis=1)
+        e_y = np.abs(np.remainder(ref_yaw[np.arange(n), row] - yaw_of(q_true) + np.pi, 2 * np.pi) - np.pi)
+        cur_valid = (depth > 0).mean(axis=(1, 2))
+        if truth_valid is not None:  # dropout relative to what the scene could return
+            cur_valid = np.where(truth_valid > 0, cur_valid / np.maximum(truth_valid, 1e-9), 1.0)
+        frame_ok = delayed_ok & (cur_valid >= 0.8)
+        thrust = fleet.controller.thrust.numpy().copy()
+        rates = fleet.controller.rate.numpy().copy()
+        for i in np.flatnonzero(alive):
+            tr = tracks[i]
+            tr.frame_ok.append(bool(frame_ok[i]))
+            tracking_ok = e_p[i] < 0.5 and e_v[i] < 1.0
+            tr.bad_tracking = 0 if tracking_ok else tr.bad_tracking + 1
+            if tr.terminal == "NONE":
+                if hit[i] >= 0:
+                    tr.terminal = "COLLISION"
+                elif np.linalg.norm(goals[i] - p_true[i]) < 1.0:
+                    tr.terminal = "GOAL_REACHED"
+                elif tr.bad_tracking > 5:
+                    tr.terminal = "EMERGENCY_STOP"
+                elif t >= d.timeout_s:
+                    tr.terminal = "TIMEOUT"
+            temporal_ok = len(tr.frame_ok) >= schema.K and all(tr.frame_ok[-schema.K:])
+            qc = [temporal_ok, bool(plan_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
+            rec = {
+                "t": t, "timestep": k, "depth_seq": seq[i], "odom/position": p_est[i], "odom/velocity_body": v_body[i],
+                "odom/quaternion": quat_wxyz(q_est[i]), "odom/angular_vel": omega[i],
+                "ground_truth/position": p_true[i], "ground_truth/velocity_world": v_true[i],
+                "ground_truth/quaternion": quat_wxyz(q_true[i]), "delta_history": hist[i],
+                "goal_vector": goals[i] - p_est[i], "action/delta_r": ab.dr[i], "action/delta_psi": ab.dpsi[i],
+                "action/waypoints": ab.waypoints_body[i], "action/num_valid": ab.n[i],
+                "action/valid": bool(plan_ok[i]),
+                "planning/costs": plan_costs[i], "planning/clearance_min": plan_clear[i],
+                "planning/replan_triggered": bool(replanned[i]), "control/body_rates": rates[i],
+                "control/thrust": thrust[i], "control/tracking_error": [e_p[i], e_v[i], e_y[i]],
+                "safety/min_distance": dist_true[i], "safety/collision_count": int(hit[i] >= 0),
+                "safety/collision_detected": bool(hit[i] >= 0), "qc_flags": qc,
+                "terminal_flags": tr.terminal != "NONE", "terminal_type": TERMINAL_TYPES.index(tr.terminal),
+            }
+            if schema.with_bev:
+                rec["local_esdf_bev"] = bev[i]
+            for name, v in rec.items():
+                tr.add(name, v)
+            if tr.terminal != "NONE":
+                tr.active = False
+        fleet.advance_physics(phys_per_log)
+    return [_episode(plan, eps[i], tracks[i], params, i, cfg, schema, device, pert[i]) for i in range(n)]
+
+
+def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg: Config, schema: Schema, device,
+             pert_i):
+    """Stage 3: one drone's record -> Episode (metadata of spec 8.1.1 + step arrays)."""
+    fm = schema.field_map()
+    steps = {name: np.stack(tr.steps[name]).astype(f.dtype) for name, f in fm.items()}
+    if tr.terminal == "NONE":  # ran out of steps without a terminal state: QC rejects it
+        steps["terminal_flags"][-1] = False
+    T = len(steps["t"])
+    pos = steps["ground_truth/position"].astype(np.float64)
+    seg = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    duration = float(steps["t"][-1] - steps["t"][0])
+    dist = float(seg.sum())
+    speeds = np.linalg.norm(steps["ground_truth/velocity_world"], axis=1)
+    avg = dist / duration if duration > 0 else 0.0
+    wind = float(np.linalg.norm(params.wind_mean[i]))
+    nmov = int(plan.dynamic.count)
+    diff = difficulty(plan.job.family, avg, nmov, wind, v_max=cfg.planner.v_max)
+    qc = steps["qc_flags"]
+    import newton
+
+    q0 = yaw_quat(yaw_of(steps["ground_truth/quaternion"][0][[1, 2, 3, 0]]))
+    meta = {
+        "episode_id": pe.episode_id, "scene_seed": plan.job.scene_seed, "scene_hash": plan.scene.scene_hash,
+        "scene_family": plan.job.family, "pair_id": pe.pair_id,
+        "sim_profile": {"engine": "newton", "engine_version": getattr(newton, "__version__", "?"),
+                        "physics_dt": 1.0 / cfg.data.physics_hz, "controller_hz": cfg.data.controller_hz,
+                        "logging_hz": cfg.data.logging_hz,
+                        "render_quality": f"{cfg.sensor.depth_mode} {cfg.sensor.width}x{cfg.sensor.height}",
+                        "device": str(device)},
+        "planner_profile": {"planner_type": "FastPlanner", "v_max": cfg.planner.v_max, "a_max": cfg.planner.a_max,
+                            "j_max": cfg.planner.j_max, "T_horizon": cfg.planner.horizon_s},
+        "controller_profile": {"controller_type": "Geometric", "K_p": params.kp[i].tolist(),
+                               "K_v": params.kv[i].tolist(), "K_R": params.kr[i].tolist(),
+                               "mass": float(params.mass[i]), "inertia": params.inertia[i].tolist(),
+                               "motor_tau": float(params.tau[i]),
+                               "perturbation_roll_yaw_rad": [float(v) for v in pert_i]},
+        "start_pose": {"position": pe.start.tolist(), "quaternion": quat_wxyz(q0).tolist()},
+        "goal_pose": {"position": pe.goal.tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0]},
+        "homotopy_id": pe.homotopy_id, "success": tr.terminal == "GOAL_REACHED",
+        "terminal_reason": tr.terminal, "absorbing_reward": 0.0, "duration": duration,
+        "distance_traveled": dist, "avg_speed": avg, "max_speed": float(max(speeds.max(), avg)),
+        "num_replans": int(tr.replans), "num_steps": T, **diff, "has_moving_obstacles": nmov > 0,
+        "num_moving_obstacles": nmov, "wind_speed": wind, "obstacle_cost_lambda": float(pe.lambda_obs),
+        "valid_step_ratio": float(qc.all(axis=1).mean()),
+    }
+    assert len(QC_FLAGS) == qc.shape[1]
+    return Episode(meta, steps)
