@@ -97,3 +97,106 @@ def test_step_returns_the_frame_captured_one_delay_earlier(device):
     np.testing.assert_array_equal(nodelay.step(pos, q, frame=0), cam.capture(pos, q, frame=0))
     with pytest.raises(ValueError, match="full_resolution"):
         cam.step(pos, q, full_resolution=True)
+
+
+# ---- moving obstacles and the rolling shutter in the camera stage --------------------------
+def _quiet(mode, **kw):
+    """A config whose artefacts are off, so frames show the geometry (and SGM's own errors)."""
+    return SensorConfig(depth_mode=mode, dropout=0.0, specular_dropout=0.0, textureless_dropout=0.0,
+                        edge_jump_m=100.0, rgb=False, rain=False, frame_delay_s=0.0, **kw)
+
+
+@pytest.mark.parametrize("mode", ["sgm", "analytic"])
+def test_moving_sphere_is_seen_at_its_position_at_t(device, mode):
+    from scipy import ndimage
+
+    from rapid_app.scenes.dynamic import LINEAR, SHAPE_SPHERE, DynamicObstacles
+    from rapid_kernels.shapes import optical_quat_from_yaw
+    from sensor_cases import CAM_Z, edge_scene_object, sphere_depth
+
+    sc = edge_scene_object(5.0, 6.0)  # walls far behind
+    cfg = _quiet(mode, width=320, height=240, sigma0=0.0, k_d=0.0)  # analytic: exact ray-cast depth
+    cam = DepthCamera(sc, 1, cfg, device=device, seed=5)
+    pos = np.array([[0.0, 0.0, CAM_Z]])
+    q = optical_quat_from_yaw([0.0])
+    # One sphere (r 0.35 m) 1.6 m ahead, moving 1 m/s towards world -y (optical +x, right).
+    dyn = DynamicObstacles(kind=np.array([LINEAR]), shape=np.array([SHAPE_SPHERE]), size=np.full((1, 3), 0.35),
+                           p0=np.array([[1.6, 0.25, CAM_Z]]), vel=np.array([[0.0, -1.0, 0.0]]), amp=np.zeros(1),
+                           omega=np.zeros(1), phase=np.zeros(1), direction=np.array([[1.0, 0.0, 0.0]]))
+    none = cam.capture(pos, q, frame=1, full_resolution=True)
+    assert not (none[(none > 0)] < 4.0).any()  # no obstacle: only the walls
+    masks = []
+    for t in (0.0, 0.5):
+        d = cam.capture(pos, q, frame=1, dyn=dyn, t=t, full_resolution=True)
+        # Row v is read v / (H - 1) of the 30 ms read-out after t: the obstacle has moved on by then.
+        row_t = t + cfg.rolling_shutter_s * np.arange(cfg.height) / (cfg.height - 1)
+        ref = np.stack([sphere_depth(cam.intr, pos[0], dyn.positions(rt)[0], 0.35)[v] for v, rt in enumerate(row_t)])
+        inner = ndimage.binary_erosion(ref > 0, iterations=6)  # away from the silhouette
+        valid = d[0][inner] > 0
+        rel = np.abs(d[0][inner][valid] - ref[inner][valid]) / ref[inner][valid]
+        print(mode, t, "valid", valid.mean(), "median rel", np.median(rel))
+        if mode == "analytic":
+            assert valid.all() and rel.max() < 1e-4
+        else:
+            # SGM's own error: on this dome it reads ~4 % far (about -0.4 px of disparity, the
+            # rendered pair itself is consistent to 0.06 grey levels; see docs/sensors.md).
+            assert valid.mean() > 0.8 and np.median(rel) < 0.06 and (rel < 0.15).mean() > 0.8
+            assert abs(np.median(d[0][inner][valid] - ref[inner][valid])) < 0.08
+        outside = ndimage.binary_dilation(ref > 0, iterations=6)
+        assert not (d[0][~outside] > 0).any() or (d[0][~outside][d[0][~outside] > 0] > 3.0).mean() > 0.98
+        masks.append(inner)
+    # The sphere moved 0.5 m right: where it was at t = 0 and is not at t = 0.5, the walls show.
+    d = cam.capture(pos, q, frame=1, dyn=dyn, t=0.5, full_resolution=True)
+    left_behind = masks[0] & ~ndimage.binary_dilation(masks[1], iterations=10)
+    assert left_behind.sum() > 500 and (d[0][left_behind][d[0][left_behind] > 0] > 4.0).mean() > 0.95
+    # step takes the obstacles too (no delay in this config: the frame of this tick).
+    np.testing.assert_array_equal(cam.step(pos, q, frame=1, dyn=dyn, t=0.5), cam.capture(pos, q, frame=1, dyn=dyn,
+                                                                                         t=0.5))
+
+
+@pytest.mark.parametrize("mode", ["sgm", "analytic"])
+def test_rolling_shutter_bends_a_vertical_edge_in_both_modes(device, mode):
+    from rapid_kernels.shapes import optical_quat_from_yaw
+    from sensor_cases import CAM_Z, edge_scene_object, near_columns
+
+    z_near = 1.0
+    sc = edge_scene_object(z_near, 3.0)
+    cfg = _quiet(mode, width=160, height=120, sigma0=0.0, k_d=0.0)  # 30 ms read-out (10.2.2)
+    cam = DepthCamera(sc, 1, cfg, device=device, seed=2)
+    pos = np.array([[0.0, 0.0, CAM_Z]])
+    q = optical_quat_from_yaw([0.0])
+    v = 7.0  # m/s along optical +x (world -y): 0.21 m over the read-out, f s / z = 23 px
+    d = cam.capture(pos, q, cam_vel=[[0.0, -v, 0.0]], full_resolution=True)[0]
+    rows = np.arange(cfg.height)
+    want = near_columns(cam.intr, z_near, v * cfg.rolling_shutter_s * rows / (cfg.height - 1))
+    near = (d > 0) & (d < 2.0)
+    # The edge of each row: one past the last near-wall pixel (holes inside do not matter).
+    got = np.array([np.flatnonzero(r).max() + 1 if r.any() else 0 for r in near])
+    ok = slice(3, -3)  # SGM's 5x5 census and median leave the border rows
+    err = np.abs(got[ok] - want[ok])
+    print(mode, "edge error px: max", err.max(), "mean", err.mean())
+    slope = np.polyfit(rows[ok], got[ok], 1)[0]
+    expect = -cam.intr.fx * v * cfg.rolling_shutter_s / z_near / (cfg.height - 1)
+    if mode == "analytic":
+        assert err.max() <= 1 and abs(slope - expect) < 0.02 * abs(expect)
+    else:
+        assert np.median(err) <= 1.0 and err.max() <= 4 and abs(slope - expect) < 0.1 * abs(expect)
+    # Hovering (no velocity) or no read-out time: a straight edge.
+    for c, kw in ((cam, {}), (DepthCamera(sc, 1, _quiet(mode, width=160, height=120, rolling_shutter_s=0.0,
+                                                          sigma0=0.0, k_d=0.0), device=device, seed=2),
+                              dict(cam_vel=[[0.0, -v, 0.0]]))):
+        g = c.capture(pos, q, full_resolution=True, **kw)[0]
+        gn = (g > 0) & (g < 2.0)
+        ge = np.array([np.flatnonzero(r).max() + 1 if r.any() else 0 for r in gn])[ok]
+        assert np.ptp(ge) <= (0 if mode == "analytic" else 2)
+
+
+def test_extrapolated_pose_turns_about_the_world_angular_velocity():
+    from rapid_app.sensors.depth_camera import extrapolate_pose
+    from rapid_kernels.shapes import optical_quat_from_yaw
+
+    q = optical_quat_from_yaw([0.2, -1.0])
+    p, qe = extrapolate_pose([[0, 0, 1.0], [1, 2, 3.0]], q, [[1.0, 0, 0], [0, 2.0, 0]], [[0, 0, 3.0], [0, 0, -1.0]],
+                             0.03)
+    np.testing.assert_allclose(p, [[0.03, 0, 1.0], [1, 2.06, 3.0]])
+    np.testing.assert_allclose(np.abs(np.sum(qe * optical_quat_from_yaw([0.29, -1.03]), axis=1)), 1.0, atol=1e-12)

@@ -16,6 +16,17 @@ fog, rain, and its own shot + read noise). ``step`` runs ``capture`` through the
 ``frame_delay_s`` ring buffer: what the policy sees at tick t is the frame captured at
 t - delay (zeros, "no return", until a drone has a delayed frame; see
 ``rapid_kernels.delay``).
+
+Moving obstacles (``dyn``, a :class:`~rapid_app.scenes.dynamic.DynamicObstacles`, at the
+frame time ``t``) are rendered in both eyes, shaded with the stereo renderer's default
+obstacle material, so both depth modes see them. Rolling shutter (10.2.2,
+``rolling_shutter_s``, 30 ms): a frame's time ``t`` and pose are those of its first row;
+row v is read ``v / (H - 1) * rolling_shutter_s`` later. The caller gives the camera's
+velocity ``cam_vel`` (world, m/s) and angular velocity ``cam_omega`` (world, rad/s), and
+the last row's pose is extrapolated at constant velocity (what the simulator knows at
+the capture tick, and it follows the configured read-out; rows in between interpolate);
+the obstacles are taken at ``t`` and ``t + rolling_shutter_s``. Without velocities, or
+with ``rolling_shutter_s = 0``, the shutter is global.
 """
 
 from __future__ import annotations
@@ -27,9 +38,36 @@ from rapid_kernels.delay import FrameDelay, delay_frames
 from rapid_kernels.noise import NoiseParams, add_depth_noise, edge_fatten, motion_blur, textureless_dropout
 from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
 from rapid_kernels.rain import RainParams
+from rapid_kernels.shapes import quat_from_axis_angle, quat_mul
 from rapid_kernels.stereo import StereoRenderer, add_image_noise
+from rapid_kernels.types import BOX, SPHERE
 
 from ..config import SensorConfig
+from ..scenes.dynamic import SHAPE_SPHERE
+
+
+def extrapolate_pose(cam_pos, cam_quat, cam_vel, cam_omega, dt: float):
+    """Pose dt (s) later at constant velocity: position (N, 3) m + cam_vel (N, 3) m/s * dt,
+    orientation (N, 4) xyzw turned by exp(cam_omega dt) with cam_omega (N, 3) rad/s in the
+    world frame (left-multiplied). Either velocity may be None (zero)."""
+    p = np.asarray(cam_pos, np.float64).reshape(-1, 3)
+    q = np.asarray(cam_quat, np.float64).reshape(p.shape[0], 4)
+    if cam_vel is not None:
+        p = p + np.asarray(cam_vel, np.float64).reshape(p.shape) * dt
+    if cam_omega is not None:
+        w = np.asarray(cam_omega, np.float64).reshape(p.shape) * dt
+        q = quat_mul(quat_from_axis_angle(w, np.linalg.norm(w, axis=1)), q)
+    return p, q
+
+
+def obstacle_args(dyn, t: float, readout_s: float = 0.0) -> dict:
+    """DepthRenderer/StereoRenderer moving-obstacle arguments of ``dyn`` (DynamicObstacles
+    or None) for a frame whose first row is read at t (s) and last row readout_s later."""
+    if dyn is None or dyn.count == 0:
+        return {}
+    kind = np.where(np.asarray(dyn.shape) == SHAPE_SPHERE, SPHERE, BOX).astype(np.int32)
+    return dict(dyn_kind=kind, dyn_pos=dyn.positions(t), dyn_size=np.asarray(dyn.size, np.float64),
+                dyn_pos_end=dyn.positions(t + readout_s) if readout_s > 0.0 else None)
 
 
 class DepthCamera:
@@ -61,14 +99,24 @@ class DepthCamera:
                            p_drop=c.dropout, p_specular=c.specular_dropout, specular_metallic=c.specular_metallic,
                            min_range=c.min_range, max_range=c.max_range)
 
-    def capture(self, cam_pos, cam_quat, *, frame: int = 0, speed=None, exclude_obj=None, full_resolution=False):
-        """cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames; speed (N,) m/s
-        for motion blur. Returns depth (N, out, out) (or (N, H, W) with full_resolution)."""
+    def capture(self, cam_pos, cam_quat, *, frame: int = 0, speed=None, exclude_obj=None, full_resolution=False,
+                dyn=None, t: float = 0.0, cam_vel=None, cam_omega=None):
+        """cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames (at the first
+        row's read-out); speed (N,) m/s for motion blur; exclude_obj (N,) each camera's own
+        body object id. dyn: DynamicObstacles (or None), placed at t (s). cam_vel (N, 3) m/s
+        and cam_omega (N, 3) rad/s (world frame): the camera's motion over the rolling-shutter
+        read-out (see the module docstring). Returns depth (N, out, out) (or (N, H, W) with
+        full_resolution), m, 0 = no data."""
         c = self.cfg
         dev = self.device
+        rs = float(c.rolling_shutter_s)
+        shutter = {}
+        if rs > 0.0 and (cam_vel is not None or cam_omega is not None):
+            pe, qe = extrapolate_pose(cam_pos, cam_quat, cam_vel, cam_omega, rs)
+            shutter = dict(cam_pos_end=pe, cam_quat_end=qe)
         fr = self.stereo.render(cam_pos, cam_quat, right=c.depth_mode == "sgm", rgb=c.rgb, fog=self.fog,
                                 exclude_obj=exclude_obj, rain=self.rain, rain_params=self.rain_params, seed=self.seed,
-                                frame=frame)
+                                frame=frame, **shutter, **obstacle_args(dyn, t, rs))
         left, obj = fr.left, fr.objects
         if c.rgb:
             # Its own noise stream (seed + 1): the RGB sensor is not the left mono sensor.
@@ -99,14 +147,16 @@ class DepthCamera:
             return depth
         return downsample_depth(depth, c.output_size, device=dev)
 
-    def step(self, cam_pos, cam_quat, **kw) -> np.ndarray:
+    def step(self, cam_pos, cam_quat, *, dyn=None, t: float = 0.0, **kw) -> np.ndarray:
         """capture(...) through the frame-delay ring: returns the (N, out, out) depth captured
         ``frame_delay_s`` earlier (round(delay * rate_hz) calls ago; zeros while a drone has
         none yet, see ``self.delay.valid``). Call once per sensor tick; keyword arguments as
-        for capture (full_resolution is not allowed: the ring holds output-size frames)."""
+        for capture, the moving obstacles ``dyn`` at this tick's time ``t`` and the camera
+        velocities for the rolling shutter included (full_resolution is not allowed: the
+        ring holds output-size frames)."""
         if kw.get("full_resolution"):
             raise ValueError("DepthCamera.step: full_resolution frames are not delayed; use capture")
-        return self.delay.push(self.capture(cam_pos, cam_quat, **kw))
+        return self.delay.push(self.capture(cam_pos, cam_quat, dyn=dyn, t=t, **kw))
 
     def reset(self, mask=None) -> None:
         """Start drones over (mask (N,) bool, all when None): their delayed frames are dropped."""
