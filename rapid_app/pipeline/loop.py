@@ -289,6 +289,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     plan_ok = np.zeros(n, bool)
     yaw_ref_prev = yaw0.copy()
     ref_tab = None
+    truth_hist = []
     for k in range(max_steps + 1):
         t = k * log_dt
         alive = np.array([tr.active for tr in tracks])
@@ -306,9 +307,13 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         # 1. sensing: the camera sees from where the drone really is.
         cp, cq = camera_pose(p_true, q_true)
         kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
-        depth = np.asarray(cam.step(cp, cq, frame=k, speed=speed, **kw))
+        # Rolling shutter: the camera's world velocity and angular velocity over the read-out.
+        w_world = quat_rotate(q_true, omega)
+        cam_vel = v_true + np.cross(w_world, cp - p_true)
+        depth = np.asarray(cam.step(cp, cq, frame=k, speed=speed, cam_vel=cam_vel, cam_omega=w_world, **kw))
         delayed_ok = np.asarray(cam.delay.valid)
-        truth_valid = getattr(cam, "last_truth_valid", None)
+        truth_hist.append(cam.last_truth_valid.copy())
+        truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay.frames)]  # truth of the delayed frame
         # 2. mapping at the estimated pose (VIO), 3. the temporal state.
         cpe, cqe = camera_pose(p_est, q_est)
         local.update(p_est, depth, cpe, cqe, intr_s)
@@ -375,10 +380,11 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         e_p = np.linalg.norm(ref_p[np.arange(n), row] - p_true, axis=1)
         e_v = np.linalg.norm(ref_v[np.arange(n), row] - v_true, axis=1)
         e_y = np.abs(np.remainder(ref_yaw[np.arange(n), row] - yaw_of(q_true) + np.pi, 2 * np.pi) - np.pi)
+        # Sensor dropout (QC sensor_ok, < 20 %): measured returns relative to the pixels the
+        # scene could return (ray-cast truth), so sky and far space are not dropouts.
         cur_valid = (depth > 0).mean(axis=(1, 2))
-        if truth_valid is not None:  # dropout relative to what the scene could return
-            cur_valid = np.where(truth_valid > 0, cur_valid / np.maximum(truth_valid, 1e-9), 1.0)
-        frame_ok = delayed_ok & (cur_valid >= 0.8)
+        kept = np.where(truth_valid > 0.02, np.minimum(cur_valid / np.maximum(truth_valid, 1e-9), 1.0), 1.0)
+        frame_ok = delayed_ok & (kept >= 0.8)
         thrust = fleet.controller.thrust.numpy().copy()
         rates = fleet.controller.rate.numpy().copy()
         for i in np.flatnonzero(alive):

@@ -91,6 +91,7 @@ class DepthCamera:
         self.delay = FrameDelay(self.n, c.output_size, c.output_size, delay_frames(c.frame_delay_s, c.rate_hz),
                                 device=device)
         self.rgb = None  # (N, H, W, 3) uint8 of the last capture when cfg.rgb
+        self.last_truth_valid = None  # (N,) share of pixels with a true return in range, last capture
 
     def _noise(self, sigma: bool) -> NoiseParams:
         c = self.cfg
@@ -118,6 +119,9 @@ class DepthCamera:
                                 exclude_obj=exclude_obj, rain=self.rain, rain_params=self.rain_params, seed=self.seed,
                                 frame=frame, **shutter, **obstacle_args(dyn, t, rs))
         left, obj = fr.left, fr.objects
+        # Share of pixels the scene can return at all (ray-cast truth within range): sensor
+        # dropout is judged against it, not against sky or far space (QC sensor_ok, 9.1.2).
+        self.last_truth_valid = (np.asarray(fr.depth) > 0).mean(axis=(1, 2))
         if c.rgb:
             # Its own noise stream (seed + 1): the RGB sensor is not the left mono sensor.
             n, h, w = left.shape
