@@ -114,6 +114,36 @@ def occupancy_kernel(
     occ_out[i, j, k] = hit
 
 
+@wp.func
+def cell_min_distance(
+    prim_kind: wp.array(dtype=wp.int32),
+    prim_pos: wp.array(dtype=wp.vec3),
+    prim_rot: wp.array(dtype=wp.quat),
+    prim_params: wp.array(dtype=wp.vec4),
+    prim_obj: wp.array(dtype=wp.int32),
+    cell_start: wp.array(dtype=wp.int32),
+    cell_items: wp.array(dtype=wp.int32),
+    cell_base: int,
+    bin_origin: wp.vec3,
+    bin_size: float,
+    bins: wp.vec3i,
+    x: wp.vec3,
+    skip: int,
+    d_in: float,
+) -> float:
+    """min(d_in, signed distance (m) from world point x to the primitives listed in x's
+    cell), primitives of object ``skip`` ignored. ``cell_base`` offsets into ``cell_start``
+    so several binned sets can live in one concatenated CSR (0 for a single set)."""
+    d = d_in
+    c = cell_of(x, bin_origin, bin_size, bins)
+    if c >= 0:
+        for n in range(cell_start[cell_base + c], cell_start[cell_base + c + 1]):
+            p = cell_items[n]
+            if prim_obj[p] != skip:
+                d = wp.min(d, sdf_primitive(prim_kind[p], prim_pos[p], prim_rot[p], prim_params[p], x))
+    return d
+
+
 @wp.kernel
 def distance_kernel(
     # Model:
@@ -135,16 +165,8 @@ def distance_kernel(
     dist_out: wp.array(dtype=float),
 ):
     t = wp.tid()
-    x = points_in[t]
-    skip = exclude_in[t]
-    d = cutoff
-    c = cell_of(x, bin_origin, bin_size, bins)
-    if c >= 0:
-        for n in range(cell_start[c], cell_start[c + 1]):
-            p = cell_items[n]
-            if prim_obj[p] != skip:
-                d = wp.min(d, sdf_primitive(prim_kind[p], prim_pos[p], prim_rot[p], prim_params[p], x))
-    dist_out[t] = d
+    dist_out[t] = cell_min_distance(prim_kind, prim_pos, prim_rot, prim_params, prim_obj, cell_start, cell_items, 0,
+                                    bin_origin, bin_size, bins, points_in[t], exclude_in[t], cutoff)
 
 
 class PrimitiveSet:
@@ -239,6 +261,19 @@ class PrimitiveSet:
         )
         return out
 
+    def distance_binning(self, cutoff: float, bin_size: float = 2.0):
+        """The cell lists of distance queries exact up to ``cutoff`` (m): (cell_start,
+        cell_items) device arrays, bin origin (m, world), bin size (m), bins (3 ints).
+
+        The region is the shapes' bounds grown by the cutoff: a point outside it is farther
+        than the cutoff from every shape, so it correctly reads ``cutoff``.
+        """
+        if self.n:
+            lo, hi = self.lo.min(axis=0) - cutoff - 1e-3, self.hi.max(axis=0) + cutoff + 1e-3
+        else:
+            lo, hi = np.zeros(3), np.ones(3)
+        return self._binning(lo, hi, cutoff, bin_size)
+
     def distance(self, points, *, cutoff: float = 2.0, exclude_obj=None, bin_size: float = 2.0) -> np.ndarray:
         """Signed distance (m) from world points (M, 3) to the union of the primitives.
 
@@ -251,13 +286,7 @@ class PrimitiveSet:
         if m == 0:
             return np.zeros(0, dtype=np.float32)
         excl = np.full(m, -1, np.int32) if exclude_obj is None else np.asarray(exclude_obj, np.int32).reshape(m)
-        # Bin over the shapes' bounds grown by the cutoff: a point outside that region is
-        # farther than the cutoff from every shape, so it correctly reads ``cutoff``.
-        if self.n:
-            lo, hi = self.lo.min(axis=0) - cutoff - 1e-3, self.hi.max(axis=0) + cutoff + 1e-3
-        else:
-            lo, hi = np.zeros(3), np.ones(3)
-        start, items, borg, bsize, bins = self._binning(lo, hi, cutoff, bin_size)
+        start, items, borg, bsize, bins = self.distance_binning(cutoff, bin_size)
         out = wp.empty(m, dtype=float, device=self.device)
         wp.launch(
             distance_kernel,

@@ -1,6 +1,6 @@
 """A fleet of N quadrotors in Newton with the geometric controller in the loop (spec 3.6,
 7.4, 10.3). One Newton world per drone: drones never interact, and every drone may fly in
-its own scene (the collision test reads each drone's map).
+its own scene (the collision test reads each drone's scene set or map).
 
 Frames and units: world ENU (z up), body FLU; m, s, rad, N. Newton's ``body_q`` is
 (p, quat x y z w) of the body (COM at the body origin), ``body_qd`` the world-frame
@@ -12,7 +12,7 @@ unit that :meth:`QuadrotorFleet.capture` records into a graph:
     odometry (truth + VIO estimate) -> controller (eqs. 79-83) -> tick += 1
     repeat physics_hz / controller_hz times (default 10, i.e. 500 Hz):
         wind (eq. 51 + Dryden) -> actuators (clip, rate loop, motor lag) -> body_f
-        -> Newton SolverSemiImplicit step -> collision test (ESDF < 0.3 m) -> step += 1
+        -> Newton SolverSemiImplicit step -> collision test (distance < 0.3 m) -> step += 1
 
 Nothing in it allocates, copies to the host or branches on device data, so it is
 capturable with ``wp.ScopedCapture`` on CUDA (and on the CPU). Newton's semi-implicit
@@ -65,7 +65,9 @@ class QuadrotorFleet:
 
     Parameters (keyword-only besides n): ``cfg`` a :class:`rapid_app.config.Config`
     (sim, data and randomization sections; default the spec's values); ``device``;
-    ``collision`` a :class:`rapid_kernels.collision.CollisionMonitor` (or None: no test);
+    ``collision`` a :class:`rapid_kernels.collision.CollisionMonitor` (exact or ESDF mode;
+    None: no test), tested after every physics step in :meth:`step` (plain or captured) and
+    :meth:`advance_physics`;
     ``seed`` keys the wind turbulence and VIO noise streams.
     """
 
@@ -108,6 +110,9 @@ class QuadrotorFleet:
         self.odometry = Odometry(self.n, sigma_p=s.vio_sigma_pos, sigma_v=s.vio_sigma_vel, sigma_att=s.vio_sigma_att,
                                  sigma_b=s.vio_drift_walk, seed=seed + 1, device=device)
         self.collision = collision
+        if collision is not None:
+            # The exact monitor evaluates the moving obstacles at (step + 1) dt + t0.
+            collision.bind_clock(self.dt)
         self.step_counter = wp.zeros(1, dtype=wp.int32, device=device)
         self.graph = None
         self.open_loop = False
