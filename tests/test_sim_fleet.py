@@ -221,3 +221,46 @@ def test_physics_granular_stepping_equals_control_periods(device):
         outs.append((f.state_0.body_q.numpy().copy(), f.controller.tick.numpy().copy(), f.phys_steps))
     np.testing.assert_allclose(outs[0][0], outs[1][0], atol=1e-6)
     assert outs[0][1][0] == outs[1][1][0] == 20 and outs[0][2] == outs[1][2] == 200
+
+
+def test_moving_sphere_hits_the_hovering_drone_on_the_analytic_step(device):
+    """Exact monitor in the fleet: a 0.5 m sphere at 2 m/s along x passes 3 m from drone
+    0's hover point and through drone 1's; drone 2 hovers at drone 1's point in a scene
+    set without the sphere. Hit when |x_s(t)| - r < 0.3 m, i.e. at t = 1.1 s with obstacle
+    time t = (step + 1) dt + t0; the same step from plain launches, a replayed graph and
+    advance_physics."""
+    from rapid_app.scenes.dynamic import DynamicObstacles, empty
+    from rapid_kernels.collision import CollisionMonitor
+    from rapid_kernels.geometry import PrimitiveSet
+    from rapid_kernels.types import BOX
+
+    sphere = DynamicObstacles(kind=np.zeros(1, np.int32), shape=np.zeros(1, np.int32), size=np.full((1, 3), 0.5),
+                              p0=np.array([[-3.0, 3.0, 2.0]]), vel=np.array([[2.0, 0, 0]]), amp=np.zeros(1),
+                              omega=np.zeros(1), phase=np.zeros(1), direction=np.array([[1.0, 0, 0]]))
+    far = PrimitiveSet([BOX], [[30, 30, 1]], [[0, 0, 0, 1]], [[1, 1, 1, 0]], device=device)
+    start = np.array([[0.0, 0.0, 2.0], [0.0, 3.0, 2.0], [0.0, 3.0, 2.0]])
+    t0 = 0.2345  # the crossing falls between physics steps
+    outs = []
+    for mode in ("plain", "graph", "physics"):
+        mon = CollisionMonitor.exact(3, [far, far], [sphere, empty()], set_index=[0, 0, 1], t0=t0, cutoff=3.0,
+                                     device=device)
+        f = QuadrotorFleet(3, device=device, collision=mon)
+        f.reset(nominal_episode(3), pos=start)
+        if mode == "graph":
+            f.capture()
+        if mode == "physics":
+            for _ in range(13):
+                f.advance_physics(50)
+        else:
+            f.step(65)
+        hit, dmin = f.collisions()
+        outs.append((hit, dmin, mon.dist.numpy().copy()))
+        want = int(np.ceil((1.1 - t0) / f.dt)) - 1
+        assert hit[1] == want, (mode, hit, want)
+        assert hit[0] == -1 and hit[2] == -1
+        t_end = f.phys_steps * f.dt + t0
+        np.testing.assert_allclose(outs[-1][2][1], abs(-3.0 + 2.0 * t_end) - 0.5, atol=1e-3)  # hover holds
+        assert dmin[0] == pytest.approx(np.hypot(3.0, 0.0) - 0.5, abs=1e-3)
+    for o in outs[1:]:
+        np.testing.assert_array_equal(o[0], outs[0][0])
+        np.testing.assert_allclose(o[1], outs[0][1], atol=1e-6)
