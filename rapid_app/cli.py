@@ -202,7 +202,9 @@ def cmd_generate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import GROUPS, REGISTRY, cases, expand, format_table, run_benchmarks  # noqa: F401
+    from .bench import GROUPS, expand, format_table, load_cases, run_benchmarks
+
+    REGISTRY = load_cases()
 
     if args.list:
         for b in REGISTRY.values():

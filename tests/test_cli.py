@@ -115,3 +115,16 @@ def test_bench_mapping_group_runs_and_skips_heavy_sizes_on_cpu():
     r = run("bench", "esdf", "--repeats", "1", "--warmup", "0", "--no-peer", "--format", "json", "--device", "cpu")
     skipped = [x for x in json.loads(r.stdout)["results"] if "skipped" in x]
     assert [x["size"] for x in skipped] == ["500x500x100"]
+
+
+def test_bench_list_and_names_see_every_case_module():
+    """The CLI loads the same case modules as run_benchmarks: sim and planner benchmarks
+    are listed and can be named directly."""
+    r = run("bench", "--list")
+    assert r.returncode == 0
+    for name in ("sim-fleet", "local-replan", "gate", "global-plan", "voxelize"):
+        assert name in r.stdout, name
+    r = run("bench", "sim-fleet", "--size", "1:graph", "--repeats", "1", "--warmup", "0", "--device", "cpu",
+            "--format", "json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout)["results"][0]["benchmark"] == "sim-fleet"

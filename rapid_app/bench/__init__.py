@@ -70,6 +70,21 @@ def register(bench: Benchmark) -> Benchmark:
     return bench
 
 
+# Every module that registers benchmarks on import; the one place a new one is added.
+CASE_MODULES = ("cases", "planner_cases", "sim_cases")
+
+
+def load_cases() -> dict[str, Benchmark]:
+    """Import every case module in CASE_MODULES (each registers its benchmarks) and return
+    REGISTRY. The CLI's ``--list`` and name checks and :func:`run_benchmarks` both call
+    this, so they see the same benchmarks. Imports are cached: calling it twice is free."""
+    import importlib
+
+    for m in CASE_MODULES:
+        importlib.import_module(f"{__name__}.{m}")
+    return REGISTRY
+
+
 def _time(fn, device: str, repeats: int) -> list[float]:
     out = []
     for _ in range(repeats):
@@ -89,8 +104,7 @@ def _stats(ts: list[float]) -> dict:
 def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: int = 1, quick: bool = False,
                    sizes: list[str] | None = None, peer: bool = True) -> list[dict]:
     """Run the named benchmarks; returns one result row per (benchmark, size)."""
-    from . import cases, planner_cases  # noqa: F401  (registers the benchmarks)
-    from . import sim_cases  # noqa: F401  (registers the quadrotor fleet benchmark)
+    load_cases()
 
     rows = []
     for name in names:
