@@ -76,10 +76,10 @@ def test_unwritable_output_directory_exits_2(tmp_path):
 def test_help_reads_well():
     r = run("--help")
     assert r.returncode == 0 and "scenes" in r.stdout and "bench" in r.stdout and "config" in r.stdout
-    for cmd in ("scenes", "bench"):
+    for cmd in ("generate", "scenes", "bench"):
         r = run(cmd, "--help")
         assert r.returncode == 0 and "--device" in r.stdout
-    r = run("generate")  # not built yet, so not offered
+    r = run("view")  # not built yet, so not offered
     assert r.returncode == 2 and "invalid choice" in r.stderr
 
 
