@@ -206,3 +206,4 @@ generate:
   log_bev: true
   min_episode_s: 5.0
   min_valid_ratio: 0.95
+  expert_map_depth: analytic

@@ -264,6 +264,9 @@ class GenerateConfig:
     log_bev: bool = _f(True, choices=[True, False], doc="store the 100 x 100 local ESDF BEV per step")
     min_episode_s: float = _f(5.0, range=(0.0, 3600.0), doc="episode QC minimum duration (eq. 71)")
     min_valid_ratio: float = _f(0.95, range=(0.0, 1.0), doc="episode QC valid-step ratio (eq. 72)")
+    expert_map_depth: str = _f("analytic", choices=["analytic", "sensor"],
+                               doc="depth the expert's local map integrates: analytic (ray cast + eq. 77 noise + "
+                                   "artefacts) or sensor (the logged depth, e.g. SGM)")
 
 
 @dataclass

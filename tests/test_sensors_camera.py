@@ -200,3 +200,30 @@ def test_extrapolated_pose_turns_about_the_world_angular_velocity():
                              0.03)
     np.testing.assert_allclose(p, [[0.03, 0, 1.0], [1, 2.06, 3.0]])
     np.testing.assert_allclose(np.abs(np.sum(qe * optical_quat_from_yaw([0.29, -1.03]), axis=1)), 1.0, atol=1e-12)
+
+
+def test_sgm_mode_keeps_the_analytic_frame_of_the_same_render(device):
+    """keep_analytic: an sgm-mode capture also yields exactly the analytic-mode frame, and
+    step() delays it like the sensor frame (the generator's expert map can read it)."""
+    from rapid_app.config import SensorConfig
+    from rapid_app.scenes import generate_scene
+    from rapid_app.scenes.startgoal import free_camera_poses
+    from rapid_app.sensors.depth_camera import DepthCamera
+
+    scene = generate_scene("warehouse", 3)
+    pos, quat = free_camera_poses(scene, 2, seed=1)
+    base = dict(width=96, height=72, output_size=32)
+    ana = DepthCamera(scene, 2, SensorConfig(depth_mode="analytic", **base), device=device, seed=4)
+    sgm = DepthCamera(scene, 2, SensorConfig(depth_mode="sgm", **base), device=device, seed=4)
+    sgm.keep_analytic = True
+    want = [np.asarray(ana.capture(pos, quat, frame=f)).copy() for f in range(3)]
+    got, delayed = [], []
+    for f in range(3):
+        sgm.step(pos, quat, frame=f)
+        got.append(np.asarray(sgm.last_analytic).copy())
+        delayed.append(np.asarray(sgm.analytic_delayed).copy())
+    for f in range(3):
+        np.testing.assert_array_equal(got[f], want[f])
+    lag = sgm.delay.frames
+    for f in range(lag, 3):
+        np.testing.assert_array_equal(delayed[f], want[f - lag])

@@ -237,8 +237,8 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     d, p_cfg, s_cfg = cfg.data, cfg.planner, cfg.sensor
     gm = plan.gmap
     g = gm.grid
-    col = CollisionMonitor(n, gm.esdf.esdf, g.shape, g.resolution, [g.origin], threshold=cfg.sim.collision_distance,
-                           device=device)
+    col = CollisionMonitor.exact(n, plan.scene.primitives(device), plan.dynamic, threshold=cfg.sim.collision_distance,
+                                 cutoff=4.0, bin_size=2.0, device=device)
     params = sample_episode([e.seed for e in eps], cfg)
     fleet = QuadrotorFleet(n, cfg=cfg, device=device, collision=col, seed=plan.job.scene_seed % (2**31 - 2))
     starts = np.stack([e.start for e in eps])
@@ -260,6 +260,11 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     fleet.odometry.update(fleet.state_0.body_q, fleet.state_0.body_qd, 0.0, fleet.controller.tick)
     col.update(fleet.state_0.body_q, fleet.step_counter)
     cam = DepthCamera(plan.scene, n, s_cfg, device=device, seed=plan.job.scene_seed % (2**31 - 2))
+    # The expert's local map integrates the analytic frame of the same render (privileged,
+    # like its global map): SGM's phantom returns in dim, textureless scenes would otherwise
+    # stop it. The logged depth is always the sensor's (generate.expert_map_depth).
+    expert_analytic = cfg.generate.expert_map_depth == "analytic" and s_cfg.depth_mode != "analytic"
+    cam.keep_analytic = expert_analytic
     S = s_cfg.output_size
     ci = cam.intr
     intr_s = Intrinsics(ci.fx * S / ci.width, ci.fy * S / ci.height, ci.cx * S / ci.width, ci.cy * S / ci.height, S, S)
@@ -316,7 +321,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay.frames)]  # truth of the delayed frame
         # 2. mapping at the estimated pose (VIO), 3. the temporal state.
         cpe, cqe = camera_pose(p_est, q_est)
-        local.update(p_est, depth, cpe, cqe, intr_s)
+        local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cpe, cqe, intr_s)
         dh.push(depth, cpe, cqe)
         seq = dh.aligned().numpy().copy()
         v_body = _quat_rotate_inv(q_est, v_est)

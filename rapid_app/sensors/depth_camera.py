@@ -92,6 +92,13 @@ class DepthCamera:
                                 device=device)
         self.rgb = None  # (N, H, W, 3) uint8 of the last capture when cfg.rgb
         self.last_truth_valid = None  # (N,) share of pixels with a true return in range, last capture
+        # keep_analytic: each capture also keeps the analytic-mode frame of the same render
+        # (ray-cast depth + eq. 77 noise + the same artefacts) in last_analytic, and step()
+        # delays it like the sensor frame (analytic_delayed): the expert's own map can use it.
+        self.keep_analytic = False
+        self.last_analytic = None
+        self.analytic_delayed = None
+        self._analytic_delay = None
 
     def _noise(self, sigma: bool) -> NoiseParams:
         c = self.cfg
@@ -136,10 +143,21 @@ class DepthCamera:
             disp = self.sgm.disparity(left, right)
             depth = disparity_to_depth(disp, self.intr.fx, c.baseline, min_range=c.min_range, max_range=c.max_range,
                                        out_size=None, device=dev)
-            noise = self._noise(sigma=False)  # matching is the noise; dropouts on top
-        else:
-            depth = fr.depth
-            noise = self._noise(sigma=True)
+            if self.keep_analytic:  # exactly what analytic mode returns for this render
+                self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution)
+            return self._artefacts(depth, obj, left, frame, speed, False, full_resolution)
+        out = self._artefacts(fr.depth, obj, left, frame, speed, True, full_resolution)
+        if self.keep_analytic:
+            self.last_analytic = out
+        return out
+
+    def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool):
+        """The 10.2.2 model on a full-resolution depth: Gaussian noise (analytic mode only;
+        in sgm mode the matching is the noise), dropouts, textureless dropout, edge
+        fattening, motion blur, then the downsample to the output size."""
+        c = self.cfg
+        dev = self.device
+        noise = self._noise(sigma=sigma)
         depth = add_depth_noise(depth, obj, self.metallic, params=noise, illuminance_lux=self.illuminance,
                                 seed=self.seed, frame=frame, device=dev)
         depth = textureless_dropout(depth, left, grad_min=c.textureless_gradient, p_drop=c.textureless_dropout,
@@ -160,8 +178,17 @@ class DepthCamera:
         ring holds output-size frames)."""
         if kw.get("full_resolution"):
             raise ValueError("DepthCamera.step: full_resolution frames are not delayed; use capture")
-        return self.delay.push(self.capture(cam_pos, cam_quat, dyn=dyn, t=t, **kw))
+        out = self.delay.push(self.capture(cam_pos, cam_quat, dyn=dyn, t=t, **kw))
+        if self.keep_analytic:
+            if self._analytic_delay is None:
+                c = self.cfg
+                self._analytic_delay = FrameDelay(self.n, c.output_size, c.output_size, self.delay.frames,
+                                                  device=self.device)
+            self.analytic_delayed = self._analytic_delay.push(self.last_analytic)
+        return out
 
     def reset(self, mask=None) -> None:
         """Start drones over (mask (N,) bool, all when None): their delayed frames are dropped."""
         self.delay.reset(mask)
+        if self._analytic_delay is not None:
+            self._analytic_delay.reset(mask)
