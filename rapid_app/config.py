@@ -264,6 +264,10 @@ class GenerateConfig:
     log_bev: bool = _f(True, choices=[True, False], doc="store the 100 x 100 local ESDF BEV per step")
     min_episode_s: float = _f(5.0, range=(0.0, 3600.0), doc="episode QC minimum duration (eq. 71)")
     min_valid_ratio: float = _f(0.95, range=(0.0, 1.0), doc="episode QC valid-step ratio (eq. 72)")
+    cycle_families: bool = _f(False, choices=[True, False],
+                              doc="map i gets families[i % n] instead of Table 10's tier shares")
+    drones: int = _f(64, range=(1, 100000), doc="drones in flight at once: a map's episodes fly in fleets of at most "
+                                                "this many")
     expert_map_depth: str = _f("analytic", choices=["analytic", "sensor"],
                                doc="depth the expert's local map integrates: analytic (ray cast + eq. 77 noise + "
                                    "artefacts) or sensor (the logged depth, e.g. SGM)")
@@ -470,9 +474,13 @@ def _validate_cross(cfg: Config):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Load the packaged default, then ``path`` (YAML) on top, then ``key=value`` overrides."""
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None, *,
+                layers: list[str | Path] = ()) -> Config:
+    """Load the packaged default, then each of ``layers`` (YAML, e.g. a preset), then
+    ``path`` (YAML) on top, then ``key=value`` overrides."""
     data = default_config_dict()
+    for layer in layers:
+        data = _deep_merge(data, yaml.safe_load(Path(layer).read_text()) or {})
     if path is not None:
         p = Path(path)
         try:
@@ -517,6 +525,11 @@ def _deep_merge(base: dict, top: dict) -> dict:
         else:
             out[k] = v
     return out
+
+
+def preset_path(name: str) -> Path:
+    """A packaged config layer (rapid_app/configs/NAME.yaml)."""
+    return Path(__file__).parent / "configs" / f"{name}.yaml"
 
 
 def default_config_dict() -> dict:

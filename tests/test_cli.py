@@ -79,7 +79,7 @@ def test_help_reads_well():
     for cmd in ("generate", "scenes", "bench"):
         r = run(cmd, "--help")
         assert r.returncode == 0 and "--device" in r.stdout
-    r = run("view")  # not built yet, so not offered
+    r = run("fly")  # no such command
     assert r.returncode == 2 and "invalid choice" in r.stderr
 
 

@@ -57,6 +57,49 @@ def test_generate_writes_a_dataset_that_matches_the_schema(dataset):
     assert "map 1/1" in r.stdout
 
 
+def test_dataset_reads_back_with_h5py_and_pyarrow_alone(dataset):
+    """The format as documented (docs/dataset-format.md), read without our reader: index
+    rows match shard contents, time strictly increases (eq. 76), terminal only at the end,
+    and the actions agree with the positions flown (9.3.2)."""
+    import h5py
+    import hdf5plugin  # noqa: F401  (the LZ4 filter)
+    import pyarrow.parquet as pq
+
+    out, _ = dataset
+    idx = pq.read_table(out / "metadata" / "global_index.parquet").to_pylist()
+    assert idx
+    for row in idx:
+        with h5py.File(out / row["shard_path"], "r") as f:
+            ep_id = f["shard_metadata/episode_ids"][row["shard_offset"]].decode()
+            assert ep_id == row["episode_id"]
+            g = f[f"episodes/ep_{ep_id}"]
+            T = row["num_steps"]
+            assert g.attrs["num_steps"] == T and g.attrs["terminal_reason"] == row["terminal_reason"]
+            assert g["depth_seq"].shape == (T, 4, 64, 64) and g["depth_seq"].dtype == np.float32
+            assert g["odom/quaternion"].shape == (T, 4) and g["delta_history"].shape == (T, 8, 9)
+            assert g["local_esdf_bev"].shape == (T, 100, 100) and g["qc_flags"].shape == (T, 5)
+            assert g["action/delta_r"].shape == (T, 20) and g["action/waypoints"].shape == (T, 20, 3)
+            t = g["t"][:]
+            assert (np.diff(t) > 0).all()
+            term = g["terminal_flags"][:]
+            assert term[-1] and not term[:-1].any()
+            # 9.3.2: the first waypoint (0.1 s ahead, heading frame of the estimate at t)
+            # lands where the drone is 0.1 s later.
+            pos = g["odom/position"][:].astype(np.float64)
+            q = g["odom/quaternion"][:].astype(np.float64)  # w, x, y, z
+            yaw = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+            w = g["action/waypoints"][:, 0, :].astype(np.float64)
+            c, s_ = np.cos(yaw), np.sin(yaw)
+            world = pos + np.stack([c * w[:, 0] - s_ * w[:, 1], s_ * w[:, 0] + c * w[:, 1], w[:, 2]], 1)
+            later = g["ground_truth/position"][2:].astype(np.float64)
+            err = np.linalg.norm(world[:-2] - later, axis=1)
+            assert np.median(err) < 0.3, np.median(err)
+            nv = g["action/num_valid"][:]
+            dr = g["action/delta_r"][:]
+            assert all((dr[i, nv[i]:] == 0).all() for i in range(T))  # zero-padded beyond the horizon
+            assert (dr >= 0).all() and (dr <= 8.0 * 0.1 + 1e-5).all()  # Table 6: [0, v_max dt]
+
+
 def test_generate_resumes_without_duplicates(dataset):
     out, _ = dataset
     before = [row["episode_id"] for row in open_dataset(out).rows]
@@ -85,3 +128,40 @@ def test_generate_refuses_another_config_and_bad_input(dataset, tmp_path):
     assert r.returncode == 2
     r = _generate("--out", str(tmp_path / "y"), "--set", "generate.families=[moon]")
     assert r.returncode == 2 and "moon" in r.stderr
+
+
+def _episodes(root):
+    ds = open_dataset(root)
+    return {r["episode_id"]: ds.load(r["episode_id"]) for r in ds.rows}
+
+
+def test_killed_generate_resumes_to_the_uninterrupted_dataset(tmp_path):
+    """SIGKILL a run at several points, rerun until it finishes: the dataset equals an
+    uninterrupted run's, episode for episode and array for array."""
+    import signal
+    import time
+
+    cfg = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
+    cmd = [sys.executable, "-m", "rapid_app.cli", "generate", "--config", cfg, "--device", "cpu", "--out"]
+    ref = tmp_path / "ref"
+    r = subprocess.run(cmd + [str(ref)], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = tmp_path / "killed"
+    kills = 0
+    for delay in (5.0, 12.0, 19.0):
+        p = subprocess.Popen(cmd + [str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        if p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+            kills += 1
+        p.wait()
+    r = subprocess.run(cmd + [str(out)], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert kills >= 2
+    a, b = _episodes(ref), _episodes(out)
+    assert sorted(a) == sorted(b) and len(a) >= 1
+    for ep_id in a:
+        assert a[ep_id].meta == b[ep_id].meta
+        for k, v in a[ep_id].steps.items():
+            np.testing.assert_array_equal(v, b[ep_id].steps[k], err_msg=k)
+    assert not list(out.rglob("*.tmp"))

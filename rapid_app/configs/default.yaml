@@ -206,4 +206,6 @@ generate:
   log_bev: true
   min_episode_s: 5.0
   min_valid_ratio: 0.95
+  cycle_families: false
+  drones: 64
   expert_map_depth: analytic

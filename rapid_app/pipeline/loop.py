@@ -110,12 +110,19 @@ class MapPlan:
     skipped: dict = field(default_factory=dict)  # episode id -> reason (no class, infeasible)
 
 
+PAIR_TRIES = 3
+
+
 def _pair_rng(job: MapJob, pair: int, salt: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([job.scene_seed, job.index, pair, salt]))
 
 
-def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", skip_ids=frozenset(), log=print) -> MapPlan:
-    """Stage 1: scene, privileged map, pairs, homotopy classes, global trajectories."""
+def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> MapPlan:
+    """Stage 1: scene, privileged map, pairs, homotopy classes, global trajectories.
+
+    Always the whole map (every pair and class), so that the fleets a map's episodes fly
+    in are the same in a resumed run as in an uninterrupted one (noise streams are keyed
+    by the drone's place in its fleet)."""
     from ..mapping.global_map import GlobalMap
     from ..planning.bspline_opt import sample_lambda_obs
     from ..planning.esdf_map import EsdfMap
@@ -135,18 +142,20 @@ def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", skip_ids=frozense
     starts = []
     for pair in range(job.num_pairs):
         ids = [episode_uuid(job.family, job.scene_seed, pair, h) for h in range(1, job.classes_per_pair + 1)]
-        rng = _pair_rng(job, pair, 1)
-        start, goal = sample_start_goal(scene, rng, cfg.scenes, device=device)
-        starts.append((start, goal))
-        if all(i in skip_ids for i in ids):
-            continue
         lam = sample_lambda_obs(_pair_rng(job, pair, 2), cfg.planner)
-        _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3), lambda_obs=lam,
-                                  family=job.family, max_classes=job.classes_per_pair, device=device)
+        # Algorithm 4 line 10: a pair with no feasible class is drawn again (at most
+        # PAIR_TRIES times, each try from its own stream so the outcome is deterministic).
+        for attempt in range(PAIR_TRIES):
+            rng = _pair_rng(job, pair, 1 + 100 * attempt)
+            start, goal = sample_start_goal(scene, rng, cfg.scenes, device=device)
+            _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3 + 100 * attempt),
+                                      lambda_obs=lam, family=job.family, max_classes=job.classes_per_pair,
+                                      device=device)
+            if any(c.ok for c in classes):
+                break
+        starts.append((start, goal))
         found = {c.homotopy_id: c for c in classes}
         for h, ep_id in enumerate(ids, start=1):
-            if ep_id in skip_ids:
-                continue
             c = found.get(h)
             if c is None:
                 plan.skipped[ep_id] = "no_homotopy_class"
@@ -216,8 +225,9 @@ def _quat_rotate_inv(q, v):
     return quat_rotate(qc, v)
 
 
-def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print) -> list:
-    """Stage 2 + 3: fly every planned episode of the map as one fleet; returns Episodes."""
+def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, progress=None) -> list:
+    """Stage 2 + 3: fly every planned episode of the map as one fleet; returns Episodes.
+    progress(steps) is called after each logging step with the number of drones logged."""
     from rapid_kernels.camera import Intrinsics
     from rapid_kernels.collision import CollisionMonitor
     from rapid_kernels.query import EsdfQuery
@@ -300,8 +310,9 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         alive = np.array([tr.active for tr in tracks])
         if not alive.any():
             break
-        if plan.dynamic.count:
-            gm.update_dynamic(plan.dynamic, t)
+        # Moving obstacles reach the expert through its camera (local map) and the exact
+        # collision test; the privileged global ESDF stays the static one (global planning,
+        # d_clear), which saves re-stamping a map of up to 19 M voxels every step.
         bq = fleet.state_0.body_q.numpy().copy()
         bqd = fleet.state_0.body_qd.numpy().copy()
         p_true, q_true, v_true = bq[:, :3], bq[:, 3:7], bqd[:, :3]
@@ -430,6 +441,8 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
             if tr.terminal != "NONE":
                 tr.active = False
         fleet.advance_physics(phys_per_log)
+        if progress is not None:
+            progress(int(alive.sum()))
     return [_episode(plan, eps[i], tracks[i], params, i, cfg, schema, device, pert[i]) for i in range(n)]
 
 

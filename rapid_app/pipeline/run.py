@@ -57,6 +57,51 @@ def _check_same_config(root: Path, cfg: Config):
                            f"resume with the same config or use another directory")
 
 
+class Progress:
+    """Episodes done, simulated steps per second, success rate so far and an ETA: one
+    refreshed line on a terminal, nothing between the per-map log lines otherwise."""
+
+    def __init__(self, maps: int, log):
+        import sys
+
+        self.tty = sys.stdout.isatty()
+        self.maps, self.maps_done, self.log = maps, 0, log
+        self.t0 = time.perf_counter()
+        self.steps = 0
+        self.episodes = self.successes = self.committed = 0
+        self.work_maps = 0  # maps flown in this run (not skipped as done)
+
+    def tick(self, steps: int):
+        self.steps += steps
+        self._show()
+
+    def episode(self, success: bool, committed: bool):
+        self.episodes += 1
+        self.successes += success
+        self.committed += committed
+
+    def map_done(self, skipped: bool = False):
+        self.maps_done += 1
+        self.work_maps += not skipped
+        self._show()
+
+    def _show(self):
+        if not self.tty:
+            return
+        dt = max(time.perf_counter() - self.t0, 1e-9)
+        rate = f"{self.successes / self.episodes:.0%}" if self.episodes else "-"
+        eta = "-"
+        if self.work_maps:
+            left = (self.maps - self.maps_done) * dt / self.work_maps
+            eta = f"{left / 3600:.1f} h" if left > 5400 else f"{left / 60:.0f} min"
+        print(f"\r{self.maps_done}/{self.maps} maps, {self.committed} episodes ({rate} success), "
+              f"{self.steps / dt:.0f} steps/s, ETA {eta}   ", end="", flush=True)
+
+    def close(self):
+        if self.tty:
+            print()
+
+
 def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
     """Run the work plan of ``cfg`` into ``out`` (default cfg.generate.out); returns the
     dataset statistics. Ctrl-C or a kill leaves a consistent, resumable directory."""
@@ -77,6 +122,7 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
 
     say(f"generate: {len(jobs)} maps on {device}; {len(writer.rows)} episodes committed, {len(writer.pending)} "
         f"staged, {len(writer.rejected)} rejected/skipped so far")
+    progress = Progress(len(jobs), log)
     committed = len(writer.rows) + len(writer.pending)
     try:
         for job in jobs:
@@ -84,27 +130,41 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                 say(f"generate: reached generate.max_episodes = {g.max_episodes}")
                 break
             done = writer.done_ids | set(writer.rejected)
-            ids = job.episode_ids()
-            if all(i in done for i in ids):
+            if all(i in done for i in job.episode_ids()):
+                progress.map_done(skipped=True)
                 continue
             t0 = time.perf_counter()
-            plan = plan_map(job, cfg, device=device, skip_ids=frozenset(done), log=lambda m: None)
+            plan = plan_map(job, cfg, device=device, log=lambda m: None)
             writer.add_scene(plan.scene.scene_id, plan.scene.registry_entry())
             for ep_id, reason in plan.skipped.items():
-                writer.reject(ep_id, reason)
+                if ep_id not in done:
+                    writer.reject(ep_id, reason)
             t1 = time.perf_counter()
-            episodes = fly(plan, cfg, schema, device=device)
             outcomes: dict = {}
-            for ep in episodes:
-                ok, reason = writer.add(ep)
-                key = ep.meta["terminal_reason"] if ok else f"rejected:{reason}"
-                outcomes[key] = outcomes.get(key, 0) + 1
-                committed += ok
-            say(f"map {job.index + 1}/{len(jobs)} {job.family}/{job.scene_seed}: {len(plan.episodes)} flown "
-                f"({', '.join(f'{k} {v}' for k, v in sorted(outcomes.items())) or 'none'}), "
+            everything = plan.episodes
+            # Fleets of at most generate.drones, a fixed partition of the map's episodes, so a
+            # resumed run flies the same fleets (and draws the same noise) as an uninterrupted one.
+            for c0 in range(0, len(everything), g.drones):
+                chunk = everything[c0:c0 + g.drones]
+                if all(e.episode_id in done for e in chunk):
+                    continue
+                plan.episodes = chunk
+                for ep in fly(plan, cfg, schema, device=device, progress=progress.tick):
+                    if ep.meta["episode_id"] in done:
+                        continue  # finished before an interruption: flown again only to keep the fleet
+                    ok, reason = writer.add(ep)
+                    key = ep.meta["terminal_reason"] if ok else f"rejected:{reason}"
+                    outcomes[key] = outcomes.get(key, 0) + 1
+                    committed += ok
+                    progress.episode(ok and ep.meta["success"], ok)
+            plan.episodes = everything
+            progress.map_done()
+            say(f"map {job.index + 1}/{len(jobs)} {job.family}/{job.scene_seed}: {len(everything)} flown "
+                f"({', '.join(f'{k} {v}' for k, v in sorted(outcomes.items())) or 'none new'}), "
                 f"{len(plan.skipped)} without a feasible class; plan {t1 - t0:.1f} s, fly "
                 f"{time.perf_counter() - t1:.1f} s")
     finally:
+        progress.close()
         writer.close()
     stats = writer.stats()
     say(f"generate: done: {stats['episodes']} episodes in {stats['shards']} shards, {stats['rejected']} "
