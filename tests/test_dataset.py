@@ -182,3 +182,19 @@ def test_killed_writer_loses_and_duplicates_nothing(tmp_path):
     assert len(ids) == len(set(ids)) == n
     assert ds.verify() == []
     assert not list((tmp_path / "ds").rglob("*.tmp")) and not list((tmp_path / "ds" / "staging").iterdir())
+
+
+def test_corrupt_shard_on_resume_is_a_clear_error_and_nothing_is_touched(tmp_path):
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, SMALL, episodes_per_shard=1)
+    for s in range(3):
+        w.add(make_episode(SMALL, s, family="office"))
+    w.close()
+    shards = sorted((root / "shards").rglob("*.h5"))
+    assert len(shards) == 3
+    data = shards[1].read_bytes()
+    shards[1].write_bytes(data[: len(data) // 3])  # damaged after it was written
+    before = {p: p.read_bytes() for p in shards}
+    with pytest.raises(DatasetError, match=shards[1].name):
+        DatasetWriter(root, SMALL, episodes_per_shard=1)
+    assert {p: p.read_bytes() for p in shards} == before  # nothing rewritten or removed

@@ -6,7 +6,7 @@
 # 5-10 pairs x 3-5 classes, 640x480 stereo SGM): a job for a GPU node.
 scenes:
   num_maps: 10
-  start_goal_distance: [30.0, 40.0]
+  start_goal_distance: [40.0, 55.0]
 planner:
   global_trajectories_per_map: [1, 1]
   topo_paths: [1, 1]

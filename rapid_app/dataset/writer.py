@@ -245,9 +245,23 @@ class DatasetWriter:
             except Exception as e:  # noqa: BLE001 (pyarrow raises several types)
                 raise DatasetError(f"{idx} is not a readable Parquet index ({e})") from None
         indexed = {row["shard_path"] for row in self.rows}
+        by_shard: dict = {}
+        for row in self.rows:
+            by_shard.setdefault(row["shard_path"], {})[int(row["shard_offset"])] = row["episode_id"]
         for p in sorted(indexed):
             if not (r / p).exists():
                 raise DatasetError(f"the index names shard {p}, which does not exist in {r}")
+            # A shard is only ever renamed into place complete; one that does not open or
+            # disagrees with the index was damaged afterwards. Stop before writing anything.
+            try:
+                with h5py.File(r / p, "r") as f:
+                    ids = [x.decode() for x in f["shard_metadata/episode_ids"][()]]
+            except (OSError, KeyError) as e:
+                raise DatasetError(f"shard {r / p} is corrupt ({e}); restore or delete it (and its index rows) "
+                                   f"before resuming") from None
+            if any(off >= len(ids) or ids[off] != ep for off, ep in by_shard[p].items()):
+                raise DatasetError(f"shard {r / p} does not hold the episodes the index lists; restore it before "
+                                   f"resuming")
         added = False
         for shard in sorted((r / "shards").glob("*/*.h5")):
             rel = shard.relative_to(r).as_posix()

@@ -151,6 +151,10 @@ def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> Map
             _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3 + 100 * attempt),
                                       lambda_obs=lam, family=job.family, max_classes=job.classes_per_pair,
                                       device=device)
+            if not classes:
+                # No roadmap class (rooms and mazes: the detour leaves the sampling box):
+                # kinodynamic A* alone, guided by its geodesic heuristic, is class 1.
+                classes = _unguided_class(emap, start, goal, cfg, lam, device)
             if any(c.ok for c in classes):
                 break
         starts.append((start, goal))
@@ -173,6 +177,19 @@ def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> Map
         plan.dynamic = sample_dynamic_obstacles(cfg.scenes, _pair_rng(job, 0, 4), starts[0][0], starts[0][1], L=L,
                                                 speed=cfg.data.avg_velocity)
     return plan
+
+
+def _unguided_class(emap, start, goal, cfg: Config, lam: float, device: str) -> list:
+    from ..planning.bspline_opt import refine
+    from ..planning.kinodynamic import KinodynamicAstar, KinoParams
+    from ..planning.topo import ClassPlan
+
+    kino = KinodynamicAstar(emap, KinoParams.from_config(cfg.planner)).search(start, goal)
+    if not kino.ok:
+        return []
+    b = refine(kino, emap, cfg.planner, lambda_obs=lam, device=device)
+    path = kino.sample(0.1)[1]
+    return [ClassPlan(1, path, kino, b, b.ok, "unguided kinodynamic A* (no roadmap class)" if b.ok else b.reason)]
 
 
 @dataclass
