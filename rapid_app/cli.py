@@ -1,6 +1,6 @@
 """``rapid-app``: command-line entry point.
 
-Commands: ``generate``, ``scenes``, ``config show``, ``bench``. Exit codes: 0 success,
+Commands: ``generate``, ``scenes``, ``config show``, ``bench``, ``view``. Exit codes: 0 success,
 2 bad input (argument, config value, unwritable output), 1 unexpected failure.
 """
 
@@ -85,6 +85,21 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--no-peer", action="store_true", help="skip the peer implementations")
     bn.add_argument("--format", choices=["table", "json"], default="table")
     _common(bn)
+
+    vw = sub.add_parser("view", help="web viewer of a dataset or a scene (Viser; the 'viewer' extra)",
+                        description="Serve a Viser web viewer of a dataset (scenes, privileged ESDF and rolling "
+                                    "local ESDF slices, trajectories by homotopy class, episode replay with the "
+                                    "depth camera) or, with --scene/--seed, of one scene. Binds 127.0.0.1 unless "
+                                    "--host says otherwise, prints the URL, runs until Ctrl-C.")
+    vw.add_argument("dataset", nargs="?", metavar="DATASET_DIR", help="dataset directory (from rapid-app generate)")
+    vw.add_argument("--scene", choices=FAMILIES, metavar="FAMILY", default=None,
+                    help=f"show one scene without a dataset: its family, one of {', '.join(FAMILIES)}")
+    vw.add_argument("--seed", type=int, default=None, help="scene seed with --scene (default: config scenes.seed)")
+    vw.add_argument("--episode", default=None, metavar="ID", help="episode to open first (default: the first listed)")
+    vw.add_argument("--host", default="127.0.0.1",
+                    help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes it to the network)")
+    vw.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken; 0: any)")
+    _common(vw)
     return parser
 
 
@@ -236,6 +251,51 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .viewer import have_viser
+
+    if (args.dataset is None) == (args.scene is None):
+        raise UsageError("give a DATASET_DIR or --scene FAMILY [--seed N], not both" if args.dataset
+                         else "give a DATASET_DIR or --scene FAMILY [--seed N]")
+    if args.seed is not None and args.scene is None:
+        raise UsageError("--seed goes with --scene (a dataset's maps are chosen in the viewer)")
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port: {args.port} must be in [0, 65535]")
+    ds = None
+    if args.dataset is not None:
+        from .dataset import DatasetError, open_dataset
+
+        try:
+            ds = open_dataset(args.dataset)
+        except DatasetError as e:
+            raise UsageError(str(e)) from None
+        if args.episode is not None and args.episode not in ds._by_id:
+            raise UsageError(f"--episode: {args.episode} is not in {args.dataset}")
+        # The scenes are rebuilt with the config the dataset was generated with.
+        gen_cfg = ds.root / "metadata" / "generation_config.yaml"
+        cfg = load_config(str(gen_cfg) if gen_cfg.exists() else args.config, args.overrides)
+    else:
+        cfg = load_config(args.config, args.overrides)
+    seed = cfg.scenes.seed if args.seed is None else args.seed
+    if seed < 0:
+        raise UsageError(f"--seed: {seed} must be >= 0")
+    if not have_viser():
+        raise UsageError("the viewer needs viser: pip install 'rapid-expert-data[viewer]' (or pip install viser)")
+    device = _device(args, cfg)
+    from .viewer import Viewer
+
+    v = Viewer(cfg=cfg, dataset=ds, scene=None if ds is not None else (args.scene, seed), device=device,
+               host=args.host, port=args.port)
+    if args.episode is not None:
+        v.select_episode(args.episode)
+    print(f"rapid-app view: {v.url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    finally:
+        v.stop()
+
+
 def _device_name(device: str) -> str:
     import warp as wp
 
@@ -248,7 +308,8 @@ def _device_name(device: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"generate": cmd_generate, "scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench}
+    handlers = {"generate": cmd_generate, "scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench,
+                "view": cmd_view}
     try:
         import rapid_kernels  # noqa: F401  (quiet Warp before first use)
 
