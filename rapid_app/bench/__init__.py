@@ -35,6 +35,7 @@ class Case:
     unit: str = ""
     peer_device: str = "cpu"
     peer_items: int | None = None
+    details: Callable[[], dict] | None = None  # extra figures after the runs (e.g. a time split)
 
 
 @dataclass
@@ -53,7 +54,7 @@ REGISTRY: dict[str, Benchmark] = {}
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
                                 "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm", "stereo-sgm"],
                                 "planner": ["local-replan", "gate", "global-plan"],
-                                "sim": ["sim-fleet"]}
+                                "sim": ["sim-fleet"], "generate": ["generate"]}
 
 
 def expand(names: list[str]) -> list[str]:
@@ -71,7 +72,7 @@ def register(bench: Benchmark) -> Benchmark:
 
 
 # Every module that registers benchmarks on import; the one place a new one is added.
-CASE_MODULES = ("cases", "planner_cases", "sim_cases")
+CASE_MODULES = ("cases", "planner_cases", "sim_cases", "generate_cases")
 
 
 def load_cases() -> dict[str, Benchmark]:
@@ -125,6 +126,8 @@ def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: i
             if case.items:
                 row.update(items=case.items, unit=case.unit, throughput=case.items / ours["median_s"],
                            per_item_s=ours["median_s"] / case.items)
+            if case.details is not None:
+                row["details"] = case.details()
             if peer and case.peer is not None:
                 for _ in range(warmup):
                     case.peer()
@@ -164,4 +167,8 @@ def format_table(rows: list[dict]) -> str:
     w = [max(len(h), *(len(x[i]) for x in lines)) if lines else len(h) for i, h in enumerate(head)]
     out = ["  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * v for v in w)]
     out += ["  ".join(x[i].ljust(w[i]) for i in range(len(head))) for x in lines]
+    for r in rows:
+        if r.get("details"):
+            out.append(f"{r['benchmark']} {r['size']}: " + ", ".join(
+                f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["details"].items()))
     return "\n".join(out)

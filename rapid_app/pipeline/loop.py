@@ -23,6 +23,7 @@ body x; quaternions xyzw inside, [w, x, y, z] in the dataset.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -242,9 +243,24 @@ def _quat_rotate_inv(q, v):
     return quat_rotate(qc, v)
 
 
-def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, progress=None) -> list:
+def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, progress=None,
+        max_steps: int | None = None, timers: dict | None = None) -> list:
     """Stage 2 + 3: fly every planned episode of the map as one fleet; returns Episodes.
-    progress(steps) is called after each logging step with the number of drones logged."""
+    progress(steps) is called after each logging step with the number of drones logged.
+    max_steps stops after that many logging steps (benchmarks; episodes then lack a
+    terminal state). timers: a dict that receives seconds per stage (sense, map, state,
+    replan, action, record, physics), with a device synchronisation at each boundary."""
+    from ..device import synchronize
+
+    clock = [time.perf_counter()]
+
+    def lap(stage):
+        if timers is not None:
+            synchronize(device)
+            now = time.perf_counter()
+            timers[stage] = timers.get(stage, 0.0) + now - clock[0]
+            clock[0] = now
+
     from rapid_kernels.camera import Intrinsics
     from rapid_kernels.collision import CollisionMonitor
     from rapid_kernels.query import EsdfQuery
@@ -310,7 +326,8 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     phys_per_log = int(round(d.physics_hz / d.logging_hz))
     ticks_per_log = d.controller_hz / d.logging_hz
     replan_every = max(1, int(round(d.logging_hz / p_cfg.local_replan_hz)))
-    max_steps = int(math.ceil(d.timeout_s * d.logging_hz))
+    steps_cap = int(math.ceil(d.timeout_s * d.logging_hz))
+    max_steps = steps_cap if max_steps is None else min(int(max_steps) - 1, steps_cap)
     k_ref = int(round(p_cfg.horizon_s * d.controller_hz)) + 10
     log_dt = 1.0 / d.logging_hz
     tracks = [_Track() for _ in range(n)]
@@ -322,6 +339,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     yaw_ref_prev = yaw0.copy()
     ref_tab = None
     truth_hist = []
+    clock[0] = time.perf_counter()  # set-up above is not a stage
     for k in range(max_steps + 1):
         t = k * log_dt
         alive = np.array([tr.active for tr in tracks])
@@ -347,14 +365,17 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         delayed_ok = np.asarray(cam.delay.valid)
         truth_hist.append(cam.last_truth_valid.copy())
         truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay.frames)]  # truth of the delayed frame
+        lap("sense")
         # 2. mapping at the estimated pose (VIO), 3. the temporal state.
         cpe, cqe = camera_pose(p_est, q_est)
         local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cpe, cqe, intr_s)
+        lap("map")
         dh.push(depth, cpe, cqe)
         seq = dh.aligned().numpy().copy()
         v_body = _quat_rotate_inv(q_est, v_est)
         hist = mh.push(p_est, v_body, q_est).numpy().copy()
         bev = local.bev.numpy().copy()
+        lap("state")
         # 4. local replanning at 10 Hz on the local maps (batched).
         replanned = np.zeros(n, bool)
         if k % replan_every == 0:
@@ -389,6 +410,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
                 offsets[i] = tick
             fleet.set_reference(ref_tab[0], ref_tab[1], ref_tab[2], ref_tab[4], jerk=ref_tab[3],
                                 yaw_rate=ref_tab[5], offset=offsets)
+        lap("replan")
         # 5. the action: the current plan's waypoints at 0.1 s from now, adaptive horizon
         # (eq. 30), speed profile (eqs. 33-37), cylindrical (Algorithm 9), padded to N.
         nc = max(len(c) for c in plan_ctrl)
@@ -405,6 +427,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
                                     empty=8.0)
         ab = actions.extract(p0, wps, vel0, yaw_est, local.esdf.numpy().reshape((n,) + local.shape), local.origins,
                              local.res, local.shape, d_clear=d_clear)
+        lap("action")
         # 6. safety, tracking, QC.
         hit, _ = fleet.collisions()
         dist_true = col.dist.numpy().copy()
@@ -457,7 +480,9 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
                 tr.add(name, v)
             if tr.terminal != "NONE":
                 tr.active = False
+        lap("record")
         fleet.advance_physics(phys_per_log)
+        lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
     return [_episode(plan, eps[i], tracks[i], params, i, cfg, schema, device, pert[i]) for i in range(n)]
