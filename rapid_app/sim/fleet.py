@@ -194,8 +194,8 @@ class QuadrotorFleet:
         self.controller.rate.assign(np.broadcast_to(np.asarray(rate, np.float32), (self.n, 3)).copy())
 
     # ---- stepping --------------------------------------------------------------------
-    def _control_period(self):
-        s0, s1 = self.state_0, self.state_1
+    def _control_tick(self, s0):
+        """Odometry and the controller at a control tick, from the state in ``s0``."""
         od = self.odometry
         od.update(s0.body_q, s0.body_qd, self.dt_ctrl, self.controller.tick)
         if self.open_loop:
@@ -205,14 +205,22 @@ class QuadrotorFleet:
         else:
             self.controller.update(od.pos, od.vel, od.rot)
         advance(self.controller.tick, self.device)
+
+    def _physics_step(self, s0, s1):
+        """One physics step s0 -> s1: wind, actuators, Newton, collision test."""
+        self.wind.step(s0.body_q, s0.body_qd, self.dt, self.step_counter)
+        self.actuators.step(self.model.body_inertia, s0.body_q, s0.body_qd, self.controller.thrust,
+                            self.controller.rate, self.wind.force, s0.body_f, self.dt)
+        self.solver.step(s0, s1, self.control, None, self.dt)
+        if self.collision is not None:
+            self.collision.update(s1.body_q, self.step_counter)
+        advance(self.step_counter, self.device)
+
+    def _control_period(self):
+        s0, s1 = self.state_0, self.state_1
+        self._control_tick(s0)
         for _ in range(self.substeps):
-            self.wind.step(s0.body_q, s0.body_qd, self.dt, self.step_counter)
-            self.actuators.step(self.model.body_inertia, s0.body_q, s0.body_qd, self.controller.thrust,
-                                self.controller.rate, self.wind.force, s0.body_f, self.dt)
-            self.solver.step(s0, s1, self.control, None, self.dt)
-            if self.collision is not None:
-                self.collision.update(s1.body_q, self.step_counter)
-            advance(self.step_counter, self.device)
+            self._physics_step(s0, s1)
             s0, s1 = s1, s0
         if self.substeps % 2:
             # Odd substep count: bring the newest state back into state_0 so every period
@@ -227,23 +235,10 @@ class QuadrotorFleet:
         controller: a log step is 25 physics steps, 2.5 control periods). Plain launches;
         the end state is always in ``state_0``."""
         s0, s1 = self.state_0, self.state_1
-        od = self.odometry
         for _ in range(int(n)):
             if self.phys_steps % self.substeps == 0:
-                od.update(s0.body_q, s0.body_qd, self.dt_ctrl, self.controller.tick)
-                if not self.open_loop:
-                    if self.feedback == "vio":
-                        self.controller.update(od.est_pos, od.est_vel, od.est_rot)
-                    else:
-                        self.controller.update(od.pos, od.vel, od.rot)
-                advance(self.controller.tick, self.device)
-            self.wind.step(s0.body_q, s0.body_qd, self.dt, self.step_counter)
-            self.actuators.step(self.model.body_inertia, s0.body_q, s0.body_qd, self.controller.thrust,
-                                self.controller.rate, self.wind.force, s0.body_f, self.dt)
-            self.solver.step(s0, s1, self.control, None, self.dt)
-            if self.collision is not None:
-                self.collision.update(s1.body_q, self.step_counter)
-            advance(self.step_counter, self.device)
+                self._control_tick(s0)
+            self._physics_step(s0, s1)
             wp.copy(s0.body_q, s1.body_q)
             wp.copy(s0.body_qd, s1.body_qd)
             self.phys_steps += 1
