@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .config import FAMILIES, ConfigError, dump_yaml, load_config, to_dict
+from .config import FAMILIES, ConfigError, dump_yaml, load_config, preset_path, to_dict
 
 EXIT_BAD_INPUT = 2
 
@@ -49,6 +49,14 @@ def build_parser() -> argparse.ArgumentParser:
     ge.add_argument("--family", action="append", choices=FAMILIES, metavar="FAMILY",
                     help="restrict to these families (repeatable; default: all, Table 10 shares)")
     ge.add_argument("--max-episodes", type=int, default=None, help="stop after this many committed episodes")
+    ge.add_argument("--seed", type=int, default=None, help="run seed: which maps (default: config scenes.seed)")
+    ge.add_argument("--drones", type=int, default=None,
+                    help="drones in flight at once (default: config generate.drones; a map's episodes fly in fleets "
+                         "of at most this many)")
+    ge.add_argument("--preset", choices=["quick", "full"], default="quick",
+                    help="quick (default): one map per family, one episode each, analytic 160x120 depth, minutes "
+                         "on a CPU; full: the spec's scale and 640x480 stereo SGM (a GPU job). --config and --set "
+                         "apply on top")
     _common(ge)
 
     sc = sub.add_parser("scenes", help="generate scenes; write the registry and top-down PNGs",
@@ -202,7 +210,15 @@ def cmd_generate(args) -> int:
         over.append(f"generate.max_episodes={args.max_episodes}")
     if args.family:
         over.append(f"generate.families=[{','.join(args.family)}]")
-    cfg = load_config(args.config, over)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise UsageError(f"--seed: {args.seed} must be >= 0")
+        over.append(f"scenes.seed={args.seed}")
+    if args.drones is not None:
+        if args.drones < 1:
+            raise UsageError(f"--drones: {args.drones} must be >= 1")
+        over.append(f"generate.drones={args.drones}")
+    cfg = load_config(args.config, over, layers=[preset_path("generate_quick")] if args.preset == "quick" else [])
     bad = [f for f in cfg.generate.families if f not in FAMILIES]
     if bad:
         raise UsageError(f"generate.families: unknown {bad}; families: {', '.join(FAMILIES)}")
@@ -213,6 +229,13 @@ def cmd_generate(args) -> int:
         generate(cfg, device=device, out=out)
     except DatasetError as e:
         raise UsageError(str(e)) from None
+    except OSError as e:  # full disk, lost permissions: finished shards are untouched
+        print(f"rapid-app: error: cannot write the dataset in {out!r}: {e.strerror or e}; finished shards are intact "
+              f"and running the same command again resumes", file=sys.stderr, flush=True)
+        # Leave at once: with the disk still full, library teardown (HDF5 closing its
+        # handles) can itself fail and crash, and everything on disk is already consistent.
+        sys.stdout.flush()
+        os._exit(EXIT_BAD_INPUT)
     return 0
 
 

@@ -165,3 +165,29 @@ def test_killed_generate_resumes_to_the_uninterrupted_dataset(tmp_path):
         for k, v in a[ep_id].steps.items():
             np.testing.assert_array_equal(v, b[ep_id].steps[k], err_msg=k)
     assert not list(out.rglob("*.tmp"))
+
+
+def test_full_disk_is_a_clear_error_and_finished_shards_stay(tmp_path):
+    """A write that fails (here: the file-size limit, as a full disk fails) exits 2 with a
+    message; the shards already finished are untouched and the next run completes."""
+    import resource
+    import signal
+
+    cfg = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "rapid_app.cli", "generate", "--config", cfg, "--device", "cpu", "--out", str(out)]
+    r = subprocess.run(cmd + ["--max-episodes", "1"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    shards = {p: p.read_bytes() for p in (out / "shards").rglob("*.h5")}
+    assert len(shards) == 1
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write (EFBIG) instead of killing
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
+
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, preexec_fn=limit)
+    assert r.returncode == 2 and "cannot write the dataset" in r.stderr, (r.returncode, r.stderr[-2000:])
+    assert {p: p.read_bytes() for p in shards} == shards
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert len(open_dataset(out)) == 2 and not list(out.rglob("*.tmp"))

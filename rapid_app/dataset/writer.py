@@ -356,11 +356,15 @@ class DatasetWriter:
         path = self.root / "staging" / f"ep_{ep_id}.h5"
         tmp = path.with_name(path.name + ".tmp")
         seq = time.time_ns()
-        with h5py.File(tmp, "w") as f:
-            f.attrs["seq"] = seq
-            g = f.create_group(f"episodes/ep_{ep_id}")
-            write_episode_group(g, Episode(meta, ep.steps), self.schema, self.comp)
-            size = _storage_bytes(g)
+        try:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["seq"] = seq
+                g = f.create_group(f"episodes/ep_{ep_id}")
+                write_episode_group(g, Episode(meta, ep.steps), self.schema, self.comp)
+                size = _storage_bytes(g)
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # a failed write (full disk) leaves nothing behind
+            raise
         _fsync_file(tmp)
         os.replace(tmp, path)
         _fsync_dir(path.parent)
@@ -409,14 +413,29 @@ class DatasetWriter:
         return max(used) + 1
 
     def _write_shard(self, family: str, bucket, ids: list):
-        import h5py
-
         name, lo, hi = bucket
         sid = self._next_shard_id(family, bucket)
         rel = f"shards/{name}/shard_{family}_d{lo:.1f}-{hi:.1f}_{sid:04d}.h5"
         path = self.root / rel
         tmp = path.with_name(path.name + ".tmp")
         rows = []
+        try:
+            self._copy_into_shard(tmp, ids, rel, rows)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+        self.rows.extend(rows)
+        self._write_index()
+        for ep_id in ids:
+            self.pending.pop(ep_id)["path"].unlink()
+        self.log(f"wrote {rel}: {len(ids)} episodes")
+
+    def _copy_into_shard(self, tmp, ids, rel, rows):
+        import h5py
+
         with h5py.File(tmp, "w") as dst:
             eps = dst.create_group("episodes")
             steps = 0
@@ -435,14 +454,6 @@ class DatasetWriter:
             sm.attrs["schema_version"] = SCHEMA_VERSION
             # Offset -> episode id, so a reader finds an episode by shard_offset directly.
             sm.create_dataset("episode_ids", data=np.array(ids, dtype=h5py.string_dtype()))
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-        self.rows.extend(rows)
-        self._write_index()
-        for ep_id in ids:
-            self.pending.pop(ep_id)["path"].unlink()
-        self.log(f"wrote {rel}: {len(ids)} episodes")
 
     def _write_index(self):
         import pyarrow as pa

@@ -163,9 +163,13 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                 f"({', '.join(f'{k} {v}' for k, v in sorted(outcomes.items())) or 'none new'}), "
                 f"{len(plan.skipped)} without a feasible class; plan {t1 - t0:.1f} s, fly "
                 f"{time.perf_counter() - t1:.1f} s")
-    finally:
+    except BaseException:
+        # Interrupted or failed (Ctrl-C, full disk): no more writing. Staged episodes stay
+        # staged; the next run shards them.
         progress.close()
-        writer.close()
+        raise
+    progress.close()
+    writer.close()
     stats = writer.stats()
     say(f"generate: done: {stats['episodes']} episodes in {stats['shards']} shards, {stats['rejected']} "
         f"rejected/skipped -> {root}")
