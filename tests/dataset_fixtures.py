@@ -38,6 +38,7 @@ def make_episode(schema: Schema, seed: int, *, family="forest", T=101, reason="G
         "planner_profile": {"planner_type": "FastPlanner", "v_max": 8.0}, "controller_profile": {"K_p": [5, 5, 8]},
         "start_pose": {"position": [0, 0, 1], "quaternion": [1, 0, 0, 0]},
         "goal_pose": {"position": [40, 0, 1], "quaternion": [1, 0, 0, 0]}, "homotopy_id": homotopy,
+        "global_plan": {"dt": 0.1, "ctrl": [[0.0, 0.0, 1.0]] * 4 + [[40.0, 0.0, 1.0]] * 4},
         "success": reason == "GOAL_REACHED", "terminal_reason": reason, "absorbing_reward": 0.0,
         "duration": float(steps["t"][-1]), "distance_traveled": float(speed.sum() * 0.05),
         "avg_speed": float(speed.mean()), "max_speed": float(speed.max()), "num_replans": 3, "num_steps": T,

@@ -191,3 +191,16 @@ def test_full_disk_is_a_clear_error_and_finished_shards_stay(tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     assert len(open_dataset(out)) == 2 and not list(out.rglob("*.tmp"))
+
+
+def test_episode_keeps_its_global_plan(dataset):
+    """The class's global B-spline is in the metadata (the viewer draws it): it starts at
+    the episode's start and ends at its goal."""
+    from rapid_app.viewer.geometry import global_plan_points
+
+    out, _ = dataset
+    ds = open_dataset(out)
+    ep = ds.load(ds.rows[0]["episode_id"], fields=[])
+    pts = global_plan_points(ep.meta["global_plan"])
+    np.testing.assert_allclose(pts[0], ep.meta["start_pose"]["position"], atol=1e-3)
+    np.testing.assert_allclose(pts[-1], ep.meta["goal_pose"]["position"], atol=0.5)

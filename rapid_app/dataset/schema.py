@@ -60,6 +60,8 @@ EPISODE_FIELDS = {
     "controller_profile": (dict, "controller_type, K_p, K_v, K_R (randomised gains), mass, motor_tau"),
     "start_pose": (dict, "position [m, world], quaternion [w, x, y, z]"),
     "goal_pose": (dict, "position [m, world], quaternion [w, x, y, z]"),
+    "global_plan": (dict, "the class's global trajectory: uniform cubic B-spline control points ctrl (n, 3) m, "
+                          "world, knot span dt s (rapid_kernels.bspline)"),
     "homotopy_id": (int, "1..K topological class"),
     "success": (bool, "terminal_reason == GOAL_REACHED"),
     "terminal_reason": (str, "GOAL_REACHED | COLLISION | TIMEOUT | EMERGENCY_STOP"),

@@ -525,6 +525,7 @@ def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg:
                                "motor_tau": float(params.tau[i]),
                                "perturbation_roll_yaw_rad": [float(v) for v in pert_i]},
         "start_pose": {"position": pe.start.tolist(), "quaternion": quat_wxyz(q0).tolist()},
+        "global_plan": {"dt": float(pe.dt), "ctrl": np.round(pe.ctrl, 4).tolist()},
         "goal_pose": {"position": pe.goal.tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0]},
         "homotopy_id": pe.homotopy_id, "success": tr.terminal == "GOAL_REACHED",
         "terminal_reason": tr.terminal, "absorbing_reward": 0.0, "duration": duration,

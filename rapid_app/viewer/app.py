@@ -361,8 +361,9 @@ class Viewer:
                     f"/episode/{name}", radius=0.4, color=col, position=tuple(pos)))
 
     def _draw_pair(self):
-        """Executed paths of every episode of this start-goal pair (same map and pair_id),
-        coloured by homotopy class: the classes the expert was sent along."""
+        """Every episode of this start-goal pair (same map and pair_id), coloured by
+        homotopy class: the planned global trajectory (thin, from the episode's
+        ``global_plan``) and the executed path (thick)."""
         for name in [n for n in self._nodes if n.startswith("/pair/")]:
             self._put(name, lambda: None)
         if self.episode_row is None or not self.g["pair"].value:
@@ -381,6 +382,15 @@ class Viewer:
             col = G.class_colour(r["homotopy_id"])
             self._put(name, lambda name=name, seg=seg, col=col: self.server.scene.add_line_segments(
                 name, seg, col, thickness=0.18))
+            meta = self.episode.meta if r["episode_id"] == r0["episode_id"] else \
+                self.ds.load(r["episode_id"], fields=[]).meta
+            plan = G.global_plan_points(meta.get("global_plan"))
+            if plan is not None:
+                pname = f"{name}_plan"
+                pseg = self._polyline(plan)
+                light = tuple(int(0.5 * c + 127) for c in col)
+                self._put(pname, lambda pname=pname, pseg=pseg, light=light: self.server.scene.add_line_segments(
+                    pname, pseg, light, thickness=0.06))
 
     def _draw_step(self):
         if self.episode is None:

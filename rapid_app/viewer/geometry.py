@@ -186,3 +186,17 @@ def scene_mesh_coloured(scene, *, include_ceiling: bool, segments: int = 8):
     remap[used] = np.arange(len(used))
     colours = (obj_rgb[v_obj[used]] * 255).astype(np.uint8)
     return mesh.vertices[used].astype(np.float32), remap[faces].astype(np.int32), colours
+
+
+def global_plan_points(plan, step: float = 0.05):
+    """(M, 3) world points of an episode's ``global_plan`` (B-spline ctrl + dt, see
+    docs/dataset-format.md) every ``step`` s, or None where the episode has none."""
+    if not plan or not plan.get("ctrl"):
+        return None
+    from rapid_kernels import bspline as bs
+
+    ctrl = np.asarray(plan["ctrl"], np.float64)
+    dt = float(plan["dt"])
+    T = (len(ctrl) - 3) * dt
+    t = np.linspace(0.0, T, max(2, int(T / step) + 1))
+    return bs.evaluate_reference(ctrl, t, dt)[0][0]
