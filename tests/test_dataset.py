@@ -80,6 +80,13 @@ def test_write_and_read_back(tmp_path, compression):
     assert "depth_seq" in schema and "terminal_types" in schema
 
 
+def test_scene_registry_is_written_when_a_scene_is_added(tmp_path):
+    w = DatasetWriter(tmp_path / "ds", SMALL)
+    w.add_scene("forest_000001", {"family": "forest", "seed": 1})
+    reg = json.loads((tmp_path / "ds" / "metadata" / "scene_registry.json").read_text())
+    assert reg["scenes"]["forest_000001"]["seed"] == 1  # before any shard exists
+
+
 def test_qc_rejects_and_counts_by_reason(tmp_path):
     w = DatasetWriter(tmp_path / "ds", SMALL)
     assert w.add(make_episode(SMALL, 1, T=60)) == (False, "too_short")
@@ -107,9 +114,8 @@ def test_malformed_episode_is_an_error_naming_the_field(tmp_path):
     with pytest.raises(ValueError, match="depth_seq"):
         w.add(ep)
     ep = make_episode(SMALL, 2)
-    ep.steps["goal_vector"][3, 0] = np.nan
-    with pytest.raises(ValueError, match="goal_vector"):
-        w.add(ep)
+    ep.steps["goal_vector"][3, 0] = np.nan  # a diverged simulation: rejected, counted, not fatal
+    assert w.add(ep) == (False, "non_finite:goal_vector")
     ep = make_episode(SMALL, 3)
     del ep.meta["wind_speed"]
     with pytest.raises(ValueError, match="wind_speed"):

@@ -325,8 +325,12 @@ class DatasetWriter:
             f.write(line)
 
     def add_scene(self, key: str, entry: dict):
-        """Record a scene in metadata/scene_registry.json (written at the next shard commit)."""
-        self.scenes[str(key)] = entry
+        """Record a scene in metadata/scene_registry.json, at once (atomically): a map whose
+        episodes are all staged when a run is killed is not flown again, so its scene
+        must already be registered."""
+        if self.scenes.get(str(key)) != entry:
+            self.scenes[str(key)] = entry
+            atomic_write_json(self.meta_dir / "scene_registry.json", {"scenes": self.scenes})
 
     # -- episodes -----------------------------------------------------------------------
     def add(self, ep: Episode) -> tuple[bool, str]:
@@ -338,6 +342,13 @@ class DatasetWriter:
         import h5py
 
         meta = dict(ep.meta)
+        bad = sorted(k for k, v in ep.steps.items()
+                     if np.asarray(v).dtype.kind == "f" and not np.isfinite(np.asarray(v)).all())
+        if bad and "episode_id" in meta:
+            # A diverged simulation is a QC outcome, not a producer bug: rejecting it keeps a
+            # deterministic run from stopping at the same episode on every resume.
+            self.reject(meta["episode_id"], f"non_finite:{bad[0]}")
+            return False, f"non_finite:{bad[0]}"
         T = self.schema.check_steps(ep.steps)
         missing = sorted(set(EPISODE_FIELDS) - set(meta))
         if missing:
