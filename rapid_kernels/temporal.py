@@ -69,6 +69,9 @@ def _warp_frames(
     frames: wp.array4d(dtype=float),
     pos_ring: wp.array2d(dtype=wp.vec3),
     quat_ring: wp.array2d(dtype=wp.quat),
+    use_target: int,
+    target_pos: wp.array(dtype=wp.vec3),
+    target_quat: wp.array(dtype=wp.quat),
     # Out: (B, K, H, W), k = 0 oldest ... K - 1 current
     out: wp.array4d(dtype=float),
 ):
@@ -84,12 +87,17 @@ def _warp_frames(
     d = frames[b, src, v, u]
     if d <= 0.0:
         return
-    if age == 0:  # the newest frame is the reference: copied, not re-projected
+    if age == 0 and use_target == 0:  # the newest frame is the reference: copied, not re-projected
         wp.atomic_min(out, b, k, v, u, d)
         return
     p_old = wp.vec3((float(u) + 0.5 - cx) / fx * d, (float(v) + 0.5 - cy) / fy * d, d)
     pw = wp.quat_rotate(quat_ring[b, src], p_old) + pos_ring[b, src]
-    q = wp.quat_rotate_inv(quat_ring[b, cur], pw - pos_ring[b, cur])
+    tp = pos_ring[b, cur]
+    tq = quat_ring[b, cur]
+    if use_target != 0:
+        tp = target_pos[b]
+        tq = target_quat[b]
+    q = wp.quat_rotate_inv(tq, pw - tp)
     if q[2] < min_range or q[2] > max_range:
         return
     uf = fx * q[0] / q[2] + cx
@@ -155,36 +163,47 @@ class DepthHistory:
                   outputs=[self.head, self.frames, self.pos, self.quat, self.count], device=dev)
         wp.launch(_advance, dim=self.batch, inputs=[self.K, self.head, self.count], device=dev)
 
-    def aligned(self):
+    def aligned(self, cam_pos=None, cam_quat=None):
+        """(B, K, H, W) frames warped into the newest frame's camera, or, given cam_pos
+        (B, 3) m / cam_quat (B, 4) xyzw, into that camera (e.g. the current one when the
+        frames arrive with a latency): then the newest frame is warped too."""
         i = self.intr
         dim = (self.batch, self.K, i.height, i.width)
         dev = self.device
+        use = cam_pos is not None
+        if use:
+            tp = wp.array(np.asarray(cam_pos, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=dev)
+            tq = wp.array(np.asarray(cam_quat, np.float32).reshape(self.batch, 4), dtype=wp.quat, device=dev)
+        else:
+            tp, tq = self.pos[:, 0], self.quat[:, 0]  # unused placeholders of the right type
         wp.launch(_clear_out, dim=dim, outputs=[self.out], device=dev)
         wp.launch(_warp_frames, dim=dim,
                   inputs=[self.K, i.fx, i.fy, i.cx, i.cy, self.min_range, self.max_range, self.head, self.count,
-                          self.frames, self.pos, self.quat], outputs=[self.out], device=dev)
+                          self.frames, self.pos, self.quat, int(use), tp, tq], outputs=[self.out], device=dev)
         wp.launch(_finish, dim=dim, outputs=[self.out], device=dev)
         return self.out
 
 
-def align_reference(frames, pos, quat, intr: Intrinsics, *, min_range=0.3, max_range=10.0):
+def align_reference(frames, pos, quat, intr: Intrinsics, *, min_range=0.3, max_range=10.0, target=None):
     """numpy reference of eq. 17 for one drone: frames (K, H, W) oldest first with camera
-    poses pos (K, 3), quat (K, 4) xyzw; all warped into the last frame's camera."""
+    poses pos (K, 3), quat (K, 4) xyzw; all warped into the last frame's camera, or into
+    ``target`` = (pos (3,), quat (4,)) (then the last frame too)."""
     from scipy.spatial.transform import Rotation
 
     K, H, W = frames.shape
     out = np.full((K, H, W), np.inf)
-    Rc = Rotation.from_quat(quat[-1]).as_matrix()
+    t_pos, t_quat = (pos[-1], quat[-1]) if target is None else target
+    Rc = Rotation.from_quat(t_quat).as_matrix()
     v, u = np.mgrid[0:H, 0:W]
     for k in range(K):
-        if k == K - 1:
+        if k == K - 1 and target is None:
             out[k] = np.where(frames[k] > 0, frames[k], np.inf)
             continue
         d = frames[k].astype(np.float64)
         m = d > 0
         P = np.stack([(u + 0.5 - intr.cx) / intr.fx * d, (v + 0.5 - intr.cy) / intr.fy * d, d], -1)[m]
         pw = P @ Rotation.from_quat(quat[k]).as_matrix().T + pos[k]
-        q = (pw - pos[-1]) @ Rc
+        q = (pw - t_pos) @ Rc
         ok = (q[:, 2] >= min_range) & (q[:, 2] <= max_range)
         q = q[ok]
         ui = np.floor(intr.fx * q[:, 0] / q[:, 2] + intr.cx).astype(int)

@@ -35,6 +35,14 @@ def test_aligned_sequence_matches_reference(device):
         # float32 vs float64 projection may put a point on the other side of a pixel edge.
         assert close.mean() > 0.995
         np.testing.assert_array_equal(got[b, -1], frames[-1][b])  # the newest frame is unchanged
+    # Into a later camera (frames that arrive with a latency): every frame, the newest too.
+    tgt_p = poss[-1] + np.array([0.2, 0.0, 0.0])
+    tgt_q = np.stack([(Rotation.from_euler("z", 0.02) * Rotation.from_quat(q)).as_quat() for q in quats[-1]])
+    got = h.aligned(tgt_p, tgt_q).numpy().copy()
+    for b in range(B):
+        want = align_reference(np.stack([f[b] for f in frames[-K:]]), np.stack([p[b] for p in poss[-K:]]),
+                               np.stack([q[b] for q in quats[-K:]]), intr, target=(tgt_p[b], tgt_q[b]))
+        assert np.isclose(got[b], want, atol=1e-4).mean() > 0.995
 
 
 def test_aligned_wall_moves_closer_and_missing_frames_are_empty(device):
