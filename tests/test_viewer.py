@@ -59,7 +59,9 @@ def _shot_counting_clients(server, url, out):
     th = threading.Thread(target=poll, daemon=True)
     th.start()
     try:
-        screenshot(url, out, size=(1000, 700))
+        # Software WebGL on a loaded 2-core machine can take minutes of wall time for the
+        # 15 s virtual-time budget: allow it rather than fail on load.
+        screenshot(url, out, size=(1000, 700), timeout_s=420.0)
     finally:
         done.set()
         th.join()
