@@ -5,8 +5,8 @@ A map job becomes episodes in three stages:
 1. ``plan_map``: the scene, its privileged ESDF, 5-10 start-goal pairs and for each pair
    up to K homotopy classes (topological roadmap -> guided kinodynamic A* -> gated
    B-spline, Algorithm 4). Each feasible class is one episode; its id is deterministic.
-2. ``fly``: every planned episode of the map flies at once as one fleet (one drone a
-   Newton world), on the time grid of DESIGN.md: physics 500 Hz, control 50 Hz, sensing
+2. ``fly``: the planned episodes of one map, or of several maps together, fly at once as
+   one fleet (one drone a Newton world; each drone in its own map's frame), on the time grid of DESIGN.md: physics 500 Hz, control 50 Hz, sensing
    and logging 20 Hz, local replanning 10 Hz. Per logging step: the camera renders from
    the true pose (stereo + SGM or analytic depth, delayed 50 ms), the local map integrates
    the frame at the VIO pose and updates its ESDF and BEV, the temporal state is built,
@@ -243,9 +243,104 @@ def _quat_rotate_inv(q, v):
     return quat_rotate(qc, v)
 
 
-def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, progress=None,
+class _MapCameras:
+    """The depth camera of a multi-map fleet: one :class:`DepthCamera` per map over that
+    map's drones (consecutive slices of the fleet), so each drone sees its own map in the
+    map's own frame, with the map's lighting, fog, rain and materials and the map's noise
+    stream (seed from the scene seed, keyed by the drone's place among its map's drones).
+    A single-map fleet is exactly one camera. Arrays are concatenated over the maps in
+    fleet order: depth (N, S, S) m, ``valid`` (N,) bool (a delayed frame exists),
+    ``last_truth_valid`` (N,), ``analytic_delayed`` (N, S, S) m.
+
+    Why not one camera over one combined scene (maps side by side at offsets): the
+    appearance is per scene (illuminance drives the image and low-light depth noise, fog,
+    rain, the metallic table indexed by object id), and the renderer and noise kernels take
+    it as scalars; each per-map render is still one launch over all of that map's drones."""
+
+    def __init__(self, plans, counts, s_cfg, *, device: str, keep_analytic: bool):
+        from ..sensors.depth_camera import DepthCamera
+
+        self.plans = list(plans)
+        self.cams, self.slices = [], []
+        o = 0
+        for plan, c in zip(self.plans, counts):
+            cam = DepthCamera(plan.scene, c, s_cfg, device=device, seed=plan.job.scene_seed % (2**31 - 2))
+            cam.keep_analytic = keep_analytic
+            self.cams.append(cam)
+            self.slices.append(slice(o, o + c))
+            o += c
+        self.intr = self.cams[0].intr
+        self.delay_frames = self.cams[0].delay.frames
+        self.valid = self.last_truth_valid = self.analytic_delayed = None
+
+    def step(self, cam_pos, cam_quat, *, t: float, speed, cam_vel, cam_omega, frame: int) -> np.ndarray:
+        """DepthCamera.step for every map's drones: poses (N, 3) m / (N, 4) xyzw and
+        velocities (N, 3) world; each map's moving obstacles at t (s)."""
+        out, valid, truth, ana = [], [], [], []
+        for plan, cam, sl in zip(self.plans, self.cams, self.slices):
+            kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
+            out.append(np.asarray(cam.step(cam_pos[sl], cam_quat[sl], frame=frame, speed=speed[sl],
+                                           cam_vel=cam_vel[sl], cam_omega=cam_omega[sl], **kw)))
+            valid.append(np.asarray(cam.delay.valid))
+            truth.append(np.asarray(cam.last_truth_valid))
+            if cam.keep_analytic:
+                ana.append(np.asarray(cam.analytic_delayed))
+        self.valid, self.last_truth_valid = np.concatenate(valid), np.concatenate(truth)
+        self.analytic_delayed = np.concatenate(ana) if ana else None
+        return np.concatenate(out)
+
+
+class _PrivilegedClearance:
+    """d_clear of eq. 31 for a multi-map fleet, each drone on its own map's privileged ESDF
+    (the map's own frame). Maps of one grid shape and resolution (easy/medium maps
+    250x250x50, hard ones 500x500x75 at 0.2 m) share one :class:`EsdfQuery`: their ESDFs
+    are copied once into one (B, nx, ny, nz) array and each cone reads ``map_index``; a
+    group of one map reads that map's ESDF in place."""
+
+    def __init__(self, gmaps, owner, *, device: str):
+        from rapid_kernels.query import EsdfQuery
+
+        import warp as wp
+
+        groups: dict = {}
+        for j, gm in enumerate(gmaps):
+            groups.setdefault((tuple(gm.grid.shape), float(gm.grid.resolution)), []).append(j)
+        self.groups = []
+        owner = np.asarray(owner)
+        for (shape, res), maps in groups.items():
+            q = EsdfQuery(shape, res, batch=len(maps), device=device)
+            if len(maps) == 1:
+                esdf = gmaps[maps[0]].esdf.esdf
+            else:
+                nvox = int(np.prod(shape))
+                esdf = wp.empty(len(maps) * nvox, dtype=float, device=device)
+                for b, j in enumerate(maps):
+                    wp.copy(esdf, gmaps[j].esdf.esdf.reshape((nvox,)), dest_offset=b * nvox, count=nvox)
+            drones = np.flatnonzero(np.isin(owner, maps))
+            local = np.searchsorted(np.asarray(maps), owner[drones]).astype(np.int32)
+            self.groups.append((q, esdf, [gmaps[j].grid.origin for j in maps], drones, local))
+
+    def __call__(self, pos, vel, *, length: float, half_angle_deg: float, empty: float) -> np.ndarray:
+        """pos, vel (N, 3) world m, m/s -> d_clear (N,) m (``empty`` where a cone has no voxel)."""
+        out = np.empty(len(pos), np.float32)
+        for q, esdf, origins, drones, local in self.groups:
+            out[drones] = q.cone_clearance(esdf, origins, pos[drones], vel[drones], length=length,
+                                           half_angle_deg=half_angle_deg, map_index=local, empty=empty)
+        return out
+
+
+def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, progress=None,
         max_steps: int | None = None, timers: dict | None = None) -> list:
-    """Stage 2 + 3: fly every planned episode of the map as one fleet; returns Episodes.
+    """Stage 2 + 3: fly the planned episodes of one MapPlan, or of a list of MapPlans, as
+    one fleet; returns Episodes in fleet order (plan by plan, each plan's episodes in order).
+
+    Several maps share a fleet without offsets: each drone is its own Newton world, so the
+    drones of map j fly in map j's own frame (world ENU of that map), its collision test
+    reads map j's primitives and moving obstacles (the monitor's per-drone sets), its camera
+    renders map j (:class:`_MapCameras`), its d_clear reads map j's privileged ESDF
+    (:class:`_PrivilegedClearance`); local maps and the replanner are per drone already. Every
+    logged position is therefore in its map's own frame, as in a single-map flight. The
+    fleet's physics/odometry seed is the first map's scene seed.
     progress(steps) is called after each logging step with the number of drones logged.
     max_steps stops after that many logging steps (benchmarks; episodes then lack a
     terminal state). timers: a dict that receives seconds per stage (sense, map, state,
@@ -263,33 +358,34 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
 
     from rapid_kernels.camera import Intrinsics
     from rapid_kernels.collision import CollisionMonitor
-    from rapid_kernels.query import EsdfQuery
     from rapid_kernels.temporal import DepthHistory, MotionHistory
 
     from ..mapping.local_map import LocalMapFleet
     from ..planning.actions import ExpertActions
     from ..planning.local import EMERGENCY_STOP, LocalReplanner
-    from ..sensors.depth_camera import DepthCamera
     from ..sim.episode import sample_episode
     from ..sim.fleet import QuadrotorFleet
 
-    eps = plan.episodes
+    # Maps without a planned episode add no drone (and no camera of zero drones).
+    plans = [p for p in (plan if isinstance(plan, (list, tuple)) else [plan]) if p.episodes]
+    eps = [e for p in plans for e in p.episodes]
+    owner = np.repeat(np.arange(len(plans)), [len(p.episodes) for p in plans])  # drone -> map (index in plans)
     n = len(eps)
     if n == 0:
         return []
     d, p_cfg, s_cfg = cfg.data, cfg.planner, cfg.sensor
-    gm = plan.gmap
-    g = gm.grid
-    col = CollisionMonitor.exact(n, plan.scene.primitives(device), plan.dynamic, threshold=cfg.sim.collision_distance,
-                                 cutoff=4.0, bin_size=2.0, device=device)
+    col = CollisionMonitor.exact(n, [p.scene.primitives(device) for p in plans], [p.dynamic for p in plans],
+                                 set_index=owner, threshold=cfg.sim.collision_distance, cutoff=4.0, bin_size=2.0,
+                                 device=device)
     params = sample_episode([e.seed for e in eps], cfg)
-    fleet = QuadrotorFleet(n, cfg=cfg, device=device, collision=col, seed=plan.job.scene_seed % (2**31 - 2))
+    fleet = QuadrotorFleet(n, cfg=cfg, device=device, collision=col, seed=plans[0].job.scene_seed % (2**31 - 2))
     starts = np.stack([e.start for e in eps])
     goals = np.stack([e.goal for e in eps])
     ctrl_g = [e.ctrl for e in eps]
-    dt_g = eps[0].dt
+    dt_g = [e.dt for e in eps]  # knot span of each global plan (s)
     # Start heading: along the global plan's first half second.
-    head = np.stack([bs.evaluate_reference(c, np.array([min(0.5, (len(c) - 3) * dt_g)]), dt_g)[0][0, 0] for c in ctrl_g])
+    head = np.stack([bs.evaluate_reference(c, np.array([min(0.5, (len(c) - 3) * dt)]), dt)[0][0, 0]
+                     for c, dt in zip(ctrl_g, dt_g)])
     yaw0 = np.arctan2(head[:, 1] - starts[:, 1], head[:, 0] - starts[:, 0])
     # 7.2.1: each episode flies its plan with its heading offset by delta_yaw ~ U(-0.3, 0.3)
     # rad (the camera looks that much off the path); delta_roll is drawn and recorded, but
@@ -302,12 +398,11 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     # the first control tick / physics step): the first replan starts from the drone.
     fleet.odometry.update(fleet.state_0.body_q, fleet.state_0.body_qd, 0.0, fleet.controller.tick)
     col.update(fleet.state_0.body_q, fleet.step_counter)
-    cam = DepthCamera(plan.scene, n, s_cfg, device=device, seed=plan.job.scene_seed % (2**31 - 2))
     # The expert's local map integrates the analytic frame of the same render (privileged,
     # like its global map): SGM's phantom returns in dim, textureless scenes would otherwise
     # stop it. The logged depth is always the sensor's (generate.expert_map_depth).
     expert_analytic = cfg.generate.expert_map_depth == "analytic" and s_cfg.depth_mode != "analytic"
-    cam.keep_analytic = expert_analytic
+    cam = _MapCameras(plans, [len(p.episodes) for p in plans], s_cfg, device=device, keep_analytic=expert_analytic)
     S = s_cfg.output_size
     ci = cam.intr
     intr_s = Intrinsics(ci.fx * S / ci.width, ci.fy * S / ci.height, ci.cx * S / ci.width, ci.cy * S / ci.height, S, S)
@@ -318,7 +413,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
     lrp.set_reference(ctrl_g)
     lrp.set_lambda_obs(np.array([e.lambda_obs for e in eps]))
     actions = ExpertActions(n, action=cfg.action, planner=p_cfg, device=device)
-    gq = EsdfQuery(g.shape, g.resolution, batch=1, device=device)
+    clearance = _PrivilegedClearance([p.gmap for p in plans], owner, device=device)
     dh = DepthHistory(n, schema.K, intr_s, device=device, min_range=s_cfg.min_range, max_range=s_cfg.max_range)
     mh = MotionHistory(n, schema.M, f_log=d.logging_hz, v_max=p_cfg.v_max, a_max=p_cfg.a_max,
                        omega_max=p_cfg.omega_max, device=device)
@@ -357,14 +452,13 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         speed = np.linalg.norm(v_true, axis=1)
         # 1. sensing: the camera sees from where the drone really is.
         cp, cq = camera_pose(p_true, q_true)
-        kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
         # Rolling shutter: the camera's world velocity and angular velocity over the read-out.
         w_world = quat_rotate(q_true, omega)
         cam_vel = v_true + np.cross(w_world, cp - p_true)
-        depth = np.asarray(cam.step(cp, cq, frame=k, speed=speed, cam_vel=cam_vel, cam_omega=w_world, **kw))
-        delayed_ok = np.asarray(cam.delay.valid)
+        depth = cam.step(cp, cq, t=t, frame=k, speed=speed, cam_vel=cam_vel, cam_omega=w_world)
+        delayed_ok = cam.valid
         truth_hist.append(cam.last_truth_valid.copy())
-        truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay.frames)]  # truth of the delayed frame
+        truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay_frames)]  # truth of the delayed frame
         lap("sense")
         # 2. mapping at the estimated pose (VIO), 3. the temporal state.
         cpe, cqe = camera_pose(p_est, q_est)
@@ -383,7 +477,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
             for i in range(n):
                 if plan_ctrl[i] is not None:
                     acc[i] = bs.evaluate_reference(plan_ctrl[i], np.array([t - plan_t0[i]]), lrp.dt)[2][0, 0]
-                tracks[i].t_ref = _progress(ctrl_g[i], dt_g, p_est[i], tracks[i].t_ref)
+                tracks[i].t_ref = _progress(ctrl_g[i], dt_g[i], p_est[i], tracks[i].t_ref)
             res = lrp.replan(alive, p_est, v_est, acc, np.array([tr.t_ref for tr in tracks]), local.esdf,
                              local.origins)
             tick = int(round(k * ticks_per_log))
@@ -422,9 +516,8 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         yaw_est = yaw_of(q_est)
         # d_clear (eq. 31) from the privileged map: the local maps are truncated at 2 m, below
         # eq. 30's thresholds (3 m, 6 m), so they would always give the short horizon.
-        d_clear = gq.cone_clearance(gm.esdf.esdf, [g.origin], p_est, v_est, length=cfg.action.cone_length,
-                                    half_angle_deg=cfg.action.cone_half_angle_deg, map_index=np.zeros(n, np.int32),
-                                    empty=8.0)
+        d_clear = clearance(p_est, v_est, length=cfg.action.cone_length,
+                            half_angle_deg=cfg.action.cone_half_angle_deg, empty=8.0)
         ab = actions.extract(p0, wps, vel0, yaw_est, local.esdf.numpy().reshape((n,) + local.shape), local.origins,
                              local.res, local.shape, d_clear=d_clear)
         lap("action")
@@ -485,7 +578,7 @@ def fly(plan: MapPlan, cfg: Config, schema: Schema, *, device: str = "cpu", log=
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
-    return [_episode(plan, eps[i], tracks[i], params, i, cfg, schema, device, pert[i]) for i in range(n)]
+    return [_episode(plans[owner[i]], eps[i], tracks[i], params, i, cfg, schema, device, pert[i]) for i in range(n)]
 
 
 def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg: Config, schema: Schema, device,

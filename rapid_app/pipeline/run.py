@@ -1,9 +1,15 @@
 """``rapid-app generate``: the whole run (work plan -> maps -> episodes -> shards), resumable.
 
-Running the same command on the same directory again continues where it stopped: map
-jobs whose every episode is committed, staged or recorded as skipped/rejected are not
-redone; a map that was in flight is planned again (deterministically) and only its
-missing episodes fly. The dataset keeps the config it was started with
+Episodes fly in fleets of at most ``generate.drones``: consecutive map jobs share a fleet
+while their episode slots (pairs x class slots, known from the work plan before any
+planning) fit (:func:`fleet_groups`); a map with more slots than that flies alone, its
+planned episodes cut into fleets of ``generate.drones``. The partition depends on the
+work plan only, so a resumed run flies the same fleets as an uninterrupted one.
+
+Running the same command on the same directory again continues where it stopped: fleets
+whose every episode is committed, staged or recorded as skipped/rejected are not redone;
+a fleet that was in flight has its maps planned again (deterministically) and flies in
+full, and only its missing episodes are written. The dataset keeps the config it was started with
 (metadata/generation_config.yaml); a resume with a different config is refused, naming
 the keys that differ (``generate.max_episodes`` and ``device`` may change).
 """
@@ -11,6 +17,7 @@ the keys that differ (``generate.max_episodes`` and ``device`` may change).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from ..config import Config, dump_yaml, to_dict
@@ -55,6 +62,22 @@ def _check_same_config(root: Path, cfg: Config):
         shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
         raise DatasetError(f"{root} was generated with another config ({shown}{', ...' if len(diff) > 6 else ''}); "
                            f"resume with the same config or use another directory")
+
+
+def fleet_groups(jobs, drones: int) -> list:
+    """Consecutive map jobs (list of lists) whose episode slots (num_pairs x
+    classes_per_pair each) add up to at most ``drones``; a job with more slots than that is
+    a group of its own. From the work plan alone (no planning), so it is the same in every
+    run of the same config, interrupted or not."""
+    groups, used = [], 0
+    for job in jobs:
+        slots = job.num_pairs * job.classes_per_pair
+        if not groups or used + slots > drones:
+            groups.append([])
+            used = 0
+        groups[-1].append(job)
+        used += slots
+    return groups
 
 
 class Progress:
@@ -125,44 +148,56 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
     progress = Progress(len(jobs), log)
     committed = len(writer.rows) + len(writer.pending)
     try:
-        for job in jobs:
+        for group in fleet_groups(jobs, g.drones):
             if g.max_episodes and committed >= g.max_episodes:
                 say(f"generate: reached generate.max_episodes = {g.max_episodes}")
                 break
             done = writer.done_ids | set(writer.rejected)
-            if all(i in done for i in job.episode_ids()):
-                progress.map_done(skipped=True)
+            if all(i in done for job in group for i in job.episode_ids()):
+                for _ in group:
+                    progress.map_done(skipped=True)
                 continue
             t0 = time.perf_counter()
-            plan = plan_map(job, cfg, device=device, log=lambda m: None)
-            writer.add_scene(plan.scene.scene_id, plan.scene.registry_entry())
-            for ep_id, reason in plan.skipped.items():
-                if ep_id not in done:
-                    writer.reject(ep_id, reason)
+            plans = []
+            for job in group:
+                plan = plan_map(job, cfg, device=device, log=lambda m: None)
+                writer.add_scene(plan.scene.scene_id, plan.scene.registry_entry())
+                for ep_id, reason in plan.skipped.items():
+                    if ep_id not in done:
+                        writer.reject(ep_id, reason)
+                plans.append(plan)
             t1 = time.perf_counter()
-            outcomes: dict = {}
-            everything = plan.episodes
-            # Fleets of at most generate.drones, a fixed partition of the map's episodes, so a
-            # resumed run flies the same fleets (and draws the same noise) as an uninterrupted one.
-            for c0 in range(0, len(everything), g.drones):
-                chunk = everything[c0:c0 + g.drones]
-                if all(e.episode_id in done for e in chunk):
+            if len(plans) == 1:
+                # One map with up to generate.drones slots, or more: its planned episodes cut
+                # into fixed fleets (same in a resumed run, so the same noise is drawn).
+                eps = plans[0].episodes
+                fleets = [[replace(plans[0], episodes=eps[c:c + g.drones])] for c in range(0, len(eps), g.drones)]
+            else:
+                fleets = [plans]
+            owner = {e.episode_id: j for j, p in enumerate(plans) for e in p.episodes}
+            outcomes = [{} for _ in plans]
+            for fleet in fleets:
+                if all(e.episode_id in done for p in fleet for e in p.episodes):
                     continue
-                plan.episodes = chunk
-                for ep in fly(plan, cfg, schema, device=device, progress=progress.tick):
-                    if ep.meta["episode_id"] in done:
+                for ep in fly(fleet, cfg, schema, device=device, progress=progress.tick):
+                    ep_id = ep.meta["episode_id"]
+                    if ep_id in done:
                         continue  # finished before an interruption: flown again only to keep the fleet
+                    if g.max_episodes and committed >= g.max_episodes:
+                        continue  # over the budget: not written, so a later run flies this fleet again
                     ok, reason = writer.add(ep)
                     key = ep.meta["terminal_reason"] if ok else f"rejected:{reason}"
-                    outcomes[key] = outcomes.get(key, 0) + 1
+                    out = outcomes[owner[ep_id]]
+                    out[key] = out.get(key, 0) + 1
                     committed += ok
                     progress.episode(ok and ep.meta["success"], ok)
-            plan.episodes = everything
-            progress.map_done()
-            say(f"map {job.index + 1}/{len(jobs)} {job.family}/{job.scene_seed}: {len(everything)} flown "
-                f"({', '.join(f'{k} {v}' for k, v in sorted(outcomes.items())) or 'none new'}), "
-                f"{len(plan.skipped)} without a feasible class; plan {t1 - t0:.1f} s, fly "
-                f"{time.perf_counter() - t1:.1f} s")
+            t2 = time.perf_counter()
+            for plan, out in zip(plans, outcomes):
+                progress.map_done()
+                say(f"map {plan.job.index + 1}/{len(jobs)} {plan.job.family}/{plan.job.scene_seed}: "
+                    f"{len(plan.episodes)} flown ({', '.join(f'{k} {v}' for k, v in sorted(out.items())) or 'none new'}), "
+                    f"{len(plan.skipped)} without a feasible class; fleet of {len(plans)} map(s): plan {t1 - t0:.1f} s, "
+                    f"fly {t2 - t1:.1f} s")
     except BaseException:
         # Interrupted or failed (Ctrl-C, full disk): no more writing. Staged episodes stay
         # staged; the next run shards them.

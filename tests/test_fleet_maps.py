@@ -1,0 +1,108 @@
+"""Multi-map fleets (issue 7): the episodes of several maps fly as one fleet, each drone
+in its own map's frame, seeing, colliding with and reading d_clear from its own map."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rapid_app.config import load_config
+
+TWO_MAPS = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
+STEPS = 30  # 1.5 s of flight: enough for the delayed frames and a few replans
+
+
+@pytest.fixture(scope="module")
+def two_plans():
+    from rapid_app.pipeline.loop import plan_map
+    from rapid_app.pipeline.workplan import make_workplan
+
+    # No moving obstacles: the collision distance below is then a function of position alone.
+    cfg = load_config(TWO_MAPS, ["scenes.dynamic_share=0.0"])
+    jobs = make_workplan(cfg, families=cfg.generate.families)
+    plans = [plan_map(job, cfg, device="cpu", log=lambda m: None) for job in jobs]
+    assert sorted(p.job.family for p in plans) == ["office", "warehouse"] and all(p.episodes for p in plans)
+    return cfg, plans
+
+
+def test_map_cameras_render_each_drones_own_map(two_plans):
+    """Camera of a two-map fleet: drone j's frame equals a one-map camera of map j at the
+    same pose (same noise stream: map seed, place among the map's drones), and the two
+    maps' frames differ (drone 1 does not see map 0)."""
+    from rapid_app.pipeline.loop import _MapCameras, camera_pose, yaw_quat
+    from rapid_app.sensors.depth_camera import DepthCamera
+
+    cfg, plans = two_plans
+    starts = np.stack([p.episodes[0].start for p in plans])
+    cp, cq = camera_pose(starts, yaw_quat(np.zeros(2)))
+    cams = _MapCameras(plans, [1, 1], cfg.sensor, device="cpu", keep_analytic=False)
+    z = np.zeros((2, 3))
+    for k in range(3):  # past the frame delay, so frames are real
+        fleet_depth = cams.step(cp, cq, t=0.05 * k, frame=k, speed=np.zeros(2), cam_vel=z, cam_omega=z)
+    assert cams.valid.all() and (fleet_depth > 0).any(axis=(1, 2)).all()
+    for j, plan in enumerate(plans):
+        one = DepthCamera(plan.scene, 1, cfg.sensor, device="cpu", seed=plan.job.scene_seed % (2**31 - 2))
+        for k in range(3):
+            d = np.asarray(one.step(cp[j:j + 1], cq[j:j + 1], frame=k, speed=np.zeros(1), cam_vel=z[:1],
+                                    cam_omega=z[:1]))
+        np.testing.assert_array_equal(fleet_depth[j], d[0])
+    # Drone 1 at drone 0's pose, rendered in map 1, is not map 0's picture.
+    other = DepthCamera(plans[1].scene, 1, cfg.sensor, device="cpu", seed=plans[1].job.scene_seed % (2**31 - 2))
+    assert not np.array_equal(np.asarray(other.capture(cp[:1], cq[:1])), fleet_depth[:1])
+
+
+def test_privileged_clearance_reads_each_drones_own_map(two_plans):
+    """d_clear of a two-map fleet equals each map's own one-map query."""
+    from rapid_app.pipeline.loop import _PrivilegedClearance
+    from rapid_kernels.query import EsdfQuery
+
+    _, plans = two_plans
+    rng = np.random.default_rng(0)
+    owner = np.array([0, 1, 1, 0, 1])
+    pos = np.stack([np.r_[rng.uniform(-10, 10, 2), rng.uniform(1, 3)] for _ in owner])
+    vel = rng.normal(size=(len(owner), 3))
+    kw = dict(length=5.0, half_angle_deg=30.0, empty=8.0)
+    got = _PrivilegedClearance([p.gmap for p in plans], owner, device="cpu")(pos, vel, **kw)
+    for j, p in enumerate(plans):
+        g = p.gmap.grid
+        q = EsdfQuery(g.shape, g.resolution, batch=1, device="cpu")
+        m = owner == j
+        want = q.cone_clearance(p.gmap.esdf.esdf, [g.origin], pos[m], vel[m], map_index=np.zeros(m.sum(), np.int32),
+                                **kw)
+        np.testing.assert_array_equal(got[m], want)
+
+
+def test_two_map_fleet_logs_each_episode_in_its_own_map(two_plans):
+    """One fleet of both maps' episodes: one episode per map in fleet order, tagged with its
+    map; starts, goals and every logged position inside that map's bounds, starting at its
+    own start; the logged true clearance is the distance to that map's primitives."""
+    import warp as wp
+
+    from rapid_app.pipeline.loop import fly
+    from rapid_app.pipeline.run import schema_for
+    from rapid_kernels.collision import CollisionMonitor
+
+    cfg, plans = two_plans
+    eps = fly(plans, cfg, schema_for(cfg), device="cpu", max_steps=STEPS)
+    assert [e.meta["episode_id"] for e in eps] == [p.episodes[0].episode_id for p in plans]
+    for ep, plan in zip(eps, plans):
+        m, s = ep.meta, ep.steps
+        assert m["scene_seed"] == plan.job.scene_seed and m["scene_family"] == plan.job.family
+        assert m["scene_hash"] == plan.scene.scene_hash and s["t"].shape == (STEPS,)
+        lo, hi = plan.scene.bounds()
+        pos = s["ground_truth/position"].astype(np.float64)
+        for pt in (pos, s["odom/position"], np.array([m["start_pose"]["position"], m["goal_pose"]["position"]])):
+            assert ((pt >= lo) & (pt <= hi)).all()
+        np.testing.assert_allclose(pos[0], plan.episodes[0].start, atol=0.05)
+        goal = np.asarray(m["goal_pose"]["position"])
+        np.testing.assert_allclose(s["goal_vector"], goal - s["odom/position"], atol=1e-4)
+        # The clearance the fleet logged is this map's, recomputed at the logged positions.
+        T = len(pos)
+        col = CollisionMonitor.exact(T, plan.scene.primitives("cpu"), None, threshold=cfg.sim.collision_distance,
+                                     cutoff=4.0, bin_size=2.0, dt=1.0 / cfg.data.physics_hz, device="cpu")
+        q = np.zeros((T, 7), np.float32)
+        q[:, :3] = pos
+        q[:, 6] = 1.0
+        col.update(wp.array(q, dtype=wp.transform, device="cpu"), wp.zeros(1, dtype=wp.int32, device="cpu"))
+        np.testing.assert_allclose(s["safety/min_distance"], col.dist.numpy(), atol=1e-4)
+        assert (s["depth_seq"][-1] > 0).any()  # the drone sees something of its map
