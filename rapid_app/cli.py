@@ -51,8 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     ge.add_argument("--max-episodes", type=int, default=None, help="stop after this many committed episodes")
     ge.add_argument("--seed", type=int, default=None, help="run seed: which maps (default: config scenes.seed)")
     ge.add_argument("--drones", type=int, default=None,
-                    help="drones in flight at once (default: config generate.drones; a map's episodes fly in fleets "
-                         "of at most this many)")
+                    help="drones in flight at once (default: config generate.drones; consecutive maps' episodes "
+                         "share fleets of at most this many)")
     ge.add_argument("--preset", choices=["quick", "full"], default="quick",
                     help="quick (default): one map per family, one episode each, analytic 160x120 depth, minutes "
                          "on a CPU; full: the spec's scale and 640x480 stereo SGM (a GPU job). --config and --set "

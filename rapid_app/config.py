@@ -266,8 +266,8 @@ class GenerateConfig:
     min_valid_ratio: float = _f(0.95, range=(0.0, 1.0), doc="episode QC valid-step ratio (eq. 72)")
     cycle_families: bool = _f(False, choices=[True, False],
                               doc="map i gets families[i % n] instead of Table 10's tier shares")
-    drones: int = _f(64, range=(1, 100000), doc="drones in flight at once: a map's episodes fly in fleets of at most "
-                                                "this many")
+    drones: int = _f(64, range=(1, 100000), doc="drones in flight at once: consecutive maps' episodes share fleets of "
+                                                "at most this many")
     expert_map_depth: str = _f("analytic", choices=["analytic", "sensor"],
                                doc="depth the expert's local map integrates: analytic (ray cast + eq. 77 noise + "
                                    "artefacts) or sensor (the logged depth, e.g. SGM)")

@@ -112,6 +112,7 @@ class MapPlan:
 
 
 PAIR_TRIES = 3
+MOVING_NEAR_M = 5.0  # a moving obstacle this close to the path counts for the episode (eq. 57)
 
 
 def _pair_rng(job: MapJob, pair: int, salt: int) -> np.random.Generator:
@@ -203,6 +204,7 @@ class _Track:
     t_ref: float = 0.0
     replans: int = 0
     bad_tracking: int = 0
+    estop: bool = False  # the last replan ended in an emergency stop
     frame_ok: list = field(default_factory=list)
 
     def add(self, name, value):
@@ -434,6 +436,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     yaw_ref_prev = yaw0.copy()
     ref_tab = None
     truth_hist = []
+    pose_hist = []  # estimated camera pose per step, to place frames that arrive late
     clock[0] = time.perf_counter()  # set-up above is not a stage
     for k in range(max_steps + 1):
         t = k * log_dt
@@ -447,6 +450,10 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         bqd = fleet.state_0.body_qd.numpy().copy()
         p_true, q_true, v_true = bq[:, :3], bq[:, 3:7], bqd[:, :3]
         od = fleet.odometry
+        # The estimate at this instant: the odometry otherwise updates only at the 50 Hz
+        # control ticks, 10 or 20 ms before a 20 Hz log step. dt = 0 reads the current
+        # truth with the drift so far and advances nothing the controller sees.
+        od.update(fleet.state_0.body_q, fleet.state_0.body_qd, 0.0, fleet.controller.tick)
         p_est, v_est, q_est = od.est_pos.numpy().copy(), od.est_vel.numpy().copy(), od.est_rot.numpy().copy()
         omega = od.omega.numpy().copy()
         speed = np.linalg.norm(v_true, axis=1)
@@ -460,12 +467,17 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         truth_hist.append(cam.last_truth_valid.copy())
         truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay_frames)]  # truth of the delayed frame
         lap("sense")
-        # 2. mapping at the estimated pose (VIO), 3. the temporal state.
+        # 2. mapping at the estimated pose (VIO), 3. the temporal state. The frame that
+        # arrives now was captured cam.delay_frames steps ago: it is placed with the
+        # estimated camera pose of its capture time, then every frame of the sequence is
+        # warped into the current estimated camera (eq. 17's "current body frame").
         cpe, cqe = camera_pose(p_est, q_est)
-        local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cpe, cqe, intr_s)
+        pose_hist.append((cpe, cqe))
+        cap_p, cap_q = pose_hist[max(0, len(pose_hist) - 1 - cam.delay_frames)]
+        local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cap_p, cap_q, intr_s)
         lap("map")
-        dh.push(depth, cpe, cqe)
-        seq = dh.aligned().numpy().copy()
+        dh.push(depth, cap_p, cap_q)
+        seq = dh.aligned(cpe, cqe).numpy().copy()
         v_body = _quat_rotate_inv(q_est, v_est)
         hist = mh.push(p_est, v_body, q_est).numpy().copy()
         bev = local.bev.numpy().copy()
@@ -494,8 +506,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                 plan_ok[i] = res.final_code[i] == 0
                 replanned[i] = True
                 tracks[i].replans += 1
-                if res.status[i] == EMERGENCY_STOP:
-                    tracks[i].terminal = "EMERGENCY_STOP"
+                tracks[i].estop = bool(res.status[i] == EMERGENCY_STOP)
                 rows = _plan_reference(plan_ctrl[i], lrp.dt, np.maximum(tt, 0.0), yaw_ref_prev[i] - pert[i, 1])
                 rows[4][:] += pert[i, 1]
                 for dst, src in zip(ref_tab, rows):
@@ -541,15 +552,17 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             tr.frame_ok.append(bool(frame_ok[i]))
             tracking_ok = e_p[i] < 0.5 and e_v[i] < 1.0
             tr.bad_tracking = 0 if tracking_ok else tr.bad_tracking + 1
-            if tr.terminal == "NONE":
-                if hit[i] >= 0:
-                    tr.terminal = "COLLISION"
-                elif np.linalg.norm(goals[i] - p_true[i]) < 1.0:
-                    tr.terminal = "GOAL_REACHED"
-                elif tr.bad_tracking > 5:
-                    tr.terminal = "EMERGENCY_STOP"
-                elif t >= d.timeout_s:
-                    tr.terminal = "TIMEOUT"
+            # One decision, in order of precedence: a collision or a reached goal is what
+            # happened even on a step where the replanner also gave up. The goal test reads
+            # the estimate, as the logged goal vector does (Algorithm 5).
+            if hit[i] >= 0:
+                tr.terminal = "COLLISION"
+            elif np.linalg.norm(goals[i] - p_est[i]) < 1.0:
+                tr.terminal = "GOAL_REACHED"
+            elif tr.estop or tr.bad_tracking > 5:
+                tr.terminal = "EMERGENCY_STOP"
+            elif t >= d.timeout_s:
+                tr.terminal = "TIMEOUT"
             temporal_ok = len(tr.frame_ok) >= schema.K and all(tr.frame_ok[-schema.K:])
             qc = [temporal_ok, bool(plan_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
             rec = {
@@ -596,7 +609,14 @@ def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg:
     speeds = np.linalg.norm(steps["ground_truth/velocity_world"], axis=1)
     avg = dist / duration if duration > 0 else 0.0
     wind = float(np.linalg.norm(params.wind_mean[i]))
-    nmov = int(plan.dynamic.count)
+    # Moving obstacles count for this episode (eq. 57, has_moving_obstacles) only if they
+    # came within MOVING_NEAR_M of the drone: they are placed along one pair's route, and an
+    # episode of another pair may never meet them.
+    nmov = 0
+    if plan.dynamic.count:
+        obs = plan.dynamic.positions(steps["t"].astype(np.float64))  # (T, K, 3)
+        near = np.linalg.norm(obs - pos[:, None, :], axis=2).min(axis=0) < MOVING_NEAR_M
+        nmov = int(near.sum())
     diff = difficulty(plan.job.family, avg, nmov, wind, v_max=cfg.planner.v_max)
     qc = steps["qc_flags"]
     import newton
