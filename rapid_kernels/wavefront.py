@@ -47,8 +47,23 @@ NOSITE = wp.constant(0x7FFFFFFF)
 
 
 @wp.func
-def _lin(i: int, j: int, k: int, ny: int, nz: int) -> int:
-    return (i * ny + j) * nz + k
+def _flat(b: int, i: int, j: int, k: int, dims: wp.vec3i) -> int:
+    """Flat index of voxel (i, j, k) of map b: (B, nx, ny, nz) in C order."""
+    return ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
+
+
+@wp.func
+def _voxel(t: int, dims: wp.vec3i) -> wp.vec4i:
+    """(map, i, j, k) of flat index t (the inverse of _flat)."""
+    V = dims[0] * dims[1] * dims[2]
+    b = t / V
+    r = t - b * V
+    return wp.vec4i(b, r / (dims[1] * dims[2]), (r / dims[2]) % dims[1], r % dims[2])
+
+
+@wp.func
+def _inside(i: int, j: int, k: int, dims: wp.vec3i) -> bool:
+    return i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]
 
 
 @wp.func
@@ -88,15 +103,11 @@ def _wf_init(
     # Every voxel is its own site in the channel it belongs to; only sites with a
     # neighbour of the other kind start the wavefront (interior sites cannot improve anyone).
     t = wp.tid()
-    nx = dims[0]
-    ny = dims[1]
-    nz = dims[2]
-    V = nx * ny * nz
-    b = t / V
-    l = t - b * V
-    i = l / (ny * nz)
-    j = (l / nz) % ny
-    k = l % nz
+    v4 = _voxel(t, dims)
+    b = v4[0]
+    i = v4[1]
+    j = v4[2]
+    k = v4[3]
     o = _is_occ(int(state_in[t]), unknown_occupied)
     prev_out[t] = state_in[t]
     border = bool(False)
@@ -106,8 +117,8 @@ def _wf_init(
                 a = i + dx
                 c = j + dy
                 d = k + dz
-                if a >= 0 and c >= 0 and d >= 0 and a < nx and c < ny and d < nz:
-                    if _is_occ(int(state_in[b * V + _lin(a, c, d, ny, nz)]), unknown_occupied) != o:
+                if _inside(a, c, d, dims):
+                    if _is_occ(int(state_in[_flat(b, a, c, d, dims)]), unknown_occupied) != o:
                         border = True
     e0 = t
     e1 = total + t
@@ -167,15 +178,12 @@ def _in_box(i: int, j: int, k: int, lo: wp.vec3i, hi: wp.vec3i) -> bool:
 
 
 @wp.func
-def _mark_around(b: int, V: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark: wp.array(dtype=wp.int32)):
+def _mark_around(b: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark: wp.array(dtype=wp.int32)):
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             for dz in range(-1, 2):
-                a = i + dx
-                c = j + dy
-                d = k + dz
-                if a >= 0 and c >= 0 and d >= 0 and a < dims[0] and c < dims[1] and d < dims[2]:
-                    nbmark[b * V + _lin(a, c, d, dims[1], dims[2])] = u
+                if _inside(i + dx, j + dy, k + dz, dims):
+                    nbmark[_flat(b, i + dx, j + dy, k + dz, dims)] = u
 
 
 @wp.kernel
@@ -201,15 +209,11 @@ def _wf_raise(
     cnt_out: wp.array(dtype=wp.int32),
 ):
     t = wp.tid()
-    nx = dims[0]
-    ny = dims[1]
-    nz = dims[2]
-    V = nx * ny * nz
-    b = t / V
-    l = t - b * V
-    i = l / (ny * nz)
-    j = (l / nz) % ny
-    k = l % nz
+    v4 = _voxel(t, dims)
+    b = v4[0]
+    i = v4[1]
+    j = v4[2]
+    k = v4[3]
     if not _in_box(i, j, k, a_lo_in[b], a_hi_in[b]):
         return
     cs = int(state_in[t])
@@ -226,9 +230,9 @@ def _wf_raise(
             si = i + ((key >> (2 * nb)) & mask) - R
             sj = j + ((key >> nb) & mask) - R
             sk = k + (key & mask) - R
-            if not _is_site(int(state_in[b * V + _lin(si, sj, sk, ny, nz)]), ch, unknown_occupied):
+            if not _is_site(int(state_in[_flat(b, si, sj, sk, dims)]), ch, unknown_occupied):
                 keys_out[e] = NOSITE
-                _mark_around(b, V, i, j, k, dims, u, nbmark_out)
+                _mark_around(b, i, j, k, dims, u, nbmark_out)
 
 
 @wp.kernel
@@ -251,12 +255,9 @@ def _wf_reseed(
     t = wp.tid()
     if nbmark_in[t] != u:
         return
-    ny = dims[1]
-    nz = dims[2]
-    V = dims[0] * ny * nz
-    b = t / V
-    l = t - b * V
-    if not _in_box(l / (ny * nz), (l / nz) % ny, l % nz, c_lo_in[b], c_hi_in[b]):
+    v4 = _voxel(t, dims)
+    b = v4[0]
+    if not _in_box(v4[1], v4[2], v4[3], c_lo_in[b], c_hi_in[b]):
         return
     for ch in range(2):
         e = ch * total + t
@@ -286,15 +287,11 @@ def _wf_lower(
         return
     ch = e / total
     t = e - ch * total
-    nx = dims[0]
-    ny = dims[1]
-    nz = dims[2]
-    V = nx * ny * nz
-    b = t / V
-    l = t - b * V
-    i = l / (ny * nz)
-    j = (l / nz) % ny
-    k = l % nz
+    v4 = _voxel(t, dims)
+    b = v4[0]
+    i = v4[1]
+    j = v4[2]
+    k = v4[3]
     mask = (1 << nb) - 1
     ox = ((key >> (2 * nb)) & mask) - R
     oy = ((key >> nb) & mask) - R
@@ -305,7 +302,7 @@ def _wf_lower(
                 a = i + dx
                 c = j + dy
                 d = k + dz
-                if a >= 0 and c >= 0 and d >= 0 and a < nx and c < ny and d < nz:
+                if _inside(a, c, d, dims):
                     # The same site seen from the neighbour: offset o - dn.
                     px = ox - dx
                     py = oy - dy
@@ -313,7 +310,7 @@ def _wf_lower(
                     d2 = px * px + py * py + pz * pz
                     if d2 <= cap:
                         cand = (d2 << (3 * nb)) | ((px + R) << (2 * nb)) | ((py + R) << nb) | (pz + R)
-                        en = ch * total + b * V + _lin(a, c, d, ny, nz)
+                        en = ch * total + _flat(b, a, c, d, dims)
                         old = wp.atomic_min(keys_out, en, cand)
                         if cand < old:
                             _push(en, stamp, qmark_out, q_out, cnt_out)
@@ -336,12 +333,9 @@ def _wf_combine(
     esdf_out: wp.array(dtype=float),
 ):
     t = wp.tid()
-    ny = dims[1]
-    nz = dims[2]
-    V = dims[0] * ny * nz
-    b = t / V
-    l = t - b * V
-    if not _in_box(l / (ny * nz), (l / nz) % ny, l % nz, c_lo_in[b], c_hi_in[b]):
+    v4 = _voxel(t, dims)
+    b = v4[0]
+    if not _in_box(v4[1], v4[2], v4[3], c_lo_in[b], c_hi_in[b]):
         return
     d = float(0.0)
     key = int(0)
@@ -381,21 +375,18 @@ def _wf_shift(
     # new[i] = old[i + s]. Shifted-in voxels are UNKNOWN; keys whose site left the map are
     # dropped; both flag their neighbourhood for re-seeding.
     w, i, j, k = wp.tid()
-    nx = dims[0]
-    ny = dims[1]
-    nz = dims[2]
-    V = nx * ny * nz
+    V = dims[0] * dims[1] * dims[2]
     n = maps_in.shape[0]
     b = maps_in[w]
     s = shift_in[w]
     si = i + s[0]
     sj = j + s[1]
     sk = k + s[2]
-    dst = w * V + _lin(i, j, k, ny, nz)
+    dst = _flat(w, i, j, k, dims)
     mask = (1 << nb) - 1
     lost = bool(False)
-    if si >= 0 and sj >= 0 and sk >= 0 and si < nx and sj < ny and sk < nz:
-        src = b * V + _lin(si, sj, sk, ny, nz)
+    if _inside(si, sj, sk, dims):
+        src = _flat(b, si, sj, sk, dims)
         prev_out[dst] = prev_in[src]
         for ch in range(2):
             key = keys_in[ch * total + src]
@@ -403,7 +394,7 @@ def _wf_shift(
                 a = i + ((key >> (2 * nb)) & mask) - R
                 c = j + ((key >> nb) & mask) - R
                 d = k + (key & mask) - R
-                if a < 0 or c < 0 or d < 0 or a >= nx or c >= ny or d >= nz:
+                if not _inside(a, c, d, dims):
                     key = NOSITE
                     lost = True
             keys_out[ch * n * V + dst] = key
@@ -416,7 +407,7 @@ def _wf_shift(
                 key = self_key
             keys_out[ch * n * V + dst] = key
     if lost:
-        _mark_around(b, V, i, j, k, dims, u, nbmark_out)
+        _mark_around(b, i, j, k, dims, u, nbmark_out)
 
 
 @wp.kernel
