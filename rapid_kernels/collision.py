@@ -35,6 +35,16 @@ from .types import BOX, SPHERE
 wp.set_module_options({"enable_backward": False})
 
 
+@wp.func
+def _record(i: int, d: float, threshold: float, step: wp.array(dtype=wp.int32), min_dist: wp.array(dtype=float),
+            hit_step: wp.array(dtype=wp.int32), dist_out: wp.array(dtype=float)):
+    # Drone i's clearance d this step: latest, smallest so far, first step below threshold.
+    dist_out[i] = d
+    min_dist[i] = wp.min(min_dist[i], d)
+    if d < threshold and hit_step[i] < 0:
+        hit_step[i] = step[0]
+
+
 @wp.kernel
 def _clearance_kernel(
     # Model:
@@ -58,10 +68,7 @@ def _clearance_kernel(
     b = map_index[i]
     p = wp.transform_get_translation(body_q[i])
     d, g = trilinear(esdf, b, origins[b], res, dims, p, outside)
-    dist_out[i] = d
-    min_dist[i] = wp.min(min_dist[i], d)
-    if d < threshold and hit_step[i] < 0:
-        hit_step[i] = step[0]
+    _record(i, d, threshold, step, min_dist, hit_step, dist_out)
 
 
 @wp.kernel
@@ -112,10 +119,7 @@ def _exact_clearance_kernel(
     for k in range(dyn_start[b], dyn_start[b + 1]):
         c = obstacle_position(dyn_p0[k], dyn_vel[k], dyn_amp[k], dyn_omega[k], dyn_phase[k], dyn_dir[k], t)
         d = wp.min(d, sdf_primitive(dyn_kind[k], c, wp.quat_identity(), dyn_params[k], x))
-    dist_out[i] = d
-    min_dist[i] = wp.min(min_dist[i], d)
-    if d < threshold and hit_step[i] < 0:
-        hit_step[i] = step[0]
+    _record(i, d, threshold, step, min_dist, hit_step, dist_out)
 
 
 @wp.kernel
