@@ -157,13 +157,24 @@ def _dynamics_code(v: wp.vec3, a: wp.vec3, j: wp.vec3, check_j: int, lim: _Lim, 
 
 
 @wp.func
-def _clearance_code(p: wp.vec3, esdf: wp.array(dtype=float), origins: wp.array(dtype=wp.vec3), m: int, res: float,
-                    dims: wp.vec3i, outside: float, lim: _Lim, b: int, stats: wp.array2d(dtype=float)) -> int:
+def _with_clearance(code: int, p: wp.vec3, esdf: wp.array(dtype=float), origins: wp.array(dtype=wp.vec3), m: int,
+                    res: float, dims: wp.vec3i, outside: float, lim: _Lim, b: int,
+                    stats: wp.array2d(dtype=float)) -> int:
+    # The sample's code once clearance at p on map m is checked too (recorded in the stats
+    # either way): a dynamics violation at the same sample has the lower code and stays.
     d, g = trilinear(esdf, m, origins[m], res, dims, p, outside)
     wp.atomic_min(stats, b, 6, d)
-    if not (d >= lim.d_min):
+    if code == 0 and not (d >= lim.d_min):
         return 7
-    return 0
+    return code
+
+
+@wp.func
+def _report_first(code: int, k: int, b: int, first_out: wp.array(dtype=wp.int32)):
+    # A violation at fine sample k, encoded k * _NCODE + code: the atomic min keeps the
+    # earliest sample and, at one sample, the lowest code.
+    if code != 0:
+        wp.atomic_min(first_out, b, k * _NCODE + code)
 
 
 @wp.kernel
@@ -197,11 +208,8 @@ def _bspline_gate(
     p, v, a, j = eval_span(ctrl_in[b, s], ctrl_in[b, s + 1], ctrl_in[b, s + 2], ctrl_in[b, s + 3], u, dt)
     code = _dynamics_code(v, a, j, 1, lim, b, stats_out)
     if use_map != 0:
-        c = _clearance_code(p, esdf, origins, map_in[b], res, dims, outside, lim, b, stats_out)
-        if code == 0:
-            code = c
-    if code != 0:
-        wp.atomic_min(first_out, b, k * 8 + code)
+        code = _with_clearance(code, p, esdf, origins, map_in[b], res, dims, outside, lim, b, stats_out)
+    _report_first(code, k, b, first_out)
 
 
 @wp.kernel
@@ -255,11 +263,8 @@ def _waypoint_gate(
         p = pts_in[b, i]
         if s > 0:
             p = p + (pts_in[b, i + 1] - p) * (float(s) / float(sub))
-        c = _clearance_code(p, esdf, origins, map_in[b], res, dims, outside, lim, b, stats_out)
-        if code == 0:
-            code = c
-    if code != 0:
-        wp.atomic_min(first_out, b, k * 8 + code)
+        code = _with_clearance(code, p, esdf, origins, map_in[b], res, dims, outside, lim, b, stats_out)
+    _report_first(code, k, b, first_out)
 
 
 @dataclass
