@@ -221,6 +221,12 @@ def _horizon_kernel(
     n_out[b] = n
 
 
+@wp.func
+def _start(p0_in: wp.array2d(dtype=wp.float64), psi0_in: wp.array(dtype=wp.float64), b: int):
+    # Drone b's start: position (x, y, z) and heading, where its waypoint scan begins.
+    return p0_in[b, 0], p0_in[b, 1], p0_in[b, 2], psi0_in[b]
+
+
 @wp.kernel
 def _to_cylindrical_kernel(
     # Data in:
@@ -237,10 +243,7 @@ def _to_cylindrical_kernel(
     b = wp.tid()
     nmax = wp_in.shape[1]
     n = n_in[b]
-    px = p0_in[b, 0]
-    py = p0_in[b, 1]
-    pz = p0_in[b, 2]
-    theta = psi0_in[b]
+    px, py, pz, theta = _start(p0_in, psi0_in, b)
     zero = wp.float64(0.0)
     for i in range(nmax):
         if i < n:
@@ -279,10 +282,7 @@ def _to_cartesian_kernel(
     b = wp.tid()
     nmax = dr_in.shape[1]
     n = n_in[b]
-    px = p0_in[b, 0]
-    py = p0_in[b, 1]
-    pz = p0_in[b, 2]
-    theta = psi0_in[b]
+    px, py, pz, theta = _start(p0_in, psi0_in, b)
     zero = wp.float64(0.0)
     for i in range(nmax):
         if i < n:
@@ -303,7 +303,8 @@ def _to_cartesian_kernel(
 
 
 @wp.func
-def _seg_len(path_in: wp.array3d(dtype=wp.float64), p0_in: wp.array2d(dtype=wp.float64), b: int, k: int):
+def _seg_delta(path_in: wp.array3d(dtype=wp.float64), p0_in: wp.array2d(dtype=wp.float64), b: int, k: int):
+    # Segment k of drone b's path, from the point before waypoint k (the start for k = 0).
     ax = p0_in[b, 0]
     ay = p0_in[b, 1]
     az = p0_in[b, 2]
@@ -311,22 +312,19 @@ def _seg_len(path_in: wp.array3d(dtype=wp.float64), p0_in: wp.array2d(dtype=wp.f
         ax = path_in[b, k - 1, 0]
         ay = path_in[b, k - 1, 1]
         az = path_in[b, k - 1, 2]
-    dx = path_in[b, k, 0] - ax
-    dy = path_in[b, k, 1] - ay
-    dz = path_in[b, k, 2] - az
+    return path_in[b, k, 0] - ax, path_in[b, k, 1] - ay, path_in[b, k, 2] - az
+
+
+@wp.func
+def _seg_len(path_in: wp.array3d(dtype=wp.float64), p0_in: wp.array2d(dtype=wp.float64), b: int, k: int):
+    dx, dy, dz = _seg_delta(path_in, p0_in, b, k)
     return wp.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @wp.func
 def _seg_heading(path_in: wp.array3d(dtype=wp.float64), p0_in: wp.array2d(dtype=wp.float64), b: int, k: int,
                  prev: wp.float64):
-    ax = p0_in[b, 0]
-    ay = p0_in[b, 1]
-    if k > 0:
-        ax = path_in[b, k - 1, 0]
-        ay = path_in[b, k - 1, 1]
-    dx = path_in[b, k, 0] - ax
-    dy = path_in[b, k, 1] - ay
+    dx, dy, dz = _seg_delta(path_in, p0_in, b, k)
     th = prev
     if wp.sqrt(dx * dx + dy * dy) > wp.float64(1.0e-9):
         th = wp.atan2(dy, dx)
