@@ -242,6 +242,23 @@ def _dot_hist(H: wp.array3d(dtype=wp.vec3), h: int, C: wp.array2d(dtype=wp.vec3)
     return s
 
 
+@wp.func
+def _load(ctrl_in: wp.array2d(dtype=wp.vec3), b: int, n: int, X: wp.array2d(dtype=wp.vec3)):
+    # Drone b's control points into the point-major scratch X[:, b].
+    for i in range(n):
+        X[i, b] = ctrl_in[b, i]
+
+
+@wp.func
+def _store_costs(js: float, jc: float, jd: float, je: float, f: float, b: int, cost_out: wp.array2d(dtype=float)):
+    # Drone b's cost row in COST_NAMES order.
+    cost_out[b, 0] = js
+    cost_out[b, 1] = jc
+    cost_out[b, 2] = jd
+    cost_out[b, 3] = je
+    cost_out[b, 4] = f
+
+
 @wp.kernel
 def _cost_grad_kernel(
     # Model:
@@ -264,16 +281,11 @@ def _cost_grad_kernel(
     # One thread per drone: the cost and gradient alone (tests compare with the reference).
     b = wp.tid()
     n = ctrl_in.shape[1]
-    for i in range(n):
-        X[i, b] = ctrl_in[b, i]
+    _load(ctrl_in, b, n, X)
     f, js, jc, jd, je = _cost_grad(X, G, b, n, par_in, target_in[b], target_v_in[b], esdf, origins[b], res, dims, opt)
     for i in range(n):
         grad_out[b, i] = G[i, b]
-    cost_out[b, 0] = js
-    cost_out[b, 1] = jc
-    cost_out[b, 2] = jd
-    cost_out[b, 3] = je
-    cost_out[b, 4] = f
+    _store_costs(js, jc, jd, je, f, b, cost_out)
 
 
 @wp.kernel
@@ -314,8 +326,7 @@ def _lbfgs_kernel(
     tgt = target_in[b]
     tgv = target_v_in[b]
     org = origins[b]
-    for i in range(n):
-        X[i, b] = ctrl_in[b, i]
+    _load(ctrl_in, b, n, X)
     f, js, jc, jd, je = _cost_grad(X, G, b, n, par_in, tgt, tgv, esdf, org, res, dims, opt)
     nh = int(0)     # history pairs held
     head = int(0)   # slot the next pair goes to
@@ -395,11 +406,7 @@ def _lbfgs_kernel(
         it += 1
     for i in range(n):
         ctrl_out[b, i] = X[i, b]
-    cost_out[b, 0] = js
-    cost_out[b, 1] = jc
-    cost_out[b, 2] = jd
-    cost_out[b, 3] = je
-    cost_out[b, 4] = f
+    _store_costs(js, jc, jd, je, f, b, cost_out)
     iters_out[b] = it
 
 
@@ -510,6 +517,15 @@ def _clip_box(p: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> wp.vec3:
     return wp.vec3(wp.clamp(p[0], lo[0], hi[0]), wp.clamp(p[1], lo[1], hi[1]), wp.clamp(p[2], lo[2], hi[2]))
 
 
+@wp.func
+def _default_row(row_in: wp.array(dtype=float), lambda_in: wp.array(dtype=float), b: int,
+                 par_out: wp.array2d(dtype=float)):
+    # Drone b's parameters: the default row, w_c scaled by its lambda_obs.
+    for c in range(NPAR):
+        par_out[b, c] = row_in[c]
+    par_out[b, PAR_WC] = row_in[PAR_WC] * lambda_in[b]
+
+
 @wp.kernel
 def _init_kernel(
     # Data in:
@@ -523,9 +539,7 @@ def _init_kernel(
 ):
     # Per drone: default parameter row (w_c scaled by its lambda_obs), active = mask.
     b = wp.tid()
-    for c in range(NPAR):
-        par_out[b, c] = row_in[c]
-    par_out[b, PAR_WC] = row_in[PAR_WC] * lambda_in[b]
+    _default_row(row_in, lambda_in, b, par_out)
     if mask_in[b] != 0:
         active_out[b] = 1
         status_out[b] = PENDING
@@ -549,9 +563,7 @@ def _reactivate_kernel(
     if sel_in[b] == 0:
         active_out[b] = 0
         return
-    for c in range(NPAR):
-        par_out[b, c] = row_in[c]
-    par_out[b, PAR_WC] = row_in[PAR_WC] * lambda_in[b]
+    _default_row(row_in, lambda_in, b, par_out)
     active_out[b] = 1
 
 
@@ -613,6 +625,21 @@ def _guess_kernel(
         target_v_out[b] = vt * (s * ratio)
 
 
+@wp.func
+def _gate_code(first: int) -> int:
+    # The violation code of the gate's first = sample * 8 + code (0 for _NONE: feasible).
+    if first != _NONE:
+        return first % 8
+    return 0
+
+
+@wp.func
+def _slow_down(factor: float, b: int, par_out: wp.array2d(dtype=float)):
+    # Time-stretch drone b's guide and lower its velocity limit by factor.
+    par_out[b, PAR_VSCALE] = par_out[b, PAR_VSCALE] * factor
+    par_out[b, PAR_VLIM] = par_out[b, PAR_VLIM] * factor
+
+
 @wp.struct
 class _Retry:
     factor: float       # v_max factor on velocity / acceleration / body-rate violations
@@ -650,10 +677,7 @@ def _decide_kernel(
     b = wp.tid()
     if active_out[b] == 0:
         return
-    f = first_in[b]
-    code = int(0)
-    if f != _NONE:
-        code = f % 8
+    code = _gate_code(first_in[b])
     code_out[b] = code
     if code == 0:
         for i in range(ctrl_in.shape[1]):
@@ -670,13 +694,11 @@ def _decide_kernel(
         return
     if code == 1 or code == 2:
         # velocity / acceleration: reduce the speed (time-stretch the guide)
-        par_out[b, PAR_VSCALE] = par_out[b, PAR_VSCALE] * retry.factor
-        par_out[b, PAR_VLIM] = par_out[b, PAR_VLIM] * retry.factor
+        _slow_down(retry.factor, b, par_out)
     elif code == 3 or code == 4 or code == 5:
         # jerk / thrust: "add waypoints" (Algorithm 8: N + 5 waypoints over the same path is
         # a time-stretch) and soften (more smoothing, looser end point, tighter acc, jerk)
-        par_out[b, PAR_VSCALE] = par_out[b, PAR_VSCALE] * retry.factor
-        par_out[b, PAR_VLIM] = par_out[b, PAR_VLIM] * retry.factor
+        _slow_down(retry.factor, b, par_out)
         par_out[b, PAR_WS] = par_out[b, PAR_WS] * retry.soften_ws
         par_out[b, PAR_WE] = par_out[b, PAR_WE] * retry.soften_we
         par_out[b, PAR_WEV] = par_out[b, PAR_WEV] * retry.soften_we
@@ -685,8 +707,7 @@ def _decide_kernel(
     elif code == 6:
         # body rate: smooth the heading changes (more smoothing, slower)
         par_out[b, PAR_WS] = par_out[b, PAR_WS] * retry.soften_ws
-        par_out[b, PAR_VSCALE] = par_out[b, PAR_VSCALE] * retry.factor
-        par_out[b, PAR_VLIM] = par_out[b, PAR_VLIM] * retry.factor
+        _slow_down(retry.factor, b, par_out)
     else:
         # clearance: a larger margin, a heavier collision weight
         par_out[b, PAR_DTHR] = par_out[b, PAR_DTHR] + retry.margin_step
@@ -751,10 +772,7 @@ def _finalize_kernel(
     # The gate's verdict on the plan each drone ends with; from_status -> to_status (e.g.
     # drones still waiting for a global replan become emergency stops).
     b = wp.tid()
-    f = first_in[b]
-    code = int(0)
-    if f != _NONE:
-        code = f % 8
+    code = _gate_code(first_in[b])
     final_code_out[b] = code
     clear_out[b] = stats_in[b, 6]
     if status_out[b] == from_status:
