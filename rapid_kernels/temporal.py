@@ -175,7 +175,8 @@ class DepthHistory:
             tp = wp.array(np.asarray(cam_pos, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=dev)
             tq = wp.array(np.asarray(cam_quat, np.float32).reshape(self.batch, 4), dtype=wp.quat, device=dev)
         else:
-            tp, tq = self.pos[:, 0], self.quat[:, 0]  # unused placeholders of the right type
+            # Not read when use_target is 0; the kernel still takes arrays of its declared type.
+            tp, tq = self.pos[:, 0], self.quat[:, 0]
         wp.launch(_clear_out, dim=dim, outputs=[self.out], device=dev)
         wp.launch(_warp_frames, dim=dim,
                   inputs=[self.K, i.fx, i.fy, i.cx, i.cy, self.min_range, self.max_range, self.head, self.count,
