@@ -7,7 +7,6 @@ Where it (or viser) is missing the browser tests skip and say why.
 import re
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -46,26 +45,32 @@ def _viewer(dataset):
     return Viewer(cfg=cfg, dataset=ds, device="cpu", port=0)
 
 
-def _shot_counting_clients(server, url, out):
-    """Screenshot ``url``; returns the most clients the server saw connected meanwhile."""
-    seen = [0]
-    done = threading.Event()
+def _served(args):
+    """Start ``rapid-app view ARGS --port 0`` in its own process; returns (process, url).
+    The browser tests screenshot a server of their own process: in-process viser threads
+    stalled behind the rest of a long pytest run (headless Chromium then waited forever)."""
+    p = subprocess.Popen([sys.executable, "-m", "rapid_app.cli", "view", *args, "--port", "0", "--device", "cpu"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    t0 = time.time()
+    while time.time() - t0 < 180:
+        line = p.stdout.readline()
+        if not line:
+            break
+        m = re.search(r"rapid-app view: (http://\S+)", line)
+        if m:
+            return p, m.group(1)
+    p.terminate()
+    raise AssertionError("rapid-app view printed no URL")
 
-    def poll():
-        while not done.is_set():
-            seen[0] = max(seen[0], len(server.get_clients()))
-            time.sleep(0.05)
 
-    th = threading.Thread(target=poll, daemon=True)
-    th.start()
-    try:
-        # Software WebGL on a loaded 2-core machine can take minutes of wall time for the
-        # 15 s virtual-time budget: allow it rather than fail on load.
-        screenshot(url, out, size=(1000, 700), timeout_s=420.0)
-    finally:
-        done.set()
-        th.join()
-    return seen[0]
+def _empty_server():
+    code = ("import sys, time, viser; s = viser.ViserServer(host='127.0.0.1', port=0, verbose=False); "
+            "print('port', s.get_port(), flush=True); time.sleep(900)")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    for line in p.stdout:  # viser may print a banner first
+        if line.startswith("port "):
+            return p, f"http://127.0.0.1:{int(line.split()[1])}"
+    raise AssertionError("the empty viser server did not start")
 
 
 def _viewport(png):
@@ -79,14 +84,12 @@ def _viewport(png):
 @needs_viser
 @needs_chromium
 def test_browser_loads_the_scene_and_replays_an_episode(dataset, tmp_path):
-    import viser
-
     # An empty viser scene, the picture to differ from.
-    empty = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    ep, eurl = _empty_server()
     try:
-        _shot_counting_clients(empty, f"http://127.0.0.1:{empty.get_port()}", tmp_path / "empty.png")
+        screenshot(eurl, tmp_path / "empty.png", size=(1000, 700), timeout_s=420.0)
     finally:
-        empty.stop()
+        ep.terminate()
     v = _viewer(dataset)
     try:
         assert v.ready.is_set() and v.episode is not None and v.scene is not None
@@ -97,11 +100,16 @@ def test_browser_loads_the_scene_and_replays_an_episode(dataset, tmp_path):
         assert any(n.startswith("/pair/class_") for n in v._nodes)
         v.g["step"].value = 40  # replay: the drone, its frustum and depth image follow the slider
         assert "step 40 /" in v.g["stepinfo"].content
-        shot = tmp_path / "viewer.png"
-        clients = _shot_counting_clients(v.server, v.url, shot)
     finally:
         v.stop()
-    assert clients >= 1, "the page never opened the viser websocket"
+    # The same viewer served by the CLI, in its own process, seen by the browser.
+    shot = tmp_path / "viewer.png"
+    p, url = _served([str(dataset)])
+    try:
+        screenshot(url, shot, size=(1000, 700), timeout_s=420.0)
+    finally:
+        p.terminate()
+        p.wait(timeout=30)
     a, e = _viewport(shot), _viewport(tmp_path / "empty.png")
     assert a.shape == e.shape
     # The empty canvas is nearly one colour; the scene has meshes, the ESDF slice, paths.
@@ -120,12 +128,16 @@ def test_scene_mode_shows_a_scene_without_dataset(tmp_path):
     v = Viewer(cfg=load_config(None, []), scene=("maze", 2), device="cpu", port=0)
     try:
         assert v.ready.is_set() and v.episode is None and v.esdf is not None
-        clients = _shot_counting_clients(v.server, v.url, tmp_path / "scene.png")
         v.g["voxels"].value = True  # occupied voxels on request (not in the picture: slow in software WebGL)
         assert "/voxels" in v._nodes and v._nodes["/voxels"].points.shape[0] > 1000
     finally:
         v.stop()
-    assert clients >= 1
+    p, url = _served(["--scene", "maze", "--seed", "2"])
+    try:
+        screenshot(url, tmp_path / "scene.png", size=(1000, 700), timeout_s=420.0)
+    finally:
+        p.terminate()
+        p.wait(timeout=30)
     a = _viewport(tmp_path / "scene.png")
     assert len(np.unique(a.reshape(-1, 3), axis=0)) > 1000
 
