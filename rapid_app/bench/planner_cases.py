@@ -123,9 +123,11 @@ def _gate_case(size: str, device: str) -> Case:
 register(Benchmark(
     name="gate",
     description="feasibility gate on candidate local plans (preallocated outputs) vs the numpy reference",
-    sizes=["1024", "16384"],
+    # One local map per candidate, as in the replanner: 4096 maps of 100x100x30 are 1.2 G
+    # floats, near Warp's int32 array limit (16384 maps would be 4.9 G, refused).
+    sizes=["1024", "4096"],
     quick_sizes=["1024"],
-    heavy=["16384"],
+    heavy=["4096"],
     peer_name="numpy reference",
     prepare=_gate_case,
 ))
