@@ -416,8 +416,10 @@ class DepthRenderer:
         return o
 
     def render(self, cam_pos, cam_quat, *, exclude_obj=None, dyn_kind=None, dyn_pos=None, dyn_size=None,
-               dyn_pos_end=None, cam_pos_end=None, cam_quat_end=None, eye_offset: float = 0.0):
-        """Depth (N, H, W) m and hit object id (N, H, W) int32 (-1 none, -2-k moving k).
+               dyn_pos_end=None, cam_pos_end=None, cam_quat_end=None, eye_offset: float = 0.0,
+               on_device: bool = False):
+        """Depth (N, H, W) m and hit object id (N, H, W) int32 (-1 none, -2-k moving k):
+        numpy arrays, or with ``on_device`` this call's Warp arrays (fresh per call).
 
         cam_pos (N, 3) m, cam_quat (N, 4) xyzw: the optical frame (x right, y down, z
         forward) in the world when the first row is read. dyn_kind (K,) 2 sphere (size[0] =
@@ -445,4 +447,6 @@ class DepthRenderer:
                   outputs=[depth, objs, prims], device=dev)
         self.last_depth, self.last_objs, self.last_prims = depth, objs, prims
         self.last_poses, self.last_obstacles = poses, obs
+        if on_device:
+            return depth.reshape((n, i.height, i.width)), objs.reshape((n, i.height, i.width))
         return depth.numpy().reshape(n, i.height, i.width), objs.numpy().reshape(n, i.height, i.width)

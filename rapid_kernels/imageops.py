@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
+
+wp.set_module_options({"enable_backward": False})
 
 vec9 = wp.types.vector(length=9, dtype=float)
 
@@ -19,3 +22,21 @@ def sort_prefix(vals: vec9, n: int) -> vec9:
             j -= 1
         out[j + 1] = x
     return out
+
+
+@wp.kernel
+def _count_positive(values: wp.array2d(dtype=float), counts: wp.array(dtype=wp.int32)):
+    c, pix = wp.tid()
+    if values[c, pix] > 0.0:
+        wp.atomic_add(counts, c, 1)
+
+
+def positive_share(images: wp.array, device: str):
+    """Share (N,) float64 of pixels > 0 in each image of a Warp stack (N, H, W), counted
+    on the device (only N integers come back)."""
+    n = int(images.shape[0])
+    per = int(images.size // max(n, 1))
+    counts = wp.zeros(n, dtype=wp.int32, device=device)
+    if n and per:
+        wp.launch(_count_positive, dim=(n, per), inputs=[images.reshape((n, per))], outputs=[counts], device=device)
+    return counts.numpy().astype(np.float64) / max(per, 1)

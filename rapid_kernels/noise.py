@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .arrays import flat, is_device, result, shape_of
 from .imageops import sort_prefix, vec9
 
 wp.set_module_options({"enable_backward": False})
@@ -71,12 +72,16 @@ def _noise_kernel(
 
 
 def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, illuminance_lux: float = 1e4,
-                    seed: int = 0, frame: int = 0, device: str = "cpu") -> np.ndarray:
+                    seed: int = 0, frame: int = 0, device: str = "cpu"):
     """Noisy depth (same shape as ``depth``), m. obj: hit object id per pixel (-1 none),
-    metallic: per-object metallic (O,) from the scene's materials."""
+    metallic: per-object metallic (O,) from the scene's materials. depth and obj are numpy
+    (returns numpy) or Warp arrays on ``device`` (returns a Warp array; rapid_kernels.arrays)."""
     p = params or NoiseParams()
-    d = np.ascontiguousarray(depth, np.float32)
-    o = np.ascontiguousarray(obj, np.int32).reshape(d.shape)
+    shape = shape_of(depth)
+    d = flat(depth, wp.float32, device, "add_depth_noise: depth")
+    o = flat(obj, wp.int32, device, "add_depth_noise: obj")
+    if o.size != d.size:
+        raise ValueError(f"add_depth_noise: obj {shape_of(obj)} does not match depth {shape}")
     met = np.asarray(metallic, np.float32).reshape(-1)
     if met.size == 0:
         met = np.zeros(1, np.float32)
@@ -84,12 +89,10 @@ def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, 
     out = wp.empty(d.size, dtype=float, device=device)
     wp.launch(_noise_kernel, dim=d.size,
               inputs=[float(sigma0), p.k_d, p.p_drop, p.p_specular, p.specular_metallic, p.min_range, p.max_range,
-                      int(seed), int(frame), int(d.shape[-1] * d.shape[-2]) if d.ndim >= 2 else d.size,
-                      wp.array(d.reshape(-1), dtype=float, device=device),
-                      wp.array(o.reshape(-1), dtype=wp.int32, device=device),
-                      wp.array(met, dtype=float, device=device)],
+                      int(seed), int(frame), int(shape[-1] * shape[-2]) if len(shape) >= 2 else d.size,
+                      d, o, wp.array(met, dtype=float, device=device)],
               outputs=[out], device=device)
-    return out.numpy().reshape(d.shape)
+    return result(out, shape, is_device(depth))
 
 
 @wp.kernel
@@ -178,33 +181,49 @@ def _blur_finish(depth_in: wp.array(dtype=float), num_in: wp.array(dtype=float),
     depth_out[t] = z
 
 
-def edge_fatten(depth, *, jump: float = 2.0, device: str = "cpu") -> np.ndarray:
-    """3x3 median where valid depths in the window jump by more than ``jump`` m; (N, H, W)."""
-    d = np.ascontiguousarray(depth, np.float32)
-    n, h, w = d.shape
-    src = wp.array(d.reshape(-1), dtype=float, device=device)
+def _images(x, name: str, device: str):
+    """(flat float32 Warp array, (n, h, w)) of an (N, H, W) stack, numpy or Warp."""
+    shape = shape_of(x)
+    if len(shape) != 3:
+        raise ValueError(f"{name}: expected (N, H, W), got {shape}")
+    return flat(x, wp.float32, device, name), shape
+
+
+def edge_fatten(depth, *, jump: float = 2.0, device: str = "cpu"):
+    """3x3 median where valid depths in the window jump by more than ``jump`` m; (N, H, W),
+    numpy or Warp (rapid_kernels.arrays)."""
+    src, (n, h, w) = _images(depth, "edge_fatten: depth", device)
     out = wp.empty_like(src)
     wp.launch(_edge_fatten_kernel, dim=(n, h * w), inputs=[w, h, float(jump), src], outputs=[out], device=device)
-    return out.numpy().reshape(d.shape)
+    return result(out, (n, h, w), is_device(depth))
 
 
-def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu") -> np.ndarray:
+@wp.kernel
+def _blur_init(depth_in: wp.array(dtype=float), num_out: wp.array(dtype=float), den_out: wp.array(dtype=float)):
+    t = wp.tid()
+    z = depth_in[t]
+    valid = float(0.0)
+    if z > 0.0:
+        valid = 1.0
+    num_out[t] = z * valid
+    den_out[t] = valid
+
+
+def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu"):
     """Gaussian blur of width sigma = px_per_mps * |v| pixels per camera (10.2.2: kernel
     width proportional to speed), as a normalised convolution over valid pixels.
-    depth (N, H, W) m, speed (N,) m/s."""
-    d = np.ascontiguousarray(depth, np.float32)
-    n, h, w = d.shape
+    depth (N, H, W) m (numpy or Warp, rapid_kernels.arrays), speed (N,) m/s (host)."""
+    z, (n, h, w) = _images(depth, "motion_blur: depth", device)
     sig = wp.array((px_per_mps * np.abs(np.asarray(speed, np.float32).reshape(n))).astype(np.float32), dtype=float,
                    device=device)
-    z = wp.array(d.reshape(-1), dtype=float, device=device)
-    num = wp.array((d * (d > 0)).reshape(-1), dtype=float, device=device)
-    den = wp.array((d > 0).astype(np.float32).reshape(-1), dtype=float, device=device)
+    num, den = wp.empty_like(z), wp.empty_like(z)
+    wp.launch(_blur_init, dim=z.size, inputs=[z], outputs=[num, den], device=device)
     tn, td = wp.empty_like(num), wp.empty_like(den)
     wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, num, den], outputs=[tn, td], device=device)
     wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, tn, td], outputs=[num, den], device=device)
     out = wp.empty_like(z)
     wp.launch(_blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
-    return out.numpy().reshape(d.shape)
+    return result(out, (n, h, w), is_device(depth))
 
 
 @wp.kernel
@@ -240,16 +259,15 @@ def _textureless_kernel(
 
 
 def textureless_dropout(depth, image, *, grad_min: float = 5.0, p_drop: float = 0.10, seed: int = 0,
-                        frame: int = 0, device: str = "cpu") -> np.ndarray:
-    """Spec 10.2.2: 10 % dropout where |grad I| < 5. depth, image (N, H, W), same size."""
-    d = np.ascontiguousarray(depth, np.float32)
-    im = np.ascontiguousarray(image, np.float32)
-    if d.shape != im.shape:
-        raise ValueError(f"textureless_dropout: depth {d.shape} and image {im.shape} differ")
-    n, h, w = d.shape
+                        frame: int = 0, device: str = "cpu"):
+    """Spec 10.2.2: 10 % dropout where |grad I| < 5. depth, image (N, H, W), same size,
+    numpy or Warp (rapid_kernels.arrays; the result follows ``depth``)."""
+    d, (n, h, w) = _images(depth, "textureless_dropout: depth", device)
+    im, ishape = _images(image, "textureless_dropout: image", device)
+    if ishape != (n, h, w):
+        raise ValueError(f"textureless_dropout: depth {(n, h, w)} and image {ishape} differ")
     out = wp.empty(d.size, dtype=float, device=device)
     wp.launch(_textureless_kernel, dim=(n, h * w),
-              inputs=[w, h, float(grad_min), float(p_drop), int(seed), int(frame),
-                      wp.array(im.reshape(-1), dtype=float, device=device),
-                      wp.array(d.reshape(-1), dtype=float, device=device)], outputs=[out], device=device)
-    return out.numpy().reshape(d.shape)
+              inputs=[w, h, float(grad_min), float(p_drop), int(seed), int(frame), im, d], outputs=[out],
+              device=device)
+    return result(out, (n, h, w), is_device(depth))

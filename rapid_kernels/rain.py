@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .arrays import flat, is_device, shape_of
 from .camera import Intrinsics
 
 wp.set_module_options({"enable_backward": False})
@@ -255,14 +256,14 @@ def rain_keys(drops, depth, cam_quat, intr: Intrinsics, *, eye_offset: float = 0
     if nd == 0 or n == 0:
         return keys
     cq = np.asarray(cam_quat, np.float32).reshape(n, 4)
-    dz = np.ascontiguousarray(depth, np.float32).reshape(-1)
+    dz = flat(depth, wp.float32, device, "rain_keys: depth")
     if dz.size != keys.shape[0]:
         raise ValueError(f"rain_keys: depth must be (N, {intr.height}, {intr.width}) with N = {n}")
     ns = streak_samples(intr, params)
     wp.launch(_rain_splat_kernel, dim=(n, nd, ns),
               inputs=[intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height, float(eye_offset), ns,
                       float(params.z_near), wp.vec3(*params.fall), float(params.exposure), drops,
-                      wp.array(cq, dtype=wp.quat, device=device), wp.array(dz, dtype=float, device=device)],
+                      wp.array(cq, dtype=wp.quat, device=device), dz],
               outputs=[keys], device=device)
     return keys
 
@@ -276,32 +277,42 @@ def add_rain(image, depth, cam_quat, intensity: float, intr: Intrinsics, *, eye_
     world; intensity in [0, 1]; eye_offset m along the left optical +x (0 left, baseline
     right). drops: from ``sample_drops`` (pass the same drops to both eyes); drawn from
     (seed, frame) when None. Returns new arrays (image, rgb or None); intensity 0 returns
-    copies unchanged."""
+    copies unchanged. Warp arrays in (image, depth; rgb as vec3 (N, H, W)), Warp arrays
+    out (rapid_kernels.arrays)."""
     params = params or RainParams()
     if not 0.0 <= intensity <= 1.0:
         raise ValueError(f"add_rain: intensity must lie in [0, 1], got {intensity}")
-    im = np.array(image, np.float32, copy=True)
-    if im.ndim != 3 or im.shape[1:] != (intr.height, intr.width):
-        raise ValueError(f"add_rain: image must be (N, {intr.height}, {intr.width}), got {im.shape}")
-    n = im.shape[0]
-    col = None if rgb is None else np.array(rgb, np.float32, copy=True)
-    if col is not None and col.shape != im.shape + (3,):
-        raise ValueError(f"add_rain: rgb must be {im.shape + (3,)}, got {col.shape}")
-    if np.shape(depth) != im.shape:
-        raise ValueError(f"add_rain: depth must be {im.shape}, got {np.shape(depth)}")
+    on_dev = is_device(image)
+    shape = shape_of(image)
+    if len(shape) != 3 or shape[1:] != (intr.height, intr.width):
+        raise ValueError(f"add_rain: image must be (N, {intr.height}, {intr.width}), got {shape}")
+    n = shape[0]
+    if rgb is not None and shape_of(rgb) != (shape if is_device(rgb) else shape + (3,)):  # Warp: vec3 (N, H, W)
+        raise ValueError(f"add_rain: rgb must be {shape + (3,)}, got {shape_of(rgb)}")
+    if shape_of(depth) != shape:
+        raise ValueError(f"add_rain: depth must be {shape}, got {shape_of(depth)}")
+    # Fresh arrays: the composite writes in place.
+    img_w = wp.clone(flat(image, wp.float32, device, "add_rain: image")) if on_dev else \
+        wp.array(np.ascontiguousarray(image, np.float32).reshape(-1), dtype=float, device=device)
+    rgb_w = None
+    if rgb is not None:
+        rgb_w = wp.clone(rgb.reshape((rgb.size,))) if is_device(rgb) else \
+            wp.array(np.ascontiguousarray(rgb, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
+
+    def out():
+        col = None
+        if rgb_w is not None:
+            col = rgb_w.reshape(shape) if on_dev else rgb_w.numpy().reshape(shape + (3,)).copy()
+        return (img_w.reshape(shape) if on_dev else img_w.numpy().reshape(shape).copy()), col
+
     if intensity == 0.0 or params.drops == 0:
-        return im, col
+        return out()
     if drops is None:
         drops = sample_drops(n, intensity, intr, baseline=baseline, params=params, seed=seed, frame=frame,
                              device=device)
     keys = rain_keys(drops, depth, cam_quat, intr, eye_offset=eye_offset, params=params, device=device)
-    img_w = wp.array(im.reshape(-1), dtype=float, device=device)
-    rgb_w = (wp.array(col.reshape(-1, 3), dtype=wp.vec3, device=device) if col is not None
-             else wp.zeros(1, dtype=wp.vec3, device=device))
-    wp.launch(_rain_composite_kernel, dim=im.size,
-              inputs=[float(params.bright), float(params.dark), int(col is not None), keys],
-              outputs=[img_w, rgb_w], device=device)
-    im = img_w.numpy().reshape(im.shape).copy()
-    if col is not None:
-        col = rgb_w.numpy().reshape(col.shape).copy()
-    return im, col
+    wp.launch(_rain_composite_kernel, dim=img_w.size,
+              inputs=[float(params.bright), float(params.dark), int(rgb_w is not None), keys],
+              outputs=[img_w, rgb_w if rgb_w is not None else wp.zeros(1, dtype=wp.vec3, device=device)],
+              device=device)
+    return out()

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .arrays import flat, is_device, result, shape_of
 from .imageops import sort_prefix, vec9
 
 wp.set_module_options({"enable_backward": False})
@@ -373,9 +374,14 @@ class Sgm:
                       outputs=[out[i0:i1]], device=dev)
         return out
 
-    def disparity(self, left, right) -> np.ndarray:
-        """Disparity (N, H, W) px of the left images (host copy), -1 where invalid."""
+    def disparity(self, left, right):
+        """Disparity (N, H, W) px of the left images, -1 where invalid: a host copy for
+        numpy inputs; for Warp inputs on the device, ``disparity_device`` into a fresh
+        array (the caller may keep it while the next frame is matched)."""
         shape = (self.n, self.h, self.w)
+        if isinstance(left, wp.array) and isinstance(right, wp.array):
+            out = wp.empty(shape, dtype=float, device=self.device)
+            return self.disparity_device(left.reshape(shape), right.reshape(shape), out)
         self.left.assign(np.ascontiguousarray(left, np.float32).reshape(shape))
         self.right.assign(np.ascontiguousarray(right, np.float32).reshape(shape))
         # .numpy() of a CPU array aliases its memory: copy, or the next call overwrites it.
@@ -540,31 +546,35 @@ def _downsample(src: wp.array(dtype=float), w: int, h: int, ow: int, oh: int, ou
 
 
 def disparity_to_depth(disp, fx: float, baseline: float, *, min_range: float = 0.3, max_range: float = 10.0,
-                       out_size: int | None = 64, device: str = "cpu") -> np.ndarray:
+                       out_size: int | None = 64, device: str = "cpu"):
     """Spec 3.5.2 steps 4-6: 3x3 median, z = f b / (d + eps), clip, bilinear downsample.
 
-    disp (N, H, W) px (< 0 invalid). Returns depth (N, out, out) m (or (N, H, W) when
-    out_size is None); invalid pixels read 0."""
-    d = np.ascontiguousarray(disp, np.float32)
-    n, h, w = d.shape
-    src = wp.array(d.reshape(-1), dtype=float, device=device)
+    disp (N, H, W) px (< 0 invalid), numpy or Warp (the result follows it,
+    rapid_kernels.arrays). Returns depth (N, out, out) m (or (N, H, W) when out_size is
+    None); invalid pixels read 0."""
+    shape = shape_of(disp)
+    if len(shape) != 3:
+        raise ValueError(f"disparity_to_depth: expected (N, H, W), got {shape}")
+    n, h, w = shape
+    src = flat(disp, wp.float32, device, "disparity_to_depth: disp")
     z = wp.empty_like(src)
     wp.launch(_to_depth, dim=(n, h * w), inputs=[src, w, h, float(fx * baseline), float(min_range), float(max_range)],
               outputs=[z], device=device)
     if out_size is None:
-        return z.numpy().reshape(n, h, w)
-    out = wp.empty(n * out_size * out_size, dtype=float, device=device)
-    wp.launch(_downsample, dim=(n, out_size * out_size), inputs=[z, w, h, out_size, out_size], outputs=[out],
-              device=device)
-    return out.numpy().reshape(n, out_size, out_size)
+        return result(z, shape, is_device(disp))
+    return downsample_depth(result(z, shape, True), out_size, device=device, host=not is_device(disp))
 
 
-def downsample_depth(depth, out_size: int = 64, *, device: str = "cpu") -> np.ndarray:
-    """Hole-aware bilinear downsample of depth (N, H, W) m to (N, out, out)."""
-    d = np.ascontiguousarray(depth, np.float32)
-    n, h, w = d.shape
+def downsample_depth(depth, out_size: int = 64, *, device: str = "cpu", host: bool | None = None):
+    """Hole-aware bilinear downsample of depth (N, H, W) m to (N, out, out); numpy or
+    Warp in, the same kind out unless ``host`` says (True: numpy)."""
+    shape = shape_of(depth)
+    if len(shape) != 3:
+        raise ValueError(f"downsample_depth: expected (N, H, W), got {shape}")
+    n, h, w = shape
+    src = flat(depth, wp.float32, device, "downsample_depth: depth")
     out = wp.empty(n * out_size * out_size, dtype=float, device=device)
-    wp.launch(_downsample, dim=(n, out_size * out_size),
-              inputs=[wp.array(d.reshape(-1), dtype=float, device=device), w, h, out_size, out_size], outputs=[out],
+    wp.launch(_downsample, dim=(n, out_size * out_size), inputs=[src, w, h, out_size, out_size], outputs=[out],
               device=device)
-    return out.numpy().reshape(n, out_size, out_size)
+    on_device = is_device(depth) if host is None else not host
+    return result(out, (n, out_size, out_size), on_device)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .arrays import flat, is_device, result, shape_of
 from .depth import DepthRenderer, Obstacles, Pinhole, PrimScene, RowPoses, pixel_dir, row_fraction, row_pose
 from .geometry import sdf_primitive
 from .rain import RainParams, add_rain, sample_drops
@@ -226,6 +227,14 @@ class StereoFrame:
     right_depth: np.ndarray | None = None  # (N, H, W) m, right eye
     rgb: np.ndarray | None = None  # (N, H, W, 3) RGB, left eye
 
+    def to_host(self) -> "StereoFrame":
+        """numpy copies of a frame of Warp arrays (an RGB of vec3 becomes (N, H, W, 3))."""
+        def host(a):
+            return a if a is None or isinstance(a, np.ndarray) else a.numpy().copy()
+
+        return StereoFrame(host(self.left), host(self.depth), host(self.objects), host(self.right),
+                           host(self.right_depth), host(self.rgb))
+
 
 def _per_object(values, n: int, default, name: str, width: int = 1) -> np.ndarray:
     if values is None:
@@ -328,15 +337,13 @@ class StereoRenderer:
                           wp.vec3(*sun), float(ambient), float(fog), float(haze), int(self.shading == "pbr"), int(rgb),
                           d.last_poses, d.last_obstacles, obs_mats, d.last_depth, d.last_objs, d.last_prims],
                   outputs=[out, rgb_out], device=self.device)
-        # Copies: on the CPU, .numpy() aliases device memory that a later launch may reuse.
-        grey = out.numpy().reshape(n, i.height, i.width).copy()
-        return grey, (rgb_out.numpy().reshape(n, i.height, i.width, 3).copy() if rgb else None)
+        return out.reshape((n, i.height, i.width)), (rgb_out.reshape((n, i.height, i.width)) if rgb else None)
 
     def render(self, cam_pos, cam_quat, *, right: bool = True, rgb: bool = False, sun=(0.3, 0.2, 0.93),
                ambient: float = 0.35, fog: float = 0.0, haze: float = 180.0, exclude_obj=None, rain: float = 0.0,
                rain_params: RainParams | None = None, seed: int = 0, frame: int = 0, dyn_kind=None, dyn_pos=None,
                dyn_size=None, dyn_pos_end=None, dyn_material: dict | None = None, cam_pos_end=None,
-               cam_quat_end=None) -> StereoFrame:
+               cam_quat_end=None, on_device: bool = False) -> StereoFrame:
         """Render N cameras: cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames
         in the world (at the first row's read-out); sun (3,) world direction towards the sun
         (normalised here); ambient in [0, 1]; fog 1/m; haze grey level. rain in [0, 1]
@@ -352,7 +359,10 @@ class StereoRenderer:
 
         Rolling shutter: cam_pos_end / cam_quat_end (N, 3) / (N, 4) are the left eye's pose
         when the last row is read; row v of *each* eye is cast from the pose interpolated to
-        v / (H - 1), the right eye one baseline along that row's own optical +x."""
+        v / (H - 1), the right eye one baseline along that row's own optical +x.
+
+        on_device: the frame's images stay Warp arrays on the renderer's device (shapes as
+        below; rgb (N, H, W) of vec3) for a device-side pipeline; else numpy."""
         cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
         cq = np.asarray(cam_quat, np.float64).reshape(-1, 4)
         sun = np.asarray(sun, np.float64)
@@ -361,14 +371,14 @@ class StereoRenderer:
         obs_mats = _obstacle_materials(k, dyn_material, self.device) if k else self._no_obstacle_materials
         cast = dict(exclude_obj=exclude_obj, dyn_kind=dyn_kind, dyn_pos=dyn_pos, dyn_size=dyn_size,
                     dyn_pos_end=dyn_pos_end, cam_pos_end=cam_pos_end, cam_quat_end=cam_quat_end)
-        # Copies: on the CPU, .numpy() aliases device memory the next render would reuse.
-        dl, ol = (a.copy() for a in self.depth.render(cp, cq, **cast))
+        # Device arrays throughout (each render allocates its own): the host sees them only
+        # at the end, unless the caller keeps them on the device.
+        dl, ol = self.depth.render(cp, cq, on_device=True, **cast)
         left, col = self._shade(obs_mats, sun, ambient, fog, haze, rgb)
         fr = StereoFrame(left=left, depth=dl, objects=ol, rgb=col)
         if right:
-            dr, _ = (a.copy() for a in self.depth.render(cp, cq, eye_offset=self.baseline, **cast))
+            fr.right_depth, _ = self.depth.render(cp, cq, eye_offset=self.baseline, on_device=True, **cast)
             fr.right, _ = self._shade(obs_mats, sun, ambient, fog, haze, False)
-            fr.right_depth = dr
         if rain > 0.0:
             # One set of drops for both eyes; each eye projects it from its own position.
             drops = sample_drops(cp.shape[0], rain, self.intr, baseline=self.baseline, params=rain_params, seed=seed,
@@ -377,7 +387,7 @@ class StereoRenderer:
             fr.left, fr.rgb = add_rain(fr.left, dl, cq, rain, self.intr, eye_offset=0.0, rgb=fr.rgb, **kw)
             if right:
                 fr.right, _ = add_rain(fr.right, fr.right_depth, cq, rain, self.intr, eye_offset=self.baseline, **kw)
-        return fr
+        return fr if on_device else fr.to_host()
 
     def render_left(self, cam_pos, cam_quat, **kw):
         """(left image (N, H, W), depth (N, H, W) m, hit object (N, H, W)) of one eye."""
@@ -409,13 +419,14 @@ def image_noise_params(illuminance_lux: float, *, read: float = 1.0, gain_at_100
 
 
 def add_image_noise(image, illuminance_lux: float, *, seed: int = 0, frame: int = 0, device: str = "cpu",
-                    read: float = 1.0, gain_at_1000_lux: float = 0.05) -> np.ndarray:
+                    read: float = 1.0, gain_at_1000_lux: float = 0.05):
     """Photon (shot) + read noise on grey images (N, H, W) in [0, 255]:
-    I + N(0, gain * I + read^2), gain from ``image_noise_params``."""
-    im = np.ascontiguousarray(image, np.float32)
+    I + N(0, gain * I + read^2), gain from ``image_noise_params``. numpy in, numpy out;
+    a Warp array in, a Warp array out (rapid_kernels.arrays)."""
+    shape = shape_of(image)
+    im = flat(image, wp.float32, device, "add_image_noise: image")
     gain, rd = image_noise_params(illuminance_lux, read=read, gain_at_1000_lux=gain_at_1000_lux)
     out = wp.empty(im.size, dtype=float, device=device)
-    wp.launch(_image_noise_kernel, dim=im.size, inputs=[float(gain), float(rd), int(seed), int(frame),
-                                                         wp.array(im.reshape(-1), dtype=float, device=device)],
+    wp.launch(_image_noise_kernel, dim=im.size, inputs=[float(gain), float(rd), int(seed), int(frame), im],
               outputs=[out], device=device)
-    return out.numpy().reshape(im.shape)
+    return result(out, shape, is_device(image))

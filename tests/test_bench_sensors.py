@@ -10,8 +10,13 @@ def test_sensor_benchmarks_report_throughput_and_peers():
     pytest.importorskip("newton")
     pytest.importorskip("cv2")
     names = expand(["sensors"])
-    assert names == ["depth", "sgm", "stereo-sgm"]
-    rows = {r["benchmark"]: r for r in run_benchmarks(names, "cpu", repeats=1, warmup=0, quick=True)}
+    assert names == ["depth", "sgm", "stereo-sgm", "camera"]
+    all_rows = run_benchmarks(names, "cpu", repeats=1, warmup=0, quick=True)
+    cams = [r for r in all_rows if r["benchmark"] == "camera"]
+    # the whole camera stage in both modes, per frame of 4 drones
+    assert [r["size"] for r in cams] == ["analytic:160x120:4", "sgm:160x120:4"]
+    assert all(r["unit"] == "frames" and r["items"] == 4 and r["median_s"] > 0 for r in cams)
+    rows = {r["benchmark"]: r for r in all_rows if r["benchmark"] != "camera"}
     d = rows["depth"]
     assert d["unit"] == "rays" and d["items"] == 16 * 64 * 64 and d["peer"] == "newton SensorCamera"
     assert d["peer_device"] == "cpu" and d["throughput"] == pytest.approx(d["items"] / d["median_s"])
@@ -21,7 +26,7 @@ def test_sensor_benchmarks_report_throughput_and_peers():
         # ratio compares time per pair, whatever share of the pairs the peer ran
         per_peer = r["peer_median_s"] / r["peer_items"]
         assert r["ratio"] == pytest.approx(per_peer / r["per_item_s"])
-    table = format_table(list(rows.values()))
+    table = format_table(all_rows)
     assert "M rays/s" in table and "pairs/s" in table
 
 

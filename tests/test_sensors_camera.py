@@ -227,3 +227,84 @@ def test_sgm_mode_keeps_the_analytic_frame_of_the_same_render(device):
     lag = sgm.delay.frames
     for f in range(lag, 3):
         np.testing.assert_array_equal(delayed[f], want[f - lag])
+
+
+@pytest.mark.parametrize("mode", ["sgm", "analytic"])
+def test_device_resident_capture_equals_the_host_chain(device, mode):
+    """DepthCamera.capture keeps its full-resolution images on the device between kernels
+    (rapid_kernels.arrays); the same kernels chained through numpy give the same frame,
+    bit for bit, with rain, fog, RGB, rolling shutter and motion blur on."""
+    from rapid_kernels.sgm import disparity_to_depth, downsample_depth
+    from rapid_kernels.stereo import add_image_noise
+
+    sc = _rainy_forest()
+    cfg = SensorConfig(width=160, height=120, depth_mode=mode, rgb=True, rain=True)
+    cam = DepthCamera(sc, 3, cfg, device=device, seed=5)
+    pos, q = free_camera_poses(sc, 3, seed=4, device=device)
+    speed = np.array([0.0, 3.0, 7.0])
+    vel = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]])
+    kw = dict(frame=2, speed=speed, cam_vel=vel, cam_omega=0.3 * vel)
+    d = cam.capture(pos, q, **kw)
+    assert isinstance(d, np.ndarray) and d.shape == (3, 64, 64) and (d > 0).mean() > 0.2
+
+    from rapid_app.sensors.depth_camera import extrapolate_pose
+
+    pe, qe = extrapolate_pose(pos, q, vel, 0.3 * vel, cfg.rolling_shutter_s)
+    fr = cam.stereo.render(pos, q, right=mode == "sgm", rgb=True, fog=cam.fog, rain=cam.rain,
+                           rain_params=cam.rain_params, seed=cam.seed, frame=2, cam_pos_end=pe, cam_quat_end=qe)
+    assert isinstance(fr.left, np.ndarray) and fr.rgb.shape == (3, 120, 160, 3)
+    np.testing.assert_array_equal(cam.last_truth_valid, (fr.depth > 0).mean(axis=(1, 2)))
+    left = fr.left
+    if mode == "sgm":
+        left = add_image_noise(fr.left, cam.illuminance, seed=cam.seed, frame=4, device=device)
+        right = add_image_noise(fr.right, cam.illuminance, seed=cam.seed, frame=5, device=device)
+        disp = cam.sgm.disparity(left, right)
+        assert isinstance(disp, np.ndarray)
+        z = disparity_to_depth(disp, cam.intr.fx, cfg.baseline, out_size=None, device=device)
+    else:
+        z = fr.depth
+    ref = cam._artefacts(z, fr.objects, left, 2, speed, mode == "analytic", True)
+    np.testing.assert_array_equal(d, downsample_depth(ref, 64, device=device))
+    col = add_image_noise(fr.rgb.reshape(3, 120, 480), cam.illuminance, seed=cam.seed + 1, frame=2, device=device)
+    np.testing.assert_array_equal(cam.rgb, np.rint(col).reshape(3, 120, 160, 3).astype(np.uint8))
+
+
+def test_image_wrappers_take_warp_arrays_and_return_them(device):
+    """numpy in -> numpy out; Warp in -> Warp out with the same values; a Warp array of
+    the wrong dtype or device is refused by name."""
+    import warp as wp
+
+    from rapid_kernels import noise
+    from rapid_kernels.sgm import disparity_to_depth, downsample_depth
+    from rapid_kernels.stereo import add_image_noise
+
+    rng = np.random.default_rng(0)
+    depth = np.where(rng.random((2, 24, 32)) < 0.8, rng.uniform(0.5, 9.0, (2, 24, 32)), 0).astype(np.float32)
+    img = rng.uniform(0, 255, (2, 24, 32)).astype(np.float32)
+    obj = rng.integers(-1, 3, (2, 24, 32)).astype(np.int32)
+    disp = np.where(rng.random((2, 24, 32)) < 0.9, rng.uniform(1, 60, (2, 24, 32)), -1).astype(np.float32)
+
+    def W(a):
+        return wp.array(a, device=device)
+
+    calls = [
+        (lambda x: noise.add_depth_noise(x, obj if isinstance(x, np.ndarray) else W(obj), [0.1, 0.9, 0.0],
+                                         seed=1, frame=2, device=device), depth),
+        (lambda x: noise.edge_fatten(x, jump=1.0, device=device), depth),
+        (lambda x: noise.motion_blur(x, [2.0, 6.0], device=device), depth),
+        (lambda x: noise.textureless_dropout(x, img if isinstance(x, np.ndarray) else W(img), grad_min=80.0,
+                                             p_drop=0.5, device=device), depth),
+        (lambda x: add_image_noise(x, 50.0, seed=3, device=device), img),
+        (lambda x: disparity_to_depth(x, 100.0, 0.075, out_size=None, device=device), disp),
+        (lambda x: disparity_to_depth(x, 100.0, 0.075, out_size=8, device=device), disp),
+        (lambda x: downsample_depth(x, 8, device=device), depth),
+    ]
+    for fn, x in calls:
+        host = fn(x)
+        dev = fn(W(x))
+        assert isinstance(host, np.ndarray) and isinstance(dev, wp.array)
+        np.testing.assert_array_equal(dev.numpy(), host)
+    with pytest.raises(ValueError, match="edge_fatten: depth"):
+        noise.edge_fatten(wp.array(depth.astype(np.int32), device=device), device=device)
+    with pytest.raises(ValueError, match=r"expected \(N, H, W\)"):
+        noise.edge_fatten(depth[0], device=device)

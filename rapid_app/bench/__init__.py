@@ -52,7 +52,7 @@ class Benchmark:
 REGISTRY: dict[str, Benchmark] = {}
 # Named groups: ``rapid-app bench mapping`` runs all the mapping benchmarks.
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
-                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm", "stereo-sgm"],
+                                "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm", "stereo-sgm", "camera"],
                                 "planner": ["local-replan", "gate", "global-plan"],
                                 "sim": ["sim-fleet"], "generate": ["generate"]}
 

@@ -470,14 +470,14 @@ def _stereo_sgm_case(size: str, device: str) -> Case:
     sgm = Sgm(n, h, w, device=device)
 
     def run():
-        # As DepthCamera does today: the renderer returns host images, SGM uploads them.
-        L, R, _ = r.render_pair(cams, quat)
-        return sgm.disparity(L, R)
+        # As DepthCamera does: the images stay on the device from the renderer to SGM.
+        fr = r.render(cams, quat, right=True, on_device=True)
+        return sgm.disparity(fr.left, fr.right)
 
     L, R, _ = r.render_pair(cams, quat)
     peer, k = _opencv_peer(L, R, n)
-    return Case(size=size, work=f"{n} pair(s) {w}x{h}: render both eyes (forest) + SGM 64 disparities, 8 paths, host "
-                                f"round trip; OpenCV SGBM alone on {k} pair(s)",
+    return Case(size=size, work=f"{n} pair(s) {w}x{h}: render both eyes (forest) + SGM 64 disparities, 8 paths, on "
+                                f"the device; OpenCV SGBM alone on {k} pair(s)",
                 run=run, peer=peer, items=n, unit="pairs", peer_items=k)
 
 
@@ -489,4 +489,43 @@ register(Benchmark(
     heavy=["640x480:64", "640x480:512"],
     peer_name="cv2 StereoSGBM",
     prepare=_stereo_sgm_case,
+))
+
+
+def _camera_case(size: str, device: str) -> Case:
+    from ..config import SensorConfig
+    from ..scenes import generate_scene
+    from ..scenes.startgoal import free_camera_poses
+    from ..sensors.depth_camera import DepthCamera
+
+    mode, img, n = size.split(":")
+    w, h = (int(v) for v in img.split("x"))
+    n = int(n)
+    scene = generate_scene("forest", 1)
+    cfg = SensorConfig(width=w, height=h, depth_mode=mode)
+    cam = DepthCamera(scene, n, cfg, device=device, seed=1)
+    pos, quat = free_camera_poses(scene, n, seed=5, device=device)
+    rng = np.random.default_rng(0)
+    vel = rng.normal(0.0, 3.0, (n, 3))
+    omega = rng.normal(0.0, 0.5, (n, 3))
+    speed = np.linalg.norm(vel, axis=1)
+    frame = [0]
+
+    def run():
+        frame[0] += 1
+        return cam.step(pos, quat, frame=frame[0], speed=speed, cam_vel=vel, cam_omega=omega)
+
+    return Case(size=size, work=f"{n} drones: DepthCamera.step in {mode} mode at {w}x{h} (render, noise, "
+                f"{'SGM, ' if mode == 'sgm' else ''}artefacts, rolling shutter, motion blur, 50 ms delay) -> "
+                f"{cfg.output_size}x{cfg.output_size}, forest", run=run, items=n, unit="frames")
+
+
+register(Benchmark(
+    name="camera",
+    description="the whole depth camera stage of generate (DepthCamera.step) per batch of drones",
+    sizes=["analytic:160x120:4", "sgm:160x120:4", "sgm:640x480:64", "analytic:640x480:1024", "sgm:640x480:1024"],
+    quick_sizes=["analytic:160x120:4", "sgm:160x120:4"],
+    heavy=["sgm:640x480:64", "analytic:640x480:1024", "sgm:640x480:1024"],
+    peer_name=None,
+    prepare=_camera_case,
 ))

@@ -35,6 +35,7 @@ import numpy as np
 
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.delay import FrameDelay, delay_frames
+from rapid_kernels.imageops import positive_share
 from rapid_kernels.noise import NoiseParams, add_depth_noise, edge_fatten, motion_blur, textureless_dropout
 from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
 from rapid_kernels.rain import RainParams
@@ -122,18 +123,20 @@ class DepthCamera:
         if rs > 0.0 and (cam_vel is not None or cam_omega is not None):
             pe, qe = extrapolate_pose(cam_pos, cam_quat, cam_vel, cam_omega, rs)
             shutter = dict(cam_pos_end=pe, cam_quat_end=qe)
+        # Every full-resolution image stays on the device; only the output frame (and N
+        # shares) come back (rapid_kernels.arrays).
         fr = self.stereo.render(cam_pos, cam_quat, right=c.depth_mode == "sgm", rgb=c.rgb, fog=self.fog,
                                 exclude_obj=exclude_obj, rain=self.rain, rain_params=self.rain_params, seed=self.seed,
-                                frame=frame, **shutter, **obstacle_args(dyn, t, rs))
+                                frame=frame, on_device=True, **shutter, **obstacle_args(dyn, t, rs))
         left, obj = fr.left, fr.objects
         # Share of pixels the scene can return at all (ray-cast truth within range): sensor
         # dropout is judged against it, not against sky or far space (QC sensor_ok, 9.1.2).
-        self.last_truth_valid = (np.asarray(fr.depth) > 0).mean(axis=(1, 2))
+        self.last_truth_valid = positive_share(fr.depth, dev)
         if c.rgb:
             # Its own noise stream (seed + 1): the RGB sensor is not the left mono sensor.
             n, h, w = left.shape
-            col = add_image_noise(fr.rgb.reshape(n, h, w * 3), self.illuminance, seed=self.seed + 1, frame=frame,
-                                  device=dev)
+            col = add_image_noise(fr.rgb.numpy().reshape(n, h, w * 3), self.illuminance, seed=self.seed + 1,
+                                  frame=frame, device=dev)
             self.rgb = np.rint(col).reshape(n, h, w, 3).astype(np.uint8)
         if c.depth_mode == "sgm":
             right = fr.right
@@ -152,7 +155,8 @@ class DepthCamera:
         return out
 
     def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool):
-        """The 10.2.2 model on a full-resolution depth: Gaussian noise (analytic mode only;
+        """The 10.2.2 model on a full-resolution depth (Warp arrays on the device; the result
+        is a host (N, out, out) or (N, H, W) array): Gaussian noise (analytic mode only;
         in sgm mode the matching is the noise), dropouts, textureless dropout, edge
         fattening, motion blur, then the downsample to the output size."""
         c = self.cfg
@@ -166,8 +170,8 @@ class DepthCamera:
         if speed is not None:
             depth = motion_blur(depth, speed, px_per_mps=c.motion_blur_px_per_mps, device=dev)
         if full_resolution:
-            return depth
-        return downsample_depth(depth, c.output_size, device=dev)
+            return depth.numpy().copy() if not isinstance(depth, np.ndarray) else depth
+        return downsample_depth(depth, c.output_size, device=dev, host=True)
 
     def step(self, cam_pos, cam_quat, *, dyn=None, t: float = 0.0, **kw) -> np.ndarray:
         """capture(...) through the frame-delay ring: returns the (N, out, out) depth captured
