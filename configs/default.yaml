@@ -208,4 +208,5 @@ generate:
   min_valid_ratio: 0.95
   cycle_families: false
   drones: 64
+  plan_workers: -1
   expert_map_depth: analytic

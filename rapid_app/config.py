@@ -268,6 +268,9 @@ class GenerateConfig:
                               doc="map i gets families[i % n] instead of Table 10's tier shares")
     drones: int = _f(64, range=(1, 100000), doc="drones in flight at once: consecutive maps' episodes share fleets of "
                                                 "at most this many")
+    plan_workers: int = _f(-1, range=(-1, 256), doc="processes planning maps ahead of the fleet, on the CPU "
+                                                     "(0: in the generating process; -1: cores - 1, at most 8); "
+                                                     "the dataset does not depend on it")
     expert_map_depth: str = _f("analytic", choices=["analytic", "sensor"],
                                doc="depth the expert's local map integrates: analytic (ray cast + eq. 77 noise + "
                                    "artefacts) or sensor (the logged depth, e.g. SGM)")

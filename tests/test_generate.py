@@ -135,26 +135,50 @@ def _episodes(root):
     return {r["episode_id"]: ds.load(r["episode_id"]) for r in ds.rows}
 
 
+def _processes_with(mark: bytes) -> list:
+    """PIDs whose environment holds ``mark`` (Linux /proc; [] elsewhere)."""
+    found = []
+    for env in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            if mark in env.read_bytes().split(b"\0"):
+                found.append(int(env.parent.name))
+        except OSError:
+            continue
+    return found
+
+
 def test_killed_generate_resumes_to_the_uninterrupted_dataset(tmp_path):
     """SIGKILL a run at several points, rerun until it finishes: the dataset equals an
-    uninterrupted run's, episode for episode and array for array."""
+    uninterrupted run's, episode for episode and array for array, and no planning worker
+    outlives a kill."""
     import signal
     import time
 
+    import os
+    import uuid
+
     cfg = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
     cmd = [sys.executable, "-m", "rapid_app.cli", "generate", "--config", cfg, "--device", "cpu", "--out"]
+    # The reference plans in-process; the killed runs plan in 2 worker processes (the
+    # dataset must not depend on generate.plan_workers).
     ref = tmp_path / "ref"
-    r = subprocess.run(cmd + [str(ref)], capture_output=True, text=True, timeout=900)
+    r = subprocess.run(cmd + [str(ref), "--set", "generate.plan_workers=0"], capture_output=True, text=True,
+                       timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     out = tmp_path / "killed"
     kills = 0
+    mark = f"RAPID_TEST_RUN={uuid.uuid4().hex}".encode()
+    env = dict(os.environ, RAPID_TEST_RUN=mark.split(b"=")[1].decode())
     for delay in (5.0, 12.0, 19.0):
-        p = subprocess.Popen(cmd + [str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen(cmd + [str(out), "--set", "generate.plan_workers=2"], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, env=env)
         time.sleep(delay)
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
             kills += 1
         p.wait()
+        time.sleep(1.0)
+        assert not _processes_with(mark), "a planning worker outlived its killed generate"
     r = subprocess.run(cmd + [str(out)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     assert kills >= 2

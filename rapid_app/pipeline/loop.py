@@ -119,13 +119,16 @@ def _pair_rng(job: MapJob, pair: int, salt: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([job.scene_seed, job.index, pair, salt]))
 
 
-def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> MapPlan:
+def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print) -> MapPlan:
     """Stage 1: scene, privileged map, pairs, homotopy classes, global trajectories.
+
+    Planning runs on the CPU; ``device`` is where the returned plan's privileged map
+    (``gmap``, for the flight) lives, None for none (a planning worker's result, see
+    rapid_app.pipeline.planpool; attach_map builds it).
 
     Always the whole map (every pair and class), so that the fleets a map's episodes fly
     in are the same in a resumed run as in an uninterrupted one (noise streams are keyed
     by the drone's place in its fleet)."""
-    from ..mapping.global_map import GlobalMap
     from ..planning.bspline_opt import sample_lambda_obs
     from ..planning.esdf_map import EsdfMap
     from ..planning.topo import plan_classes
@@ -134,11 +137,9 @@ def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> Map
     from ..scenes.startgoal import sample_start_goal
 
     scene = generate_scene(job.family, job.scene_seed, cfg.scenes)
-    res = cfg.planner.esdf_resolution
-    # The privileged map: shapes grown by half a voxel diagonal, so nothing thinner than a
-    # voxel falls between centres (conservative by at most that), truncated at 8 m so that
-    # eq. 30's 3 m and 6 m clearance thresholds can be read from it.
-    gmap = GlobalMap(scene, res, device=device, truncation=8.0, margin=0.5 * math.sqrt(3.0) * res)
+    # The planner is host code: it plans on a CPU copy of the privileged map whatever the
+    # run's device, so a plan depends neither on the device nor on generate.plan_workers.
+    gmap = privileged_map(scene, cfg, "cpu")
     emap = EsdfMap.from_global_map(gmap)
     plan = MapPlan(job, scene, gmap, empty())
     starts = []
@@ -149,14 +150,14 @@ def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> Map
         # PAIR_TRIES times, each try from its own stream so the outcome is deterministic).
         for attempt in range(PAIR_TRIES):
             rng = _pair_rng(job, pair, 1 + 100 * attempt)
-            start, goal = sample_start_goal(scene, rng, cfg.scenes, device=device)
+            start, goal = sample_start_goal(scene, rng, cfg.scenes, device="cpu")
             _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3 + 100 * attempt),
                                       lambda_obs=lam, family=job.family, max_classes=job.classes_per_pair,
-                                      device=device)
+                                      device="cpu")
             if not classes:
                 # No roadmap class (rooms and mazes: the detour leaves the sampling box):
                 # kinodynamic A* alone, guided by its geodesic heuristic, is class 1.
-                classes = _unguided_class(emap, start, goal, cfg, lam, device)
+                classes = _unguided_class(emap, start, goal, cfg, lam, "cpu")
             if any(c.ok for c in classes):
                 break
         starts.append((start, goal))
@@ -178,6 +179,31 @@ def plan_map(job: MapJob, cfg: Config, *, device: str = "cpu", log=print) -> Map
         L = float(scene.bounds()[1][0] - scene.bounds()[0][0])
         plan.dynamic = sample_dynamic_obstacles(cfg.scenes, _pair_rng(job, 0, 4), starts[0][0], starts[0][1], L=L,
                                                 speed=cfg.data.avg_velocity)
+    if device is None:
+        plan.gmap = None  # a planning worker's result: the flight builds its own (attach_map)
+    else:
+        import warp as wp
+
+        if wp.get_device(device).is_cuda:
+            plan.gmap = privileged_map(scene, cfg, device)
+    return plan
+
+
+def privileged_map(scene, cfg: Config, device: str):
+    """The privileged global map the flight reads (collision, d_clear) and the planner
+    plans on: shapes grown by half a voxel diagonal, so nothing thinner than a voxel falls
+    between centres (conservative by at most that), truncated at 8 m so that eq. 30's 3 m
+    and 6 m clearance thresholds can be read from it."""
+    from ..mapping.global_map import GlobalMap
+
+    res = cfg.planner.esdf_resolution
+    return GlobalMap(scene, res, device=device, truncation=8.0, margin=0.5 * math.sqrt(3.0) * res)
+
+
+def attach_map(plan: MapPlan, cfg: Config, device: str) -> MapPlan:
+    """A worker's plan (no privileged map) with the flight's map built on ``device``."""
+    if plan.gmap is None:
+        plan.gmap = privileged_map(plan.scene, cfg, device)
     return plan
 
 

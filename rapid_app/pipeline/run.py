@@ -11,7 +11,11 @@ whose every episode is committed, staged or recorded as skipped/rejected are not
 a fleet that was in flight has its maps planned again (deterministically) and flies in
 full, and only its missing episodes are written. The dataset keeps the config it was started with
 (metadata/generation_config.yaml); a resume with a different config is refused, naming
-the keys that differ (``generate.max_episodes`` and ``device`` may change).
+the keys that differ (``generate.max_episodes``, ``generate.plan_workers`` and ``device``
+may change).
+
+Maps are planned ahead of the fleet in ``generate.plan_workers`` processes
+(rapid_app.pipeline.planpool): while one fleet flies, the next fleets' maps are planned.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from ..dataset.schema import Schema
 from ..dataset.writer import DatasetError, DatasetWriter, atomic_write_bytes
 from .workplan import make_workplan
 
-_MAY_CHANGE = ("generate.max_episodes", "device", "generate.out")
+_MAY_CHANGE = ("generate.max_episodes", "device", "generate.out", "generate.plan_workers")
 
 
 def schema_for(cfg: Config) -> Schema:
@@ -128,7 +132,8 @@ class Progress:
 def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
     """Run the work plan of ``cfg`` into ``out`` (default cfg.generate.out); returns the
     dataset statistics. Ctrl-C or a kill leaves a consistent, resumable directory."""
-    from .loop import fly, plan_map
+    from .loop import fly
+    from .planpool import MapPlanner
 
     g = cfg.generate
     root = Path(out or g.out)
@@ -147,8 +152,13 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
         f"staged, {len(writer.rejected)} rejected/skipped so far")
     progress = Progress(len(jobs), log)
     committed = len(writer.rows) + len(writer.pending)
+    groups = fleet_groups(jobs, g.drones)
+    done0 = writer.done_ids | set(writer.rejected)
+    todo = [k for k, grp in enumerate(groups) if not all(i in done0 for job in grp for i in job.episode_ids())]
+    planner = MapPlanner(cfg, device, g.plan_workers)
+    ahead = max(2 * planner.workers, 1)  # maps queued beyond the fleet in flight
     try:
-        for group in fleet_groups(jobs, g.drones):
+        for k, group in enumerate(groups):
             if g.max_episodes and committed >= g.max_episodes:
                 say(f"generate: reached generate.max_episodes = {g.max_episodes}")
                 break
@@ -157,10 +167,12 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                 for _ in group:
                     progress.map_done(skipped=True)
                 continue
+            queued = [job for kk in todo if kk >= k for job in groups[kk]]
+            planner.prefetch(queued[:len(group) + ahead])
             t0 = time.perf_counter()
             plans = []
             for job in group:
-                plan = plan_map(job, cfg, device=device, log=lambda m: None)
+                plan = planner.plan(job)
                 writer.add_scene(plan.scene.scene_id, plan.scene.registry_entry())
                 for ep_id, reason in plan.skipped.items():
                     if ep_id not in done:
@@ -196,13 +208,15 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                 progress.map_done()
                 say(f"map {plan.job.index + 1}/{len(jobs)} {plan.job.family}/{plan.job.scene_seed}: "
                     f"{len(plan.episodes)} flown ({', '.join(f'{k} {v}' for k, v in sorted(out.items())) or 'none new'}), "
-                    f"{len(plan.skipped)} without a feasible class; fleet of {len(plans)} map(s): plan {t1 - t0:.1f} s, "
+                    f"{len(plan.skipped)} without a feasible class; fleet of {len(plans)} map(s): plan (waited) {t1 - t0:.1f} s, "
                     f"fly {t2 - t1:.1f} s")
     except BaseException:
         # Interrupted or failed (Ctrl-C, full disk): no more writing. Staged episodes stay
         # staged; the next run shards them.
         progress.close()
         raise
+    finally:
+        planner.close()
     progress.close()
     writer.close()
     stats = writer.stats()

@@ -56,6 +56,13 @@ class Scene:
     scene_hash: str = ""
     _cache: dict = field(default_factory=dict, repr=False)
 
+    def __getstate__(self):
+        # The cache holds device objects of this process (Warp arrays, BVHs): a pickled
+        # scene (a planning worker's result) rebuilds them where it is used.
+        state = dict(self.__dict__)
+        state["_cache"] = {}
+        return state
+
     @property
     def L(self) -> float:
         return float(self.size[0])
