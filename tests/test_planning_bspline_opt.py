@@ -20,10 +20,13 @@ def test_gradient_matches_finite_differences():
     n = 30
     t = np.linspace(0, 1, n)[:, None]
     Q = start + (goal - start) * t + rng.normal(0, 0.8, (n, 3))
-    P = OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=1.3, margin=2.0)  # every term active
+    # every term active, the thrust floor (a_z >= -2 m/s^2) and the tilt rate (0.5 rad/s) included
+    P = OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=1.3, margin=2.0, a_z_min=-2.0, tilt_lim=0.5)
     free = slice(3, n - 3)
     J, g, parts = cost_and_grad(Q, free, m, P)
     assert parts["collision"] > 0 and parts["feasibility"] > 0
+    no_floor = cost_and_grad(Q, free, m, OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=1.3, margin=2.0))
+    assert parts["feasibility"] > no_floor[2]["feasibility"]
     h = 1e-6
     for _ in range(40):
         i, k = rng.integers(3, n - 3), rng.integers(3)

@@ -8,11 +8,14 @@
   work column gives the status counts of one replan.
 * ``gate``: the feasibility gate on B candidate local plans (18 control points,
   151 samples each) on preallocated outputs; peer: the numpy reference (small sizes).
-* ``global-plan``: one global plan on a forest scene (kinodynamic A* + B-spline refine
-  with its gate and retries), host, start/goal 30-40 m apart.
+* ``global-plan FAMILY``: global planning as plan_map does it, one query (start-goal
+  pair) per repeat on two scenes of the family; details: median and p95 per stage
+  (topological query, kinodynamic search, B-spline optimisation) and success rates.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -134,34 +137,75 @@ register(Benchmark(
 
 
 def _global_case(size: str, device: str) -> Case:
-    from ..config import PlannerConfig, ScenesConfig
-    from ..planning.bspline_opt import refine
+    """Global planning as plan_map does it, on one scene family: each run() is the next
+    query of a fixed stream (start-goal pairs at scenes.start_goal_distance on two scenes of
+    the family):
+    topological classes, then guided kinodynamic A* and the gated B-spline per class. The
+    median over the repeats is the median per query; ``details`` gives median and p95 per
+    stage and the success rates over every query run (warm-up included)."""
+    from ..config import Config
+    from ..pipeline.loop import privileged_map
     from ..planning.esdf_map import EsdfMap
-    from ..planning.kinodynamic import KinodynamicAstar, KinoParams
+    from ..planning.topo import plan_classes
     from ..scenes import generate_scene
     from ..scenes.startgoal import sample_start_goal
 
-    family, seed = size.split(":")
-    scene = generate_scene(family, int(seed))
-    emap = EsdfMap.from_scene(scene, 0.2, device=device)
-    scfg = ScenesConfig()
-    scfg.start_goal_distance = [30.0, 40.0]
-    start, goal = sample_start_goal(scene, np.random.default_rng(0), scfg)
-    cfg = PlannerConfig()
+    family = size
+    cfg = Config()
+    maps = []
+    for seed in (1, 2):
+        scene = generate_scene(family, seed, cfg.scenes)
+        maps.append((scene, EsdfMap.from_global_map(privileged_map(scene, cfg, "cpu"))))
+    rec = {"query": [], "topo": [], "kino": [], "refine": [], "classes": [], "kino_ok": [], "refine_ok": [],
+           "query_ok": []}
+    k = [0]
 
     def run():
-        kino = KinodynamicAstar(emap, KinoParams.from_config(cfg)).search(start, goal)
-        return refine(kino, emap, cfg, device=device)
+        i = k[0]
+        k[0] += 1
+        scene, emap = maps[i % 2]
+        rng = np.random.default_rng([7, i])
+        start, goal = sample_start_goal(scene, rng, cfg.scenes)
+        t0 = time.perf_counter()
+        res, classes = plan_classes(emap, start, goal, cfg.planner, rng=rng, family=family, device="cpu")
+        rec["query"].append(time.perf_counter() - t0)
+        rec["topo"].append(res.time_s)
+        rec["classes"].append(len(classes))
+        rec["query_ok"].append(any(c.ok for c in classes))
+        for c in classes:  # the kept search and refinement of each class
+            rec["kino"].append(c.kino.time_s)
+            rec["kino_ok"].append(c.kino.ok)
+            if c.bspline is not None:
+                rec["refine"].append(c.bspline.time_s)
+                rec["refine_ok"].append(c.ok)
+        return classes
 
-    r = run()
-    return Case(size=size, work=f"{family} {emap.grid.shape} ESDF, |goal - start| = "
-                f"{np.linalg.norm(goal - start):.1f} m, kino A* + refine (host search), ok={r.ok}", run=run)
+    def details():
+        def stat(name):
+            v = np.asarray(rec[name], float)
+            return {"n": int(v.size), "median_ms": float(np.median(v) * 1e3) if v.size else None,
+                    "p95_ms": float(np.percentile(v, 95) * 1e3) if v.size else None}
+
+        return {"queries": stat("query"), "topological query": stat("topo"), "kinodynamic search": stat("kino"),
+                "B-spline optimisation": stat("refine"),
+                "classes per query": float(np.mean(rec["classes"])) if rec["classes"] else 0.0,
+                "queries with a feasible class": float(np.mean(rec["query_ok"])) if rec["query_ok"] else 0.0,
+                "kinodynamic success": float(np.mean(rec["kino_ok"])) if rec["kino_ok"] else None,
+                "B-spline success": float(np.mean(rec["refine_ok"])) if rec["refine_ok"] else None}
+
+    return Case(size=size, work=f"{family}: topo classes + guided kino A* + gated B-spline per class, "
+                f"pairs {cfg.scenes.start_goal_distance[0]:g}-{cfg.scenes.start_goal_distance[1]:g} m, "
+                f"two {maps[0][1].grid.shape} maps at 0.2 m, host", run=run, items=1, unit="queries",
+                details=details)
 
 
 register(Benchmark(
     name="global-plan",
-    description="one global plan: kinodynamic A* + B-spline refinement with gate and retries",
-    sizes=["forest:7"],
+    description="global planning per scene family: topological query + guided kinodynamic A* + gated B-spline "
+                "per class, median and p95 per stage (host)",
+    sizes=["office", "warehouse", "forest", "urban", "cave", "maze", "mine", "industrial", "ruins", "jungle"],
+    quick_sizes=["warehouse"],
+    heavy=["office", "forest", "urban", "cave", "maze", "mine", "industrial", "ruins", "jungle"],
     peer_name=None,
     prepare=_global_case,
 ))

@@ -16,13 +16,25 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
        J_c = sum max(0, d_thr - d(q_i))^2, d_thr = d_min + margin          (eq. 12)
        J_d = sum max(0, |dq_i/dt| - v_lim)^2 + sum max(0, |d2q_i/dt^2| - a_lim)^2
              + sum max(0, |d3q_i/dt^3| - j_lim)^2                           (eq. 13 + jerk)
+             + sum max(0, a_z_min - (d2q_i/dt^2)_z)^2                       (thrust floor)
+             + sum max(0, |j_k x f_k| / |f_k|^2 - tilt_lim)^2                  (tilt rate)
 
    d is the trilinear ESDF with its analytic gradient. The jerk term is ours: eq. 13 has
    none, but the gate checks jerk (30 m/s^3) and a fitted kinodynamic path (acceleration
    jumps between primitives) violates it. By the convex hull property the spline's
    velocity and acceleration never exceed the largest control-point differences, so
    v_lim, a_lim below the gate's limits leave the whole curve feasible; jerk is exact
-   (constant per span). Clearance between control points is not guaranteed by eq. 12:
+   (constant per span). The thrust floor is ours too: a path that accelerates down
+   harder than f_min / m - g (-5.3 m/s^2 at 5 N, 1.1 kg; we keep 1 m/s^2 of margin) needs
+   less than the motors' minimum thrust, which the gate rejects (thrust_low); before it,
+   a third of first attempts failed so. The tilt-rate term is ours as well: the gate's
+   body rate is mostly the thrust direction's turn rate |j x f| / |f|^2, which eq. 13
+   does not see; penalised at both ends of every span (bound 0.9 omega_max) it cut the
+   first-attempt body-rate failures by about a fifth; the rest is the yaw rate of a
+   heading that follows the velocity at low horizontal speed. L-BFGS stops at a relative cost decrease of
+   ``opt_ftol`` (1e-4) per iteration: running on to 200 iterations cost 4x the time and
+   passed the gate less often (0.86 vs 0.95 on 22 classes of four families).
+   Clearance between control points is not guaranteed by eq. 12:
    the margin buys it and the gate checks it.
 3. Gate (rapid_kernels.feasibility, fine sampling) and retry (Algorithm 4 line 26): on a
    velocity, acceleration, jerk, thrust or body-rate violation, v_max *= 0.85 and the
@@ -59,7 +71,10 @@ class OptParams:
     v_lim: float = 7.2
     a_lim: float = 9.0
     j_lim: float = 27.0
+    a_z_min: float = -math.inf   # lower bound on the vertical acceleration (thrust floor), m/s^2
+    tilt_lim: float = math.inf   # bound on the thrust direction's turn rate (rad/s)
     max_iter: int = 200
+    ftol: float = 1e-4
 
 
 def sample_lambda_obs(rng: np.random.Generator, cfg: PlannerConfig | None = None) -> float:
@@ -111,8 +126,40 @@ def cost_and_grad(Q: np.ndarray, free: slice, esdf: EsdfMap, P: OptParams):
         e = np.maximum(0.0, nrm - lim)
         feas += float((e * e).sum())
         dD = (2 * e / np.maximum(nrm, 1e-12))[:, None] * D / P.dt ** order
+        if order == 2 and np.isfinite(P.a_z_min):
+            # Thrust floor: a_z >= f_min / m - g at every acceleration control point (the
+            # convex hull then holds it on the curve), or the gate fails it as thrust_low.
+            ez = np.maximum(0.0, P.a_z_min - D[:, 2])
+            feas += float((ez * ez).sum())
+            dD[:, 2] -= 2 * ez / P.dt ** order
         for k, c in enumerate(coef):
             gf[k:k + n] += c * dD
+    if np.isfinite(P.tilt_lim) and len(Q) >= 5:
+        # Tilt rate |j x f^| / |f| (f = a + g z: the thrust direction turns at this rate, the
+        # roll/pitch part of the gate's body rate) at both ends of every span: jerk is
+        # constant in a span, acceleration linear between the knots' second differences.
+        dt = P.dt
+        A = (Q[:-2] - 2 * Q[1:-1] + Q[2:]) / dt ** 2                        # (n-2, 3) at the knots
+        Jk = (-Q[:-3] + 3 * Q[1:-2] - 3 * Q[2:-1] + Q[3:]) / dt ** 3         # (n-3, 3) per span
+        gA = np.zeros_like(A)
+        gJ = np.zeros_like(Jk)
+        for end in (0, 1):
+            f = A[end:end + len(Jk)] + np.array([0.0, 0.0, 9.81])
+            u = np.cross(Jk, f)
+            nu = np.maximum(np.linalg.norm(u, axis=1), 1e-12)
+            nf = np.maximum(np.linalg.norm(f, axis=1), 1e-6)
+            w = nu / nf ** 2
+            e = np.maximum(0.0, w - P.tilt_lim)
+            feas += float((e * e).sum())
+            uh = u / nu[:, None]
+            dw_dJ = np.cross(f, uh) / nf[:, None] ** 2
+            dw_df = np.cross(uh, Jk) / nf[:, None] ** 2 - 2 * (nu / nf ** 4)[:, None] * f
+            gJ += (2 * e)[:, None] * dw_dJ
+            gA[end:end + len(Jk)] += (2 * e)[:, None] * dw_df
+        for k, c in enumerate((-1.0, 3.0, -3.0, 1.0)):
+            gf[k:k + len(Jk)] += c * gJ / dt ** 3
+        for k, c in enumerate((1.0, -2.0, 1.0)):
+            gf[k:k + len(A)] += c * gA / dt ** 2
     parts["feasibility"] = feas
     g += P.w_feasibility * gf
     J = P.w_smooth * parts["smooth"] + wc * parts["collision"] + P.w_feasibility * feas
@@ -136,7 +183,7 @@ def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams):
         return J, g[free].reshape(-1)
 
     res = minimize(fun, Q0[free].reshape(-1), jac=True, method="L-BFGS-B",
-                   options={"maxiter": int(P.max_iter), "maxcor": 10, "gtol": 1e-8, "ftol": 1e-12})
+                   options={"maxiter": int(P.max_iter), "maxcor": 10, "gtol": 1e-8, "ftol": float(P.ftol)})
     Q[free] = res.x.reshape(-1, 3)
     return Q, res
 
@@ -200,7 +247,8 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     for attempt in range(cfg.opt_retries + 1):
         P = OptParams(dt=dt, w_smooth=cfg.opt_w_smooth, w_collision=wc, w_feasibility=cfg.opt_w_feasibility,
                       lambda_obs=lambda_obs, d_min=cfg.d_min, margin=margin, v_lim=0.9 * cfg.v_max * v_scale,
-                      a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max, max_iter=cfg.opt_max_iter)
+                      a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max, max_iter=cfg.opt_max_iter, ftol=cfg.opt_ftol,
+                      a_z_min=cfg.f_min / mass - 9.81 + 1.0, tilt_lim=0.9 * cfg.omega_max)
         Q0 = fit_kino(kino, dt, a0=a0, stretch=stretch)
         Q, _ = optimize(Q0, esdf, P)
         r = gate.check_bspline(Q[None], dt, esdf=grids)

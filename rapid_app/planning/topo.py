@@ -24,6 +24,9 @@ d_min): a point is free when it lies in a lattice cell whose 8 corner values are
   the goal first) up to ``max_raw_paths``; a start that sees the goal adds the straight
   path. When no path exists the sampling box and the sample count are doubled, up to
   ``retries`` times (Algorithm 4 line 10: retry relaxed).
+* Before shortening (Fast-Planner's pruneEquivalent and selectShortPaths), the raw paths,
+  shortest first, are reduced to at most ``max_short_paths`` (25) pairwise VD-inequivalent
+  representatives; only those are shortened.
 * Shortening (line of sight): the path is densified at ``res`` and walked greedily; from
   each anchor the next anchor is the last dense point before the first one the anchor
   cannot see. Every new segment replaces a sub-path between two of its own points, so
@@ -68,6 +71,7 @@ class TopoParams:
     max_samples: int = 1000
     inflate: tuple = (3.0, 6.0, 2.0)
     max_raw_paths: int = 300
+    max_short_paths: int = 25    # inequivalent raw paths shortened (Fast-Planner's max_raw_path2)
     max_classes: int = 5
     length_ratio: float = 2.5
     vd_points: int = 0           # 0: one per 2 voxels of the longer path, at least 10
@@ -164,7 +168,13 @@ class TopoPlanner:
     def equivalent(self, p1, p2) -> bool:
         """VD equivalence: corresponding points at uniform parameters mutually visible."""
         n = self.p.vd_points or max(10, int(math.ceil(max(path_length(p1), path_length(p2)) / (2 * self.map.res))))
-        return bool(self.visible(resample(p1, n), resample(p2, n), self.p.vd_clearance).all())
+        a, b = resample(p1, n), resample(p2, n)
+        # Inequivalent paths fail at many pairs: a spread subset first rejects most of them
+        # at a fraction of the cost; the full test decides the rest (same answer).
+        sub = np.unique(np.linspace(0, n - 1, min(n, 9)).round().astype(int))
+        if not self.visible(a[sub], b[sub], self.p.vd_clearance).all():
+            return False
+        return bool(self.visible(a, b, self.p.vd_clearance).all())
 
     def shorten(self, path, passes: int = 2) -> np.ndarray:
         """Line-of-sight shortening (module docstring), repeated ``passes`` times (a second
@@ -327,9 +337,19 @@ class TopoPlanner:
         if not raw:
             return done([], "no roadmap path from start to goal", **info)
         raw.sort(key=path_length)
+        # Fast-Planner's pruneEquivalent + selectShortPaths: the raw paths are first reduced
+        # to pairwise inequivalent representatives (shortest first, at most max_short_paths),
+        # and only those are shortened: most of the 300 raw paths are variants of a few
+        # classes, and shortening every one was 60 % of a query.
+        reps = []
+        for r in raw:
+            if len(reps) >= self.p.max_short_paths:
+                break
+            if not any(self.equivalent(r, q) for q in reps):
+                reps.append(r)
         kept = []   # [path, length]
         best = math.inf
-        for r in raw:
+        for r in reps:
             if path_length(r) > self.p.length_ratio * best:
                 break  # raw lengths only grow from here; shortening cannot beat the ratio
             s = self.shorten(r)
