@@ -227,7 +227,6 @@ class _Track:
     steps: dict = field(default_factory=dict)
     active: bool = True
     terminal: str = "NONE"
-    t_ref: float = 0.0
     replans: int = 0
     bad_tracking: int = 0
     estop: bool = False  # the last replan ended in an emergency stop
@@ -238,31 +237,40 @@ class _Track:
 
 
 def _plan_reference(ctrl, dt, t, yaw_prev, v_min=0.5):
-    """Sample a B-spline (n, 3) at times t (K,) from its start: p, v, a, j (K, 3), yaw and
-    yaw rate (K,) along the horizontal velocity (held below v_min m/s)."""
-    p, v, a, j = (x[0] for x in bs.evaluate_reference(ctrl, np.clip(t, 0.0, (len(ctrl) - 3) * dt), dt))
-    sp = np.hypot(v[:, 0], v[:, 1])
-    yaw = np.where(sp > v_min, np.arctan2(v[:, 1], v[:, 0]), np.nan)
-    # Hold the last heading where the plan is too slow to define one; unwrap for the controller.
-    last = yaw_prev
-    for k in range(len(yaw)):
-        if np.isnan(yaw[k]):
-            yaw[k] = last
-        else:
-            yaw[k] = last + math.remainder(yaw[k] - last, 2 * math.pi)
-        last = yaw[k]
-    yaw_rate = np.where(sp > v_min, (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(sp ** 2, 1e-9), 0.0)
+    """Sample B B-splines (B, n, 3) (one knot span dt) at times t (K,) from their start:
+    p, v, a, j (B, K, 3), yaw and yaw rate (B, K) along the horizontal velocity; where the
+    plan is slower than v_min m/s the last heading is held (from yaw_prev (B,) before the
+    first sample), and yaw is unwrapped for the controller."""
+    ctrl = np.asarray(ctrl, np.float64)
+    B = ctrl.shape[0]
+    tt = np.clip(np.asarray(t, np.float64), 0.0, (ctrl.shape[1] - 3) * dt)
+    p, v, a, j = bs.evaluate_reference(ctrl, np.broadcast_to(tt, (B, tt.size)), dt)
+    sp = np.hypot(v[..., 0], v[..., 1])
+    fast = sp > v_min
+    raw = np.arctan2(v[..., 1], v[..., 0])
+    # Hold: each sample takes the heading of the last fast sample at or before it, or
+    # yaw_prev; then unwrap the sequence [yaw_prev, ...] (steps taken mod 2 pi into [-pi, pi]).
+    K = tt.size
+    last = np.maximum.accumulate(np.where(fast, np.arange(K)[None, :], -1), axis=1)
+    seq = np.concatenate([np.asarray(yaw_prev, np.float64).reshape(B, 1),
+                          np.where(last >= 0, np.take_along_axis(raw, np.maximum(last, 0), axis=1),
+                                   np.asarray(yaw_prev, np.float64).reshape(B, 1))], axis=1)
+    steps = np.remainder(np.diff(seq, axis=1) + np.pi, 2 * np.pi) - np.pi
+    yaw = seq[:, :1] + np.cumsum(steps, axis=1)
+    yaw_rate = np.where(fast, (v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]) / np.maximum(sp ** 2, 1e-9), 0.0)
     return p, v, a, j, yaw, yaw_rate
 
 
-def _progress(ctrl, dt, pos, t_prev, window=2.0, step=0.02):
-    """Time on the global plan nearest to pos, searched forward from t_prev (monotone)."""
-    T = (len(ctrl) - 3) * dt
-    ts = np.arange(t_prev, min(T, t_prev + window) + 1e-9, step)
-    if ts.size == 0:
-        return T
-    p = bs.evaluate_reference(ctrl, ts, dt)[0][0]
-    return float(ts[int(np.argmin(np.linalg.norm(p - pos, axis=1)))])
+def _progress(ctrl, n_ctrl, dt, pos, t_prev, window=2.0, step=0.02):
+    """Time (B,) on each global plan nearest to pos (B, 3), searched forward from t_prev
+    (B,) over ``window`` s (monotone). ctrl (B, n_max, 3) padded, n_ctrl (B,) real counts."""
+    T = (np.asarray(n_ctrl) - 3) * dt
+    ts = np.asarray(t_prev, np.float64)[:, None] + np.arange(int(round(window / step)) + 1)[None, :] * step
+    inside = ts <= np.minimum(T, np.asarray(t_prev) + window)[:, None] + 1e-9
+    p = bs.evaluate_reference(ctrl, np.minimum(ts, T[:, None]), dt, n_ctrl=n_ctrl)[0]
+    d = np.where(inside, np.linalg.norm(p - np.asarray(pos)[:, None, :], axis=2), np.inf)
+    k = np.argmin(d, axis=1)
+    return np.where(inside.any(axis=1), ts[np.arange(len(k)), k], T)
 
 
 def _quat_rotate_inv(q, v):
@@ -411,9 +419,14 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     goals = np.stack([e.goal for e in eps])
     ctrl_g = [e.ctrl for e in eps]
     dt_g = [e.dt for e in eps]  # knot span of each global plan (s)
+    if len(set(dt_g)) != 1:
+        raise ValueError(f"fly: the global plans of one fleet need one knot span, got {sorted(set(dt_g))}")
+    knot = dt_g[0]
+    # The global plans padded to one array (B, n_max, 3) with their real lengths.
+    n_g = np.array([len(c) for c in ctrl_g])
+    G = np.stack([np.concatenate([c, np.repeat(c[-1:], n_g.max() - len(c), axis=0)]) for c in ctrl_g])
     # Start heading: along the global plan's first half second.
-    head = np.stack([bs.evaluate_reference(c, np.array([min(0.5, (len(c) - 3) * dt)]), dt)[0][0, 0]
-                     for c, dt in zip(ctrl_g, dt_g)])
+    head = bs.evaluate_reference(G, np.minimum(0.5, (n_g - 3) * knot)[:, None], knot, n_ctrl=n_g)[0][:, 0]
     yaw0 = np.arctan2(head[:, 1] - starts[:, 1], head[:, 0] - starts[:, 0])
     # 7.2.1: each episode flies its plan with its heading offset by delta_yaw ~ U(-0.3, 0.3)
     # rad (the camera looks that much off the path); delta_roll is drawn and recorded, but
@@ -454,7 +467,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     k_ref = int(round(p_cfg.horizon_s * d.controller_hz)) + 10
     log_dt = 1.0 / d.logging_hz
     tracks = [_Track() for _ in range(n)]
-    plan_ctrl = [None] * n
+    t_ref = np.zeros(n)  # progress on each global plan (s), monotone
+    plan_ctrl = None  # (n, n_local, 3) the current local plans (the replanner's fixed size)
     plan_t0 = np.zeros(n)
     plan_costs = np.zeros((n, 4), np.float32)
     plan_clear = np.zeros(n, np.float32)
@@ -512,51 +526,47 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         replanned = np.zeros(n, bool)
         if k % replan_every == 0:
             acc = np.zeros((n, 3))
-            for i in range(n):
-                if plan_ctrl[i] is not None:
-                    acc[i] = bs.evaluate_reference(plan_ctrl[i], np.array([t - plan_t0[i]]), lrp.dt)[2][0, 0]
-                tracks[i].t_ref = _progress(ctrl_g[i], dt_g[i], p_est[i], tracks[i].t_ref)
-            res = lrp.replan(alive, p_est, v_est, acc, np.array([tr.t_ref for tr in tracks]), local.esdf,
-                             local.origins)
+            if plan_ctrl is not None:
+                acc = bs.evaluate_reference(plan_ctrl, (t - plan_t0)[:, None], lrp.dt)[2][:, 0]
+            t_ref = _progress(G, n_g, knot, p_est, t_ref)
+            res = lrp.replan(alive, p_est, v_est, acc, t_ref, local.esdf, local.origins)
             tick = int(round(k * ticks_per_log))
             if ref_tab is None:
                 ref_tab = [np.zeros((n, k_ref, 3)) for _ in range(4)] + [np.zeros((n, k_ref)), np.zeros((n, k_ref))]
                 offsets = np.zeros(n, np.int32)
             tt = (np.arange(k_ref) + tick) / d.controller_hz - t
-            for i in np.flatnonzero(alive):
-                plan_ctrl[i] = res.ctrl[i]
-                plan_t0[i] = t
-                c = res.costs[i]
-                plan_costs[i] = (c[0], c[1], c[2], c[-1])
-                plan_clear[i] = res.clearance_min[i]
-                plan_ok[i] = res.final_code[i] == 0
-                replanned[i] = True
+            a_idx = np.flatnonzero(alive)
+            if plan_ctrl is None:
+                plan_ctrl = np.zeros_like(np.asarray(res.ctrl, np.float64))
+            plan_ctrl[a_idx] = res.ctrl[a_idx]
+            plan_t0[a_idx] = t
+            c = np.asarray(res.costs)[a_idx]
+            plan_costs[a_idx] = np.stack([c[:, 0], c[:, 1], c[:, 2], c[:, -1]], axis=1)
+            plan_clear[a_idx] = res.clearance_min[a_idx]
+            plan_ok[a_idx] = res.final_code[a_idx] == 0
+            replanned[a_idx] = True
+            rows = _plan_reference(plan_ctrl[a_idx], lrp.dt, np.maximum(tt, 0.0), yaw_ref_prev[a_idx] - pert[a_idx, 1])
+            rows[4][:] += pert[a_idx, 1:2]
+            for dst, src in zip(ref_tab, rows):
+                dst[a_idx] = src
+            yaw_ref_prev[a_idx] = rows[4][:, 0]
+            offsets[a_idx] = tick
+            for i in a_idx:
                 tracks[i].replans += 1
                 tracks[i].estop = bool(res.status[i] == EMERGENCY_STOP)
-                rows = _plan_reference(plan_ctrl[i], lrp.dt, np.maximum(tt, 0.0), yaw_ref_prev[i] - pert[i, 1])
-                rows[4][:] += pert[i, 1]
-                for dst, src in zip(ref_tab, rows):
-                    dst[i] = src
-                yaw_ref_prev[i] = rows[4][0]
-                offsets[i] = tick
             fleet.set_reference(ref_tab[0], ref_tab[1], ref_tab[2], ref_tab[4], jerk=ref_tab[3],
                                 yaw_rate=ref_tab[5], offset=offsets)
         lap("replan")
         # 5. the action: the current plan's waypoints at 0.1 s from now, adaptive horizon
         # (eq. 30), speed profile (eqs. 33-37), cylindrical (Algorithm 9), padded to N.
-        nc = max(len(c) for c in plan_ctrl)
-        ctrl_arr = np.zeros((n, nc, 3))
-        for i, c in enumerate(plan_ctrl):
-            ctrl_arr[i, :len(c)] = c
-            ctrl_arr[i, len(c):] = c[-1]
-        p0, wps, vel0 = actions.sample(ctrl_arr, np.array([len(c) for c in plan_ctrl]), t - plan_t0, lrp.dt)
+        p0, wps, vel0 = actions.sample(plan_ctrl, np.full(n, plan_ctrl.shape[1]), t - plan_t0, lrp.dt)
         yaw_est = yaw_of(q_est)
         # d_clear (eq. 31) from the privileged map: the local maps are truncated at 2 m, below
         # eq. 30's thresholds (3 m, 6 m), so they would always give the short horizon.
         d_clear = clearance(p_est, v_est, length=cfg.action.cone_length,
                             half_angle_deg=cfg.action.cone_half_angle_deg, empty=8.0)
-        ab = actions.extract(p0, wps, vel0, yaw_est, local.esdf.numpy().reshape((n,) + local.shape), local.origins,
-                             local.res, local.shape, d_clear=d_clear)
+        ab = actions.extract(p0, wps, vel0, yaw_est, local.esdf, local.origins, local.res, local.shape,
+                             d_clear=d_clear)
         lap("action")
         # 6. safety, tracking, QC.
         hit, _ = fleet.collisions()

@@ -90,7 +90,8 @@ class ExpertActions:
     def extract(self, p0, waypoints, vel, psi, esdf, origins, res: float, shape, *, q_wxyz=None,
                 delta=None, d_clear=None) -> ActionBatch:
         """Steps 2-6 of the module docstring. p0 (B, 3), waypoints (B, 20, 3) at 0.1 s, vel (B, 3),
-        psi (B,) rad; esdf (B, nx, ny, nz) local maps (m, float32) with origins (B, 3) m;
+        psi (B,) rad; esdf (B, nx, ny, nz) local maps (m, float32; numpy, or a Warp array of
+        B * nx * ny * nz values on the device, read in place) with origins (B, 3) m;
         q_wxyz (B, 4) and delta (B, 2) for the perturbation (both or neither); d_clear (B,) m
         replaces the cone clearance read from ``esdf`` (eq. 31's thresholds of 3 and 6 m
         need a map truncated beyond 6 m; the local maps stop at 2 m)."""
@@ -98,7 +99,12 @@ class ExpertActions:
 
         a, P = self.a, self.p
         speed = np.linalg.norm(np.asarray(vel, np.float64), axis=1)
-        flat = np.ascontiguousarray(esdf, np.float32).reshape(-1)
+        import warp as wp
+
+        # A Warp array (the fleet's local maps) is read where it lives: a host copy of 1024
+        # maps of 100x100x30 is 1.2 GB a logging step.
+        flat = esdf.reshape((esdf.size,)) if isinstance(esdf, wp.array) else \
+            np.ascontiguousarray(esdf, np.float32).reshape(-1)
         q = EsdfQuery(shape, res, batch=self.B, device=self.device)
         if d_clear is None:
             d_clear = q.cone_clearance(flat, origins, np.asarray(p0, np.float32), np.asarray(vel, np.float32),
