@@ -402,12 +402,20 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
     kp = KinoParams.from_config(cfg)
     astar = KinodynamicAstar(esdf, kp)
     narrow = KinodynamicAstar(esdf, dataclasses.replace(kp, guide_tube=0.5 * kp.guide_tube))
+    # Finer primitives (0.25 s besides 0.5 s) for a class the coarse search cannot follow:
+    # a shortened class path hugs the clearance boundary round corners, and 0.5 s
+    # primitives at 5-10 m/s^2 cannot turn inside the tube there. 2.5x the expansions, so
+    # only after the coarse search failed (9 classes of urban and mine: 8 -> 9 found).
+    fine_d = tuple(sorted({0.5 * min(kp.durations)} | set(kp.durations)))
+    fine = KinodynamicAstar(esdf, dataclasses.replace(kp, durations=fine_d))
     plans = []
     for c in res.classes:
         plan = None
         # A trajectory that left its class (the tube is 2 m wide, classes can be closer)
         # is searched once more in a tube half as wide.
-        for search in (astar, narrow):
+        for search in (astar, fine, narrow):
+            if search is fine and plan is not None and plan.kino.ok:
+                continue
             kino = search.search(start, goal, v0, guide=c.path)
             if not kino.ok:
                 plan = plan or ClassPlan(c.homotopy_id, c.path, kino, None, False, f"kinodynamic search: {kino.reason}")
