@@ -71,7 +71,8 @@ def _plan_job(job, cfg):
 
 class MapPlanner:
     """plans(jobs) -> MapPlans in order, with the flight's map on ``device``; prefetch(jobs)
-    queues maps to plan ahead (workers > 0). Use as a context manager (close() cancels
+    queues maps to plan ahead (workers > 0), and plans() plans in this process too while
+    it waits. Use as a context manager (close() cancels
     what is queued and stops the workers)."""
 
     def __init__(self, cfg, device: str, workers: int):
@@ -101,6 +102,23 @@ class MapPlanner:
         self.prefetch([job])
         plan = self._futures.pop(job.index).result()
         return attach_map(plan, self.cfg, self.device)
+
+    def plans(self, jobs) -> list:
+        """MapPlans of ``jobs`` (one fleet's maps) in order. While the workers take the
+        queued maps from the front, this process plans from the back those no worker has
+        started (a cancelled future), so no core waits idle while the fleet is planned."""
+        from .loop import plan_map
+
+        if self._pool is None:
+            return [self.plan(job) for job in jobs]
+        self.prefetch(jobs)
+        done = {}
+        for job in reversed(jobs):
+            fut = self._futures.get(job.index)
+            if fut is not None and fut.cancel():
+                del self._futures[job.index]
+                done[job.index] = plan_map(job, self.cfg, device=self.device, log=lambda m: None)
+        return [done[job.index] if job.index in done else self.plan(job) for job in jobs]
 
     def close(self) -> None:
         if self._pool is not None:

@@ -171,8 +171,7 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
             planner.prefetch(queued[:len(group) + ahead])
             t0 = time.perf_counter()
             plans = []
-            for job in group:
-                plan = planner.plan(job)
+            for plan in planner.plans(group):
                 writer.add_scene(plan.scene.scene_id, plan.scene.registry_entry())
                 for ep_id, reason in plan.skipped.items():
                     if ep_id not in done:
