@@ -200,24 +200,17 @@ def cmd_generate(args) -> int:
     from .pipeline.run import generate
 
     over = list(args.overrides)
-    if args.maps is not None:
-        if args.maps < 1:
-            raise UsageError(f"--maps: {args.maps} must be >= 1")
-        over.append(f"scenes.num_maps={args.maps}")
-    if args.max_episodes is not None:
-        if args.max_episodes < 0:
-            raise UsageError(f"--max-episodes: {args.max_episodes} must be >= 0")
-        over.append(f"generate.max_episodes={args.max_episodes}")
+    # (flag, value, smallest allowed, config key) of the integer shortcuts
+    for flag, value, low, key in (("--maps", args.maps, 1, "scenes.num_maps"),
+                                  ("--max-episodes", args.max_episodes, 0, "generate.max_episodes"),
+                                  ("--seed", args.seed, 0, "scenes.seed"),
+                                  ("--drones", args.drones, 1, "generate.drones")):
+        if value is not None:
+            if value < low:
+                raise UsageError(f"{flag}: {value} must be >= {low}")
+            over.append(f"{key}={value}")
     if args.family:
         over.append(f"generate.families=[{','.join(args.family)}]")
-    if args.seed is not None:
-        if args.seed < 0:
-            raise UsageError(f"--seed: {args.seed} must be >= 0")
-        over.append(f"scenes.seed={args.seed}")
-    if args.drones is not None:
-        if args.drones < 1:
-            raise UsageError(f"--drones: {args.drones} must be >= 1")
-        over.append(f"generate.drones={args.drones}")
     cfg = load_config(args.config, over, layers=[preset_path("generate_quick")] if args.preset == "quick" else [])
     bad = [f for f in cfg.generate.families if f not in FAMILIES]
     if bad:

@@ -155,20 +155,8 @@ def test_scene_mode_shows_a_scene_without_dataset(tmp_path):
 
 @needs_viser
 def test_cli_view_binds_localhost_and_prints_the_url(dataset):
-    p = subprocess.Popen([sys.executable, "-m", "rapid_app.cli", "view", str(dataset), "--port", "0", "--device",
-                          "cpu"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p, url = _served([str(dataset)])
     try:
-        url = None
-        t0 = time.time()
-        while time.time() - t0 < 120:
-            line = p.stdout.readline()
-            if not line:
-                break
-            m = re.search(r"rapid-app view: (http://\S+)", line)
-            if m:
-                url = m.group(1)
-                break
-        assert url is not None, "no URL printed"
         host, port = re.match(r"http://([\d.]+):(\d+)$", url).groups()
         assert host == "127.0.0.1"
         import urllib.request
