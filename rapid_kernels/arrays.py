@@ -40,6 +40,15 @@ def flat(x, dtype, device, name: str = "array") -> wp.array:
     return wp.array(np.ascontiguousarray(x, _NP[dtype]).reshape(-1), dtype=dtype, device=device)
 
 
+def images(x, name: str, device) -> tuple:
+    """(flat float32 Warp array, (n, h, w)) of an (N, H, W) image stack, numpy or Warp;
+    any other rank is refused, naming ``name``."""
+    shape = shape_of(x)
+    if len(shape) != 3:
+        raise ValueError(f"{name}: expected (N, H, W), got {shape}")
+    return flat(x, wp.float32, device, name), tuple(int(s) for s in shape)
+
+
 def result(out: wp.array, shape, on_device: bool):
     """The wrapper's return value: ``out`` reshaped on the device, or a host copy."""
     shape = tuple(int(s) for s in shape)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .arrays import flat, is_device, result, shape_of
+from .arrays import flat, images, is_device, result, shape_of
 from .imageops import sort_prefix, vec9
 
 wp.set_module_options({"enable_backward": False})
@@ -181,18 +181,10 @@ def _blur_finish(depth_in: wp.array(dtype=float), num_in: wp.array(dtype=float),
     depth_out[t] = z
 
 
-def _images(x, name: str, device: str):
-    """(flat float32 Warp array, (n, h, w)) of an (N, H, W) stack, numpy or Warp."""
-    shape = shape_of(x)
-    if len(shape) != 3:
-        raise ValueError(f"{name}: expected (N, H, W), got {shape}")
-    return flat(x, wp.float32, device, name), shape
-
-
 def edge_fatten(depth, *, jump: float = 2.0, device: str = "cpu"):
     """3x3 median where valid depths in the window jump by more than ``jump`` m; (N, H, W),
     numpy or Warp (rapid_kernels.arrays)."""
-    src, (n, h, w) = _images(depth, "edge_fatten: depth", device)
+    src, (n, h, w) = images(depth, "edge_fatten: depth", device)
     out = wp.empty_like(src)
     wp.launch(_edge_fatten_kernel, dim=(n, h * w), inputs=[w, h, float(jump), src], outputs=[out], device=device)
     return result(out, (n, h, w), is_device(depth))
@@ -213,7 +205,7 @@ def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu"):
     """Gaussian blur of width sigma = px_per_mps * |v| pixels per camera (10.2.2: kernel
     width proportional to speed), as a normalised convolution over valid pixels.
     depth (N, H, W) m (numpy or Warp, rapid_kernels.arrays), speed (N,) m/s (host)."""
-    z, (n, h, w) = _images(depth, "motion_blur: depth", device)
+    z, (n, h, w) = images(depth, "motion_blur: depth", device)
     sig = wp.array((px_per_mps * np.abs(np.asarray(speed, np.float32).reshape(n))).astype(np.float32), dtype=float,
                    device=device)
     num, den = wp.empty_like(z), wp.empty_like(z)
@@ -262,8 +254,8 @@ def textureless_dropout(depth, image, *, grad_min: float = 5.0, p_drop: float = 
                         frame: int = 0, device: str = "cpu"):
     """Spec 10.2.2: 10 % dropout where |grad I| < 5. depth, image (N, H, W), same size,
     numpy or Warp (rapid_kernels.arrays; the result follows ``depth``)."""
-    d, (n, h, w) = _images(depth, "textureless_dropout: depth", device)
-    im, ishape = _images(image, "textureless_dropout: image", device)
+    d, (n, h, w) = images(depth, "textureless_dropout: depth", device)
+    im, ishape = images(image, "textureless_dropout: image", device)
     if ishape != (n, h, w):
         raise ValueError(f"textureless_dropout: depth {(n, h, w)} and image {ishape} differ")
     out = wp.empty(d.size, dtype=float, device=device)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .arrays import flat, is_device, result, shape_of
+from .arrays import images, is_device, result
 from .imageops import sort_prefix, vec9
 
 wp.set_module_options({"enable_backward": False})
@@ -552,11 +552,8 @@ def disparity_to_depth(disp, fx: float, baseline: float, *, min_range: float = 0
     disp (N, H, W) px (< 0 invalid), numpy or Warp (the result follows it,
     rapid_kernels.arrays). Returns depth (N, out, out) m (or (N, H, W) when out_size is
     None); invalid pixels read 0."""
-    shape = shape_of(disp)
-    if len(shape) != 3:
-        raise ValueError(f"disparity_to_depth: expected (N, H, W), got {shape}")
+    src, shape = images(disp, "disparity_to_depth: disp", device)
     n, h, w = shape
-    src = flat(disp, wp.float32, device, "disparity_to_depth: disp")
     z = wp.empty_like(src)
     wp.launch(_to_depth, dim=(n, h * w), inputs=[src, w, h, float(fx * baseline), float(min_range), float(max_range)],
               outputs=[z], device=device)
@@ -568,11 +565,7 @@ def disparity_to_depth(disp, fx: float, baseline: float, *, min_range: float = 0
 def downsample_depth(depth, out_size: int = 64, *, device: str = "cpu", host: bool | None = None):
     """Hole-aware bilinear downsample of depth (N, H, W) m to (N, out, out); numpy or
     Warp in, the same kind out unless ``host`` says (True: numpy)."""
-    shape = shape_of(depth)
-    if len(shape) != 3:
-        raise ValueError(f"downsample_depth: expected (N, H, W), got {shape}")
-    n, h, w = shape
-    src = flat(depth, wp.float32, device, "downsample_depth: depth")
+    src, (n, h, w) = images(depth, "downsample_depth: depth", device)
     out = wp.empty(n * out_size * out_size, dtype=float, device=device)
     wp.launch(_downsample, dim=(n, out_size * out_size), inputs=[src, w, h, out_size, out_size], outputs=[out],
               device=device)
