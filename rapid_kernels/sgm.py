@@ -102,36 +102,6 @@ def _census(
         cr_out[c, v, u] = _census_at(right_in, c, u, v, width, height)
 
 
-@wp.func
-def _popcount(x: wp.uint32) -> int:
-    # Branch-free SWAR popcount (no data-dependent loop: the same instruction count for
-    # every lane of a warp).
-    y = x - ((x >> wp.uint32(1)) & wp.uint32(0x55555555))
-    y = (y & wp.uint32(0x33333333)) + ((y >> wp.uint32(2)) & wp.uint32(0x33333333))
-    y = (y + (y >> wp.uint32(4))) & wp.uint32(0x0F0F0F0F)
-    return int((y * wp.uint32(0x01010101)) >> wp.uint32(24))
-
-
-@wp.func
-def _line_start(s: int, du: int, dv: int, width: int, height: int) -> wp.vec2i:
-    """First pixel (u, v) of path line s of direction (du, dv): the pixels whose
-    predecessor p - r lies outside the image, enumerated as the entry row (W of them,
-    when dv != 0) then the entry column (H, or H - 1 when the row already holds the corner)."""
-    u_in = 0
-    if du < 0:
-        u_in = width - 1
-    v_in = 0
-    if dv < 0:
-        v_in = height - 1
-    if dv == 0:
-        return wp.vec2i(u_in, s)
-    if du == 0:
-        return wp.vec2i(s, v_in)
-    if s < width:
-        return wp.vec2i(s, v_in)
-    return wp.vec2i(u_in, v_in + dv * (s - width + 1))
-
-
 def num_lines(du: int, dv: int, width: int, height: int) -> int:
     """Path lines of direction (du, dv) in a W x H image (each pixel lies on exactly one)."""
     if dv == 0:
@@ -141,12 +111,58 @@ def num_lines(du: int, dv: int, width: int, height: int) -> int:
     return width + height - 1
 
 
+LAYOUTS = ("pixel", "planar")
+
+
+def default_layout(device: str) -> str:
+    """Volume layout per device: ``planar`` (disparity planes, pixels contiguous) on CUDA,
+    where a warp's 32 lanes walk 32 neighbouring lines and so read and write 32
+    consecutive bytes; ``pixel`` (a pixel's D costs contiguous) on the CPU, where one
+    thread walks a line and wants its D bytes in one cache line."""
+    return "planar" if str(device).startswith("cuda") else "pixel"
+
+
+TILE = 32  # transpose tile (bytes per side)
+
+
+@wp.kernel(enable_backward=False)
+def _transpose_planes(src: wp.array4d(dtype=wp.uint8), group_src: int, group_dst: int,
+                      dst: wp.array4d(dtype=wp.uint8)):
+    # Plane (p, d) of src (R x C) -> plane (p', d) of dst (C x R), p' = (p // gs) * gd + p % gs
+    # (so the two horizontal slots of a pair land in slots 0-1 of its 8), through a shared
+    # tile: coalesced reads and writes on both sides.
+    pd, i, j = wp.tid()
+    nd = src.shape[1]
+    p = pd // nd
+    d = pd - p * nd
+    q = (p // group_src) * group_dst + p - (p // group_src) * group_src
+    t = wp.tile_load(src[p, d], shape=(TILE, TILE), offset=(i * TILE, j * TILE), storage="shared")
+    wp.tile_store(dst[q, d], wp.tile_transpose(t), offset=(j * TILE, i * TILE))
+
+
+def _transpose(src: wp.array, group_src: int, dst: wp.array, group_dst: int, device: str):
+    """src (P, D, R, C) uint8 -> dst (P', D, C, R); see _transpose_planes."""
+    p, nd, rows, cols = src.shape
+    wp.launch_tiled(_transpose_planes, dim=(p * nd, (rows + TILE - 1) // TILE, (cols + TILE - 1) // TILE),
+                    inputs=[src, group_src, group_dst], outputs=[dst], block_dim=128, device=device)
+
+
 class _Kernels:
     """The stages specialised to nd disparities (a compile-time constant: the loops over
-    disparities unroll, so per-disparity values live in registers, not local memory)."""
+    disparities unroll, so per-disparity values live in registers, not local memory) and
+    to the volume layout: ``pixel`` volumes are (pair, pixel, d), ``planar`` ones
+    (pair, d, pixel)."""
 
-    def __init__(self, nd: int):
+    def __init__(self, nd: int, layout: str):
         vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
+        planar = layout == "planar"
+
+        @wp.func
+        def at(c: int, d: int, pix: int) -> wp.vec3i:
+            # index of cell (pixel pix, disparity d) of pair c in a (pair, ., .) volume
+            if wp.static(planar):
+                return wp.vec3i(c, d, pix)
+            return wp.vec3i(c, pix, d)
 
         def cost(
             # Data in:
@@ -156,7 +172,7 @@ class _Kernels:
             cost_out: wp.array3d(dtype=wp.uint8),
         ):
             # Thread per (pair, pixel): the left signature once, nd right signatures of
-            # the same row (cached), nd consecutive bytes out.
+            # the same row, nd bytes out.
             c, pix = wp.tid()
             width = cl_in.shape[2]
             v = pix // width
@@ -165,40 +181,50 @@ class _Kernels:
             for d in range(wp.static(nd)):
                 x = int(CENSUS_MAX)  # no match possible: the worst census cost
                 if u - d >= 0:
-                    x = _popcount(sl ^ cr_in[c, v, u - d])
-                cost_out[c, pix, d] = wp.uint8(x)
+                    x = wp.bit_count(sl ^ cr_in[c, v, u - d])
+                i = at(c, d, pix)
+                cost_out[i[0], i[1], i[2]] = wp.uint8(x)
 
         def aggregate(
             # Data in:
             cost_in: wp.array3d(dtype=wp.uint8),
-            width: int,
-            height: int,
-            du: int,
-            dv: int,
+            lanes: int,
+            steps: int,
+            stride_a: int,
+            stride_b: int,
+            da: int,
+            db: int,
             slot: int,
             p1: int,
             p2: int,
             # Out:
             paths_out: wp.array4d(dtype=wp.uint8),
         ):
-            # Thread per (pair, path line): walk the line, L_r of the previous pixel in
-            # registers (prev), so each step reads nd cost bytes and writes nd path bytes.
-            c, s = wp.tid()
-            st = _line_start(s, du, dv, width, height)
-            u = st[0]
-            v = st[1]
-            pix = v * width + u
+            # Walk frame: lane a in [0, lanes), step b in [0, steps), memory pixel
+            # a * stride_a + b * stride_b. Each step moves b by db (+-1) and a by da (0 or
+            # +-1, wrapping): a thread whose a wraps has left its line and starts the next
+            # one (its predecessor would lie outside the image), so `lanes` threads of equal
+            # length cover every line, and at each step neighbouring threads sit on
+            # neighbouring pixels. L_r of the previous pixel stays in registers (prev).
+            c, a = wp.tid()
             prev = vec_nd()
-            prev_min = int(1 << 30)
-            for d in range(wp.static(nd)):
-                x = int(cost_in[c, pix, d])
-                prev[d] = x
-                prev_min = wp.min(prev_min, x)
-                paths_out[c, slot, pix, d] = wp.uint8(x)
-            u += du
-            v += dv
-            while u >= 0 and u < width and v >= 0 and v < height:
-                pix = v * width + u
+            prev_min = int(0)
+            for t in range(steps):
+                b = t
+                if db < 0:
+                    b = steps - 1 - t
+                keep = int(1)  # 0 at a line start, where L_r = C
+                if t == 0:
+                    keep = 0
+                else:
+                    a += da
+                    if a == lanes:  # wrapped: a new line starts here
+                        a = 0
+                        keep = 0
+                    elif a < 0:
+                        a = lanes - 1
+                        keep = 0
+                pix = a * stride_a + b * stride_b
                 jump = prev_min + p2
                 cur_min = int(1 << 30)
                 left = int(0)  # prev[d - 1] before this step overwrote it
@@ -209,14 +235,13 @@ class _Kernels:
                         best = wp.min(best, left + p1)
                     if d < nd - 1:
                         best = wp.min(best, prev[d + 1] + p1)
-                    x = int(cost_in[c, pix, d]) + best - prev_min
+                    i = at(c, d, pix)
+                    x = int(cost_in[i[0], i[1], i[2]]) + keep * (best - prev_min)
                     left = here
                     prev[d] = x
                     cur_min = wp.min(cur_min, x)
-                    paths_out[c, slot, pix, d] = wp.uint8(x)
+                    paths_out[c, slot, i[1], i[2]] = wp.uint8(x)
                 prev_min = cur_min
-                u += du
-                v += dv
 
         def wta(
             # Data in:
@@ -240,10 +265,12 @@ class _Kernels:
             tot = vec_nd()
             for r in range(8):  # slot by slot: nd contiguous bytes per read burst
                 for d in range(wp.static(nd)):
-                    tot[d] = tot[d] + int(paths_in[c, r, pix, d])
+                    i = at(c, d, pix)
+                    tot[d] = tot[d] + int(paths_in[c, r, i[1], i[2]])
             for d in range(wp.static(nd)):
                 s = tot[d]
-                total_out[c, pix, d] = wp.uint16(s)
+                i = at(c, d, pix)
+                total_out[i[0], i[1], i[2]] = wp.uint16(s)
                 if d > 0 and bd == d - 1:
                     b = s
                 if s < bc:
@@ -253,8 +280,8 @@ class _Kernels:
                 last = s
             ok = bool(True)
             if uniqueness > 0.0:
-                for d in range(nd):
-                    if wp.abs(d - bd) > 1 and float(total_out[c, pix, d]) * (1.0 - uniqueness) < float(bc):
+                for d in range(wp.static(nd)):
+                    if wp.abs(d - bd) > 1 and float(tot[d]) * (1.0 - uniqueness) < float(bc):
                         ok = False
             out = float(INVALID)
             if ok and bd < u + 1:
@@ -288,7 +315,8 @@ class _Kernels:
                     rc = int(1 << 30)
                     for k in range(wp.static(nd)):
                         if q + k < width:
-                            x = int(total_in[c, row + k, k])
+                            i = at(c, k, row + k)
+                            x = int(total_in[i[0], i[1], i[2]])
                             if x < rc:
                                 rc = x
                                 rb = k
@@ -297,7 +325,7 @@ class _Kernels:
             disp_out[c, v, u] = res
 
         def make(f, name):
-            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}"
+            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}_{layout}"
             return wp.kernel(enable_backward=False, module="unique")(f)
 
         self.cost = make(cost, "cost")
@@ -307,46 +335,68 @@ class _Kernels:
 
 
 @functools.lru_cache(maxsize=None)
-def _kernels(nd: int) -> _Kernels:
-    return _Kernels(nd)
+def _kernels(nd: int, layout: str) -> _Kernels:
+    return _Kernels(nd, layout)
 
 
-def _bytes_per_pair(h: int, w: int, nd: int) -> int:
-    # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity
-    return h * w * nd * (1 + 8 + 2) + h * w * (4 * 2 + 4 * 4)
+def _bytes_per_pair(h: int, w: int, nd: int, layout: str) -> int:
+    # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity; planar
+    # adds the transposed cost and the two transposed horizontal path volumes.
+    per_cell = 1 + 8 + 2 + (3 if layout == "planar" else 0)
+    return h * w * nd * per_cell + h * w * (4 * 2 + 4 * 4)
 
 
 class Sgm:
     """SGM for N rectified pairs of shape (H, W); every buffer allocated once.
 
     Pairs are processed in chunks of ``chunk`` pairs (default: as many as fit in
-    ``max_bytes`` of volumes, 11 bytes per pixel and disparity), so that N = 512 VGA pairs
-    need not hold 512 cost volumes at once. ``disparity_device`` allocates nothing and
-    launches only (graph-capturable for a fixed N); ``disparity`` wraps it for host arrays.
+    ``max_bytes`` of volumes, 11 bytes per pixel and disparity, 14 planar), so that
+    N = 512 VGA pairs need not hold 512 cost volumes at once. ``disparity_device``
+    allocates nothing and launches only (graph-capturable for a fixed N); ``disparity``
+    wraps it for host arrays. ``layout`` (``pixel`` or ``planar``, default per device,
+    see ``default_layout``) changes memory order only: the results are bitwise equal.
+    ``volumes()`` gives the cost, path and S volumes in the reference's order.
     """
 
     def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
-                 chunk: int | None = None, max_bytes: int = 12 << 30):
+                 chunk: int | None = None, max_bytes: int = 12 << 30, layout: str | None = None):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
         self.p1, self.p2 = self.p.int_penalties()
         self.device = device
+        self.layout = layout or default_layout(device)
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"Sgm: layout={self.layout!r}: expected one of {LAYOUTS}")
         nd = self.p.num_disp
-        per = _bytes_per_pair(self.h, self.w, nd)
+        per = _bytes_per_pair(self.h, self.w, nd, self.layout)
         self.chunk = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
         if self.chunk < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
         k, h, w = self.chunk, self.h, self.w
+        planar = self.layout == "planar"
+        vol = (k, nd, h * w) if planar else (k, h * w, nd)
         self.left = wp.empty((self.n, h, w), dtype=float, device=device)
         self.right = wp.empty((self.n, h, w), dtype=float, device=device)
         self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
         self.cr = wp.empty((k, h, w), dtype=wp.uint32, device=device)
-        self.cost = wp.empty((k, h * w, nd), dtype=wp.uint8, device=device)
-        self.paths = wp.empty((k, 8, h * w, nd), dtype=wp.uint8, device=device)
-        self.total = wp.empty((k, h * w, nd), dtype=wp.uint16, device=device)
+        self.cost = wp.empty(vol, dtype=wp.uint8, device=device)
+        self.paths = wp.empty((k, 8) + vol[1:], dtype=wp.uint8, device=device)
+        self.total = wp.empty(vol, dtype=wp.uint16, device=device)
+        if planar:  # the horizontal passes walk the transposed image (pixel u * H + v)
+            self.cost_t = wp.empty(vol, dtype=wp.uint8, device=device)
+            self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
-        self.kernels = _kernels(nd)
+        self.kernels = _kernels(nd, self.layout)
+
+    def volumes(self, k: int | None = None) -> dict:
+        """The last chunk's cost (k, H*W, D) uint8, paths (k, 8, H*W, D) uint8 and total
+        (k, H*W, D) uint16 as numpy, in the reference's (pixel) order whatever the layout."""
+        k = self.chunk if k is None else k
+        out = {"cost": self.cost.numpy()[:k], "paths": self.paths.numpy()[:k], "total": self.total.numpy()[:k]}
+        if self.layout == "planar":
+            out = {key: np.swapaxes(a, -1, -2) for key, a in out.items()}
+        return out
 
     def disparity_device(self, left: wp.array, right: wp.array, out: wp.array | None = None) -> wp.array:
         """Disparity of the left images, (N, H, W) px float32 on the device, -1 where
@@ -357,6 +407,8 @@ class Sgm:
             if tuple(a.shape) != (self.n, h, w) or a.dtype != wp.float32:
                 raise ValueError(f"Sgm: images must be float32 {(self.n, h, w)}, got {a.dtype} {tuple(a.shape)}")
         out = self.out if out is None else out
+        planar = self.layout == "planar"
+        nd = self.p.num_disp
         for i0 in range(0, self.n, self.chunk):
             i1 = min(self.n, i0 + self.chunk)
             k = i1 - i0
@@ -365,9 +417,22 @@ class Sgm:
             wp.launch(_census, dim=(2, k, h * w), inputs=[left[i0:i1], right[i0:i1]], outputs=[cl, cr], device=dev)
             kn = self.kernels
             wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr], outputs=[cost], device=dev)
+            if planar:
+                cost_t = self.cost_t if k == self.chunk else self.cost_t[:k]
+                paths_t = self.paths_t if k == self.chunk else self.paths_t[:k]
+                _transpose(cost.reshape((k, nd, h, w)), 1, cost_t.reshape((k, nd, w, h)), 1, dev)
             for slot, (du, dv) in enumerate(DIRECTIONS):
-                wp.launch(kn.aggregate, dim=(k, num_lines(du, dv, w, h)),
-                          inputs=[cost, w, h, du, dv, slot, self.p1, self.p2], outputs=[paths], device=dev)
+                if dv == 0:  # along rows: lanes over rows v, steps over columns u
+                    if planar:  # transposed image: pixel u * H + v, lanes contiguous
+                        args, src, dst, dst_slot = (h, w, 1, h, 0, du), cost_t, paths_t, slot
+                    else:
+                        args, src, dst, dst_slot = (h, w, w, 1, 0, du), cost, paths, slot
+                else:  # lanes over columns u, steps over rows v, a wraps on diagonals
+                    args, src, dst, dst_slot = (w, h, 1, w, du, dv), cost, paths, slot
+                wp.launch(kn.aggregate, dim=(k, args[0]), inputs=[src, *args, dst_slot, self.p1, self.p2],
+                          outputs=[dst], device=dev)
+            if planar:  # horizontal slots back to row-major pixels, into slots 0-1
+                _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)
             wp.launch(kn.wta, dim=(k, h * w), inputs=[paths, w, float(self.p.uniqueness)], outputs=[total, dl],
                       device=dev)
             wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total, dl, float(self.p.lr_max_diff)],

@@ -7,7 +7,7 @@ import pytest
 from rapid_app.scenes import generate_scene
 from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_kernels.camera import Intrinsics
-from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, sgm_reference
+from rapid_kernels.sgm import LAYOUTS, Sgm, SgmParams, disparity_to_depth, sgm_reference
 from rapid_kernels.stereo import StereoRenderer
 
 INTR = Intrinsics.from_fov(160, 120, 72.0)
@@ -67,21 +67,23 @@ def _check_stages(sgm, ref):
     # both sides (same operands), so equal to float32 rounding.
     np.testing.assert_array_equal(sgm.cl.numpy()[:len(ref["cost"])], ref["census_left"])
     np.testing.assert_array_equal(sgm.cr.numpy()[:len(ref["cost"])], ref["census_right"])
-    np.testing.assert_array_equal(sgm.cost.numpy(), ref["cost"])
-    np.testing.assert_array_equal(sgm.paths.numpy(), ref["paths"])
-    np.testing.assert_array_equal(sgm.total.numpy(), ref["total"])
+    vol = sgm.volumes(len(ref["cost"]))
+    for key in ("cost", "paths", "total"):
+        np.testing.assert_array_equal(vol[key], ref[key], err_msg=f"{sgm.layout} {key}")
     np.testing.assert_allclose(sgm.dl.numpy(), ref["wta"], rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("nd,h,w,uniq,seed", [(8, 12, 20, 0.0, 0), (16, 21, 30, 0.1, 1), (64, 30, 80, 0.0, 2)])
-def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed):
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("nd,h,w,uniq,seed", [(8, 12, 20, 0.0, 0), (16, 21, 30, 0.1, 1), (64, 30, 80, 0.0, 2),
+                                              (8, 40, 33, 0.0, 3)])
+def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout):
     """Every stage (census, cost, 8 path volumes, S, WTA + subpixel, LR) against the
     numpy reference on fresh random pairs: a textured image shifted by a few pixels plus noise."""
     rng = np.random.default_rng(seed)
     L = rng.uniform(0, 255, (2, h, w)).astype(np.float32)
     R = np.roll(L, -rng.integers(1, min(nd, 6)), axis=2) + rng.normal(0, 8, L.shape).astype(np.float32)
     params = SgmParams(num_disp=nd, uniqueness=uniq)
-    sgm = Sgm(2, h, w, params=params, device=device)
+    sgm = Sgm(2, h, w, params=params, device=device, layout=layout)
     disp = sgm.disparity(L, R)
     ref = sgm_reference(L, R, params)
     _check_stages(sgm, ref)
@@ -103,6 +105,8 @@ def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
     assert chunked.chunk == 2
     np.testing.assert_array_equal(chunked.disparity(L, R), full)
     np.testing.assert_array_equal(full[:1], d1)
+    other = "pixel" if one.layout == "planar" else "planar"  # the other layout, chunked: same bits
+    np.testing.assert_array_equal(Sgm(3, 120, 160, device=device, chunk=2, layout=other).disparity(L, R), full)
 
 
 def test_sgm_rejects_penalties_that_overflow_uint8():

@@ -1,0 +1,83 @@
+"""SGM layout A/B on a GPU: per-pair median time and a per-kernel split.
+Usage: python .ci/gpu_sgm.py cuda:0   (prints one line per config, then the splits)."""
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+import warp as wp
+
+from rapid_kernels import sgm as S
+
+dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
+wp.config.quiet = True
+wp.init()
+try:
+    from rapid_kernels import sgm_packed_exp as P
+except ImportError:
+    P = None
+H, W = 480, 640
+rng = np.random.default_rng(0)
+
+
+def pairs(n):
+    base = rng.uniform(0, 255, (min(n, 8), H, W)).astype(np.float32)
+    L = np.concatenate([base] * ((n + 7) // 8))[:n]
+    R = np.roll(L, -5, axis=2) + rng.normal(0, 4, L.shape).astype(np.float32)
+    return wp.array(L, device=dev), wp.array(R, device=dev)
+
+
+def make(kind, n, mb):
+    if kind == "packed":
+        return P.Sgm(n, H, W, device=dev, max_bytes=mb)
+    return S.Sgm(n, H, W, device=dev, layout=kind, max_bytes=mb)
+
+
+configs = [("pixel", 64, 12 << 30), ("planar", 64, 12 << 30), ("packed", 64, 12 << 30),
+           ("planar", 512, 12 << 30), ("planar", 512, 40 << 30), ("planar", 128, 40 << 30), ("pixel", 512, 12 << 30)]
+if len(sys.argv) > 2:
+    configs = [c for c in configs if c[0] in sys.argv[2:]]
+results = {}
+for kind, n, mb in configs:
+    if kind == "packed" and P is None:
+        continue
+    try:
+        s = make(kind, n, mb)
+        Lw, Rw = pairs(n)
+        s.disparity_device(Lw, Rw)
+        wp.synchronize_device(dev)
+        ts = []
+        for _ in range(5):
+            t = time.perf_counter()
+            s.disparity_device(Lw, Rw)
+            wp.synchronize_device(dev)
+            ts.append(time.perf_counter() - t)
+        med = float(np.median(ts))
+        results[(kind, n, mb)] = s.disparity_device(Lw, Rw).numpy()
+        print(f"{kind:7s} n={n:4d} chunk={s.chunk:4d} max_bytes={mb >> 30} GiB: {med * 1e3:8.2f} ms batch, "
+              f"{med / n * 1e3:.3f} ms/pair", flush=True)
+        # split: synchronise after every launch
+        acc = defaultdict(float)
+        orig, orig_t = wp.launch, wp.launch_tiled
+
+        def timed(f):
+            def g(kernel, *a, **k):
+                wp.synchronize_device(dev)
+                t0 = time.perf_counter()
+                f(kernel, *a, **k)
+                wp.synchronize_device(dev)
+                acc[kernel.key.split("_")[1] if kernel.key.startswith("sgm_") else kernel.key] += time.perf_counter() - t0
+            return g
+        wp.launch, wp.launch_tiled = timed(orig), timed(orig_t)
+        try:
+            s.disparity_device(Lw, Rw)
+        finally:
+            wp.launch, wp.launch_tiled = orig, orig_t
+        print("   split ms/pair: " + ", ".join(f"{k} {v / n * 1e3:.3f}" for k, v in acc.items()), flush=True)
+    except Exception as e:  # report and go on with the next config
+        print(f"{kind} n={n}: FAILED {type(e).__name__}: {e}", flush=True)
+keys = list(results)
+for k in keys[1:]:
+    a, b = results[keys[0]], results[k]
+    m = min(len(a), len(b))
+    print(f"{k[0]} n={k[1]} equal to {keys[0][0]} n={keys[0][1]}: {np.array_equal(a[:m], b[:m])}")
