@@ -12,8 +12,10 @@ diagonal); ``truncation`` clamps the result to [-truncation, truncation].
 
 Algorithm: the squared distance is separable. Pass 1 runs along z with two sweeps per
 line (distance to the nearest site on the line); passes 2 and 3 (y, x) take the lower
-envelope of parabolas per line, one thread per line, in O(n). Both sign channels
-(distance to occupied, distance to free) are carried together. All squared distances
+envelope of parabolas per line, one thread per line, in O(n) (the CPU's method), or
+("scan", the GPU's) a thread per voxel scans outwards along the line until the squared
+offset exceeds its best value. Both sign channels (distance to occupied, distance to
+free) are carried together; the scan method packs them into one signed float per voxel. All squared distances
 are integers below 2^24, so float32 holds them exactly; breakpoints use float64.
 """
 
@@ -88,8 +90,8 @@ def _scan_first_axis(
     occ_in: wp.array(dtype=wp.uint8),
     unknown_occupied: int,
     n: int,
-    # Out: (squared distance to the nearest occupied, to the nearest free) per voxel
-    d_out: wp.array(dtype=wp.vec2),
+    # Out: signed squared distance to the nearest voxel of the other kind (see _scan_pass)
+    g_out: wp.array(dtype=float),
 ):
     # One thread per voxel: scan outwards along z for the nearest voxel of the other kind
     # (the nearest of the same kind is the voxel itself, distance 0). Neighbouring threads
@@ -115,9 +117,9 @@ def _scan_first_axis(
             best = float(d * d)
             break
     if me:
-        d_out[t] = wp.vec2(0.0, best)
+        g_out[t] = -best
     else:
-        d_out[t] = wp.vec2(best, 0.0)
+        g_out[t] = best
 
 
 @wp.func
@@ -187,45 +189,6 @@ def _envelope_pass(
     _envelope(f_free_in, d_free_out, v_tmp, z_tmp, base, stride, n, line, nlines)
 
 
-@wp.kernel
-def _scan_pass(
-    # Data in: (to occupied, to free) squared distances, interleaved: one 8-byte load
-    f_in: wp.array(dtype=wp.vec2),
-    n: int,
-    stride: int,
-    cap: float,
-    # Out:
-    d_out: wp.array(dtype=wp.vec2),
-):
-    # One thread per voxel: d(q) = min_q' f(q') + (q - q')^2 by scanning outwards until
-    # (q - q')^2 reaches the best value so far (exact: farther q' cannot do better).
-    # Values are capped at ``cap``; min(cap, .) commutes with this min-plus step, so a
-    # capped input gives the exactly capped output and bounds the scan.
-    t = wp.tid()
-    q = (t // stride) % n
-    base = t - q * stride
-    f = f_in[t]
-    bo = wp.min(f[0], cap)
-    bf = wp.min(f[1], cap)
-    d = int(1)
-    while d < n:
-        dd = float(d * d)
-        if dd >= bo and dd >= bf:
-            break
-        lo = q - d
-        hi = q + d
-        if lo >= 0:
-            g = f_in[base + lo * stride]
-            bo = wp.min(bo, g[0] + dd)
-            bf = wp.min(bf, g[1] + dd)
-        if hi < n:
-            g = f_in[base + hi * stride]
-            bo = wp.min(bo, g[0] + dd)
-            bf = wp.min(bf, g[1] + dd)
-        d += 1
-    d_out[t] = wp.vec2(bo, bf)
-
-
 @wp.func
 def _signed(o: bool, d_occ: float, d_free: float, resolution: float, far: float, truncation: float) -> float:
     d = float(0.0)
@@ -240,6 +203,64 @@ def _signed(o: bool, d_occ: float, d_free: float, resolution: float, far: float,
     if truncation > 0.0:
         d = wp.clamp(d, -truncation, truncation)
     return d
+
+
+@wp.kernel
+def _scan_pass(
+    # Data in: g = +(squared distance to the nearest occupied) at free voxels,
+    # -(squared distance to the nearest free) at occupied ones: one float carries both
+    # channels, since a voxel's distance to its own kind is 0 (the sign is the kind: |g| >= 1).
+    g_in: wp.array(dtype=float),
+    n: int,
+    stride: int,
+    cap: float,
+    final: int,
+    resolution: float,
+    far: float,
+    truncation: float,
+    # Out: g after this pass, or (final) the signed distance in metres
+    g_out: wp.array(dtype=float),
+):
+    # One thread per voxel: g(q) = min_q' h(q') + (q - q')^2, h(q') = |g(q')| where q' is of
+    # q's kind and 0 where it is of the other, scanning outwards until (q - q')^2 reaches
+    # the best value so far (exact: farther q' cannot do better). Values are capped at
+    # ``cap``; min(cap, .) commutes with this min-plus step, so a capped input gives the
+    # exactly capped output and bounds the scan.
+    t = wp.tid()
+    q = (t // stride) % n
+    base = t - q * stride
+    f = g_in[t]
+    me = f < 0.0
+    best = wp.min(wp.abs(f), cap)
+    d = int(1)
+    while d < n:
+        dd = float(d * d)
+        if dd >= best:
+            break
+        lo = q - d
+        hi = q + d
+        if lo >= 0:
+            g = g_in[base + lo * stride]
+            h = float(0.0)
+            if (g < 0.0) == me:
+                h = wp.abs(g)
+            best = wp.min(best, h + dd)
+        if hi < n:
+            g = g_in[base + hi * stride]
+            h = float(0.0)
+            if (g < 0.0) == me:
+                h = wp.abs(g)
+            best = wp.min(best, h + dd)
+        d += 1
+    if final != 0:
+        if me:
+            g_out[t] = _signed(True, 0.0, best, resolution, far, truncation)
+        else:
+            g_out[t] = _signed(False, best, 0.0, resolution, far, truncation)
+    elif me:
+        g_out[t] = -best
+    else:
+        g_out[t] = best
 
 
 @wp.kernel
@@ -258,24 +279,6 @@ def _combine(
     t = wp.tid()
     o = _is_occ(int(occ_in[t]), unknown_occupied)
     esdf_out[t] = _signed(o, d_occ_in[t], d_free_in[t], resolution, far, truncation)
-
-
-@wp.kernel
-def _combine_pairs(
-    # Data in:
-    occ_in: wp.array(dtype=wp.uint8),
-    d_in: wp.array(dtype=wp.vec2),
-    unknown_occupied: int,
-    resolution: float,
-    far: float,
-    truncation: float,
-    # Out:
-    esdf_out: wp.array(dtype=float),
-):
-    t = wp.tid()
-    o = _is_occ(int(occ_in[t]), unknown_occupied)
-    p = d_in[t]
-    esdf_out[t] = _signed(o, p[0], p[1], resolution, far, truncation)
 
 
 def check_grid_size(shape, batch: int = 1, *, device: str = "cpu", bytes_per_voxel: int = 40):
@@ -323,7 +326,7 @@ class ExactEsdf:
             raise ValueError(f"ExactEsdf: method {method!r}; use auto, scan or envelope")
         self.method = ("scan" if str(device).startswith("cuda") else "envelope") if method == "auto" else method
         if self.method == "scan":
-            self._pairs = [wp.empty(total, dtype=wp.vec2, device=device) for _ in range(2)]
+            self._g = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
         else:
             self._a = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
             self._b = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
@@ -347,14 +350,20 @@ class ExactEsdf:
             # Both methods then agree: voxels with no site and voxels farther than T read +-T.
             raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
-            p0, p1 = self._pairs
-            wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz], outputs=[p0],
+            g0, g1 = self._g
+            wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz], outputs=[g0],
                       device=dev)
             # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
             cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
-            wp.launch(_scan_pass, dim=self.total, inputs=[p0, ny, nz, cap], outputs=[p1], device=dev)
-            wp.launch(_scan_pass, dim=self.total, inputs=[p1, nx, ny * nz, cap], outputs=[p0], device=dev)
-            return self._finish(flat, p0, None, unknown_occupied, truncation, far, out)
+            out = wp.empty(self.total, dtype=float, device=dev) if out is None else out
+            out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
+            far = float(self.far if far is None else far)
+            tail = [self.resolution, far, float(truncation or 0.0)]
+            wp.launch(_scan_pass, dim=self.total, inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
+            # The x pass writes the signed metres directly (no separate combine pass).
+            wp.launch(_scan_pass, dim=self.total, inputs=[g1, nx, ny * nz, cap, 1] + tail, outputs=[out_flat],
+                      device=dev)
+            return out_flat.reshape((B, nx, ny, nz))
         a_o, a_f = self._a
         b_o, b_f = self._b
         wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
@@ -377,14 +386,9 @@ class ExactEsdf:
             out = wp.empty(self.total, dtype=float, device=dev)
         out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
         far = float(self.far if far is None else far)
-        if a_f is None:  # interleaved (to occupied, to free) pairs from the scan passes
-            wp.launch(_combine_pairs, dim=self.total,
-                      inputs=[flat, a_o, int(unknown_occupied), self.resolution, far, float(truncation or 0.0)],
-                      outputs=[out_flat], device=dev)
-        else:
-            wp.launch(_combine, dim=self.total,
-                      inputs=[flat, a_o, a_f, int(unknown_occupied), self.resolution, far, float(truncation or 0.0)],
-                      outputs=[out_flat], device=dev)
+        wp.launch(_combine, dim=self.total,
+                  inputs=[flat, a_o, a_f, int(unknown_occupied), self.resolution, far, float(truncation or 0.0)],
+                  outputs=[out_flat], device=dev)
         return out_flat.reshape((B, nx, ny, nz))
 
 

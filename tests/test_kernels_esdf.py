@@ -85,14 +85,16 @@ def test_both_first_pass_kernels_agree(device):
     rng = np.random.default_rng(5)
     occ = rng.integers(0, 3, (6, 7, 13)).astype(np.uint8)
     flat = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
-    pairs = wp.empty(occ.size, dtype=wp.vec2, device=device)
-    wp.launch(_scan_first_axis, dim=occ.size, inputs=[flat, 1, 13], outputs=[pairs], device=device)
+    g = wp.empty(occ.size, dtype=float, device=device)
+    wp.launch(_scan_first_axis, dim=occ.size, inputs=[flat, 1, 13], outputs=[g], device=device)
     a = wp.empty(occ.size, dtype=float, device=device)
     b = wp.empty(occ.size, dtype=float, device=device)
     wp.launch(_sweep_first_axis, dim=6 * 7, inputs=[flat, 1, 13], outputs=[a, b], device=device)
-    p = pairs.numpy()
-    np.testing.assert_array_equal(p[:, 0], a.numpy())
-    np.testing.assert_array_equal(p[:, 1], b.numpy())
+    # The scan packs both channels into one signed value: +d_occ at free voxels, -d_free at
+    # occupied ones (each voxel's distance to its own kind is 0).
+    occupied = (occ.reshape(-1) != 0)  # unknown_occupied = 1
+    np.testing.assert_array_equal(np.where(occupied, -b.numpy(), a.numpy()), g.numpy())
+    np.testing.assert_array_equal(np.where(occupied, a.numpy(), b.numpy()), 0)
 
 
 def test_bad_truncation_and_far_are_refused(device):
