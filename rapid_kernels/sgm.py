@@ -369,9 +369,12 @@ class Sgm:
             raise ValueError(f"Sgm: layout={self.layout!r}: expected one of {LAYOUTS}")
         nd = self.p.num_disp
         per = _bytes_per_pair(self.h, self.w, nd, self.layout)
-        self.chunk = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
-        if self.chunk < 1:
+        if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
+        most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
+        # Equal chunks (64 pairs at most 57 a chunk: 32 + 32, not 57 + 7): a small last
+        # chunk would run its passes with too few threads to fill the GPU.
+        self.chunk = -(-self.n // -(-self.n // most))
         k, h, w = self.chunk, self.h, self.w
         planar = self.layout == "planar"
         vol = (k, nd, h * w) if planar else (k, h * w, nd)
