@@ -14,12 +14,17 @@ OpenCV's SAD-scaled penalties from the spec; census costs (0-24) get them rescal
 Everything is integer, so every stage is exact and deterministic, and small:
 C and L_r are uint8 (0 <= L_r <= 24 + P2 <= 255: the subtraction of the previous minimum
 bounds it), S is uint16 (<= 8 * 255). Work per pair at W x H, D disparities:
-W H D cost cells, 8 W H D path updates (one thread per path line keeps the previous
+W H D cost cells, 8 W H D path updates (a thread walks a path line with the previous
 pixel's D costs in registers: no cross-thread traffic), and the bytes are
 W H D (cost, written once, read 8x) + 8 W H D (one uint8 volume per direction, written
 once, no read-modify-write) + 2 W H D (S, uint16) -- see docs/benchmarks.md.
 Pipeline: census (both eyes, one launch) -> cost -> 8 path launches -> WTA + subpixel
 (writes S) -> LR check with the right-image WTA computed on the fly from S.
+
+Volume layouts (bitwise equal results): ``pixel`` (pair, pixel, d) for the CPU and
+``planar`` (pair, d, pixel) for CUDA, where a warp's lanes walk neighbouring lines and so
+touch consecutive bytes; there the horizontal passes walk the transposed image (cost and
+their two path volumes pass through shared-memory tile transposes).
 """
 
 from __future__ import annotations
