@@ -30,11 +30,13 @@ def pairs(n):
 def make(kind, n, mb):
     if kind == "packed":
         return P.Sgm(n, H, W, device=dev, max_bytes=mb)
-    return S.Sgm(n, H, W, device=dev, layout=kind, max_bytes=mb)
+    layout, _, otf = kind.partition("-")
+    return S.Sgm(n, H, W, device=dev, layout=layout, max_bytes=mb, cost_volume=otf != "otf")
 
 
-configs = [("pixel", 64, 12 << 30), ("planar", 64, 12 << 30), ("packed", 64, 12 << 30),
-           ("planar", 512, 12 << 30), ("planar", 512, 40 << 30), ("planar", 128, 40 << 30), ("pixel", 512, 12 << 30)]
+configs = [("pixel", 64, 12 << 30), ("planar", 64, 12 << 30), ("planar-otf", 64, 12 << 30), ("packed", 64, 12 << 30),
+           ("pixel-otf", 64, 12 << 30), ("planar", 512, 12 << 30), ("planar-otf", 512, 12 << 30),
+           ("planar", 512, 40 << 30), ("planar-otf", 512, 40 << 30), ("pixel", 512, 12 << 30)]
 if len(sys.argv) > 2:
     configs = [c for c in configs if c[0] in sys.argv[2:]]
 results = {}

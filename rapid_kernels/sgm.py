@@ -152,6 +152,14 @@ def _transpose(src: wp.array, group_src: int, dst: wp.array, group_dst: int, dev
                     inputs=[src, group_src, group_dst], outputs=[dst], block_dim=128, device=device)
 
 
+@wp.kernel(enable_backward=False)
+def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp.uint32)):
+    # (pair, v, u) -> (pair, u, v); census images are small (4 bytes a pixel), so plain
+    # per-pixel copies do.
+    c, v, u = wp.tid()
+    dst[c, u, v] = src[c, v, u]
+
+
 class _Kernels:
     """The stages specialised to nd disparities (a compile-time constant: the loops over
     disparities unroll, so per-disparity values live in registers, not local memory) and
@@ -248,6 +256,70 @@ class _Kernels:
                     paths_out[c, slot, i[1], i[2]] = wp.uint8(x)
                 prev_min = cur_min
 
+        def aggregate_otf(
+            # Data in: census signatures in the walk frame, [c, b, a]
+            cl_in: wp.array3d(dtype=wp.uint32),
+            cr_in: wp.array3d(dtype=wp.uint32),
+            lanes: int,
+            steps: int,
+            stride_a: int,
+            stride_b: int,
+            da: int,
+            db: int,
+            oa: int,
+            ob: int,
+            slot: int,
+            p1: int,
+            p2: int,
+            # Out:
+            paths_out: wp.array4d(dtype=wp.uint8),
+        ):
+            # As aggregate, with C(p, d) computed from the census instead of read from a
+            # cost volume: the right pixel p - d lies d back along a (oa = 1: image columns
+            # run along a) or along b (ob = 1: the transposed frame of the horizontal
+            # passes). Neighbouring lanes read neighbouring signatures (L1-resident rows).
+            c, a = wp.tid()
+            prev = vec_nd()
+            prev_min = int(0)
+            for t in range(steps):
+                b = t
+                if db < 0:
+                    b = steps - 1 - t
+                keep = int(1)
+                if t == 0:
+                    keep = 0
+                else:
+                    a += da
+                    if a == lanes:
+                        a = 0
+                        keep = 0
+                    elif a < 0:
+                        a = lanes - 1
+                        keep = 0
+                pix = a * stride_a + b * stride_b
+                u = a * oa + b * ob
+                sl = cl_in[c, b, a]
+                jump = prev_min + p2
+                cur_min = int(1 << 30)
+                left = int(0)
+                for d in range(wp.static(nd)):
+                    here = prev[d]
+                    best = wp.min(here, jump)
+                    if d > 0:
+                        best = wp.min(best, left + p1)
+                    if d < nd - 1:
+                        best = wp.min(best, prev[d + 1] + p1)
+                    cd = int(CENSUS_MAX)
+                    if u - d >= 0:
+                        cd = wp.bit_count(sl ^ cr_in[c, b - d * ob, a - d * oa])
+                    x = cd + keep * (best - prev_min)
+                    left = here
+                    prev[d] = x
+                    cur_min = wp.min(cur_min, x)
+                    i = at(c, d, pix)
+                    paths_out[c, slot, i[1], i[2]] = wp.uint8(x)
+                prev_min = cur_min
+
         def wta(
             # Data in:
             paths_in: wp.array4d(dtype=wp.uint8),
@@ -335,6 +407,7 @@ class _Kernels:
 
         self.cost = make(cost, "cost")
         self.aggregate = make(aggregate, "aggregate")
+        self.aggregate_otf = make(aggregate_otf, "aggregate_otf")
         self.wta = make(wta, "wta")
         self.lr_check = make(lr_check, "lr_check")
 
@@ -344,11 +417,13 @@ def _kernels(nd: int, layout: str) -> _Kernels:
     return _Kernels(nd, layout)
 
 
-def _bytes_per_pair(h: int, w: int, nd: int, layout: str) -> int:
+def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = True) -> int:
     # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity; planar
-    # adds the transposed cost and the two transposed horizontal path volumes.
-    per_cell = 1 + 8 + 2 + (3 if layout == "planar" else 0)
-    return h * w * nd * per_cell + h * w * (4 * 2 + 4 * 4)
+    # adds the transposed cost and the two transposed horizontal path volumes; without a
+    # cost volume both costs go and two transposed census images come.
+    cost = (2 if layout == "planar" else 1) if cost_volume else 0
+    per_cell = cost + 8 + 2 + (2 if layout == "planar" else 0)
+    return h * w * nd * per_cell + h * w * (4 * 2 + 4 * 4 + (0 if cost_volume else 8))
 
 
 class Sgm:
@@ -364,7 +439,8 @@ class Sgm:
     """
 
     def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
-                 chunk: int | None = None, max_bytes: int = 12 << 30, layout: str | None = None):
+                 chunk: int | None = None, max_bytes: int = 12 << 30, layout: str | None = None,
+                 cost_volume: bool = True):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
         self.p1, self.p2 = self.p.int_penalties()
@@ -373,7 +449,8 @@ class Sgm:
         if self.layout not in LAYOUTS:
             raise ValueError(f"Sgm: layout={self.layout!r}: expected one of {LAYOUTS}")
         nd = self.p.num_disp
-        per = _bytes_per_pair(self.h, self.w, nd, self.layout)
+        self.cost_volume = bool(cost_volume)
+        per = _bytes_per_pair(self.h, self.w, nd, self.layout, self.cost_volume)
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
         most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
@@ -387,11 +464,16 @@ class Sgm:
         self.right = wp.empty((self.n, h, w), dtype=float, device=device)
         self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
         self.cr = wp.empty((k, h, w), dtype=wp.uint32, device=device)
-        self.cost = wp.empty(vol, dtype=wp.uint8, device=device)
         self.paths = wp.empty((k, 8) + vol[1:], dtype=wp.uint8, device=device)
         self.total = wp.empty(vol, dtype=wp.uint16, device=device)
-        if planar:  # the horizontal passes walk the transposed image (pixel u * H + v)
-            self.cost_t = wp.empty(vol, dtype=wp.uint8, device=device)
+        if self.cost_volume:
+            self.cost = wp.empty(vol, dtype=wp.uint8, device=device)
+            if planar:  # the horizontal passes walk the transposed image (pixel u * H + v)
+                self.cost_t = wp.empty(vol, dtype=wp.uint8, device=device)
+        else:  # costs from the census on the fly; horizontal passes read it transposed
+            self.cl_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
+            self.cr_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
+        if planar:
             self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
@@ -401,7 +483,9 @@ class Sgm:
         """The last chunk's cost (k, H*W, D) uint8, paths (k, 8, H*W, D) uint8 and total
         (k, H*W, D) uint16 as numpy, in the reference's (pixel) order whatever the layout."""
         k = self.chunk if k is None else k
-        out = {"cost": self.cost.numpy()[:k], "paths": self.paths.numpy()[:k], "total": self.total.numpy()[:k]}
+        out = {"paths": self.paths.numpy()[:k], "total": self.total.numpy()[:k]}
+        if self.cost_volume:  # (computed on the fly otherwise: paths and S imply it)
+            out["cost"] = self.cost.numpy()[:k]
         if self.layout == "planar":
             out = {key: np.swapaxes(a, -1, -2) for key, a in out.items()}
         return out
@@ -420,25 +504,37 @@ class Sgm:
         for i0 in range(0, self.n, self.chunk):
             i1 = min(self.n, i0 + self.chunk)
             k = i1 - i0
-            cl, cr, cost, paths, total, dl = (a if k == self.chunk else a[:k] for a in
-                                              (self.cl, self.cr, self.cost, self.paths, self.total, self.dl))
+            cl, cr, paths, total, dl = (a if k == self.chunk else a[:k] for a in
+                                        (self.cl, self.cr, self.paths, self.total, self.dl))
             wp.launch(_census, dim=(2, k, h * w), inputs=[left[i0:i1], right[i0:i1]], outputs=[cl, cr], device=dev)
             kn = self.kernels
-            wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr], outputs=[cost], device=dev)
-            if planar:
-                cost_t = self.cost_t if k == self.chunk else self.cost_t[:k]
-                paths_t = self.paths_t if k == self.chunk else self.paths_t[:k]
-                _transpose(cost.reshape((k, nd, h, w)), 1, cost_t.reshape((k, nd, w, h)), 1, dev)
+            paths_t = (self.paths_t if k == self.chunk else self.paths_t[:k]) if planar else None
+            if self.cost_volume:
+                cost = self.cost if k == self.chunk else self.cost[:k]
+                wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr], outputs=[cost], device=dev)
+                if planar:
+                    cost_t = self.cost_t if k == self.chunk else self.cost_t[:k]
+                    _transpose(cost.reshape((k, nd, h, w)), 1, cost_t.reshape((k, nd, w, h)), 1, dev)
+            else:
+                cl_t, cr_t = (a if k == self.chunk else a[:k] for a in (self.cl_t, self.cr_t))
+                for a, b in ((cl, cl_t), (cr, cr_t)):
+                    wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
             for slot, (du, dv) in enumerate(DIRECTIONS):
                 if dv == 0:  # along rows: lanes over rows v, steps over columns u
                     if planar:  # transposed image: pixel u * H + v, lanes contiguous
-                        args, src, dst, dst_slot = (h, w, 1, h, 0, du), cost_t, paths_t, slot
+                        args, dst = (h, w, 1, h, 0, du), paths_t
                     else:
-                        args, src, dst, dst_slot = (h, w, w, 1, 0, du), cost, paths, slot
+                        args, dst = (h, w, w, 1, 0, du), paths
                 else:  # lanes over columns u, steps over rows v, a wraps on diagonals
-                    args, src, dst, dst_slot = (w, h, 1, w, du, dv), cost, paths, slot
-                wp.launch(kn.aggregate, dim=(k, args[0]), inputs=[src, *args, dst_slot, self.p1, self.p2],
-                          outputs=[dst], device=dev)
+                    args, dst = (w, h, 1, w, du, dv), paths
+                if self.cost_volume:
+                    src = (cost_t if planar else cost) if dv == 0 else cost
+                    wp.launch(kn.aggregate, dim=(k, args[0]), inputs=[src, *args, slot, self.p1, self.p2],
+                              outputs=[dst], device=dev)
+                else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
+                    sig, shift = ((cl_t, cr_t), (0, 1)) if dv == 0 else ((cl, cr), (1, 0))
+                    wp.launch(kn.aggregate_otf, dim=(k, args[0]), inputs=[*sig, *args, *shift, slot, self.p1, self.p2],
+                              outputs=[dst], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
                 _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)
             wp.launch(kn.wta, dim=(k, h * w), inputs=[paths, w, float(self.p.uniqueness)], outputs=[total, dl],

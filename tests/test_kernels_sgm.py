@@ -68,22 +68,23 @@ def _check_stages(sgm, ref):
     np.testing.assert_array_equal(sgm.cl.numpy()[:len(ref["cost"])], ref["census_left"])
     np.testing.assert_array_equal(sgm.cr.numpy()[:len(ref["cost"])], ref["census_right"])
     vol = sgm.volumes(len(ref["cost"]))
-    for key in ("cost", "paths", "total"):
+    assert ("cost" in vol) == sgm.cost_volume
+    for key in vol:
         np.testing.assert_array_equal(vol[key], ref[key], err_msg=f"{sgm.layout} {key}")
     np.testing.assert_allclose(sgm.dl.numpy(), ref["wta"], rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("layout,cost_volume", [(lay, cv) for lay in LAYOUTS for cv in (True, False)])
 @pytest.mark.parametrize("nd,h,w,uniq,seed", [(8, 12, 20, 0.0, 0), (16, 21, 30, 0.1, 1), (64, 30, 80, 0.0, 2),
                                               (8, 40, 33, 0.0, 3)])
-def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout):
+def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout, cost_volume):
     """Every stage (census, cost, 8 path volumes, S, WTA + subpixel, LR) against the
     numpy reference on fresh random pairs: a textured image shifted by a few pixels plus noise."""
     rng = np.random.default_rng(seed)
     L = rng.uniform(0, 255, (2, h, w)).astype(np.float32)
     R = np.roll(L, -rng.integers(1, min(nd, 6)), axis=2) + rng.normal(0, 8, L.shape).astype(np.float32)
     params = SgmParams(num_disp=nd, uniqueness=uniq)
-    sgm = Sgm(2, h, w, params=params, device=device, layout=layout)
+    sgm = Sgm(2, h, w, params=params, device=device, layout=layout, cost_volume=cost_volume)
     disp = sgm.disparity(L, R)
     ref = sgm_reference(L, R, params)
     _check_stages(sgm, ref)
