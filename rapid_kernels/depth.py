@@ -58,14 +58,28 @@ def _ray_box(o: wp.vec3, d: wp.vec3, h: wp.vec3, tmin: float) -> float:
 
 @wp.func
 def _ray_sphere(o: wp.vec3, d: wp.vec3, r: float, tmin: float) -> float:
+    # Robust form (Haines et al., Ray Tracing Gems ch. 7): the discriminant from the
+    # ray's closest approach f = o - b d, r^2 - |f|^2, instead of b^2 - c, which cancels
+    # catastrophically for grazing rays from far away (float32: 1e-4 m errors at 9 m);
+    # the near root as c / q (q the far one) avoids the second cancellation.
     b = wp.dot(o, d)
-    c = wp.dot(o, o) - r * r
-    disc = b * b - c
+    f = o - b * d
+    disc = r * r - wp.dot(f, f)
     if disc < 0.0:
         return _MISS
     s = wp.sqrt(disc)
-    t0 = -b - s
-    t1 = -b + s
+    c = wp.dot(o, o) - r * r
+    q = -b + s
+    if b > 0.0:
+        q = -b - s
+    t0 = q
+    t1 = q
+    if q != 0.0:
+        t0 = c / q
+    if t0 > t1:
+        tt = t0
+        t0 = t1
+        t1 = tt
     if t0 > tmin:
         return t0
     if t1 > tmin:
@@ -76,26 +90,35 @@ def _ray_sphere(o: wp.vec3, d: wp.vec3, r: float, tmin: float) -> float:
 @wp.func
 def _ray_cone(o: wp.vec3, d: wp.vec3, r0: float, r1: float, hh: float, tmin: float) -> float:
     # Frustum along local z: radius r(z) = a + k z, r(-hh) = r0, r(hh) = r1 (k = 0: cylinder).
+    # The quadratic's coefficients and roots in float64: in float32 the discriminant of a
+    # grazing ray from metres away loses ~1e-4 m to cancellation.
     k = (r1 - r0) / (2.0 * hh)
     a = r0 + k * hh
     best = float(_MISS)
-    ra = a + k * o[2]
-    qa = d[0] * d[0] + d[1] * d[1] - k * k * d[2] * d[2]
-    qb = 2.0 * (o[0] * d[0] + o[1] * d[1] - k * ra * d[2])
-    qc = o[0] * o[0] + o[1] * o[1] - ra * ra
-    if wp.abs(qa) > 1.0e-12:
-        disc = qb * qb - 4.0 * qa * qc
-        if disc >= 0.0:
+    ox = wp.float64(o[0])
+    oy = wp.float64(o[1])
+    dx = wp.float64(d[0])
+    dy = wp.float64(d[1])
+    dz = wp.float64(d[2])
+    kd = wp.float64(k)
+    ra = wp.float64(a) + kd * wp.float64(o[2])
+    qa = dx * dx + dy * dy - kd * kd * dz * dz
+    qb = wp.float64(2.0) * (ox * dx + oy * dy - kd * ra * dz)
+    qc = ox * ox + oy * oy - ra * ra
+    if wp.abs(qa) > wp.float64(1.0e-12):
+        disc = qb * qb - wp.float64(4.0) * qa * qc
+        if disc >= wp.float64(0.0):
             s = wp.sqrt(disc)
             for sign in range(2):
-                t = (-qb - s) / (2.0 * qa)
+                t64 = (-qb - s) / (wp.float64(2.0) * qa)
                 if sign == 1:
-                    t = (-qb + s) / (2.0 * qa)
+                    t64 = (-qb + s) / (wp.float64(2.0) * qa)
+                t = float(t64)
                 z = o[2] + t * d[2]
                 if t > tmin and t < best and wp.abs(z) <= hh and a + k * z >= 0.0:
                     best = t
-    elif wp.abs(qb) > 1.0e-12:
-        t = -qc / qb
+    elif wp.abs(qb) > wp.float64(1.0e-12):
+        t = float(-qc / qb)
         z = o[2] + t * d[2]
         if t > tmin and t < best and wp.abs(z) <= hh and a + k * z >= 0.0:
             best = t

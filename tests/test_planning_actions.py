@@ -105,12 +105,16 @@ def test_speed_profile_limits_and_kernel(device):
     m = EsdfMap(esdf[0], grid)
     c = m.distance(path.reshape(-1, 3)).reshape(B, N)
     for cap in (True, False):
-        vr, wr, sr = A.speed_profile_reference(path, p0, n, v0, c, v_max=P.v_max, a_max=P.a_max, cap_to_path=cap)
         k = A.ActionKernels(B, device=device)
         vk, wk, sk, ck = (A.copy_out(x) for x in k.speed_profile(esdf, org, 0.2, grid.shape, path, p0, n, v0,
                                                                  v_max=P.v_max, a_max=P.a_max, cap_to_path=cap))
         val = _valid(n)
         np.testing.assert_allclose(np.where(val, ck, 0), np.where(val, c, 0), atol=1e-4)
+        # The profile from the kernel's own clearance: the clearance bands (eq. 34-35) are
+        # steps, so a clearance within float32 rounding of a band edge (CUDA's fused
+        # multiply-adds round differently from the CPU's) may take either band.
+        c = np.where(val, ck, c)
+        vr, wr, sr = A.speed_profile_reference(path, p0, n, v0, c, v_max=P.v_max, a_max=P.a_max, cap_to_path=cap)
         np.testing.assert_allclose(vk, vr, atol=1e-4)
         np.testing.assert_array_equal(sk, sr)
         np.testing.assert_allclose(wk, wr, atol=1e-4)
