@@ -7,9 +7,11 @@ from collections import defaultdict
 import numpy as np
 import warp as wp
 
+from rapid_app.device import keep_memory_pool
 from rapid_kernels import sgm as S
 
 dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
+keep_memory_pool(dev)
 wp.config.quiet = True
 wp.init()
 try:
@@ -21,9 +23,12 @@ rng = np.random.default_rng(0)
 
 
 def pairs(n):
-    base = rng.uniform(0, 255, (min(n, 8), H, W)).astype(np.float32)
-    L = np.concatenate([base] * ((n + 7) // 8))[:n]
-    R = np.roll(L, -5, axis=2) + rng.normal(0, 4, L.shape).astype(np.float32)
+    # the same 8 pairs tiled, so that every config's first pairs match (equality check)
+    g = np.random.default_rng(0)
+    base = g.uniform(0, 255, (8, H, W)).astype(np.float32)
+    right = np.roll(base, -5, axis=2) + g.normal(0, 4, base.shape).astype(np.float32)
+    reps = (n + 7) // 8
+    L, R = np.concatenate([base] * reps)[:n], np.concatenate([right] * reps)[:n]
     return wp.array(L, device=dev), wp.array(R, device=dev)
 
 

@@ -16,7 +16,9 @@ import rapid_app.bench.sim_cases  # noqa: F401
 from rapid_app.bench import REGISTRY
 
 wp.config.quiet = True
+from rapid_app.device import keep_memory_pool  # noqa: E402
 dev = sys.argv[1]
+keep_memory_pool(dev)
 args = sys.argv[2:]
 for name, size in zip(args[::2], args[1::2]):
     case = REGISTRY[name].prepare(size, dev)

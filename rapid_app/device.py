@@ -23,7 +23,7 @@ def resolve_device(spec: str) -> str:
     """'auto' -> 'cuda:0' when a CUDA device exists, else 'cpu'; validates 'cpu' / 'cuda:N'."""
     spec = (spec or "auto").strip()
     if spec == "auto":
-        return "cuda:0" if cuda_count() > 0 else "cpu"
+        spec = "cuda:0" if cuda_count() > 0 else "cpu"
     if spec == "cpu":
         return "cpu"
     m = _CUDA.match(spec)
@@ -34,7 +34,19 @@ def resolve_device(spec: str) -> str:
     if idx >= n:
         have = f"{n} CUDA device(s)" if n else "no CUDA device"
         raise ConfigError(f"device: {spec!r} is not available; this machine has {have} (use --device cpu or auto)")
+    keep_memory_pool(f"cuda:{idx}")
     return f"cuda:{idx}"
+
+
+def keep_memory_pool(device: str, fraction: float = 0.9) -> None:
+    """Let the CUDA memory pool keep freed memory (up to ``fraction`` of the card) instead
+    of returning it to the driver at every synchronisation (CUDA's default threshold is 0):
+    the camera frees and re-allocates ~80 MB image stacks every tick, and re-mapping them
+    cost an H100 run 0.5 s of 0.74 s per 64-drone stereo frame. No-op on the CPU."""
+    import warp as wp
+
+    if str(device).startswith("cuda") and wp.is_mempool_supported(device):
+        wp.set_mempool_release_threshold(device, float(fraction))
 
 
 def synchronize(device: str) -> None:

@@ -166,7 +166,7 @@ class _Kernels:
     to the volume layout: ``pixel`` volumes are (pair, pixel, d), ``planar`` ones
     (pair, d, pixel)."""
 
-    def __init__(self, nd: int, layout: str):
+    def __init__(self, nd: int, layout: str, unroll: bool):
         vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
         planar = layout == "planar"
 
@@ -402,8 +402,13 @@ class _Kernels:
             disp_out[c, v, u] = res
 
         def make(f, name):
-            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}_{layout}"
-            return wp.kernel(enable_backward=False, module="unique")(f)
+            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}_{layout}{'_unrolled' if unroll else ''}"
+            # unroll (CUDA): the per-disparity loops must unroll (Warp's default limit is 16
+            # iterations), or prev / tot, indexed by a runtime d, live in local memory. On
+            # the CPU the rolled loops run 2x faster (the L1-resident vector beats 64-way
+            # unrolled code).
+            opts = {"max_unroll": 1024} if unroll else {}
+            return wp.kernel(enable_backward=False, module="unique", module_options=opts)(f)
 
         self.cost = make(cost, "cost")
         self.aggregate = make(aggregate, "aggregate")
@@ -413,8 +418,8 @@ class _Kernels:
 
 
 @functools.lru_cache(maxsize=None)
-def _kernels(nd: int, layout: str) -> _Kernels:
-    return _Kernels(nd, layout)
+def _kernels(nd: int, layout: str, unroll: bool) -> _Kernels:
+    return _Kernels(nd, layout, unroll)
 
 
 def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = True) -> int:
@@ -440,7 +445,7 @@ class Sgm:
 
     def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
                  chunk: int | None = None, max_bytes: int = 12 << 30, layout: str | None = None,
-                 cost_volume: bool = True):
+                 cost_volume: bool | None = None, unroll: bool | None = None):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
         self.p1, self.p2 = self.p.int_penalties()
@@ -449,7 +454,10 @@ class Sgm:
         if self.layout not in LAYOUTS:
             raise ValueError(f"Sgm: layout={self.layout!r}: expected one of {LAYOUTS}")
         nd = self.p.num_disp
-        self.cost_volume = bool(cost_volume)
+        # cost_volume: a stored cost volume (the CPU's default) or costs from the census on
+        # the fly (CUDA's: 1.9x faster on an H100, less memory); same results.
+        cuda = str(device).startswith("cuda")
+        self.cost_volume = (not cuda) if cost_volume is None else bool(cost_volume)
         per = _bytes_per_pair(self.h, self.w, nd, self.layout, self.cost_volume)
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
@@ -477,7 +485,8 @@ class Sgm:
             self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
-        self.kernels = _kernels(nd, self.layout)
+        # unroll: code generation only (same results), default per device, see _Kernels.make
+        self.kernels = _kernels(nd, self.layout, cuda if unroll is None else bool(unroll))
 
     def volumes(self, k: int | None = None) -> dict:
         """The last chunk's cost (k, H*W, D) uint8, paths (k, 8, H*W, D) uint8 and total

@@ -128,3 +128,20 @@ def test_bench_list_and_names_see_every_case_module():
             "--format", "json")
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads(r.stdout)["results"][0]["benchmark"] == "sim-fleet"
+
+
+def test_resolve_device_names_and_keeps_the_cuda_memory_pool():
+    from rapid_app.config import ConfigError
+    from rapid_app.device import available_devices, resolve_device
+
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") in available_devices()
+    for bad in ("gpu", "cuda:x", "cuda:99"):
+        with pytest.raises(ConfigError, match="device"):
+            resolve_device(bad)
+    if "cuda:0" in available_devices():
+        import warp as wp
+
+        assert resolve_device("cuda:0") == "cuda:0"
+        if wp.is_mempool_supported("cuda:0"):  # freed image stacks stay in the pool
+            assert wp.get_mempool_release_threshold("cuda:0") >= 0.5 * wp.get_device("cuda:0").total_memory

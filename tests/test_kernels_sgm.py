@@ -108,6 +108,11 @@ def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
     np.testing.assert_array_equal(full[:1], d1)
     other = "pixel" if one.layout == "planar" else "planar"  # the other layout, chunked: same bits
     np.testing.assert_array_equal(Sgm(3, 120, 160, device=device, chunk=2, layout=other).disparity(L, R), full)
+    # the other code generation (unrolled disparity loops on the CPU, rolled on CUDA), and
+    # costs on the fly: same bits
+    unroll = not str(device).startswith("cuda")
+    np.testing.assert_array_equal(Sgm(3, 120, 160, device=device, unroll=unroll, cost_volume=False).disparity(L, R),
+                                  full)
 
 
 def test_sgm_rejects_penalties_that_overflow_uint8():
