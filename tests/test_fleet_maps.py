@@ -25,29 +25,35 @@ def two_plans():
     return cfg, plans
 
 
-def test_map_cameras_render_each_drones_own_map(two_plans):
+@pytest.mark.parametrize("mode", ["analytic", "sgm"])
+def test_map_cameras_render_each_drones_own_map(two_plans, mode):
     """Camera of a two-map fleet: drone j's frame equals a one-map camera of map j at the
     same pose (same noise stream: map seed, place among the map's drones), and the two
-    maps' frames differ (drone 1 does not see map 0)."""
+    maps' frames differ (drone 1 does not see map 0). In sgm mode the fleet matches both
+    maps' pairs in one batched SGM; each one-map camera matches its own."""
+    import dataclasses
+
     from rapid_app.pipeline.loop import _MapCameras, camera_pose, yaw_quat
     from rapid_app.sensors.depth_camera import DepthCamera
 
     cfg, plans = two_plans
+    s_cfg = dataclasses.replace(cfg.sensor, depth_mode=mode)
     starts = np.stack([p.episodes[0].start for p in plans])
     cp, cq = camera_pose(starts, yaw_quat(np.zeros(2)))
-    cams = _MapCameras(plans, [1, 1], cfg.sensor, device="cpu", keep_analytic=False)
+    cams = _MapCameras(plans, [1, 1], s_cfg, device="cpu", keep_analytic=False)
+    assert (cams.sgm is not None) == (mode == "sgm")
     z = np.zeros((2, 3))
     for k in range(3):  # past the frame delay, so frames are real
         fleet_depth = cams.step(cp, cq, t=0.05 * k, frame=k, speed=np.zeros(2), cam_vel=z, cam_omega=z)
     assert cams.valid.all() and (fleet_depth > 0).any(axis=(1, 2)).all()
     for j, plan in enumerate(plans):
-        one = DepthCamera(plan.scene, 1, cfg.sensor, device="cpu", seed=plan.job.scene_seed % (2**31 - 2))
+        one = DepthCamera(plan.scene, 1, s_cfg, device="cpu", seed=plan.job.scene_seed % (2**31 - 2))
         for k in range(3):
             d = np.asarray(one.step(cp[j:j + 1], cq[j:j + 1], frame=k, speed=np.zeros(1), cam_vel=z[:1],
                                     cam_omega=z[:1]))
         np.testing.assert_array_equal(fleet_depth[j], d[0])
     # Drone 1 at drone 0's pose, rendered in map 1, is not map 0's picture.
-    other = DepthCamera(plans[1].scene, 1, cfg.sensor, device="cpu", seed=plans[1].job.scene_seed % (2**31 - 2))
+    other = DepthCamera(plans[1].scene, 1, s_cfg, device="cpu", seed=plans[1].job.scene_seed % (2**31 - 2))
     assert not np.array_equal(np.asarray(other.capture(cp[:1], cq[:1])), fleet_depth[:1])
 
 

@@ -67,9 +67,10 @@ def _generate_case(size: str, device: str) -> Case:
 register(Benchmark(
     name="generate",
     description="the whole data-collection loop (Algorithm 5): simulated drone-seconds per wall-second, by stage",
-    sizes=["analytic:160x120:4", "analytic:160x120:4:2", "sgm:640x480:4", "sgm:640x480:64", "sgm:640x480:1024:32"],
+    sizes=["analytic:160x120:4", "analytic:160x120:4:2", "sgm:640x480:4", "sgm:640x480:64", "sgm:640x480:256:4",
+           "sgm:640x480:1024:4", "sgm:640x480:1024:32"],
     quick_sizes=["analytic:160x120:4"],
-    heavy=["sgm:640x480:64", "sgm:640x480:1024:32"],
+    heavy=["sgm:640x480:64", "sgm:640x480:256:4", "sgm:640x480:1024:4", "sgm:640x480:1024:32"],
     peer_name=None,
     prepare=_generate_case,
 ))

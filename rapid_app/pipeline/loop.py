@@ -308,15 +308,39 @@ class _MapCameras:
         self.intr = self.cams[0].intr
         self.delay_frames = self.cams[0].delay.frames
         self.valid = self.last_truth_valid = self.analytic_delayed = None
+        # sgm mode, several maps: every map's pairs go through one Sgm over the whole fleet
+        # (matching does not depend on the scene), so its passes run N pairs wide instead of
+        # a map's few (32 drones a map at 1024 drones in flight).
+        self.sgm = self.pairs = None
+        if s_cfg.depth_mode == "sgm" and len(self.cams) > 1:
+            import warp as wp
+
+            from rapid_kernels.sgm import Sgm, SgmParams
+
+            n = o
+            self.sgm = Sgm(n, s_cfg.height, s_cfg.width, params=SgmParams(), device=device)
+            self.pairs = tuple(wp.empty((n, s_cfg.height, s_cfg.width), dtype=float, device=device)
+                               for _ in range(2))
 
     def step(self, cam_pos, cam_quat, *, t: float, speed, cam_vel, cam_omega, frame: int) -> np.ndarray:
         """DepthCamera.step for every map's drones: poses (N, 3) m / (N, 4) xyzw and
         velocities (N, 3) world; each map's moving obstacles at t (s)."""
+        import warp as wp
+
         out, valid, truth, ana = [], [], [], []
+        states = []
         for plan, cam, sl in zip(self.plans, self.cams, self.slices):
             kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
-            out.append(np.asarray(cam.step(cam_pos[sl], cam_quat[sl], frame=frame, speed=speed[sl],
-                                           cam_vel=cam_vel[sl], cam_omega=cam_omega[sl], **kw)))
+            st = cam.begin_capture(cam_pos[sl], cam_quat[sl], frame=frame, speed=speed[sl], cam_vel=cam_vel[sl],
+                                   cam_omega=cam_omega[sl], **kw)
+            if self.sgm is not None:  # into the fleet's stacks, matched together below
+                for dst, src in zip(self.pairs, (st["left"], st["right"])):
+                    wp.copy(dst[sl], src.reshape(dst[sl].shape))
+            states.append(st)
+        disp = self.sgm.disparity(*self.pairs) if self.sgm is not None else None
+        for cam, sl, st in zip(self.cams, self.slices, states):
+            now = cam.finish_capture(st, None if disp is None else disp[sl])
+            out.append(np.asarray(cam.delay_frame(now)))
             valid.append(np.asarray(cam.delay.valid))
             truth.append(np.asarray(cam.last_truth_valid))
             if cam.keep_analytic:

@@ -88,7 +88,7 @@ class DepthCamera:
         self.fog = float(scene.appearance.get("fog_density", 0.0))
         self.rain = float(scene.appearance.get("rain_intensity", 0.0)) if c.rain else 0.0
         self.rain_params = RainParams(drops=c.rain_drops, alpha=c.rain_alpha, exposure=c.rain_exposure_s)
-        self.sgm = Sgm(self.n, c.height, c.width, params=SgmParams(), device=device) if c.depth_mode == "sgm" else None
+        self._sgm = None  # built on first use: a multi-map fleet matches all maps' pairs in one Sgm
         self.delay = FrameDelay(self.n, c.output_size, c.output_size, delay_frames(c.frame_delay_s, c.rate_hz),
                                 device=device)
         self.rgb = None  # (N, H, W, 3) uint8 of the last capture when cfg.rgb
@@ -116,6 +116,24 @@ class DepthCamera:
         and cam_omega (N, 3) rad/s (world frame): the camera's motion over the rolling-shutter
         read-out (see the module docstring). Returns depth (N, out, out) (or (N, H, W) with
         full_resolution), m, 0 = no data."""
+        return self.finish_capture(self.begin_capture(cam_pos, cam_quat, frame=frame, speed=speed,
+                                                      exclude_obj=exclude_obj, full_resolution=full_resolution,
+                                                      dyn=dyn, t=t, cam_vel=cam_vel, cam_omega=cam_omega))
+
+    @property
+    def sgm(self) -> Sgm | None:
+        """The camera's own matcher (N pairs), None in analytic mode."""
+        if self._sgm is None and self.cfg.depth_mode == "sgm":
+            c = self.cfg
+            self._sgm = Sgm(self.n, c.height, c.width, params=SgmParams(), device=self.device)
+        return self._sgm
+
+    def begin_capture(self, cam_pos, cam_quat, *, frame: int = 0, speed=None, exclude_obj=None,
+                      full_resolution=False, dyn=None, t: float = 0.0, cam_vel=None, cam_omega=None) -> dict:
+        """The first half of ``capture`` (same arguments): render and, in sgm mode, the
+        noisy left and right images (``"left"``, ``"right"``: (N, H, W) Warp arrays on the
+        device) that ``finish_capture`` needs matched. Split so that several cameras' pairs
+        can go through one batched SGM (the pipeline's multi-map fleet)."""
         c = self.cfg
         dev = self.device
         rs = float(c.rolling_shutter_s)
@@ -138,18 +156,29 @@ class DepthCamera:
             col = add_image_noise(fr.rgb.numpy().reshape(n, h, w * 3), self.illuminance, seed=self.seed + 1,
                                   frame=frame, device=dev)
             self.rgb = np.rint(col).reshape(n, h, w, 3).astype(np.uint8)
+        st = dict(fr=fr, left=left, right=None, obj=obj, frame=frame, speed=speed, full_resolution=full_resolution)
         if c.depth_mode == "sgm":
-            right = fr.right
             # Sensor noise of both eyes (shot + read, stronger in low light), then matching.
-            left = add_image_noise(left, self.illuminance, seed=self.seed, frame=2 * frame, device=dev)
-            right = add_image_noise(right, self.illuminance, seed=self.seed, frame=2 * frame + 1, device=dev)
-            disp = self.sgm.disparity(left, right)
+            st["left"] = add_image_noise(left, self.illuminance, seed=self.seed, frame=2 * frame, device=dev)
+            st["right"] = add_image_noise(fr.right, self.illuminance, seed=self.seed, frame=2 * frame + 1, device=dev)
+        return st
+
+    def finish_capture(self, st: dict, disp=None):
+        """The second half of ``capture``: ``disp`` (N, H, W) px, the SGM disparity of
+        ``st["left"], st["right"]`` (matched here by the camera's own Sgm when None; sgm mode
+        only), then depth, artefacts and the downsample. Returns what ``capture`` returns."""
+        c = self.cfg
+        dev = self.device
+        fr, obj, frame, speed, full_resolution = (st[k] for k in ("fr", "obj", "frame", "speed", "full_resolution"))
+        if c.depth_mode == "sgm":
+            if disp is None:
+                disp = self.sgm.disparity(st["left"], st["right"])
             depth = disparity_to_depth(disp, self.intr.fx, c.baseline, min_range=c.min_range, max_range=c.max_range,
                                        out_size=None, device=dev)
             if self.keep_analytic:  # exactly what analytic mode returns for this render
                 self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution)
-            return self._artefacts(depth, obj, left, frame, speed, False, full_resolution)
-        out = self._artefacts(fr.depth, obj, left, frame, speed, True, full_resolution)
+            return self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution)
+        out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution)
         if self.keep_analytic:
             self.last_analytic = out
         return out
@@ -182,7 +211,12 @@ class DepthCamera:
         ring holds output-size frames)."""
         if kw.get("full_resolution"):
             raise ValueError("DepthCamera.step: full_resolution frames are not delayed; use capture")
-        out = self.delay.push(self.capture(cam_pos, cam_quat, dyn=dyn, t=t, **kw))
+        return self.delay_frame(self.capture(cam_pos, cam_quat, dyn=dyn, t=t, **kw))
+
+    def delay_frame(self, frame_now: np.ndarray) -> np.ndarray:
+        """The delay ring of ``step``: push this tick's (N, out, out) frame (and, with
+        keep_analytic, its analytic twin), return the one captured ``frame_delay_s`` ago."""
+        out = self.delay.push(frame_now)
         if self.keep_analytic:
             if self._analytic_delay is None:
                 c = self.cfg
