@@ -435,7 +435,8 @@ class Sgm:
     """SGM for N rectified pairs of shape (H, W); every buffer allocated once.
 
     Pairs are processed in chunks of ``chunk`` pairs (default: as many as fit in
-    ``max_bytes`` of volumes, 11 bytes per pixel and disparity, 14 planar), so that
+    ``max_bytes`` of volumes (default a quarter of a CUDA card, 12 GB on the CPU), 11-14
+    bytes per pixel and disparity, see ``_bytes_per_pair``), so that
     N = 512 VGA pairs need not hold 512 cost volumes at once. ``disparity_device``
     allocates nothing and launches only (graph-capturable for a fixed N); ``disparity``
     wraps it for host arrays. ``layout`` (``pixel`` or ``planar``, default per device,
@@ -444,7 +445,7 @@ class Sgm:
     """
 
     def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
-                 chunk: int | None = None, max_bytes: int = 12 << 30, layout: str | None = None,
+                 chunk: int | None = None, max_bytes: int | None = None, layout: str | None = None,
                  cost_volume: bool | None = None, unroll: bool | None = None):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
@@ -454,6 +455,8 @@ class Sgm:
         if self.layout not in LAYOUTS:
             raise ValueError(f"Sgm: layout={self.layout!r}: expected one of {LAYOUTS}")
         nd = self.p.num_disp
+        if max_bytes is None:  # a quarter of the card (20 GB on an H100: ~80 VGA pairs a chunk), 12 GB on the CPU
+            max_bytes = int(0.25 * wp.get_device(device).total_memory) if str(device).startswith("cuda") else 12 << 30
         # cost_volume: a stored cost volume (the CPU's default) or costs from the census on
         # the fly (CUDA's: 1.9x faster on an H100, less memory); same results.
         cuda = str(device).startswith("cuda")
