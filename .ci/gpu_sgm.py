@@ -39,9 +39,8 @@ def make(kind, n, mb):
     return S.Sgm(n, H, W, device=dev, layout=layout, max_bytes=mb, cost_volume=otf != "otf")
 
 
-configs = [("pixel", 64, 12 << 30), ("planar", 64, 12 << 30), ("planar-otf", 64, 12 << 30), ("packed", 64, 12 << 30),
-           ("pixel-otf", 64, 12 << 30), ("planar", 512, 12 << 30), ("planar-otf", 512, 12 << 30),
-           ("planar", 512, 40 << 30), ("planar-otf", 512, 40 << 30), ("pixel", 512, 12 << 30)]
+configs = [("planar-otf", 64, None), ("planar", 64, None), ("pixel", 64, None), ("packed", 64, 12 << 30),
+           ("planar-otf", 512, None), ("planar", 512, None)]
 if len(sys.argv) > 2:
     configs = [c for c in configs if c[0] in sys.argv[2:]]
 results = {}
@@ -61,7 +60,7 @@ for kind, n, mb in configs:
             ts.append(time.perf_counter() - t)
         med = float(np.median(ts))
         results[(kind, n, mb)] = s.disparity_device(Lw, Rw).numpy()
-        print(f"{kind:7s} n={n:4d} chunk={s.chunk:4d} max_bytes={mb >> 30} GiB: {med * 1e3:8.2f} ms batch, "
+        print(f"{kind:7s} n={n:4d} chunk={s.chunk:4d} max_bytes={(mb or 0) >> 30} GiB: {med * 1e3:8.2f} ms batch, "
               f"{med / n * 1e3:.3f} ms/pair", flush=True)
         # split: synchronise after every launch
         acc = defaultdict(float)
