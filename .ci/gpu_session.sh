@@ -6,8 +6,8 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT
 timeout 130 python3 .ci/gpu_sgm.py cuda:0 > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"
 BENCH_TIMEOUT=170 bash .ci/gpu_all.sh generate@sgm:640x480:1024:4@1 > /dev/null 2>&1
 mv "$OUT/generate_cuda.json" "$OUT/generate1024_cuda.json" 2>/dev/null; tail -2 "$OUT/generate_err.txt"
-timeout 45 python3 .ci/kernel_split.py cuda:0 camera sgm:640x480:64 > "$OUT/camera_split.txt" 2>&1
-head -14 "$OUT/camera_split.txt"
+timeout 60 python3 .ci/kernel_split.py cuda:0 camera sgm:640x480:64 esdf 250x250x50 > "$OUT/camera_split.txt" 2>&1
+head -14 "$OUT/camera_split.txt"; grep -A5 "^esdf" "$OUT/camera_split.txt"
 BENCH_TIMEOUT=60 bash .ci/gpu_all.sh generate@sgm:640x480:64@1 > /dev/null 2>&1
 mv "$OUT/generate_cuda.json" "$OUT/generate64_cuda.json" 2>/dev/null
 python3 - "$OUT"/generate*_cuda.json <<'PY'
