@@ -26,6 +26,11 @@ import math
 import numpy as np
 import warp as wp
 
+# Arc length (m) within which a waypoint counts as at a segment's end. A speed capped to
+# the segment (v = dr / dt) lands exactly on the end, where float rounding (CUDA's fused
+# multiply-adds vs the CPU) would otherwise pick either segment's limit for the next step.
+ARC_EPS = 1.0e-9
+
 from .query import trilinear
 
 wp.set_module_options({"enable_backward": False})
@@ -139,15 +144,15 @@ def speed_profile_reference(path, p0, n, v0, clearance, *, v_max, a_max, dt=0.1,
         cum = np.concatenate([[0.0], np.cumsum(dr[b, :nb])])
         s, vp, k = 0.0, float(v0[b]), 0
         for i in range(nb):
-            while k < nb - 1 and s >= cum[k + 1]:
+            while k < nb - 1 and s >= cum[k + 1] - ARC_EPS:
                 k += 1
             vi = min(lim[b, k], vp + a_max * dt)
             vi = max(vi, 0.0)
             s = min(s + vi * dt, cum[nb])
             v[b, i], seg[b, i] = vi, k
-            j = min(int(np.searchsorted(cum, s, side="right")) - 1, nb - 1)
+            j = min(int(np.searchsorted(cum, s + ARC_EPS, side="right")) - 1, nb - 1)
             f = (s - cum[j]) / dr[b, j] if dr[b, j] > 0 else 0.0
-            out[b, i] = pts[j] + min(f, 1.0) * (pts[j + 1] - pts[j])
+            out[b, i] = pts[j] + min(max(f, 0.0), 1.0) * (pts[j + 1] - pts[j])
             vp = vi
     return v, out, seg
 
@@ -422,7 +427,7 @@ def _speed_profile_kernel(
             for _ in range(nmax):
                 if k < n - 1:
                     len_k = _seg_len(path_in, p0_in, b, k)
-                    if s >= cum_k + len_k:
+                    if s >= cum_k + len_k - wp.float64(ARC_EPS):
                         cum_k = cum_k + len_k
                         k = k + 1
             lim = _seg_limit(_seg_len(path_in, p0_in, b, k), _seg_turn(path_in, p0_in, b, k),
@@ -438,14 +443,14 @@ def _speed_profile_kernel(
             acc_at = zero
             for j in range(nmax):
                 if j < n:
-                    if j == 0 or s >= acc:
+                    if j == 0 or s >= acc - wp.float64(ARC_EPS):
                         j_at = j
                         acc_at = acc
                     acc = acc + _seg_len(path_in, p0_in, b, j)
             lj = _seg_len(path_in, p0_in, b, j_at)
             f = zero
             if lj > zero:
-                f = wp.min((s - acc_at) / lj, wp.float64(1.0))
+                f = wp.clamp((s - acc_at) / lj, zero, wp.float64(1.0))
             for a in range(3):
                 pa = p0_in[b, a]
                 if j_at > 0:

@@ -401,20 +401,23 @@ class _Kernels:
                         res = d
             disp_out[c, v, u] = res
 
-        def make(f, name):
-            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}_{layout}{'_unrolled' if unroll else ''}"
+        def make(f, name, may_unroll=True):
+            unrolled = unroll and may_unroll
+            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}_{layout}{'_unrolled' if unrolled else ''}"
             # unroll (CUDA): the per-disparity loops must unroll (Warp's default limit is 16
             # iterations), or prev / tot, indexed by a runtime d, live in local memory. On
             # the CPU the rolled loops run 2x faster (the L1-resident vector beats 64-way
             # unrolled code).
-            opts = {"max_unroll": 1024} if unroll else {}
+            opts = {"max_unroll": 1024} if unrolled else {}
             return wp.kernel(enable_backward=False, module="unique", module_options=opts)(f)
 
         self.cost = make(cost, "cost")
         self.aggregate = make(aggregate, "aggregate")
         self.aggregate_otf = make(aggregate_otf, "aggregate_otf")
         self.wta = make(wta, "wta")
-        self.lr_check = make(lr_check, "lr_check")
+        # The LR check keeps its loop: unrolled it ran 6.6x slower on an H100 (0.25 vs 0.038
+        # ms a pair; it carries no per-disparity registers, only 64 data-dependent loads).
+        self.lr_check = make(lr_check, "lr_check", may_unroll=False)
 
 
 @functools.lru_cache(maxsize=None)

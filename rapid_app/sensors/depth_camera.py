@@ -32,6 +32,7 @@ with ``rolling_shutter_s = 0``, the shutter is global.
 from __future__ import annotations
 
 import numpy as np
+import warp as wp
 
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.delay import FrameDelay, delay_frames
@@ -91,7 +92,7 @@ class DepthCamera:
         self._sgm = None  # built on first use: a multi-map fleet matches all maps' pairs in one Sgm
         self.delay = FrameDelay(self.n, c.output_size, c.output_size, delay_frames(c.frame_delay_s, c.rate_hz),
                                 device=device)
-        self.rgb = None  # (N, H, W, 3) uint8 of the last capture when cfg.rgb
+        self._rgb_dev = self._rgb_host = None  # the last capture's RGB (see the rgb property)
         self.last_truth_valid = None  # (N,) share of pixels with a true return in range, last capture
         # keep_analytic: each capture also keeps the analytic-mode frame of the same render
         # (ray-cast depth + eq. 77 noise + the same artefacts) in last_analytic, and step()
@@ -119,6 +120,15 @@ class DepthCamera:
         return self.finish_capture(self.begin_capture(cam_pos, cam_quat, frame=frame, speed=speed,
                                                       exclude_obj=exclude_obj, full_resolution=full_resolution,
                                                       dyn=dyn, t=t, cam_vel=cam_vel, cam_omega=cam_omega))
+
+    @property
+    def rgb(self) -> np.ndarray | None:
+        """(N, H, W, 3) uint8 RGB of the last capture when cfg.rgb (else None), fetched
+        from the device and rounded on first access."""
+        if self._rgb_host is None and self._rgb_dev is not None:
+            n, h, w3 = self._rgb_dev.shape
+            self._rgb_host = np.rint(self._rgb_dev.numpy()).reshape(n, h, w3 // 3, 3).astype(np.uint8)
+        return self._rgb_host
 
     @property
     def sgm(self) -> Sgm | None:
@@ -152,10 +162,12 @@ class DepthCamera:
         self.last_truth_valid = positive_share(fr.depth, dev)
         if c.rgb:
             # Its own noise stream (seed + 1): the RGB sensor is not the left mono sensor.
+            # The noisy image stays on the device; ``rgb`` fetches it only when read (the
+            # host round trip of a 64-drone VGA stack cost an H100 0.5 s a frame).
             n, h, w = left.shape
-            col = add_image_noise(fr.rgb.numpy().reshape(n, h, w * 3), self.illuminance, seed=self.seed + 1,
-                                  frame=frame, device=dev)
-            self.rgb = np.rint(col).reshape(n, h, w, 3).astype(np.uint8)
+            self._rgb_dev = add_image_noise(fr.rgb.view(wp.float32).reshape((n, h, w * 3)), self.illuminance,
+                                            seed=self.seed + 1, frame=frame, device=dev)
+            self._rgb_host = None
         st = dict(fr=fr, left=left, right=None, obj=obj, frame=frame, speed=speed, full_resolution=full_resolution)
         if c.depth_mode == "sgm":
             # Sensor noise of both eyes (shot + read, stronger in low light), then matching.
