@@ -40,9 +40,10 @@ def resolve_device(spec: str) -> str:
 
 def keep_memory_pool(device: str, fraction: float = 0.9) -> None:
     """Let the CUDA memory pool keep freed memory (up to ``fraction`` of the card) instead
-    of returning it to the driver at every synchronisation (CUDA's default threshold is 0):
-    the camera frees and re-allocates ~80 MB image stacks every tick, and re-mapping them
-    cost an H100 run 0.5 s of 0.74 s per 64-drone stereo frame. No-op on the CPU."""
+    of returning it to the driver at every synchronisation (CUDA's default threshold is 0),
+    as PyTorch's caching allocator does: the camera frees and re-allocates ~80 MB image
+    stacks every tick. (Suspected of the camera's 0.5 s a frame outside kernels on an
+    H100; it was not: that was the RGB host round trip.) No-op on the CPU."""
     import warp as wp
 
     if str(device).startswith("cuda") and wp.is_mempool_supported(device):
