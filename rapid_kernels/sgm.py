@@ -152,6 +152,31 @@ def _transpose(src: wp.array, group_src: int, dst: wp.array, group_dst: int, dev
                     inputs=[src, group_src, group_dst], outputs=[dst], block_dim=128, device=device)
 
 
+@wp.func_native("return reinterpret_cast<const uint32_t*>(a.data)[i];")
+def raw_u32(a: wp.array(dtype=wp.uint32), i: int) -> wp.uint32:
+    """a[i] of a contiguous 1D array without Warp's negative-index wrap and stride
+    multiply (the caller guarantees 0 <= i < len)."""
+    ...
+
+
+@wp.func_native("return reinterpret_cast<const uint8_t*>(a.data)[i];")
+def raw_u8(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint8:
+    """Unchecked a[i] (see raw_u32)."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint16_t*>(a.data)[i] = v;")
+def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
+    """Unchecked a[i] = v (see raw_u32)."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint8_t*>(a.data)[i] = v;")
+def raw_store_u8(a: wp.array(dtype=wp.uint8), i: int, v: wp.uint8):
+    """a[i] = v on a contiguous 1D array, unchecked (see raw_u32)."""
+    ...
+
+
 @wp.kernel(enable_backward=False)
 def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp.uint32)):
     # (pair, v, u) -> (pair, u, v); census images are small (4 bytes a pixel), so plain
@@ -257,9 +282,9 @@ class _Kernels:
                 prev_min = cur_min
 
         def aggregate_otf(
-            # Data in: census signatures in the walk frame, [c, b, a]
-            cl_in: wp.array3d(dtype=wp.uint32),
-            cr_in: wp.array3d(dtype=wp.uint32),
+            # Data in: census signatures in the walk frame, flat (pair, b, a), contiguous
+            cl_in: wp.array(dtype=wp.uint32),
+            cr_in: wp.array(dtype=wp.uint32),
             lanes: int,
             steps: int,
             stride_a: int,
@@ -269,16 +294,24 @@ class _Kernels:
             oa: int,
             ob: int,
             slot: int,
+            nslots: int,
             p1: int,
             p2: int,
-            # Out:
-            paths_out: wp.array4d(dtype=wp.uint8),
+            # Out: flat (pair, nslots, ...) volumes of the layout, contiguous
+            paths_out: wp.array(dtype=wp.uint8),
         ):
             # As aggregate, with C(p, d) computed from the census instead of read from a
             # cost volume: the right pixel p - d lies d back along a (oa = 1: image columns
             # run along a) or along b (ob = 1: the transposed frame of the horizontal
             # passes). Neighbouring lanes read neighbouring signatures (L1-resident rows).
+            # Flat unchecked loads and stores (raw_*) and a branch-free bounds select keep
+            # the unrolled step short: Warp's checked 3D indexing cost ~15 instructions a
+            # load, and a branch per disparity split the step into 64 basic blocks.
             c, a = wp.tid()
+            hw = lanes * steps
+            cbase = c * hw
+            obase = (c * nslots + slot) * nd * hw
+            dstep = oa + ob * lanes  # census index step per disparity
             prev = vec_nd()
             prev_min = int(0)
             for t in range(steps):
@@ -298,10 +331,15 @@ class _Kernels:
                         keep = 0
                 pix = a * stride_a + b * stride_b
                 u = a * oa + b * ob
-                sl = cl_in[c, b, a]
+                ci = cbase + b * lanes + a
+                sl = raw_u32(cl_in, ci)
                 jump = prev_min + p2
                 cur_min = int(1 << 30)
                 left = int(0)
+                ri = ci  # census index of the right pixel p - d, stepped per disparity
+                oi = obase + pix  # planar: output index, stepped by a plane per disparity
+                if wp.static(not planar):
+                    oi = obase + pix * nd
                 for d in range(wp.static(nd)):
                     here = prev[d]
                     best = wp.min(here, jump)
@@ -309,29 +347,35 @@ class _Kernels:
                         best = wp.min(best, left + p1)
                     if d < nd - 1:
                         best = wp.min(best, prev[d + 1] + p1)
-                    cd = int(CENSUS_MAX)
-                    if u - d >= 0:
-                        cd = wp.bit_count(sl ^ cr_in[c, b - d * ob, a - d * oa])
+                    ok = u >= d
+                    r = raw_u32(cr_in, wp.where(ok, ri, ci))  # a valid address either way
+                    cd = wp.where(ok, wp.bit_count(sl ^ r), int(CENSUS_MAX))
                     x = cd + keep * (best - prev_min)
                     left = here
                     prev[d] = x
                     cur_min = wp.min(cur_min, x)
-                    i = at(c, d, pix)
-                    paths_out[c, slot, i[1], i[2]] = wp.uint8(x)
+                    raw_store_u8(paths_out, oi, wp.uint8(x))
+                    ri -= dstep
+                    if wp.static(planar):
+                        oi += hw
+                    else:
+                        oi += 1
                 prev_min = cur_min
 
         def wta(
-            # Data in:
-            paths_in: wp.array4d(dtype=wp.uint8),
+            # Data in: the 8 path volumes, flat (pair, 8, ...) of the layout, contiguous
+            paths_in: wp.array(dtype=wp.uint8),
             width: int,
+            hw: int,
             uniqueness: float,
-            # Out:
-            total_out: wp.array3d(dtype=wp.uint16),
+            # Out: S flat (pair, ...) of the layout
+            total_out: wp.array(dtype=wp.uint16),
             disp_out: wp.array3d(dtype=float),
         ):
             # Thread per (pair, pixel): S = sum of the 8 path volumes (written for the LR
             # check), winner-take-all (first minimum), uniqueness, parabola subpixel. The
-            # neighbours a = S(bd - 1), b = S(bd + 1) are tracked during the sweep.
+            # neighbours a = S(bd - 1), b = S(bd + 1) are tracked during the sweep. Flat
+            # unchecked indices stepped per disparity (see aggregate_otf).
             c, pix = wp.tid()
             u = pix - (pix // width) * width
             bd = int(0)
@@ -340,14 +384,21 @@ class _Kernels:
             b = int(0)
             last = int(0)
             tot = vec_nd()
-            for r in range(8):  # slot by slot: nd contiguous bytes per read burst
+            dstep = int(1)  # index step per disparity
+            i0 = c * nd * hw + pix * nd
+            if wp.static(planar):
+                dstep = hw
+                i0 = c * nd * hw + pix
+            for r in range(8):  # slot by slot
+                i = (c * 8 + r) * nd * hw + (i0 - c * nd * hw)
                 for d in range(wp.static(nd)):
-                    i = at(c, d, pix)
-                    tot[d] = tot[d] + int(paths_in[c, r, i[1], i[2]])
+                    tot[d] = tot[d] + int(raw_u8(paths_in, i))
+                    i += dstep
+            i = i0
             for d in range(wp.static(nd)):
                 s = tot[d]
-                i = at(c, d, pix)
-                total_out[i[0], i[1], i[2]] = wp.uint16(s)
+                raw_store_u16(total_out, i, wp.uint16(s))
+                i += dstep
                 if d > 0 and bd == d - 1:
                     b = s
                 if s < bc:
@@ -548,12 +599,14 @@ class Sgm:
                               outputs=[dst], device=dev)
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
                     sig, shift = ((cl_t, cr_t), (0, 1)) if dv == 0 else ((cl, cr), (1, 0))
-                    wp.launch(kn.aggregate_otf, dim=(k, args[0]), inputs=[*sig, *args, *shift, slot, self.p1, self.p2],
-                              outputs=[dst], device=dev)
+                    sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
+                    wp.launch(kn.aggregate_otf, dim=(k, args[0]),
+                              inputs=[*sig, *args, *shift, slot, dst.shape[1], self.p1, self.p2],
+                              outputs=[dst.reshape((dst.size,))], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
                 _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)
-            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths, w, float(self.p.uniqueness)], outputs=[total, dl],
-                      device=dev)
+            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths.reshape((paths.size,)), w, h * w, float(self.p.uniqueness)],
+                      outputs=[total.reshape((total.size,)), dl], device=dev)
             wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total, dl, float(self.p.lr_max_diff)],
                       outputs=[out[i0:i1]], device=dev)
         return out
