@@ -84,36 +84,45 @@ def _sweep_first_axis(
             d_free_out[base + k] = wp.min(d_free_out[base + k], float((k - last_f) * (k - last_f)))
 
 
+@wp.func_native("return reinterpret_cast<const uint8_t*>(a.data)[i];")
+def _raw_u8(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint8:
+    """a[i] of a contiguous 1D array without Warp's negative-index wrap and stride
+    multiply (the caller guarantees 0 <= i < len)."""
+    ...
+
+
+@wp.func_native("return reinterpret_cast<const float*>(a.data)[i];")
+def _raw_f32(a: wp.array(dtype=float), i: int) -> float:
+    """Unchecked a[i] (see _raw_u8)."""
+    ...
+
+
 @wp.kernel
 def _scan_first_axis(
-    # Data in:
+    # Data in (flat, contiguous):
     occ_in: wp.array(dtype=wp.uint8),
     unknown_occupied: int,
     n: int,
     # Out: signed squared distance to the nearest voxel of the other kind (see _scan_pass)
     g_out: wp.array(dtype=float),
 ):
-    # One thread per voxel: scan outwards along z for the nearest voxel of the other kind
-    # (the nearest of the same kind is the voxel itself, distance 0). Neighbouring threads
-    # read neighbouring bytes, which the GPU coalesces; lines are short (nz <= a few 100).
-    t = wp.tid()
-    k = t % n
-    base = t - k
-    me = _is_occ(int(occ_in[t]), unknown_occupied)
+    # One thread per voxel (line, k): scan outwards along z for the nearest voxel of the
+    # other kind (the nearest of the same kind is the voxel itself, distance 0).
+    # Neighbouring threads read neighbouring bytes, which the GPU coalesces; lines are
+    # short (nz <= a few 100). Branch-free steps: out-of-line offsets read the voxel
+    # itself (never "other"), so every load is valid and no lane diverges on the ends.
+    line, k = wp.tid()
+    base = line * n
+    t = base + k
+    me = _is_occ(int(_raw_u8(occ_in, t)), unknown_occupied)
     best = _NONE
-    for d in range(1, n):
+    reach = wp.max(k, n - 1 - k)
+    for d in range(1, reach + 1):
         lo = k - d
         hi = k + d
-        if lo < 0 and hi >= n:
-            break
-        found = False
-        if lo >= 0:
-            if _is_occ(int(occ_in[base + lo]), unknown_occupied) != me:
-                found = True
-        if hi < n:
-            if _is_occ(int(occ_in[base + hi]), unknown_occupied) != me:
-                found = True
-        if found:
+        olo = _is_occ(int(_raw_u8(occ_in, wp.where(lo >= 0, base + lo, t))), unknown_occupied)
+        ohi = _is_occ(int(_raw_u8(occ_in, wp.where(hi < n, base + hi, t))), unknown_occupied)
+        if olo != me or ohi != me:
             best = float(d * d)
             break
     if me:
@@ -207,12 +216,13 @@ def _signed(o: bool, d_occ: float, d_free: float, resolution: float, far: float,
 
 @wp.kernel
 def _scan_pass(
-    # Data in: g = +(squared distance to the nearest occupied) at free voxels,
-    # -(squared distance to the nearest free) at occupied ones: one float carries both
-    # channels, since a voxel's distance to its own kind is 0 (the sign is the kind: |g| >= 1).
+    # Data in (flat, contiguous): g = +(squared distance to the nearest occupied) at free
+    # voxels, -(squared distance to the nearest free) at occupied ones: one float carries
+    # both channels, since a voxel's distance to its own kind is 0 (the sign is the kind:
+    # |g| >= 1).
     g_in: wp.array(dtype=float),
     n: int,
-    stride: int,
+    inner: int,
     cap: float,
     final: int,
     resolution: float,
@@ -221,36 +231,33 @@ def _scan_pass(
     # Out: g after this pass, or (final) the signed distance in metres
     g_out: wp.array(dtype=float),
 ):
-    # One thread per voxel: g(q) = min_q' h(q') + (q - q')^2, h(q') = |g(q')| where q' is of
-    # q's kind and 0 where it is of the other, scanning outwards until (q - q')^2 reaches
-    # the best value so far (exact: farther q' cannot do better). Values are capped at
-    # ``cap``; min(cap, .) commutes with this min-plus step, so a capped input gives the
-    # exactly capped output and bounds the scan.
-    t = wp.tid()
-    q = (t // stride) % n
-    base = t - q * stride
-    f = g_in[t]
+    # Thread (outer, q, i) of a launch (outer, n, inner): voxel q of the line (outer, i)
+    # along the pass axis, whose voxels lie ``inner`` apart (no index division).
+    # g(q) = min_q' h(q') + (q - q')^2, h(q') = |g(q')| where q' is of q's kind and 0 where
+    # it is of the other, scanning outwards until (q - q')^2 reaches the best value so far
+    # (exact: farther q' cannot do better). Values are capped at ``cap``; min(cap, .)
+    # commutes with this min-plus step, so a capped input gives the exactly capped output
+    # and bounds the scan. Branch-free steps with unchecked loads: an offset outside the
+    # line reads the voxel itself, whose contribution |g| + d^2 >= best changes nothing.
+    o, q, i = wp.tid()
+    base = o * n * inner + i
+    t = base + q * inner
+    f = _raw_f32(g_in, t)
     me = f < 0.0
     best = wp.min(wp.abs(f), cap)
+    reach = wp.max(q, n - 1 - q)
     d = int(1)
-    while d < n:
+    while d <= reach:
         dd = float(d * d)
         if dd >= best:
             break
         lo = q - d
         hi = q + d
-        if lo >= 0:
-            g = g_in[base + lo * stride]
-            h = float(0.0)
-            if (g < 0.0) == me:
-                h = wp.abs(g)
-            best = wp.min(best, h + dd)
-        if hi < n:
-            g = g_in[base + hi * stride]
-            h = float(0.0)
-            if (g < 0.0) == me:
-                h = wp.abs(g)
-            best = wp.min(best, h + dd)
+        glo = _raw_f32(g_in, wp.where(lo >= 0, base + lo * inner, t))
+        ghi = _raw_f32(g_in, wp.where(hi < n, base + hi * inner, t))
+        hlo = wp.where((glo < 0.0) == me, wp.abs(glo), 0.0)
+        hhi = wp.where((ghi < 0.0) == me, wp.abs(ghi), 0.0)
+        best = wp.min(best, wp.min(hlo, hhi) + dd)
         d += 1
     if final != 0:
         if me:
@@ -351,7 +358,7 @@ class ExactEsdf:
             raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
             g0, g1 = self._g
-            wp.launch(_scan_first_axis, dim=self.total, inputs=[flat, int(unknown_occupied), nz], outputs=[g0],
+            wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz], outputs=[g0],
                       device=dev)
             # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
             cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
@@ -359,9 +366,9 @@ class ExactEsdf:
             out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
             far = float(self.far if far is None else far)
             tail = [self.resolution, far, float(truncation or 0.0)]
-            wp.launch(_scan_pass, dim=self.total, inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
+            wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
             # The x pass writes the signed metres directly (no separate combine pass).
-            wp.launch(_scan_pass, dim=self.total, inputs=[g1, nx, ny * nz, cap, 1] + tail, outputs=[out_flat],
+            wp.launch(_scan_pass, dim=(B, nx, ny * nz), inputs=[g1, nx, ny * nz, cap, 1] + tail, outputs=[out_flat],
                       device=dev)
             return out_flat.reshape((B, nx, ny, nz))
         a_o, a_f = self._a

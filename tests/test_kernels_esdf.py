@@ -86,7 +86,7 @@ def test_both_first_pass_kernels_agree(device):
     occ = rng.integers(0, 3, (6, 7, 13)).astype(np.uint8)
     flat = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
     g = wp.empty(occ.size, dtype=float, device=device)
-    wp.launch(_scan_first_axis, dim=occ.size, inputs=[flat, 1, 13], outputs=[g], device=device)
+    wp.launch(_scan_first_axis, dim=(6 * 7, 13), inputs=[flat, 1, 13], outputs=[g], device=device)
     a = wp.empty(occ.size, dtype=float, device=device)
     b = wp.empty(occ.size, dtype=float, device=device)
     wp.launch(_sweep_first_axis, dim=6 * 7, inputs=[flat, 1, 13], outputs=[a, b], device=device)
