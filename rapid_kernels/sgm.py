@@ -177,6 +177,27 @@ def raw_store_u8(a: wp.array(dtype=wp.uint8), i: int, v: wp.uint8):
     ...
 
 
+@wp.func
+def _walk_step(t: int, a: int, lanes: int, steps: int, da: int, db: int):
+    """Step t of a path thread in the walk frame (see _Kernels.aggregate): (a, b, keep),
+    keep 0 where a line starts (t = 0, or a wrapped: its predecessor lies outside)."""
+    b = t
+    if db < 0:
+        b = steps - 1 - t
+    keep = int(1)
+    if t == 0:
+        keep = 0
+    else:
+        a += da
+        if a == lanes:  # wrapped: a new line starts here
+            a = 0
+            keep = 0
+        elif a < 0:
+            a = lanes - 1
+            keep = 0
+    return a, b, keep
+
+
 @wp.kernel(enable_backward=False)
 def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp.uint32)):
     # (pair, v, u) -> (pair, u, v); census images are small (4 bytes a pixel), so plain
@@ -248,20 +269,7 @@ class _Kernels:
             prev = vec_nd()
             prev_min = int(0)
             for t in range(steps):
-                b = t
-                if db < 0:
-                    b = steps - 1 - t
-                keep = int(1)  # 0 at a line start, where L_r = C
-                if t == 0:
-                    keep = 0
-                else:
-                    a += da
-                    if a == lanes:  # wrapped: a new line starts here
-                        a = 0
-                        keep = 0
-                    elif a < 0:
-                        a = lanes - 1
-                        keep = 0
+                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
                 pix = a * stride_a + b * stride_b
                 jump = prev_min + p2
                 cur_min = int(1 << 30)
@@ -315,20 +323,7 @@ class _Kernels:
             prev = vec_nd()
             prev_min = int(0)
             for t in range(steps):
-                b = t
-                if db < 0:
-                    b = steps - 1 - t
-                keep = int(1)
-                if t == 0:
-                    keep = 0
-                else:
-                    a += da
-                    if a == lanes:
-                        a = 0
-                        keep = 0
-                    elif a < 0:
-                        a = lanes - 1
-                        keep = 0
+                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
                 pix = a * stride_a + b * stride_b
                 u = a * oa + b * ob
                 ci = cbase + b * lanes + a
