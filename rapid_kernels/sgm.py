@@ -142,7 +142,11 @@ def _transpose_planes(src: wp.array4d(dtype=wp.uint8), group_src: int, group_dst
     d = pd - p * nd
     q = (p // group_src) * group_dst + p - (p // group_src) * group_src
     t = wp.tile_load(src[p, d], shape=(TILE, TILE), offset=(i * TILE, j * TILE), storage="shared")
-    wp.tile_store(dst[q, d], wp.tile_transpose(t), offset=(j * TILE, i * TILE))
+    # Materialised in a second shared tile, the transposed tile stores with the same wide
+    # (16-byte) writes as the load; stored as the transposed view it went out byte by byte.
+    tt = wp.tile_zeros(shape=(TILE, TILE), dtype=wp.uint8, storage="shared")
+    wp.tile_assign(tt, wp.tile_transpose(t), offset=(0, 0))
+    wp.tile_store(dst[q, d], tt, offset=(j * TILE, i * TILE))
 
 
 def _transpose(src: wp.array, group_src: int, dst: wp.array, group_dst: int, device: str):
