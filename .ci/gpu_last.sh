@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Short GPU call: CUDA tests of the fixes, camera split, generate at 1024 drones.
+# The next GPU call (not yet run: the device budget of 2026-12-14 ran out): the lean SGM
+# path step and transposes, the CUDA tests of the tie and depth fixes, the camera without
+# the RGB round trip, and generate at 1024 drones.
 export PYTHONPATH=/root/site:$PWD
 timeout 60 python3 .ci/gpu_sgm.py cuda:0 planar-otf > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"
 timeout 60 python3 -m pytest -q -p no:cacheprovider -k cuda tests/test_planning_actions.py tests/test_kernels_depth.py \
