@@ -4,6 +4,7 @@
 # the RGB round trip, and generate at 1024 drones.
 export PYTHONPATH=/root/site:$PWD
 timeout 60 python3 .ci/gpu_sgm.py cuda:0 planar-otf > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"
+timeout 60 python3 .ci/gpu_esdf.py cuda:0 > "$OUT/esdf_ab.txt" 2>&1; cat "$OUT/esdf_ab.txt"
 timeout 60 python3 -m pytest -q -p no:cacheprovider -k cuda tests/test_planning_actions.py tests/test_kernels_depth.py \
   > "$OUT/pytest_cuda.txt" 2>&1; tail -3 "$OUT/pytest_cuda.txt"
 timeout 50 python3 .ci/kernel_split.py cuda:0 camera sgm:640x480:64 > "$OUT/camera_split.txt" 2>&1

@@ -131,6 +131,58 @@ def _scan_first_axis(
         g_out[t] = best
 
 
+@wp.kernel
+def _sweep_first_axis_g(
+    # Data in (flat, contiguous):
+    occ_in: wp.array(dtype=wp.uint8),
+    unknown_occupied: int,
+    n: int,
+    # Out: signed squared distance to the nearest voxel of the other kind (see _scan_pass)
+    g_out: wp.array(dtype=float),
+):
+    # One thread per z line, O(n): a forward sweep writes the squared distance to the
+    # nearest voxel of the other kind below, a backward sweep lowers it with the nearest
+    # above (the same values as _scan_first_axis, which does O(n) work per voxel).
+    line = wp.tid()
+    base = line * n
+    last_o = int(-1)
+    last_f = int(-1)
+    for k in range(n):
+        o = _is_occ(int(_raw_u8(occ_in, base + k)), unknown_occupied)
+        if o:
+            last_o = k
+        else:
+            last_f = k
+        other = last_o
+        if o:
+            other = last_f
+        g = _NONE
+        if other >= 0:
+            g = float((k - other) * (k - other))
+        if o:
+            g = -g
+        g_out[base + k] = g
+    last_o = int(-1)
+    last_f = int(-1)
+    for kk in range(n):
+        k = n - 1 - kk
+        o = _is_occ(int(_raw_u8(occ_in, base + k)), unknown_occupied)
+        if o:
+            last_o = k
+        else:
+            last_f = k
+        other = last_o
+        if o:
+            other = last_f
+        if other >= 0:
+            d2 = float((other - k) * (other - k))
+            g = g_out[base + k]
+            if o:
+                g_out[base + k] = -wp.min(-g, d2)
+            else:
+                g_out[base + k] = wp.min(g, d2)
+
+
 @wp.func
 def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.array(dtype=wp.int32),
               z: wp.array(dtype=wp.float64), base: int, stride: int, n: int, line: int, nlines: int):
@@ -314,7 +366,8 @@ class ExactEsdf:
     in metres, as a wp.array on the device (``out`` reused when given).
     """
 
-    def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto"):
+    def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
+                 first_axis: str = "scan"):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -332,6 +385,12 @@ class ExactEsdf:
         if method not in ("auto", "scan", "envelope"):
             raise ValueError(f"ExactEsdf: method {method!r}; use auto, scan or envelope")
         self.method = ("scan" if str(device).startswith("cuda") else "envelope") if method == "auto" else method
+        # The scan method's first (z) pass: "scan" (a thread per voxel scanning outwards,
+        # O(n) a voxel) or "sweep" (a thread per line, two sweeps, O(n) a line); same
+        # values, the faster one per GPU to be measured (docs/benchmarks.md).
+        if first_axis not in ("scan", "sweep"):
+            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan or sweep")
+        self.first_axis = first_axis
         if self.method == "scan":
             self._g = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
         else:
@@ -358,8 +417,12 @@ class ExactEsdf:
             raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
             g0, g1 = self._g
-            wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz], outputs=[g0],
-                      device=dev)
+            if self.first_axis == "sweep":
+                wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
+                          outputs=[g0], device=dev)
+            else:
+                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz],
+                          outputs=[g0], device=dev)
             # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
             cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
             out = wp.empty(self.total, dtype=float, device=dev) if out is None else out

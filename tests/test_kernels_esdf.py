@@ -5,8 +5,16 @@ import pytest
 
 from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, esdf_reference
 
+# "scan+sweep": the scan method with its first pass as two sweeps per line
+METHODS = ["envelope", "scan", "scan+sweep"]
 
-@pytest.mark.parametrize("method", ["envelope", "scan"])
+
+def _esdf(shape, res, batch, device, method):
+    m, _, first = method.partition("+")
+    return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first or "scan")
+
+
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("shape", [(7, 9, 5), (40, 33, 21), (64, 3, 2), (1, 1, 6), (2, 50, 1)])
 @pytest.mark.parametrize("p", [0.01, 0.2, 0.7])
 def test_exact_esdf_equals_scipy(device, shape, p, method):
@@ -16,7 +24,7 @@ def test_exact_esdf_equals_scipy(device, shape, p, method):
     occ[0] = np.where(rng.random(shape) < 0.3, UNKNOWN, occ[0])
     occ[1].flat[rng.integers(occ[1].size)] = OCCUPIED  # at least one obstacle
     occ[2].flat[rng.integers(occ[2].size)] = 0  # at least one free voxel
-    e = ExactEsdf(shape, 0.15, batch=B, device=device, method=method)
+    e = _esdf(shape, 0.15, B, device, method)
     for unknown_occupied in (False, True):
         got = e.compute(occ, unknown_occupied=unknown_occupied).numpy()
         for b in range(B):
@@ -27,23 +35,23 @@ def test_exact_esdf_equals_scipy(device, shape, p, method):
             np.testing.assert_allclose(got[b], ref, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["envelope", "scan"])
+@pytest.mark.parametrize("method", METHODS)
 def test_truncated_scan_equals_clamped_reference(device, method):
     rng = np.random.default_rng(8)
     occ = (rng.random((2, 30, 25, 12)) < 0.01).astype(np.uint8)
-    e = ExactEsdf((30, 25, 12), 0.2, batch=2, device=device, method=method)
+    e = _esdf((30, 25, 12), 0.2, 2, device, method)
     got = e.compute(occ, truncation=0.6, far=0.6).numpy()
     for b in range(2):
         np.testing.assert_allclose(got[b], np.clip(esdf_reference(occ[b], 0.2), -0.6, 0.6), atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["envelope", "scan"])
+@pytest.mark.parametrize("method", METHODS)
 def test_single_voxel_all_free_all_occupied(device, method):
     shape = (11, 8, 6)
     occ = np.zeros((3,) + shape, np.uint8)
     occ[0, 5, 3, 2] = OCCUPIED
     occ[2] = OCCUPIED
-    e = ExactEsdf(shape, 0.2, batch=3, device=device, method=method)
+    e = _esdf(shape, 0.2, 3, device, method)
     got = e.compute(occ).numpy()
     idx = np.indices(shape).transpose(1, 2, 3, 0)
     want = 0.2 * np.linalg.norm(idx - np.array([5, 3, 2]), axis=-1)
@@ -95,6 +103,11 @@ def test_both_first_pass_kernels_agree(device):
     occupied = (occ.reshape(-1) != 0)  # unknown_occupied = 1
     np.testing.assert_array_equal(np.where(occupied, -b.numpy(), a.numpy()), g.numpy())
     np.testing.assert_array_equal(np.where(occupied, a.numpy(), b.numpy()), 0)
+    from rapid_kernels.esdf import _sweep_first_axis_g
+
+    g2 = wp.empty(occ.size, dtype=float, device=device)
+    wp.launch(_sweep_first_axis_g, dim=6 * 7, inputs=[flat, 1, 13], outputs=[g2], device=device)
+    np.testing.assert_array_equal(g2.numpy(), g.numpy())
 
 
 def test_bad_truncation_and_far_are_refused(device):
@@ -105,8 +118,8 @@ def test_bad_truncation_and_far_are_refused(device):
     with pytest.raises(ValueError, match="far"):
         e.compute(occ, truncation=1.0, far=0.3)
     # No site anywhere: both methods read +T under truncation.
-    for method in ("envelope", "scan"):
-        got = ExactEsdf((4, 4, 4), 0.1, device=device, method=method).compute(occ, truncation=0.2).numpy()
+    for method in METHODS:
+        got = _esdf((4, 4, 4), 0.1, 1, device, method).compute(occ, truncation=0.2).numpy()
         np.testing.assert_allclose(got, 0.2)
 
 
