@@ -11,7 +11,8 @@ reads ``+far`` everywhere, one with no free voxel ``-far`` (``far`` defaults to 
 diagonal); ``truncation`` clamps the result to [-truncation, truncation].
 
 Algorithm: the squared distance is separable. Pass 1 runs along z with two sweeps per
-line (distance to the nearest site on the line); passes 2 and 3 (y, x) take the lower
+line (distance to the nearest site on the line; the GPU's scan method scans per voxel by
+default); passes 2 and 3 (y, x) take the lower
 envelope of parabolas per line, one thread per line, in O(n) (the CPU's method), or
 ("scan", the GPU's) a thread per voxel scans outwards along the line until the squared
 offset exceeds its best value. Both sign channels (distance to occupied, distance to
@@ -35,53 +36,6 @@ _NONE = 1.0e30  # "no site on this line" (never used in arithmetic)
 @wp.func
 def _is_occ(c: int, unknown_occupied: int) -> bool:
     return c == 1 or (c == 2 and unknown_occupied != 0)
-
-
-@wp.kernel
-def _sweep_first_axis(
-    # Data in:
-    occ_in: wp.array(dtype=wp.uint8),
-    unknown_occupied: int,
-    n: int,
-    # Out:
-    d_occ_out: wp.array(dtype=float),
-    d_free_out: wp.array(dtype=float),
-):
-    # One thread per z line (contiguous): squared distance along the line to the nearest
-    # occupied (d_occ) and the nearest free (d_free) voxel.
-    line = wp.tid()
-    base = line * n
-    last_o = int(-1)
-    last_f = int(-1)
-    for k in range(n):
-        c = int(occ_in[base + k])
-        o = _is_occ(c, unknown_occupied)
-        if o:
-            last_o = k
-        else:
-            last_f = k
-        do = _NONE
-        df = _NONE
-        if last_o >= 0:
-            do = float((k - last_o) * (k - last_o))
-        if last_f >= 0:
-            df = float((k - last_f) * (k - last_f))
-        d_occ_out[base + k] = do
-        d_free_out[base + k] = df
-    last_o = int(-1)
-    last_f = int(-1)
-    for kk in range(n):
-        k = n - 1 - kk
-        c = int(occ_in[base + k])
-        o = _is_occ(c, unknown_occupied)
-        if o:
-            last_o = k
-        else:
-            last_f = k
-        if last_o >= 0:
-            d_occ_out[base + k] = wp.min(d_occ_out[base + k], float((k - last_o) * (k - last_o)))
-        if last_f >= 0:
-            d_free_out[base + k] = wp.min(d_free_out[base + k], float((k - last_f) * (k - last_f)))
 
 
 @wp.func_native("return reinterpret_cast<const uint8_t*>(a.data)[i];")
@@ -184,14 +138,16 @@ def _sweep_first_axis_g(
 
 
 @wp.func
-def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.array(dtype=wp.int32),
+def _envelope(f_in: wp.array(dtype=float), sign: float, d_out: wp.array(dtype=float), v: wp.array(dtype=wp.int32),
               z: wp.array(dtype=wp.float64), base: int, stride: int, n: int, line: int, nlines: int):
-    # Lower envelope of parabolas f[q] + (x - q)^2 over the finite entries of one line.
+    # Lower envelope of parabolas f[q] + (x - q)^2 over the finite entries of one line,
+    # f = max(sign * f_in, 0): sign +1 on a channel (>= 0), or +-1 on the signed first-pass
+    # field g (see _scan_pass), whose + part is the distance to occupied and - part to free.
     # Scratch entry k of this line lives at k * nlines + line, so that neighbouring threads
     # (neighbouring lines) touch neighbouring addresses: coalesced on the GPU.
     k = int(-1)
     for q in range(n):
-        fq = f_in[base + q * stride]
+        fq = wp.max(sign * f_in[base + q * stride], 0.0)
         if fq >= 1.0e29:
             continue
         if k < 0:
@@ -202,11 +158,11 @@ def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.a
             continue
         fqq = wp.float64(fq) + wp.float64(q * q)
         vk = int(v[k * nlines + line])
-        s = (fqq - (wp.float64(f_in[base + vk * stride]) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
+        s = (fqq - (wp.float64(wp.max(sign * f_in[base + vk * stride], 0.0)) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
         while s <= z[k * nlines + line]:
             k -= 1
             vk = int(v[k * nlines + line])
-            s = (fqq - (wp.float64(f_in[base + vk * stride]) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
+            s = (fqq - (wp.float64(wp.max(sign * f_in[base + vk * stride], 0.0)) + wp.float64(vk * vk))) / wp.float64(2 * (q - vk))
         k += 1
         v[k * nlines + line] = q
         z[k * nlines + line] = s
@@ -220,7 +176,7 @@ def _envelope(f_in: wp.array(dtype=float), d_out: wp.array(dtype=float), v: wp.a
         while z[(j + 1) * nlines + line] < wp.float64(q):
             j += 1
         vj = int(v[j * nlines + line])
-        d_out[base + q * stride] = float((q - vj) * (q - vj)) + f_in[base + vj * stride]
+        d_out[base + q * stride] = float((q - vj) * (q - vj)) + wp.max(sign * f_in[base + vj * stride], 0.0)
 
 
 @wp.kernel
@@ -228,6 +184,8 @@ def _envelope_pass(
     # Data in:
     f_occ_in: wp.array(dtype=float),
     f_free_in: wp.array(dtype=float),
+    sign_occ: float,
+    sign_free: float,
     n: int,
     stride: int,
     inner: int,
@@ -246,8 +204,8 @@ def _envelope_pass(
     o = line // inner
     i = line - o * inner
     base = o * outer_stride + i * inner_stride
-    _envelope(f_occ_in, d_occ_out, v_tmp, z_tmp, base, stride, n, line, nlines)
-    _envelope(f_free_in, d_free_out, v_tmp, z_tmp, base, stride, n, line, nlines)
+    _envelope(f_occ_in, sign_occ, d_occ_out, v_tmp, z_tmp, base, stride, n, line, nlines)
+    _envelope(f_free_in, sign_free, d_free_out, v_tmp, z_tmp, base, stride, n, line, nlines)
 
 
 @wp.func
@@ -436,15 +394,17 @@ class ExactEsdf:
             return out_flat.reshape((B, nx, ny, nz))
         a_o, a_f = self._a
         b_o, b_f = self._b
-        wp.launch(_sweep_first_axis, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
-                  outputs=[a_o, a_f], device=dev)
+        # first pass: the signed field g (the scan method's) into a_o, read by the y pass
+        # as two channels, max(g, 0) and max(-g, 0)
+        wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz], outputs=[a_o],
+                  device=dev)
         # y pass: lines (b, x, z), stride nz; outer = (b, x) with stride ny*nz, inner = z.
         wp.launch(_envelope_pass, dim=B * nx * nz,
-                  inputs=[a_o, a_f, ny, nz, nz, 1, ny * nz, B * nx * nz, self._v, self._z],
+                  inputs=[a_o, a_o, 1.0, -1.0, ny, nz, nz, 1, ny * nz, B * nx * nz, self._v, self._z],
                   outputs=[b_o, b_f], device=dev)
         # x pass: lines (b, y, z), stride ny*nz; outer = b with stride nx*ny*nz, inner = (y, z).
         wp.launch(_envelope_pass, dim=B * ny * nz,
-                  inputs=[b_o, b_f, nx, ny * nz, ny * nz, 1, nx * ny * nz, B * ny * nz, self._v, self._z],
+                  inputs=[b_o, b_f, 1.0, 1.0, nx, ny * nz, ny * nz, 1, nx * ny * nz, B * ny * nz, self._v, self._z],
                   outputs=[a_o, a_f], device=dev)
         return self._finish(flat, a_o, a_f, unknown_occupied, truncation, far, out)
 

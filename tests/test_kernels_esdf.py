@@ -86,27 +86,29 @@ def test_refuses_grids_that_cannot_fit():
 
 
 def test_both_first_pass_kernels_agree(device):
-    # The GPU path scans per voxel, the CPU path sweeps per line: same squared distances.
+    # The per-voxel scan (GPU) and the per-line sweeps (CPU, or the GPU's first_axis="sweep")
+    # give the same signed field: +d_occ^2 at free voxels, -d_free^2 at occupied ones (each
+    # voxel's distance to its own kind is 0), against a numpy reference along each line.
     import warp as wp
 
-    from rapid_kernels.esdf import _scan_first_axis, _sweep_first_axis
+    from rapid_kernels.esdf import _NONE, _scan_first_axis, _sweep_first_axis_g
     rng = np.random.default_rng(5)
     occ = rng.integers(0, 3, (6, 7, 13)).astype(np.uint8)
+    occ[0, 0] = 1  # a line with no free voxel: -NONE throughout
     flat = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
     g = wp.empty(occ.size, dtype=float, device=device)
     wp.launch(_scan_first_axis, dim=(6 * 7, 13), inputs=[flat, 1, 13], outputs=[g], device=device)
-    a = wp.empty(occ.size, dtype=float, device=device)
-    b = wp.empty(occ.size, dtype=float, device=device)
-    wp.launch(_sweep_first_axis, dim=6 * 7, inputs=[flat, 1, 13], outputs=[a, b], device=device)
-    # The scan packs both channels into one signed value: +d_occ at free voxels, -d_free at
-    # occupied ones (each voxel's distance to its own kind is 0).
-    occupied = (occ.reshape(-1) != 0)  # unknown_occupied = 1
-    np.testing.assert_array_equal(np.where(occupied, -b.numpy(), a.numpy()), g.numpy())
-    np.testing.assert_array_equal(np.where(occupied, a.numpy(), b.numpy()), 0)
-    from rapid_kernels.esdf import _sweep_first_axis_g
-
     g2 = wp.empty(occ.size, dtype=float, device=device)
     wp.launch(_sweep_first_axis_g, dim=6 * 7, inputs=[flat, 1, 13], outputs=[g2], device=device)
+    o = (occ != 0).reshape(-1, 13)  # unknown_occupied = 1
+    k = np.arange(13)
+    want = np.empty(o.shape, np.float32)
+    for line in range(o.shape[0]):
+        for q in range(13):
+            other = k[o[line] != o[line, q]]
+            d2 = float(np.min((other - q) ** 2)) if other.size else float(np.float32(_NONE))
+            want[line, q] = -d2 if o[line, q] else d2
+    np.testing.assert_array_equal(g.numpy().reshape(o.shape), want)
     np.testing.assert_array_equal(g2.numpy(), g.numpy())
 
 
