@@ -21,10 +21,16 @@ once, no read-modify-write) + 2 W H D (S, uint16) -- see docs/benchmarks.md.
 Pipeline: census (both eyes, one launch) -> cost -> 8 path launches -> WTA + subpixel
 (writes S) -> LR check with the right-image WTA computed on the fly from S.
 
-Volume layouts (bitwise equal results): ``pixel`` (pair, pixel, d) for the CPU and
-``planar`` (pair, d, pixel) for CUDA, where a warp's lanes walk neighbouring lines and so
-touch consecutive bytes; there the horizontal passes walk the transposed image (cost and
-their two path volumes pass through shared-memory tile transposes).
+Choices that change speed only (results bitwise equal, all tested; defaults per device):
+- volume layout: ``pixel`` (pair, pixel, d), the CPU's, or ``planar`` (pair, d, pixel),
+  CUDA's, where a warp's lanes walk neighbouring lines and so touch consecutive bytes;
+  there the horizontal passes walk the transposed image (their cost / census input and
+  their two path volumes pass through transposes);
+- the cost: a stored volume (the CPU's) or computed on the fly from the census in each
+  path step (CUDA's: no cost volume to write and read 8 times);
+- the per-disparity loops unrolled (CUDA: the path vector stays in registers) or rolled
+  (the CPU: 2x faster there).
+H100 timings of each: docs/benchmarks.md.
 """
 
 from __future__ import annotations
