@@ -25,10 +25,20 @@ def sort_prefix(vals: vec9, n: int) -> vec9:
 
 
 @wp.kernel
-def _count_positive(values: wp.array2d(dtype=float), counts: wp.array(dtype=wp.int32)):
-    c, pix = wp.tid()
-    if values[c, pix] > 0.0:
-        wp.atomic_add(counts, c, 1)
+def _count_positive(values: wp.array2d(dtype=float), lanes: int, counts: wp.array(dtype=wp.int32)):
+    # Thread (c, i) counts pixels i, i + lanes, ... of image c (neighbouring threads read
+    # neighbouring pixels) and adds its count once: an atomic per positive pixel on one
+    # counter per image serialised 307 k atomics a VGA image (5.2 ms for 64 on an H100).
+    c, i = wp.tid()
+    per = values.shape[1]
+    k = int(0)
+    pix = i
+    while pix < per:
+        if values[c, pix] > 0.0:
+            k += 1
+        pix += lanes
+    if k > 0:
+        wp.atomic_add(counts, c, k)
 
 
 def positive_share(images: wp.array, device: str):
@@ -38,5 +48,7 @@ def positive_share(images: wp.array, device: str):
     per = int(images.size // max(n, 1))
     counts = wp.zeros(n, dtype=wp.int32, device=device)
     if n and per:
-        wp.launch(_count_positive, dim=(n, per), inputs=[images.reshape((n, per))], outputs=[counts], device=device)
+        lanes = min(per, 1024)
+        wp.launch(_count_positive, dim=(n, lanes), inputs=[images.reshape((n, per)), lanes], outputs=[counts],
+                  device=device)
     return counts.numpy().astype(np.float64) / max(per, 1)

@@ -77,19 +77,27 @@ def _diff_box(
     # Out: per map [min i, min j, min k, max i, max j, max k] (atomic)
     box_out: wp.array2d(dtype=wp.int32),
 ):
-    b, i, j, k = wp.tid()
-    t = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
-    a = int(new_in[t])
-    c = int(old_in[t])
-    oa = _is_occ(a, unknown_occupied)
-    oc = _is_occ(c, unknown_occupied)
-    if oa != oc:
+    # Thread per (map, i, j) z row (launch (B, nx, ny)): the row's changed k range, then
+    # one set of atomics per changed row, not per changed voxel (6 atomics per voxel on
+    # the same 6 addresses of a map serialised; a row loop also spares the per-voxel index
+    # decomposition).
+    b, i, j = wp.tid()
+    base = ((b * dims[0] + i) * dims[1] + j) * dims[2]
+    kmin = int(1 << 30)
+    kmax = int(-1)
+    for k in range(dims[2]):
+        oa = _is_occ(int(new_in[base + k]), unknown_occupied)
+        oc = _is_occ(int(old_in[base + k]), unknown_occupied)
+        if oa != oc:
+            kmin = wp.min(kmin, k)
+            kmax = k
+    if kmax >= 0:
         wp.atomic_min(box_out, b, 0, i)
         wp.atomic_min(box_out, b, 1, j)
-        wp.atomic_min(box_out, b, 2, k)
+        wp.atomic_min(box_out, b, 2, kmin)
         wp.atomic_max(box_out, b, 3, i)
         wp.atomic_max(box_out, b, 4, j)
-        wp.atomic_max(box_out, b, 5, k)
+        wp.atomic_max(box_out, b, 5, kmax)
 
 
 @wp.kernel
@@ -225,7 +233,7 @@ class IncrementalEsdf:
         dims = wp.vec3i(*self.shape)
         big = 1 << 30
         self.box.assign(np.tile(np.array([big, big, big, -1, -1, -1], np.int32), (self.batch, 1)))
-        wp.launch(_diff_box, dim=(self.batch,) + self.shape, inputs=[dims, state, self.prev, int(self.unknown_occupied)],
+        wp.launch(_diff_box, dim=(self.batch,) + self.shape[:2], inputs=[dims, state, self.prev, int(self.unknown_occupied)],
                   outputs=[self.box], device=self.device)
         boxes = self.box.numpy().copy()
         shape = np.array(self.shape)

@@ -595,7 +595,7 @@ class WavefrontEsdf:
         else:
             self.rolled.zero_()
         self.box.assign(self._box_init)
-        wp.launch(_diff_box, dim=(self.batch,) + self.shape,
+        wp.launch(_diff_box, dim=(self.batch,) + self.shape[:2],
                   inputs=[self.dims, state, self.prev, int(self.unknown_occupied)], outputs=[self.box], device=dev)
         a_lo, a_hi, c_lo, c_hi = self.boxes
         wp.launch(_wf_boxes, dim=self.batch, inputs=[self.dims, self.R + 1, self.box, self.rolled],

@@ -258,3 +258,16 @@ def test_rolling_shutter_right_eye_rows_follow_the_rotated_baseline(device):
         # The right eye sits one baseline along this row's own optical x.
         right = r.depth.render([pa + quat_to_matrix(qa)[:, :, 0] * 0.075], qa)[0]
         np.testing.assert_allclose(fr.right_depth[0, row], right[0, row], atol=2e-4)
+
+
+@pytest.mark.parametrize("shape", [(3, 48, 64), (2, 1, 5), (1, 480, 640)])
+def test_positive_share_counts_like_numpy(device, shape):
+    import warp as wp
+
+    from rapid_kernels.imageops import positive_share
+
+    rng = np.random.default_rng(sum(shape))
+    img = np.where(rng.random(shape) < 0.37, rng.uniform(0.1, 9.0, shape), 0.0).astype(np.float32)
+    img[0, 0, 0] = -1.0  # negative: not a return
+    got = positive_share(wp.array(img, dtype=float, device=device), device)
+    np.testing.assert_allclose(got, (img > 0).reshape(shape[0], -1).mean(axis=1), rtol=0, atol=1e-12)
