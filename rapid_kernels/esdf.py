@@ -27,6 +27,8 @@ import math
 import numpy as np
 import warp as wp
 
+from .raw import raw_f32, raw_u8
+
 wp.set_module_options({"enable_backward": False})
 
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
@@ -36,19 +38,6 @@ _NONE = 1.0e30  # "no site on this line" (never used in arithmetic)
 @wp.func
 def _is_occ(c: int, unknown_occupied: int) -> bool:
     return c == 1 or (c == 2 and unknown_occupied != 0)
-
-
-@wp.func_native("return reinterpret_cast<const uint8_t*>(a.data)[i];")
-def _raw_u8(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint8:
-    """a[i] of a contiguous 1D array without Warp's negative-index wrap and stride
-    multiply (the caller guarantees 0 <= i < len)."""
-    ...
-
-
-@wp.func_native("return reinterpret_cast<const float*>(a.data)[i];")
-def _raw_f32(a: wp.array(dtype=float), i: int) -> float:
-    """Unchecked a[i] (see _raw_u8)."""
-    ...
 
 
 @wp.kernel
@@ -68,14 +57,14 @@ def _scan_first_axis(
     line, k = wp.tid()
     base = line * n
     t = base + k
-    me = _is_occ(int(_raw_u8(occ_in, t)), unknown_occupied)
+    me = _is_occ(int(raw_u8(occ_in, t)), unknown_occupied)
     best = _NONE
     reach = wp.max(k, n - 1 - k)
     for d in range(1, reach + 1):
         lo = k - d
         hi = k + d
-        olo = _is_occ(int(_raw_u8(occ_in, wp.where(lo >= 0, base + lo, t))), unknown_occupied)
-        ohi = _is_occ(int(_raw_u8(occ_in, wp.where(hi < n, base + hi, t))), unknown_occupied)
+        olo = _is_occ(int(raw_u8(occ_in, wp.where(lo >= 0, base + lo, t))), unknown_occupied)
+        ohi = _is_occ(int(raw_u8(occ_in, wp.where(hi < n, base + hi, t))), unknown_occupied)
         if olo != me or ohi != me:
             best = float(d * d)
             break
@@ -102,7 +91,7 @@ def _sweep_first_axis_g(
     last_o = int(-1)
     last_f = int(-1)
     for k in range(n):
-        o = _is_occ(int(_raw_u8(occ_in, base + k)), unknown_occupied)
+        o = _is_occ(int(raw_u8(occ_in, base + k)), unknown_occupied)
         if o:
             last_o = k
         else:
@@ -120,7 +109,7 @@ def _sweep_first_axis_g(
     last_f = int(-1)
     for kk in range(n):
         k = n - 1 - kk
-        o = _is_occ(int(_raw_u8(occ_in, base + k)), unknown_occupied)
+        o = _is_occ(int(raw_u8(occ_in, base + k)), unknown_occupied)
         if o:
             last_o = k
         else:
@@ -252,7 +241,7 @@ def _scan_pass(
     o, q, i = wp.tid()
     base = o * n * inner + i
     t = base + q * inner
-    f = _raw_f32(g_in, t)
+    f = raw_f32(g_in, t)
     me = f < 0.0
     best = wp.min(wp.abs(f), cap)
     reach = wp.max(q, n - 1 - q)
@@ -263,8 +252,8 @@ def _scan_pass(
             break
         lo = q - d
         hi = q + d
-        glo = _raw_f32(g_in, wp.where(lo >= 0, base + lo * inner, t))
-        ghi = _raw_f32(g_in, wp.where(hi < n, base + hi * inner, t))
+        glo = raw_f32(g_in, wp.where(lo >= 0, base + lo * inner, t))
+        ghi = raw_f32(g_in, wp.where(hi < n, base + hi * inner, t))
         hlo = wp.where((glo < 0.0) == me, wp.abs(glo), 0.0)
         hhi = wp.where((ghi < 0.0) == me, wp.abs(ghi), 0.0)
         best = wp.min(best, wp.min(hlo, hhi) + dd)

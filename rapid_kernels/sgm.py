@@ -43,6 +43,7 @@ import warp as wp
 
 from .arrays import images, is_device, result
 from .imageops import sort_prefix, vec9
+from .raw import raw_store_u8, raw_store_u16, raw_u8, raw_u32
 
 wp.set_module_options({"enable_backward": False})
 
@@ -160,31 +161,6 @@ def _transpose(src: wp.array, group_src: int, dst: wp.array, group_dst: int, dev
     p, nd, rows, cols = src.shape
     wp.launch_tiled(_transpose_planes, dim=(p * nd, (rows + TILE - 1) // TILE, (cols + TILE - 1) // TILE),
                     inputs=[src, group_src, group_dst], outputs=[dst], block_dim=128, device=device)
-
-
-@wp.func_native("return reinterpret_cast<const uint32_t*>(a.data)[i];")
-def raw_u32(a: wp.array(dtype=wp.uint32), i: int) -> wp.uint32:
-    """a[i] of a contiguous 1D array without Warp's negative-index wrap and stride
-    multiply (the caller guarantees 0 <= i < len)."""
-    ...
-
-
-@wp.func_native("return reinterpret_cast<const uint8_t*>(a.data)[i];")
-def raw_u8(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint8:
-    """Unchecked a[i] (see raw_u32)."""
-    ...
-
-
-@wp.func_native("reinterpret_cast<uint16_t*>(a.data)[i] = v;")
-def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
-    """Unchecked a[i] = v (see raw_u32)."""
-    ...
-
-
-@wp.func_native("reinterpret_cast<uint8_t*>(a.data)[i] = v;")
-def raw_store_u8(a: wp.array(dtype=wp.uint8), i: int, v: wp.uint8):
-    """a[i] = v on a contiguous 1D array, unchecked (see raw_u32)."""
-    ...
 
 
 @wp.func

@@ -1,0 +1,42 @@
+"""Unchecked element access for contiguous 1D Warp arrays, for hot kernel loops.
+
+Warp's ``a[i]`` wraps negative indices and multiplies by the array's runtime stride on
+every access (about 15 instructions a 3D load on sm_90); these native helpers read and
+write ``a.data[i]`` directly. The caller guarantees a contiguous 1D array (a flat
+``reshape`` of a contiguous one) and 0 <= i < len. Used by the SGM path passes and the
+ESDF scans; their reference tests cover them on every device.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.func_native("return reinterpret_cast<const uint8_t*>(a.data)[i];")
+def raw_u8(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint8:
+    """Unchecked a[i]."""
+    ...
+
+
+@wp.func_native("return reinterpret_cast<const uint32_t*>(a.data)[i];")
+def raw_u32(a: wp.array(dtype=wp.uint32), i: int) -> wp.uint32:
+    """Unchecked a[i]."""
+    ...
+
+
+@wp.func_native("return reinterpret_cast<const float*>(a.data)[i];")
+def raw_f32(a: wp.array(dtype=float), i: int) -> float:
+    """Unchecked a[i]."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint8_t*>(a.data)[i] = v;")
+def raw_store_u8(a: wp.array(dtype=wp.uint8), i: int, v: wp.uint8):
+    """Unchecked a[i] = v."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint16_t*>(a.data)[i] = v;")
+def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
+    """Unchecked a[i] = v."""
+    ...
