@@ -20,7 +20,7 @@ for part in "$@"; do
     *)
       # NAME or NAME@SIZE,SIZE,...@REPEATS (sizes and repeats optional)
       IFS=@ read -r name sizes reps <<< "$part"
-      args=(--repeats "${reps:-5}")
+      args=(--repeats "${reps:-5}" --warmup "${WARMUP:-1}")
       [ -n "$sizes" ] && for sz in ${sizes//,/ }; do args+=(--size "$sz"); done
       timeout "${BENCH_TIMEOUT:-400}" python3 -m rapid_app.cli bench "$name" "${args[@]}" --device "${DEV:-cuda:0}" \
         --format json > "$OUT/${name}_cuda.json" 2> "$OUT/${name}_err.txt"
