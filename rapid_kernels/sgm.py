@@ -184,6 +184,14 @@ def _walk_step(t: int, a: int, lanes: int, steps: int, da: int, db: int):
     return a, b, keep
 
 
+@wp.func
+def _path_thread(t: int, lanes: int, dirs: wp.array(dtype=wp.vec3i)):
+    """(lane, da, db, slot) of path thread t of a launch (pair, group * lanes + lane)."""
+    g = t / lanes
+    r = dirs[g]
+    return t - g * lanes, r[0], r[1], r[2]
+
+
 @wp.kernel(enable_backward=False)
 def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp.uint32)):
     # (pair, v, u) -> (pair, u, v); census images are small (4 bytes a pixel), so plain
@@ -237,9 +245,7 @@ class _Kernels:
             steps: int,
             stride_a: int,
             stride_b: int,
-            da: int,
-            db: int,
-            slot: int,
+            dirs_in: wp.array(dtype=wp.vec3i),
             p1: int,
             p2: int,
             # Out:
@@ -251,7 +257,10 @@ class _Kernels:
             # one (its predecessor would lie outside the image), so `lanes` threads of equal
             # length cover every line, and at each step neighbouring threads sit on
             # neighbouring pixels. L_r of the previous pixel stays in registers (prev).
-            c, a = wp.tid()
+            # One launch walks every direction of a group sharing the frame (dirs_in:
+            # (da, db, slot) each; thread g * lanes + a walks lane a of direction g).
+            c, t0 = wp.tid()
+            a, da, db, slot = _path_thread(t0, lanes, dirs_in)
             prev = vec_nd()
             prev_min = int(0)
             for t in range(steps):
@@ -283,11 +292,9 @@ class _Kernels:
             steps: int,
             stride_a: int,
             stride_b: int,
-            da: int,
-            db: int,
+            dirs_in: wp.array(dtype=wp.vec3i),
             oa: int,
             ob: int,
-            slot: int,
             nslots: int,
             p1: int,
             p2: int,
@@ -301,7 +308,8 @@ class _Kernels:
             # Flat unchecked loads and stores (raw_*) and a branch-free bounds select keep
             # the unrolled step short: Warp's checked 3D indexing cost ~15 instructions a
             # load, and a branch per disparity split the step into 64 basic blocks.
-            c, a = wp.tid()
+            c, t0 = wp.tid()
+            a, da, db, slot = _path_thread(t0, lanes, dirs_in)
             hw = lanes * steps
             cbase = c * hw
             obase = (c * nslots + slot) * nd * hw
@@ -522,6 +530,10 @@ class Sgm:
         if planar:
             self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
+        # (da, db, slot) of the path launches' directions in the walk frame (see aggregate)
+        groups = ([(0, du, s) for s, (du, dv) in enumerate(DIRECTIONS) if dv == 0],
+                  [(du, dv, s) for s, (du, dv) in enumerate(DIRECTIONS) if dv != 0])
+        self._dirs_h, self._dirs_v = (wp.array(np.array(g, np.int32), dtype=wp.vec3i, device=device) for g in groups)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
         # unroll: code generation only (same results), default per device, see _Kernels.make
         self.kernels = _kernels(nd, self.layout, cuda if unroll is None else bool(unroll))
@@ -566,23 +578,27 @@ class Sgm:
                 cl_t, cr_t = (a if k == self.chunk else a[:k] for a in (self.cl_t, self.cr_t))
                 for a, b in ((cl, cl_t), (cr, cr_t)):
                     wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
-            for slot, (du, dv) in enumerate(DIRECTIONS):
-                if dv == 0:  # along rows: lanes over rows v, steps over columns u
+            # Two launches: the horizontal directions (lanes over rows) and the other six
+            # (lanes over columns); one launch per direction left the GPU a third full (a
+            # chunk of 64-86 pairs is only 30-55k line threads).
+            for dirs, horizontal in ((self._dirs_h, True), (self._dirs_v, False)):
+                ng = dirs.shape[0]
+                if horizontal:  # along rows: lanes over rows v, steps over columns u
                     if planar:  # transposed image: pixel u * H + v, lanes contiguous
-                        args, dst = (h, w, 1, h, 0, du), paths_t
+                        args, dst = (h, w, 1, h), paths_t
                     else:
-                        args, dst = (h, w, w, 1, 0, du), paths
+                        args, dst = (h, w, w, 1), paths
                 else:  # lanes over columns u, steps over rows v, a wraps on diagonals
-                    args, dst = (w, h, 1, w, du, dv), paths
+                    args, dst = (w, h, 1, w), paths
                 if self.cost_volume:
-                    src = (cost_t if planar else cost) if dv == 0 else cost
-                    wp.launch(kn.aggregate, dim=(k, args[0]), inputs=[src, *args, slot, self.p1, self.p2],
+                    src = (cost_t if planar else cost) if horizontal else cost
+                    wp.launch(kn.aggregate, dim=(k, ng * args[0]), inputs=[src, *args, dirs, self.p1, self.p2],
                               outputs=[dst], device=dev)
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
-                    sig, shift = ((cl_t, cr_t), (0, 1)) if dv == 0 else ((cl, cr), (1, 0))
+                    sig, shift = ((cl_t, cr_t), (0, 1)) if horizontal else ((cl, cr), (1, 0))
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
-                    wp.launch(kn.aggregate_otf, dim=(k, args[0]),
-                              inputs=[*sig, *args, *shift, slot, dst.shape[1], self.p1, self.p2],
+                    wp.launch(kn.aggregate_otf, dim=(k, ng * args[0]),
+                              inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
                               outputs=[dst.reshape((dst.size,))], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
                 _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)
