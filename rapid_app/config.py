@@ -273,6 +273,10 @@ class GenerateConfig:
     plan_workers: int = _f(-1, range=(-1, 256), doc="processes planning maps ahead of the fleet, on the CPU "
                                                      "(0: in the generating process; -1: cores - 1, at most 8); "
                                                      "the dataset does not depend on it")
+    spill_gb: float = _f(-1.0, range=(-1.0, 1e6),
+                         doc="image fields of a fleet's step records (depth frames, BEV) go to scratch files "
+                             "under the output dir while it flies once they would exceed this many GB (-1: a "
+                             "quarter of physical memory); the dataset does not depend on it")
     expert_map_depth: str = _f("analytic", choices=["analytic", "sensor"],
                                doc="depth the expert's local map integrates: analytic (ray cast + eq. 77 noise + "
                                    "artefacts) or sensor (the logged depth, e.g. SGM)")

@@ -78,18 +78,43 @@ def test_privileged_clearance_reads_each_drones_own_map(two_plans):
         np.testing.assert_array_equal(got[m], want)
 
 
-def test_two_map_fleet_logs_each_episode_in_its_own_map(two_plans):
+@pytest.fixture(scope="module")
+def two_map_flight(two_plans):
+    from rapid_app.pipeline.loop import fly
+    from rapid_app.pipeline.run import schema_for
+
+    cfg, plans = two_plans
+    return fly(plans, cfg, schema_for(cfg), device="cpu", max_steps=STEPS)
+
+
+def test_spilled_records_equal_the_in_memory_flight(two_plans, two_map_flight, tmp_path):
+    """With the image fields spilled to scratch files (a 0-byte budget) the same fleet
+    logs the same episodes, array for array; the spilled fields come back as read-only
+    maps and the scratch files are gone once fly returns."""
+    from rapid_app.pipeline.loop import fly
+    from rapid_app.pipeline.run import schema_for
+    from rapid_app.pipeline.spill import SPILL_FIELDS
+
+    cfg, plans = two_plans
+    eps = fly(plans, cfg, schema_for(cfg), device="cpu", max_steps=STEPS, scratch=tmp_path / "scratch", spill_bytes=0)
+    assert not list((tmp_path / "scratch").iterdir())
+    for a, b in zip(two_map_flight, eps, strict=True):
+        assert a.meta == b.meta and sorted(a.steps) == sorted(b.steps)
+        for k in a.steps:
+            np.testing.assert_array_equal(a.steps[k], b.steps[k], err_msg=k)
+            assert isinstance(b.steps[k], np.memmap) == (k in SPILL_FIELDS)
+
+
+def test_two_map_fleet_logs_each_episode_in_its_own_map(two_plans, two_map_flight):
     """One fleet of both maps' episodes: one episode per map in fleet order, tagged with its
     map; starts, goals and every logged position inside that map's bounds, starting at its
     own start; the logged true clearance is the distance to that map's primitives."""
     import warp as wp
 
-    from rapid_app.pipeline.loop import fly
-    from rapid_app.pipeline.run import schema_for
     from rapid_kernels.collision import CollisionMonitor
 
     cfg, plans = two_plans
-    eps = fly(plans, cfg, schema_for(cfg), device="cpu", max_steps=STEPS)
+    eps = two_map_flight
     assert [e.meta["episode_id"] for e in eps] == [p.episodes[0].episode_id for p in plans]
     for ep, plan in zip(eps, plans):
         m, s = ep.meta, ep.steps

@@ -34,6 +34,7 @@ from ..config import Config
 from ..dataset.qc import difficulty
 from ..dataset.schema import QC_FLAGS, TERMINAL_TYPES, Schema, episode_uuid
 from ..dataset.writer import Episode
+from .spill import SPILL_FIELDS, StepSpill, default_spill_bytes, fleet_spill_bytes
 from .workplan import MapJob
 
 # Body FLU -> camera optical: optical x = -body y, optical y = -body z, optical z = body x.
@@ -390,7 +391,7 @@ class _PrivilegedClearance:
 
 
 def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, progress=None,
-        max_steps: int | None = None, timers: dict | None = None) -> list:
+        max_steps: int | None = None, timers: dict | None = None, scratch=None, spill_bytes: int | None = None) -> list:
     """Stage 2 + 3: fly the planned episodes of one MapPlan, or of a list of MapPlans, as
     one fleet; returns Episodes in fleet order (plan by plan, each plan's episodes in order).
 
@@ -404,7 +405,10 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     progress(steps) is called after each logging step with the number of drones logged.
     max_steps stops after that many logging steps (benchmarks; episodes then lack a
     terminal state). timers: a dict that receives seconds per stage (sense, map, state,
-    replan, action, record, physics), with a device synchronisation at each boundary."""
+    replan, action, record, physics), with a device synchronisation at each boundary.
+    scratch: a directory where the image fields of the records (see
+    :mod:`rapid_app.pipeline.spill`) go when the whole fleet's would exceed spill_bytes
+    (default a quarter of physical memory); None keeps every record in memory."""
     from ..device import synchronize
 
     clock = [time.perf_counter()]
@@ -491,6 +495,12 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     k_ref = int(round(p_cfg.horizon_s * d.controller_hz)) + 10
     log_dt = 1.0 / d.logging_hz
     tracks = [_Track() for _ in range(n)]
+    fm = schema.field_map()
+    spill = None
+    if scratch is not None:
+        limit = default_spill_bytes() if spill_bytes is None else int(spill_bytes)
+        if fleet_spill_bytes(fm, n, max_steps + 1) > limit:
+            spill = StepSpill(scratch, n, max_steps + 1, {k: fm[k] for k in SPILL_FIELDS if k in fm})
     t_ref = np.zeros(n)  # progress on each global plan (s), monotone
     plan_ctrl = None  # (n, n_local, 3) the current local plans (the replanner's fixed size)
     plan_t0 = np.zeros(n)
@@ -642,8 +652,12 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             }
             if schema.with_bev:
                 rec["local_esdf_bev"] = bev[i]
+            row = len(tr.steps.get("t", ()))
             for name, v in rec.items():
-                tr.add(name, v)
+                if spill is not None and name in spill:
+                    spill.put(name, i, row, v)
+                else:
+                    tr.add(name, v)
             if tr.terminal != "NONE":
                 tr.active = False
         lap("record")
@@ -651,17 +665,22 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
-    return [_episode(plans[owner[i]], eps[i], tracks[i], params, i, cfg, schema, device, pert[i]) for i in range(n)]
+    out = [_episode(plans[owner[i]], eps[i], tracks[i], params, i, cfg, schema, device, pert[i], spill)
+           for i in range(n)]
+    if spill is not None:
+        spill.close()  # the episodes' maps of the files stay valid
+    return out
 
 
 def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg: Config, schema: Schema, device,
-             pert_i):
+             pert_i, spill=None):
     """Stage 3: one drone's record -> Episode (metadata of spec 8.1.1 + step arrays)."""
     fm = schema.field_map()
-    steps = {name: np.stack(tr.steps[name]).astype(f.dtype) for name, f in fm.items()}
+    T = len(tr.steps["t"])
+    steps = {name: spill.get(name, i, T) if spill is not None and name in spill else
+             np.stack(tr.steps[name]).astype(f.dtype) for name, f in fm.items()}
     if tr.terminal == "NONE":  # ran out of steps without a terminal state: QC rejects it
         steps["terminal_flags"][-1] = False
-    T = len(steps["t"])
     pos = steps["ground_truth/position"].astype(np.float64)
     seg = np.linalg.norm(np.diff(pos, axis=0), axis=1)
     duration = float(steps["t"][-1] - steps["t"][0])

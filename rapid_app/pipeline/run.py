@@ -20,6 +20,7 @@ Maps are planned ahead of the fleet in ``generate.plan_workers`` processes
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -29,7 +30,7 @@ from ..dataset.schema import Schema
 from ..dataset.writer import DatasetError, DatasetWriter, atomic_write_bytes
 from .workplan import make_workplan
 
-_MAY_CHANGE = ("generate.max_episodes", "device", "generate.out", "generate.plan_workers")
+_MAY_CHANGE = ("generate.max_episodes", "device", "generate.out", "generate.plan_workers", "generate.spill_gb")
 
 
 def schema_for(cfg: Config) -> Schema:
@@ -143,6 +144,10 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                            episodes_per_shard=g.episodes_per_shard, min_duration_s=g.min_episode_s,
                            min_valid_ratio=g.min_valid_ratio)
     _check_same_config(root, cfg)
+    # Scratch files of the fleet in flight (pipeline/spill.py); a killed run leaves its own.
+    scratch = root / "scratch"
+    shutil.rmtree(scratch, ignore_errors=True)
+    spill = None if g.spill_gb < 0 else int(g.spill_gb * 1e9)
 
     def say(msg):
         log(msg)
@@ -190,7 +195,8 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
             for fleet in fleets:
                 if all(e.episode_id in done for p in fleet for e in p.episodes):
                     continue
-                for ep in fly(fleet, cfg, schema, device=device, progress=progress.tick):
+                for ep in fly(fleet, cfg, schema, device=device, progress=progress.tick, scratch=scratch,
+                              spill_bytes=spill):
                     ep_id = ep.meta["episode_id"]
                     if ep_id in done:
                         continue  # finished before an interruption: flown again only to keep the fleet
@@ -216,6 +222,7 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
         raise
     finally:
         planner.close()
+        shutil.rmtree(scratch, ignore_errors=True)
     progress.close()
     writer.close()
     stats = writer.stats()
