@@ -35,14 +35,16 @@ def pairs(n):
 def make(kind, n, mb):
     if kind == "packed":
         return P.Sgm(n, H, W, device=dev, max_bytes=mb)
-    layout, _, otf = kind.partition("-")
-    return S.Sgm(n, H, W, device=dev, layout=layout, max_bytes=mb, cost_volume=otf != "otf")
+    layout, _, rest = kind.partition("-")
+    otf, _, sp = rest.partition("-s")  # planar-otf-s4: 4 lanes a path line
+    return S.Sgm(n, H, W, device=dev, layout=layout, max_bytes=mb, cost_volume=otf != "otf", split=int(sp or 1))
 
 
-configs = [("planar-otf", 64, None), ("planar", 64, None), ("pixel", 64, None), ("packed", 64, 12 << 30),
-           ("planar-otf", 512, None), ("planar", 512, None)]
+configs = [("planar-otf", 64, None), ("planar-otf-s4", 64, None), ("planar-otf-s2", 512, None),
+           ("planar-otf-s4", 512, None), ("planar-otf-s8", 512, None), ("planar", 64, None), ("pixel", 64, None),
+           ("packed", 64, 12 << 30), ("planar-otf", 512, None), ("planar", 512, None)]
 if len(sys.argv) > 2:
-    configs = [c for c in configs if c[0] in sys.argv[2:]]
+    configs = [c for c in configs if c[0] in sys.argv[2:] or c[0].startswith(tuple(a + "-s" for a in sys.argv[2:]))]
 results = {}
 for kind, n, mb in configs:
     if kind == "packed" and P is None:

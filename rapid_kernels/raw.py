@@ -40,3 +40,42 @@ def raw_store_u8(a: wp.array(dtype=wp.uint8), i: int, v: wp.uint8):
 def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
     """Unchecked a[i] = v."""
     ...
+
+
+# Warp-lane shuffles within segments of w lanes (CUDA only: the CPU runs a thread at a
+# time, so there is nothing to exchange; kernels using these are CUDA specialisations,
+# see sgm._Kernels.aggregate_split, tested against the reference on CUDA).
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __shfl_up_sync(0xffffffffu, v, 1, w);
+#else
+return v;
+#endif
+""")
+def shfl_up1(v: int, w: int) -> int:
+    """v of the lane one below in its w-lane segment (its own v on the segment's first lane)."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __shfl_down_sync(0xffffffffu, v, 1, w);
+#else
+return v;
+#endif
+""")
+def shfl_down1(v: int, w: int) -> int:
+    """v of the lane one above in its w-lane segment (its own v on the segment's last lane)."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __shfl_xor_sync(0xffffffffu, v, m, w);
+#else
+return v;
+#endif
+""")
+def shfl_xor(v: int, m: int, w: int) -> int:
+    """v of lane (this lane ^ m) in its w-lane segment."""
+    ...

@@ -43,7 +43,7 @@ import warp as wp
 
 from .arrays import images, is_device, result
 from .imageops import sort_prefix, vec9
-from .raw import raw_store_u8, raw_store_u16, raw_u8, raw_u32
+from .raw import raw_store_u8, raw_store_u16, raw_u8, raw_u32, shfl_down1, shfl_up1, shfl_xor
 
 wp.set_module_options({"enable_backward": False})
 
@@ -124,6 +124,8 @@ def num_lines(du: int, dv: int, width: int, height: int) -> int:
 
 
 LAYOUTS = ("pixel", "planar")
+# Lanes a path line's disparities split over on CUDA by default (Sgm(split=...)).
+DEFAULT_SPLIT = 1
 
 
 def default_layout(device: str) -> str:
@@ -206,7 +208,7 @@ class _Kernels:
     to the volume layout: ``pixel`` volumes are (pair, pixel, d), ``planar`` ones
     (pair, d, pixel)."""
 
-    def __init__(self, nd: int, layout: str, unroll: bool):
+    def __init__(self, nd: int, layout: str, unroll: bool, split: int = 1):
         vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
         planar = layout == "planar"
 
@@ -351,6 +353,81 @@ class _Kernels:
                         oi += 1
                 prev_min = cur_min
 
+        dg = nd // split  # disparities a thread of aggregate_split
+        vec_dg = wp.types.vector(length=dg, dtype=wp.int32)
+
+        def aggregate_split(
+            # Data in: as aggregate_otf
+            cl_in: wp.array(dtype=wp.uint32),
+            cr_in: wp.array(dtype=wp.uint32),
+            lanes: int,
+            steps: int,
+            stride_a: int,
+            stride_b: int,
+            dirs_in: wp.array(dtype=wp.vec3i),
+            oa: int,
+            ob: int,
+            nslots: int,
+            p1: int,
+            p2: int,
+            # Out: flat (pair, nslots, D, pixel) planar volumes, contiguous
+            paths_out: wp.array(dtype=wp.uint8),
+        ):
+            # aggregate_otf with a line's D disparities split over `split` neighbouring
+            # lanes (CUDA only), D / split each: the group trades its edge values
+            # L_r(p - r, d -+ 1) and the step minimum through lane shuffles. Fewer
+            # registers a thread and split x the threads keep more of the GPU busy.
+            c, t0 = wp.tid()
+            g = t0 - (t0 / split) * split  # this lane's disparity group
+            a, da, db, slot = _path_thread(t0 / split, lanes, dirs_in)
+            hw = lanes * steps
+            cbase = c * hw
+            d0 = g * dg
+            obase = ((c * nslots + slot) * nd + d0) * hw
+            dstep = oa + ob * lanes
+            lo_ok = g > 0
+            hi_ok = g < split - 1
+            prev = vec_dg()
+            prev_min = int(0)
+            for t in range(steps):
+                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
+                pix = a * stride_a + b * stride_b
+                u = a * oa + b * ob
+                ci = cbase + b * lanes + a
+                sl = raw_u32(cl_in, ci)
+                jump = prev_min + p2
+                left = shfl_up1(prev[dg - 1], split)  # L_r(p - r, d0 - 1) of the group below
+                above = shfl_down1(prev[0], split)  # L_r(p - r, d0 + dg) of the group above
+                cur_min = int(1 << 30)
+                ri = ci - d0 * dstep
+                oi = obase + pix
+                for j in range(wp.static(dg)):
+                    here = prev[j]
+                    best = wp.min(here, jump)
+                    if j > 0:
+                        best = wp.min(best, left + p1)
+                    else:
+                        best = wp.where(lo_ok, wp.min(best, left + p1), best)
+                    if j < dg - 1:
+                        best = wp.min(best, prev[wp.min(j + 1, dg - 1)] + p1)
+                    else:
+                        best = wp.where(hi_ok, wp.min(best, above + p1), best)
+                    ok = u >= d0 + j
+                    r = raw_u32(cr_in, wp.where(ok, ri, ci))
+                    cd = wp.where(ok, wp.bit_count(sl ^ r), int(CENSUS_MAX))
+                    x = cd + keep * (best - prev_min)
+                    left = here
+                    prev[j] = x
+                    cur_min = wp.min(cur_min, x)
+                    raw_store_u8(paths_out, oi, wp.uint8(x))
+                    ri -= dstep
+                    oi += hw
+                m = int(1)
+                while m < split:  # the step minimum over the group (butterfly)
+                    cur_min = wp.min(cur_min, shfl_xor(cur_min, m, split))
+                    m *= 2
+                prev_min = cur_min
+
         def wta(
             # Data in: the 8 path volumes, flat (pair, 8, ...) of the layout, contiguous
             paths_in: wp.array(dtype=wp.uint8),
@@ -454,6 +531,7 @@ class _Kernels:
         self.cost = make(cost, "cost")
         self.aggregate = make(aggregate, "aggregate")
         self.aggregate_otf = make(aggregate_otf, "aggregate_otf")
+        self.aggregate_split = make(aggregate_split, f"aggregate_split{split}") if split > 1 else None
         self.wta = make(wta, "wta")
         # The LR check keeps its loop: unrolled it ran 6.6x slower on an H100 (0.25 vs 0.038
         # ms a pair; it carries no per-disparity registers, only 64 data-dependent loads).
@@ -461,8 +539,8 @@ class _Kernels:
 
 
 @functools.lru_cache(maxsize=None)
-def _kernels(nd: int, layout: str, unroll: bool) -> _Kernels:
-    return _Kernels(nd, layout, unroll)
+def _kernels(nd: int, layout: str, unroll: bool, split: int = 1) -> _Kernels:
+    return _Kernels(nd, layout, unroll, split)
 
 
 def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = True) -> int:
@@ -489,7 +567,7 @@ class Sgm:
 
     def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
                  chunk: int | None = None, max_bytes: int | None = None, layout: str | None = None,
-                 cost_volume: bool | None = None, unroll: bool | None = None):
+                 cost_volume: bool | None = None, unroll: bool | None = None, split: int | None = None):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
         self.p1, self.p2 = self.p.int_penalties()
@@ -535,8 +613,19 @@ class Sgm:
                   [(du, dv, s) for s, (du, dv) in enumerate(DIRECTIONS) if dv != 0])
         self._dirs_h, self._dirs_v = (wp.array(np.array(g, np.int32), dtype=wp.vec3i, device=device) for g in groups)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
+        # split: lanes sharing a path line's disparities (CUDA, planar, costs on the fly;
+        # see _Kernels.aggregate_split); 1 is a thread a line.
+        self.split = DEFAULT_SPLIT if split is None and cuda and planar and not self.cost_volume and \
+            nd % DEFAULT_SPLIT == 0 else int(split or 1)
+        if self.split != 1:
+            why = ("must be 1, 2, 4, 8 or 16" if self.split not in (1, 2, 4, 8, 16) else
+                   f"must divide num_disp = {nd}" if nd % self.split else
+                   "needs a CUDA device (lane shuffles)" if not cuda else
+                   "needs layout='planar' and cost_volume=False" if not planar or self.cost_volume else "")
+            if why:
+                raise ValueError(f"Sgm: split={self.split} {why}")
         # unroll: code generation only (same results), default per device, see _Kernels.make
-        self.kernels = _kernels(nd, self.layout, cuda if unroll is None else bool(unroll))
+        self.kernels = _kernels(nd, self.layout, cuda if unroll is None else bool(unroll), self.split)
 
     def volumes(self, k: int | None = None) -> dict:
         """The last chunk's cost (k, H*W, D) uint8, paths (k, 8, H*W, D) uint8 and total
@@ -597,8 +686,9 @@ class Sgm:
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
                     sig, shift = ((cl_t, cr_t), (0, 1)) if horizontal else ((cl, cr), (1, 0))
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
-                    wp.launch(kn.aggregate_otf, dim=(k, ng * args[0]),
-                              inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
+                    kern, lanes = (kn.aggregate_split, ng * args[0] * self.split) if self.split > 1 else \
+                        (kn.aggregate_otf, ng * args[0])
+                    wp.launch(kern, dim=(k, lanes), inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
                               outputs=[dst.reshape((dst.size,))], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
                 _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)

@@ -115,6 +115,29 @@ def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
                                   full)
 
 
+@pytest.mark.parametrize("split", [1, 2, 4, 8, 16])
+def test_sgm_split_lanes_equal_the_reference(device, split):
+    """CUDA: a path line's disparities split over 1-16 lanes (lane shuffles) give the
+    reference's path volumes and disparities bit for bit (two pairs: the chunk's second
+    pair checks the pair offsets). Elsewhere the split is refused with its reason."""
+    L, R, _ = pairs("warehouse", device, n=2, seed=3)
+    if not str(device).startswith("cuda"):
+        if split > 1:
+            with pytest.raises(ValueError, match="CUDA"):
+                Sgm(2, 120, 160, device=device, layout="planar", cost_volume=False, split=split)
+        return
+    sgm = Sgm(2, 120, 160, device=device, layout="planar", cost_volume=False, split=split)
+    assert sgm.split == split
+    d = sgm.disparity(L, R)
+    ref = sgm_reference(L, R)
+    _check_stages(sgm, ref)
+    np.testing.assert_allclose(d, ref["disp"], rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="divide"):
+        Sgm(1, 16, 16, device=device, params=SgmParams(num_disp=24), layout="planar", cost_volume=False, split=16)
+    with pytest.raises(ValueError, match="planar"):
+        Sgm(1, 16, 16, device=device, layout="pixel", split=2)
+
+
 def test_sgm_rejects_penalties_that_overflow_uint8():
     with pytest.raises(ValueError, match="P2"):
         Sgm(1, 8, 8, params=SgmParams(p2=32 * 3 * 5**2 * 4))
