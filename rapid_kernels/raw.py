@@ -44,10 +44,11 @@ def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
 
 # Warp-lane shuffles within segments of w lanes (CUDA only: the CPU runs a thread at a
 # time, so there is nothing to exchange; kernels using these are CUDA specialisations,
-# see sgm._Kernels.aggregate_split, tested against the reference on CUDA).
+# see sgm._Kernels.aggregate_split, tested against the reference on CUDA). The mask is
+# the active lanes: a launch's last warp may be partial, its segments whole.
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __shfl_up_sync(0xffffffffu, v, 1, w);
+return __shfl_up_sync(__activemask(), v, 1, w);
 #else
 return v;
 #endif
@@ -59,7 +60,7 @@ def shfl_up1(v: int, w: int) -> int:
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __shfl_down_sync(0xffffffffu, v, 1, w);
+return __shfl_down_sync(__activemask(), v, 1, w);
 #else
 return v;
 #endif
@@ -71,7 +72,7 @@ def shfl_down1(v: int, w: int) -> int:
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __shfl_xor_sync(0xffffffffu, v, m, w);
+return __shfl_xor_sync(__activemask(), v, m, w);
 #else
 return v;
 #endif
