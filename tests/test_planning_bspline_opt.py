@@ -37,6 +37,35 @@ def test_gradient_matches_finite_differences():
         assert fd == pytest.approx(g[i, k], rel=1e-4, abs=1e-4 * (1 + abs(J)) * 1e-2)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_spline_cost_kernel_equals_the_numpy_reference(device, seed):
+    """rapid_kernels.spline_cost (what optimize runs) equals cost_and_grad on random
+    control points with every term active, some of them outside the map, with and
+    without the thrust floor and tilt terms, and on a spline too short for the tilt term."""
+    from rapid_kernels.spline_cost import SplineCost
+
+    _, m, start, goal = case("forest", 1, 0)
+    rng = np.random.default_rng(seed)
+    kern = SplineCost(m.values, m.origin, m.res, m.outside, device=device)
+    lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
+    for n, noise in ((40, 0.8), (5, 2.0), (12, 30.0)):  # noise 30 m: points outside the map
+        t = np.linspace(0, 1, n)[:, None]
+        Q = start + (goal - start) * t + rng.normal(0, noise, (n, 3))
+        for P in (OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=1.3, margin=2.0, a_z_min=-2.0, tilt_lim=0.5),
+                  OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=0.7, margin=1.0)):
+            free = slice(3, n - 3) if n > 6 else slice(1, n - 1)
+            J, g, parts = cost_and_grad(Q, free, m, P)
+            kern.set_params(P)
+            Jk, gk, pk = kern(Q, free)
+            assert Jk == pytest.approx(J, rel=1e-11)
+            for key in parts:
+                assert pk[key] == pytest.approx(parts[key], rel=1e-11, abs=1e-12)
+            np.testing.assert_allclose(gk, g, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(g).max()))
+        outside = ((Q < lo) | (Q > hi)).any(axis=1)
+        if noise > 10:
+            assert outside.any()
+
+
 def test_end_control_points_give_the_state():
     p, v, a = np.array([1.0, 2, 3]), np.array([2.0, -1, 0.5]), np.array([0.3, 4, -2])
     q = end_control_points(p, v, a, 0.1)

@@ -60,6 +60,15 @@ class EsdfMap:
         esdf = ExactEsdf(grid.shape, resolution, device=device).compute(occ.reshape((grid.num_voxels,)))
         return cls(esdf.numpy().reshape(grid.shape).copy(), grid)
 
+    def spline_cost(self):
+        """The refinement's cost kernel on this map (rapid_kernels.spline_cost, host; built
+        once: it holds a float64 copy of the values)."""
+        if getattr(self, "_spline_cost", None) is None:
+            from rapid_kernels.spline_cost import SplineCost
+
+            self._spline_cost = SplineCost(self.values, self.origin, self.res, self.outside)
+        return self._spline_cost
+
     def gate_grids(self) -> EsdfGrids:
         """This map for rapid_kernels.feasibility.FeasibilityGate."""
         return EsdfGrids(self.values.astype(np.float32)[None], self.origin[None], self.res, self.outside)

@@ -1,0 +1,247 @@
+"""The global B-spline refinement's cost and gradient (spec eq. 10-13) as one Warp kernel.
+
+``rapid_app.planning.bspline_opt.cost_and_grad`` is the numpy reference (float64): the
+smoothness term on second differences, the collision term on the trilinear ESDF at the
+free control points, and the velocity / acceleration / jerk / thrust-floor / tilt-rate
+penalties. L-BFGS evaluates it a few hundred times per optimisation on 100-300 control
+points; in numpy each evaluation is ~100 small array operations (about 2 ms on the
+development CPU), most of a global plan's refinement time. Here it is one launch of a
+single thread that walks the control points in float64: the same terms, in a different
+summation order (equal to ~1e-12 relative; tested). The planner runs on the host, so the
+kernel runs on the CPU device; nothing stops a CUDA launch, it just has no use there.
+
+Frames and units: world ENU, metres; control points (n, 3) m at knot span dt s; ESDF
+values (nx, ny, nz) m at voxel centres ``origin + (index + 0.5) * res`` (the semantics of
+``rapid_kernels.feasibility.trilinear_reference``: outside the lattice of centres the
+distance reads ``outside`` and the gradient is zero).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+f64 = wp.float64
+G_Z = 9.81  # m/s^2, as the numpy reference's thrust direction f = a + g z
+
+
+@wp.func
+def _trilinear64(E: wp.array3d(dtype=wp.float64), origin: wp.vec3d, res: wp.float64, outside: wp.float64,
+                 p: wp.vec3d):
+    """(distance m, gradient (3,) m/m) of the trilinear field at p."""
+    nx = E.shape[0]
+    ny = E.shape[1]
+    nz = E.shape[2]
+    half = f64(0.5)
+    ux = (p[0] - origin[0]) / res - half
+    uy = (p[1] - origin[1]) / res - half
+    uz = (p[2] - origin[2]) / res - half
+    zero = f64(0.0)
+    one = f64(1.0)
+    ok = ux >= zero and uy >= zero and uz >= zero and ux <= f64(nx - 1) and uy <= f64(ny - 1) and uz <= f64(nz - 1)
+    ix = wp.clamp(int(wp.floor(ux)), 0, nx - 2)
+    iy = wp.clamp(int(wp.floor(uy)), 0, ny - 2)
+    iz = wp.clamp(int(wp.floor(uz)), 0, nz - 2)
+    tx = wp.clamp(ux - f64(ix), zero, one)
+    ty = wp.clamp(uy - f64(iy), zero, one)
+    tz = wp.clamp(uz - f64(iz), zero, one)
+    d = zero
+    gx = zero
+    gy = zero
+    gz = zero
+    for cx in range(2):
+        for cy in range(2):
+            for cz in range(2):
+                val = E[wp.min(ix + cx, nx - 1), wp.min(iy + cy, ny - 1), wp.min(iz + cz, nz - 1)]
+                wx = wp.where(cx == 1, tx, one - tx)
+                wy = wp.where(cy == 1, ty, one - ty)
+                wz = wp.where(cz == 1, tz, one - tz)
+                sx = wp.where(cx == 1, one, -one)
+                sy = wp.where(cy == 1, one, -one)
+                sz = wp.where(cz == 1, one, -one)
+                d += val * wx * wy * wz
+                gx += val * sx * wy * wz
+                gy += val * wx * sy * wz
+                gz += val * wx * wy * sz
+    if not ok:
+        return outside, wp.vec3d(zero, zero, zero)
+    return d, wp.vec3d(gx / res, gy / res, gz / res)
+
+
+@wp.func
+def _diff(Q: wp.array(dtype=wp.vec3d), i: int, order: int, dt: wp.float64) -> wp.vec3d:
+    """order-th forward difference of the control points at i, divided by dt^order."""
+    if order == 1:
+        return (Q[i + 1] - Q[i]) / dt
+    if order == 2:
+        return (Q[i] - f64(2.0) * Q[i + 1] + Q[i + 2]) / (dt * dt)
+    return (f64(3.0) * (Q[i + 1] - Q[i + 2]) + Q[i + 3] - Q[i]) / (dt * dt * dt)
+
+
+@wp.func
+def _coef(order: int, k: int) -> wp.float64:
+    """Weight of Q[i + k] in _diff (order 1: -1 1; 2: 1 -2 1; 3: -1 3 -3 1)."""
+    if order == 1:
+        return wp.where(k == 0, f64(-1.0), f64(1.0))
+    if order == 2:
+        return wp.where(k == 1, f64(-2.0), f64(1.0))
+    c = f64(-1.0)
+    if k == 1:
+        c = f64(3.0)
+    elif k == 2:
+        c = f64(-3.0)
+    elif k == 3:
+        c = f64(1.0)
+    return c
+
+
+@wp.kernel
+def _refine_cost(
+    Q: wp.array(dtype=wp.vec3d),
+    free_lo: int,
+    free_hi: int,
+    E: wp.array3d(dtype=wp.float64),
+    origin: wp.vec3d,
+    res: wp.float64,
+    outside: wp.float64,
+    # weights and limits: w_smooth, w_collision * lambda_obs, w_feasibility, d_min + margin,
+    # dt, v_lim, a_lim, j_lim, a_z_min, tilt_lim, and whether the last two apply
+    w: wp.array(dtype=wp.float64),
+    use_az: int,
+    use_tilt: int,
+    # Out: [J, smooth, collision, feasibility] and dJ/dQ
+    parts: wp.array(dtype=wp.float64),
+    g: wp.array(dtype=wp.vec3d),
+):
+    n = Q.shape[0]
+    zero = f64(0.0)
+    two = f64(2.0)
+    w_s = w[0]
+    w_c = w[1]
+    w_f = w[2]
+    d_thr = w[3]
+    dt = w[4]
+    for i in range(n):
+        g[i] = wp.vec3d(zero, zero, zero)
+    # eq. 11: smoothness on second differences
+    smooth = zero
+    for i in range(n - 2):
+        d2 = Q[i + 2] - two * Q[i + 1] + Q[i]
+        smooth += wp.dot(d2, d2)
+        g[i + 2] += w_s * two * d2
+        g[i + 1] -= w_s * f64(4.0) * d2
+        g[i] += w_s * two * d2
+    # eq. 12: collision at the free control points
+    coll = zero
+    for i in range(free_lo, free_hi):
+        dist, grad = _trilinear64(E, origin, res, outside, Q[i])
+        r = wp.max(zero, d_thr - dist)
+        coll += r * r
+        g[i] += w_c * (f64(-2.0) * r) * grad
+    # eq. 13 (+ jerk): velocity, acceleration, jerk of the control points (+ thrust floor)
+    feas = zero
+    for order in range(1, 4):
+        lim = w[4 + order]
+        scale = f64(1.0)
+        for _k in range(order):
+            scale = scale * dt
+        for i in range(n - order):
+            D = _diff(Q, i, order, dt)
+            nrm = wp.length(D)
+            e = wp.max(zero, nrm - lim)
+            feas += e * e
+            dD = (two * e / wp.max(nrm, f64(1e-12))) * D / scale
+            if order == 2 and use_az != 0:
+                ez = wp.max(zero, w[8] - D[2])
+                feas += ez * ez
+                dD = dD - wp.vec3d(zero, zero, two * ez / scale)
+            for k in range(order + 1):
+                g[i + k] += w_f * _coef(order, k) * dD
+    # tilt rate |j x f| / |f|^2 at both ends of every span (f = a + g z)
+    if use_tilt != 0 and n >= 5:
+        tilt = w[9]
+        dt2 = dt * dt
+        dt3 = dt2 * dt
+        gz = wp.vec3d(zero, zero, f64(G_Z))
+        for end in range(2):
+            for s in range(n - 3):
+                jk = _diff(Q, s, 3, dt)
+                a = s + end
+                f = _diff(Q, a, 2, dt) + gz
+                u = wp.cross(jk, f)
+                nu = wp.max(wp.length(u), f64(1e-12))
+                nf = wp.max(wp.length(f), f64(1e-6))
+                wr = nu / (nf * nf)
+                e = wp.max(zero, wr - tilt)
+                feas += e * e
+                uh = u / nu
+                dw_dj = wp.cross(f, uh) / (nf * nf)
+                dw_df = wp.cross(uh, jk) / (nf * nf) - (two * nu / (nf * nf * nf * nf)) * f
+                for k in range(4):
+                    g[s + k] += w_f * _coef(3, k) * (two * e) * dw_dj / dt3
+                for k in range(3):
+                    g[a + k] += w_f * _coef(2, k) * (two * e) * dw_df / dt2
+    parts[1] = smooth
+    parts[2] = coll
+    parts[3] = feas
+    parts[0] = w_s * smooth + w_c * coll + w_f * feas
+
+
+class SplineCost:
+    """Cost and gradient of eq. 10 on one ESDF (values (nx, ny, nz) float64 m, origin (3,)
+    m, res m, ``outside`` m), for control points of n rows with ``free`` rows in the
+    collision term. ``__call__(Q, weights)`` -> (J, grad (n, 3), parts dict); weights as
+    :class:`rapid_app.planning.bspline_opt.OptParams`. Buffers are reused while n stays."""
+
+    def __init__(self, values, origin, res: float, outside: float = -1.0, *, device: str = "cpu"):
+        self.device = device
+        self.E = wp.array(np.ascontiguousarray(values, np.float64), dtype=wp.float64, device=device)
+        self.origin = wp.vec3d(*(float(v) for v in np.asarray(origin, np.float64).reshape(3)))
+        self.res = float(res)
+        self.outside = float(outside)
+        self.w = wp.zeros(10, dtype=wp.float64, device=device)
+        self.parts = wp.zeros(4, dtype=wp.float64, device=device)
+        self._n = -1
+
+    def _buffers(self, n: int):
+        if n != self._n:
+            self.Q = wp.zeros(n, dtype=wp.vec3d, device=self.device)
+            self.g = wp.zeros(n, dtype=wp.vec3d, device=self.device)
+            self._n = n
+            self._cmd = {}
+            # Host views of the buffers (CPU arrays share their memory with numpy): no
+            # per-call copies through Warp; a CUDA device copies instead.
+            cpu = self.device == "cpu" or str(self.device).startswith("cpu")
+            self._views = (self.Q.numpy(), self.g.numpy(), self.parts.numpy()) if cpu else None
+
+    def set_params(self, P):
+        """Weights and limits of an OptParams (call when they change)."""
+        a_z = float(P.a_z_min) if np.isfinite(P.a_z_min) else 0.0
+        tilt = float(P.tilt_lim) if np.isfinite(P.tilt_lim) else 0.0
+        self.w.assign(np.array([P.w_smooth, P.w_collision * P.lambda_obs, P.w_feasibility, P.d_min + P.margin, P.dt,
+                                P.v_lim, P.a_lim, P.j_lim, a_z, tilt], np.float64))
+        self._flags = (int(np.isfinite(P.a_z_min)), int(np.isfinite(P.tilt_lim)))
+
+    def __call__(self, Q: np.ndarray, free: slice):
+        Q = np.asarray(Q, np.float64).reshape(-1, 3)
+        n = len(Q)
+        self._buffers(n)
+        lo, hi, _ = free.indices(n)
+        key = (lo, hi, self._flags)
+        if key not in self._cmd:  # a recorded launch: Warp's argument packing once, not per call
+            self._cmd[key] = wp.launch(
+                _refine_cost, dim=1, inputs=[self.Q, lo, hi, self.E, self.origin, f64(self.res), f64(self.outside),
+                                             self.w, *self._flags],
+                outputs=[self.parts, self.g], device=self.device, record_cmd=True)
+        if self._views is not None:
+            self._views[0][:] = Q
+        else:
+            self.Q.assign(Q)
+        self._cmd[key].launch()
+        if self._views is not None:
+            p, g = self._views[2], self._views[1].copy()
+        else:
+            p, g = self.parts.numpy(), self.g.numpy()
+        return float(p[0]), g, {"smooth": float(p[1]), "collision": float(p[2]), "feasibility": float(p[3])}
