@@ -126,3 +126,77 @@ def test_guide_path_keeps_the_search_in_its_tube():
     pos = _check_path(r, mm, np.array([25, 15, 3.0]))
     crossing = pos[np.argmin(np.abs(pos[:, 0] - 15))]
     assert crossing[1] > 20  # through the guide's gap, not the near one
+
+
+def test_geodesic_steps_equal_a_dilation_breadth_first_search():
+    """The frontier BFS of EsdfMap.geodesic_steps equals the level-by-level binary dilation
+    (26-neighbourhood) over the free coarse cells it replaced, on random fields and goals."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        shape = tuple(int(v) for v in rng.integers(12, 50, 3))
+        vals = ndimage.uniform_filter(rng.uniform(-1, 3, shape), 5) * 3
+        m = EsdfMap(vals, GridSpec((0.0, 0.0, 0.0), 0.2, shape))
+        goal = rng.uniform(0.2, 1.0, 3) * np.array(shape) * 0.2 * 0.8
+        steps, _ = m.geodesic_steps(goal, 0.5)
+        safe = m.safe_cells(0.5)
+        n = np.array(safe.shape)
+        cn = -(-n // 3)
+        pad = np.zeros(cn * 3, bool)
+        pad[:n[0], :n[1], :n[2]] = safe
+        free = pad.reshape(cn[0], 3, cn[1], 3, cn[2], 3).any(axis=(1, 3, 5))
+        gc = tuple(int(v) for v in m.cell_of(goal.reshape(1, 3))[0][0] // 3)
+        ref = np.full(free.shape, -1, np.int32)
+        if free[gc]:
+            front = np.zeros(free.shape, bool)
+            front[gc] = True
+            seen, k = front.copy(), 0
+            while front.any():
+                ref[front] = k
+                k += 1
+                front = ndimage.binary_dilation(front, structure=np.ones((3, 3, 3), bool)) & free & ~seen
+                seen |= front
+        np.testing.assert_array_equal(steps, ref)
+
+
+def test_expansion_kernel_equals_the_numpy_child_evaluation():
+    """rapid_kernels.kino_expand (what the search runs) gives every child of random nodes
+    the numpy evaluation: speed limit, closed-set cell, sample clearance, guide progress and
+    distance, geodesic bound and reach."""
+    from rapid_app.planning.kinodynamic import _Guide
+    from rapid_kernels.kino_expand import IN_TUBE, REACH, SAFE, V_OK
+
+    sc, m, start, goal = case("forest", 1, 0)
+    a = KinodynamicAstar(m, P)
+    guide = _Guide(np.stack([start, 0.5 * (start + goal) + np.array([0.0, 4.0, 0.0]), goal]))
+    a._geo = m.geodesic_steps(goal, P.d_min)
+    ex = a._expander(guide)
+    rng = np.random.default_rng(2)
+    lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
+    checked = 0
+    for _ in range(60):
+        p = rng.uniform(lo, hi)
+        v = rng.normal(0, 3, 3)
+        s_par = rng.uniform(0, guide.length)
+        win = guide.window(s_par - P.guide_tube, s_par + P.v_max * float(a.tau.max()) + P.guide_tube)
+        flags, k3, p1, v1, s1, lb = (x.copy() for x in ex.expand(p, v, win))
+        U, tau = a.U, a.tau
+        v_ref = v + U * tau[:, None]
+        p_ref = p + v * tau[:, None] + 0.5 * U * tau[:, None] ** 2
+        np.testing.assert_allclose(v1, v_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p1, p_ref, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(flags & V_OK != 0, np.linalg.norm(v_ref, axis=1) <= P.v_max * (1 + 1e-9))
+        np.testing.assert_array_equal(k3, np.floor((p_ref - m.origin) / P.resolution).astype(np.int64))
+        s = (tau[:, None] * a.frac[None])[..., None]
+        pts = p + v * s + 0.5 * U[:, None, :] * s ** 2
+        safe = m.is_safe(pts.reshape(-1, 3), P.d_min).reshape(len(U), a.K).all(1)
+        np.testing.assert_array_equal(flags & SAFE != 0, safe)
+        gd, s_ref = guide.project(p_ref, s_par - P.guide_tube, s_par + P.v_max * float(a.tau.max()) + P.guide_tube)
+        np.testing.assert_array_equal(flags & IN_TUBE != 0, gd <= P.guide_tube)
+        np.testing.assert_array_equal(s1, s_ref)
+        lb_ref, reach = a._length_lb(p_ref)
+        np.testing.assert_array_equal(flags & REACH != 0, reach)
+        np.testing.assert_allclose(lb[reach], lb_ref[reach], rtol=0, atol=1e-12)
+        checked += int(safe.sum())
+    assert checked > 0  # some children were safe (the test saw both outcomes)

@@ -144,17 +144,25 @@ class EsdfMap:
             return self._labels[key]
         steps = np.full(free.shape, -1, np.int32)
         if inside[0] and free[gc]:
-            front = np.zeros(free.shape, bool)
-            front[gc] = True
-            seen = front.copy()
-            st = np.ones((3, 3, 3), bool)
+            # Breadth-first over the frontier's cells only (a binary dilation of the whole
+            # coarse grid per level cost ~6 ms a level, 0.4 s a forest goal).
+            shape = np.array(free.shape)
+            off = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+            off = off[np.abs(off).sum(1) > 0]
+            flat_free = free.ravel()
+            flat_steps = steps.reshape(-1)
+            front = np.array([np.ravel_multi_index(gc, free.shape)])
+            flat_steps[front] = 0
             k = 0
-            while front.any():
-                steps[front] = k
+            while front.size:
                 k += 1
-                nxt = ndimage.binary_dilation(front, structure=st) & free & ~seen
-                seen |= nxt
-                front = nxt
+                c = np.stack(np.unravel_index(front, free.shape), 1)
+                nb = (c[:, None, :] + off[None]).reshape(-1, 3)
+                nb = nb[((nb >= 0) & (nb < shape)).all(1)]
+                fl = np.unique(np.ravel_multi_index(nb.T, free.shape))
+                fl = fl[flat_free[fl] & (flat_steps[fl] < 0)]
+                flat_steps[fl] = k
+                front = fl
         out = (steps, coarse * self.res)
         self._labels[key] = out
         return out

@@ -48,6 +48,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rapid_kernels.kino_expand import ALL_OK, V_OK
+
 from ..config import PlannerConfig
 from .esdf_map import EsdfMap
 
@@ -230,6 +232,12 @@ class _Guide:
         self.length = acc
         self.poly = poly
 
+    def window(self, s_lo: float, s_hi: float):
+        """[i0, i1) of the dense points with s in [s_lo, s_hi] (at least one point)."""
+        i0 = int(np.searchsorted(self.s, s_lo, side="left"))
+        i1 = max(int(np.searchsorted(self.s, s_hi, side="right")), i0 + 1)
+        return min(i0, len(self.s) - 1), min(i1, len(self.s))
+
     def project(self, points, s_lo: float = -math.inf, s_hi: float = math.inf):
         """(distance (M,), arc length (M,)) of the nearest dense point with s in [s_lo, s_hi]."""
         i0 = int(np.searchsorted(self.s, s_lo, side="left"))
@@ -259,6 +267,7 @@ class KinodynamicAstar:
         # consecutive samples in 26-adjacent cells).
         self.K = int(math.ceil(P.v_max * taus.max() / (0.5 * esdf.res))) + 1
         self.frac = np.arange(1, self.K + 1) / self.K
+        self._ex = None  # the expansion kernel's buffers (rapid_kernels.kino_expand), built at first search
 
     # ---- helpers --------------------------------------------------------------------------
     def _safe(self, pts):
@@ -318,6 +327,18 @@ class KinodynamicAstar:
         d2 = ((rest[:, None, :] - pts[None]) ** 2).sum(-1).min(1)
         return bool(np.sqrt(d2).max() <= tube)
 
+    def _expander(self, guide):
+        """The expansion kernel on this search's guide and geodesic steps."""
+        from rapid_kernels.kino_expand import Expander
+
+        if self._ex is None:
+            P = self.p
+            self._ex = Expander(self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
+                                self.map.safe_cells(P.d_min), key_res=P.resolution, v_max=P.v_max,
+                                tube=P.guide_tube)
+        self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo)
+        return self._ex
+
     # ---- search ---------------------------------------------------------------------------
     def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None) -> KinoResult:
         """start, goal (3,) m; v0 (3,) m/s; guide (K, 3) m polyline or None."""
@@ -356,6 +377,7 @@ class KinodynamicAstar:
             i = np.floor((p - org) / res).astype(np.int64)
             return (i[..., 0] * 1000003 + i[..., 1]) * 1000003 + i[..., 2]
 
+        ex = self._expander(guide)
         nodes_p = [start]
         nodes_v = [v0]
         nodes_g = [0.0]
@@ -399,30 +421,24 @@ class KinodynamicAstar:
                 return fail(KinoStatus.BUDGET, f"no path within {P.max_expansions} expansions",
                             expansions=expansions, heuristic_start=h0)
             expansions += 1
-            U, tau = self.U, self.tau
-            v1 = v + U * tau[:, None]
-            ok = np.linalg.norm(v1, axis=1) <= P.v_max * (1 + 1e-9)
-            U, tau, v1 = U[ok], tau[ok], v1[ok]
-            p1 = p + v * tau[:, None] + 0.5 * U * tau[:, None] ** 2
-            keys = key(p1)
+            if guide is not None:
+                win = guide.window(nodes_s[n] - P.guide_tube, nodes_s[n] + ahead)
+            else:
+                win = (0, 0)
+            flags, k3, p1, v1, s1, lb = ex.expand(p, v, win)
+            idx = np.flatnonzero(flags & V_OK)
+            k3 = k3[idx].astype(np.int64)
+            keys = (k3[:, 0] * 1000003 + k3[:, 1]) * 1000003 + k3[:, 2]
             fresh = np.array([int(k) not in closed for k in keys], bool)
             if not fresh.any():
                 continue
-            U, tau, v1, p1, keys = U[fresh], tau[fresh], v1[fresh], p1[fresh], keys[fresh]
-            s = (tau[:, None] * self.frac[None])[..., None]                     # (C, K, 1)
-            pts = p + v * s + 0.5 * U[:, None, :] * s ** 2                       # (C, K, 3)
-            safe = self._safe(pts.reshape(-1, 3)).reshape(len(U), self.K).all(1)
-            if guide is not None:
-                gd, s1 = guide.project(p1, nodes_s[n] - P.guide_tube, nodes_s[n] + ahead)
-                safe &= gd <= P.guide_tube
-            else:
-                s1 = np.zeros(len(p1))
-            lb, reach = self._length_lb(p1)
-            safe &= reach
+            idx, keys = idx[fresh], keys[fresh]
+            safe = (flags[idx] & ALL_OK) == ALL_OK
             if not safe.any():
                 continue
-            U, tau, v1, p1, keys, s1 = U[safe], tau[safe], v1[safe], p1[safe], keys[safe], s1[safe]
-            lb = None if lb is None else lb[safe]
+            idx, keys = idx[safe], keys[safe]
+            U, tau, v1, p1, s1 = self.U[idx], self.tau[idx], v1[idx], p1[idx], s1[idx]
+            lb = lb[idx] if self._geo is not None else None
             g1 = nodes_g[n] + ((U * U).sum(1) + rho) * tau
             h1 = self._h(goal - p1, v1, lb)
             for c in range(len(U)):

@@ -1,0 +1,196 @@
+"""One expansion of the kinodynamic A* (rapid_app.planning.kinodynamic) as a Warp kernel.
+
+A node (p, v) expands into C children, one per motion primitive (input u m/s^2 for tau
+s): p' = p + v tau + u tau^2 / 2, v' = v + u tau. Per child the search needs: the speed
+limit at the end, the closed-set cell key, the clearance of every sample along the
+primitive (the lattice-cell test of EsdfMap.is_safe), the progress along the guide and
+its distance from it, and the geodesic lower bound on the remaining length. In numpy
+those are ~40 small array operations an expansion (~1 ms on the development CPU), most
+of a guided search's time; here they are one launch of C threads in float64 with the
+same formulas. The closed set, the cost-to-come and the admissible heuristic stay in the
+search (numpy), so the search's rules do not change. Host planner: runs on the CPU
+device.
+
+World frame ENU, metres, seconds. Grids follow EsdfMap: lattice cells between voxel
+centres ``origin + (index + 0.5) * res``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+f64 = wp.float64
+
+# out_flags bits
+V_OK = 1       # |v'| <= v_max
+SAFE = 2       # every sample in a safe lattice cell
+IN_TUBE = 4    # within guide_tube of the guide window (always set without a guide)
+REACH = 8      # the geodesic steps reach the end point's coarse cell (always set without)
+
+
+@wp.func
+def _cell(p: wp.vec3d, origin: wp.vec3d, res: wp.float64, nx: int, ny: int, nz: int):
+    """EsdfMap.cell_of: (lattice cell index, inside) of p; (nx, ny, nz) the value grid."""
+    half = f64(0.5)
+    ux = (p[0] - origin[0]) / res - half
+    uy = (p[1] - origin[1]) / res - half
+    uz = (p[2] - origin[2]) / res - half
+    zero = f64(0.0)
+    inside = ux >= zero and uy >= zero and uz >= zero and ux <= f64(nx - 1) and uy <= f64(ny - 1) and \
+        uz <= f64(nz - 1)
+    return wp.vec3i(wp.clamp(int(wp.floor(ux)), 0, nx - 2), wp.clamp(int(wp.floor(uy)), 0, ny - 2),
+                    wp.clamp(int(wp.floor(uz)), 0, nz - 2)), inside
+
+
+@wp.kernel
+def _expand(
+    node: wp.array(dtype=wp.float64),  # p (3), v (3), v_max, key resolution, guide tube, geo coarse cell m
+    window: wp.array(dtype=wp.int32),  # guide window [i0, i1) of the dense points, use_guide, use_geo, coarse
+    U: wp.array(dtype=wp.vec3d),
+    tau: wp.array(dtype=wp.float64),
+    frac: wp.array(dtype=wp.float64),  # sample fractions of tau along a primitive, (K,)
+    key_origin: wp.vec3d,
+    origin: wp.vec3d,
+    res: wp.float64,
+    grid: wp.vec3i,  # value grid (nx, ny, nz); safe cells are (nx-1, ny-1, nz-1)
+    safe: wp.array3d(dtype=wp.uint8),
+    guide_pts: wp.array(dtype=wp.vec3d),
+    guide_s: wp.array(dtype=wp.float64),
+    geo: wp.array3d(dtype=wp.int32),
+    # Out: per child
+    out_p: wp.array(dtype=wp.vec3d),
+    out_v: wp.array(dtype=wp.vec3d),
+    out_key: wp.array(dtype=wp.vec3i),
+    out_s: wp.array(dtype=wp.float64),
+    out_lb: wp.array(dtype=wp.float64),
+    out_flags: wp.array(dtype=wp.int32),
+):
+    c = wp.tid()
+    p = wp.vec3d(node[0], node[1], node[2])
+    v = wp.vec3d(node[3], node[4], node[5])
+    v_max = node[6]
+    kres = node[7]
+    tube = node[8]
+    cm = node[9]
+    u = U[c]
+    t = tau[c]
+    half = f64(0.5)
+    v1 = v + u * t
+    p1 = p + v * t + (half * u) * (t * t)
+    out_p[c] = p1
+    out_v[c] = v1
+    flags = int(0)
+    if wp.length(v1) <= v_max * f64(1.0 + 1e-9):
+        flags = flags | V_OK
+    out_key[c] = wp.vec3i(int(wp.floor((p1[0] - key_origin[0]) / kres)), int(wp.floor((p1[1] - key_origin[1]) / kres)),
+                          int(wp.floor((p1[2] - key_origin[2]) / kres)))
+    ok = bool(True)
+    for k in range(frac.shape[0]):
+        s = t * frac[k]
+        q = p + v * s + (half * u) * (s * s)
+        idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
+        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+            ok = False
+            break
+    if ok:
+        flags = flags | SAFE
+    s1 = f64(0.0)
+    if window[2] != 0:
+        best = f64(1.0e300)
+        for g in range(window[0], window[1]):
+            d = p1 - guide_pts[g]
+            d2 = wp.dot(d, d)
+            if d2 < best:
+                best = d2
+                s1 = guide_s[g]
+        if wp.sqrt(best) <= tube:
+            flags = flags | IN_TUBE
+    else:
+        flags = flags | IN_TUBE
+    out_s[c] = s1
+    lb = f64(0.0)
+    if window[3] != 0:
+        idx, inside = _cell(p1, origin, res, grid[0], grid[1], grid[2])
+        co = window[4]
+        st = geo[idx[0] / co, idx[1] / co, idx[2] / co]
+        if inside and st >= 0:
+            flags = flags | REACH
+        lb = f64(wp.max(st - 2, 0)) * cm
+    else:
+        flags = flags | REACH
+    out_lb[c] = lb
+    out_flags[c] = flags
+
+
+ALL_OK = V_OK | SAFE | IN_TUBE | REACH
+
+
+class Expander:
+    """Buffers and a recorded launch of _expand for one KinodynamicAstar: the C primitives
+    U (C, 3) m/s^2, tau (C,) s, sample fractions frac (K,); the map's origin (3,) m, res m,
+    value grid shape and safe cells (nx-1, ny-1, nz-1) bool at d_min; the closed set's
+    key resolution m, v_max m/s and guide tube m. ``set_search(guide, geo)`` per search
+    (guide: (dense points (G, 3), arc length (G,)) or None; geo: (steps int32, coarse
+    cell m) or None), then ``expand(p, v, window)`` per node -> (flags (C,), key cells
+    (C, 3), p' (C, 3), v' (C, 3), guide progress (C,), length bound (C,)): host views,
+    valid until the next call."""
+
+    def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, key_res: float, v_max: float,
+                 tube: float, device: str = "cpu"):
+        self.device = device
+        C = len(U)
+        self.U = wp.array(np.asarray(U, np.float64), dtype=wp.vec3d, device=device)
+        self.tau = wp.array(np.asarray(tau, np.float64), dtype=wp.float64, device=device)
+        self.frac = wp.array(np.asarray(frac, np.float64), dtype=wp.float64, device=device)
+        self.origin = wp.vec3d(*(float(x) for x in np.asarray(origin, np.float64)))
+        self.res = float(res)
+        self.grid = wp.vec3i(*(int(x) for x in shape))
+        self.safe = wp.array(np.ascontiguousarray(safe, np.uint8), dtype=wp.uint8, device=device)
+        self.node = wp.zeros(10, dtype=wp.float64, device=device)
+        self.win = wp.zeros(5, dtype=wp.int32, device=device)
+        self.out = (wp.zeros(C, dtype=wp.vec3d, device=device), wp.zeros(C, dtype=wp.vec3d, device=device),
+                    wp.zeros(C, dtype=wp.vec3i, device=device), wp.zeros(C, dtype=wp.float64, device=device),
+                    wp.zeros(C, dtype=wp.float64, device=device), wp.zeros(C, dtype=wp.int32, device=device))
+        self.node_np, self.win_np = self.node.numpy(), self.win.numpy()  # CPU: views of the buffers
+        p1, v1, k3, s1, lb, fl = (a.numpy() for a in self.out)
+        self.views = (fl, k3, p1, v1, s1, lb)
+        self.key_res, self.v_max, self.tube = float(key_res), float(v_max), float(tube)
+        self._empty3 = wp.zeros(1, dtype=wp.vec3d, device=device)
+        self._empty1 = wp.zeros(1, dtype=wp.float64, device=device)
+        self._empty_geo = wp.zeros((1, 1, 1), dtype=wp.int32, device=device)
+        self._geo_key = None
+        self._cmd = None
+
+    def set_search(self, guide, geo):
+        if guide is None:
+            gp, gs, use_g = self._empty3, self._empty1, 0
+        else:
+            gp = wp.array(np.ascontiguousarray(guide[0], np.float64), dtype=wp.vec3d, device=self.device)
+            gs = wp.array(np.ascontiguousarray(guide[1], np.float64), dtype=wp.float64, device=self.device)
+            use_g = 1
+        if geo is None:
+            g, cm, use_geo = self._empty_geo, 0.0, 0
+        else:
+            if self._geo_key is None or self._geo_key[0] is not geo[0]:  # one upload per goal
+                self._geo_key = (geo[0], wp.array(np.ascontiguousarray(geo[0], np.int32), dtype=wp.int32,
+                                                  device=self.device))
+            g, cm, use_geo = self._geo_key[1], float(geo[1]), 1
+        coarse = int(round(cm / self.res)) if use_geo else 1
+        self.node_np[6:10] = (self.v_max, self.key_res, self.tube, cm)
+        self.win_np[2:5] = (use_g, use_geo, max(coarse, 1))
+        self._n_guide = 0 if guide is None else len(guide[1])
+        self._cmd = wp.launch(_expand, dim=self.U.shape[0],
+                              inputs=[self.node, self.win, self.U, self.tau, self.frac, self.origin, self.origin,
+                                      f64(self.res), self.grid, self.safe, gp, gs, g],
+                              outputs=list(self.out), device=self.device, record_cmd=True)
+
+    def expand(self, p, v, window):
+        self.node_np[0:3] = p
+        self.node_np[3:6] = v
+        self.win_np[0] = window[0]
+        self.win_np[1] = min(window[1], self._n_guide) if self._n_guide else 0
+        self._cmd.launch()
+        return self.views
