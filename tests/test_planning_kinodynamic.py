@@ -200,3 +200,29 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
         np.testing.assert_allclose(lb[reach], lb_ref[reach], rtol=0, atol=1e-12)
         checked += int(safe.sum())
     assert checked > 0  # some children were safe (the test saw both outcomes)
+
+
+def test_shot_tube_test_equals_the_dense_distance_reference():
+    """_shot_in_tube (k-d trees) decides as the dense distance matrices do, on random
+    guides and shots near and away from them."""
+    from rapid_app.planning.kinodynamic import _Guide
+
+    m = _open_map()
+    a = KinodynamicAstar(m, P)
+    rng = np.random.default_rng(4)
+    outcomes = set()
+    for _ in range(80):
+        poly = np.cumsum(rng.normal(0, 3, (5, 3)), axis=0) + 15
+        g = _Guide(poly)
+        t = np.linspace(0, 1, 60)[:, None]
+        i, j = sorted(rng.choice(len(g.pts), 2, replace=False))
+        pts = g.pts[i] + (g.pts[j] - g.pts[i]) * t + rng.normal(0, rng.uniform(0.1, 2.5), (60, 3))
+        s_par = g.s[i]
+        tube = P.guide_tube
+        d, _ = g.project(pts, s_par - tube)
+        rest = g.pts[g.s >= s_par + tube]
+        want = bool(d.max() <= tube) and (len(rest) == 0 or bool(
+            np.sqrt(((rest[:, None, :] - pts[None]) ** 2).sum(-1).min(1)).max() <= tube))
+        assert a._shot_in_tube(pts, g, s_par) == want
+        outcomes.add(want)
+    assert outcomes == {True, False}

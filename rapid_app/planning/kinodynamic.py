@@ -317,15 +317,19 @@ class KinodynamicAstar:
         sample is within guide_tube of the guide from s_par - tube on, and every guide point
         from s_par + tube on is within guide_tube of the shot, so a shot cannot skip a
         detour of the guide by running near a later part of it."""
+        from scipy.spatial import cKDTree  # nearest points by k-d tree: the dense distance
+        # matrices (hundreds of shot samples x thousands of guide points) took ~17 ms a shot
+
         tube = self.p.guide_tube
-        d, _ = guide.project(pts, s_par - tube)
+        i0 = min(int(np.searchsorted(guide.s, s_par - tube, side="left")), len(guide.s) - 1)
+        d, _ = cKDTree(guide.pts[i0:]).query(pts)
         if d.max() > tube:
             return False
         rest = guide.pts[guide.s >= s_par + tube]
         if len(rest) == 0:
             return True
-        d2 = ((rest[:, None, :] - pts[None]) ** 2).sum(-1).min(1)
-        return bool(np.sqrt(d2).max() <= tube)
+        d, _ = cKDTree(pts).query(rest)
+        return bool(d.max() <= tube)
 
     def _expander(self, guide):
         """The expansion kernel on this search's guide and geodesic steps."""
