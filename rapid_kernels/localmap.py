@@ -26,18 +26,18 @@ from .esdf import ExactEsdf, _is_occ
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.kernel
-def _shift_kernel(
-    dims: wp.vec3i,
-    shift_in: wp.array(dtype=wp.vec3i),
-    # Data in:
-    lo_in: wp.array(dtype=float),
-    obs_in: wp.array(dtype=wp.uint8),
-    # Out:
-    lo_out: wp.array(dtype=float),
-    obs_out: wp.array(dtype=wp.uint8),
-):
-    b, i, j, k = wp.tid()
+def by_rows(device) -> int:
+    """1 on the CPU: the per-voxel kernels of the local maps (here and in wavefront.py) then
+    run a thread per z row (one index decomposition a row instead of four integer divisions
+    a voxel; the same flat order, so the same results; CPU local-fleet update of 16 maps
+    621 -> 252 ms), 0 on CUDA, where a thread per voxel keeps a warp's accesses contiguous."""
+    return int(not str(device).startswith("cuda"))
+
+
+@wp.func
+def _shift_voxel(b: int, i: int, j: int, k: int, dims: wp.vec3i, shift_in: wp.array(dtype=wp.vec3i),
+                 lo_in: wp.array(dtype=float), obs_in: wp.array(dtype=wp.uint8), lo_out: wp.array(dtype=float),
+                 obs_out: wp.array(dtype=wp.uint8)):
     s = shift_in[b]
     si = i + s[0]
     sj = j + s[1]
@@ -50,6 +50,37 @@ def _shift_kernel(
     else:
         lo_out[dst] = 0.0
         obs_out[dst] = wp.uint8(0)
+
+
+@wp.kernel
+def _shift_kernel(
+    dims: wp.vec3i,
+    rows: int,
+    shift_in: wp.array(dtype=wp.vec3i),
+    # Data in:
+    lo_in: wp.array(dtype=float),
+    obs_in: wp.array(dtype=wp.uint8),
+    # Out:
+    lo_out: wp.array(dtype=float),
+    obs_out: wp.array(dtype=wp.uint8),
+):
+    # Thread per voxel (CUDA) or per z row (rows = 1: the CPU), see wavefront.by_rows.
+    tid = wp.tid()
+    nxy = dims[0] * dims[1]
+    if rows != 0:
+        b = tid / nxy
+        q = tid - b * nxy
+        i = q / dims[1]
+        for k in range(dims[2]):
+            _shift_voxel(b, i, q - i * dims[1], k, dims, shift_in, lo_in, obs_in, lo_out, obs_out)
+    else:
+        V = nxy * dims[2]
+        b = tid / V
+        r = tid - b * V
+        i = r / (dims[1] * dims[2])
+        r2 = r - i * dims[1] * dims[2]
+        j = r2 / dims[2]
+        _shift_voxel(b, i, j, r2 - j * dims[2], dims, shift_in, lo_in, obs_in, lo_out, obs_out)
 
 
 @wp.kernel
@@ -144,11 +175,12 @@ def _scatter_windows(
     esdf_out[((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk] = sub_esdf_in[((w * sub[0] + i) * sub[1] + j) * sub[2] + k]
 
 
-def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=None):
+def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=None, rows: int | None = None):
     """Move each map's content by -shift voxels (new[i] = old[i + shift]).
 
     shifts (B, 3) int: the origin moves by +shift * res. Returns (logodds, observed) in
-    new (or ``out``) buffers; shifted-in voxels are UNKNOWN.
+    new (or ``out``) buffers; shifted-in voxels are UNKNOWN. rows: thread per z row (1) or
+    per voxel (0); default ``by_rows(device)``, the same result either way.
     """
     n = batch * int(np.prod(shape))
     if logodds.size != n or observed.size != n:
@@ -156,7 +188,10 @@ def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=Non
     sh = wp.array(np.asarray(shifts, np.int32).reshape(batch, 3), dtype=wp.vec3i, device=device)
     if out is None:
         out = (wp.empty_like(logodds), wp.empty_like(observed))
-    wp.launch(_shift_kernel, dim=(batch,) + tuple(shape), inputs=[wp.vec3i(*shape), sh, logodds, observed],
+    rows = by_rows(device) if rows is None else int(rows)
+    nx, ny, nz = (int(v) for v in shape)
+    wp.launch(_shift_kernel, dim=batch * nx * ny * (1 if rows else nz), inputs=[wp.vec3i(*shape), rows, sh, logodds,
+                                                                               observed],
               outputs=list(out), device=device)
     return out
 

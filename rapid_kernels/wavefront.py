@@ -39,7 +39,7 @@ import numpy as np
 import warp as wp
 
 from .esdf import _is_occ, check_grid_size
-from .localmap import _diff_box
+from .localmap import _diff_box, by_rows
 
 wp.set_module_options({"enable_backward": False})
 
@@ -59,6 +59,15 @@ def _voxel(t: int, dims: wp.vec3i) -> wp.vec4i:
     b = t / V
     r = t - b * V
     return wp.vec4i(b, r / (dims[1] * dims[2]), (r / dims[2]) % dims[1], r % dims[2])
+
+
+@wp.func
+def _row(r: int, dims: wp.vec3i) -> wp.vec3i:
+    """(map, i, j) of z row r (row r holds flat indices r * nz .. r * nz + nz - 1)."""
+    b = r / (dims[0] * dims[1])
+    q = r - b * dims[0] * dims[1]
+    i = q / dims[1]
+    return wp.vec3i(b, i, q - i * dims[1])
 
 
 @wp.func
@@ -186,34 +195,12 @@ def _mark_around(b: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark:
                     nbmark[_flat(b, i + dx, j + dy, k + dz, dims)] = u
 
 
-@wp.kernel
-def _wf_raise(
-    dims: wp.vec3i,
-    total: int,
-    unknown_occupied: int,
-    R: int,
-    nb: int,
-    self_key: int,
-    u: int,
-    stamp: int,
-    # Data in:
-    state_in: wp.array(dtype=wp.uint8),
-    a_lo_in: wp.array(dtype=wp.vec3i),
-    a_hi_in: wp.array(dtype=wp.vec3i),
-    # Out:
-    keys_out: wp.array(dtype=wp.int32),
-    prev_out: wp.array(dtype=wp.uint8),
-    nbmark_out: wp.array(dtype=wp.int32),
-    qmark_out: wp.array(dtype=wp.int32),
-    q_out: wp.array(dtype=wp.int32),
-    cnt_out: wp.array(dtype=wp.int32),
-):
-    t = wp.tid()
-    v4 = _voxel(t, dims)
-    b = v4[0]
-    i = v4[1]
-    j = v4[2]
-    k = v4[3]
+@wp.func
+def _raise_at(t: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, total: int, unknown_occupied: int, R: int,
+              nb: int, self_key: int, u: int, stamp: int, state_in: wp.array(dtype=wp.uint8),
+              a_lo_in: wp.array(dtype=wp.vec3i), a_hi_in: wp.array(dtype=wp.vec3i), keys_out: wp.array(dtype=wp.int32),
+              prev_out: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32),
+              qmark_out: wp.array(dtype=wp.int32), q_out: wp.array(dtype=wp.int32), cnt_out: wp.array(dtype=wp.int32)):
     if not _in_box(i, j, k, a_lo_in[b], a_hi_in[b]):
         return
     cs = int(state_in[t])
@@ -233,6 +220,41 @@ def _wf_raise(
             if not _is_site(int(state_in[_flat(b, si, sj, sk, dims)]), ch, unknown_occupied):
                 keys_out[e] = NOSITE
                 _mark_around(b, i, j, k, dims, u, nbmark_out)
+
+
+@wp.kernel
+def _wf_raise(
+    dims: wp.vec3i,
+    total: int,
+    unknown_occupied: int,
+    R: int,
+    nb: int,
+    self_key: int,
+    u: int,
+    stamp: int,
+    rows: int,
+    # Data in:
+    state_in: wp.array(dtype=wp.uint8),
+    a_lo_in: wp.array(dtype=wp.vec3i),
+    a_hi_in: wp.array(dtype=wp.vec3i),
+    # Out:
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+    nbmark_out: wp.array(dtype=wp.int32),
+    qmark_out: wp.array(dtype=wp.int32),
+    q_out: wp.array(dtype=wp.int32),
+    cnt_out: wp.array(dtype=wp.int32),
+):
+    tid = wp.tid()
+    if rows != 0:
+        v = _row(tid, dims)
+        for k in range(dims[2]):
+            _raise_at(tid * dims[2] + k, v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, stamp,
+                      state_in, a_lo_in, a_hi_in, keys_out, prev_out, nbmark_out, qmark_out, q_out, cnt_out)
+    else:
+        v4 = _voxel(tid, dims)
+        _raise_at(tid, v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, stamp, state_in,
+                  a_lo_in, a_hi_in, keys_out, prev_out, nbmark_out, qmark_out, q_out, cnt_out)
 
 
 @wp.kernel
@@ -316,26 +338,12 @@ def _wf_lower(
                             _push(en, stamp, qmark_out, q_out, cnt_out)
 
 
-@wp.kernel
-def _wf_combine(
-    dims: wp.vec3i,
-    total: int,
-    unknown_occupied: int,
-    nb: int,
-    resolution: float,
-    truncation: float,
-    # Data in:
-    state_in: wp.array(dtype=wp.uint8),
-    keys_in: wp.array(dtype=wp.int32),
-    c_lo_in: wp.array(dtype=wp.vec3i),
-    c_hi_in: wp.array(dtype=wp.vec3i),
-    # Out:
-    esdf_out: wp.array(dtype=float),
-):
-    t = wp.tid()
-    v4 = _voxel(t, dims)
-    b = v4[0]
-    if not _in_box(v4[1], v4[2], v4[3], c_lo_in[b], c_hi_in[b]):
+@wp.func
+def _combine_at(t: int, b: int, i: int, j: int, k: int, total: int, unknown_occupied: int, nb: int,
+                resolution: float, truncation: float, state_in: wp.array(dtype=wp.uint8),
+                keys_in: wp.array(dtype=wp.int32), c_lo_in: wp.array(dtype=wp.vec3i), c_hi_in: wp.array(dtype=wp.vec3i),
+                esdf_out: wp.array(dtype=float)):
+    if not _in_box(i, j, k, c_lo_in[b], c_hi_in[b]):
         return
     d = float(0.0)
     key = int(0)
@@ -353,28 +361,41 @@ def _wf_combine(
 
 
 @wp.kernel
-def _wf_shift(
+def _wf_combine(
     dims: wp.vec3i,
     total: int,
     unknown_occupied: int,
-    R: int,
     nb: int,
-    self_key: int,
-    u: int,
-    # Model:
-    maps_in: wp.array(dtype=wp.int32),
-    shift_in: wp.array(dtype=wp.vec3i),
+    resolution: float,
+    truncation: float,
+    rows: int,
     # Data in:
+    state_in: wp.array(dtype=wp.uint8),
     keys_in: wp.array(dtype=wp.int32),
-    prev_in: wp.array(dtype=wp.uint8),
-    # Out: (n, V) scratch for the rolled maps, and the neighbour flags
-    keys_out: wp.array(dtype=wp.int32),
-    prev_out: wp.array(dtype=wp.uint8),
-    nbmark_out: wp.array(dtype=wp.int32),
+    c_lo_in: wp.array(dtype=wp.vec3i),
+    c_hi_in: wp.array(dtype=wp.vec3i),
+    # Out:
+    esdf_out: wp.array(dtype=float),
 ):
+    tid = wp.tid()
+    if rows != 0:
+        v = _row(tid, dims)
+        for k in range(dims[2]):
+            _combine_at(tid * dims[2] + k, v[0], v[1], v[2], k, total, unknown_occupied, nb, resolution, truncation,
+                        state_in, keys_in, c_lo_in, c_hi_in, esdf_out)
+    else:
+        v4 = _voxel(tid, dims)
+        _combine_at(tid, v4[0], v4[1], v4[2], v4[3], total, unknown_occupied, nb, resolution, truncation, state_in,
+                    keys_in, c_lo_in, c_hi_in, esdf_out)
+
+
+@wp.func
+def _shift_at(w: int, i: int, j: int, k: int, dims: wp.vec3i, total: int, unknown_occupied: int, R: int, nb: int,
+              self_key: int, u: int, maps_in: wp.array(dtype=wp.int32), shift_in: wp.array(dtype=wp.vec3i),
+              keys_in: wp.array(dtype=wp.int32), prev_in: wp.array(dtype=wp.uint8), keys_out: wp.array(dtype=wp.int32),
+              prev_out: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32)):
     # new[i] = old[i + s]. Shifted-in voxels are UNKNOWN; keys whose site left the map are
     # dropped; both flag their neighbourhood for re-seeding.
-    w, i, j, k = wp.tid()
     V = dims[0] * dims[1] * dims[2]
     n = maps_in.shape[0]
     b = maps_in[w]
@@ -408,6 +429,40 @@ def _wf_shift(
             keys_out[ch * n * V + dst] = key
     if lost:
         _mark_around(b, i, j, k, dims, u, nbmark_out)
+
+
+@wp.kernel
+def _wf_shift(
+    dims: wp.vec3i,
+    total: int,
+    unknown_occupied: int,
+    R: int,
+    nb: int,
+    self_key: int,
+    u: int,
+    rows: int,
+    # Model:
+    maps_in: wp.array(dtype=wp.int32),
+    shift_in: wp.array(dtype=wp.vec3i),
+    # Data in:
+    keys_in: wp.array(dtype=wp.int32),
+    prev_in: wp.array(dtype=wp.uint8),
+    # Out: (n, V) scratch for the rolled maps, and the neighbour flags
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+    nbmark_out: wp.array(dtype=wp.int32),
+):
+    # Launched over the n rolled maps' voxels (rows = 0) or z rows (rows = 1, the CPU).
+    tid = wp.tid()
+    if rows != 0:
+        v = _row(tid, dims)
+        for k in range(dims[2]):
+            _shift_at(v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
+                      keys_in, prev_in, keys_out, prev_out, nbmark_out)
+    else:
+        v4 = _voxel(tid, dims)
+        _shift_at(v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
+                  keys_in, prev_in, keys_out, prev_out, nbmark_out)
 
 
 @wp.kernel
@@ -448,7 +503,7 @@ class WavefrontEsdf:
     """
 
     def __init__(self, shape, resolution: float, truncation: float, *, batch: int = 1, device: str = "cpu",
-                 unknown_occupied: bool = False, max_rounds: int | None = None):
+                 unknown_occupied: bool = False, max_rounds: int | None = None, rows: int | None = None):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.res = float(resolution)
@@ -464,6 +519,7 @@ class WavefrontEsdf:
         self.cap = int(math.floor((self.trunc / self.res) ** 2 + 1e-6))
         self.self_key = (self.R << (2 * self.nb)) | (self.R << self.nb) | self.R
         self.device = device
+        self.rows = by_rows(device) if rows is None else int(rows)  # code path only (see localmap.by_rows)
         self.unknown_occupied = bool(unknown_occupied)
         self.V = int(np.prod(self.shape))
         self.total = self.batch * self.V
@@ -496,6 +552,10 @@ class WavefrontEsdf:
     @property
     def dims(self):
         return wp.vec3i(*self.shape)
+
+    def _launch_size(self, maps: int) -> int:
+        """Threads of a per-voxel kernel over ``maps`` maps (a z row each on the CPU)."""
+        return maps * (self.V // self.shape[2] if self.rows else self.V)
 
     def _check(self, state):
         if state.size != self.total:
@@ -533,9 +593,9 @@ class WavefrontEsdf:
                   outputs=[self.keys, self.prev, self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
         lo, hi = self._full_boxes
-        wp.launch(_wf_combine, dim=self.total,
-                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, state,
-                          self.keys, lo, hi], outputs=[self.esdf], device=dev)
+        wp.launch(_wf_combine, dim=self._launch_size(self.batch),
+                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
+                          state, self.keys, lo, hi], outputs=[self.esdf], device=dev)
         self.initialised = True
         self.last_window_voxels = self.total
         return self.total
@@ -548,7 +608,7 @@ class WavefrontEsdf:
             return 0
         dev = self.device
         m = int(rolled.size)
-        args = [self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u]
+        args = [self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u, self.rows]
         if 2 * m > self.batch:
             # Most maps rolled (a moving fleet): one pass over all maps into spare buffers
             # (a plain copy for the maps that did not roll), then swap.
@@ -557,7 +617,7 @@ class WavefrontEsdf:
                                         wp.array(np.arange(self.batch, dtype=np.int32), dtype=wp.int32, device=dev))
             k_s, p_s, maps = self._scratch["all"]
             sh = wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev)
-            wp.launch(_wf_shift, dim=(self.batch,) + self.shape, inputs=args + [maps, sh, self.keys, self.prev],
+            wp.launch(_wf_shift, dim=self._launch_size(self.batch), inputs=args + [maps, sh, self.keys, self.prev],
                       outputs=[k_s, p_s, self.nbmark], device=dev)
             self._scratch["all"] = (self.keys, self.prev, maps)
             self.keys, self.prev = k_s, p_s
@@ -572,7 +632,7 @@ class WavefrontEsdf:
         # Scratch holds n map slots; the kernel indexes the first m with stride m.
         k_s = k_s[: 2 * m * self.V]
         p_s = p_s[: m * self.V]
-        wp.launch(_wf_shift, dim=(m,) + self.shape, inputs=args + [maps, sh, self.keys, self.prev],
+        wp.launch(_wf_shift, dim=self._launch_size(m), inputs=args + [maps, sh, self.keys, self.prev],
                   outputs=[k_s, p_s, self.nbmark], device=dev)
         wp.launch(_wf_unshift, dim=(m, self.V), inputs=[self.V, self.total, maps, k_s, p_s],
                   outputs=[self.keys, self.prev], device=dev)
@@ -602,17 +662,17 @@ class WavefrontEsdf:
                   outputs=[a_lo, a_hi, c_lo, c_hi], device=dev)
         self.stamp += 1
         self.cnt.zero_()
-        wp.launch(_wf_raise, dim=self.total,
+        wp.launch(_wf_raise, dim=self._launch_size(self.batch),
                   inputs=[self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
-                          self.stamp, state, a_lo, a_hi],
+                          self.stamp, self.rows, state, a_lo, a_hi],
                   outputs=[self.keys, self.prev, self.nbmark, self.qmark, self.q[0], self.cnt], device=dev)
         wp.launch(_wf_reseed, dim=self.total, inputs=[self.dims, self.total, self.u, self.stamp, c_lo, c_hi,
                                                       self.nbmark, self.keys],
                   outputs=[self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
-        wp.launch(_wf_combine, dim=self.total,
-                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, state,
-                          self.keys, c_lo, c_hi], outputs=[self.esdf], device=dev)
+        wp.launch(_wf_combine, dim=self._launch_size(self.batch),
+                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
+                          state, self.keys, c_lo, c_hi], outputs=[self.esdf], device=dev)
         lo = c_lo.numpy().astype(np.int64)
         hi = c_hi.numpy().astype(np.int64)
         self.last_window_voxels = int(np.prod(np.maximum(hi - lo, 0), axis=1).sum())

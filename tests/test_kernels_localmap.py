@@ -9,7 +9,8 @@ from rapid_kernels.localmap import IncrementalEsdf, bev_min, shift_maps
 import warp as wp
 
 
-def test_shift_preserves_overlap_and_marks_unknown(device):
+@pytest.mark.parametrize("rows", [0, 1])
+def test_shift_preserves_overlap_and_marks_unknown(device, rows):
     rng = np.random.default_rng(0)
     shape, B = (20, 16, 8), 3
     lo = rng.normal(size=(B,) + shape).astype(np.float32)
@@ -17,7 +18,7 @@ def test_shift_preserves_overlap_and_marks_unknown(device):
     shifts = np.array([[2, -3, 1], [0, 0, 0], [-25, 0, 0]])
     lo_w = wp.array(lo.reshape(-1), dtype=float, device=device)
     obs_w = wp.array(obs.reshape(-1), dtype=wp.uint8, device=device)
-    nlo, nobs = shift_maps(lo_w, obs_w, shifts, shape, B, device=device)
+    nlo, nobs = shift_maps(lo_w, obs_w, shifts, shape, B, device=device, rows=rows)
     nlo = nlo.numpy().reshape((B,) + shape)
     nobs = nobs.numpy().reshape((B,) + shape)
     # new[i] = old[i + s]: overlap copied bit for bit, the rest unknown (0, unobserved).

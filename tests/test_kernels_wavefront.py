@@ -87,13 +87,15 @@ def _numpy_shift(occ, shifts):
     return out
 
 
+@pytest.mark.parametrize("rows", [0, 1])
 @pytest.mark.parametrize("unknown_occupied", [False, True])
-def test_wavefront_follows_rolls(device, unknown_occupied):
+def test_wavefront_follows_rolls(device, unknown_occupied, rows):
+    """rows: a thread per z row (the CPU's code path) or per voxel (CUDA's), both everywhere."""
     rng = np.random.default_rng(6)
     shape, B, res, trunc = (30, 26, 14), 3, 0.2, 1.0
     occ = (rng.random((B,) + shape) < 0.02).astype(np.uint8)
     occ[rng.random((B,) + shape) < 0.2] = UNKNOWN
-    wf = WavefrontEsdf(shape, res, trunc, batch=B, device=device, unknown_occupied=unknown_occupied)
+    wf = WavefrontEsdf(shape, res, trunc, batch=B, device=device, unknown_occupied=unknown_occupied, rows=rows)
     wf.update(_state(occ, device))
     for step in range(5):
         shifts = rng.integers(-3, 4, (B, 3))
