@@ -286,6 +286,9 @@ class _Kernels:
                     paths_out[c, slot, i[1], i[2]] = wp.uint8(x)
                 prev_min = cur_min
 
+        dg = nd // split  # disparities a thread (all of them unless split)
+        vec_dg = wp.types.vector(length=dg, dtype=wp.int32)
+
         def aggregate_otf(
             # Data in: census signatures in the walk frame, flat (pair, b, a), contiguous
             cl_in: wp.array(dtype=wp.uint32),
@@ -310,81 +313,20 @@ class _Kernels:
             # Flat unchecked loads and stores (raw_*) and a branch-free bounds select keep
             # the unrolled step short: Warp's checked 3D indexing cost ~15 instructions a
             # load, and a branch per disparity split the step into 64 basic blocks.
+            # split > 1 (CUDA, planar): a line's D disparities over `split` neighbouring
+            # lanes, D / split each, which trade their edge values L_r(p - r, d -+ 1) and the
+            # step minimum through lane shuffles: fewer registers a thread, split x the
+            # threads, for a GPU the thread-a-line passes leave latency-bound.
             c, t0 = wp.tid()
-            a, da, db, slot = _path_thread(t0, lanes, dirs_in)
-            hw = lanes * steps
-            cbase = c * hw
-            obase = (c * nslots + slot) * nd * hw
-            dstep = oa + ob * lanes  # census index step per disparity
-            prev = vec_nd()
-            prev_min = int(0)
-            for t in range(steps):
-                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
-                pix = a * stride_a + b * stride_b
-                u = a * oa + b * ob
-                ci = cbase + b * lanes + a
-                sl = raw_u32(cl_in, ci)
-                jump = prev_min + p2
-                cur_min = int(1 << 30)
-                left = int(0)
-                ri = ci  # census index of the right pixel p - d, stepped per disparity
-                oi = obase + pix  # planar: output index, stepped by a plane per disparity
-                if wp.static(not planar):
-                    oi = obase + pix * nd
-                for d in range(wp.static(nd)):
-                    here = prev[d]
-                    best = wp.min(here, jump)
-                    if d > 0:
-                        best = wp.min(best, left + p1)
-                    if d < nd - 1:
-                        best = wp.min(best, prev[d + 1] + p1)
-                    ok = u >= d
-                    r = raw_u32(cr_in, wp.where(ok, ri, ci))  # a valid address either way
-                    cd = wp.where(ok, wp.bit_count(sl ^ r), int(CENSUS_MAX))
-                    x = cd + keep * (best - prev_min)
-                    left = here
-                    prev[d] = x
-                    cur_min = wp.min(cur_min, x)
-                    raw_store_u8(paths_out, oi, wp.uint8(x))
-                    ri -= dstep
-                    if wp.static(planar):
-                        oi += hw
-                    else:
-                        oi += 1
-                prev_min = cur_min
-
-        dg = nd // split  # disparities a thread of aggregate_split
-        vec_dg = wp.types.vector(length=dg, dtype=wp.int32)
-
-        def aggregate_split(
-            # Data in: as aggregate_otf
-            cl_in: wp.array(dtype=wp.uint32),
-            cr_in: wp.array(dtype=wp.uint32),
-            lanes: int,
-            steps: int,
-            stride_a: int,
-            stride_b: int,
-            dirs_in: wp.array(dtype=wp.vec3i),
-            oa: int,
-            ob: int,
-            nslots: int,
-            p1: int,
-            p2: int,
-            # Out: flat (pair, nslots, D, pixel) planar volumes, contiguous
-            paths_out: wp.array(dtype=wp.uint8),
-        ):
-            # aggregate_otf with a line's D disparities split over `split` neighbouring
-            # lanes (CUDA only), D / split each: the group trades its edge values
-            # L_r(p - r, d -+ 1) and the step minimum through lane shuffles. Fewer
-            # registers a thread and split x the threads keep more of the GPU busy.
-            c, t0 = wp.tid()
-            g = t0 - (t0 / split) * split  # this lane's disparity group
+            g = int(0)  # this lane's disparity group
+            if wp.static(split > 1):
+                g = t0 - (t0 / split) * split
             a, da, db, slot = _path_thread(t0 / split, lanes, dirs_in)
             hw = lanes * steps
             cbase = c * hw
             d0 = g * dg
-            obase = ((c * nslots + slot) * nd + d0) * hw
-            dstep = oa + ob * lanes
+            obase = (c * nslots + slot) * nd * hw
+            dstep = oa + ob * lanes  # census index step per disparity
             lo_ok = g > 0
             hi_ok = g < split - 1
             prev = vec_dg()
@@ -396,24 +338,29 @@ class _Kernels:
                 ci = cbase + b * lanes + a
                 sl = raw_u32(cl_in, ci)
                 jump = prev_min + p2
-                left = shfl_up1(prev[dg - 1], split)  # L_r(p - r, d0 - 1) of the group below
-                above = shfl_down1(prev[0], split)  # L_r(p - r, d0 + dg) of the group above
+                left = int(0)  # L_r(p - r, d - 1) before this step overwrote it
+                above = int(0)  # L_r(p - r, d0 + dg), the group above's first (split only)
+                if wp.static(split > 1):
+                    left = shfl_up1(prev[dg - 1], split)
+                    above = shfl_down1(prev[0], split)
                 cur_min = int(1 << 30)
-                ri = ci - d0 * dstep
-                oi = obase + pix
+                ri = ci - d0 * dstep  # census index of the right pixel p - d, stepped per disparity
+                oi = obase + d0 * hw + pix  # planar: output index, stepped by a plane per disparity
+                if wp.static(not planar):
+                    oi = obase + pix * nd + d0
                 for j in range(wp.static(dg)):
                     here = prev[j]
                     best = wp.min(here, jump)
                     if j > 0:
                         best = wp.min(best, left + p1)
-                    else:
+                    elif wp.static(split > 1):
                         best = wp.where(lo_ok, wp.min(best, left + p1), best)
                     if j < dg - 1:
                         best = wp.min(best, prev[wp.min(j + 1, dg - 1)] + p1)
-                    else:
+                    elif wp.static(split > 1):
                         best = wp.where(hi_ok, wp.min(best, above + p1), best)
                     ok = u >= d0 + j
-                    r = raw_u32(cr_in, wp.where(ok, ri, ci))
+                    r = raw_u32(cr_in, wp.where(ok, ri, ci))  # a valid address either way
                     cd = wp.where(ok, wp.bit_count(sl ^ r), int(CENSUS_MAX))
                     x = cd + keep * (best - prev_min)
                     left = here
@@ -421,11 +368,15 @@ class _Kernels:
                     cur_min = wp.min(cur_min, x)
                     raw_store_u8(paths_out, oi, wp.uint8(x))
                     ri -= dstep
-                    oi += hw
-                m = int(1)
-                while m < split:  # the step minimum over the group (butterfly)
-                    cur_min = wp.min(cur_min, shfl_xor(cur_min, m, split))
-                    m *= 2
+                    if wp.static(planar):
+                        oi += hw
+                    else:
+                        oi += 1
+                if wp.static(split > 1):
+                    m = int(1)
+                    while m < split:  # the step minimum over the group (butterfly)
+                        cur_min = wp.min(cur_min, shfl_xor(cur_min, m, split))
+                        m *= 2
                 prev_min = cur_min
 
         def wta(
@@ -530,8 +481,7 @@ class _Kernels:
 
         self.cost = make(cost, "cost")
         self.aggregate = make(aggregate, "aggregate")
-        self.aggregate_otf = make(aggregate_otf, "aggregate_otf")
-        self.aggregate_split = make(aggregate_split, f"aggregate_split{split}") if split > 1 else None
+        self.aggregate_otf = make(aggregate_otf, "aggregate_otf" + (f"_split{split}" if split > 1 else ""))
         self.wta = make(wta, "wta")
         # The LR check keeps its loop: unrolled it ran 6.6x slower on an H100 (0.25 vs 0.038
         # ms a pair; it carries no per-disparity registers, only 64 data-dependent loads).
@@ -614,7 +564,7 @@ class Sgm:
         self._dirs_h, self._dirs_v = (wp.array(np.array(g, np.int32), dtype=wp.vec3i, device=device) for g in groups)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
         # split: lanes sharing a path line's disparities (CUDA, planar, costs on the fly;
-        # see _Kernels.aggregate_split); 1 is a thread a line.
+        # see _Kernels.aggregate_otf); 1 is a thread a line.
         self.split = DEFAULT_SPLIT if split is None and cuda and planar and not self.cost_volume and \
             nd % DEFAULT_SPLIT == 0 else int(split or 1)
         if self.split != 1:
@@ -625,7 +575,11 @@ class Sgm:
             if why:
                 raise ValueError(f"Sgm: split={self.split} {why}")
         # unroll: code generation only (same results), default per device, see _Kernels.make
-        self.kernels = _kernels(nd, self.layout, cuda if unroll is None else bool(unroll), self.split)
+        unroll = cuda if unroll is None else bool(unroll)
+        self.kernels = _kernels(nd, self.layout, unroll)
+        # Only the on-the-fly path pass depends on split; kernels compile at first launch,
+        # so the split instance's other kernels are never built.
+        self._otf = _kernels(nd, self.layout, unroll, self.split).aggregate_otf
 
     def volumes(self, k: int | None = None) -> dict:
         """The last chunk's cost (k, H*W, D) uint8, paths (k, 8, H*W, D) uint8 and total
@@ -686,9 +640,8 @@ class Sgm:
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
                     sig, shift = ((cl_t, cr_t), (0, 1)) if horizontal else ((cl, cr), (1, 0))
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
-                    kern, lanes = (kn.aggregate_split, ng * args[0] * self.split) if self.split > 1 else \
-                        (kn.aggregate_otf, ng * args[0])
-                    wp.launch(kern, dim=(k, lanes), inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
+                    wp.launch(self._otf, dim=(k, ng * args[0] * self.split),
+                              inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
                               outputs=[dst.reshape((dst.size,))], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
                 _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)

@@ -129,8 +129,6 @@ class EsdfMap:
         that hold at least one safe cell (-1: not reachable). A coarse cell is free when
         any part of it is, so the free coarse set covers every path the search accepts.
         Cached per (goal cell, threshold)."""
-        from scipy import ndimage
-
         safe = self.safe_cells(threshold)
         n = np.array(safe.shape)
         cn = -(-n // coarse)
