@@ -7,9 +7,10 @@ primitive (the lattice-cell test of EsdfMap.is_safe), the progress along the gui
 its distance from it, and the geodesic lower bound on the remaining length. In numpy
 those are ~40 small array operations an expansion (~1 ms on the development CPU), most
 of a guided search's time; here they are one launch of C threads in float64 with the
-same formulas. The closed set, the cost-to-come and the admissible heuristic stay in the
-search (numpy), so the search's rules do not change. Host planner: runs on the CPU
-device.
+same formulas, and the admissible heuristic at each child (``heuristic_at``: the same
+minimum as the numpy reference, by bisection on the monotone pieces of a quartic instead
+of companion-matrix eigenvalues; tested against it). The closed set and the heap stay in
+the search (Python), so its rules do not change. Host planner: runs on the CPU device.
 
 World frame ENU, metres, seconds. Grids follow EsdfMap: lattice cells between voxel
 centres ``origin + (index + 0.5) * res``.
@@ -45,9 +46,107 @@ def _cell(p: wp.vec3d, origin: wp.vec3d, res: wp.float64, nx: int, ny: int, nz: 
                     wp.clamp(int(wp.floor(uz)), 0, nz - 2)), inside
 
 
+@wp.func
+def _quartic(T: wp.float64, lam: wp.float64, vv: wp.float64, dv: wp.float64, dd: wp.float64) -> wp.float64:
+    """f(T) = lam T^4 - 3 vv T^2 + 12 dv T - 9 dd, T^4 times dJ/dT (see heuristic)."""
+    T2 = T * T
+    return lam * T2 * T2 - f64(3.0) * vv * T2 + f64(12.0) * dv * T - f64(9.0) * dd
+
+
+@wp.func
+def _dquartic(T: wp.float64, lam: wp.float64, vv: wp.float64, dv: wp.float64) -> wp.float64:
+    return f64(4.0) * lam * T * T * T - f64(6.0) * vv * T + f64(12.0) * dv
+
+
+@wp.func
+def _root_f(lo: wp.float64, hi: wp.float64, lam: wp.float64, vv: wp.float64, dv: wp.float64, dd: wp.float64,
+            deriv: int) -> wp.float64:
+    """The root of f (deriv 0) or f' (deriv 1) in [lo, hi], where it is monotone and changes
+    sign: bisection to the float64 limit (deterministic, no derivative division)."""
+    flo = f64(0.0)
+    if deriv == 0:
+        flo = _quartic(lo, lam, vv, dv, dd)
+    else:
+        flo = _dquartic(lo, lam, vv, dv)
+    for _it in range(200):
+        mid = f64(0.5) * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        fm = f64(0.0)
+        if deriv == 0:
+            fm = _quartic(mid, lam, vv, dv, dd)
+        else:
+            fm = _dquartic(mid, lam, vv, dv)
+        if (fm < f64(0.0)) == (flo < f64(0.0)):
+            lo = mid
+            flo = fm
+        else:
+            hi = mid
+    return f64(0.5) * (lo + hi)
+
+
+@wp.func
+def _cost_to_go(d: wp.vec3d, v: wp.vec3d, T: wp.float64, rho: wp.float64) -> wp.float64:
+    e = d - v * T
+    return f64(3.0) * wp.dot(e, e) / (T * T * T) + rho * T
+
+
+@wp.func
+def heuristic_at(d: wp.vec3d, v: wp.vec3d, rho: wp.float64, v_max: wp.float64, length_lb: wp.float64) -> wp.float64:
+    """rapid_app.planning.kinodynamic.heuristic for one (d, v): min over T >= t_lb of
+    J(T) = 3 |d - v T|^2 / T^3 + rho T, t_lb = max(|d|, length_lb) / v_max. The minimum is
+    at t_lb or at a root of f = T^4 J' where f turns from - to + (a local minimum of J).
+    f(0) = -9 |d|^2 <= 0 and f'' vanishes once on T > 0 (at Ti = sqrt(vv / (2 rho))), so
+    f' has at most two positive roots a1 < Ti < a2 and f is monotone between them: each
+    of the (at most three) pieces holds at most one root, found by bisection. numpy finds
+    the same roots as eigenvalues of the companion matrix."""
+    dd = wp.dot(d, d)
+    dv = wp.dot(d, v)
+    vv = wp.dot(v, v)
+    zero = f64(0.0)
+    if dd < f64(1e-18):
+        return wp.sqrt(f64(3.0) * rho * vv) * f64(2.0)
+    t_lb = wp.max(wp.sqrt(dd), length_lb) / v_max
+    best = f64(1.0e300)
+    if t_lb > zero:
+        best = _cost_to_go(d, v, t_lb, rho)
+    # Bounds on every positive root (Cauchy): of f and of f'.
+    bf = f64(1.0) + wp.max(f64(3.0) * vv, wp.max(f64(12.0) * wp.abs(dv), f64(9.0) * dd)) / rho
+    ti = wp.sqrt(vv / (f64(2.0) * rho))
+    # Break points of f's monotone pieces: 0, a1, a2, bf.
+    a1 = zero
+    a2 = zero
+    if _dquartic(ti, rho, vv, dv) < zero:
+        bd = f64(1.0) + wp.max(f64(6.0) * vv, f64(12.0) * wp.abs(dv)) / (f64(4.0) * rho)
+        a2 = _root_f(ti, wp.max(bd, ti), rho, vv, dv, dd, 1)
+        if dv > zero:
+            a1 = _root_f(zero, ti, rho, vv, dv, dd, 1)
+    for piece in range(3):
+        lo = zero
+        hi = bf
+        if piece == 0:
+            hi = wp.where(a1 > zero, a1, wp.where(a2 > zero, a2, bf))
+        elif piece == 1:
+            lo = a1
+            hi = a2
+            if a1 <= zero:
+                lo = hi  # no middle piece without a1
+        else:
+            lo = wp.where(a2 > zero, a2, bf)
+        if hi > lo:
+            flo = _quartic(lo, rho, vv, dv, dd)
+            fhi = _quartic(hi, rho, vv, dv, dd)
+            if flo < zero and fhi >= zero:  # f turns - to +: a local minimum of J
+                r = _root_f(lo, hi, rho, vv, dv, dd, 0)
+                if r >= t_lb and r > zero:
+                    best = wp.min(best, _cost_to_go(d, v, r, rho))
+    return best
+
+
 @wp.kernel
 def _expand(
-    node: wp.array(dtype=wp.float64),  # p (3), v (3), v_max, key resolution, guide tube, geo coarse cell m
+    node: wp.array(dtype=wp.float64),  # p (3), v (3), v_max, key resolution, guide tube, geo coarse cell m,
+    # goal (3), lambda_time
     window: wp.array(dtype=wp.int32),  # guide window [i0, i1) of the dense points, use_guide, use_geo, coarse
     U: wp.array(dtype=wp.vec3d),
     tau: wp.array(dtype=wp.float64),
@@ -66,6 +165,7 @@ def _expand(
     out_key: wp.array(dtype=wp.vec3i),
     out_s: wp.array(dtype=wp.float64),
     out_lb: wp.array(dtype=wp.float64),
+    out_h: wp.array(dtype=wp.float64),
     out_flags: wp.array(dtype=wp.int32),
 ):
     c = wp.tid()
@@ -122,6 +222,9 @@ def _expand(
     else:
         flags = flags | REACH
     out_lb[c] = lb
+    # The admissible heuristic (unweighted) at the child, with the geodesic bound if any.
+    goal = wp.vec3d(node[10], node[11], node[12])
+    out_h[c] = heuristic_at(goal - p1, v1, node[13], v_max, lb)
     out_flags[c] = flags
 
 
@@ -135,8 +238,8 @@ class Expander:
     key resolution m, v_max m/s and guide tube m. ``set_search(guide, geo)`` per search
     (guide: (dense points (G, 3), arc length (G,)) or None; geo: (steps int32, coarse
     cell m) or None), then ``expand(p, v, window)`` per node -> (flags (C,), key cells
-    (C, 3), p' (C, 3), v' (C, 3), guide progress (C,), length bound (C,)): host views,
-    valid until the next call."""
+    (C, 3), p' (C, 3), v' (C, 3), guide progress (C,), length bound (C,), unweighted
+    heuristic (C,)): host views, valid until the next call."""
 
     def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, key_res: float, v_max: float,
                  tube: float, device: str = "cpu"):
@@ -149,14 +252,15 @@ class Expander:
         self.res = float(res)
         self.grid = wp.vec3i(*(int(x) for x in shape))
         self.safe = wp.array(np.ascontiguousarray(safe, np.uint8), dtype=wp.uint8, device=device)
-        self.node = wp.zeros(10, dtype=wp.float64, device=device)
+        self.node = wp.zeros(14, dtype=wp.float64, device=device)
         self.win = wp.zeros(5, dtype=wp.int32, device=device)
         self.out = (wp.zeros(C, dtype=wp.vec3d, device=device), wp.zeros(C, dtype=wp.vec3d, device=device),
                     wp.zeros(C, dtype=wp.vec3i, device=device), wp.zeros(C, dtype=wp.float64, device=device),
-                    wp.zeros(C, dtype=wp.float64, device=device), wp.zeros(C, dtype=wp.int32, device=device))
+                    wp.zeros(C, dtype=wp.float64, device=device), wp.zeros(C, dtype=wp.float64, device=device),
+                    wp.zeros(C, dtype=wp.int32, device=device))
         self.node_np, self.win_np = self.node.numpy(), self.win.numpy()  # CPU: views of the buffers
-        p1, v1, k3, s1, lb, fl = (a.numpy() for a in self.out)
-        self.views = (fl, k3, p1, v1, s1, lb)
+        p1, v1, k3, s1, lb, h, fl = (a.numpy() for a in self.out)
+        self.views = (fl, k3, p1, v1, s1, lb, h)
         self.key_res, self.v_max, self.tube = float(key_res), float(v_max), float(tube)
         self._empty3 = wp.zeros(1, dtype=wp.vec3d, device=device)
         self._empty1 = wp.zeros(1, dtype=wp.float64, device=device)
@@ -164,7 +268,10 @@ class Expander:
         self._geo_key = None
         self._cmd = None
 
-    def set_search(self, guide, geo):
+    def set_search(self, guide, geo, goal, rho: float):
+        """goal (3,) m and lambda_time rho of the heuristic; guide and geo as the class says."""
+        self.node_np[10:13] = np.asarray(goal, np.float64).reshape(3)
+        self.node_np[13] = float(rho)
         if guide is None:
             gp, gs, use_g = self._empty3, self._empty1, 0
         else:

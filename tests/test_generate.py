@@ -149,8 +149,9 @@ def _processes_with(mark: bytes) -> list:
 
 def test_killed_generate_resumes_to_the_uninterrupted_dataset(tmp_path):
     """SIGKILL a run at several points, rerun until it finishes: the dataset equals an
-    uninterrupted run's, episode for episode and array for array, and no planning worker
-    outlives a kill."""
+    uninterrupted run's, episode for episode and array for array (the killed runs spill
+    their records to scratch files, the reference keeps them in memory), and no planning
+    worker outlives a kill."""
     import signal
     import time
 
@@ -169,9 +170,12 @@ def test_killed_generate_resumes_to_the_uninterrupted_dataset(tmp_path):
     kills = 0
     mark = f"RAPID_TEST_RUN={uuid.uuid4().hex}".encode()
     env = dict(os.environ, RAPID_TEST_RUN=mark.split(b"=")[1].decode())
+    # The killed runs also spill every fleet's image fields to scratch files (spill_gb=0):
+    # a kill leaves them behind, the next run clears them, and the dataset equals the
+    # in-memory reference's.
     for delay in (5.0, 12.0, 19.0):
-        p = subprocess.Popen(cmd + [str(out), "--set", "generate.plan_workers=2"], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=env)
+        p = subprocess.Popen(cmd + [str(out), "--set", "generate.plan_workers=2", "--set", "generate.spill_gb=0"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         time.sleep(delay)
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
@@ -179,9 +183,10 @@ def test_killed_generate_resumes_to_the_uninterrupted_dataset(tmp_path):
         p.wait()
         time.sleep(1.0)
         assert not _processes_with(mark), "a planning worker outlived its killed generate"
-    r = subprocess.run(cmd + [str(out)], capture_output=True, text=True, timeout=900)
+    r = subprocess.run(cmd + [str(out), "--set", "generate.spill_gb=0"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     assert kills >= 2
+    assert not (out / "scratch").exists()  # removed at the end of the finished run
     a, b = _episodes(ref), _episodes(out)
     assert sorted(a) == sorted(b) and len(a) >= 1
     for ep_id in a:

@@ -163,7 +163,7 @@ def test_geodesic_steps_equal_a_dilation_breadth_first_search():
 def test_expansion_kernel_equals_the_numpy_child_evaluation():
     """rapid_kernels.kino_expand (what the search runs) gives every child of random nodes
     the numpy evaluation: speed limit, closed-set cell, sample clearance, guide progress and
-    distance, geodesic bound and reach."""
+    distance, geodesic bound and reach, and the heuristic there."""
     from rapid_app.planning.kinodynamic import _Guide
     from rapid_kernels.kino_expand import IN_TUBE, REACH, SAFE, V_OK
 
@@ -171,7 +171,7 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
     a = KinodynamicAstar(m, P)
     guide = _Guide(np.stack([start, 0.5 * (start + goal) + np.array([0.0, 4.0, 0.0]), goal]))
     a._geo = m.geodesic_steps(goal, P.d_min)
-    ex = a._expander(guide)
+    ex = a._expander(guide, goal)
     rng = np.random.default_rng(2)
     lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
     checked = 0
@@ -180,7 +180,7 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
         v = rng.normal(0, 3, 3)
         s_par = rng.uniform(0, guide.length)
         win = guide.window(s_par - P.guide_tube, s_par + P.v_max * float(a.tau.max()) + P.guide_tube)
-        flags, k3, p1, v1, s1, lb = (x.copy() for x in ex.expand(p, v, win))
+        flags, k3, p1, v1, s1, lb, h = (x.copy() for x in ex.expand(p, v, win))
         U, tau = a.U, a.tau
         v_ref = v + U * tau[:, None]
         p_ref = p + v * tau[:, None] + 0.5 * U * tau[:, None] ** 2
@@ -198,6 +198,8 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
         lb_ref, reach = a._length_lb(p_ref)
         np.testing.assert_array_equal(flags & REACH != 0, reach)
         np.testing.assert_allclose(lb[reach], lb_ref[reach], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(h[reach], heuristic(goal - p_ref, v_ref, P.lambda_time, P.v_max, lb_ref)[reach],
+                                   rtol=1e-9)
         checked += int(safe.sum())
     assert checked > 0  # some children were safe (the test saw both outcomes)
 
@@ -226,3 +228,33 @@ def test_shot_tube_test_equals_the_dense_distance_reference():
         assert a._shot_in_tube(pts, g, s_par) == want
         outcomes.add(want)
     assert outcomes == {True, False}
+
+
+def test_kernel_heuristic_equals_the_numpy_reference():
+    """kino_expand.heuristic_at (what the search runs) equals heuristic() on random
+    offsets and velocities, with and without a geodesic length bound, including a goal
+    reached (d = 0), velocities toward and away from the goal and the three-root case."""
+    import warp as wp
+
+    from rapid_kernels.kino_expand import heuristic_at
+
+    @wp.kernel
+    def _h(d: wp.array(dtype=wp.vec3d), v: wp.array(dtype=wp.vec3d), lb: wp.array(dtype=wp.float64),
+           rho: wp.float64, vmax: wp.float64, out: wp.array(dtype=wp.float64)):
+        i = wp.tid()
+        out[i] = heuristic_at(d[i], v[i], rho, vmax, lb[i])
+
+    rng = np.random.default_rng(11)
+    M = 4000
+    scale = rng.choice([0.01, 0.3, 3.0, 30.0], (M, 1))
+    d = rng.normal(0, 1, (M, 3)) * scale
+    v = rng.normal(0, 1, (M, 3)) * rng.choice([0.0, 0.5, 3.0, 8.0], (M, 1))
+    d[:5] = 0.0  # at the goal
+    v[5:40] = -d[5:40] / np.linalg.norm(d[5:40], axis=1, keepdims=True) * 6.0  # flying away
+    lb = np.where(rng.random(M) < 0.5, np.linalg.norm(d, axis=1) * rng.uniform(1.0, 3.0, M), 0.0)
+    for rho in (0.5, 10.0, 100.0):
+        out = wp.zeros(M, dtype=wp.float64, device="cpu")
+        wp.launch(_h, dim=M, inputs=[wp.array(d, dtype=wp.vec3d), wp.array(v, dtype=wp.vec3d),
+                                     wp.array(lb, dtype=wp.float64), rho, P.v_max], outputs=[out], device="cpu")
+        ref = heuristic(d, v, rho, P.v_max, lb)
+        np.testing.assert_allclose(out.numpy(), ref, rtol=1e-9, atol=1e-12)

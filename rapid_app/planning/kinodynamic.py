@@ -331,7 +331,7 @@ class KinodynamicAstar:
         d, _ = cKDTree(pts).query(rest)
         return bool(d.max() <= tube)
 
-    def _expander(self, guide):
+    def _expander(self, guide, goal):
         """The expansion kernel on this search's guide and geodesic steps."""
         from rapid_kernels.kino_expand import Expander
 
@@ -340,7 +340,7 @@ class KinodynamicAstar:
             self._ex = Expander(self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
                                 self.map.safe_cells(P.d_min), key_res=P.resolution, v_max=P.v_max,
                                 tube=P.guide_tube)
-        self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo)
+        self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo, goal, self.p.lambda_time)
         return self._ex
 
     # ---- search ---------------------------------------------------------------------------
@@ -381,7 +381,7 @@ class KinodynamicAstar:
             i = np.floor((p - org) / res).astype(np.int64)
             return (i[..., 0] * 1000003 + i[..., 1]) * 1000003 + i[..., 2]
 
-        ex = self._expander(guide)
+        ex = self._expander(guide, goal)
         nodes_p = [start]
         nodes_v = [v0]
         nodes_g = [0.0]
@@ -429,7 +429,7 @@ class KinodynamicAstar:
                 win = guide.window(nodes_s[n] - P.guide_tube, nodes_s[n] + ahead)
             else:
                 win = (0, 0)
-            flags, k3, p1, v1, s1, lb = ex.expand(p, v, win)
+            flags, k3, p1, v1, s1, lb, hk = ex.expand(p, v, win)
             idx = np.flatnonzero(flags & V_OK)
             k3 = k3[idx].astype(np.int64)
             keys = (k3[:, 0] * 1000003 + k3[:, 1]) * 1000003 + k3[:, 2]
@@ -441,10 +441,8 @@ class KinodynamicAstar:
             if not safe.any():
                 continue
             idx, keys = idx[safe], keys[safe]
-            U, tau, v1, p1, s1 = self.U[idx], self.tau[idx], v1[idx], p1[idx], s1[idx]
-            lb = lb[idx] if self._geo is not None else None
+            U, tau, v1, p1, s1, h1 = self.U[idx], self.tau[idx], v1[idx], p1[idx], s1[idx], hk[idx]
             g1 = nodes_g[n] + ((U * U).sum(1) + rho) * tau
-            h1 = self._h(goal - p1, v1, lb)
             for c in range(len(U)):
                 kc = int(keys[c])
                 if g1[c] >= best.get(kc, math.inf):
