@@ -210,4 +210,5 @@ generate:
   cycle_families: false
   drones: 64
   plan_workers: -1
+  spill_gb: -1.0
   expert_map_depth: analytic

@@ -223,8 +223,12 @@ def cmd_generate(args) -> int:
     except DatasetError as e:
         raise UsageError(str(e)) from None
     except OSError as e:  # full disk, lost permissions: finished shards are untouched
+        import errno
+
+        hint = (" once there is space (a fleet's scratch records need up to generate.drones x timeout steps x ~105 "
+                "kB; fewer drones need less)") if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else ""
         print(f"rapid-app: error: cannot write the dataset in {out!r}: {e.strerror or e}; finished shards are intact "
-              f"and running the same command again resumes", file=sys.stderr, flush=True)
+              f"and running the same command again resumes{hint}", file=sys.stderr, flush=True)
         # Leave at once: with the disk still full, library teardown (HDF5 closing its
         # handles) can itself fail and crash, and everything on disk is already consistent.
         sys.stdout.flush()

@@ -478,6 +478,8 @@ def _validate_cross(cfg: Config):
             raise ConfigError(f"scenes.{name}: {s!r}: side L must be in [40, 1000] m (layouts need room)")
         if s[2] < 6.0 or s[2] > 100.0:
             raise ConfigError(f"scenes.{name}: {s!r}: height must be in [6, 100] m")
+    if -1.0 < cfg.generate.spill_gb < 0.0:
+        raise ConfigError(f"generate.spill_gb: {cfg.generate.spill_gb!r}: use -1 (a quarter of memory) or a size >= 0")
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")

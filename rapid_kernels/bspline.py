@@ -195,16 +195,26 @@ def fit(points, dt: float, *, start_vel=None, start_acc=None, end_vel=None, end_
     w = np.concatenate(wts)
     C = np.concatenate(coefs) * w[:, None]
     y = np.concatenate(rhs) * w[:, None]
-    # Least squares through the normal equations, which are banded (bandwidth 2: rows
-    # touch three consecutive control points): a banded Cholesky is O(n), where a dense
-    # lstsq of the (2n, n) system took ~40 ms at n = 300 (same solution to ~1e-10 m).
-    band = np.zeros((3, n))  # lower form: band[k, j] = N[j + k, j]
-    b = np.zeros((n, 3))
-    for a in range(3):
-        np.add.at(b, i0 + a, C[:, a:a + 1] * y)
-        for c in range(a, 3):
-            np.add.at(band[c - a], i0 + a, C[:, a] * C[:, c])
-    from scipy.linalg import cho_solve_banded, cholesky_banded
+    if all(x is not None for x in (start_vel, start_acc, end_vel, end_acc)):
+        # With both ends' velocity and acceleration (every caller's case) the system is well
+        # conditioned and its normal equations are banded (bandwidth 2: rows touch three
+        # consecutive control points): a banded Cholesky is O(n), where the dense lstsq of
+        # the (2n, n) system took ~40 ms at n = 300 (same solution to 2e-7 m, dt 0.01-1 s).
+        # Without them, squaring the condition number would cost accuracy: dense lstsq.
+        from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
-    q = cho_solve_banded((cholesky_banded(band, lower=True), True), b)
+        band = np.zeros((3, n))  # lower form: band[k, j] = N[j + k, j]
+        b = np.zeros((n, 3))
+        for a in range(3):
+            np.add.at(b, i0 + a, C[:, a:a + 1] * y)
+            for c in range(a, 3):
+                np.add.at(band[c - a], i0 + a, C[:, a] * C[:, c])
+        try:
+            return cho_solve_banded((cholesky_banded(band, lower=True), True), b)
+        except LinAlgError:
+            pass
+    A = np.zeros((len(i0), n))
+    for a in range(3):
+        A[np.arange(len(i0)), i0 + a] = C[:, a]
+    q, *_ = np.linalg.lstsq(A, y, rcond=None)
     return q

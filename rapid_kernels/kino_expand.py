@@ -243,6 +243,9 @@ class Expander:
 
     def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, key_res: float, v_max: float,
                  tube: float, device: str = "cpu"):
+        if not str(device).startswith("cpu"):
+            # The search fills the node buffers through host views, which only CPU arrays share.
+            raise ValueError(f"Expander: device {device!r}: the kinodynamic search's kernel runs on the CPU only")
         self.device = device
         C = len(U)
         self.U = wp.array(np.asarray(U, np.float64), dtype=wp.vec3d, device=device)

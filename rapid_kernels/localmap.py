@@ -64,7 +64,7 @@ def _shift_kernel(
     lo_out: wp.array(dtype=float),
     obs_out: wp.array(dtype=wp.uint8),
 ):
-    # Thread per voxel (CUDA) or per z row (rows = 1: the CPU), see wavefront.by_rows.
+    # Thread per voxel (CUDA) or per z row (rows = 1: the CPU), see by_rows.
     tid = wp.tid()
     nxy = dims[0] * dims[1]
     if rows != 0:

@@ -44,11 +44,14 @@ def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
 
 # Warp-lane shuffles within segments of w lanes (CUDA only: the CPU runs a thread at a
 # time, so there is nothing to exchange; kernels using these are CUDA specialisations,
-# see sgm._Kernels.aggregate_split, tested against the reference on CUDA). The mask is
-# the active lanes: a launch's last warp may be partial, its segments whole.
+# see sgm._Kernels.aggregate_otf with split > 1). The mask is this lane's own segment of
+# w lanes (w a power of two below 32; Warp launches 1D blocks, so the lane is threadIdx.x
+# mod 32): every lane of a segment runs the same shuffle, a launch's last warp may be
+# partial but its segments are whole, and __activemask() would not promise that lanes
+# split by an earlier branch have reconverged.
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __shfl_up_sync(__activemask(), v, 1, w);
+return __shfl_up_sync(((1u << w) - 1u) << ((threadIdx.x & 31u) & ~(unsigned(w) - 1u)), v, 1, w);
 #else
 return v;
 #endif
@@ -60,7 +63,7 @@ def shfl_up1(v: int, w: int) -> int:
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __shfl_down_sync(__activemask(), v, 1, w);
+return __shfl_down_sync(((1u << w) - 1u) << ((threadIdx.x & 31u) & ~(unsigned(w) - 1u)), v, 1, w);
 #else
 return v;
 #endif
@@ -72,7 +75,7 @@ def shfl_down1(v: int, w: int) -> int:
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
-return __shfl_xor_sync(__activemask(), v, m, w);
+return __shfl_xor_sync(((1u << w) - 1u) << ((threadIdx.x & 31u) & ~(unsigned(w) - 1u)), v, m, w);
 #else
 return v;
 #endif

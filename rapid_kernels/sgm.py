@@ -51,6 +51,8 @@ INVALID = -1.0
 CENSUS_MAX = 24  # bits in a 5x5 census signature (centre excluded)
 # (du, dv) of the 8 aggregation directions; the index is the path volume's slot.
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1))
+# The planar layout's transposed horizontal volume holds slots 0-1 (Sgm.paths_t).
+assert [s for s, (du, dv) in enumerate(DIRECTIONS) if dv == 0] == [0, 1]
 
 
 @dataclass(frozen=True)
@@ -566,7 +568,7 @@ class Sgm:
         # split: lanes sharing a path line's disparities (CUDA, planar, costs on the fly;
         # see _Kernels.aggregate_otf); 1 is a thread a line.
         self.split = DEFAULT_SPLIT if split is None and cuda and planar and not self.cost_volume and \
-            nd % DEFAULT_SPLIT == 0 else int(split or 1)
+            nd % DEFAULT_SPLIT == 0 else int(1 if split is None else split)
         if self.split != 1:
             why = ("must be 1, 2, 4, 8 or 16" if self.split not in (1, 2, 4, 8, 16) else
                    f"must divide num_disp = {nd}" if nd % self.split else

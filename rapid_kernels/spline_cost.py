@@ -192,18 +192,22 @@ def _refine_cost(
 class SplineCost:
     """Cost and gradient of eq. 10 on one ESDF (values (nx, ny, nz) float64 m, origin (3,)
     m, res m, ``outside`` m), for control points of n rows with ``free`` rows in the
-    collision term. ``__call__(Q, weights)`` -> (J, grad (n, 3), parts dict); weights as
-    :class:`rapid_app.planning.bspline_opt.OptParams`. Buffers are reused while n stays."""
+    collision term. ``set_params(P)`` takes the weights and limits of an
+    :class:`rapid_app.planning.bspline_opt.OptParams`; ``__call__(Q (n, 3) m, free slice)``
+    -> (J, grad (n, 3), parts dict). Buffers are reused while n stays."""
 
     def __init__(self, values, origin, res: float, outside: float = -1.0, *, device: str = "cpu"):
         self.device = device
-        self.E = wp.array(np.ascontiguousarray(values, np.float64), dtype=wp.float64, device=device)
+        # On the CPU the kernel reads the map's own float64 values (no second copy per map).
+        self.E = wp.array(np.ascontiguousarray(values, np.float64), dtype=wp.float64, device=device,
+                          copy=not str(device).startswith("cpu"))
         self.origin = wp.vec3d(*(float(v) for v in np.asarray(origin, np.float64).reshape(3)))
         self.res = float(res)
         self.outside = float(outside)
         self.w = wp.zeros(10, dtype=wp.float64, device=device)
         self.parts = wp.zeros(4, dtype=wp.float64, device=device)
         self._n = -1
+        self._flags = None
 
     def _buffers(self, n: int):
         if n != self._n:
@@ -225,6 +229,8 @@ class SplineCost:
         self._flags = (int(np.isfinite(P.a_z_min)), int(np.isfinite(P.tilt_lim)))
 
     def __call__(self, Q: np.ndarray, free: slice):
+        if self._flags is None:
+            raise RuntimeError("SplineCost: call set_params(OptParams) before evaluating")
         Q = np.asarray(Q, np.float64).reshape(-1, 3)
         n = len(Q)
         self._buffers(n)

@@ -15,6 +15,15 @@ def test_yaml_defaults_equal_dataclass_defaults():
     assert to_dict(load_config()) == to_dict(Config())
     # The repo copy and the packaged copy are the same file content.
     assert (ROOT / "configs/default.yaml").read_text() == (ROOT / "rapid_app/configs/default.yaml").read_text()
+    # ... and it names every key (a key left out would silently take the dataclass default).
+
+    def keys(d, prefix=""):
+        return {k for name, v in d.items() for k in (keys(v, f"{prefix}{name}.") if isinstance(v, dict) and v and
+                                                   prefix != "scenes.families." and name != "families"
+                                                   else {f"{prefix}{name}"})}
+
+    written = yaml.safe_load((ROOT / "configs/default.yaml").read_text())
+    assert keys(written) == keys(to_dict(Config()))
 
 
 def test_spec_table_values():

@@ -90,7 +90,7 @@ def two_map_flight(two_plans):
 def test_spilled_records_equal_the_in_memory_flight(two_plans, two_map_flight, tmp_path):
     """With the image fields spilled to scratch files (a 0-byte budget) the same fleet
     logs the same episodes, array for array; the spilled fields come back as read-only
-    maps and the scratch files are gone once fly returns."""
+    maps and the scratch folder holds no file (unlinked at creation)."""
     from rapid_app.pipeline.loop import fly
     from rapid_app.pipeline.run import schema_for
     from rapid_app.pipeline.spill import SPILL_FIELDS
@@ -102,7 +102,7 @@ def test_spilled_records_equal_the_in_memory_flight(two_plans, two_map_flight, t
         assert a.meta == b.meta and sorted(a.steps) == sorted(b.steps)
         for k in a.steps:
             np.testing.assert_array_equal(a.steps[k], b.steps[k], err_msg=k)
-            assert isinstance(b.steps[k], np.memmap) == (k in SPILL_FIELDS)
+            assert b.steps[k].flags.writeable == (k not in SPILL_FIELDS)
 
 
 def test_two_map_fleet_logs_each_episode_in_its_own_map(two_plans, two_map_flight):

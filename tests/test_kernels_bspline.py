@@ -2,6 +2,7 @@
 finite differences, knot formulas, and the least-squares fit."""
 
 import numpy as np
+import pytest
 
 from rapid_kernels import bspline as bs
 
@@ -61,3 +62,37 @@ def test_fit_reproduces_a_cubic_with_its_end_conditions():
     np.testing.assert_allclose(p, P, atol=1e-4)
     np.testing.assert_allclose(v[[0, -1]], V[[0, -1]], atol=1e-3)
     np.testing.assert_allclose(a[[0, -1]], A[[0, -1]], atol=1e-2)
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.1, 1.0])
+def test_fit_equals_dense_least_squares(dt):
+    """bs.fit (banded Cholesky with all end conditions, dense lstsq otherwise) gives the
+    dense least-squares control points of the same weighted system."""
+    rng = np.random.default_rng(3)
+    for K in (1, 2, 7, 120):
+        P = np.cumsum(rng.normal(0, 1.0, (K + 1, 3)), axis=0)
+        for kw in ({}, {"end_acc": np.ones(3)},
+                   {"start_vel": rng.normal(size=3), "start_acc": rng.normal(size=3), "end_vel": np.zeros(3),
+                    "end_acc": np.zeros(3)}):
+            n = K + 3
+            rows, rhs, wts = [], [], []
+
+            def add(coef, idx, value, w):
+                r = np.zeros(n)
+                r[idx] = coef
+                rows.append(r)
+                rhs.append(np.asarray(value, float))
+                wts.append(w)
+
+            for k in range(K + 1):
+                add(np.array([1, 4, 1]) / 6.0, [k, k + 1, k + 2], P[k], 100.0 if k in (0, K) else 1.0)
+            for kk, vel, acc in ((0, kw.get("start_vel"), kw.get("start_acc")), (K, kw.get("end_vel"), kw.get("end_acc"))):
+                if vel is not None:
+                    add(np.array([-1.0, 0, 1]) / (2 * dt), [kk, kk + 1, kk + 2], vel, 100.0)
+                if acc is not None:
+                    add(np.array([1.0, -2, 1]) / dt ** 2, [kk, kk + 1, kk + 2], acc, 100.0)
+            for i in range(n - 2):
+                add(np.array([1.0, -2, 1]), [i, i + 1, i + 2], np.zeros(3), 1e-3)
+            A = np.array(rows) * np.array(wts)[:, None]
+            want = np.linalg.lstsq(A, np.array(rhs) * np.array(wts)[:, None], rcond=None)[0]
+            np.testing.assert_allclose(bs.fit(P, dt, **kw), want, rtol=0, atol=1e-6 * max(1.0, np.abs(want).max()))

@@ -119,7 +119,8 @@ def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
 def test_sgm_split_lanes_equal_the_reference(device, split):
     """CUDA: a path line's disparities split over 1-16 lanes (lane shuffles) give the
     reference's path volumes and disparities bit for bit (two pairs: the chunk's second
-    pair checks the pair offsets). Elsewhere the split is refused with its reason."""
+    pair checks the pair offsets; an odd size ends a launch in a partial warp). Elsewhere
+    the split is refused with its reason (not yet run on a GPU: 2026-12-17 had none)."""
     L, R, _ = pairs("warehouse", device, n=2, seed=3)
     if not str(device).startswith("cuda"):
         if split > 1:
@@ -132,6 +133,12 @@ def test_sgm_split_lanes_equal_the_reference(device, split):
     ref = sgm_reference(L, R)
     _check_stages(sgm, ref)
     np.testing.assert_allclose(d, ref["disp"], rtol=0, atol=1e-5)
+    # 61 x 83: a launch of 6 * 83 * split threads ends in a partial warp (whole segments)
+    Ls, Rs = np.ascontiguousarray(L[:1, 20:81, 30:113]), np.ascontiguousarray(R[:1, 20:81, 30:113])
+    odd = Sgm(1, 61, 83, device=device, layout="planar", cost_volume=False, split=split)
+    ref = sgm_reference(Ls, Rs)
+    np.testing.assert_allclose(odd.disparity(Ls, Rs), ref["disp"], rtol=0, atol=1e-5)
+    _check_stages(odd, ref)
     with pytest.raises(ValueError, match="divide"):
         Sgm(1, 16, 16, device=device, params=SgmParams(num_disp=24), layout="planar", cost_volume=False, split=16)
     with pytest.raises(ValueError, match="planar"):

@@ -48,12 +48,12 @@ def test_spline_cost_kernel_equals_the_numpy_reference(device, seed):
     rng = np.random.default_rng(seed)
     kern = SplineCost(m.values, m.origin, m.res, m.outside, device=device)
     lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
-    for n, noise in ((40, 0.8), (5, 2.0), (12, 30.0)):  # noise 30 m: points outside the map
+    for n, noise in ((40, 0.8), (5, 2.0), (4, 1.0), (3, 1.0), (12, 30.0)):  # 30 m: points outside the map
         t = np.linspace(0, 1, n)[:, None]
         Q = start + (goal - start) * t + rng.normal(0, noise, (n, 3))
         for P in (OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=1.3, margin=2.0, a_z_min=-2.0, tilt_lim=0.5),
                   OptParams(v_lim=3.0, a_lim=4.0, j_lim=10.0, lambda_obs=0.7, margin=1.0)):
-            free = slice(3, n - 3) if n > 6 else slice(1, n - 1)
+            free = slice(3, n - 3) if n > 6 else slice(1, max(n - 1, 1))
             J, g, parts = cost_and_grad(Q, free, m, P)
             kern.set_params(P)
             Jk, gk, pk = kern(Q, free)

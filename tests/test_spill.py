@@ -10,9 +10,10 @@ from rapid_app.dataset.schema import Field
 from rapid_app.pipeline.spill import StepSpill, fleet_spill_bytes
 
 
-def test_rows_come_back_in_place_and_files_go_on_close(tmp_path):
+def test_rows_come_back_in_place_and_outlive_the_files(tmp_path):
     fields = {"depth_seq": Field("depth_seq", (2, 3, 3), "float32", ""), "bev": Field("bev", (4,), "float32", "")}
     sp = StepSpill(tmp_path, n=3, rows=5, fields=fields)
+    assert not list(tmp_path.iterdir())  # unlinked at once: a kill leaves nothing behind
     rng = np.random.default_rng(0)
     want = {name: rng.normal(size=(3, 5) + f.shape).astype(np.float32) for name, f in fields.items()}
     for k in (0, 1, 2):  # drone 1 first, out of order: slots are fixed
@@ -24,10 +25,10 @@ def test_rows_come_back_in_place_and_files_go_on_close(tmp_path):
         sp.put("bev", 3, 0, np.zeros(4))
     with pytest.raises(IndexError):
         sp.put("bev", 0, 5, np.zeros(4))
-    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".bin", ".bin"]
+    with pytest.raises(ValueError, match="shape"):
+        sp.put("bev", 0, 0, np.zeros(5))
     sp.close()
-    assert not list(tmp_path.iterdir())
-    for name in fields:  # the maps outlive the unlinked files
+    for name in fields:  # the maps outlive the closed descriptors
         for i in range(3):
             assert got[name][i].dtype == np.float32 and not got[name][i].flags.writeable
             np.testing.assert_array_equal(got[name][i], want[name][i, :3])
@@ -36,7 +37,7 @@ def test_rows_come_back_in_place_and_files_go_on_close(tmp_path):
 
 def test_a_write_that_cannot_land_raises_instead_of_killing(tmp_path):
     """A full disk (here the file-size limit) raises OSError from put, where a write through
-    a memory map would kill the process; the files are removed when the spill goes."""
+    a memory map would kill the process; nothing is left in the folder."""
     code = f"""
 import resource, signal, numpy as np, pathlib
 from rapid_app.dataset.schema import Field

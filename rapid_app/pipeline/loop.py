@@ -23,6 +23,7 @@ body x; quaternions xyzw inside, [w, x, y, z] in the dataset.
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from dataclasses import dataclass, field
 
@@ -499,8 +500,13 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     spill = None
     if scratch is not None:
         limit = default_spill_bytes() if spill_bytes is None else int(spill_bytes)
-        if fleet_spill_bytes(fm, n, max_steps + 1) > limit:
+        need = fleet_spill_bytes(fm, n, max_steps + 1)
+        if need > limit:
             spill = StepSpill(scratch, n, max_steps + 1, {k: fm[k] for k in SPILL_FIELDS if k in fm})
+            free = shutil.disk_usage(scratch).free
+            if free < need:  # the worst case: most episodes end long before the timeout
+                log(f"fly: warning: {n} drones' scratch records need up to {need / 1e9:.1f} GB if every episode "
+                    f"runs to the timeout; {free / 1e9:.1f} GB free under {scratch}")
     t_ref = np.zeros(n)  # progress on each global plan (s), monotone
     plan_ctrl = None  # (n, n_local, 3) the current local plans (the replanner's fixed size)
     plan_t0 = np.zeros(n)
@@ -668,7 +674,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     out = [_episode(plans[owner[i]], eps[i], tracks[i], params, i, cfg, schema, device, pert[i], spill)
            for i in range(n)]
     if spill is not None:
-        spill.close()  # the episodes' maps of the files stay valid
+        spill.close()  # the episodes' maps stay valid
     return out
 
 

@@ -208,6 +208,7 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                     out[key] = out.get(key, 0) + 1
                     committed += ok
                     progress.episode(ok and ep.meta["success"], ok)
+                ep = None  # the last episode's maps would hold this fleet's scratch space while the next flies
             t2 = time.perf_counter()
             for plan, out in zip(plans, outcomes):
                 progress.map_done()

@@ -176,8 +176,8 @@ def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams):
     if n <= 6:
         return Q0.copy(), None
     Q = Q0.copy()
-    # The Warp kernel of cost_and_grad (rapid_kernels.spline_cost; ~25x faster on the CPU,
-    # equal to ~1e-12 relative, tested against it).
+    # The Warp kernel of cost_and_grad (rapid_kernels.spline_cost; ~18x faster on the CPU,
+    # equal to 1e-11 relative, tested against it).
     cost = esdf.spline_cost()
     cost.set_params(P)
 
