@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU call of 2026-12-17 (run 4): times what 2026-12-14 left untimed (lean SGM path step,
+# The next GPU call (prepared 2026-12-17; no GPU could be had that day): times what is untimed (lean SGM path step,
 # grouped path launches, split-lane paths; unchecked ESDF scans and the sweep first pass;
 # generate at 256 drones). `.ci/gpu_all.sh tests` is the call after it.
 export PYTHONPATH=/root/site:$PWD
