@@ -231,6 +231,47 @@ def _expand(
 ALL_OK = V_OK | SAFE | IN_TUBE | REACH
 
 
+@wp.kernel
+def _visible(
+    a: wp.array(dtype=wp.vec3d),
+    b: wp.array(dtype=wp.vec3d),
+    step: wp.float64,
+    origin: wp.vec3d,
+    res: wp.float64,
+    grid: wp.vec3i,
+    safe: wp.array3d(dtype=wp.uint8),
+    out: wp.array(dtype=wp.int32),
+):
+    # Segment a[i] -> b[i] at n = ceil(|d| / step) + 1 samples, both ends included, each in
+    # a safe lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible).
+    i = wp.tid()
+    d = b[i] - a[i]
+    n = int(wp.ceil(wp.length(d) / step)) + 1
+    den = f64(wp.max(n - 1, 1))
+    ok = int(1)
+    for k in range(n):
+        t = f64(k) / den
+        idx, inside = _cell(a[i] + t * d, origin, res, grid[0], grid[1], grid[2])
+        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+            ok = 0
+            break
+    out[i] = ok
+
+
+def visible_segments(a, b, step: float, origin, res: float, shape, safe) -> np.ndarray:
+    """(M,) bool: segments a[i] -> b[i] ((M, 3) m each) sampled at most ``step`` m apart,
+    ends included, lie in safe lattice cells of ``safe`` ((nx-1, ny-1, nz-1) uint8 Warp
+    array on the CPU) of the value grid ``shape`` at origin (3,) m, res m. One launch,
+    a thread a segment (the topological planner's line of sight)."""
+    m = len(a)
+    out = wp.empty(m, dtype=wp.int32, device="cpu")
+    wp.launch(_visible, dim=m, inputs=[wp.array(a, dtype=wp.vec3d, device="cpu"), wp.array(b, dtype=wp.vec3d, device="cpu"),
+                                       f64(step), wp.vec3d(*(float(x) for x in origin)), f64(res),
+                                       wp.vec3i(*(int(x) for x in shape)), safe],
+              outputs=[out], device="cpu")
+    return out.numpy().astype(bool)
+
+
 class Expander:
     """Buffers and a recorded launch of _expand for one KinodynamicAstar: the C primitives
     U (C, 3) m/s^2, tau (C,) s, sample fractions frac (K,); the map's origin (3,) m, res m,

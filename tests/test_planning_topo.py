@@ -113,3 +113,22 @@ def test_classes_refine_into_gated_trajectories_in_their_class():
         pos = b.evaluate(np.linspace(0.0, b.duration, 400))[0]
         assert m.distance(pos).min() >= CFG.d_min - 1e-6
         np.testing.assert_allclose(pos[-1], goal, atol=1e-6)
+
+
+def test_visibility_kernel_equals_the_numpy_sampling():
+    """TopoPlanner.visible (one launch, a thread a segment) decides as the numpy sampling
+    of visible_reference on random segments of a forest map, short and long, blocked and
+    free, at the roadmap's and the VD clearance; and broadcasts a single start point."""
+    _, m, start, goal = case("forest", 1, 0)
+    tp = TopoPlanner(m, TopoParams.from_config(PlannerConfig()))
+    rng = np.random.default_rng(9)
+    lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
+    a = rng.uniform(lo, hi, (3000, 3))
+    b = a + rng.normal(0, 1, (3000, 3)) * rng.choice([0.05, 1.0, 8.0], (3000, 1))
+    seen = set()
+    for th in (None, tp.p.vd_clearance):
+        got, want = tp.visible(a, b, th), tp.visible_reference(a, b, th)
+        np.testing.assert_array_equal(got, want)
+        seen |= set(want.tolist())
+    np.testing.assert_array_equal(tp.visible(start, b[:50]), tp.visible_reference(start, b[:50]))
+    assert seen == {True, False} and tp.visible(a[:0], b[:0]).shape == (0,)

@@ -139,6 +139,7 @@ class TopoPlanner:
     def __init__(self, esdf: EsdfMap, params: TopoParams | None = None):
         self.map = esdf
         self.p = params or TopoParams()
+        self._safe_w = {}  # threshold -> safe cells as a Warp array (the visibility kernel's)
         self.step = float(self.p.step) if self.p.step else 0.5 * esdf.res
 
     # ---- geometry ---------------------------------------------------------------------------
@@ -156,9 +157,29 @@ class TopoPlanner:
         m = len(a)
         if m == 0:
             return np.zeros(0, bool)
+        # One launch, a thread a segment (rapid_kernels.kino_expand.visible_segments; the
+        # numpy sampling it replaced was ~0.4 ms of overhead a call, half a roadmap's time).
+        from rapid_kernels.kino_expand import visible_segments
+
+        th = self.p.clearance if threshold is None else threshold
+        key = round(float(th), 9)
+        if key not in self._safe_w:
+            import warp as wp
+
+            self._safe_w[key] = wp.array(self.map.safe_cells(th).astype(np.uint8), dtype=wp.uint8, device="cpu")
+        return visible_segments(np.ascontiguousarray(a), np.ascontiguousarray(b), self.step, self.map.origin,
+                                self.map.res, self.map.grid.shape, self._safe_w[key])
+
+    def visible_reference(self, a, b, threshold: float | None = None) -> np.ndarray:
+        """numpy form of ``visible`` (the kernel's test reference)."""
+        a = np.atleast_2d(np.asarray(a, np.float64))
+        b = np.atleast_2d(np.asarray(b, np.float64))
+        a, b = np.broadcast_arrays(a, b)
+        if len(a) == 0:
+            return np.zeros(0, bool)
         d = b - a
         n = np.ceil(np.linalg.norm(d, axis=1) / self.step).astype(np.int64) + 1   # samples per segment
-        seg = np.repeat(np.arange(m), n)
+        seg = np.repeat(np.arange(len(a)), n)
         first = np.concatenate([[0], np.cumsum(n)[:-1]])
         k = np.arange(seg.size) - first[seg]
         t = k / np.maximum(n[seg] - 1, 1)
