@@ -275,7 +275,8 @@ def visible_segments(a, b, step: float, origin, res: float, shape, safe) -> np.n
 class Expander:
     """Buffers and a recorded launch of _expand for one KinodynamicAstar: the C primitives
     U (C, 3) m/s^2, tau (C,) s, sample fractions frac (K,); the map's origin (3,) m, res m,
-    value grid shape and safe cells (nx-1, ny-1, nz-1) bool at d_min; the closed set's
+    value grid shape and safe cells (nx-1, ny-1, nz-1) at d_min (bool numpy, or a uint8
+    Warp array on the CPU, used in place); the closed set's
     key resolution m, v_max m/s and guide tube m. ``set_search(guide, geo)`` per search
     (guide: (dense points (G, 3), arc length (G,)) or None; geo: (steps int32, coarse
     cell m) or None), then ``expand(p, v, window)`` per node -> (flags (C,), key cells
@@ -295,7 +296,8 @@ class Expander:
         self.origin = wp.vec3d(*(float(x) for x in np.asarray(origin, np.float64)))
         self.res = float(res)
         self.grid = wp.vec3i(*(int(x) for x in shape))
-        self.safe = wp.array(np.ascontiguousarray(safe, np.uint8), dtype=wp.uint8, device=device)
+        self.safe = safe if isinstance(safe, wp.array) else \
+            wp.array(np.ascontiguousarray(safe, np.uint8), dtype=wp.uint8, device=device)
         self.node = wp.zeros(14, dtype=wp.float64, device=device)
         self.win = wp.zeros(5, dtype=wp.int32, device=device)
         self.out = (wp.zeros(C, dtype=wp.vec3d, device=device), wp.zeros(C, dtype=wp.vec3d, device=device),

@@ -99,6 +99,17 @@ class EsdfMap:
             self._safe[key] = c
         return self._safe[key]
 
+    def safe_cells_warp(self, threshold: float):
+        """safe_cells as a uint8 Warp array on the CPU, for the planner's host kernels
+        (rapid_kernels.kino_expand; cached per threshold, shared by every planner of the map)."""
+        key = round(float(threshold), 9)
+        cache = self.__dict__.setdefault("_safe_w", {})
+        if key not in cache:
+            import warp as wp
+
+            cache[key] = wp.array(self.safe_cells(threshold).astype(np.uint8), dtype=wp.uint8, device="cpu")
+        return cache[key]
+
     def is_safe(self, points, threshold: float) -> np.ndarray:
         """(M,) bool: the point lies in the map in a safe cell (so d(p) >= threshold)."""
         idx, inside = self.cell_of(points)

@@ -249,6 +249,11 @@ class _Guide:
         return np.sqrt(d2[np.arange(len(points)), k]), self.s[i0:i1][k]
 
 
+def _cell_key(i):
+    """Closed-set key of integer cell indices (..., 3)."""
+    return (i[..., 0] * 1000003 + i[..., 1]) * 1000003 + i[..., 2]
+
+
 class KinodynamicAstar:
     """Kinodynamic A* on one EsdfMap. ``search(start, v0, goal)`` returns a KinoResult."""
 
@@ -338,7 +343,7 @@ class KinodynamicAstar:
         if self._ex is None:
             P = self.p
             self._ex = Expander(self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
-                                self.map.safe_cells(P.d_min), key_res=P.resolution, v_max=P.v_max,
+                                self.map.safe_cells_warp(P.d_min), key_res=P.resolution, v_max=P.v_max,
                                 tube=P.guide_tube)
         self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo, goal, self.p.lambda_time)
         return self._ex
@@ -378,8 +383,7 @@ class KinodynamicAstar:
         self._geo = self.map.geodesic_steps(goal, P.d_min) if P.geodesic else None
 
         def key(p):
-            i = np.floor((p - org) / res).astype(np.int64)
-            return (i[..., 0] * 1000003 + i[..., 1]) * 1000003 + i[..., 2]
+            return _cell_key(np.floor((p - org) / res).astype(np.int64))
 
         ex = self._expander(guide, goal)
         nodes_p = [start]
@@ -431,8 +435,7 @@ class KinodynamicAstar:
                 win = (0, 0)
             flags, k3, p1, v1, s1, lb, hk = ex.expand(p, v, win)
             idx = np.flatnonzero(flags & V_OK)
-            k3 = k3[idx].astype(np.int64)
-            keys = (k3[:, 0] * 1000003 + k3[:, 1]) * 1000003 + k3[:, 2]
+            keys = _cell_key(k3[idx].astype(np.int64))
             fresh = np.array([int(k) not in closed for k in keys], bool)
             if not fresh.any():
                 continue

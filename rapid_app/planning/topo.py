@@ -139,7 +139,6 @@ class TopoPlanner:
     def __init__(self, esdf: EsdfMap, params: TopoParams | None = None):
         self.map = esdf
         self.p = params or TopoParams()
-        self._safe_w = {}  # threshold -> safe cells as a Warp array (the visibility kernel's)
         self.step = float(self.p.step) if self.p.step else 0.5 * esdf.res
 
     # ---- geometry ---------------------------------------------------------------------------
@@ -162,13 +161,8 @@ class TopoPlanner:
         from rapid_kernels.kino_expand import visible_segments
 
         th = self.p.clearance if threshold is None else threshold
-        key = round(float(th), 9)
-        if key not in self._safe_w:
-            import warp as wp
-
-            self._safe_w[key] = wp.array(self.map.safe_cells(th).astype(np.uint8), dtype=wp.uint8, device="cpu")
         return visible_segments(np.ascontiguousarray(a), np.ascontiguousarray(b), self.step, self.map.origin,
-                                self.map.res, self.map.grid.shape, self._safe_w[key])
+                                self.map.res, self.map.grid.shape, self.map.safe_cells_warp(th))
 
     def visible_reference(self, a, b, threshold: float | None = None) -> np.ndarray:
         """numpy form of ``visible`` (the kernel's test reference)."""
