@@ -73,22 +73,34 @@ def _empty_server():
     raise AssertionError("the empty viser server did not start")
 
 
-def _shot(url, out):
-    """Screenshot with headless Chromium. Software WebGL of a full scene takes ~20 s on an
-    idle 2-core machine but can pass 7 minutes when other suites share it: that is the
-    machine, not the viewer, so it skips (saying so) instead of failing; the picture's
-    checks run whenever it completes."""
+def _shot(url, out, ok=None):
+    """Screenshot with headless Chromium once ``ok(viewport pixels)`` holds (None: once the
+    page is still). Software WebGL of a full scene takes ~20 s on an idle 2-core machine
+    and minutes beside other jobs; a page that shows nothing in 420 s fails, with the last
+    picture at ``out`` for a look."""
+    ready = None if ok is None else (lambda rgb: ok(_viewport(rgb)))
     try:
-        screenshot(url, out, size=(1000, 700), timeout_s=420.0)
+        screenshot(url, out, size=(1000, 700), timeout_s=420.0, ready=ready)
     except subprocess.TimeoutExpired:
-        pytest.skip("headless Chromium did not finish the page in 420 s (machine too loaded)")
+        pytest.fail(f"headless Chromium showed no scene in 420 s (last picture: {out})")
 
 
-def _viewport(png):
-    """RGB pixels of the 3-D canvas left of viser's control panel (the panel is the right ~30 %)."""
-    import cv2
+def _colours(a):
+    return len(np.unique(a.reshape(-1, 3), axis=0))
 
-    img = cv2.imread(str(png))[:, :, ::-1]
+
+def _changed(a, e):
+    """Fraction of the viewport's pixels that differ from the empty scene's by > 30."""
+    return float((np.abs(a - e).max(axis=2) > 30).mean())
+
+
+def _viewport(img):
+    """RGB pixels (int16) of the 3-D canvas left of viser's control panel (the panel is the
+    right ~30 %); ``img`` is an RGB array or a PNG's path."""
+    if not isinstance(img, np.ndarray):
+        import cv2
+
+        img = cv2.imread(str(img))[:, :, ::-1]
     return img[60:, : int(img.shape[1] * 0.62)].astype(np.int16)
 
 
@@ -115,17 +127,18 @@ def test_browser_loads_the_scene_and_replays_an_episode(dataset, tmp_path):
         v.stop()
     # The same viewer served by the CLI, in its own process, seen by the browser.
     shot = tmp_path / "viewer.png"
+    e = _viewport(tmp_path / "empty.png")
     p, url = _served([str(dataset)])
     try:
-        _shot(url, shot)
+        _shot(url, shot, ok=lambda a: _colours(a) > 1000 and _changed(a, e) > 0.2)
     finally:
         p.terminate()
         p.wait(timeout=30)
-    a, e = _viewport(shot), _viewport(tmp_path / "empty.png")
+    a = _viewport(shot)
     assert a.shape == e.shape
     # The empty canvas is nearly one colour; the scene has meshes, the ESDF slice, paths.
-    colours = len(np.unique(a.reshape(-1, 3), axis=0))
-    changed = (np.abs(a - e).max(axis=2) > 30).mean()
+    colours = _colours(a)
+    changed = _changed(a, e)
     assert colours > 1000 and changed > 0.2, (colours, changed)
     assert a.std() > 2 * e.std() + 10, (a.std(), e.std())
 
@@ -145,12 +158,12 @@ def test_scene_mode_shows_a_scene_without_dataset(tmp_path):
         v.stop()
     p, url = _served(["--scene", "maze", "--seed", "2"])
     try:
-        _shot(url, tmp_path / "scene.png")
+        _shot(url, tmp_path / "scene.png", ok=lambda a: _colours(a) > 1000)
     finally:
         p.terminate()
         p.wait(timeout=30)
     a = _viewport(tmp_path / "scene.png")
-    assert len(np.unique(a.reshape(-1, 3), axis=0)) > 1000
+    assert _colours(a) > 1000
 
 
 @needs_viser

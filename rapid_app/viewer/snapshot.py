@@ -27,21 +27,117 @@ def find_chromium() -> str | None:
     return None
 
 
-def screenshot(url: str, out, *, size=(1280, 800), budget_ms: int = 15000, timeout_s: float = 120.0) -> Path:
-    """Load ``url`` in headless Chromium and save a PNG of the page to ``out``.
+def screenshot(url: str, out, *, size=(1280, 800), timeout_s: float = 300.0, ready=None,
+               every_s: float = 2.0) -> Path:
+    """Load ``url`` in headless Chromium, wait in real time until the page shows what is
+    wanted, and save a PNG of the window to ``out``; returns ``out``.
 
-    ``budget_ms`` of virtual time lets the page connect to the viser websocket, receive
-    the scene and render it (software WebGL: --disable-gpu) before the picture is taken."""
+    The page is captured through the DevTools protocol every ``every_s`` s: the picture is
+    kept once ``ready(rgb)`` is true (rgb: (H, W, 3) uint8 of the window, ``size`` =
+    (W, H) px), or, with ``ready=None``, once two captures in a row are equal (a page
+    that is complete when still, such as an empty scene: a viewer's canvas can sit blank
+    while its websocket data is on the way, so pass ``ready`` there). Chromium's --virtual-time-budget is not used: its
+    clock runs on while the page waits for the viser websocket, so on a loaded machine the
+    budget ran out before the meshes arrived (a blank canvas). At ``timeout_s`` the last
+    capture is saved and subprocess.TimeoutExpired raised (the caller decides whether a
+    loaded machine is a failure)."""
+    import base64
+    import json
+    import time
+    import urllib.request
+
+    import cv2
+    import numpy as np
+    from websockets.sync.client import connect
+
     exe = find_chromium()
     if exe is None:
         raise FileNotFoundError("no chromium on PATH (apt-get install chromium)")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="rapid-chromium-") as profile:
+    t_end = time.monotonic() + float(timeout_s)
+    # ignore_cleanup_errors: a renderer may still write its profile while it dies.
+    with tempfile.TemporaryDirectory(prefix="rapid-chromium-", ignore_cleanup_errors=True) as profile:
         cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-               f"--user-data-dir={profile}", f"--virtual-time-budget={int(budget_ms)}",
-               f"--window-size={int(size[0])},{int(size[1])}", "--hide-scrollbars", f"--screenshot={out}", url]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-    if r.returncode != 0 or not out.exists():
-        raise RuntimeError(f"chromium failed ({r.returncode}): {r.stderr[-2000:]}")
-    return out
+               f"--user-data-dir={profile}", "--remote-debugging-port=0", "--remote-allow-origins=*",
+               f"--window-size={int(size[0])},{int(size[1])}", "--hide-scrollbars", url]
+        # Its own process group: the renderer and GPU processes go with the browser.
+        # stderr to a file: a pipe nobody reads would fill and stall the browser.
+        log = tempfile.TemporaryFile(mode="w+")
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True)
+        proc.log = log
+        try:
+            port = _devtools_port(Path(profile), proc, t_end)
+            page = None
+            while page is None:
+                targets = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
+                page = next((t for t in targets if t.get("type") == "page"), None)
+                if page is None:
+                    _wait(proc, t_end, 0.2)
+            last = None
+            with connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30) as ws:
+                msg_id = 0
+                while True:
+                    msg_id += 1
+                    ws.send(json.dumps({"id": msg_id, "method": "Page.captureScreenshot",
+                                        "params": {"format": "png"}}))
+                    while True:  # skip events; the reply carries our id
+                        reply = json.loads(ws.recv(timeout=max(1.0, t_end - time.monotonic())))
+                        if reply.get("id") == msg_id:
+                            break
+                    if "result" not in reply:
+                        raise RuntimeError(f"chromium could not capture the page: {reply.get('error')}")
+                    png = base64.b64decode(reply["result"]["data"])
+                    rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+                    done = ready(rgb) if ready is not None else (last is not None and png == last)
+                    last = png
+                    if done or time.monotonic() > t_end:
+                        out.write_bytes(png)
+                        if not done:
+                            raise subprocess.TimeoutExpired(cmd, timeout_s)
+                        return out
+                    _wait(proc, t_end + every_s, every_s)
+        finally:
+            _stop(proc)
+            log.close()
+
+
+def _stop(proc):
+    import signal
+
+    for sig, grace in ((signal.SIGTERM, 10), (signal.SIGKILL, 30)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=grace)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    try:  # the group's last processes (renderers) may outlive the browser for a moment
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _wait(proc, t_end, dt):
+    import time
+
+    if proc.poll() is not None:
+        proc.log.seek(0)
+        raise RuntimeError(f"chromium exited ({proc.returncode}): {proc.log.read()[-2000:]}")
+    if time.monotonic() > t_end:
+        raise subprocess.TimeoutExpired(proc.args, 0)
+    time.sleep(dt)
+
+
+def _devtools_port(profile: Path, proc, t_end) -> int:
+    """Chromium writes the port it chose (--remote-debugging-port=0) to DevToolsActivePort."""
+    f = profile / "DevToolsActivePort"
+    while True:
+        if f.exists():
+            lines = f.read_text().split()
+            if lines and lines[0].isdigit():
+                return int(lines[0])
+        _wait(proc, t_end, 0.1)
