@@ -1,7 +1,8 @@
-# Two tiny maps (one episode each) for the kill-and-resume test of tests/test_generate.py.
+# Two tiny maps (one episode each, pairs 20-22 m: ~7 s flights) for the kill-and-resume
+# and full-disk tests of tests/test_generate_faults.py and tests/test_fleet_maps.py.
 scenes:
   num_maps: 2
-  start_goal_distance: [30.0, 34.0]
+  start_goal_distance: [20.0, 22.0]
 planner:
   global_trajectories_per_map: [1, 1]
   topo_paths: [1, 1]
