@@ -140,17 +140,20 @@ class EsdfMap:
         that hold at least one safe cell (-1: not reachable). A coarse cell is free when
         any part of it is, so the free coarse set covers every path the search accepts.
         Cached per (goal cell, threshold)."""
-        safe = self.safe_cells(threshold)
-        n = np.array(safe.shape)
-        cn = -(-n // coarse)
-        pad = np.zeros(cn * coarse, bool)
-        pad[:n[0], :n[1], :n[2]] = safe
-        free = pad.reshape(cn[0], coarse, cn[1], coarse, cn[2], coarse).any(axis=(1, 3, 5))
         idx, inside = self.cell_of(np.asarray(goal, np.float64).reshape(1, 3))
         gc = tuple(int(v) for v in idx[0] // coarse)
         key = (gc, round(float(threshold), 9), coarse)
-        if key in self._labels:
+        if key in self._labels:  # before the coarse grid: building it cost ~30 ms a search
             return self._labels[key]
+        fkey = ("free", round(float(threshold), 9), coarse)
+        if fkey not in self._labels:
+            safe = self.safe_cells(threshold)
+            n = np.array(safe.shape)
+            cn = -(-n // coarse)
+            pad = np.zeros(cn * coarse, bool)
+            pad[:n[0], :n[1], :n[2]] = safe
+            self._labels[fkey] = pad.reshape(cn[0], coarse, cn[1], coarse, cn[2], coarse).any(axis=(1, 3, 5))
+        free = self._labels[fkey]
         steps = np.full(free.shape, -1, np.int32)
         if inside[0] and free[gc]:
             # Breadth-first over the frontier's cells only (a binary dilation of the whole
