@@ -8,8 +8,8 @@ its distance from it, and the geodesic lower bound on the remaining length. In n
 those are ~40 small array operations an expansion (~1 ms on the development CPU), most
 of a guided search's time; here they are one launch of C threads in float64 with the
 same formulas, and the admissible heuristic at each child (``heuristic_at``: the same
-minimum as the numpy reference, by bisection on the monotone pieces of a quartic instead
-of companion-matrix eigenvalues; tested against it). The closed set and the heap stay in
+minimum as the numpy reference, by bisection on the monotone pieces of a quartic (Newton
+steps inside a bracket) instead of companion-matrix eigenvalues; tested against it). The closed set and the heap stay in
 the search (Python), so its rules do not change. Host planner: runs on the CPU device.
 
 World frame ENU, metres, seconds. Grids follow EsdfMap: lattice cells between voxel
@@ -62,27 +62,41 @@ def _dquartic(T: wp.float64, lam: wp.float64, vv: wp.float64, dv: wp.float64) ->
 def _root_f(lo: wp.float64, hi: wp.float64, lam: wp.float64, vv: wp.float64, dv: wp.float64, dd: wp.float64,
             deriv: int) -> wp.float64:
     """The root of f (deriv 0) or f' (deriv 1) in [lo, hi], where it is monotone and changes
-    sign: bisection to the float64 limit (deterministic, no derivative division)."""
+    sign: Newton steps kept inside a shrinking bracket (a bisection step where Newton would
+    leave it), to the float64 limit. Plain bisection took ~60 steps a root, most of the
+    search kernel's time (5 roots a child); this takes ~5-8."""
+    zero = f64(0.0)
     flo = f64(0.0)
     if deriv == 0:
         flo = _quartic(lo, lam, vv, dv, dd)
     else:
         flo = _dquartic(lo, lam, vv, dv)
-    for _it in range(200):
-        mid = f64(0.5) * (lo + hi)
-        if mid <= lo or mid >= hi:
-            break
-        fm = f64(0.0)
+    x = f64(0.5) * (lo + hi)
+    for _it in range(100):
+        fx = f64(0.0)
+        dfx = f64(0.0)
         if deriv == 0:
-            fm = _quartic(mid, lam, vv, dv, dd)
+            fx = _quartic(x, lam, vv, dv, dd)
+            dfx = _dquartic(x, lam, vv, dv)
         else:
-            fm = _dquartic(mid, lam, vv, dv)
-        if (fm < f64(0.0)) == (flo < f64(0.0)):
-            lo = mid
-            flo = fm
+            fx = _dquartic(x, lam, vv, dv)
+            dfx = f64(12.0) * lam * x * x - f64(6.0) * vv
+        if fx == zero:
+            return x
+        if (fx < zero) == (flo < zero):
+            lo = x
+            flo = fx
         else:
-            hi = mid
-    return f64(0.5) * (lo + hi)
+            hi = x
+        xn = f64(0.5) * (lo + hi)
+        if dfx != zero:
+            xt = x - fx / dfx
+            if xt > lo and xt < hi:
+                xn = xt
+        if xn <= lo or xn >= hi or wp.abs(xn - x) <= f64(1e-15) * wp.abs(x):
+            return xn
+        x = xn
+    return x
 
 
 @wp.func
@@ -143,6 +157,91 @@ def heuristic_at(d: wp.vec3d, v: wp.vec3d, rho: wp.float64, v_max: wp.float64, l
     return best
 
 
+@wp.func
+def _child_motion(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64):
+    """(p', v') after input u (m/s^2) for t s from (p, v)."""
+    return p + v * t + (f64(0.5) * u) * (t * t), v + u * t
+
+
+@wp.func
+def _key_cell(p1: wp.vec3d, key_origin: wp.vec3d, kres: wp.float64) -> wp.vec3i:
+    """Closed-set cell of p1 (cells of kres m from key_origin)."""
+    return wp.vec3i(int(wp.floor((p1[0] - key_origin[0]) / kres)), int(wp.floor((p1[1] - key_origin[1]) / kres)),
+                    int(wp.floor((p1[2] - key_origin[2]) / kres)))
+
+
+@wp.func
+def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
+                 origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8)) -> bool:
+    """Every sample t * frac[k] along the primitive lies in a safe lattice cell."""
+    half = f64(0.5)
+    for k in range(frac.shape[0]):
+        s = t * frac[k]
+        q = p + v * s + (half * u) * (s * s)
+        idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
+        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+            return False
+    return True
+
+
+@wp.func
+def _guide_near(p1: wp.vec3d, gi0: int, gi1: int, guide_pts: wp.array(dtype=wp.vec3d),
+                guide_s: wp.array(dtype=wp.float64)):
+    """(distance m, arc length m) of the nearest guide point of [gi0, gi1) to p1."""
+    best = f64(1.0e300)
+    s1 = f64(0.0)
+    for g in range(gi0, gi1):
+        d = p1 - guide_pts[g]
+        d2 = wp.dot(d, d)
+        if d2 < best:
+            best = d2
+            s1 = guide_s[g]
+    return wp.sqrt(best), s1
+
+
+@wp.func
+def _geo_bound(p1: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, coarse: int, cm: wp.float64,
+               geo: wp.array4d(dtype=wp.int32), b: int):
+    """(reachable, lower bound m on the remaining length) from search b's geodesic steps."""
+    idx, inside = _cell(p1, origin, res, grid[0], grid[1], grid[2])
+    st = geo[b, idx[0] / coarse, idx[1] / coarse, idx[2] / coarse]
+    return inside and st >= 0, f64(wp.max(st - 2, 0)) * cm
+
+
+@wp.func
+def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
+           v_max: wp.float64, kres: wp.float64, tube: wp.float64, cm: wp.float64, goal: wp.vec3d, rho: wp.float64,
+           key_origin: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8),
+           gi0: int, gi1: int, use_guide: bool, guide_pts: wp.array(dtype=wp.vec3d),
+           guide_s: wp.array(dtype=wp.float64), use_geo: int, coarse: int, geo: wp.array4d(dtype=wp.int32), b: int):
+    """One child of node (p, v) by primitive (u, tau = t): (p', v', closed-set key cell,
+    guide progress, geodesic length bound, unweighted heuristic, flags). Guide points
+    [gi0, gi1) are its window; geo[b] the search's geodesic steps."""
+    p1, v1 = _child_motion(p, v, u, t)
+    flags = int(0)
+    if wp.length(v1) <= v_max * f64(1.0 + 1e-9):
+        flags = flags | V_OK
+    key = _key_cell(p1, key_origin, kres)
+    if _motion_safe(p, v, u, t, frac, origin, res, grid, safe):
+        flags = flags | SAFE
+    s1 = f64(0.0)
+    if use_guide:
+        dg, s1 = _guide_near(p1, gi0, gi1, guide_pts, guide_s)
+        if dg <= tube:
+            flags = flags | IN_TUBE
+    else:
+        flags = flags | IN_TUBE
+    lb = f64(0.0)
+    if use_geo != 0:
+        reach, lb = _geo_bound(p1, origin, res, grid, coarse, cm, geo, b)
+        if reach:
+            flags = flags | REACH
+    else:
+        flags = flags | REACH
+    h = heuristic_at(goal - p1, v1, rho, v_max, lb)
+    return p1, v1, key, s1, lb, h, flags
+
+
 @wp.kernel
 def _expand(
     node: wp.array(dtype=wp.float64),  # p (3), v (3), v_max, key resolution, guide tube, geo coarse cell m,
@@ -158,7 +257,7 @@ def _expand(
     safe: wp.array3d(dtype=wp.uint8),
     guide_pts: wp.array(dtype=wp.vec3d),
     guide_s: wp.array(dtype=wp.float64),
-    geo: wp.array3d(dtype=wp.int32),
+    geo: wp.array4d(dtype=wp.int32),  # (1, cx, cy, cz)
     # Out: per child
     out_p: wp.array(dtype=wp.vec3d),
     out_v: wp.array(dtype=wp.vec3d),
@@ -171,60 +270,17 @@ def _expand(
     c = wp.tid()
     p = wp.vec3d(node[0], node[1], node[2])
     v = wp.vec3d(node[3], node[4], node[5])
-    v_max = node[6]
-    kres = node[7]
-    tube = node[8]
-    cm = node[9]
-    u = U[c]
-    t = tau[c]
-    half = f64(0.5)
-    v1 = v + u * t
-    p1 = p + v * t + (half * u) * (t * t)
+    goal = wp.vec3d(node[10], node[11], node[12])
+    p1, v1, key, s1, lb, h, flags = _child(p, v, U[c], tau[c], frac, node[6], node[7], node[8], node[9], goal,
+                                           node[13], key_origin, origin, res, grid, safe, window[0], window[1],
+                                           window[2] != 0, guide_pts, guide_s, window[3], window[4], geo, 0)
     out_p[c] = p1
     out_v[c] = v1
-    flags = int(0)
-    if wp.length(v1) <= v_max * f64(1.0 + 1e-9):
-        flags = flags | V_OK
-    out_key[c] = wp.vec3i(int(wp.floor((p1[0] - key_origin[0]) / kres)), int(wp.floor((p1[1] - key_origin[1]) / kres)),
-                          int(wp.floor((p1[2] - key_origin[2]) / kres)))
-    ok = bool(True)
-    for k in range(frac.shape[0]):
-        s = t * frac[k]
-        q = p + v * s + (half * u) * (s * s)
-        idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
-        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
-            ok = False
-            break
-    if ok:
-        flags = flags | SAFE
-    s1 = f64(0.0)
-    if window[2] != 0:
-        best = f64(1.0e300)
-        for g in range(window[0], window[1]):
-            d = p1 - guide_pts[g]
-            d2 = wp.dot(d, d)
-            if d2 < best:
-                best = d2
-                s1 = guide_s[g]
-        if wp.sqrt(best) <= tube:
-            flags = flags | IN_TUBE
-    else:
-        flags = flags | IN_TUBE
+    out_key[c] = key
     out_s[c] = s1
-    lb = f64(0.0)
-    if window[3] != 0:
-        idx, inside = _cell(p1, origin, res, grid[0], grid[1], grid[2])
-        co = window[4]
-        st = geo[idx[0] / co, idx[1] / co, idx[2] / co]
-        if inside and st >= 0:
-            flags = flags | REACH
-        lb = f64(wp.max(st - 2, 0)) * cm
-    else:
-        flags = flags | REACH
     out_lb[c] = lb
     # The admissible heuristic (unweighted) at the child, with the geodesic bound if any.
-    goal = wp.vec3d(node[10], node[11], node[12])
-    out_h[c] = heuristic_at(goal - p1, v1, node[13], v_max, lb)
+    out_h[c] = h
     out_flags[c] = flags
 
 
@@ -310,7 +366,7 @@ class Expander:
         self.key_res, self.v_max, self.tube = float(key_res), float(v_max), float(tube)
         self._empty3 = wp.zeros(1, dtype=wp.vec3d, device=device)
         self._empty1 = wp.zeros(1, dtype=wp.float64, device=device)
-        self._empty_geo = wp.zeros((1, 1, 1), dtype=wp.int32, device=device)
+        self._empty_geo = wp.zeros((1, 1, 1, 1), dtype=wp.int32, device=device)
         self._geo_key = None
         self._cmd = None
 
@@ -328,7 +384,7 @@ class Expander:
             g, cm, use_geo = self._empty_geo, 0.0, 0
         else:
             if self._geo_key is None or self._geo_key[0] is not geo[0]:  # one upload per goal
-                self._geo_key = (geo[0], wp.array(np.ascontiguousarray(geo[0], np.int32), dtype=wp.int32,
+                self._geo_key = (geo[0], wp.array(np.ascontiguousarray(geo[0], np.int32)[None], dtype=wp.int32,
                                                   device=self.device))
             g, cm, use_geo = self._geo_key[1], float(geo[1]), 1
         coarse = int(round(cm / self.res)) if use_geo else 1

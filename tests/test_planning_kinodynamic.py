@@ -258,3 +258,61 @@ def test_kernel_heuristic_equals_the_numpy_reference():
                                      wp.array(lb, dtype=wp.float64), rho, P.v_max], outputs=[out], device="cpu")
         ref = heuristic(d, v, rho, P.v_max, lb)
         np.testing.assert_allclose(out.numpy(), ref, rtol=1e-9, atol=1e-12)
+
+
+def _same_result(a, b):
+    assert (a.status, a.reason, a.expansions, a.shot) == (b.status, b.reason, b.expansions, b.shot)
+    for name in ("coef", "durations", "node_g", "node_h"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-12, err_msg=name)
+    assert a.cost == pytest.approx(b.cost, rel=1e-12) or a.cost == b.cost == np.inf
+
+
+@pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("cave", 3, 0),
+                                              ("warehouse", 4, 0), ("office", 3, 2)])
+def test_search_kernel_equals_the_python_search(family, seed, pair):
+    """The whole search as one kernel thread (rapid_kernels.kino_search) expands the same
+    nodes in the same order as the Python loop and returns the same path: unguided, guided
+    by each topological class, with fine primitives, in a narrow tube, and at a budget."""
+    from rapid_app.planning.topo import TopoParams, TopoPlanner
+
+    sc, m, start, goal = case(family, seed, pair)
+    cfg = PlannerConfig()
+    classes = TopoPlanner(m, TopoParams.from_config(cfg, family=family)).search(
+        start, goal, rng=np.random.default_rng(seed)).classes
+    guides = [None] + [c.path for c in classes[:3]]
+    fine = dataclasses.replace(P, durations=(0.25, 0.5))
+    narrow = dataclasses.replace(P, guide_tube=1.0)
+    budget = dataclasses.replace(P, max_expansions=40)
+    runs = 0
+    for params in (P, fine, narrow, budget):
+        astar = KinodynamicAstar(m, params)
+        for g in guides:
+            _same_result(astar.search(start, goal, guide=g, method="python"), astar.search(start, goal, guide=g))
+            runs += 1
+        assert astar.pool_fallbacks == 0
+    assert runs >= 4 * 2
+
+
+def test_search_kernel_failures_and_pool_overflow_match_python():
+    m = _open_map(size=(30.0, 30.0, 6.0))
+    c = m.grid.centres()
+    from rapid_kernels.esdf import esdf_reference
+
+    wall = np.abs(c[..., 0] - 15) < 0.6
+    wall &= ~(np.abs(c[..., 1] - 6) < 2.0)
+    mm = EsdfMap(esdf_reference(wall.astype(np.uint8), m.res), m.grid)
+    # A guide straight through the wall: its tube holds no way round, so the search
+    # exhausts its space (NO_PATH) the same way in both.
+    guide = np.array([[5, 24, 3], [25, 24, 3.0]])
+    astar = KinodynamicAstar(mm, dataclasses.replace(P, guide_tube=1.0))
+    a = astar.search([5, 24, 3], [25, 24, 3], guide=guide, method="python")
+    assert a.status == KinoStatus.NO_PATH
+    _same_result(a, astar.search([5, 24, 3], [25, 24, 3], guide=guide))
+    # A pool too small for the search: the kernel stops and the Python loop answers.
+    small = KinodynamicAstar(mm, P)
+    small.pool_cap = 30
+    b = small.search([5, 24, 3], [25, 24, 3])
+    assert small.pool_fallbacks == 1 and b.ok
+    _same_result(KinodynamicAstar(mm, P, method="python").search([5, 24, 3], [25, 24, 3]), b)
+    with pytest.raises(ValueError, match="method"):
+        KinodynamicAstar(mm, P, method="numba")

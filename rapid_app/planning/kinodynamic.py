@@ -255,9 +255,22 @@ def _cell_key(i):
 
 
 class KinodynamicAstar:
-    """Kinodynamic A* on one EsdfMap. ``search(start, v0, goal)`` returns a KinoResult."""
+    """Kinodynamic A* on one EsdfMap. ``search(start, v0, goal)`` returns a KinoResult.
 
-    def __init__(self, esdf: EsdfMap, params: KinoParams | None = None):
+    ``method``: "kernel" runs each search as one thread of rapid_kernels.kino_search (the
+    whole loop in compiled code); "python" runs the loop below, the reference the kernel
+    is tested against (same expansions, same path). A kernel search whose nodes overflow
+    its pool is rerun in Python."""
+
+    METHODS = ("kernel", "python")
+
+    def __init__(self, esdf: EsdfMap, params: KinoParams | None = None, method: str = "kernel"):
+        if method not in self.METHODS:
+            raise ValueError(f"KinodynamicAstar: method {method!r} is not one of {self.METHODS}")
+        self.method = method
+        self._sk = None
+        self.pool_cap = 1 << 17     # nodes a kernel search may hold (~15 MB of buffers)
+        self.pool_fallbacks = 0     # kernel searches rerun in Python because the pool was full
         self.map = esdf
         self.p = params or KinoParams()
         P = self.p
@@ -348,9 +361,54 @@ class KinodynamicAstar:
         self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo, goal, self.p.lambda_time)
         return self._ex
 
+    def _search_kernel(self, start, goal, v0, guide, s0, h0, t_begin, fail):
+        """The search as one thread of rapid_kernels.kino_search; None when its node pool
+        overflowed (the caller runs the Python loop)."""
+        from rapid_kernels import kino_search as ks
+
+        P = self.p
+        if self._sk is None:
+            C = len(self.U)
+            ahead = P.v_max * float(np.max(self.tau)) + P.guide_tube
+            self._sk = ks.SearchKernel(
+                self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
+                self.map.safe_cells_warp(P.d_min),
+                prm=[P.v_max, P.a_max, P.lambda_time, P.resolution, P.heuristic_weight, P.goal_tolerance,
+                     P.shot_radius, P.guide_tube, ahead],
+                iprm=[P.max_expansions, P.shot_every], cap=min(P.max_expansions * C + 1, int(self.pool_cap)))
+        geo = self._geo
+        coarse = int(round(geo[1] / self.map.res)) if geo is not None else 1
+        out = self._sk.run([start], [v0], [goal], [h0], [s0], [None if guide is None else (guide.pts, guide.s)],
+                           None if geo is None else geo[0][None], 0.0 if geo is None else geo[1], coarse)[0]
+        st, expansions = out["status"], out["expansions"]
+        if st == ks.POOL:
+            self.pool_fallbacks += 1
+            return None
+        if st == ks.BUDGET:
+            return fail(KinoStatus.BUDGET, f"no path within {P.max_expansions} expansions",
+                        expansions=expansions, heuristic_start=h0)
+        if st == ks.EXHAUSTED:
+            return fail(KinoStatus.NO_PATH, "search space exhausted", expansions=expansions, heuristic_start=h0)
+        shot = None
+        end = out["end"]
+        if st == ks.FOUND_SHOT:
+            c = np.zeros((4, 3))
+            c[0] = out["p"][end]
+            c[1], c[2], c[3] = out["shot"][0:3], out["shot"][3:6], out["shot"][6:9]
+            shot = (c, float(out["shot"][9]))
+        prim = out["prim"]
+        u = self.U[np.maximum(prim, 0)]
+        tau = np.where(prim >= 0, self.tau[np.maximum(prim, 0)], 0.0)
+        return self._assemble(goal, out["p"], out["v"], out["g"], out["par"], u, tau, end, shot, h0, expansions,
+                              t_begin)
+
     # ---- search ---------------------------------------------------------------------------
-    def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None) -> KinoResult:
-        """start, goal (3,) m; v0 (3,) m/s; guide (K, 3) m polyline or None."""
+    def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None, method: str | None = None) -> KinoResult:
+        """start, goal (3,) m; v0 (3,) m/s; guide (K, 3) m polyline or None; method: this
+        search's "kernel" or "python" (default: the planner's)."""
+        method = self.method if method is None else method
+        if method not in self.METHODS:
+            raise ValueError(f"KinodynamicAstar.search: method {method!r} is not one of {self.METHODS}")
         t_begin = time.perf_counter()
         P = self.p
         start = np.asarray(start, np.float64).reshape(3)
@@ -385,6 +443,12 @@ class KinodynamicAstar:
         def key(p):
             return _cell_key(np.floor((p - org) / res).astype(np.int64))
 
+        s0 = float(guide.project(start[None])[1][0]) if guide is not None else 0.0
+        h0 = float(self._h((goal - start)[None], v0[None], self._length_lb(start[None])[0])[0])
+        if method == "kernel":
+            r = self._search_kernel(start, goal, v0, guide, s0, h0, t_begin, fail)
+            if r is not None:
+                return r
         ex = self._expander(guide, goal)
         nodes_p = [start]
         nodes_v = [v0]
@@ -395,9 +459,8 @@ class KinodynamicAstar:
         # Progress along the guide (arc length m of the nearest guide point): children are
         # projected onto a window of the guide around their parent's progress, so the
         # search follows the guide in order instead of only staying near some part of it.
-        nodes_s = [float(guide.project(start[None])[1][0]) if guide is not None else 0.0]
+        nodes_s = [s0]
         ahead = P.v_max * float(np.max(self.tau)) + P.guide_tube
-        h0 = float(self._h((goal - start)[None], v0[None], self._length_lb(start[None])[0])[0])
         w = float(P.heuristic_weight)
         heap = [(w * h0, 0, 0)]
         best = {int(key(start)): 0.0}
@@ -461,13 +524,20 @@ class KinodynamicAstar:
                 heapq.heappush(heap, (float(g1[c] + w * h1[c]), len(nodes_g) - 1, len(nodes_g) - 1))
         if end_node < 0:
             return fail(KinoStatus.NO_PATH, "search space exhausted", expansions=expansions, heuristic_start=h0)
+        return self._assemble(goal, nodes_p, nodes_v, nodes_g, nodes_par, nodes_u, nodes_tau, end_node, shot, h0,
+                              expansions, t_begin)
+
+    def _assemble(self, goal, nodes_p, nodes_v, nodes_g, nodes_par, nodes_u, nodes_tau, end_node, shot, h0,
+                  expansions, t_begin) -> KinoResult:
+        """The KinoResult of the chain of nodes that ends at end_node (and its shot)."""
+        rho = self.p.lambda_time
         chain = []
         n = end_node
         while n > 0:
             chain.append(n)
             n = nodes_par[n]
         chain.reverse()
-        coefs, durs, gs, hs = [], [], [], []
+        coefs, durs, gs = [], [], []
         prev = 0
         for n in chain:
             c = np.stack([nodes_p[prev], nodes_v[prev], 0.5 * nodes_u[n], np.zeros(3)])
