@@ -314,18 +314,41 @@ def _visible(
     out[i] = ok
 
 
-def visible_segments(a, b, step: float, origin, res: float, shape, safe) -> np.ndarray:
-    """(M,) bool: segments a[i] -> b[i] ((M, 3) m each) sampled at most ``step`` m apart,
-    ends included, lie in safe lattice cells of ``safe`` ((nx-1, ny-1, nz-1) uint8 Warp
-    array on the CPU) of the value grid ``shape`` at origin (3,) m, res m. One launch,
-    a thread a segment (the topological planner's line of sight)."""
-    m = len(a)
-    out = wp.empty(m, dtype=wp.int32, device="cpu")
-    wp.launch(_visible, dim=m, inputs=[wp.array(a, dtype=wp.vec3d, device="cpu"), wp.array(b, dtype=wp.vec3d, device="cpu"),
-                                       f64(step), wp.vec3d(*(float(x) for x in origin)), f64(res),
-                                       wp.vec3i(*(int(x) for x in shape)), safe],
-              outputs=[out], device="cpu")
-    return out.numpy().astype(bool)
+class LineOfSight:
+    """Line of sight of segments a[i] -> b[i] sampled at most ``step`` m apart, ends
+    included, in safe lattice cells (the topological planner's rule; a thread a segment),
+    for one map, clearance and step, with its buffers and a recorded
+    launch kept between calls: the topological planner tests ~3000 small batches of
+    segments a query, and building the arrays and the launch each time cost ~0.4 ms a call
+    (most of the roadmap's and the VD test's time). ``safe``: the safe cells (uint8 Warp
+    array on the CPU) at the clearance; call with a, b (M, 3) m -> (M,) bool."""
+
+    def __init__(self, step: float, origin, res: float, shape, safe):
+        self.args = (f64(step), wp.vec3d(*(float(x) for x in origin)), f64(res), wp.vec3i(*(int(x) for x in shape)),
+                     safe)
+        self._cap = 0
+
+    def _grow(self, m: int):
+        cap = max(64, 2 * m)
+        self.a = wp.empty(cap, dtype=wp.vec3d, device="cpu")
+        self.b = wp.empty(cap, dtype=wp.vec3d, device="cpu")
+        self.out = wp.empty(cap, dtype=wp.int32, device="cpu")
+        self.a_np, self.b_np, self.out_np = self.a.numpy(), self.b.numpy(), self.out.numpy()  # CPU: views
+        self._cmd = wp.launch(_visible, dim=cap, inputs=[self.a, self.b, *self.args], outputs=[self.out],
+                              device="cpu", record_cmd=True)
+        self._cap = cap
+
+    def __call__(self, a, b) -> np.ndarray:
+        m = len(a)
+        if m == 0:
+            return np.zeros(0, bool)
+        if m > self._cap:
+            self._grow(m)
+        self.a_np[:m] = a
+        self.b_np[:m] = b
+        self._cmd.set_dim(m)
+        self._cmd.launch()
+        return self.out_np[:m].astype(bool)
 
 
 class Expander:

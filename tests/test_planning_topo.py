@@ -116,7 +116,7 @@ def test_classes_refine_into_gated_trajectories_in_their_class():
 
 
 def test_visibility_kernel_equals_the_numpy_sampling():
-    """TopoPlanner.visible (one launch, a thread a segment) decides as the numpy sampling
+    """TopoPlanner.visible (one launch, a thread a segment, kept buffers) decides as the numpy sampling
     of visible_reference on random segments of a forest map, short and long, blocked and
     free, at the roadmap's and the VD clearance; and broadcasts a single start point."""
     _, m, start, goal = case("forest", 1, 0)
@@ -132,3 +132,7 @@ def test_visibility_kernel_equals_the_numpy_sampling():
         seen |= set(want.tolist())
     np.testing.assert_array_equal(tp.visible(start, b[:50]), tp.visible_reference(start, b[:50]))
     assert seen == {True, False} and tp.visible(a[:0], b[:0]).shape == (0,)
+    # The buffers are kept between calls: batches that shrink and grow past them agree too.
+    for n in (7, 3, 700, 1, 5000, 64):
+        i = rng.integers(0, 3000, n)
+        np.testing.assert_array_equal(tp.visible(a[i], b[i]), tp.visible_reference(a[i], b[i]))

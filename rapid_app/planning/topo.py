@@ -140,6 +140,7 @@ class TopoPlanner:
         self.map = esdf
         self.p = params or TopoParams()
         self.step = float(self.p.step) if self.p.step else 0.5 * esdf.res
+        self._los = {}  # LineOfSight per clearance
 
     # ---- geometry ---------------------------------------------------------------------------
     def free(self, pts, threshold: float | None = None) -> np.ndarray:
@@ -156,13 +157,18 @@ class TopoPlanner:
         m = len(a)
         if m == 0:
             return np.zeros(0, bool)
-        # One launch, a thread a segment (rapid_kernels.kino_expand.visible_segments; the
-        # numpy sampling it replaced was ~0.4 ms of overhead a call, half a roadmap's time).
-        from rapid_kernels.kino_expand import visible_segments
+        # One launch, a thread a segment, on buffers kept per clearance
+        # (rapid_kernels.kino_expand.LineOfSight; the numpy sampling it replaced was
+        # ~0.4 ms of overhead a call, half a roadmap's time).
+        from rapid_kernels.kino_expand import LineOfSight
 
         th = self.p.clearance if threshold is None else threshold
-        return visible_segments(np.ascontiguousarray(a), np.ascontiguousarray(b), self.step, self.map.origin,
-                                self.map.res, self.map.grid.shape, self.map.safe_cells_warp(th))
+        key = round(float(th), 9)
+        los = self._los.get(key)
+        if los is None:
+            los = self._los[key] = LineOfSight(self.step, self.map.origin, self.map.res, self.map.grid.shape,
+                                               self.map.safe_cells_warp(th))
+        return los(a, b)
 
     def visible_reference(self, a, b, threshold: float | None = None) -> np.ndarray:
         """numpy form of ``visible`` (the kernel's test reference)."""
