@@ -129,7 +129,7 @@ def test_guide_path_keeps_the_search_in_its_tube():
 
 
 def test_geodesic_steps_equal_a_dilation_breadth_first_search():
-    """The frontier BFS of EsdfMap.geodesic_steps equals the level-by-level binary dilation
+    """The BFS kernel of EsdfMap.geodesic_steps equals the level-by-level binary dilation
     (26-neighbourhood) over the free coarse cells it replaced, on random fields and goals."""
     from scipy import ndimage
 

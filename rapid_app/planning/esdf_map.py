@@ -154,27 +154,14 @@ class EsdfMap:
             pad[:n[0], :n[1], :n[2]] = safe
             self._labels[fkey] = pad.reshape(cn[0], coarse, cn[1], coarse, cn[2], coarse).any(axis=(1, 3, 5))
         free = self._labels[fkey]
-        steps = np.full(free.shape, -1, np.int32)
-        if inside[0] and free[gc]:
-            # Breadth-first over the frontier's cells only (a binary dilation of the whole
-            # coarse grid per level cost ~6 ms a level, 0.4 s a forest goal).
-            shape = np.array(free.shape)
-            off = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
-            off = off[np.abs(off).sum(1) > 0]
-            flat_free = free.ravel()
-            flat_steps = steps.reshape(-1)
-            front = np.array([np.ravel_multi_index(gc, free.shape)])
-            flat_steps[front] = 0
-            k = 0
-            while front.size:
-                k += 1
-                c = np.stack(np.unravel_index(front, free.shape), 1)
-                nb = (c[:, None, :] + off[None]).reshape(-1, 3)
-                nb = nb[((nb >= 0) & (nb < shape)).all(1)]
-                fl = np.unique(np.ravel_multi_index(nb.T, free.shape))
-                fl = fl[flat_free[fl] & (flat_steps[fl] < 0)]
-                flat_steps[fl] = k
-                front = fl
+        if inside[0]:
+            # One kernel thread (rapid_kernels.kino_expand.bfs_steps; the numpy frontier
+            # walk it replaced took ~0.3 s a forest goal).
+            from rapid_kernels.kino_expand import bfs_steps
+
+            steps = bfs_steps(free, gc)
+        else:
+            steps = np.full(free.shape, -1, np.int32)
         out = (steps, coarse * self.res)
         self._labels[key] = out
         return out
