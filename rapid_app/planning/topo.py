@@ -127,9 +127,17 @@ def resample(path, n: int) -> np.ndarray:
     p = np.asarray(path, np.float64)
     seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
+    return _resample_at(p, cum, n)
+
+
+def _resample_at(p, cum, n: int, idx=None) -> np.ndarray:
+    """resample(p, n)[idx] (all n points when idx is None) from the polyline's points
+    (P, 3) and cumulative arc length cum (P,), interpolating only the points asked for."""
     if cum[-1] <= 0:
-        return np.repeat(p[:1], n, axis=0)
+        return np.repeat(p[:1], n if idx is None else len(idx), axis=0)
     s = np.linspace(0.0, cum[-1], n)
+    if idx is not None:
+        s = s[idx]
     return np.stack([np.interp(s, cum, p[:, k]) for k in range(3)], axis=1)
 
 
@@ -141,6 +149,7 @@ class TopoPlanner:
         self.p = params or TopoParams()
         self.step = float(self.p.step) if self.p.step else 0.5 * esdf.res
         self._los = {}  # LineOfSight per clearance
+        self._profiles = {}  # id(path) -> (path, (points, length, arc length)) of the current query
 
     # ---- geometry ---------------------------------------------------------------------------
     def free(self, pts, threshold: float | None = None) -> np.ndarray:
@@ -188,14 +197,29 @@ class TopoPlanner:
 
     def equivalent(self, p1, p2) -> bool:
         """VD equivalence: corresponding points at uniform parameters mutually visible."""
-        n = self.p.vd_points or max(10, int(math.ceil(max(path_length(p1), path_length(p2)) / (2 * self.map.res))))
-        a, b = resample(p1, n), resample(p2, n)
+        (a1, l1, c1), (a2, l2, c2) = self._profile(p1), self._profile(p2)
+        n = self.p.vd_points or max(10, int(math.ceil(max(l1, l2) / (2 * self.map.res))))
         # Inequivalent paths fail at many pairs: a spread subset first rejects most of them
-        # at a fraction of the cost; the full test decides the rest (same answer).
-        sub = np.unique(np.linspace(0, n - 1, min(n, 9)).round().astype(int))
-        if not self.visible(a[sub], b[sub], self.p.vd_clearance).all():
+        # at a fraction of the cost; the full test decides the rest (same answer). The
+        # subset's indices are distinct (n >= 9: steps >= 1; else all of 0..n-1), and
+        # only its points are resampled for it: resampling whole paths and np.unique were
+        # most of the VD test's time.
+        sub = np.linspace(0, n - 1, min(n, 9)).round().astype(int)
+        if not self.visible(_resample_at(a1, c1, n, sub), _resample_at(a2, c2, n, sub), self.p.vd_clearance).all():
             return False
-        return bool(self.visible(a, b, self.p.vd_clearance).all())
+        return bool(self.visible(_resample_at(a1, c1, n), _resample_at(a2, c2, n), self.p.vd_clearance).all())
+
+    def _profile(self, path):
+        """(points (P, 3), path_length, cumulative arc length (P,)) of a path, cached by
+        object for the current query (the VD test sees each class path many times)."""
+        hit = self._profiles.get(id(path))
+        if hit is not None and hit[0] is path:
+            return hit[1]
+        p = np.asarray(path, np.float64)
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        prof = (p, path_length(p), cum)
+        self._profiles[id(path)] = (path, prof)
+        return prof
 
     def shorten(self, path, passes: int = 2) -> np.ndarray:
         """Line-of-sight shortening (module docstring), repeated ``passes`` times (a second
@@ -332,6 +356,7 @@ class TopoPlanner:
         t0 = time.perf_counter()
         start = np.asarray(start, np.float64).reshape(3)
         goal = np.asarray(goal, np.float64).reshape(3)
+        self._profiles = {}
 
         def done(classes, reason, **kw):
             return TopoResult(classes, reason, time_s=time.perf_counter() - t0, **kw)
