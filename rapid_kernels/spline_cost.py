@@ -97,24 +97,11 @@ def _coef(order: int, k: int) -> wp.float64:
     return c
 
 
-@wp.kernel
-def _refine_cost(
-    Q: wp.array(dtype=wp.vec3d),
-    free_lo: int,
-    free_hi: int,
-    E: wp.array3d(dtype=wp.float64),
-    origin: wp.vec3d,
-    res: wp.float64,
-    outside: wp.float64,
-    # weights and limits: w_smooth, w_collision * lambda_obs, w_feasibility, d_min + margin,
-    # dt, v_lim, a_lim, j_lim, a_z_min, tilt_lim, and whether the last two apply
-    w: wp.array(dtype=wp.float64),
-    use_az: int,
-    use_tilt: int,
-    # Out: [J, smooth, collision, feasibility] and dJ/dQ
-    parts: wp.array(dtype=wp.float64),
-    g: wp.array(dtype=wp.vec3d),
-):
+@wp.func
+def _eval(Q: wp.array(dtype=wp.vec3d), free_lo: int, free_hi: int, E: wp.array3d(dtype=wp.float64),
+          origin: wp.vec3d, res: wp.float64, outside: wp.float64, w: wp.array(dtype=wp.float64), use_az: int,
+          use_tilt: int, parts: wp.array(dtype=wp.float64), g: wp.array(dtype=wp.vec3d)) -> wp.float64:
+    """Cost (returned, and in parts [J, smooth, collision, feasibility]) and gradient g of Q."""
     n = Q.shape[0]
     zero = f64(0.0)
     two = f64(2.0)
@@ -187,6 +174,359 @@ def _refine_cost(
     parts[2] = coll
     parts[3] = feas
     parts[0] = w_s * smooth + w_c * coll + w_f * feas
+    return parts[0]
+
+
+@wp.kernel
+def _refine_cost(
+    Q: wp.array(dtype=wp.vec3d),
+    free_lo: int,
+    free_hi: int,
+    E: wp.array3d(dtype=wp.float64),
+    origin: wp.vec3d,
+    res: wp.float64,
+    outside: wp.float64,
+    # weights and limits: w_smooth, w_collision * lambda_obs, w_feasibility, d_min + margin,
+    # dt, v_lim, a_lim, j_lim, a_z_min, tilt_lim, and whether the last two apply
+    w: wp.array(dtype=wp.float64),
+    use_az: int,
+    use_tilt: int,
+    # Out: [J, smooth, collision, feasibility] and dJ/dQ
+    parts: wp.array(dtype=wp.float64),
+    g: wp.array(dtype=wp.vec3d),
+):
+    _eval(Q, free_lo, free_hi, E, origin, res, outside, w, use_az, use_tilt, parts, g)
+
+
+# ---- L-BFGS on the cost, one thread an optimisation ------------------------------------------
+# A port of what scipy's L-BFGS-B does on an unbounded problem (Byrd, Lu, Nocedal & Zhu;
+# scipy.optimize.minimize(method="L-BFGS-B") is the reference the tests compare with):
+# the limited-memory direction (two-loop recursion: the same step as L-BFGS-B's Cauchy
+# point + subspace minimisation when no bound is active), the first step 1 / |d| and then
+# 1, the More-Thuente line search of MINPACK-2 (dcsrch / dcstep; ftol 1e-3, gtol 0.9, xtol
+# 0.1, at most maxls evaluations, a warning ends it as accepted), a line-search failure
+# that drops the memory once, the memory update skipped when s.y <= eps (-g.d) stp, and
+# the stopping tests in L-BFGS-B's order (iterations, projected gradient <= gtol,
+# relative decrease <= ftol). Rounding differs (no BLAS), so iterates agree closely, not
+# bit for bit.
+
+LB_RUNNING, LB_CONV_GRAD, LB_CONV_F, LB_MAXITER, LB_ABNORMAL = -1, 0, 1, 2, 3
+
+
+@wp.func
+def _dot_rows(A: wp.array(dtype=wp.vec3d), B: wp.array(dtype=wp.vec3d), lo: int, hi: int) -> wp.float64:
+    acc = f64(0.0)
+    for i in range(lo, hi):
+        acc += wp.dot(A[i], B[i])
+    return acc
+
+
+@wp.func
+def _dot_hist(H: wp.array2d(dtype=wp.vec3d), k: int, B: wp.array(dtype=wp.vec3d), lo: int, hi: int) -> wp.float64:
+    acc = f64(0.0)
+    for i in range(lo, hi):
+        acc += wp.dot(H[k, i], B[i])
+    return acc
+
+
+@wp.func
+def _dot_hh(H1: wp.array2d(dtype=wp.vec3d), H2: wp.array2d(dtype=wp.vec3d), k: int, lo: int, hi: int) -> wp.float64:
+    acc = f64(0.0)
+    for i in range(lo, hi):
+        acc += wp.dot(H1[k, i], H2[k, i])
+    return acc
+
+
+@wp.func
+def _sup_rows(A: wp.array(dtype=wp.vec3d), lo: int, hi: int) -> wp.float64:
+    m = f64(0.0)
+    for i in range(lo, hi):
+        m = wp.max(m, wp.max(wp.abs(A[i][0]), wp.max(wp.abs(A[i][1]), wp.abs(A[i][2]))))
+    return m
+
+
+@wp.func
+def _dcstep(stx: wp.float64, fx: wp.float64, dx: wp.float64, sty: wp.float64, fy: wp.float64, dy: wp.float64,
+            stp: wp.float64, fp: wp.float64, dp: wp.float64, brackt: bool, stpmin: wp.float64,
+            stpmax: wp.float64):
+    """MINPACK-2 dcstep: the safeguarded step of the More-Thuente search. Returns the
+    updated (stx, fx, dx, sty, fy, dy, stp, brackt)."""
+    zero = f64(0.0)
+    three = f64(3.0)
+    sgnd = dp * (dx / wp.abs(dx))
+    stpf = stp
+    if fp > fx:
+        theta = three * (fx - fp) / (stp - stx) + dx + dp
+        sm = wp.max(wp.abs(theta), wp.max(wp.abs(dx), wp.abs(dp)))
+        gamma = sm * wp.sqrt((theta / sm) * (theta / sm) - (dx / sm) * (dp / sm))
+        if stp < stx:
+            gamma = -gamma
+        p = (gamma - dx) + theta
+        q = ((gamma - dx) + gamma) + dp
+        r = p / q
+        stpc = stx + r * (stp - stx)
+        stpq = stx + ((dx / ((fx - fp) / (stp - stx) + dx)) / f64(2.0)) * (stp - stx)
+        if wp.abs(stpc - stx) < wp.abs(stpq - stx):
+            stpf = stpc
+        else:
+            stpf = stpc + (stpq - stpc) / f64(2.0)
+        brackt = True
+    elif sgnd < zero:
+        theta = three * (fx - fp) / (stp - stx) + dx + dp
+        sm = wp.max(wp.abs(theta), wp.max(wp.abs(dx), wp.abs(dp)))
+        gamma = sm * wp.sqrt((theta / sm) * (theta / sm) - (dx / sm) * (dp / sm))
+        if stp > stx:
+            gamma = -gamma
+        p = (gamma - dp) + theta
+        q = ((gamma - dp) + gamma) + dx
+        r = p / q
+        stpc = stp + r * (stx - stp)
+        stpq = stp + (dp / (dp - dx)) * (stx - stp)
+        if wp.abs(stpc - stp) > wp.abs(stpq - stp):
+            stpf = stpc
+        else:
+            stpf = stpq
+        brackt = True
+    elif wp.abs(dp) < wp.abs(dx):
+        theta = three * (fx - fp) / (stp - stx) + dx + dp
+        sm = wp.max(wp.abs(theta), wp.max(wp.abs(dx), wp.abs(dp)))
+        gamma = sm * wp.sqrt(wp.max(zero, (theta / sm) * (theta / sm) - (dx / sm) * (dp / sm)))
+        if stp > stx:
+            gamma = -gamma
+        p = (gamma - dp) + theta
+        q = (gamma + (dx - dp)) + gamma
+        r = p / q
+        stpc = stpmin
+        if r < zero and gamma != zero:
+            stpc = stp + r * (stx - stp)
+        elif stp > stx:
+            stpc = stpmax
+        stpq = stp + (dp / (dp - dx)) * (stx - stp)
+        if brackt:
+            if wp.abs(stpc - stp) < wp.abs(stpq - stp):
+                stpf = stpc
+            else:
+                stpf = stpq
+            if stp > stx:
+                stpf = wp.min(stp + f64(0.66) * (sty - stp), stpf)
+            else:
+                stpf = wp.max(stp + f64(0.66) * (sty - stp), stpf)
+        else:
+            if wp.abs(stpc - stp) > wp.abs(stpq - stp):
+                stpf = stpc
+            else:
+                stpf = stpq
+            stpf = wp.min(stpmax, stpf)
+            stpf = wp.max(stpmin, stpf)
+    else:
+        if brackt:
+            theta = three * (fp - fy) / (sty - stp) + dy + dp
+            sm = wp.max(wp.abs(theta), wp.max(wp.abs(dy), wp.abs(dp)))
+            gamma = sm * wp.sqrt((theta / sm) * (theta / sm) - (dy / sm) * (dp / sm))
+            if stp > sty:
+                gamma = -gamma
+            p = (gamma - dp) + theta
+            q = ((gamma - dp) + gamma) + dy
+            r = p / q
+            stpf = stp + r * (sty - stp)
+        elif stp > stx:
+            stpf = stpmax
+        else:
+            stpf = stpmin
+    if fp > fx:
+        sty = stp
+        fy = fp
+        dy = dp
+    else:
+        if sgnd < zero:
+            sty = stx
+            fy = fx
+            dy = dx
+        stx = stp
+        fx = fp
+        dx = dp
+    return stx, fx, dx, sty, fy, dy, stpf, brackt
+
+
+@wp.kernel
+def _lbfgs(
+    Q: wp.array(dtype=wp.vec3d),          # in: start; out: the optimum (rows outside [lo, hi) stay)
+    lo: int,
+    hi: int,
+    E: wp.array3d(dtype=wp.float64),
+    origin: wp.vec3d,
+    res: wp.float64,
+    outside: wp.float64,
+    w: wp.array(dtype=wp.float64),
+    use_az: int,
+    use_tilt: int,
+    opts: wp.array(dtype=wp.float64),     # ftol, gtol
+    iopts: wp.array(dtype=wp.int32),      # maxiter, memory m, maxls
+    parts: wp.array(dtype=wp.float64),
+    G: wp.array(dtype=wp.vec3d),
+    X0: wp.array(dtype=wp.vec3d),
+    G0: wp.array(dtype=wp.vec3d),
+    D: wp.array(dtype=wp.vec3d),
+    S: wp.array2d(dtype=wp.vec3d),        # (m, n) steps
+    Y: wp.array2d(dtype=wp.vec3d),        # (m, n) gradient changes
+    rho: wp.array(dtype=wp.float64),      # (m,) 1 / s.y
+    alpha: wp.array(dtype=wp.float64),    # (m,)
+    out: wp.array(dtype=wp.int32),        # status, iterations, evaluations
+):
+    ftol = opts[0]
+    gtol = opts[1]
+    maxiter = int(iopts[0])
+    m = int(iopts[1])
+    maxls = int(iopts[2])
+    zero = f64(0.0)
+    eps = f64(2.220446049250313e-16)
+    f = _eval(Q, lo, hi, E, origin, res, outside, w, use_az, use_tilt, parts, G)
+    nfev = int(1)
+    iters = int(0)
+    col = int(0)
+    head = int(0)
+    status = int(LB_RUNNING)
+    if _sup_rows(G, lo, hi) <= gtol:
+        status = LB_CONV_GRAD
+    while status == LB_RUNNING:
+        # direction: -H g by the two-loop recursion over the col newest pairs
+        for i in range(lo, hi):
+            D[i] = -G[i]
+        if col > 0:
+            for jj in range(col):
+                k = (head + col - 1 - jj) % m
+                a = rho[k] * _dot_hist(S, k, D, lo, hi)
+                alpha[k] = a
+                for i in range(lo, hi):
+                    D[i] = D[i] - a * Y[k, i]
+            kn = (head + col - 1) % m
+            gam = (f64(1.0) / rho[kn]) / _dot_hh(Y, Y, kn, lo, hi)
+            for i in range(lo, hi):
+                D[i] = gam * D[i]
+            for jj in range(col):
+                k = (head + jj) % m
+                bb = rho[k] * _dot_hist(Y, k, D, lo, hi)
+                for i in range(lo, hi):
+                    D[i] = D[i] + (alpha[k] - bb) * S[k, i]
+        gd = _dot_rows(G, D, lo, hi)
+        if not (gd < zero):
+            if col == 0:
+                status = LB_ABNORMAL
+                break
+            col = 0  # not a descent direction: drop the memory (L-BFGS-B refreshes it)
+            continue
+        stpmx = f64(1.0e10)
+        stp = f64(1.0)
+        if iters == 0:
+            stp = wp.min(f64(1.0) / wp.sqrt(_dot_rows(D, D, lo, hi)), stpmx)
+        f0 = f
+        for i in range(lo, hi):
+            X0[i] = Q[i]
+            G0[i] = G[i]
+        # More-Thuente (dcsrch), ftol 1e-3, gtol 0.9, xtol 0.1, on [0, stpmx]
+        xtol = f64(0.1)
+        gtest = f64(1e-3) * gd
+        width = stpmx
+        width1 = width / f64(0.5)
+        brackt = bool(False)
+        stage = int(1)
+        stx = zero
+        fx = f0
+        gx = gd
+        sty = zero
+        fy = f0
+        gy = gd
+        stmin = zero
+        stmax = stp + f64(4.0) * stp
+        accepted = bool(False)
+        for _ls in range(maxls):
+            for i in range(lo, hi):
+                Q[i] = X0[i] + stp * D[i]
+            f = _eval(Q, lo, hi, E, origin, res, outside, w, use_az, use_tilt, parts, G)
+            nfev = nfev + 1
+            gs = _dot_rows(G, D, lo, hi)
+            ftest = f0 + stp * gtest
+            if stage == 1 and f <= ftest and gs >= zero:
+                stage = 2
+            warn = bool(False)
+            if brackt and (stp <= stmin or stp >= stmax):
+                warn = True
+            if brackt and stmax - stmin <= xtol * stmax:
+                warn = True
+            if stp == stpmx and f <= ftest and gs <= gtest:
+                warn = True
+            if stp == zero and (f > ftest or gs >= gtest):
+                warn = True
+            if (f <= ftest and wp.abs(gs) <= f64(0.9) * (-gd)) or warn:
+                accepted = True
+                break
+            if stage == 1 and f <= fx and f > ftest:
+                fm = f - stp * gtest
+                fxm = fx - stx * gtest
+                fym = fy - sty * gtest
+                gm = gs - gtest
+                gxm = gx - gtest
+                gym = gy - gtest
+                stx, fxm, gxm, sty, fym, gym, stp, brackt = _dcstep(stx, fxm, gxm, sty, fym, gym, stp, fm, gm, brackt,
+                                                                    stmin, stmax)
+                fx = fxm + stx * gtest
+                fy = fym + sty * gtest
+                gx = gxm + gtest
+                gy = gym + gtest
+            else:
+                stx, fx, gx, sty, fy, gy, stp, brackt = _dcstep(stx, fx, gx, sty, fy, gy, stp, f, gs, brackt,
+                                                                stmin, stmax)
+            if brackt:
+                if wp.abs(sty - stx) >= f64(0.66) * width1:
+                    stp = stx + f64(0.5) * (sty - stx)
+                width1 = width
+                width = wp.abs(sty - stx)
+                stmin = wp.min(stx, sty)
+                stmax = wp.max(stx, sty)
+            else:
+                stmin = stp + f64(1.1) * (stp - stx)
+                stmax = stp + f64(4.0) * (stp - stx)
+            stp = wp.max(stp, zero)
+            stp = wp.min(stp, stpmx)
+            if (brackt and (stp <= stmin or stp >= stmax)) or (brackt and stmax - stmin <= xtol * stmax):
+                stp = stx
+        if not accepted:
+            for i in range(lo, hi):
+                Q[i] = X0[i]
+                G[i] = G0[i]
+            f = f0
+            if col == 0:
+                status = LB_ABNORMAL
+                break
+            col = 0
+            continue
+        iters = iters + 1
+        if iters >= maxiter:
+            status = LB_MAXITER
+            break
+        if _sup_rows(G, lo, hi) <= gtol:
+            status = LB_CONV_GRAD
+            break
+        if f0 - f <= ftol * wp.max(wp.abs(f0), wp.max(wp.abs(f), f64(1.0))):
+            status = LB_CONV_F
+            break
+        # memory update with s = stp d, y = g - g_old (skipped when s.y <= eps (-g_old.d) stp)
+        dr = (_dot_rows(G, D, lo, hi) - gd) * stp
+        if dr > eps * (-gd * stp):
+            k = (head + col) % m
+            if col == m:
+                k = head
+                head = (head + 1) % m
+            else:
+                col = col + 1
+            for i in range(lo, hi):
+                S[k, i] = stp * D[i]
+                Y[k, i] = G[i] - G0[i]
+            rho[k] = f64(1.0) / _dot_hh(S, Y, k, lo, hi)
+    _eval(Q, lo, hi, E, origin, res, outside, w, use_az, use_tilt, parts, G)  # parts of the result
+    out[0] = status
+    out[1] = iters
+    out[2] = nfev
 
 
 class SplineCost:
@@ -227,6 +567,33 @@ class SplineCost:
         self.w.assign(np.array([P.w_smooth, P.w_collision * P.lambda_obs, P.w_feasibility, P.d_min + P.margin, P.dt,
                                 P.v_lim, P.a_lim, P.j_lim, a_z, tilt], np.float64))
         self._flags = (int(np.isfinite(P.a_z_min)), int(np.isfinite(P.tilt_lim)))
+
+    def minimize(self, Q: np.ndarray, free: slice, *, max_iter: int, ftol: float, gtol: float = 1e-8,
+                 memory: int = 10, maxls: int = 20):
+        """L-BFGS over the rows ``free`` of Q (n, 3) m from Q, in one launch (module notes
+        above _lbfgs). Returns (Q* (n, 3), J*, status LB_*, iterations, evaluations)."""
+        if self._flags is None:
+            raise RuntimeError("SplineCost: call set_params(OptParams) before minimizing")
+        Q = np.asarray(Q, np.float64).reshape(-1, 3)
+        n = len(Q)
+        self._buffers(n)
+        lo, hi, _ = free.indices(n)
+        if getattr(self, "_lb_n", None) != (n, memory):
+            dev = self.device
+            self._lb = (wp.zeros(n, dtype=wp.vec3d, device=dev), wp.zeros(n, dtype=wp.vec3d, device=dev),
+                        wp.zeros(n, dtype=wp.vec3d, device=dev), wp.zeros((memory, n), dtype=wp.vec3d, device=dev),
+                        wp.zeros((memory, n), dtype=wp.vec3d, device=dev), wp.zeros(memory, dtype=wp.float64, device=dev),
+                        wp.zeros(memory, dtype=wp.float64, device=dev))
+            self._lb_out = wp.zeros(3, dtype=wp.int32, device=dev)
+            self._lb_n = (n, memory)
+        self.Q.assign(Q)
+        opts = wp.array(np.array([ftol, gtol], np.float64), dtype=wp.float64, device=self.device)
+        iopts = wp.array(np.array([max_iter, memory, maxls], np.int32), dtype=wp.int32, device=self.device)
+        wp.launch(_lbfgs, dim=1, inputs=[self.Q, lo, hi, self.E, self.origin, f64(self.res), f64(self.outside), self.w,
+                                         *self._flags, opts, iopts],
+                  outputs=[self.parts, self.g, *self._lb, self._lb_out], device=self.device)
+        o = self._lb_out.numpy()
+        return self.Q.numpy().copy(), float(self.parts.numpy()[0]), int(o[0]), int(o[1]), int(o[2])
 
     def __call__(self, Q: np.ndarray, free: slice):
         if self._flags is None:

@@ -100,3 +100,36 @@ def test_refine_reports_a_failed_kinodynamic_path():
     _, m, _, _ = case("forest", 1, 0)
     r = refine(KinoResult(KinoStatus.NO_PATH, "search space exhausted"), m, CFG)
     assert not r.ok and "no kinodynamic path" in r.reason
+
+
+@pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("cave", 3, 0),
+                                              ("warehouse", 4, 0), ("office", 3, 2)])
+def test_lbfgs_kernel_follows_scipy(family, seed, pair):
+    """The optimisation as one kernel thread (SplineCost.minimize, L-BFGS-B's unbounded
+    algorithm) against scipy's L-BFGS-B on the same cost: short runs take the same steps
+    (same iterations, evaluations and point to 1e-8 m); long ones drift apart only by
+    rounding, ending at a cost within 5 % of scipy's, and both stop by the same rule."""
+    from rapid_app.planning.bspline_opt import fit_kino, optimize
+
+    sc, m, start, goal = case(family, seed, pair)
+    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+    Q0 = fit_kino(kino, CFG.knot_dt)
+    P = OptParams(dt=CFG.knot_dt, w_smooth=CFG.opt_w_smooth, w_collision=CFG.opt_w_collision,
+                  w_feasibility=CFG.opt_w_feasibility, lambda_obs=1.0, d_min=CFG.d_min, margin=CFG.opt_clearance_margin,
+                  v_lim=0.9 * CFG.v_max, a_lim=0.9 * CFG.a_max, j_lim=0.9 * CFG.j_max, max_iter=CFG.opt_max_iter,
+                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max)
+    Qs, rs = optimize(Q0, m, P, method="scipy")
+    Qk, rk = optimize(Q0, m, P)
+    np.testing.assert_array_equal(Qk[:3], Q0[:3])
+    np.testing.assert_array_equal(Qk[-3:], Q0[-3:])
+    cost = m.spline_cost()
+    cost.set_params(P)
+    Js, Jk = cost(Qs, slice(3, len(Q0) - 3))[0], cost(Qk, slice(3, len(Q0) - 3))[0]
+    assert Jk == pytest.approx(rk.fun, rel=1e-12) and Js == pytest.approx(rs.fun, rel=1e-12)
+    assert rk.status == 1 and rs.message.startswith("CONVERGENCE: RELATIVE REDUCTION")
+    if rs.nit < 60:  # rounding has not yet moved the iterates apart
+        assert (rk.nit, rk.nfev) == (rs.nit, rs.nfev)
+        np.testing.assert_allclose(Qk, Qs, atol=1e-8)
+    assert abs(Jk - Js) <= 0.05 * Js, (Jk, Js)
+    with pytest.raises(ValueError, match="method"):
+        optimize(Q0, m, P, method="adam")

@@ -9,7 +9,9 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    T / (K dt) <= 1) and fitted by least squares (bspline.fit). The first and last three
    control points are then set exactly from the start state (p0, v0, a0) and the goal at
    rest: they stay fixed during the optimisation.
-2. Optimise, with scipy's L-BFGS (imported lazily), the inner control points on
+2. Optimise, with L-BFGS (scipy's L-BFGS-B algorithm for an unbounded problem, ported to
+   one kernel thread: rapid_kernels.spline_cost.SplineCost.minimize; scipy itself is the
+   reference, optimize(method="scipy")), the inner control points on
 
        J = w_s J_s + w_c lambda_obs J_c + w_d J_d                          (eq. 10)
        J_s = sum |q_{i+1} - 2 q_i + q_{i-1}|^2                              (eq. 11)
@@ -166,20 +168,35 @@ def cost_and_grad(Q: np.ndarray, free: slice, esdf: EsdfMap, P: OptParams):
     return J, g, parts
 
 
-def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams):
+def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams, method: str = "kernel"):
     """L-BFGS over the inner control points (the first and last 3 stay). Returns
-    (Q (n, 3), scipy OptimizeResult)."""
-    from scipy.optimize import minimize  # scipy is a core dependency; import lazily
+    (Q (n, 3), scipy OptimizeResult with fun, nit, nfev, status, message).
 
+    method "kernel": the whole optimisation in one launch (SplineCost.minimize: L-BFGS-B's
+    unbounded algorithm ported to a float64 kernel thread; ~5x faster, no Python per
+    evaluation); "scipy": scipy's L-BFGS-B on the same cost kernel, the reference it is
+    tested against (same iterates up to rounding)."""
+    from scipy.optimize import OptimizeResult, minimize  # scipy is a core dependency; import lazily
+
+    if method not in ("kernel", "scipy"):
+        raise ValueError(f"optimize: method {method!r} is not 'kernel' or 'scipy'")
     n = len(Q0)
     free = slice(3, n - 3)
     if n <= 6:
         return Q0.copy(), None
-    Q = Q0.copy()
     # The Warp kernel of cost_and_grad (rapid_kernels.spline_cost; ~18x faster on the CPU,
     # equal to 1e-11 relative, tested against it).
     cost = esdf.spline_cost()
     cost.set_params(P)
+    if method == "kernel":
+        from rapid_kernels.spline_cost import LB_ABNORMAL
+
+        Q, J, st, nit, nfev = cost.minimize(Q0, free, max_iter=int(P.max_iter), ftol=float(P.ftol), gtol=1e-8,
+                                            memory=10, maxls=20)
+        msg = ("CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL", "CONVERGENCE: RELATIVE REDUCTION OF F <= FACTR*EPSMCH",
+               "STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT", "ABNORMAL: LINE SEARCH FAILED")[st]
+        return Q, OptimizeResult(fun=J, nit=nit, nfev=nfev, status=st, message=msg, success=st != LB_ABNORMAL)
+    Q = Q0.copy()
 
     def fun(x):
         Q[free] = x.reshape(-1, 3)
