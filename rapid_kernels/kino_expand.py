@@ -112,7 +112,8 @@ def heuristic_at(d: wp.vec3d, v: wp.vec3d, rho: wp.float64, v_max: wp.float64, l
     at t_lb or at a root of f = T^4 J' where f turns from - to + (a local minimum of J).
     f(0) = -9 |d|^2 <= 0 and f'' vanishes once on T > 0 (at Ti = sqrt(vv / (2 rho))), so
     f' has at most two positive roots a1 < Ti < a2 and f is monotone between them: each
-    of the (at most three) pieces holds at most one root, found by bisection. numpy finds
+    of the (at most three) pieces holds at most one root, found by _root_f (Newton steps
+    inside the piece's bracket). numpy finds
     the same roots as eigenvalues of the companion matrix."""
     dd = wp.dot(d, d)
     dv = wp.dot(d, v)

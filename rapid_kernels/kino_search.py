@@ -5,7 +5,7 @@ Per node the Python search paid a launch of the expansion kernel and ~40 small n
 dict operations (~0.3 ms a node on the development CPU, most of a forest query's time).
 Here the heap (binary, ordered by (f, node index) as Python's heapq of (f, index) tuples),
 the closed set and the best cost per cell (one open-addressing hash table), the node pool,
-the children (``kino_expand._child``: the expansion kernel's own function) and the
+the children (the functions ``kino_expand._child`` is made of, the expansion kernel's) and the
 analytic shot with its two-sided guide-tube test are all in the kernel, in float64, with
 the rules of KinodynamicAstar.search in the same order. The Python search stays as the
 reference the tests compare against (same expansions, same path).
@@ -425,7 +425,7 @@ def _search(
         gn = node_g[nb + n]
         pool_full = bool(False)
         for c in range(C):
-            # kino_expand._child's values, each computed only once the child has passed
+            # kino_expand._child's values (its parts), each computed only once the child has passed
             # the tests before it (the Python search's order: speed, closed, safe, tube,
             # reach, cost), so rejected children cost little.
             p1, v1 = _child_motion(p, v, U[c], tau[c])

@@ -522,7 +522,7 @@ def _lbfgs(
             for i in range(lo, hi):
                 S[k, i] = stp * D[i]
                 Y[k, i] = G[i] - G0[i]
-            rho[k] = f64(1.0) / _dot_hh(S, Y, k, lo, hi)
+            rho[k] = f64(1.0) / dr  # L-BFGS-B keeps this s.y (theta = y.y / dr)
     _eval(Q, lo, hi, E, origin, res, outside, w, use_az, use_tilt, parts, G)  # parts of the result
     out[0] = status
     out[1] = iters

@@ -130,7 +130,7 @@ def test_browser_loads_the_scene_and_replays_an_episode(dataset, tmp_path):
     e = _viewport(tmp_path / "empty.png")
     p, url = _served([str(dataset)])
     try:
-        _shot(url, shot, ok=lambda a: _colours(a) > 1000 and _changed(a, e) > 0.2)
+        _shot(url, shot, ok=lambda a: _colours(a) > 1000 and _changed(a, e) > 0.2 and a.std() > 2 * e.std() + 10)
     finally:
         p.terminate()
         p.wait(timeout=30)

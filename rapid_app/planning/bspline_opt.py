@@ -189,13 +189,13 @@ def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams, method: str = "kernel"
     cost = esdf.spline_cost()
     cost.set_params(P)
     if method == "kernel":
-        from rapid_kernels.spline_cost import LB_ABNORMAL
-
         Q, J, st, nit, nfev = cost.minimize(Q0, free, max_iter=int(P.max_iter), ftol=float(P.ftol), gtol=1e-8,
                                             memory=10, maxls=20)
         msg = ("CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL", "CONVERGENCE: RELATIVE REDUCTION OF F <= FACTR*EPSMCH",
                "STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT", "ABNORMAL: LINE SEARCH FAILED")[st]
-        return Q, OptimizeResult(fun=J, nit=nit, nfev=nfev, status=st, message=msg, success=st != LB_ABNORMAL)
+        # status and success as scipy's L-BFGS-B reports them; kernel_status: the LB_* code
+        return Q, OptimizeResult(fun=J, nit=nit, nfev=nfev, status={0: 0, 1: 0, 2: 1, 3: 2}[st], message=msg,
+                                 success=st in (0, 1), kernel_status=st)
     Q = Q0.copy()
 
     def fun(x):
@@ -258,7 +258,7 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     limits = Limits(v_max=cfg.v_max, a_max=cfg.a_max, j_max=cfg.j_max, f_max=cfg.f_max, f_min=cfg.f_min, mass=mass,
                     omega_max=cfg.omega_max, d_min=cfg.d_min, heading_speed_min=cfg.heading_speed_min)
     gate = gate or FeasibilityGate(limits, device=device, samples_per_span=cfg.gate_samples_per_span)
-    grids = esdf.gate_grids()
+    grids = esdf.gate_grids(gate.device)
     v_scale, margin, wc = 1.0, cfg.opt_clearance_margin, cfg.opt_w_collision
     # Start no faster than the kinodynamic path allows, and slower when it exceeds the
     # optimiser's limits (v_lim = 0.9 v_max): the retries then have less to do.

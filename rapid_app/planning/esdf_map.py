@@ -69,9 +69,19 @@ class EsdfMap:
             self._spline_cost = SplineCost(self.values, self.origin, self.res, self.outside)
         return self._spline_cost
 
-    def gate_grids(self) -> EsdfGrids:
-        """This map for rapid_kernels.feasibility.FeasibilityGate."""
-        return EsdfGrids(self.values.astype(np.float32)[None], self.origin[None], self.res, self.outside)
+    def gate_grids(self, device: str | None = None) -> EsdfGrids:
+        """This map for rapid_kernels.feasibility.FeasibilityGate: float32 numpy values
+        (device None), or a (1, nx, ny, nz) float32 Warp array on ``device`` made once and cached (the
+        gate uploaded a float32 copy of the whole map on every check, ~10 ms a refinement)."""
+        if device is None:
+            return EsdfGrids(self.values.astype(np.float32)[None], self.origin[None], self.res, self.outside)
+        cache = self.__dict__.setdefault("_gate_w", {})
+        if device not in cache:
+            import warp as wp
+
+            vals = wp.array(np.ascontiguousarray(self.values, np.float32)[None], dtype=wp.float32, device=device)
+            cache[device] = EsdfGrids(vals, self.origin[None], self.res, self.outside)
+        return cache[device]
 
     # ---- queries --------------------------------------------------------------------------
     def distance(self, points) -> np.ndarray:

@@ -40,6 +40,7 @@ Failures are results, never exceptions: ``KinoResult.status`` says which.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import heapq
 import math
@@ -367,7 +368,9 @@ class KinodynamicAstar:
         from rapid_kernels import kino_search as ks
 
         P = self.p
-        if self._sk is None:
+        key = (dataclasses.astuple(P), int(self.pool_cap))
+        if self._sk is None or self._sk_key != key:  # rebuilt when the parameters or the pool change
+            self._sk_key = key
             C = len(self.U)
             ahead = P.v_max * float(np.max(self.tau)) + P.guide_tube
             self._sk = ks.SearchKernel(

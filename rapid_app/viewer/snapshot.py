@@ -42,8 +42,10 @@ def screenshot(url: str, out, *, size=(1280, 800), timeout_s: float = 300.0, rea
     capture is saved and subprocess.TimeoutExpired raised (the caller decides whether a
     loaded machine is a failure)."""
     import base64
+    import inspect
     import json
     import time
+    import urllib.error
     import urllib.request
 
     import cv2
@@ -66,37 +68,50 @@ def screenshot(url: str, out, *, size=(1280, 800), timeout_s: float = 300.0, rea
         log = tempfile.TemporaryFile(mode="w+")
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True)
         proc.log = log
+        # Loopback only: no proxy (urllib and websockets would honour http_proxy).
+        opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+        last = None
         try:
-            port = _devtools_port(Path(profile), proc, t_end)
-            page = None
-            while page is None:
-                targets = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
-                page = next((t for t in targets if t.get("type") == "page"), None)
-                if page is None:
-                    _wait(proc, t_end, 0.2)
-            last = None
-            with connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30) as ws:
-                msg_id = 0
-                while True:
-                    msg_id += 1
-                    ws.send(json.dumps({"id": msg_id, "method": "Page.captureScreenshot",
-                                        "params": {"format": "png"}}))
-                    while True:  # skip events; the reply carries our id
-                        reply = json.loads(ws.recv(timeout=max(1.0, t_end - time.monotonic())))
-                        if reply.get("id") == msg_id:
-                            break
-                    if "result" not in reply:
-                        raise RuntimeError(f"chromium could not capture the page: {reply.get('error')}")
-                    png = base64.b64decode(reply["result"]["data"])
-                    rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
-                    done = ready(rgb) if ready is not None else (last is not None and png == last)
-                    last = png
-                    if done or time.monotonic() > t_end:
-                        out.write_bytes(png)
-                        if not done:
+            try:
+                port = _devtools_port(Path(profile), proc, t_end)
+                page = None
+                while page is None:
+                    targets = json.loads(opener.open(f"http://127.0.0.1:{port}/json/list", timeout=10).read())
+                    page = next((t for t in targets if t.get("type") == "page"), None)
+                    if page is None:
+                        _wait(proc, t_end, 0.2)
+                # websockets >= 15 would use a proxy from the environment; older ones know none
+                noproxy = {"proxy": None} if "proxy" in inspect.signature(connect).parameters else {}
+                with connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30, **noproxy) as ws:
+                    msg_id = 0
+                    while True:
+                        msg_id += 1
+                        ws.send(json.dumps({"id": msg_id, "method": "Page.captureScreenshot",
+                                            "params": {"format": "png"}}))
+                        while True:  # skip events; the reply carries our id
+                            reply = json.loads(ws.recv(timeout=max(1.0, t_end - time.monotonic())))
+                            if reply.get("id") == msg_id:
+                                break
+                        if "result" not in reply:
+                            raise RuntimeError(f"chromium could not capture the page: {reply.get('error')}")
+                        png = base64.b64decode(reply["result"]["data"])
+                        rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+                        done = ready(rgb) if ready is not None else (last is not None and png == last)
+                        last = png
+                        if done:
+                            out.write_bytes(png)
+                            return out
+                        if time.monotonic() > t_end:
                             raise subprocess.TimeoutExpired(cmd, timeout_s)
-                        return out
-                    _wait(proc, t_end + every_s, every_s)
+                        _wait(proc, t_end + every_s, every_s)
+            except (TimeoutError, urllib.error.URLError, subprocess.TimeoutExpired) as e:
+                # A page that did not come in time (a capture or the DevTools endpoint not
+                # answering counts too): keep the last picture for a look, say TimeoutExpired.
+                if last is not None:
+                    out.write_bytes(last)
+                if isinstance(e, subprocess.TimeoutExpired):
+                    raise
+                raise subprocess.TimeoutExpired(cmd, timeout_s) from e
         finally:
             _stop(proc)
             log.close()
