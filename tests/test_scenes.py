@@ -313,3 +313,35 @@ def test_newton_static_shapes_match_primitives():
     assert model.body_count == 0  # all static: attached to the world, no mass
     cones = sc.prim_kind == 3
     assert cones.any()
+
+
+def test_batched_darts_equal_one_dart_at_a_time():
+    """PartGrid.first_free (a chunk of darts in one set of array operations) picks the
+    same first free offset as PartGrid.conflicts tried dart by dart, on random clutter with
+    near-misses at the clearance; SceneBuilder.place leaves the generator where the
+    dart-by-dart loop would (the scene hashes of every family are unchanged by it)."""
+    from rapid_app.scenes.builder import PartGrid
+
+    rng = np.random.default_rng(3)
+    seen = set()
+    for trial in range(31):
+        grid = PartGrid(clearance=float(rng.uniform(0.2, 1.0)))
+        for _ in range(int(rng.integers(0, 1500))):
+            lo = rng.uniform(-20, 20, 3)
+            grid.insert(np.concatenate([lo, lo + rng.uniform(0.05, 3.0, 3)])[None], 0)
+        if trial == 30:  # one slab over everything: no dart is free
+            grid.insert(np.array([[-30.0, -30.0, -5.0, 30.0, 30.0, 5.0]]), 0)
+        lo = rng.uniform(-1, 1, (int(rng.integers(1, 8)), 3))
+        parts = np.concatenate([lo, lo + rng.uniform(0.05, 2.0, lo.shape)], axis=1)
+        plo, phi = parts[:, :3].min(0), parts[:, 3:].max(0)
+        xs, ys = rng.uniform(-20, 20, 40), rng.uniform(-20, 20, 40)
+        want = -1
+        for k in range(40):
+            sh = parts + np.array([xs[k], ys[k], 0.0, xs[k], ys[k], 0.0])
+            if not grid.conflicts(sh, (plo[0] + xs[k], plo[1] + ys[k]), (phi[0] + xs[k], phi[1] + ys[k])):
+                want = k
+                break
+        for chunk in (1, 8, 40):
+            assert grid.first_free(parts, plo, phi, xs, ys, chunk=chunk) == want, (trial, chunk)
+        seen.add(want)
+    assert -1 in seen and 0 in seen and max(seen) > 8  # misses, hits, and hits past the first chunk

@@ -213,6 +213,47 @@ class PartGrid:
         d = np.maximum(0.0, np.maximum(parts[:, None, :3] - other[None, :, 3:], other[None, :, :3] - parts[:, None, 3:]))
         return bool(((d * d).sum(-1) < g * g).any())
 
+    def first_free(self, parts: np.ndarray, plo, phi, xs, ys, chunk: int = 8) -> int:
+        """Index of the first offset (xs[i], ys[i]) at which ``parts`` (K, 6), moved by it,
+        has no conflict (``conflicts`` at the clearance), or -1. plo, phi: the parts' xy
+        bounds. Candidates are tested ``chunk`` at a time in one set of array operations
+        (a call per dart was ~100 us of numpy overhead, most of a dense scene's build); the
+        arithmetic is conflicts' own, so the answer is the same as trying them in order."""
+        c = self.cell
+        g = self.clearance
+        get = self.cells.get
+        for c0 in range(0, len(xs), chunk):
+            idx: list[int] = []
+            owner: list[int] = []
+            cand = range(c0, min(c0 + chunk, len(xs)))
+            for j, ci in enumerate(cand):
+                x, y = xs[ci], ys[ci]
+                lo0, lo1, hi0, hi1 = plo[0] + x, plo[1] + y, phi[0] + x, phi[1] + y
+                n0 = len(idx)
+                for i in range(math.floor((lo0 - g) / c), math.floor((hi0 + g) / c) + 1):
+                    for jj in range(math.floor((lo1 - g) / c), math.floor((hi1 + g) / c) + 1):
+                        lst = get((i, jj))
+                        if lst:
+                            idx.extend(lst)
+                owner.extend([j] * (len(idx) - n0))
+            n = len(cand)
+            hit = np.zeros(n, bool)
+            if idx:
+                off = np.zeros((n, 6))
+                off[:, 0] = off[:, 3] = xs[c0:c0 + n]
+                off[:, 1] = off[:, 4] = ys[c0:c0 + n]
+                shifted = parts[None] + off[:, None, :]            # (n, K, 6), as conflicts' parts + [x, y, 0, x, y, 0]
+                own = np.asarray(owner)
+                mine = shifted[own]                                 # (T, K, 6)
+                other = self.parts[idx]                             # (T, 6)
+                d = np.maximum(0.0, np.maximum(mine[:, :, :3] - other[:, None, 3:], other[:, None, :3] - mine[:, :, 3:]))
+                close = ((d * d).sum(-1) < g * g).any(axis=1)       # (T,)
+                hit[own[close]] = True
+            free = np.flatnonzero(~hit)
+            if free.size:
+                return c0 + int(free[0])
+        return -1
+
     def insert(self, parts: np.ndarray, owner: int):
         k = parts.shape[0]
         if self.n + k > self.parts.shape[0]:
@@ -333,15 +374,22 @@ class SceneBuilder:
         lo_y, hi_y = max(y0, -self.half - plo[1]), min(y1, self.half - phi[1])
         if lo_x >= hi_x or lo_y >= hi_y:
             return -1
-        for _ in range(tries):
-            x = self.rng.uniform(lo_x, hi_x)
-            y = self.rng.uniform(lo_y, hi_y)
-            shifted = parts + np.array([x, y, 0.0, x, y, 0.0])
-            if self.grid.conflicts(shifted, (plo[0] + x, plo[1] + y), (phi[0] + x, phi[1] + y)):
-                continue
-            moved = [(k, c + np.array([x, y, 0.0]), q, p) for k, c, q, p in prims]
-            return self.add(category, moved, poisson=True, **{**kw, **opts})
-        return -1
+        # The darts of all tries at once, tested a chunk at a time (PartGrid.first_free);
+        # the generator then stands where one dart at a time would leave it: Generator.uniform
+        # is low + (high - low) * next_double, so these are the same numbers, and after a
+        # hit at try k only its 2 (k + 1) draws are kept (same scenes, same hashes).
+        state = self.rng.bit_generator.state
+        u = self.rng.random(2 * tries)
+        xs = lo_x + (hi_x - lo_x) * u[0::2]
+        ys = lo_y + (hi_y - lo_y) * u[1::2]
+        k = self.grid.first_free(parts, plo, phi, xs, ys)
+        if k < 0:
+            return -1
+        self.rng.bit_generator.state = state
+        self.rng.random(2 * (k + 1))
+        x, y = float(xs[k]), float(ys[k])
+        moved = [(kk, c + np.array([x, y, 0.0]), q, p) for kk, c, q, p in prims]
+        return self.add(category, moved, poisson=True, **{**kw, **opts})
 
     # ---- structure helpers ------------------------------------------------------------
     def floor(self):
