@@ -136,3 +136,32 @@ def test_visibility_kernel_equals_the_numpy_sampling():
     for n in (7, 3, 700, 1, 5000, 64):
         i = rng.integers(0, 3000, n)
         np.testing.assert_array_equal(tp.visible(a[i], b[i]), tp.visible_reference(a[i], b[i]))
+
+
+def test_retries_grow_the_box_and_keep_the_roadmap():
+    """A wall across the map whose only gap lies outside the first sampling box (lateral
+    6 m): the first attempt finds no roadmap path, a retry (box and samples x2) does, and
+    every retry adds to the roadmap built so far (the earlier guards stay, in order)."""
+    from rapid_app.planning.esdf_map import EsdfMap
+    from rapid_kernels.esdf import esdf_reference
+    from rapid_kernels.types import GridSpec
+
+    res = 0.4
+    grid = GridSpec((0.0, 0.0, 0.0), res, (75, 100, 10))        # 30 x 40 x 4 m
+    c = grid.centres()
+    wall = (np.abs(c[..., 0] - 15.0) < 0.6) & ~(np.abs(c[..., 1] - 33.0) < 2.0)   # gap 13 m off the line
+    m = EsdfMap(esdf_reference(wall.astype(np.uint8), res), grid)
+    start, goal = np.array([5.0, 20.0, 2.0]), np.array([25.0, 20.0, 2.0])
+    p = TopoParams(clearance=0.5, max_samples=300, inflate=(3.0, 6.0, 1.0), retries=2)
+    tp = TopoPlanner(m, p)
+    g1, c1, _ = tp.build_roadmap(start, goal, np.random.default_rng(0))
+    assert tp.raw_paths(g1, c1, start, goal) == []            # the gap is outside the first box
+    g2, c2, _ = tp.build_roadmap(start, goal, np.random.default_rng(1), inflate=(6.0, 12.0, 2.0), samples=600,
+                                 roadmap=tp._last_roadmap)
+    np.testing.assert_array_equal(g2[:len(g1)], g1)
+    assert len(c2) >= len(c1)
+    r = TopoPlanner(m, p).search(start, goal, rng=np.random.default_rng(0))
+    assert r.ok, r.reason
+    for cl in r.classes:
+        assert (cl.path[:, 1] > 30.0).any()                    # through the far gap
+        assert m.is_safe(_fine(cl.path), 0.5 - math.sqrt(3) * res / 4).all()

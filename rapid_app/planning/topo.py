@@ -270,11 +270,14 @@ class TopoPlanner:
     def _connector_path(self, guards, g1, g2, c):
         return np.stack([guards[g1], c, guards[g2]])
 
-    def build_roadmap(self, start, goal, rng, *, inflate=None, samples: int | None = None):
-        """(guards (G, 3), connectors list of [position (3,), g1, g2], free samples used)."""
-        guards = [start, goal]
-        conns = []
-        by_pair = {}
+    def build_roadmap(self, start, goal, rng, *, inflate=None, samples: int | None = None, roadmap=None):
+        """(guards (G, 3), connectors list of [position (3,), g1, g2], free samples used).
+        ``roadmap``: a previous attempt's state (``self._last_roadmap``) to add samples to."""
+        if roadmap is None:
+            guards, conns, by_pair = [start, goal], [], {}
+        else:
+            guards, conns, by_pair = roadmap
+        self._last_roadmap = (guards, conns, by_pair)
         inflate = np.asarray(self.p.inflate if inflate is None else inflate, np.float64)
         pts = self._samples(start, goal, rng, self.p.max_samples if samples is None else samples, inflate)
         for q in pts:
@@ -367,9 +370,13 @@ class TopoPlanner:
             return done([], f"goal is not in free space (clearance {self.p.clearance} m)")
         # Algorithm 4 line 10 (retry relaxed): a box too small to hold a start-goal path
         # (rooms, mazes) is grown x2 with x2 samples, up to ``retries`` times.
+        # Each retry adds its samples to the roadmap so far (rooms and doorways need many
+        # samples: a door is found by a sample that sees guards on both sides).
         inflate, nsamp, ns_total = np.asarray(self.p.inflate, np.float64), self.p.max_samples, 0
+        roadmap = None
         for attempt in range(self.p.retries + 1):
-            guards, conns, ns = self.build_roadmap(start, goal, rng, inflate=inflate, samples=nsamp)
+            guards, conns, ns = self.build_roadmap(start, goal, rng, inflate=inflate, samples=nsamp, roadmap=roadmap)
+            roadmap = self._last_roadmap
             ns_total += ns
             raw = self.raw_paths(guards, conns, start, goal)
             if raw:
