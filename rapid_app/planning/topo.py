@@ -328,6 +328,21 @@ class TopoPlanner:
                     changed = True
         if 0 not in adj or 1 not in adj:
             return []
+        # Hops to the goal: a branch that cannot reach it within max_path_nodes is not
+        # walked (same paths in the same order; a roadmap with no start-goal route
+        # made the depth-first search enumerate every simple path, a minute in offices).
+        hops = {1: 0}
+        frontier = [1]
+        while frontier:
+            nxt = []
+            for v in frontier:
+                for u in adj[v]:
+                    if u not in hops:
+                        hops[u] = hops[v] + 1
+                        nxt.append(u)
+            frontier = nxt
+        if 0 not in hops:
+            return []
         pos = {v: (guards[v] if v < G else conns[v - G][0]) for v in adj}
         order = {v: sorted(adj[v], key=lambda u: float(np.linalg.norm(pos[u] - goal))) for v in adj}
         paths = []
@@ -346,7 +361,8 @@ class TopoPlanner:
             if u == 1:
                 paths.append(np.array([pos[w] for w in path + [1]]))
                 continue
-            if len(path) >= self.p.max_path_nodes:
+            if len(path) >= self.p.max_path_nodes or len(path) + hops.get(u, self.p.max_path_nodes + 1) > \
+                    self.p.max_path_nodes:
                 continue
             path.append(u)
             on_path.add(u)
