@@ -60,6 +60,16 @@ def _slot(keys: wp.array(dtype=wp.int64), base: int, mask: int, key: wp.int64) -
 
 
 @wp.func
+def _search_left(gs: wp.array(dtype=wp.float64), g0: int, ng: int, value: wp.float64) -> int:
+    """numpy.searchsorted(gs[g0:g0 + ng], value, side="left") (a linear walk: the guide's
+    arc lengths are sorted)."""
+    i = int(0)
+    while i < ng and gs[g0 + i] < value:
+        i = i + 1
+    return i
+
+
+@wp.func
 def _less(fa: wp.float64, ia: int, fb: wp.float64, ib: int) -> bool:
     return fa < fb or (fa == fb and ia < ib)
 
@@ -352,11 +362,7 @@ def _search(
                     if use_guide:
                         # two-sided tube (kinodynamic._shot_in_tube)
                         s_par = node_s[nb + n]
-                        lo_s = s_par - tube
-                        i0 = int(0)
-                        while i0 < ng and gs[g0 + i0] < lo_s:
-                            i0 = i0 + 1
-                        i0 = wp.min(i0, ng - 1)
+                        i0 = wp.min(_search_left(gs, g0, ng, s_par - tube), ng - 1)
                         for k in range(ns):
                             q = _shot_pos(p, v, c2, c3, _sample_t(k, ns, T))
                             near = bool(False)
@@ -411,11 +417,8 @@ def _search(
         s_n = node_s[nb + n]
         if use_guide:
             # _Guide.window(s - tube, s + ahead): searchsorted left / right, at least one point
-            lo_s = s_n - tube
             hi_s = s_n + ahead
-            i0 = int(0)
-            while i0 < ng and gs[g0 + i0] < lo_s:
-                i0 = i0 + 1
+            i0 = _search_left(gs, g0, ng, s_n - tube)
             i1 = int(i0)
             while i1 < ng and gs[g0 + i1] <= hi_s:
                 i1 = i1 + 1

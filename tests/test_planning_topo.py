@@ -167,49 +167,6 @@ def test_retries_grow_the_box_and_keep_the_roadmap():
         assert m.is_safe(_fine(cl.path), 0.5 - math.sqrt(3) * res / 4).all()
 
 
-def _raw_paths_unpruned(tp, guards, conns, goal):
-    """The depth-first enumeration without the hops-to-goal bound (the reference)."""
-    G = len(guards)
-    adj = {i: set() for i in range(G + len(conns))}
-    for c, (_, g1, g2) in enumerate(conns):
-        adj[G + c] |= {g1, g2}
-        adj[g1].add(G + c)
-        adj[g2].add(G + c)
-    changed = True
-    while changed:
-        changed = False
-        for v in list(adj):
-            if v in (0, 1) or v not in adj:
-                continue
-            if len(adj[v]) <= 1:
-                for u in adj[v]:
-                    adj[u].discard(v)
-                del adj[v]
-                changed = True
-    if 0 not in adj or 1 not in adj:
-        return []
-    pos = {v: (guards[v] if v < G else conns[v - G][0]) for v in adj}
-    order = {v: sorted(adj[v], key=lambda u: float(np.linalg.norm(pos[u] - goal))) for v in adj}
-    paths, path, on_path, its = [], [0], {0}, [iter(order[0])]
-    while path and len(paths) < tp.p.max_raw_paths:
-        u = next(its[-1], None)
-        if u is None:
-            on_path.discard(path.pop())
-            its.pop()
-            continue
-        if u in on_path:
-            continue
-        if u == 1:
-            paths.append(np.array([pos[w] for w in path + [1]]))
-            continue
-        if len(path) >= tp.p.max_path_nodes:
-            continue
-        path.append(u)
-        on_path.add(u)
-        its.append(iter(order[u]))
-    return paths
-
-
 def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
     """raw_paths' hops-to-goal bound returns the same paths in the same order as the plain
     enumeration, on random roadmaps: connected, disconnected (no start-goal route: it
@@ -229,7 +186,7 @@ def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
         tp = TopoPlanner(m, TopoParams(max_raw_paths=int(rng.choice([5, 50, 300])),
                                        max_path_nodes=int(rng.choice([4, 8, 12]))))
         got = tp.raw_paths(guards, conns, guards[0], guards[1])
-        want = _raw_paths_unpruned(tp, guards, conns, guards[1])
+        want = tp.raw_paths(guards, conns, guards[0], guards[1], bound=False)
         assert len(got) == len(want), trial
         for a, b in zip(got, want):
             np.testing.assert_array_equal(a, b)

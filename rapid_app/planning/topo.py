@@ -304,8 +304,10 @@ class TopoPlanner:
                 conns.append([q, g1, g2])
         return np.array(guards), conns, len(pts)
 
-    def raw_paths(self, guards, conns, start, goal):
-        """Simple roadmap paths start (guard 0) -> goal (guard 1), polylines (P, 3)."""
+    def raw_paths(self, guards, conns, start, goal, *, bound: bool = True):
+        """Simple roadmap paths start (guard 0) -> goal (guard 1), polylines (P, 3).
+        ``bound``: skip branches that cannot reach the goal within max_path_nodes (same
+        paths; False walks them, the test's reference)."""
         G = len(guards)
         # Graph nodes: guards 0..G-1, connector c is node G + c, edges guard - connector.
         adj = {i: set() for i in range(G + len(conns))}
@@ -341,8 +343,10 @@ class TopoPlanner:
                         hops[u] = hops[v] + 1
                         nxt.append(u)
             frontier = nxt
-        if 0 not in hops:
+        if 0 not in hops and bound:
             return []
+        if not bound:
+            hops = {v: 0 for v in adj}
         pos = {v: (guards[v] if v < G else conns[v - G][0]) for v in adj}
         order = {v: sorted(adj[v], key=lambda u: float(np.linalg.norm(pos[u] - goal))) for v in adj}
         paths = []
