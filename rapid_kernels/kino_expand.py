@@ -106,6 +106,26 @@ def _cost_to_go(d: wp.vec3d, v: wp.vec3d, T: wp.float64, rho: wp.float64) -> wp.
 
 
 @wp.func
+def _piece(piece: int, a1: wp.float64, a2: wp.float64, bf: wp.float64):
+    """[lo, hi] of monotone piece 0, 1 or 2 of a quartic whose derivative's positive roots
+    are a1 < a2 (0: none) below the root bound bf: [0, a1 or a2 or bf], [a1, a2] (empty
+    without a1), [a2 or bf, bf]."""
+    zero = f64(0.0)
+    lo = zero
+    hi = bf
+    if piece == 0:
+        hi = wp.where(a1 > zero, a1, wp.where(a2 > zero, a2, bf))
+    elif piece == 1:
+        lo = a1
+        hi = a2
+        if a1 <= zero:
+            lo = hi  # no middle piece without a1
+    else:
+        lo = wp.where(a2 > zero, a2, bf)
+    return lo, hi
+
+
+@wp.func
 def heuristic_at(d: wp.vec3d, v: wp.vec3d, rho: wp.float64, v_max: wp.float64, length_lb: wp.float64) -> wp.float64:
     """rapid_app.planning.kinodynamic.heuristic for one (d, v): min over T >= t_lb of
     J(T) = 3 |d - v T|^2 / T^3 + rho T, t_lb = max(|d|, length_lb) / v_max. The minimum is
@@ -137,17 +157,7 @@ def heuristic_at(d: wp.vec3d, v: wp.vec3d, rho: wp.float64, v_max: wp.float64, l
         if dv > zero:
             a1 = _root_f(zero, ti, rho, vv, dv, dd, 1)
     for piece in range(3):
-        lo = zero
-        hi = bf
-        if piece == 0:
-            hi = wp.where(a1 > zero, a1, wp.where(a2 > zero, a2, bf))
-        elif piece == 1:
-            lo = a1
-            hi = a2
-            if a1 <= zero:
-                lo = hi  # no middle piece without a1
-        else:
-            lo = wp.where(a2 > zero, a2, bf)
+        lo, hi = _piece(piece, a1, a2, bf)
         if hi > lo:
             flo = _quartic(lo, rho, vv, dv, dd)
             fhi = _quartic(hi, rho, vv, dv, dd)

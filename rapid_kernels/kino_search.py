@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .kino_expand import _cell, _child_motion, _geo_bound, _guide_near, _key_cell, _motion_safe, heuristic_at
+from .kino_expand import _cell, _child_motion, _geo_bound, _guide_near, _key_cell, _motion_safe, _piece, heuristic_at
 
 wp.set_module_options({"enable_backward": False})
 
@@ -67,6 +67,25 @@ def _search_left(gs: wp.array(dtype=wp.float64), g0: int, ng: int, value: wp.flo
     while i < ng and gs[g0 + i] < value:
         i = i + 1
     return i
+
+
+@wp.func
+def _near_points(q: wp.vec3d, pts: wp.array(dtype=wp.vec3d), i0: int, i1: int, tube: wp.float64) -> bool:
+    """Some point of pts[i0:i1] lies within tube of q."""
+    for i in range(i0, i1):
+        if wp.length(q - pts[i]) <= tube:
+            return True
+    return False
+
+
+@wp.func
+def _near_shot(g: wp.vec3d, p: wp.vec3d, v: wp.vec3d, c2: wp.vec3d, c3: wp.vec3d, ns: int, T: wp.float64,
+               tube: wp.float64) -> bool:
+    """Some of the shot's ns samples lies within tube of g."""
+    for k in range(ns):
+        if wp.length(_shot_pos(p, v, c2, c3, _sample_t(k, ns, T)) - g) <= tube:
+            return True
+    return False
 
 
 @wp.func
@@ -178,17 +197,7 @@ def _shot_time(d: wp.vec3d, v0: wp.vec3d, rho: wp.float64, t_lb: wp.float64) -> 
         if _dq(zero, a, b, c) > zero:
             a1 = _bisect(zero, ti, a, b, c, e, 1)
     for piece in range(3):
-        lo = zero
-        hi = bf
-        if piece == 0:
-            hi = wp.where(a1 > zero, a1, wp.where(a2 > zero, a2, bf))
-        elif piece == 1:
-            lo = a1
-            hi = a2
-            if a1 <= zero:
-                lo = hi
-        else:
-            lo = wp.where(a2 > zero, a2, bf)
+        lo, hi = _piece(piece, a1, a2, bf)
         if hi > lo:
             flo = _q(lo, a, b, c, e)
             fhi = _q(hi, a, b, c, e)
@@ -364,28 +373,16 @@ def _search(
                         s_par = node_s[nb + n]
                         i0 = wp.min(_search_left(gs, g0, ng, s_par - tube), ng - 1)
                         for k in range(ns):
-                            q = _shot_pos(p, v, c2, c3, _sample_t(k, ns, T))
-                            near = bool(False)
-                            for gi in range(i0, ng):
-                                if wp.length(q - gpts[g0 + gi]) <= tube:
-                                    near = True
-                                    break
-                            if not near:
+                            if not _near_points(_shot_pos(p, v, c2, c3, _sample_t(k, ns, T)), gpts, g0 + i0, g0 + ng,
+                                                tube):
                                 ok = False
                                 break
                         if ok:
                             hi_s = s_par + tube
                             for gi in range(ng):
-                                if gs[g0 + gi] >= hi_s:
-                                    near = bool(False)
-                                    for k in range(ns):
-                                        q = _shot_pos(p, v, c2, c3, _sample_t(k, ns, T))
-                                        if wp.length(q - gpts[g0 + gi]) <= tube:
-                                            near = True
-                                            break
-                                    if not near:
-                                        ok = False
-                                        break
+                                if gs[g0 + gi] >= hi_s and not _near_shot(gpts[g0 + gi], p, v, c2, c3, ns, T, tube):
+                                    ok = False
+                                    break
                     if not ok:
                         continue
                     out_shot[b, 0] = v[0]
