@@ -298,6 +298,22 @@ def _expand(
 ALL_OK = V_OK | SAFE | IN_TUBE | REACH
 
 
+@wp.func
+def _segment_free(a: wp.vec3d, b: wp.vec3d, step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
+                  safe: wp.array3d(dtype=wp.uint8)) -> bool:
+    # Segment a -> b at n = ceil(|d| / step) + 1 samples, both ends included, each in a safe
+    # lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible).
+    d = b - a
+    n = int(wp.ceil(wp.length(d) / step)) + 1
+    den = f64(wp.max(n - 1, 1))
+    for k in range(n):
+        t = f64(k) / den
+        idx, inside = _cell(a + t * d, origin, res, grid[0], grid[1], grid[2])
+        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+            return False
+    return True
+
+
 @wp.kernel
 def _visible(
     a: wp.array(dtype=wp.vec3d),
@@ -309,19 +325,69 @@ def _visible(
     safe: wp.array3d(dtype=wp.uint8),
     out: wp.array(dtype=wp.int32),
 ):
-    # Segment a[i] -> b[i] at n = ceil(|d| / step) + 1 samples, both ends included, each in
-    # a safe lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible).
     i = wp.tid()
-    d = b[i] - a[i]
-    n = int(wp.ceil(wp.length(d) / step)) + 1
-    den = f64(wp.max(n - 1, 1))
+    out[i] = wp.where(_segment_free(a[i], b[i], step, origin, res, grid, safe), 1, 0)
+
+
+@wp.func
+def _resample_point(P: wp.array(dtype=wp.vec3d), C: wp.array(dtype=wp.float64), i0: int, i1: int, N: int,
+                    k: int) -> wp.vec3d:
+    """Point k of numpy's resampling of the polyline P[i0:i1] (cumulative arc length
+    C[i0:i1]) at N uniform parameters: np.interp at np.linspace(0, L, N)[k] per axis."""
+    L = C[i1 - 1]
+    if L <= f64(0.0):
+        return P[i0]
+    s = L
+    if k < N - 1:
+        s = f64(k) * (L / f64(N - 1))
+    # largest j with C[j] <= s (numpy's search); s >= C[i0] = 0
+    lo = i0
+    hi = i1 - 1
+    while lo < hi:
+        mid = (lo + hi + 1) / 2
+        if C[mid] <= s:
+            lo = mid
+        else:
+            hi = mid - 1
+    j = lo
+    if j == i1 - 1 or C[j] == s:
+        return P[j]
+    dc = C[j + 1] - C[j]
+    out = wp.vec3d()
+    for ax in range(3):
+        slope = (P[j + 1][ax] - P[j][ax]) / dc
+        out[ax] = slope * (s - C[j]) + P[j][ax]
+    return out
+
+
+@wp.kernel
+def _vd_pairs(
+    pa: wp.array(dtype=wp.vec3d), ca: wp.array(dtype=wp.float64),   # path A's points and arc length
+    na: int,                                                          # points of path A
+    pb: wp.array(dtype=wp.vec3d), cb: wp.array(dtype=wp.float64),   # paths B, concatenated
+    ob: wp.array(dtype=wp.int32),                                     # (M + 1,) offsets of the B paths
+    n: wp.array(dtype=wp.int32),                                      # (M,) resampling points per pair
+    step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8),
+    out: wp.array(dtype=wp.int32),
+):
+    # Pair i: A and B_i resampled at n[i] uniform parameters are VD-equivalent when every
+    # pair of corresponding points sees each other (topo.TopoPlanner.equivalent). A spread
+    # subset first: inequivalent paths fail at many pairs.
+    i = wp.tid()
+    N = int(n[i])
+    a1 = na
+    b0 = int(ob[i])
+    b1 = int(ob[i + 1])
+    stride = wp.max(N / 8, 1)
     ok = int(1)
-    for k in range(n):
-        t = f64(k) / den
-        idx, inside = _cell(a[i] + t * d, origin, res, grid[0], grid[1], grid[2])
-        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
-            ok = 0
-            break
+    for pas in range(2):
+        k = int(0)
+        while k < N and ok == 1:
+            if pas == 0 or (k % stride) != 0:
+                if not _segment_free(_resample_point(pa, ca, 0, a1, N, k), _resample_point(pb, cb, b0, b1, N, k),
+                                     step, origin, res, grid, safe):
+                    ok = 0
+            k = k + wp.where(pas == 0, stride, 1)
     out[i] = ok
 
 
@@ -481,3 +547,55 @@ class Expander:
         self.win_np[1] = min(window[1], self._n_guide) if self._n_guide else 0
         self._cmd.launch()
         return self.views
+
+
+class VdTest:
+    """The VD equivalence test of one map, clearance and step (_vd_pairs): path A against
+    many paths B in one launch, a thread a pair. ``first(a, bs, ns)`` -> index of the first
+    B equivalent to A, or -1; a and each b are (points (P, 3) m, cumulative arc length
+    (P,) m), ns the resampling points per pair. Buffers and a recorded launch are kept
+    between calls (~1500 calls a forest query: building arrays was most of their cost)."""
+
+    def __init__(self, step: float, origin, res: float, shape, safe):
+        self.args = (f64(step), wp.vec3d(*(float(x) for x in origin)), f64(res), wp.vec3i(*(int(x) for x in shape)),
+                     safe)
+        self._caps = (0, 0, 0)
+
+    def _grow(self, na: int, nb: int, m: int):
+        dev = "cpu"
+        ca_, cb_, cm_ = (max(c, 2 * x, 64) for c, x in zip(self._caps, (na, nb, m)))
+        self.bufs = (wp.empty(ca_, dtype=wp.vec3d, device=dev), wp.empty(ca_, dtype=wp.float64, device=dev),
+                     wp.empty(cb_, dtype=wp.vec3d, device=dev), wp.empty(cb_, dtype=wp.float64, device=dev),
+                     wp.empty(cm_ + 1, dtype=wp.int32, device=dev), wp.empty(cm_, dtype=wp.int32, device=dev),
+                     wp.empty(cm_, dtype=wp.int32, device=dev))
+        self.views = [b.numpy() for b in self.bufs]  # CPU arrays: host views
+        pa, ca, pb, cb, ob, n, out = self.bufs
+        self._cmd = wp.launch(_vd_pairs, dim=cm_, inputs=[pa, ca, 0, pb, cb, ob, n, *self.args], outputs=[out],
+                              device=dev, record_cmd=True)
+        self._caps = (ca_, cb_, cm_)
+
+    def first(self, a, bs, ns) -> int:
+        m = len(bs)
+        if m == 0:
+            return -1
+        na = len(a[1])
+        lens = [len(b[1]) for b in bs]
+        nb = int(sum(lens))
+        if na > self._caps[0] or nb > self._caps[1] or m > self._caps[2]:
+            self._grow(na, nb, m)
+        pa, ca, pb, cb, ob, n, out = self.views
+        pa[:na] = a[0]
+        ca[:na] = a[1]
+        o = 0
+        ob[0] = 0
+        for i, b in enumerate(bs):
+            pb[o:o + lens[i]] = b[0]
+            cb[o:o + lens[i]] = b[1]
+            o += lens[i]
+            ob[i + 1] = o
+        n[:m] = ns
+        self._cmd.set_param_by_name("na", na)
+        self._cmd.set_dim(m)
+        self._cmd.launch()
+        hit = np.flatnonzero(out[:m])
+        return int(hit[0]) if hit.size else -1

@@ -192,3 +192,31 @@ def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
             np.testing.assert_array_equal(a, b)
         kinds.add(min(len(want), 2))
     assert kinds == {0, 1, 2}
+
+
+def test_vd_kernel_equals_the_numpy_test():
+    """TopoPlanner.equivalent / first_equivalent (one launch, a thread a pair, buffers kept)
+    decide as equivalent_reference (numpy resampling + line of sight) on pairs of class
+    paths and random detours of them in a forest map, equivalent and not, including a
+    zero-length path; first_equivalent returns the first equivalent index."""
+    _, m, start, goal = case("forest", 1, 0)
+    tp = TopoPlanner(m, TopoParams.from_config(CFG, family="forest"))
+    r = tp.search(start, goal, rng=np.random.default_rng(1))
+    assert len(r.classes) >= 2
+    rng = np.random.default_rng(5)
+    paths = [c.path for c in r.classes]
+    for c in r.classes:
+        for _ in range(6):
+            mid = c.path[len(c.path) // 2] + rng.normal(0, rng.choice([0.1, 1.0, 3.0]), 3)
+            paths.append(np.vstack([c.path[:len(c.path) // 2], mid[None], c.path[len(c.path) // 2:]]))
+    paths.append(np.stack([start, start]))
+    seen = set()
+    for i, p in enumerate(paths):
+        want = [tp.equivalent_reference(p, q) for q in paths]
+        got = [tp.equivalent(p, q) for q in paths]
+        assert got == want, i
+        first = tp.first_equivalent(p, paths[:i] + paths[i + 1:])
+        rest = want[:i] + want[i + 1:]
+        assert first == (rest.index(True) if True in rest else -1)
+        seen |= set(rest)
+    assert seen == {True, False}

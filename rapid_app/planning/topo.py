@@ -150,6 +150,7 @@ class TopoPlanner:
         self.step = float(self.p.step) if self.p.step else 0.5 * esdf.res
         self._los = {}  # LineOfSight per clearance
         self._profiles = {}  # id(path) -> (path, (points, length, arc length)) of the current query
+        self._vd = None  # VdTest, built at first use
 
     # ---- geometry ---------------------------------------------------------------------------
     def free(self, pts, threshold: float | None = None) -> np.ndarray:
@@ -197,13 +198,36 @@ class TopoPlanner:
 
     def equivalent(self, p1, p2) -> bool:
         """VD equivalence: corresponding points at uniform parameters mutually visible."""
+        return self.first_equivalent(p1, [p2]) == 0
+
+    def first_equivalent(self, p, others) -> int:
+        """Index of the first path of ``others`` VD-equivalent to p, or -1: every pair in
+        one launch, a thread a pair (rapid_kernels.kino_expand.VdTest; the numpy test,
+        ``equivalent_reference``, cost ~0.4 ms a pair in resampling and launches, most of
+        a query). The same decisions as calling ``equivalent`` on each in turn."""
+        if len(others) == 0:
+            return -1
+        from rapid_kernels.kino_expand import VdTest
+
+        a, la, ca = self._profile(p)
+        bs, ns = [], []
+        for q in others:
+            b, lb, cb = self._profile(q)
+            bs.append((b, cb))
+            ns.append(self.p.vd_points or max(10, int(math.ceil(max(la, lb) / (2 * self.map.res)))))
+        if self._vd is None:
+            self._vd = VdTest(self.step, self.map.origin, self.map.res, self.map.grid.shape,
+                              self.map.safe_cells_warp(self.p.vd_clearance))
+        return self._vd.first((a, ca), bs, ns)
+
+    def equivalent_reference(self, p1, p2) -> bool:
+        """numpy form of ``equivalent`` (the kernel's test reference)."""
         (a1, l1, c1), (a2, l2, c2) = self._profile(p1), self._profile(p2)
         n = self.p.vd_points or max(10, int(math.ceil(max(l1, l2) / (2 * self.map.res))))
         # Inequivalent paths fail at many pairs: a spread subset first rejects most of them
         # at a fraction of the cost; the full test decides the rest (same answer). The
         # subset's indices are distinct (n >= 9: steps >= 1; else all of 0..n-1), and
-        # only its points are resampled for it: resampling whole paths and np.unique were
-        # most of the VD test's time.
+        # only its points are resampled for it.
         sub = np.linspace(0, n - 1, min(n, 9)).round().astype(int)
         if not self.visible(_resample_at(a1, c1, n, sub), _resample_at(a2, c2, n, sub), self.p.vd_clearance).all():
             return False
@@ -291,14 +315,13 @@ class TopoPlanner:
             g1, g2 = int(idx[0]), int(idx[1])
             key = (g1, g2)
             new = self._connector_path(guards, g1, g2, q)
-            redundant = False
-            for ci in by_pair.get(key, []):
-                old = self._connector_path(guards, g1, g2, conns[ci][0])
-                if self.equivalent(new, old):
-                    if path_length(new) < path_length(old):
-                        conns[ci][0] = q
-                    redundant = True
-                    break
+            cands = by_pair.get(key, [])
+            hit = self.first_equivalent(new, [self._connector_path(guards, g1, g2, conns[ci][0]) for ci in cands])
+            redundant = hit >= 0
+            if redundant:
+                ci = cands[hit]
+                if path_length(new) < path_length(self._connector_path(guards, g1, g2, conns[ci][0])):
+                    conns[ci][0] = q
             if not redundant:
                 by_pair.setdefault(key, []).append(len(conns))
                 conns.append([q, g1, g2])
@@ -418,7 +441,7 @@ class TopoPlanner:
         for r in raw:
             if len(reps) >= self.p.max_short_paths:
                 break
-            if not any(self.equivalent(r, q) for q in reps):
+            if self.first_equivalent(r, reps) < 0:
                 reps.append(r)
         kept = []   # [path, length]
         best = math.inf
@@ -429,11 +452,10 @@ class TopoPlanner:
             ls = path_length(s)
             if ls > self.p.length_ratio * best:
                 continue
-            for k in kept:
-                if self.equivalent(s, k[0]):
-                    if ls < k[1]:
-                        k[0], k[1] = s, ls
-                    break
+            hit = self.first_equivalent(s, [k[0] for k in kept])
+            if hit >= 0:
+                if ls < kept[hit][1]:
+                    kept[hit][0], kept[hit][1] = s, ls
             else:
                 kept.append([s, ls])
             best = min(best, ls)
@@ -442,7 +464,7 @@ class TopoPlanner:
         # Representatives may have changed: keep the sorted set pairwise inequivalent.
         final = []
         for s, ls in kept:
-            if all(not self.equivalent(s, f[0]) for f in final):
+            if self.first_equivalent(s, [f[0] for f in final]) < 0:
                 final.append((s, ls))
         final = final[: self.p.max_classes]
         classes = [TopoClass(i + 1, s, ls) for i, (s, ls) in enumerate(final)]
