@@ -30,7 +30,6 @@ wp.set_module_options({"enable_backward": False})
 f64 = wp.float64
 
 # out status
-RUNNING = -1
 FOUND_SHOT = 0      # ended by an analytic shot from end_node
 FOUND_GOAL = 1      # end_node within the goal tolerance
 EXHAUSTED = 2       # heap empty
