@@ -1,16 +1,21 @@
-"""One expansion of the kinodynamic A* (rapid_app.planning.kinodynamic) as a Warp kernel.
+"""Host-planner kernels (CPU device): the kinodynamic A*'s children, and the topological
+planner's line of sight, VD test and geodesic breadth-first search.
 
 A node (p, v) expands into C children, one per motion primitive (input u m/s^2 for tau
 s): p' = p + v tau + u tau^2 / 2, v' = v + u tau. Per child the search needs: the speed
 limit at the end, the closed-set cell key, the clearance of every sample along the
 primitive (the lattice-cell test of EsdfMap.is_safe), the progress along the guide and
-its distance from it, and the geodesic lower bound on the remaining length. In numpy
-those are ~40 small array operations an expansion (~1 ms on the development CPU), most
-of a guided search's time; here they are one launch of C threads in float64 with the
-same formulas, and the admissible heuristic at each child (``heuristic_at``: the same
-minimum as the numpy reference, by bisection on the monotone pieces of a quartic (Newton
-steps inside a bracket) instead of companion-matrix eigenvalues; tested against it). The closed set and the heap stay in
-the search (Python), so its rules do not change. Host planner: runs on the CPU device.
+its distance from it, the geodesic lower bound on the remaining length, and the
+admissible heuristic (``heuristic_at``: the numpy reference's minimum, from the roots of
+a quartic on its monotone pieces by bracketed Newton steps instead of companion-matrix
+eigenvalues; tested against it). The functions here (``_child_motion``, ``_motion_safe``,
+``_guide_near``, ``_geo_bound``, ``heuristic_at``) are shared by ``_expand`` (one launch
+of C threads a node: the Python search, method="python", the reference) and by
+rapid_kernels.kino_search (the whole search in one thread, the default).
+
+Also here: ``LineOfSight`` (segments in safe cells, a thread a segment), ``VdTest`` (VD
+equivalence, a thread a pair) and ``bfs_steps`` (one-thread BFS), each with buffers or
+recorded launches kept between the planner's many small calls.
 
 World frame ENU, metres, seconds. Grids follow EsdfMap: lattice cells between voxel
 centres ``origin + (index + 0.5) * res``.
