@@ -420,7 +420,12 @@ class LocalOptimizer:
     """
 
     def __init__(self, batch: int, n_ctrl: int, *, map_shape, resolution: float, params: LocalOptParams | None = None,
-                 device: str = "cpu"):
+                 device: str = "cpu", method: str = "auto"):
+        if method not in ("auto", "thread", "block"):
+            raise ValueError(f"LocalOptimizer: method {method!r} is not 'auto', 'thread' or 'block'")
+        if method == "auto":  # a block a drone where latency must be hidden; the CPU runs threads faster
+            method = "block" if wp.get_device(device).is_cuda else "thread"
+        self.method = method
         if n_ctrl < N_FIXED + 2:
             raise ValueError(f"LocalOptimizer: n_ctrl {n_ctrl} must be >= {N_FIXED + 2} (3 fixed + free points)")
         self.batch = int(batch)
@@ -444,6 +449,14 @@ class LocalOptimizer:
         self.cost_out = wp.zeros((B, NCOST), dtype=float, device=device)
         self.iters_out = wp.zeros(B, dtype=wp.int32, device=device)
         self._grad = wp.zeros((B, n), dtype=v3, device=device)
+        if method == "block":
+            from . import local_opt_block as lob
+
+            if m > lob.MAX_MEMORY:
+                raise ValueError(f"LocalOptimizer: memory {m} > {lob.MAX_MEMORY}, the block method's most")
+            self._lanes = lob.block_dim(n)
+            self._S = wp.zeros((m, B, self._lanes), dtype=v3, device=device)
+            self._Y = wp.zeros((m, B, self._lanes), dtype=v3, device=device)
 
     def _check_map(self, esdf, origins):
         want = self.batch * int(np.prod(self.shape))
@@ -460,6 +473,15 @@ class LocalOptimizer:
         inactive drones' rows are left as they were."""
         self._check_map(esdf, origins)
         out = self.ctrl_out if out is None else out
+        if self.method == "block":
+            from . import local_opt_block as lob
+
+            with lob.cpu_blocks(self.device):
+                wp.launch_tiled(lob._lbfgs_block_kernel, dim=self.batch, block_dim=self._lanes,
+                                inputs=[esdf.reshape((esdf.size,)), origins, self.res, self.dims, self._opt, active,
+                                        ctrl_in, par, target, target_v, self._S, self._Y],
+                                outputs=[out, self.cost_out, self.iters_out], device=self.device)
+            return out
         wp.launch(_lbfgs_kernel, dim=self.batch,
                   inputs=[esdf.reshape((esdf.size,)), origins, self.res, self.dims, self._opt, active, ctrl_in, par,
                           target, target_v, self._X, self._G, self._Xt, self._Gt, self._D, self._S, self._Y,
@@ -492,6 +514,14 @@ class LocalOptimizer:
         """The kernel's cost and gradient: (costs (B, NCOST), grad (B, n, 3)) numpy copies."""
         e, o, c, p, tg, tv = self._upload(esdf, origins, ctrl, par, target, target_v)
         self._check_map(e, o)
+        if self.method == "block":
+            from . import local_opt_block as lob
+
+            with lob.cpu_blocks(self.device):
+                wp.launch_tiled(lob._cost_grad_block_kernel, dim=self.batch, block_dim=self._lanes,
+                                inputs=[e.reshape((e.size,)), o, self.res, self.dims, self._opt, c, p, tg, tv],
+                                outputs=[self._grad, self.cost_out], device=self.device)
+            return self.cost_out.numpy().copy(), self._grad.numpy().copy()
         wp.launch(_cost_grad_kernel, dim=self.batch,
                   inputs=[e.reshape((e.size,)), o, self.res, self.dims, self._opt, c, p, tg, tv, self._X],
                   outputs=[self._grad, self._G, self.cost_out], device=self.device)

@@ -1,6 +1,8 @@
 """Batched local B-spline optimiser (rapid_kernels.local_opt): cost and gradient against
 the numpy reference and finite differences; optimised plans clear a pillar across the
-straight line at fine sampling; the preallocated gate equals FeasibilityGate."""
+straight line at fine sampling; the preallocated gate equals FeasibilityGate. Both
+layouts of the optimiser (a thread a drone, a block a drone: rapid_kernels.
+local_opt_block) on every device; the block one against the thread one."""
 
 import numpy as np
 import pytest
@@ -30,11 +32,15 @@ def _random_problem(rng, B, n=12):
     return esdf, origins, Q, par, target, target_v
 
 
-def test_cost_and_grad_match_reference(device):
+METHODS = ["thread", "block"]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_cost_and_grad_match_reference(device, method):
     rng = np.random.default_rng(3)
     B, n = 40, 12
     esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
-    opt = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device)
+    opt = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=method)
     costs, grad = opt.cost_and_grad(esdf, org, Q, par, tg, tv)
     Q32 = Q.astype(np.float32).astype(np.float64)
     for b in range(B):
@@ -73,7 +79,8 @@ def _straight_guess(pos, vel, n, dt=0.1):
     return pos[:, None] + vel[:, None] * (k[None, :, None] * dt)
 
 
-def test_lbfgs_lowers_the_cost_and_keeps_the_start(device):
+@pytest.mark.parametrize("method", METHODS)
+def test_lbfgs_lowers_the_cost_and_keeps_the_start(device, method):
     rng = np.random.default_rng(5)
     B, n = 16, 18
     occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
@@ -81,7 +88,7 @@ def test_lbfgs_lowers_the_cost_and_keeps_the_start(device):
     Q0 = _straight_guess(pos, vel, n)
     target = Q0[:, -2]
     par = np.tile(lo.LocalOptParams().row(1.0), (B, 1))
-    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device)
+    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method=method)
     c0, _ = opt.cost_and_grad(esdf, org, Q0, par, target, vel)
     Q, c, iters = opt.optimize(esdf, org, Q0, par, target, vel)
     assert (iters > 0).all()
@@ -89,7 +96,8 @@ def test_lbfgs_lowers_the_cost_and_keeps_the_start(device):
     np.testing.assert_array_equal(Q[:, :lo.N_FIXED], Q0[:, :lo.N_FIXED].astype(np.float32))
 
 
-def test_optimised_splines_clear_a_pillar(device):
+@pytest.mark.parametrize("method", METHODS)
+def test_optimised_splines_clear_a_pillar(device, method):
     """A pillar (r 0.3-0.6 m) 4-5 m ahead across the straight line of a drone at 3.5 m/s
     (a sidestep that the limits allow): the optimiser alone, from the straight line,
     returns splines whose ESDF stays >= d_min at 0.0015 s samples, for nearly every drone,
@@ -101,7 +109,7 @@ def test_optimised_splines_clear_a_pillar(device):
     E = esdf.numpy().copy().reshape(occ.shape)
     Q0 = _straight_guess(pos, vel, n)
     par = np.tile(lo.LocalOptParams().row(1.0), (B, 1))
-    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device)
+    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method=method)
     Q, c, _ = opt.optimize(esdf, org, Q0, par, Q0[:, -2], vel)
     t = np.linspace(0.0, (n - 3) * 0.1, 1001)
     clear_line, clear = [], []
@@ -114,6 +122,30 @@ def test_optimised_splines_clear_a_pillar(device):
     assert (clear_line < 0).all()
     assert (clear >= 0.5).mean() >= 0.9, clear.round(2)
     assert clear.min() > 0.0  # none of them hits the pillar
+
+
+def test_block_layout_matches_the_thread_layout(device):
+    """Same problems (random maps and limits, every term active): the block kernel's
+    gradient equals the thread kernel's to rounding (same per-point order); its cost
+    totals are block sums, so the optimisers' paths split at rounding-level line-search
+    ties, and their final costs agree closely, not bit for bit."""
+    rng = np.random.default_rng(8)
+    B, n = 24, 18
+    esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
+    ot = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method="thread")
+    ob = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method="block")
+    ct, gt = ot.cost_and_grad(esdf, org, Q, par, tg, tv)
+    cb, gb = ob.cost_and_grad(esdf, org, Q, par, tg, tv)
+    np.testing.assert_allclose(cb, ct, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(gb, gt, rtol=0, atol=1e-6 * (np.abs(gt).max() + 1))
+    Qt, ft, it = ot.optimize(esdf, org, Q, par, tg, tv)
+    Qb, fb, ib = ob.optimize(esdf, org, Q, par, tg, tv)
+    assert (ib > 0).all() and (fb[:, 4] < ct[:, 4]).all()
+    rel = (fb[:, 4] - ft[:, 4]) / ft[:, 4]
+    # non-convex maps: a path split can end in another local minimum, either way
+    assert np.median(np.abs(rel)) < 0.01 and np.quantile(np.abs(rel), 0.8) < 0.05, rel.round(4)
+    assert fb[:, 4].sum() < 1.05 * ft[:, 4].sum()
+    np.testing.assert_array_equal(Qb[:, :lo.N_FIXED], Q[:, :lo.N_FIXED].astype(np.float32))
 
 
 def test_gate_buffers_equal_feasibility_gate(device):
@@ -139,6 +171,10 @@ def test_gate_buffers_equal_feasibility_gate(device):
 def test_bad_sizes_are_refused():
     with pytest.raises(ValueError, match="n_ctrl"):
         lo.LocalOptimizer(2, 4, map_shape=SHAPE, resolution=RES)
+    with pytest.raises(ValueError, match="method"):
+        lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="warp")
+    with pytest.raises(ValueError, match="memory 17"):
+        lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(memory=17))
     opt = lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES)
     with pytest.raises(ValueError, match="ESDF has"):
         opt.optimize(np.zeros((1,) + SHAPE, np.float32), np.zeros((2, 3)), np.zeros((2, 8, 3)),

@@ -86,12 +86,13 @@ class LocalReplanner:
     at ``resolution`` m (LocalMapFleet layout: one flat ESDF, map b for drone b).
 
     ``ref_capacity``: control points a guide spline may have; ``detour_capacity``: those
-    of a CPU A* detour (longer ones are cut: only the first T_h is used)."""
+    of a CPU A* detour (longer ones are cut: only the first T_h is used). ``opt_method``:
+    the L-BFGS layout (rapid_kernels.local_opt.LocalOptimizer: "auto", "thread", "block")."""
 
     def __init__(self, batch: int, *, map_shape=(100, 100, 30), resolution: float = 0.2, truncation: float = 2.0,
                  cfg: PlannerConfig | None = None, mass: float = 1.1, attempts: int = 3,
                  global_fallback: bool = True, ref_capacity: int = 1024, detour_capacity: int = 128,
-                 opt_params: lo.LocalOptParams | None = None, device: str = "cpu"):
+                 opt_params: lo.LocalOptParams | None = None, opt_method: str = "auto", device: str = "cpu"):
         self.cfg = cfg = cfg or PlannerConfig()
         self.batch = B = int(batch)
         self.shape = tuple(int(s) for s in map_shape)
@@ -112,7 +113,8 @@ class LocalReplanner:
             dt=self.dt, w_collision=cfg.opt_w_collision,
             v_lim=0.9 * cfg.v_max, a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max,
             d_thr=cfg.d_min + cfg.opt_clearance_margin, outside=self.trunc)
-        self.opt = lo.LocalOptimizer(B, n, map_shape=self.shape, resolution=self.res, params=self.params, device=dev)
+        self.opt = lo.LocalOptimizer(B, n, map_shape=self.shape, resolution=self.res, params=self.params, device=dev,
+                                     method=opt_method)
         self.gate = lo.GateBuffers(B, n, self.limits, map_shape=self.shape, resolution=self.res,
                                    samples_per_span=cfg.gate_samples_per_span, device=dev)
         self._retry = lo._Retry()
