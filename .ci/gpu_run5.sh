@@ -9,7 +9,11 @@ case "${1:-bench}" in
   bench)
     timeout 120 python3 .ci/gpu_local.py cuda:0 16 1024 4096 > "$OUT/local_ab.txt" 2>&1; cat "$OUT/local_ab.txt"
     timeout 150 python3 .ci/gpu_sgm.py cuda:0 planar-otf > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"
-    timeout 60 python3 .ci/gpu_esdf.py cuda:0 > "$OUT/esdf_ab.txt" 2>&1; cat "$OUT/esdf_ab.txt" ;;
+    timeout 60 python3 .ci/gpu_esdf.py cuda:0 > "$OUT/esdf_ab.txt" 2>&1; cat "$OUT/esdf_ab.txt"
+    for rows in 0 1; do  # local maps' per-voxel kernels: a thread a voxel (CUDA default) vs a z row
+      RAPID_LOCALMAP_ROWS=$rows timeout 60 python3 .ci/kernel_split.py cuda:0 local-fleet wavefront:64x64:1024 \
+        > "$OUT/local_fleet_rows$rows.txt" 2>&1; head -14 "$OUT/local_fleet_rows$rows.txt"
+    done ;;
   tests)
     left=$((${CALL_S:-560} - SECONDS)); echo "tests get ${left} s"
     timeout "$left" python3 -m pytest -q -p no:cacheprovider -n 8 --dist loadfile -rfE -k cuda tests \
