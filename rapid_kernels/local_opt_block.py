@@ -140,25 +140,33 @@ def _cost_grad_lane(
         if r > 0.0:
             jc = r * r
             gc = gd * (2.0 * r * wc)
-    tv = wp.tile(dv, preserve_type=True)
-    ta = wp.tile(da, preserve_type=True)
-    tj = wp.tile(gj, preserve_type=True)
+    # one shared tile of the three term gradients (rows), one exchange
+    tt = wp.tile(wp.matrix_from_rows(dv, da, gj), preserve_type=True)
+    m1 = wp.mat33()
+    m2 = wp.mat33()
+    m3 = wp.mat33()
+    if i >= 1:
+        m1 = tt[i - 1]
+    if i >= 2:
+        m2 = tt[i - 2]
+    if i >= 3:
+        m3 = tt[i - 3]
     # gather dJ/dq_i in the thread kernel's order
     g = zero
     if i >= 1:
-        g = g + tv[i - 1] * wd
+        g = g + m1[0] * wd
     g = g - dv * wd
     if i >= 2:
-        g = g + ta[i - 2] * wd
+        g = g + m2[1] * wd
     if i >= 1:
-        g = g - ta[i - 1] * (2.0 * wd)
+        g = g - m1[1] * (2.0 * wd)
     g = g + da * wd
     if i >= 3:
-        g = g + tj[i - 3]
+        g = g + m3[2]
     if i >= 2:
-        g = g - tj[i - 2] * 3.0
+        g = g - m2[2] * 3.0
     if i >= 1:
-        g = g + tj[i - 1] * 3.0
+        g = g + m1[2] * 3.0
     g = g - gj
     g = g - gc
     # soft end point and end velocity (every lane computes them; three lanes use them)
