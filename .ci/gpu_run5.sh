@@ -13,7 +13,17 @@ case "${1:-bench}" in
     for rows in 0 1; do  # local maps' per-voxel kernels: a thread a voxel (CUDA default) vs a z row
       RAPID_LOCALMAP_ROWS=$rows timeout 60 python3 .ci/kernel_split.py cuda:0 local-fleet wavefront:64x64:1024 \
         > "$OUT/local_fleet_rows$rows.txt" 2>&1; head -14 "$OUT/local_fleet_rows$rows.txt"
-    done ;;
+    done
+    # generate at 64 drones, 1 s of flight (4.45 drone-s/s on 12-14, before the RGB stayed on the device)
+    BENCH_TIMEOUT=$((${CALL_S:-560} - SECONDS - 10)) bash .ci/gpu_all.sh generate@sgm:640x480:64@1 \
+      > "$OUT/generate_log.txt" 2>&1; cat "$OUT/generate_log.txt"
+    python3 - "$OUT"/generate_cuda.json <<'PY'
+import json, sys
+for r in json.load(open(sys.argv[1]))["results"]:
+    print(r["size"], "%.2f s" % r["median_s"], "%.2f drone-s/s" % r["throughput"],
+          {k: round(v, 1) for k, v in (r.get("details") or {}).items()})
+PY
+    ;;
   tests)
     left=$((${CALL_S:-560} - SECONDS)); echo "tests get ${left} s"
     timeout "$left" python3 -m pytest -q -p no:cacheprovider -n 8 --dist loadfile -rfE -k cuda tests \
