@@ -538,6 +538,10 @@ class Sgm:
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
         most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
+        # The kernels index the path volumes flat with int32 (and Warp refuses larger
+        # views): a chunk's k * 8 * D * H * W path cells stay below 2^31 (13 VGA pairs at
+        # D = 64; a quarter of an H200 would otherwise be 64 pairs, 10 G cells).
+        most = max(1, min(most, (2**31 - 1) // (8 * nd * self.h * self.w)))
         # Equal chunks (64 pairs at most 57 a chunk: 32 + 32, not 57 + 7): a small last
         # chunk would run its passes with too few threads to fill the GPU.
         self.chunk = -(-self.n // -(-self.n // most))
