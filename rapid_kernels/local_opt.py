@@ -455,8 +455,6 @@ class LocalOptimizer:
             if m > lob.MAX_MEMORY:
                 raise ValueError(f"LocalOptimizer: memory {m} > {lob.MAX_MEMORY}, the block method's most")
             self._lanes = lob.block_dim(n)
-            self._S = wp.zeros((m, B, self._lanes), dtype=v3, device=device)
-            self._Y = wp.zeros((m, B, self._lanes), dtype=v3, device=device)
 
     def _check_map(self, esdf, origins):
         want = self.batch * int(np.prod(self.shape))
@@ -479,7 +477,7 @@ class LocalOptimizer:
             with lob.cpu_blocks(self.device):
                 wp.launch_tiled(lob._lbfgs_block_kernel, dim=self.batch, block_dim=self._lanes,
                                 inputs=[esdf.reshape((esdf.size,)), origins, self.res, self.dims, self._opt, active,
-                                        ctrl_in, par, target, target_v, self._S, self._Y],
+                                        ctrl_in, par, target, target_v],
                                 outputs=[out, self.cost_out, self.iters_out], device=self.device)
             return out
         wp.launch(_lbfgs_kernel, dim=self.batch,

@@ -3,24 +3,30 @@
 Same cost, gradient and L-BFGS as ``rapid_kernels.local_opt._lbfgs_kernel`` (see that
 module for the cost J, its units and the parameter rows), laid out for a GPU: drone b is
 one block of ``block_dim`` lanes (32: one warp, n_ctrl <= 32), lane i holds control point
-q_i and its gradient, search direction, trial point and history in registers. The
-difference terms read the neighbours' points through a shared tile, each lane gathers its
-gradient from the neighbours' term gradients the same way, and every dot product of the
-two-loop recursion and every cost total is a block reduction (``wp.tile_sum``).
+q_i and its gradient, search direction, trial point and its part of every history pair
+in registers. The difference terms read the neighbours' points through a shared tile,
+each lane gathers its gradient from the neighbours' term gradients the same way, and the
+cost totals are block reductions (``wp.tile_sum``).
 
-Why: with a thread a drone, one thread walks all n points serially for each of the
-~20 dot products and two cost evaluations of an iteration, a chain of dependent memory
-accesses; 1024 drones are 1024 threads on a GPU of 132 SMs, so nothing hides the latency
-(169 ms for a 1024-drone replan on an H100). Here the per-point work of an iteration is
-one step a lane, and the serial part is ~20 block reductions.
+The search direction -H g comes from the compact form of the same L-BFGS matrix (Byrd,
+Nocedal & Schnabel 1994) rather than the two-loop recursion: the two loops are 2m
+dependent dot products an iteration (12 block reductions at m = 6), the compact form
+needs S^T g and Y^T g and the new pair's products, all independent, so an iteration
+costs one batched reduction plus its cost evaluations. The m x m algebra (R = triu(S^T
+Y), D, Y^T Y, two triangular solves) is done by every lane on its own copy.
+
+Why: with a thread a drone, one thread walks all n points serially for each dot product
+and cost evaluation, a chain of dependent memory accesses; 1024 drones are 1024 threads
+on a GPU of 132 SMs, so nothing hides the latency (the 1024-drone replan step took 170 ms
+on an H200 that way; 11.5 ms with a block a drone and the two-loop recursion).
 
 Per point the gradient is summed in the thread kernel's order (velocity, acceleration,
 jerk terms by increasing index, then collision and end point), so it matches that kernel
-to rounding; the cost totals are block sums (another order), so line-search decisions
-can differ at rounding level and the two optimisers' results agree to a tolerance, not
-bit for bit. On the CPU the block runs as cooperative fibers (``wp.config.
-enable_cpu_blocks``, set only around this module's launches); the thread kernel is the
-faster one there.
+to rounding; the totals and the direction are computed in another order, so line-search
+decisions can differ at rounding level and the two optimisers' results agree to a
+tolerance, not bit for bit. On the CPU the block runs as cooperative fibers
+(``wp.config.enable_cpu_blocks``, set only around this module's launches); the thread
+kernel is the faster one there.
 """
 
 from __future__ import annotations
@@ -29,15 +35,23 @@ import contextlib
 
 import warp as wp
 
-from .local_opt import (N_FIXED, PAR_ALIM, PAR_DTHR, PAR_JLIM, PAR_VLIM, PAR_WC, PAR_WD, PAR_WE, PAR_WEV, PAR_WS,
-                        _hinge_grad, _Opt, _store_costs)
+from .local_opt import (N_FIXED, NPAR, PAR_ALIM, PAR_DTHR, PAR_JLIM, PAR_VLIM, PAR_WC, PAR_WD, PAR_WE, PAR_WEV,
+                        PAR_WS, _hinge_grad, _Opt, _store_costs)
 from .query import trilinear
 
 wp.set_module_options({"enable_backward": False})
 
 LANES = 32  # one warp a drone; n_ctrl above it takes 64, 96, ... lanes
-MAX_MEMORY = 16  # L-BFGS history pairs a lane keeps rho and alpha of in registers
+MAX_MEMORY = 8  # L-BFGS history pairs (a lane keeps its part of each and the small matrices)
 _vecm = wp.types.vector(length=MAX_MEMORY, dtype=float)
+_matm = wp.types.matrix(shape=(MAX_MEMORY, MAX_MEMORY), dtype=float)
+_hist = wp.types.matrix(shape=(MAX_MEMORY, 3), dtype=float)
+_vpar = wp.types.vector(length=NPAR, dtype=float)
+# One block reduction an iteration: s.y, y.y, g.g, s.g, y.g of the new pair and gradient,
+# then S_j.y, Y_j.y, S_j.g, Y_j.g over the held slots j.
+_R_SY, _R_YY, _R_GG, _R_SG, _R_YG, _R_SJY, _R_YJY, _R_SJG, _R_YJG = 0, 1, 2, 3, 4, 5, 5 + MAX_MEMORY, \
+    5 + 2 * MAX_MEMORY, 5 + 3 * MAX_MEMORY
+_vecr = wp.types.vector(length=5 + 4 * MAX_MEMORY, dtype=float)
 
 
 def block_dim(n_ctrl: int) -> int:
@@ -82,24 +96,32 @@ def _bdot(a: wp.vec3, c: wp.vec3, i: int, n: int) -> float:
 
 
 @wp.func
+def _row(par: wp.array2d(dtype=float), b: int) -> _vpar:
+    r = _vpar()
+    for k in range(NPAR):
+        r[k] = par[b, k]
+    return r
+
+
+@wp.func
 def _cost_grad_lane(
     i: int, x: wp.vec3, n: int, b: int,
-    par: wp.array2d(dtype=float), target: wp.vec3, target_v: wp.vec3,
+    par: _vpar, target: wp.vec3, target_v: wp.vec3,
     esdf: wp.array(dtype=float), origin: wp.vec3, res: float, dims: wp.vec3i, opt: _Opt,
 ):
-    # Lane i of drone b holds q_i = x. Returns (total, J_s, J_c, J_d, end term, dJ/dq_i),
-    # the costs the same on every lane, the gradient zero on the fixed points and on
-    # lanes >= n. Every lane of the block must call it.
+    # Lane i of drone b holds q_i = x; par is the drone's row (read once a launch).
+    # Returns (total, J_s, J_c, J_d, end term, dJ/dq_i), the costs the same on every lane,
+    # the gradient zero on the fixed points and on lanes >= n. Every lane must call it.
     dt = opt.dt
-    ws = par[b, PAR_WS]
-    wc = par[b, PAR_WC]
-    wd = par[b, PAR_WD]
-    we = par[b, PAR_WE]
-    wev = par[b, PAR_WEV]
-    vlim = par[b, PAR_VLIM]
-    alim = par[b, PAR_ALIM]
-    jlim = par[b, PAR_JLIM]
-    dthr = par[b, PAR_DTHR]
+    ws = par[PAR_WS]
+    wc = par[PAR_WC]
+    wd = par[PAR_WD]
+    we = par[PAR_WE]
+    wev = par[PAR_WEV]
+    vlim = par[PAR_VLIM]
+    alim = par[PAR_ALIM]
+    jlim = par[PAR_JLIM]
+    dthr = par[PAR_DTHR]
     zero = wp.vec3(0.0, 0.0, 0.0)
     tx = wp.tile(x, preserve_type=True)
     x1 = zero
@@ -211,12 +233,23 @@ def _cost_grad_block_kernel(
     x = wp.vec3(0.0, 0.0, 0.0)
     if i < n:
         x = ctrl_in[b, i]
-    f, js, jc, jd, je, g = _cost_grad_lane(i, x, n, b, par_in, target_in[b], target_v_in[b], esdf, origins[b], res,
-                                           dims, opt)
+    f, js, jc, jd, je, g = _cost_grad_lane(i, x, n, b, _row(par_in, b), target_in[b], target_v_in[b], esdf,
+                                           origins[b], res, dims, opt)
     if i < n:
         grad_out[b, i] = g
     if i == 0:
         _store_costs(js, jc, jd, je, f, b, cost_out)
+
+
+@wp.func
+def _slot(c: int, head: int, nh: int, m: int) -> int:
+    # History slot of the c-th held pair, oldest first.
+    return (head - nh + c + 2 * m) % m
+
+
+@wp.func
+def _hrow(H: _hist, j: int) -> wp.vec3:
+    return wp.vec3(H[j, 0], H[j, 1], H[j, 2])
 
 
 @wp.kernel
@@ -233,16 +266,19 @@ def _lbfgs_block_kernel(
     par_in: wp.array2d(dtype=float),
     target_in: wp.array(dtype=wp.vec3),
     target_v_in: wp.array(dtype=wp.vec3),
-    # Scratch (history [slot, drone, lane]: a lane's slots are its own, coalesced):
-    S: wp.array3d(dtype=wp.vec3),
-    Y: wp.array3d(dtype=wp.vec3),
     # Out:
     ctrl_out: wp.array2d(dtype=wp.vec3),
     cost_out: wp.array2d(dtype=float),
     iters_out: wp.array(dtype=wp.int32),
 ):
-    # _lbfgs_kernel's algorithm step for step; every branch below depends on block-wide
-    # values only (reductions, the drone's flags), so all lanes take it together.
+    # _lbfgs_kernel's algorithm (same start step, Armijo search, curvature skip, restart,
+    # stopping rules) with the direction -H g from the compact form of the same L-BFGS
+    # matrix (Byrd, Nocedal & Schnabel 1994: H = gamma I + [S gamma Y] W [S gamma Y]^T,
+    # W from R = triu(S^T Y), D = diag(S^T Y) and Y^T Y) instead of the two-loop recursion:
+    # the two loops need 2m dependent block reductions an iteration, the compact form one
+    # batched reduction (S^T g, Y^T g and the new pair's products, all independent). The
+    # m x m algebra is done by every lane on its own copy (identical values). Every branch
+    # depends on block-wide values only, so all lanes take it together.
     b, i = wp.tid()
     if active_in[b] == 0:
         return
@@ -252,50 +288,65 @@ def _lbfgs_block_kernel(
     tgt = target_in[b]
     tgv = target_v_in[b]
     org = origins[b]
+    row = _row(par_in, b)
     zero = wp.vec3(0.0, 0.0, 0.0)
     x = zero
     if i < n:
         x = ctrl_in[b, i]
-    f, js, jc, jd, je, g = _cost_grad_lane(i, x, n, b, par_in, tgt, tgv, esdf, org, res, dims, opt)
+    f, js, jc, jd, je, g = _cost_grad_lane(i, x, n, b, row, tgt, tgv, esdf, org, res, dims, opt)
+    S = _hist()    # this lane's part of each held pair (s, y), by slot
+    Y = _hist()
+    SY = _matm()   # SY[i, j] = s_i . y_j for slot i older than or equal to slot j (R, D)
+    YY = _matm()   # y_i . y_j
+    u = _vecm()    # S_j . g of the current gradient
+    v = _vecm()    # Y_j . g
+    w1 = _vecm()
+    top = _vecm()
+    gamma = float(1.0)
+    gg = _bdot(g, g, i, n)
     nh = int(0)     # history pairs held
     head = int(0)   # slot the next pair goes to
     it = int(0)
-    rho = _vecm()    # 1 / s.y of each slot and the two-loop's alphas: block-wide values,
-    alpha = _vecm()  # every lane keeps its own copy
     while it < opt.iterations:
-        gg = _bdot(g, g, i, n)
         if gg <= opt.gtol * opt.gtol:
             break
-        # two-loop recursion: d = -H g
-        d = -g
-        for j in range(nh):
-            h = (head - 1 - j + m) % m
-            a = rho[h] * _bdot(S[h, b, i], d, i, n)
-            alpha[h] = a
-            if free:
-                d = d - Y[h, b, i] * a
-        scale = float(0.0)
+        s0 = opt.first_step / wp.sqrt(gg)
+        d = -g * s0
+        gd = -gg * s0
         if nh > 0:
-            h0 = (head - 1 + m) % m
-            yy = _bdot(Y[h0, b, i], Y[h0, b, i], i, n)
-            scale = 1.0 / (rho[h0] * wp.max(yy, 1.0e-30))
-        else:
-            scale = opt.first_step / wp.sqrt(gg)
-        if free:
-            d = d * scale
-        for jj in range(nh):
-            j = nh - 1 - jj
-            h = (head - 1 - j + m) % m
-            beta = rho[h] * _bdot(Y[h, b, i], d, i, n)
-            if free:
-                d = d + S[h, b, i] * (alpha[h] - beta)
-        gd = _bdot(g, d, i, n)
-        if gd >= 0.0:
-            # not a descent direction (curvature broke down at a kink): restart from -g
-            nh = 0
-            s0 = opt.first_step / wp.sqrt(gg)
-            d = -g * s0
-            gd = -gg * s0
+            # w1 = R^-1 u (back substitution), top = R^-T ((D + gamma Y^T Y) w1 - gamma v)
+            for cc in range(nh):
+                c = nh - 1 - cc
+                sc = _slot(c, head, nh, m)
+                acc = u[sc]
+                for c2 in range(c + 1, nh):
+                    s2 = _slot(c2, head, nh, m)
+                    acc -= SY[sc, s2] * w1[s2]
+                w1[sc] = acc / SY[sc, sc]
+            for c in range(nh):
+                sc = _slot(c, head, nh, m)
+                z = SY[sc, sc] * w1[sc] - gamma * v[sc]
+                for c2 in range(nh):
+                    s2 = _slot(c2, head, nh, m)
+                    z += gamma * YY[sc, s2] * w1[s2]
+                for c2 in range(c):
+                    s2 = _slot(c2, head, nh, m)
+                    z -= SY[s2, sc] * top[s2]
+                top[sc] = z / SY[sc, sc]
+            # H g = gamma g + S top - gamma Y w1; g^T H g from the same scalars
+            hg = g * gamma
+            ghg = gamma * gg
+            for c in range(nh):
+                sc = _slot(c, head, nh, m)
+                hg = hg + _hrow(S, sc) * top[sc] - _hrow(Y, sc) * (gamma * w1[sc])
+                ghg += u[sc] * top[sc] - gamma * v[sc] * w1[sc]
+            d = -hg
+            gd = -ghg
+            if gd >= 0.0:
+                # not a descent direction (curvature broke down at a kink): restart from -g
+                nh = 0
+                d = -g * s0
+                gd = -gg * s0
         if not free:
             d = zero
         # Armijo backtracking
@@ -306,7 +357,7 @@ def _lbfgs_block_kernel(
         gt = g
         for ls in range(opt.line_search):
             xt = x + d * t
-            ft, js_t, jc_t, jd_t, je_t, gt = _cost_grad_lane(i, xt, n, b, par_in, tgt, tgv, esdf, org, res, dims, opt)
+            ft, js_t, jc_t, jd_t, je_t, gt = _cost_grad_lane(i, xt, n, b, row, tgt, tgv, esdf, org, res, dims, opt)
             if ft <= f + opt.armijo * t * gd:
                 ok = 1
                 js = js_t
@@ -317,17 +368,44 @@ def _lbfgs_block_kernel(
             t = t * 0.5
         if ok == 0:
             break  # no decrease along the direction: as good as this budget gets
-        # history pair (s, y); skipped when the curvature condition fails
+        # the iteration's one reduction: the new pair's products and the new gradient's
         sv = xt - x
         yv = gt - g
+        r = _vecr()
         if free:
-            S[head, b, i] = sv
-            Y[head, b, i] = yv
-        sy = _bdot(sv, yv, i, n)
-        if sy > 1.0e-12:
-            rho[head] = 1.0 / sy
+            r[_R_SY] = wp.dot(sv, yv)
+            r[_R_YY] = wp.dot(yv, yv)
+            r[_R_GG] = wp.dot(gt, gt)
+            r[_R_SG] = wp.dot(sv, gt)
+            r[_R_YG] = wp.dot(yv, gt)
+            for j in range(m):
+                sj = _hrow(S, j)
+                yj = _hrow(Y, j)
+                r[_R_SJY + j] = wp.dot(sj, yv)
+                r[_R_YJY + j] = wp.dot(yj, yv)
+                r[_R_SJG + j] = wp.dot(sj, gt)
+                r[_R_YJG + j] = wp.dot(yj, gt)
+        r = wp.tile_sum(wp.tile(r, preserve_type=True))[0]
+        for j in range(m):
+            u[j] = r[_R_SJG + j]
+            v[j] = r[_R_YJG + j]
+        sy = r[_R_SY]
+        if sy > 1.0e-12:  # curvature condition: keep the pair in slot head
+            for k in range(3):
+                S[head, k] = sv[k]
+                Y[head, k] = yv[k]
+            for j in range(m):
+                SY[j, head] = r[_R_SJY + j]
+                YY[j, head] = r[_R_YJY + j]
+                YY[head, j] = r[_R_YJY + j]
+            SY[head, head] = sy
+            YY[head, head] = r[_R_YY]
+            u[head] = r[_R_SG]
+            v[head] = r[_R_YG]
+            gamma = sy / wp.max(r[_R_YY], 1.0e-30)
             head = (head + 1) % m
             nh = wp.min(nh + 1, m)
+        gg = r[_R_GG]
         x = xt
         g = gt
         f = ft
@@ -337,4 +415,3 @@ def _lbfgs_block_kernel(
     if i == 0:
         _store_costs(js, jc, jd, je, f, b, cost_out)
         iters_out[b] = it
-

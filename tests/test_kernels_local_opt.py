@@ -148,6 +148,28 @@ def test_block_layout_matches_the_thread_layout(device):
     np.testing.assert_array_equal(Qb[:, :lo.N_FIXED], Q[:, :lo.N_FIXED].astype(np.float32))
 
 
+def test_block_direction_is_the_two_loop_direction(device):
+    """The block kernel's compact-form direction is the thread kernel's two-loop one: on
+    a smooth quadratic (no obstacle within reach, limits out of reach) their first 8
+    iterations agree to rounding, and run to convergence they reach the same minimum."""
+    rng = np.random.default_rng(11)
+    B, n = 16, 18
+    esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
+    esdf[:] = 2.0
+    par[:, lo.PAR_VLIM], par[:, lo.PAR_ALIM], par[:, lo.PAR_JLIM] = 100.0, 1000.0, 1.0e4
+    for iters, q_tol, f_tol in ((1, 1e-6, 1e-7), (3, 1e-5, 1e-6), (8, 1e-4, 1e-5), (1000, None, 1e-3)):
+        p = lo.LocalOptParams(iterations=iters)
+        (Qt, ft, it), (Qb, fb, ib) = (
+            lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=m, params=p)
+            .optimize(esdf, org, Q, par, tg, tv) for m in METHODS)
+        if q_tol is not None:
+            assert (it == iters).all() and (ib == iters).all()
+            np.testing.assert_allclose(Qb, Qt, rtol=0, atol=q_tol)
+        else:
+            assert (it < iters).mean() >= 0.9 and (ib < iters).mean() >= 0.9  # stopped on their own
+        np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
+
+
 def test_gate_buffers_equal_feasibility_gate(device):
     rng = np.random.default_rng(7)
     B, n = 32, 18
@@ -173,8 +195,8 @@ def test_bad_sizes_are_refused():
         lo.LocalOptimizer(2, 4, map_shape=SHAPE, resolution=RES)
     with pytest.raises(ValueError, match="method"):
         lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="warp")
-    with pytest.raises(ValueError, match="memory 17"):
-        lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(memory=17))
+    with pytest.raises(ValueError, match="memory 9"):
+        lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(memory=9))
     opt = lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES)
     with pytest.raises(ValueError, match="ESDF has"):
         opt.optimize(np.zeros((1,) + SHAPE, np.float32), np.zeros((2, 3)), np.zeros((2, 8, 3)),
