@@ -314,7 +314,7 @@ class ExactEsdf:
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
-                 first_axis: str = "scan"):
+                 first_axis: str = "sweep"):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -334,7 +334,8 @@ class ExactEsdf:
         self.method = ("scan" if str(device).startswith("cuda") else "envelope") if method == "auto" else method
         # The scan method's first (z) pass: "scan" (a thread per voxel scanning outwards,
         # O(n) a voxel) or "sweep" (a thread per line, two sweeps, O(n) a line); same
-        # values, the faster one per GPU to be measured (docs/benchmarks.md).
+        # values. Sweep by default: the whole transform 0.354 -> 0.268 ms at 250x250x50
+        # and 3.22 -> 2.57 ms at 500x500x100 on an H200 (docs/benchmarks.md, 2026-12-17).
         if first_axis not in ("scan", "sweep"):
             raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan or sweep")
         self.first_axis = first_axis
