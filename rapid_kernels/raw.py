@@ -42,6 +42,28 @@ def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
     ...
 
 
+# Row-based twins for 2D arrays whose whole size passes 2^31 elements (a chunk of SGM path
+# volumes): the row offset is 64-bit (rows * the row stride in bytes), the index within a
+# row a 32-bit int. The caller guarantees contiguous rows and 0 <= i < row length.
+@wp.func_native("return reinterpret_cast<const uint8_t*>(reinterpret_cast<const char*>(a.data) + "
+                "(long long)r * a.strides[0])[i];")
+def raw2_u8(a: wp.array2d(dtype=wp.uint8), r: int, i: int) -> wp.uint8:
+    """Unchecked a[r, i] of a 2D array with contiguous rows."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint8_t*>(reinterpret_cast<char*>(a.data) + (long long)r * a.strides[0])[i] = v;")
+def raw2_store_u8(a: wp.array2d(dtype=wp.uint8), r: int, i: int, v: wp.uint8):
+    """Unchecked a[r, i] = v."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint16_t*>(reinterpret_cast<char*>(a.data) + (long long)r * a.strides[0])[i] = v;")
+def raw2_store_u16(a: wp.array2d(dtype=wp.uint16), r: int, i: int, v: wp.uint16):
+    """Unchecked a[r, i] = v."""
+    ...
+
+
 # Warp-lane shuffles within segments of w lanes (CUDA only: the CPU runs a thread at a
 # time, so there is nothing to exchange; kernels using these are CUDA specialisations,
 # see sgm._Kernels.aggregate_otf with split > 1). The mask is this lane's own segment of

@@ -43,7 +43,7 @@ import warp as wp
 
 from .arrays import images, is_device, result
 from .imageops import sort_prefix, vec9
-from .raw import raw_store_u8, raw_store_u16, raw_u8, raw_u32, shfl_down1, shfl_up1, shfl_xor
+from .raw import raw2_store_u8, raw2_store_u16, raw2_u8, raw_u32, shfl_down1, shfl_up1, shfl_xor
 
 wp.set_module_options({"enable_backward": False})
 
@@ -305,8 +305,8 @@ class _Kernels:
             nslots: int,
             p1: int,
             p2: int,
-            # Out: flat (pair, nslots, ...) volumes of the layout, contiguous
-            paths_out: wp.array(dtype=wp.uint8),
+            # Out: (pair * nslots, D * H * W) volumes of the layout, rows contiguous
+            paths_out: wp.array2d(dtype=wp.uint8),
         ):
             # As aggregate, with C(p, d) computed from the census instead of read from a
             # cost volume: the right pixel p - d lies d back along a (oa = 1: image columns
@@ -327,7 +327,7 @@ class _Kernels:
             hw = lanes * steps
             cbase = c * hw
             d0 = g * dg
-            obase = (c * nslots + slot) * nd * hw
+            orow = c * nslots + slot  # this thread's volume (a row: 64-bit offset, see raw2_*)
             dstep = oa + ob * lanes  # census index step per disparity
             lo_ok = g > 0
             hi_ok = g < split - 1
@@ -347,9 +347,9 @@ class _Kernels:
                     above = shfl_down1(prev[0], split)
                 cur_min = int(1 << 30)
                 ri = ci - d0 * dstep  # census index of the right pixel p - d, stepped per disparity
-                oi = obase + d0 * hw + pix  # planar: output index, stepped by a plane per disparity
+                oi = d0 * hw + pix  # planar: index in the volume, stepped by a plane per disparity
                 if wp.static(not planar):
-                    oi = obase + pix * nd + d0
+                    oi = pix * nd + d0
                 for j in range(wp.static(dg)):
                     here = prev[j]
                     best = wp.min(here, jump)
@@ -368,7 +368,7 @@ class _Kernels:
                     left = here
                     prev[j] = x
                     cur_min = wp.min(cur_min, x)
-                    raw_store_u8(paths_out, oi, wp.uint8(x))
+                    raw2_store_u8(paths_out, orow, oi, wp.uint8(x))
                     ri -= dstep
                     if wp.static(planar):
                         oi += hw
@@ -382,13 +382,13 @@ class _Kernels:
                 prev_min = cur_min
 
         def wta(
-            # Data in: the 8 path volumes, flat (pair, 8, ...) of the layout, contiguous
-            paths_in: wp.array(dtype=wp.uint8),
+            # Data in: the 8 path volumes, (pair * 8, D * H * W) of the layout, rows contiguous
+            paths_in: wp.array2d(dtype=wp.uint8),
             width: int,
             hw: int,
             uniqueness: float,
-            # Out: S flat (pair, ...) of the layout
-            total_out: wp.array(dtype=wp.uint16),
+            # Out: S (pair, D * H * W) of the layout
+            total_out: wp.array2d(dtype=wp.uint16),
             disp_out: wp.array3d(dtype=float),
         ):
             # Thread per (pair, pixel): S = sum of the 8 path volumes (written for the LR
@@ -403,20 +403,20 @@ class _Kernels:
             b = int(0)
             last = int(0)
             tot = vec_nd()
-            dstep = int(1)  # index step per disparity
-            i0 = c * nd * hw + pix * nd
+            dstep = int(1)  # index step per disparity, within a volume
+            i0 = pix * nd
             if wp.static(planar):
                 dstep = hw
-                i0 = c * nd * hw + pix
+                i0 = pix
             for r in range(8):  # slot by slot
-                i = (c * 8 + r) * nd * hw + (i0 - c * nd * hw)
+                i = i0
                 for d in range(wp.static(nd)):
-                    tot[d] = tot[d] + int(raw_u8(paths_in, i))
+                    tot[d] = tot[d] + int(raw2_u8(paths_in, c * 8 + r, i))
                     i += dstep
             i = i0
             for d in range(wp.static(nd)):
                 s = tot[d]
-                raw_store_u16(total_out, i, wp.uint16(s))
+                raw2_store_u16(total_out, c, i, wp.uint16(s))
                 i += dstep
                 if d > 0 and bd == d - 1:
                     b = s
@@ -538,10 +538,11 @@ class Sgm:
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
         most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
-        # The kernels index the path volumes flat with int32 (and Warp refuses larger
-        # views): a chunk's k * 8 * D * H * W path cells stay below 2^31 (13 VGA pairs at
-        # D = 64; a quarter of an H200 would otherwise be 64 pairs, 10 G cells).
-        most = max(1, min(most, (2**31 - 1) // (8 * nd * self.h * self.w)))
+        # The path kernels address a chunk's volumes a row (pair, slot) at a time with a
+        # 64-bit row offset (raw2_*): a chunk may pass 2^31 cells (64 VGA pairs at D = 64
+        # are 10 G), one volume may not.
+        if nd * self.h * self.w >= 2**31:
+            raise ValueError(f"Sgm: {self.h}x{self.w} x {nd} disparities is over 2^31 cells a volume")
         # Equal chunks (64 pairs at most 57 a chunk: 32 + 32, not 57 + 7): a small last
         # chunk would run its passes with too few threads to fill the GPU.
         self.chunk = -(-self.n // -(-self.n // most))
@@ -648,11 +649,12 @@ class Sgm:
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
                     wp.launch(self._otf, dim=(k, ng * args[0] * self.split),
                               inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
-                              outputs=[dst.reshape((dst.size,))], device=dev)
+                              outputs=[dst.reshape((k * dst.shape[1], nd * h * w))], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
                 _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)
-            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths.reshape((paths.size,)), w, h * w, float(self.p.uniqueness)],
-                      outputs=[total.reshape((total.size,)), dl], device=dev)
+            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths.reshape((k * 8, nd * h * w)), w, h * w,
+                                                      float(self.p.uniqueness)],
+                      outputs=[total.reshape((k, nd * h * w)), dl], device=dev)
             wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total, dl, float(self.p.lr_max_diff)],
                       outputs=[out[i0:i1]], device=dev)
         return out
