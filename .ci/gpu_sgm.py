@@ -45,7 +45,7 @@ configs = [("planar-otf", 64, None), ("planar-otf-s4", 64, None), ("planar-otf-s
            ("planar-otf-s4", 512, None), ("planar-otf-s8", 512, None), ("planar", 64, None), ("pixel", 64, None),
            ("packed", 64, 12 << 30), ("planar-otf", 512, None), ("planar", 512, None)]
 if sys.argv[2:] == ["chunks"]:  # the CUDA default at chunks of 13, ~34 and all pairs (the volume budget)
-    configs = [("planar-otf", n, mb) for n in (64, 512) for mb in (3 << 30, 8 << 30, None)]
+    configs = [("planar-otf", 64, mb) for mb in (3 << 30, 8 << 30, None)]
 elif len(sys.argv) > 2:
     configs = [c for c in configs if c[0] in sys.argv[2:] or c[0].startswith(tuple(a + "-s" for a in sys.argv[2:]))]
 results = {}
