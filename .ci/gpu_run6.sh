@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Second GPU call of 2026-12-17 (third session), ~250 s (CALL_S), results under $OUT: the local
+# Second GPU call of 2026-12-17 (third session), ~260 s (CALL_S), results under $OUT: the local
 # replan A/B after the compact-form L-BFGS, generate at 1024 drones, the camera's kernel split
 # at 1024 drones, SGM chunk sizes now that a chunk may pass 2^31 cells, the changed CUDA tests.
 export PYTHONPATH=/root/site:$PWD
@@ -14,9 +14,12 @@ for r in json.load(open(sys.argv[1]))["results"]:
 PY
 timeout 45 python3 .ci/kernel_split.py cuda:0 camera sgm:640x480:1024 > "$OUT/camera_split.txt" 2>&1
 head -16 "$OUT/camera_split.txt"
+timeout 30 python3 .ci/kernel_split.py cuda:0 local-fleet wavefront:64x64:1024 > "$OUT/local_fleet.txt" 2>&1
+head -4 "$OUT/local_fleet.txt"
 timeout 40 python3 .ci/gpu_sgm.py cuda:0 chunks > "$OUT/sgm_chunks.txt" 2>&1; grep -v split "$OUT/sgm_chunks.txt"
-left=$((${CALL_S:-250} - SECONDS)); echo "tests get ${left} s"
+left=$((${CALL_S:-260} - SECONDS)); echo "tests get ${left} s"
 timeout "$left" python3 -m pytest -q -p no:cacheprovider -n 8 --dist loadfile -rfE -k cuda \
   tests/test_kernels_local_opt.py tests/test_planning_local.py tests/test_kernels_esdf.py tests/test_kernels_sgm.py \
+  tests/test_kernels_occupancy.py tests/test_kernels_localmap.py \
   > "$OUT/pytest_cuda.txt" 2>&1
 grep -E "^(FAILED|ERROR)|passed|failed" "$OUT/pytest_cuda.txt" | tail -20

@@ -172,6 +172,44 @@ def _apply_flags(
 
 
 @wp.kernel
+def _apply_flags_state(
+    l_hit: float,
+    l_miss: float,
+    l_min: float,
+    l_max: float,
+    l_occ: float,
+    # Data in/out:
+    flags: wp.array(dtype=wp.int32),
+    logodds: wp.array(dtype=float),
+    observed: wp.array(dtype=wp.uint8),
+    # Out:
+    state_out: wp.array(dtype=wp.uint8),
+):
+    # _apply_flags then _state in one pass over the voxels (one dense pass fewer a
+    # local-map update: logodds and observed are read once).
+    t = wp.tid()
+    f = flags[t]
+    lo = logodds[t]
+    seen = observed[t] != wp.uint8(0)
+    if f != 0:
+        if f == 2:
+            lo += l_hit
+        else:
+            lo += l_miss
+        lo = wp.clamp(lo, l_min, l_max)
+        logodds[t] = lo
+        observed[t] = wp.uint8(1)
+        flags[t] = 0
+        seen = True
+    s = wp.uint8(2)
+    if seen:
+        s = wp.uint8(0)
+        if lo > l_occ:
+            s = wp.uint8(1)
+    state_out[t] = s
+
+
+@wp.kernel
 def _state(
     l_occ: float,
     logodds: wp.array(dtype=float),
@@ -217,9 +255,11 @@ class OccupancyMaps:
         self.origins.assign(wp.array(np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3,
                                      device=self.device))
 
-    def integrate(self, depth, cam_pos, cam_quat, intr: Intrinsics):
+    def integrate(self, depth, cam_pos, cam_quat, intr: Intrinsics, *, state_out=None):
         """One depth image per map: depth (B, H, W) m (z-depth), cam_pos (B, 3) m, cam_quat
-        (B, 4) xyzw of the optical frame in the world. Arrays may be numpy or Warp."""
+        (B, 4) xyzw of the optical frame in the world. Arrays may be numpy or Warp.
+        ``state_out`` (B*nx*ny*nz,) uint8, where given, receives ``state()`` of the updated
+        maps from the same pass."""
         p = self.params
         dev = self.device
         npix = intr.width * intr.height
@@ -238,6 +278,12 @@ class OccupancyMaps:
                   inputs=[self.origins, self.res, self.dims, intr.fx, intr.fy, intr.cx, intr.cy, intr.width, npix,
                           p.min_range, p.max_range, depth.reshape((depth.size,)), cam_pos, cam_quat],
                   outputs=[self.flags], device=dev)
+        if state_out is not None:
+            if state_out.size != self.size or state_out.dtype != wp.uint8:
+                raise ValueError(f"integrate: state_out must be {self.size} uint8 codes")
+            wp.launch(_apply_flags_state, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
+                      outputs=[self.flags, self.logodds, self.observed, state_out], device=dev)
+            return
         wp.launch(_apply_flags, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max],
                   outputs=[self.flags, self.logodds, self.observed], device=dev)
 

@@ -121,3 +121,30 @@ def test_nan_pixels_are_ignored_and_sizes_checked(device):
     assert m.observed.numpy().sum() == 0  # nothing carved by invalid pixels
     with pytest.raises(ValueError, match="depth"):
         m.integrate(np.zeros((1, 5, 10), np.float32), cam_pos, cam_q, intr)
+
+
+def test_fused_state_equals_integrate_then_state(device):
+    """integrate(..., state_out=) (flags applied and the codes written in one pass) leaves
+    the same log-odds and observed flags and gives the same codes as integrate + state,
+    frame after frame, with unobserved, free and occupied voxels all present."""
+    import warp as wp
+
+    rng = np.random.default_rng(12)
+    intr = Intrinsics(fx=40.0, fy=40.0, cx=20.0, cy=15.0, width=40, height=30)
+    a = OccupancyMaps(SHAPE, RES, batch=2, device=device, origins=[ORIGIN, ORIGIN + 0.3])
+    b = OccupancyMaps(SHAPE, RES, batch=2, device=device, origins=[ORIGIN, ORIGIN + 0.3])
+    out = wp.zeros(a.size, dtype=wp.uint8, device=device)
+    for k in range(4):
+        cam_pos = np.array([[-2.0, 0.2, 1.3], [-1.5, -0.4, 1.0]]) + rng.normal(0, 0.1, (2, 3))
+        cam_q = np.stack([optical_to_world(rng.uniform(-0.3, 0.3)) for _ in range(2)])
+        depth = np.stack([render_depth(cam_pos[i], cam_q[i], intr, device) for i in range(2)])
+        depth[:, ::7] = 0.0  # some sky rows
+        a.integrate(depth, cam_pos, cam_q, intr)
+        want = a.state().numpy()
+        b.integrate(depth, cam_pos, cam_q, intr, state_out=out)
+        np.testing.assert_array_equal(out.numpy(), want)
+        np.testing.assert_array_equal(b.logodds.numpy(), a.logodds.numpy())
+        np.testing.assert_array_equal(b.observed.numpy(), a.observed.numpy())
+    assert {0, 1, 2} <= set(np.unique(want).tolist())
+    with pytest.raises(ValueError, match="state_out"):
+        b.integrate(depth, cam_pos, cam_q, intr, state_out=wp.zeros(7, dtype=wp.uint8, device=device))

@@ -95,8 +95,7 @@ class LocalMapFleet:
             self._spare = old
             self.origins = self.origins + shift * self.res
             self.occ.set_origins(self.origins)
-        self.occ.integrate(depth, cam_pos, cam_quat, intr)
-        self.occ.state(out=self._state)
+        self.occ.integrate(depth, cam_pos, cam_quat, intr, state_out=self._state)
         if self.esdf_method == "wavefront":
             self._inc.update(self._state, shifts=shift)
         elif self.esdf_method == "windowed":
