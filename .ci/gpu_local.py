@@ -1,5 +1,5 @@
 """Local replan A/B on a GPU: the L-BFGS a thread a drone against a block a drone.
-Usage: python .ci/gpu_local.py cuda:0 [B ...]   (the bench's forest fleet; the whole replan
+Usage: python .ci/gpu_local.py cuda:0 [B ...] [block|thread]   (the bench's forest fleet; the whole replan
 step as a CUDA graph, median of 10 after a warm-up; status counts and mean final cost)."""
 import sys
 import time
@@ -11,11 +11,12 @@ from rapid_app.bench.planner_cases import _LOCAL_SHAPE, _RES, _forest_fleet
 from rapid_app.planning.local import LocalReplanner
 
 dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
-sizes = [int(a) for a in sys.argv[2:]] or [16, 1024, 4096]
+sizes = [int(a) for a in sys.argv[2:] if a.isdigit()] or [16, 1024, 4096]
+methods = [a for a in sys.argv[2:] if a in ("block", "thread")] or ["block", "thread"]
 wp.config.quiet = True
 for B in sizes:
     esdf, origins, pos, vel, refs = _forest_fleet(B, dev)
-    for method in ("block", "thread"):
+    for method in methods:
         rp = LocalReplanner(B, map_shape=_LOCAL_SHAPE, resolution=_RES, global_fallback=False, opt_method=method,
                             device=dev)
         rp.set_reference(refs)
