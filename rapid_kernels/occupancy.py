@@ -146,6 +146,35 @@ def _cast_rays(
         _mark(flags_out, b, ie, je, ke, dims, 1)
 
 
+@wp.func
+def _code(observed: wp.uint8, lo: float, l_occ: float) -> wp.uint8:
+    # 0 free, 1 occupied, 2 unknown (never observed).
+    s = wp.uint8(2)
+    if observed != wp.uint8(0):
+        s = wp.uint8(0)
+        if lo > l_occ:
+            s = wp.uint8(1)
+    return s
+
+
+@wp.func
+def _apply_flag(t: int, l_hit: float, l_miss: float, l_min: float, l_max: float, flags: wp.array(dtype=wp.int32),
+                logodds: wp.array(dtype=float), observed: wp.array(dtype=wp.uint8)) -> float:
+    # Voxel t's ray flag (2 hit, 1 miss) applied once and cleared; returns its log-odds.
+    f = flags[t]
+    lo = logodds[t]
+    if f != 0:
+        if f == 2:
+            lo += l_hit
+        else:
+            lo += l_miss
+        lo = wp.clamp(lo, l_min, l_max)
+        logodds[t] = lo
+        observed[t] = wp.uint8(1)
+        flags[t] = 0
+    return lo
+
+
 @wp.kernel
 def _apply_flags(
     l_hit: float,
@@ -157,18 +186,7 @@ def _apply_flags(
     logodds: wp.array(dtype=float),
     observed: wp.array(dtype=wp.uint8),
 ):
-    t = wp.tid()
-    f = flags[t]
-    if f == 0:
-        return
-    lo = logodds[t]
-    if f == 2:
-        lo += l_hit
-    else:
-        lo += l_miss
-    logodds[t] = wp.clamp(lo, l_min, l_max)
-    observed[t] = wp.uint8(1)
-    flags[t] = 0
+    _apply_flag(wp.tid(), l_hit, l_miss, l_min, l_max, flags, logodds, observed)
 
 
 @wp.kernel
@@ -188,25 +206,8 @@ def _apply_flags_state(
     # _apply_flags then _state in one pass over the voxels (one dense pass fewer a
     # local-map update: logodds and observed are read once).
     t = wp.tid()
-    f = flags[t]
-    lo = logodds[t]
-    seen = observed[t] != wp.uint8(0)
-    if f != 0:
-        if f == 2:
-            lo += l_hit
-        else:
-            lo += l_miss
-        lo = wp.clamp(lo, l_min, l_max)
-        logodds[t] = lo
-        observed[t] = wp.uint8(1)
-        flags[t] = 0
-        seen = True
-    s = wp.uint8(2)
-    if seen:
-        s = wp.uint8(0)
-        if lo > l_occ:
-            s = wp.uint8(1)
-    state_out[t] = s
+    lo = _apply_flag(t, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
+    state_out[t] = _code(observed[t], lo, l_occ)
 
 
 @wp.kernel
@@ -218,12 +219,7 @@ def _state(
     state_out: wp.array(dtype=wp.uint8),
 ):
     t = wp.tid()
-    s = wp.uint8(2)
-    if observed[t] != wp.uint8(0):
-        s = wp.uint8(0)
-        if logodds[t] > l_occ:
-            s = wp.uint8(1)
-    state_out[t] = s
+    state_out[t] = _code(observed[t], logodds[t], l_occ)
 
 
 class OccupancyMaps:
