@@ -220,3 +220,25 @@ def test_vd_kernel_equals_the_numpy_test():
         assert first == (rest.index(True) if True in rest else -1)
         seen |= set(rest)
     assert seen == {True, False}
+
+
+@pytest.mark.parametrize("family", ["forest", "office"])
+def test_batched_roadmap_equals_a_launch_a_sample(family):
+    """build_roadmap's batched lines of sight (one launch up front, one a new guard) give
+    the same guards and connectors as a launch a sample, also when a retry adds samples
+    to the roadmap so far."""
+    sc, m, start, goal = case(family, 1, 0)
+    tp = TopoPlanner(m, TopoParams.from_config(CFG, family=family))
+    out = {}
+    for batched in (True, False):
+        g1, c1, n1 = tp.build_roadmap(start, goal, np.random.default_rng(5), batched=batched)
+        g2, c2, n2 = tp.build_roadmap(start, goal, np.random.default_rng(6), samples=400, roadmap=tp._last_roadmap,
+                                      batched=batched)
+        out[batched] = (g1, [(q.copy(), a, b) for q, a, b in c1], g2, c2, n1, n2)
+    (g1, c1, g2, c2, n1, n2), (h1, d1, h2, d2, k1, k2) = out[True], out[False]
+    assert (n1, n2) == (k1, k2) and len(g1) > 2 and len(c2) >= len(c1) > 0
+    np.testing.assert_array_equal(g1, h1)
+    np.testing.assert_array_equal(g2, h2)
+    for c, d in ((c1, d1), (c2, d2)):
+        assert [(a, b) for _, a, b in c] == [(a, b) for _, a, b in d]
+        np.testing.assert_array_equal(np.array([q for q, _, _ in c]), np.array([q for q, _, _ in d]))

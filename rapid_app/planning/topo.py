@@ -294,9 +294,14 @@ class TopoPlanner:
     def _connector_path(self, guards, g1, g2, c):
         return np.stack([guards[g1], c, guards[g2]])
 
-    def build_roadmap(self, start, goal, rng, *, inflate=None, samples: int | None = None, roadmap=None):
+    def build_roadmap(self, start, goal, rng, *, inflate=None, samples: int | None = None, roadmap=None,
+                      batched: bool = True):
         """(guards (G, 3), connectors list of [position (3,), g1, g2], free samples used).
-        ``roadmap``: a previous attempt's state (``self._last_roadmap``) to add samples to."""
+        ``roadmap``: a previous attempt's state (``self._last_roadmap``) to add samples to.
+        ``batched``: the samples' lines of sight to the guards in one launch up front plus
+        one a new guard (against the samples after it) instead of a launch a sample: the
+        same segments are tested, so the same roadmap (False: a launch a sample, the
+        test's reference)."""
         if roadmap is None:
             guards, conns, by_pair = [start, goal], [], {}
         else:
@@ -304,10 +309,21 @@ class TopoPlanner:
         self._last_roadmap = (guards, conns, by_pair)
         inflate = np.asarray(self.p.inflate if inflate is None else inflate, np.float64)
         pts = self._samples(start, goal, rng, self.p.max_samples if samples is None else samples, inflate)
-        for q in pts:
-            vis = self.visible(q, np.array(guards))
+        n = len(pts)
+        seen = None
+        if batched and n:
+            # seen[i, j]: sample i sees guard j (columns grow as samples become guards)
+            g0 = np.array(guards)
+            seen = np.zeros((n, len(guards) + 16), bool)
+            seen[:, :len(g0)] = self.visible(np.repeat(pts, len(g0), axis=0), np.tile(g0, (n, 1))).reshape(n, len(g0))
+        for i, q in enumerate(pts):
+            vis = seen[i, :len(guards)] if seen is not None else self.visible(q, np.array(guards))
             idx = np.flatnonzero(vis)
             if idx.size == 0:
+                if seen is not None and i + 1 < n:
+                    if len(guards) == seen.shape[1]:
+                        seen = np.concatenate([seen, np.zeros((n, 16), bool)], axis=1)
+                    seen[i + 1:, len(guards)] = self.visible(pts[i + 1:], q)
                 guards.append(q)
                 continue
             if idx.size < 2:
