@@ -170,7 +170,8 @@ def test_retries_grow_the_box_and_keep_the_roadmap():
 def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
     """raw_paths' hops-to-goal bound returns the same paths in the same order as the plain
     enumeration, on random roadmaps: connected, disconnected (no start-goal route: it
-    returns at once instead of walking every simple path) and depth-limited."""
+    returns at once instead of walking every simple path) and depth-limited; the search
+    as a kernel thread returns the Python loop's paths in its order."""
     _, m, _, _ = case("forest", 1, 0)
     rng = np.random.default_rng(4)
     kinds = set()
@@ -185,11 +186,13 @@ def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
             conns.append([rng.uniform(0, 20, 3), int(min(g1, g2)), int(max(g1, g2))])
         tp = TopoPlanner(m, TopoParams(max_raw_paths=int(rng.choice([5, 50, 300])),
                                        max_path_nodes=int(rng.choice([4, 8, 12]))))
-        got = tp.raw_paths(guards, conns, guards[0], guards[1])
-        want = tp.raw_paths(guards, conns, guards[0], guards[1], bound=False)
-        assert len(got) == len(want), trial
-        for a, b in zip(got, want):
-            np.testing.assert_array_equal(a, b)
+        want = tp.raw_paths(guards, conns, guards[0], guards[1], bound=False, method="python")
+        for bound in (True, False):
+            for method in ("kernel", "python"):  # the kernel's search is the Python loop's
+                got = tp.raw_paths(guards, conns, guards[0], guards[1], bound=bound, method=method)
+                assert len(got) == len(want), (trial, bound, method)
+                for a, b in zip(got, want):
+                    np.testing.assert_array_equal(a, b)
         kinds.add(min(len(want), 2))
     assert kinds == {0, 1, 2}
 
@@ -242,3 +245,8 @@ def test_batched_roadmap_equals_a_launch_a_sample(family):
     for c, d in ((c1, d1), (c2, d2)):
         assert [(a, b) for _, a, b in c] == [(a, b) for _, a, b in d]
         np.testing.assert_array_equal(np.array([q for q, _, _ in c]), np.array([q for q, _, _ in d]))
+    # and the depth-first search as a kernel thread walks this roadmap as the Python loop
+    got, want = (tp.raw_paths(g2, c2, start, goal, method=mt) for mt in ("kernel", "python"))
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)

@@ -343,10 +343,12 @@ class TopoPlanner:
                 conns.append([q, g1, g2])
         return np.array(guards), conns, len(pts)
 
-    def raw_paths(self, guards, conns, start, goal, *, bound: bool = True):
+    def raw_paths(self, guards, conns, start, goal, *, bound: bool = True, method: str = "kernel"):
         """Simple roadmap paths start (guard 0) -> goal (guard 1), polylines (P, 3).
         ``bound``: skip branches that cannot reach the goal within max_path_nodes (same
-        paths; False walks them, the test's reference)."""
+        paths; False walks them, the test's reference). ``method``: "kernel" (the
+        depth-first search as one Warp thread, rapid_kernels.graph_paths) or "python"
+        (the same search as a Python loop, the test's reference)."""
         G = len(guards)
         # Graph nodes: guards 0..G-1, connector c is node G + c, edges guard - connector.
         adj = {i: set() for i in range(G + len(conns))}
@@ -388,6 +390,17 @@ class TopoPlanner:
             hops = {v: 0 for v in adj}
         pos = {v: (guards[v] if v < G else conns[v - G][0]) for v in adj}
         order = {v: sorted(adj[v], key=lambda u: float(np.linalg.norm(pos[u] - goal))) for v in adj}
+        if method == "kernel":
+            from rapid_kernels.graph_paths import simple_paths
+
+            V = G + len(conns)
+            far = self.p.max_path_nodes + 1
+            h = np.array([hops.get(v, far) for v in range(V)], np.int32)
+            nodes = simple_paths([order.get(v, []) for v in range(V)], h, self.p.max_path_nodes,
+                                 self.p.max_raw_paths)
+            return [np.array([pos[w] for w in ns]) for ns in nodes]
+        if method != "python":
+            raise ValueError(f"raw_paths: method {method!r} is not 'kernel' or 'python'")
         paths = []
         # Iterative DFS over simple paths: its[i] iterates the neighbours of path[i].
         path = [0]
