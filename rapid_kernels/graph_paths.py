@@ -75,6 +75,8 @@ def simple_paths(order: list, hops: np.ndarray, max_nodes: int, max_paths: int) 
     offsets = np.zeros(V + 1, np.int32)
     np.cumsum(counts, out=offsets[1:])
     flat = np.fromiter((u for o in order for u in o), np.int32, int(offsets[-1]))
+    if int(max_nodes) < 1:
+        raise ValueError(f"simple_paths: max_nodes {max_nodes} must be >= 1 (the start is a node)")
     dev = "cpu"
     w = int(max_nodes) + 1
     paths = wp.zeros((int(max_paths), w), dtype=wp.int32, device=dev)

@@ -387,15 +387,15 @@ def _lbfgs_kernel(
             t = t * 0.5
         if ok == 0:
             break  # no decrease along the direction: as good as this budget gets
-        # history pair (s, y); skipped when the curvature condition fails
+        # history pair (s, y); skipped when the curvature condition fails (then slot head,
+        # the oldest pair when the memory is full, must keep its s and y)
         sy = float(0.0)
         for i in range(N_FIXED, n):
-            sv = Xt[i, b] - X[i, b]
-            yv = Gt[i, b] - G[i, b]
-            S[head, i, b] = sv
-            Y[head, i, b] = yv
-            sy += wp.dot(sv, yv)
+            sy += wp.dot(Xt[i, b] - X[i, b], Gt[i, b] - G[i, b])
         if sy > 1.0e-12:
+            for i in range(N_FIXED, n):
+                S[head, i, b] = Xt[i, b] - X[i, b]
+                Y[head, i, b] = Gt[i, b] - G[i, b]
             rho[head, b] = 1.0 / sy
             head = (head + 1) % m
             nh = wp.min(nh + 1, m)

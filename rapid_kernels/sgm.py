@@ -540,9 +540,10 @@ class Sgm:
         most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
         # The path kernels address a chunk's volumes a row (pair, slot) at a time with a
         # 64-bit row offset (raw2_*): a chunk may pass 2^31 cells (64 VGA pairs at D = 64
-        # are 10 G), one volume may not.
-        if nd * self.h * self.w >= 2**31:
-            raise ValueError(f"Sgm: {self.h}x{self.w} x {nd} disparities is over 2^31 cells a volume")
+        # are 10 G), one volume may not pass 2^31 bytes (Warp's int32 strides; S is uint16).
+        if 2 * nd * self.h * self.w >= 2**31:
+            raise ValueError(f"Sgm: {self.h}x{self.w} x {nd} disparities is over 2^30 cells a volume "
+                             f"(Warp's int32 byte strides); reduce the image or num_disp")
         # Equal chunks (64 pairs at most 57 a chunk: 32 + 32, not 57 + 7): a small last
         # chunk would run its passes with too few threads to fill the GPU.
         self.chunk = -(-self.n // -(-self.n // most))

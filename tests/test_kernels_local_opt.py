@@ -124,13 +124,15 @@ def test_optimised_splines_clear_a_pillar(device, method):
     assert clear.min() > 0.0  # none of them hits the pillar
 
 
-def test_block_layout_matches_the_thread_layout(device):
+@pytest.mark.parametrize("n", [18, 40])
+def test_block_layout_matches_the_thread_layout(device, n):
     """Same problems (random maps and limits, every term active): the block kernel's
     gradient equals the thread kernel's to rounding (same per-point order); its cost
     totals are block sums, so the optimisers' paths split at rounding-level line-search
-    ties, and their final costs agree closely, not bit for bit."""
+    ties, and their final costs agree closely, not bit for bit. n = 40: two warps a
+    drone."""
     rng = np.random.default_rng(8)
-    B, n = 24, 18
+    B = 24
     esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
     ot = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method="thread")
     ob = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method="block")
