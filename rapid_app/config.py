@@ -161,6 +161,10 @@ class PlannerConfig:
                                    doc="sampling box growth (m): along start-goal, lateral, vertical (half-extents)")
     topo_max_raw_paths: int = _f(300, range=(1, 10**5), doc="roadmap paths enumerated by the depth-first search")
     topo_vd_clearance: float = _f(0.25, range=(0.0, 5.0), doc="visibility threshold of the VD equivalence test (m)")
+    topo_retract_steps: int = _f(-1, range=(-1, 100),
+                                 doc="roadmap samples moved this many 0.25 m steps up the ESDF gradient (towards the "
+                                     "medial axis: doorways, aisles) before use; -1: by family (office, maze, "
+                                     "warehouse, ruins 3; others 0)")
     topo_length_ratio: float = _f(2.5, range=(1.0, 100.0), doc="drop classes longer than this x the shortest")
 
 

@@ -250,3 +250,40 @@ def test_batched_roadmap_equals_a_launch_a_sample(family):
     assert len(got) == len(want)
     for a, b in zip(got, want):
         np.testing.assert_array_equal(a, b)
+
+
+def test_retracted_samples_find_a_door_uniform_ones_miss():
+    """Two rooms, one 2.2 m door off the start-goal line (an office's): with 300 samples and
+    no retry, uniform samples find the door in 1 of 8 queries, samples moved three 0.25 m
+    steps up the ESDF gradient (towards the door's centre line) in 5; every class found
+    goes through the door and keeps the clearance. The indoor families get the retraction
+    by default, the open ones not."""
+    from rapid_app.planning.topo import RETRACT_STEPS
+    from rapid_kernels.esdf import esdf_reference
+    from rapid_kernels.types import GridSpec
+    from rapid_app.planning.esdf_map import EsdfMap
+
+    res = 0.2
+    grid = GridSpec((0.0, 0.0, 0.0), res, (150, 100, 20))                     # 30 x 20 x 4 m
+    c = grid.centres()
+    wall = (np.abs(c[..., 0] - 15.0) < 0.2) & ~((c[..., 1] > 13.0) & (c[..., 1] < 15.2))
+    m = EsdfMap(esdf_reference(wall.astype(np.uint8), res), grid)
+    start, goal = np.array([5.0, 8.0, 2.0]), np.array([25.0, 8.0, 2.0])
+    found = {}
+    for steps in (0, 3):
+        found[steps] = 0
+        for seed in range(8):
+            p = TopoParams(clearance=0.5, max_samples=300, inflate=(3.0, 6.0, 1.0), retries=0, retract_steps=steps)
+            r = TopoPlanner(m, p).search(start, goal, rng=np.random.default_rng(seed))
+            found[steps] += bool(r.classes)
+            for cl in r.classes:
+                f = _fine(cl.path)
+                near = f[np.abs(f[:, 0] - 15.0) < 0.3]
+                assert ((near[:, 1] > 13.0) & (near[:, 1] < 15.2)).all()        # through the door
+                assert m.is_safe(f, 0.5 - math.sqrt(3) * res / 4).all()
+    assert found[3] >= 4 and found[3] > found[0], found
+    assert TopoParams.from_config(CFG, family="office").retract_steps == RETRACT_STEPS["office"] > 0
+    assert TopoParams.from_config(CFG, family="forest").retract_steps == 0
+    import dataclasses
+
+    assert TopoParams.from_config(dataclasses.replace(CFG, topo_retract_steps=0), family="office").retract_steps == 0

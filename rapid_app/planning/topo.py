@@ -13,8 +13,10 @@ d_min): a point is free when it lies in a lattice cell whose 8 corner values are
   visible segment keeps distance >= clearance - sqrt(3) res / 4 (0.087 m at 0.2 m) at
   every point; the tests check that bound at fine sampling.
 * Roadmap (Algorithm 2, as Fast-Planner's topo_prm builds it): guards at start and goal;
-  points sampled uniformly in the free part of a box around the start-goal segment
-  (axis along it, half-extents L/2 + inflate[0], inflate[1], inflate[2]). A sample that
+  points sampled uniformly in a box around the start-goal segment (axis along it,
+  half-extents L/2 + inflate[0], inflate[1], inflate[2]), in the indoor families first
+  moved ``retract_steps`` steps up the ESDF gradient (towards doorways: RETRACT_STEPS),
+  and kept where free. A sample that
   sees no guard becomes a guard; one that sees two or more links the first two (in guard
   order) as a connector. Algorithm 2 writes "|V| = 2"; Fast-Planner stops its visibility
   scan at two guards, which is what we do. A connector between guards already linked
@@ -78,12 +80,26 @@ class TopoParams:
     step: float | None = None
     max_path_nodes: int = 40     # DFS depth limit (nodes on a raw path)
     retries: int = 2             # regrow the sampling box x2 when no path is found
+    retract_steps: int = 0       # samples moved up the ESDF gradient this many steps (RETRACT_STEPS)
+    retract_step: float = 0.25   # m a step
 
     @staticmethod
     def from_config(p: PlannerConfig, *, family: str | None = None, max_classes: int | None = None) -> "TopoParams":
         k = max_classes if max_classes is not None else max_classes_for(family, p)
+        steps = p.topo_retract_steps if p.topo_retract_steps >= 0 else RETRACT_STEPS.get(family, 0)
         return TopoParams(clearance=p.d_min, vd_clearance=p.topo_vd_clearance, max_samples=p.topo_max_samples, inflate=tuple(p.topo_sample_inflate),
-                          max_raw_paths=p.topo_max_raw_paths, max_classes=k, length_ratio=p.topo_length_ratio)
+                          max_raw_paths=p.topo_max_raw_paths, max_classes=k, length_ratio=p.topo_length_ratio,
+                          retract_steps=int(steps))
+
+
+# Families whose roadmaps gain from samples retracted towards the medial axis (a uniform
+# sample seldom sees through a 2-3 m door at d_min clearance; three 0.25 m steps up the
+# ESDF gradient move samples near walls into doorways and aisle centres). Classes a query
+# over 9 queries of `bench global-plan` (CPU, 2026-12-17), 0 -> 3 steps: office 0.56 ->
+# 2.22, maze 1.56 -> 3.56, warehouse 2.89 -> 3.56, ruins 6.89 -> 8.67; the open families
+# gained nothing or lost up to one class (forest 7.44 -> 6.89, industrial 5.22 -> 4.22),
+# so they sample uniformly (docs/planner.md).
+RETRACT_STEPS = {"office": 3, "maze": 3, "warehouse": 3, "ruins": 3}
 
 
 def max_classes_for(family: str | None, p: PlannerConfig | None = None) -> int:
@@ -289,6 +305,10 @@ class TopoPlanner:
         half = np.array([0.5 * L + inflate[0], inflate[1], inflate[2]])
         u = rng.uniform(-1.0, 1.0, (n, 3)) * half
         pts = 0.5 * (start + goal) + u[:, :1] * e1 + u[:, 1:2] * e2 + u[:, 2:3] * e3
+        for _ in range(self.p.retract_steps):  # up the ESDF gradient, towards the medial axis
+            _, g = self.map.distance_gradient(pts)
+            gn = np.linalg.norm(g, axis=1, keepdims=True)
+            pts = pts + self.p.retract_step * np.where(gn > 1e-9, g / np.maximum(gn, 1e-9), 0.0)
         return pts[self.free(pts)]
 
     def _connector_path(self, guards, g1, g2, c):
