@@ -167,6 +167,7 @@ class TopoPlanner:
         self._los = {}  # LineOfSight per clearance
         self._profiles = {}  # id(path) -> (path, (points, length, arc length)) of the current query
         self._vd = None  # VdTest, built at first use
+        self._conn_paths = {}  # connector index -> its path, for the roadmap being built
 
     # ---- geometry ---------------------------------------------------------------------------
     def free(self, pts, threshold: float | None = None) -> np.ndarray:
@@ -324,8 +325,12 @@ class TopoPlanner:
         test's reference)."""
         if roadmap is None:
             guards, conns, by_pair = [start, goal], [], {}
+            self._conn_paths = {}
         else:
             guards, conns, by_pair = roadmap
+        # Each connector's path (guard, point, guard) as one kept array, so that the VD
+        # test's profile cache (by object) serves it on every later comparison.
+        cpath = self._conn_paths
         self._last_roadmap = (guards, conns, by_pair)
         inflate = np.asarray(self.p.inflate if inflate is None else inflate, np.float64)
         pts = self._samples(start, goal, rng, self.p.max_samples if samples is None else samples, inflate)
@@ -352,14 +357,19 @@ class TopoPlanner:
             key = (g1, g2)
             new = self._connector_path(guards, g1, g2, q)
             cands = by_pair.get(key, [])
-            hit = self.first_equivalent(new, [self._connector_path(guards, g1, g2, conns[ci][0]) for ci in cands])
+            for ci in cands:
+                if ci not in cpath:  # a roadmap handed in from elsewhere
+                    cpath[ci] = self._connector_path(guards, g1, g2, conns[ci][0])
+            hit = self.first_equivalent(new, [cpath[ci] for ci in cands])
             redundant = hit >= 0
             if redundant:
                 ci = cands[hit]
-                if path_length(new) < path_length(self._connector_path(guards, g1, g2, conns[ci][0])):
+                if self._profile(new)[1] < self._profile(cpath[ci])[1]:
                     conns[ci][0] = q
+                    cpath[ci] = new
             if not redundant:
                 by_pair.setdefault(key, []).append(len(conns))
+                cpath[len(conns)] = new
                 conns.append([q, g1, g2])
         return np.array(guards), conns, len(pts)
 
