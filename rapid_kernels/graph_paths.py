@@ -70,13 +70,13 @@ def simple_paths(order: list, hops: np.ndarray, max_nodes: int, max_paths: int) 
     """Node lists of the simple paths 0 -> 1 (module docstring), on the CPU. order[v]: node
     v's neighbours in search order (V lists); hops (V,) int lower bounds to the goal
     (use max_nodes + 1 for nodes that cannot reach it)."""
+    if int(max_nodes) < 1:
+        raise ValueError(f"simple_paths: max_nodes {max_nodes} must be >= 1 (the start is a node)")
     V = len(order)
     counts = np.array([len(o) for o in order], np.int32)
     offsets = np.zeros(V + 1, np.int32)
     np.cumsum(counts, out=offsets[1:])
     flat = np.fromiter((u for o in order for u in o), np.int32, int(offsets[-1]))
-    if int(max_nodes) < 1:
-        raise ValueError(f"simple_paths: max_nodes {max_nodes} must be >= 1 (the start is a node)")
     dev = "cpu"
     w = int(max_nodes) + 1
     paths = wp.zeros((int(max_paths), w), dtype=wp.int32, device=dev)

@@ -440,11 +440,13 @@ class LocalOptimizer:
         B, n, m = self.batch, self.n, self.params.memory
         self._opt = _opt_struct(self.params)
         v3 = wp.vec3
-        self._X, self._G, self._Xt, self._Gt, self._D = (wp.zeros((n, B), dtype=v3, device=device) for _ in range(5))
-        self._S = wp.zeros((m, n, B), dtype=v3, device=device)
-        self._Y = wp.zeros((m, n, B), dtype=v3, device=device)
-        self._rho = wp.zeros((m, B), dtype=float, device=device)
-        self._alpha = wp.zeros((m, B), dtype=float, device=device)
+        if method == "thread":  # the thread kernel's scratch (the block one keeps it in registers)
+            self._X, self._G, self._Xt, self._Gt, self._D = (wp.zeros((n, B), dtype=v3, device=device)
+                                                             for _ in range(5))
+            self._S = wp.zeros((m, n, B), dtype=v3, device=device)
+            self._Y = wp.zeros((m, n, B), dtype=v3, device=device)
+            self._rho = wp.zeros((m, B), dtype=float, device=device)
+            self._alpha = wp.zeros((m, B), dtype=float, device=device)
         self.ctrl_out = wp.zeros((B, n), dtype=v3, device=device)
         self.cost_out = wp.zeros((B, NCOST), dtype=float, device=device)
         self.iters_out = wp.zeros(B, dtype=wp.int32, device=device)

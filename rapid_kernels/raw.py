@@ -30,18 +30,6 @@ def raw_f32(a: wp.array(dtype=float), i: int) -> float:
     ...
 
 
-@wp.func_native("reinterpret_cast<uint8_t*>(a.data)[i] = v;")
-def raw_store_u8(a: wp.array(dtype=wp.uint8), i: int, v: wp.uint8):
-    """Unchecked a[i] = v."""
-    ...
-
-
-@wp.func_native("reinterpret_cast<uint16_t*>(a.data)[i] = v;")
-def raw_store_u16(a: wp.array(dtype=wp.uint16), i: int, v: wp.uint16):
-    """Unchecked a[i] = v."""
-    ...
-
-
 # Row-based twins for 2D arrays whose whole size passes 2^31 elements (a chunk of SGM path
 # volumes): the row offset is 64-bit (rows * the row stride in bytes), the index within a
 # row a 32-bit int. The caller guarantees contiguous rows and 0 <= i < row length.

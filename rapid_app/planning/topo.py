@@ -167,7 +167,7 @@ class TopoPlanner:
         self._los = {}  # LineOfSight per clearance
         self._profiles = {}  # id(path) -> (path, (points, length, arc length)) of the current query
         self._vd = None  # VdTest, built at first use
-        self._conn_paths = {}  # connector index -> its path, for the roadmap being built
+        self._conn_paths = (None, {})  # (connector list, connector index -> its path)
 
     # ---- geometry ---------------------------------------------------------------------------
     def free(self, pts, threshold: float | None = None) -> np.ndarray:
@@ -325,12 +325,14 @@ class TopoPlanner:
         test's reference)."""
         if roadmap is None:
             guards, conns, by_pair = [start, goal], [], {}
-            self._conn_paths = {}
         else:
             guards, conns, by_pair = roadmap
         # Each connector's path (guard, point, guard) as one kept array, so that the VD
-        # test's profile cache (by object) serves it on every later comparison.
-        cpath = self._conn_paths
+        # test's profile cache (by object) serves it on every later comparison; kept per
+        # roadmap (its connector list), rebuilt for any other.
+        if self._conn_paths[0] is not conns:
+            self._conn_paths = (conns, {})
+        cpath = self._conn_paths[1]
         self._last_roadmap = (guards, conns, by_pair)
         inflate = np.asarray(self.p.inflate if inflate is None else inflate, np.float64)
         pts = self._samples(start, goal, rng, self.p.max_samples if samples is None else samples, inflate)
@@ -358,7 +360,7 @@ class TopoPlanner:
             new = self._connector_path(guards, g1, g2, q)
             cands = by_pair.get(key, [])
             for ci in cands:
-                if ci not in cpath:  # a roadmap handed in from elsewhere
+                if ci not in cpath:  # a roadmap built elsewhere
                     cpath[ci] = self._connector_path(guards, g1, g2, conns[ci][0])
             hit = self.first_equivalent(new, [cpath[ci] for ci in cands])
             redundant = hit >= 0
