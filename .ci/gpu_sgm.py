@@ -1,6 +1,7 @@
 """SGM layout A/B on a GPU: per-pair median time and a per-kernel split.
-Usage: python .ci/gpu_sgm.py cuda:0 [KIND ... | chunks]   (prints one line per config, then the
-splits; ``chunks``: the CUDA default at three volume budgets)."""
+Usage: python .ci/gpu_sgm.py cuda:0 [KIND ... | chunks | ab]   (prints one line per config, then
+the splits; ``chunks``: the CUDA default at three volume budgets; ``ab``: this tree against the
+copy of an earlier rapid_kernels under abold/ (``old-*`` kinds), at 64 and 512 pairs)."""
 import sys
 import time
 from collections import defaultdict
@@ -16,9 +17,9 @@ keep_memory_pool(dev)
 wp.config.quiet = True
 wp.init()
 try:
-    from rapid_kernels import sgm_packed_exp as P
+    from abold.rapid_kernels import sgm as O  # an earlier tree's kernels, for A/B runs
 except ImportError:
-    P = None
+    O = None
 H, W = 480, 640
 rng = np.random.default_rng(0)
 
@@ -34,23 +35,25 @@ def pairs(n):
 
 
 def make(kind, n, mb):
-    if kind == "packed":
-        return P.Sgm(n, H, W, device=dev, max_bytes=mb)
-    layout, _, rest = kind.partition("-")
-    otf, _, sp = rest.partition("-s")  # planar-otf-s4: 4 lanes a path line
-    return S.Sgm(n, H, W, device=dev, layout=layout, max_bytes=mb, cost_volume=otf != "otf", split=int(sp or 1))
+    mod = S
+    if kind.startswith("old-"):
+        mod, kind = O, kind[4:]
+    layout, _, otf = kind.partition("-")
+    return mod.Sgm(n, H, W, device=dev, layout=layout, max_bytes=mb, cost_volume=otf != "otf")
 
 
-configs = [("planar-otf", 64, None), ("planar-otf-s4", 64, None), ("planar-otf-s2", 512, None),
-           ("planar-otf-s4", 512, None), ("planar-otf-s8", 512, None), ("planar", 64, None), ("pixel", 64, None),
-           ("packed", 64, 12 << 30), ("planar-otf", 512, None), ("planar", 512, None)]
+configs = [("planar-otf", 64, None), ("planar", 64, None), ("pixel", 64, None), ("planar-otf", 512, None),
+           ("planar", 512, None)]
 if sys.argv[2:] == ["chunks"]:  # the CUDA default at chunks of 13, ~34 and all pairs (the volume budget)
     configs = [("planar-otf", 64, mb) for mb in (3 << 30, 8 << 30, None)]
+elif sys.argv[2:] == ["ab"]:
+    configs = [("old-planar-otf", 64, None), ("planar-otf", 64, None), ("planar-otf", 64, 8 << 30),
+               ("old-planar-otf", 512, None), ("planar-otf", 512, None)]
 elif len(sys.argv) > 2:
-    configs = [c for c in configs if c[0] in sys.argv[2:] or c[0].startswith(tuple(a + "-s" for a in sys.argv[2:]))]
+    configs = [c for c in configs if c[0] in sys.argv[2:]]
 results = {}
 for kind, n, mb in configs:
-    if kind == "packed" and P is None:
+    if kind.startswith("old-") and O is None:
         continue
     try:
         s = make(kind, n, mb)

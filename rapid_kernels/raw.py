@@ -52,44 +52,22 @@ def raw2_store_u16(a: wp.array2d(dtype=wp.uint16), r: int, i: int, v: wp.uint16)
     ...
 
 
-# Warp-lane shuffles within segments of w lanes (CUDA only: the CPU runs a thread at a
-# time, so there is nothing to exchange; kernels using these are CUDA specialisations,
-# see sgm._Kernels.aggregate_otf with split > 1). The mask is this lane's own segment of
-# w lanes (w a power of two below 32; Warp launches 1D blocks, so the lane is threadIdx.x
-# mod 32): every lane of a segment runs the same shuffle, a launch's last warp may be
-# partial but its segments are whole, and __activemask() would not promise that lanes
-# split by an earlier branch have reconverged.
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-return __shfl_up_sync(((1u << w) - 1u) << ((threadIdx.x & 31u) & ~(unsigned(w) - 1u)), v, 1, w);
-#else
-return v;
-#endif
-""")
-def shfl_up1(v: int, w: int) -> int:
-    """v of the lane one below in its w-lane segment (its own v on the segment's first lane)."""
+# Packed words of byte or uint16 rows (the SGM planar volumes keep 4 disparities per 32-bit
+# word, see sgm._Kernels): word i of row r, 4-byte aligned, 0 <= 4 i < the row's bytes.
+@wp.func_native("return reinterpret_cast<const uint32_t*>(reinterpret_cast<const char*>(a.data) + "
+                "(long long)r * a.strides[0])[i];")
+def raw2_u32w(a: wp.array2d(dtype=wp.uint8), r: int, i: int) -> wp.uint32:
+    """Unchecked 32-bit word i of row r of a byte array with contiguous rows."""
     ...
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-return __shfl_down_sync(((1u << w) - 1u) << ((threadIdx.x & 31u) & ~(unsigned(w) - 1u)), v, 1, w);
-#else
-return v;
-#endif
-""")
-def shfl_down1(v: int, w: int) -> int:
-    """v of the lane one above in its w-lane segment (its own v on the segment's last lane)."""
+@wp.func_native("reinterpret_cast<uint32_t*>(reinterpret_cast<char*>(a.data) + (long long)r * a.strides[0])[i] = v;")
+def raw2_store_u32w(a: wp.array2d(dtype=wp.uint8), r: int, i: int, v: wp.uint32):
+    """Unchecked: 32-bit word i of row r of a byte array = v."""
     ...
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-return __shfl_xor_sync(((1u << w) - 1u) << ((threadIdx.x & 31u) & ~(unsigned(w) - 1u)), v, m, w);
-#else
-return v;
-#endif
-""")
-def shfl_xor(v: int, m: int, w: int) -> int:
-    """v of lane (this lane ^ m) in its w-lane segment."""
+@wp.func_native("reinterpret_cast<uint32_t*>(reinterpret_cast<char*>(a.data) + (long long)r * a.strides[0])[i] = v;")
+def raw2_store_u32h(a: wp.array2d(dtype=wp.uint16), r: int, i: int, v: wp.uint32):
+    """Unchecked: 32-bit word i (uint16 elements 2 i, 2 i + 1) of row r of a uint16 array = v."""
     ...

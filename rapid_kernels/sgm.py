@@ -43,7 +43,7 @@ import warp as wp
 
 from .arrays import images, is_device, result
 from .imageops import sort_prefix, vec9
-from .raw import raw2_store_u8, raw2_store_u16, raw2_u8, raw_u32, shfl_down1, shfl_up1, shfl_xor
+from .raw import raw2_store_u8, raw2_store_u16, raw2_store_u32h, raw2_store_u32w, raw2_u8, raw2_u32w, raw_u32
 
 wp.set_module_options({"enable_backward": False})
 
@@ -126,44 +126,53 @@ def num_lines(du: int, dv: int, width: int, height: int) -> int:
 
 
 LAYOUTS = ("pixel", "planar")
-# Lanes a path line's disparities split over on CUDA by default (Sgm(split=...)).
-DEFAULT_SPLIT = 1
 
 
 def default_layout(device: str) -> str:
-    """Volume layout per device: ``planar`` (disparity planes, pixels contiguous) on CUDA,
-    where a warp's 32 lanes walk 32 neighbouring lines and so read and write 32
-    consecutive bytes; ``pixel`` (a pixel's D costs contiguous) on the CPU, where one
-    thread walks a line and wants its D bytes in one cache line."""
+    """Volume layout per device: ``planar`` (disparity planes, pixels contiguous, 4
+    disparities a 32-bit word) on CUDA, where a warp's 32 lanes walk 32 neighbouring
+    lines and so read and write 32 consecutive words; ``pixel`` (a pixel's D costs
+    contiguous) on the CPU, where one thread walks a line and wants its D bytes in one
+    cache line."""
     return "planar" if str(device).startswith("cuda") else "pixel"
 
 
-TILE = 32  # transpose tile (bytes per side)
+def num_words(nd: int) -> int:
+    """32-bit words a pixel's nd disparities take in the planar layout (4 a word)."""
+    return (int(nd) + 3) // 4
+
+
+TILE = 32  # transpose tile (words per side)
 
 
 @wp.kernel(enable_backward=False)
-def _transpose_planes(src: wp.array4d(dtype=wp.uint8), group_src: int, group_dst: int,
-                      dst: wp.array4d(dtype=wp.uint8)):
-    # Plane (p, d) of src (R x C) -> plane (p', d) of dst (C x R), p' = (p // gs) * gd + p % gs
-    # (so the two horizontal slots of a pair land in slots 0-1 of its 8), through a shared
-    # tile: coalesced reads and writes on both sides.
-    pd, i, j = wp.tid()
-    nd = src.shape[1]
-    p = pd // nd
-    d = pd - p * nd
+def _transpose_planes(src: wp.array4d(dtype=wp.uint32), group_src: int, group_dst: int,
+                      dst: wp.array4d(dtype=wp.uint32)):
+    # Word plane (p, w) of src (R x C words, a word = 4 disparities of one pixel) -> plane
+    # (p', w) of dst (C x R), p' = (p // gs) * gd + p % gs (so the two horizontal slots of
+    # a pair land in slots 0-1 of its 8), through a shared tile: coalesced reads and writes
+    # on both sides.
+    pw, i, j = wp.tid()
+    nw = src.shape[1]
+    p = pw // nw
+    w = pw - p * nw
     q = (p // group_src) * group_dst + p - (p // group_src) * group_src
-    t = wp.tile_load(src[p, d], shape=(TILE, TILE), offset=(i * TILE, j * TILE), storage="shared")
-    # Materialised in a second shared tile, the transposed tile stores with the same wide
-    # (16-byte) writes as the load; stored as the transposed view it went out byte by byte.
-    tt = wp.tile_zeros(shape=(TILE, TILE), dtype=wp.uint8, storage="shared")
+    t = wp.tile_load(src[p, w], shape=(TILE, TILE), offset=(i * TILE, j * TILE), storage="shared")
+    tt = wp.tile_zeros(shape=(TILE, TILE), dtype=wp.uint32, storage="shared")
     wp.tile_assign(tt, wp.tile_transpose(t), offset=(0, 0))
-    wp.tile_store(dst[q, d], tt, offset=(j * TILE, i * TILE))
+    wp.tile_store(dst[q, w], tt, offset=(j * TILE, i * TILE))
+
+
+def _words(a: wp.array, shape: tuple) -> wp.array:
+    """A uint32 view of the contiguous byte array a (planar volumes: 4 disparities a word)."""
+    assert a.is_contiguous and a.dtype == wp.uint8 and 4 * int(np.prod(shape)) == a.size
+    return wp.array(ptr=a.ptr, dtype=wp.uint32, shape=shape, device=a.device)
 
 
 def _transpose(src: wp.array, group_src: int, dst: wp.array, group_dst: int, device: str):
-    """src (P, D, R, C) uint8 -> dst (P', D, C, R); see _transpose_planes."""
-    p, nd, rows, cols = src.shape
-    wp.launch_tiled(_transpose_planes, dim=(p * nd, (rows + TILE - 1) // TILE, (cols + TILE - 1) // TILE),
+    """src (P, W, R, C) uint32 -> dst (P', W, C, R); see _transpose_planes."""
+    p, nw, rows, cols = src.shape
+    wp.launch_tiled(_transpose_planes, dim=(p * nw, (rows + TILE - 1) // TILE, (cols + TILE - 1) // TILE),
                     inputs=[src, group_src, group_dst], outputs=[dst], block_dim=128, device=device)
 
 
@@ -208,17 +217,24 @@ class _Kernels:
     """The stages specialised to nd disparities (a compile-time constant: the loops over
     disparities unroll, so per-disparity values live in registers, not local memory) and
     to the volume layout: ``pixel`` volumes are (pair, pixel, d), ``planar`` ones
-    (pair, d, pixel)."""
+    (pair, d // 4, pixel, d % 4): planes of 32-bit words, a word the 4 disparities
+    4w..4w+3 of one pixel (the last word's spare bytes, where nd % 4 != 0, unused). In
+    both the volume of a pair is viewed as (pair, R, C) with ``at`` giving the index."""
 
-    def __init__(self, nd: int, layout: str, unroll: bool, split: int = 1):
+    def __init__(self, nd: int, layout: str, unroll: bool):
+        self.nd, self.layout, self.unroll = nd, layout, unroll
         vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
+        nw = num_words(nd)
+        vec_nw = wp.types.vector(length=nw, dtype=wp.uint32)
         planar = layout == "planar"
+        self._vec_nd, self._planar = vec_nd, planar
 
         @wp.func
         def at(c: int, d: int, pix: int) -> wp.vec3i:
-            # index of cell (pixel pix, disparity d) of pair c in a (pair, ., .) volume
+            # index of cell (pixel pix, disparity d) of pair c in a (pair, R, C) volume:
+            # planar (pair, nw, H * W * 4), pixel (pair, H * W, nd)
             if wp.static(planar):
-                return wp.vec3i(c, d, pix)
+                return wp.vec3i(c, d >> 2, pix * 4 + (d & 3))
             return wp.vec3i(c, pix, d)
 
         def cost(
@@ -288,106 +304,13 @@ class _Kernels:
                     paths_out[c, slot, i[1], i[2]] = wp.uint8(x)
                 prev_min = cur_min
 
-        dg = nd // split  # disparities a thread (all of them unless split)
-        vec_dg = wp.types.vector(length=dg, dtype=wp.int32)
-
-        def aggregate_otf(
-            # Data in: census signatures in the walk frame, flat (pair, b, a), contiguous
-            cl_in: wp.array(dtype=wp.uint32),
-            cr_in: wp.array(dtype=wp.uint32),
-            lanes: int,
-            steps: int,
-            stride_a: int,
-            stride_b: int,
-            dirs_in: wp.array(dtype=wp.vec3i),
-            oa: int,
-            ob: int,
-            nslots: int,
-            p1: int,
-            p2: int,
-            # Out: (pair * nslots, D * H * W) volumes of the layout, rows contiguous
-            paths_out: wp.array2d(dtype=wp.uint8),
-        ):
-            # As aggregate, with C(p, d) computed from the census instead of read from a
-            # cost volume: the right pixel p - d lies d back along a (oa = 1: image columns
-            # run along a) or along b (ob = 1: the transposed frame of the horizontal
-            # passes). Neighbouring lanes read neighbouring signatures (L1-resident rows).
-            # Flat unchecked loads and stores (raw_*) and a branch-free bounds select keep
-            # the unrolled step short: Warp's checked 3D indexing cost ~15 instructions a
-            # load, and a branch per disparity split the step into 64 basic blocks.
-            # split > 1 (CUDA, planar): a line's D disparities over `split` neighbouring
-            # lanes, D / split each, which trade their edge values L_r(p - r, d -+ 1) and the
-            # step minimum through lane shuffles: fewer registers a thread, split x the
-            # threads, for a GPU the thread-a-line passes leave latency-bound.
-            c, t0 = wp.tid()
-            g = int(0)  # this lane's disparity group
-            if wp.static(split > 1):
-                g = t0 - (t0 / split) * split
-            a, da, db, slot = _path_thread(t0 / split, lanes, dirs_in)
-            hw = lanes * steps
-            cbase = c * hw
-            d0 = g * dg
-            orow = c * nslots + slot  # this thread's volume (a row: 64-bit offset, see raw2_*)
-            dstep = oa + ob * lanes  # census index step per disparity
-            lo_ok = g > 0
-            hi_ok = g < split - 1
-            prev = vec_dg()
-            prev_min = int(0)
-            for t in range(steps):
-                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
-                pix = a * stride_a + b * stride_b
-                u = a * oa + b * ob
-                ci = cbase + b * lanes + a
-                sl = raw_u32(cl_in, ci)
-                jump = prev_min + p2
-                left = int(0)  # L_r(p - r, d - 1) before this step overwrote it
-                above = int(0)  # L_r(p - r, d0 + dg), the group above's first (split only)
-                if wp.static(split > 1):
-                    left = shfl_up1(prev[dg - 1], split)
-                    above = shfl_down1(prev[0], split)
-                cur_min = int(1 << 30)
-                ri = ci - d0 * dstep  # census index of the right pixel p - d, stepped per disparity
-                oi = d0 * hw + pix  # planar: index in the volume, stepped by a plane per disparity
-                if wp.static(not planar):
-                    oi = pix * nd + d0
-                for j in range(wp.static(dg)):
-                    here = prev[j]
-                    best = wp.min(here, jump)
-                    if j > 0:
-                        best = wp.min(best, left + p1)
-                    elif wp.static(split > 1):
-                        best = wp.where(lo_ok, wp.min(best, left + p1), best)
-                    if j < dg - 1:
-                        best = wp.min(best, prev[wp.min(j + 1, dg - 1)] + p1)
-                    elif wp.static(split > 1):
-                        best = wp.where(hi_ok, wp.min(best, above + p1), best)
-                    ok = u >= d0 + j
-                    r = raw_u32(cr_in, wp.where(ok, ri, ci))  # a valid address either way
-                    cd = wp.where(ok, wp.bit_count(sl ^ r), int(CENSUS_MAX))
-                    x = cd + keep * (best - prev_min)
-                    left = here
-                    prev[j] = x
-                    cur_min = wp.min(cur_min, x)
-                    raw2_store_u8(paths_out, orow, oi, wp.uint8(x))
-                    ri -= dstep
-                    if wp.static(planar):
-                        oi += hw
-                    else:
-                        oi += 1
-                if wp.static(split > 1):
-                    m = int(1)
-                    while m < split:  # the step minimum over the group (butterfly)
-                        cur_min = wp.min(cur_min, shfl_xor(cur_min, m, split))
-                        m *= 2
-                prev_min = cur_min
-
         def wta(
-            # Data in: the 8 path volumes, (pair * 8, D * H * W) of the layout, rows contiguous
+            # Data in: the 8 path volumes, (pair * 8, volume bytes) of the layout, rows contiguous
             paths_in: wp.array2d(dtype=wp.uint8),
             width: int,
             hw: int,
             uniqueness: float,
-            # Out: S (pair, D * H * W) of the layout
+            # Out: S (pair, volume cells) of the layout
             total_out: wp.array2d(dtype=wp.uint16),
             disp_out: wp.array3d(dtype=float),
         ):
@@ -397,27 +320,46 @@ class _Kernels:
             # unchecked indices stepped per disparity (see aggregate_otf).
             c, pix = wp.tid()
             u = pix - (pix // width) * width
+            tot = vec_nd()
+            if wp.static(planar):
+                # A word a load; bytes 0, 2 and 1, 3 summed in two 16-bit lanes of lo and
+                # hi (8 x 255 < 2^16: no carry between lanes), unpacked once after the 8 slots.
+                lo = vec_nw()
+                hi = vec_nw()
+                for r in range(8):
+                    wi = pix
+                    for k in range(wp.static(nw)):
+                        x = raw2_u32w(paths_in, c * 8 + r, wi)
+                        lo[k] = lo[k] + (x & wp.uint32(0x00FF00FF))
+                        hi[k] = hi[k] + ((x >> wp.uint32(8)) & wp.uint32(0x00FF00FF))
+                        wi += hw
+                wi = 2 * pix
+                for k in range(wp.static(nw)):  # S as (s0 | s1 << 16, s2 | s3 << 16) words
+                    raw2_store_u32h(total_out, c, wi, (lo[k] & wp.uint32(0xFFFF)) | (hi[k] << wp.uint32(16)))
+                    raw2_store_u32h(total_out, c, wi + 1, (lo[k] >> wp.uint32(16)) | (hi[k] & wp.uint32(0xFFFF0000)))
+                    wi += 2 * hw
+                for d in range(wp.static(nd)):
+                    kw = d >> 2
+                    y = wp.where((d & 1) == 0, lo[kw], hi[kw])
+                    tot[d] = int((y >> wp.uint32(8 * (d & 2))) & wp.uint32(0xFFFF))
+            else:
+                i0 = pix * nd
+                for r in range(8):  # slot by slot
+                    i = i0
+                    for d in range(wp.static(nd)):
+                        tot[d] = tot[d] + int(raw2_u8(paths_in, c * 8 + r, i))
+                        i += 1
+                i = i0
+                for d in range(wp.static(nd)):
+                    raw2_store_u16(total_out, c, i, wp.uint16(tot[d]))
+                    i += 1
             bd = int(0)
             bc = int(1 << 30)
             a = int(0)
             b = int(0)
             last = int(0)
-            tot = vec_nd()
-            dstep = int(1)  # index step per disparity, within a volume
-            i0 = pix * nd
-            if wp.static(planar):
-                dstep = hw
-                i0 = pix
-            for r in range(8):  # slot by slot
-                i = i0
-                for d in range(wp.static(nd)):
-                    tot[d] = tot[d] + int(raw2_u8(paths_in, c * 8 + r, i))
-                    i += dstep
-            i = i0
             for d in range(wp.static(nd)):
                 s = tot[d]
-                raw2_store_u16(total_out, c, i, wp.uint16(s))
-                i += dstep
                 if d > 0 and bd == d - 1:
                     b = s
                 if s < bc:
@@ -471,34 +413,134 @@ class _Kernels:
                         res = d
             disp_out[c, v, u] = res
 
-        def make(f, name, may_unroll=True):
-            unrolled = unroll and may_unroll
-            f.__name__ = f.__qualname__ = f"sgm_{name}_{nd}_{layout}{'_unrolled' if unrolled else ''}"
-            # unroll (CUDA): the per-disparity loops must unroll (Warp's default limit is 16
-            # iterations), or prev / tot, indexed by a runtime d, live in local memory. On
-            # the CPU the rolled loops run 2x faster (the L1-resident vector beats 64-way
-            # unrolled code).
-            opts = {"max_unroll": 1024} if unrolled else {}
-            return wp.kernel(enable_backward=False, module="unique", module_options=opts)(f)
-
-        self.cost = make(cost, "cost")
-        self.aggregate = make(aggregate, "aggregate")
-        self.aggregate_otf = make(aggregate_otf, "aggregate_otf" + (f"_split{split}" if split > 1 else ""))
-        self.wta = make(wta, "wta")
+        self.cost = self._make(cost, "cost")
+        self.aggregate = self._make(aggregate, "aggregate")
+        self.wta = self._make(wta, "wta")
         # The LR check keeps its loop: unrolled it ran 6.6x slower on an H100 (0.25 vs 0.038
         # ms a pair; it carries no per-disparity registers, only 64 data-dependent loads).
-        self.lr_check = make(lr_check, "lr_check", may_unroll=False)
+        self.lr_check = self._make(lr_check, "lr_check", may_unroll=False)
+        self._otf = {}
+
+    def _make(self, f, name, may_unroll=True):
+        unrolled = self.unroll and may_unroll
+        f.__name__ = f.__qualname__ = f"sgm_{name}_{self.nd}_{self.layout}{'_unrolled' if unrolled else ''}"
+        # unroll (CUDA): the per-disparity loops must unroll (Warp's default limit is 16
+        # iterations), or prev / tot, indexed by a runtime d, live in local memory. On
+        # the CPU the rolled loops run 2x faster (the L1-resident vector beats 64-way
+        # unrolled code).
+        opts = {"max_unroll": 1024} if unrolled else {}
+        return wp.kernel(enable_backward=False, module="unique", module_options=opts)(f)
+
+    def aggregate_otf(self, dstep: int = 0):
+        """The path pass with costs from the census on the fly, for a walk frame whose
+        census index steps by ``dstep`` per disparity (1: image columns run along the
+        lanes; H: the transposed frame of the horizontal passes), a compile-time constant
+        so that the nd right-census loads of a step are one base address and immediate
+        offsets; 0 passes it at run time (the CPU's rolled loops gain nothing from it)."""
+        if dstep not in self._otf:
+            self._otf[dstep] = self._make(self._aggregate_otf(int(dstep)), f"aggregate_otf_s{dstep}")
+        return self._otf[dstep]
+
+    def _aggregate_otf(self, dstep_static: int):
+        nd, planar, vec_nd = self.nd, self._planar, self._vec_nd
+
+        def aggregate_otf(
+            # Data in: census signatures in the walk frame, flat (pair, b, a), contiguous;
+            # the right one with nd * max(H, W) readable words in front of it (see Sgm)
+            cl_in: wp.array(dtype=wp.uint32),
+            cr_in: wp.array(dtype=wp.uint32),
+            lanes: int,
+            steps: int,
+            stride_a: int,
+            stride_b: int,
+            dirs_in: wp.array(dtype=wp.vec3i),
+            oa: int,
+            ob: int,
+            nslots: int,
+            p1: int,
+            p2: int,
+            # Out: (pair * nslots, volume bytes) of the layout, rows contiguous
+            paths_out: wp.array2d(dtype=wp.uint8),
+        ):
+            # As aggregate, with C(p, d) computed from the census instead of read from a
+            # cost volume: the right pixel p - d lies d back along a (oa = 1: image columns
+            # run along a) or along b (ob = 1: the transposed frame of the horizontal
+            # passes). Neighbouring lanes read neighbouring signatures (L1-resident rows).
+            # The step is written for few instructions a disparity (the path passes are
+            # issue-bound on a GPU): flat unchecked loads and stores (raw_*), the right
+            # census padded in front so its loads need no bounds select (the cost takes
+            # CENSUS_MAX where u < d), L_r(p - r, k) + P1 computed once per k and reused
+            # by d = k - 1 and k + 1, no per-disparity line-start term (jump below), and in
+            # the planar layout 4 disparities packed into one 32-bit store.
+            c, t0 = wp.tid()
+            a, da, db, slot = _path_thread(t0, lanes, dirs_in)
+            hw = lanes * steps
+            cbase = c * hw
+            orow = c * nslots + slot  # this thread's volume (a row: 64-bit offset, see raw2_*)
+            dstep = oa + ob * lanes  # census index step per disparity
+            if wp.static(dstep_static > 0):
+                dstep = wp.static(dstep_static)
+            prev = vec_nd()
+            prev_min = int(0)
+            for t in range(steps):
+                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
+                pix = a * stride_a + b * stride_b
+                u = a * oa + b * ob
+                ci = cbase + b * lanes + a
+                sl = raw_u32(cl_in, ci)
+                # Where a line starts (keep = 0) jump = prev_min makes best = prev_min for
+                # every d (every prev[d] >= prev_min, the old line's minimum), so L_r = C.
+                jump = prev_min + keep * p2
+                cur_min = int(1 << 30)
+                ua = int(0)  # L_r(p - r, d - 1) + P1 (old values: prev[d - 1] is overwritten)
+                ub = prev[0] + p1  # L_r(p - r, d) + P1
+                word = wp.uint32(0)
+                wi = pix  # planar: word index (d // 4) * H * W + pix, stepped a plane per word
+                oi = pix * nd  # pixel: byte index
+                for j in range(wp.static(nd)):
+                    here = prev[j]
+                    best = wp.min(here, jump)
+                    if j > 0:
+                        best = wp.min(best, ua)
+                    uc = int(0)
+                    if j < nd - 1:
+                        uc = prev[wp.min(j + 1, nd - 1)] + p1
+                        best = wp.min(best, uc)
+                    r = raw_u32(cr_in, ci - j * dstep)  # a valid address for every j (front padding)
+                    cd = wp.where(u >= j, wp.bit_count(sl ^ r), int(CENSUS_MAX))
+                    x = cd + best - prev_min
+                    prev[j] = x
+                    cur_min = wp.min(cur_min, x)
+                    ua = ub
+                    ub = uc
+                    if wp.static(planar):
+                        q = j & 3
+                        if q == 0:
+                            word = wp.uint32(x)
+                        else:
+                            word = word | (wp.uint32(x) << wp.uint32(8 * q))
+                        if q == 3 or j == nd - 1:
+                            raw2_store_u32w(paths_out, orow, wi, word)
+                            wi += hw
+                    else:
+                        raw2_store_u8(paths_out, orow, oi, wp.uint8(x))
+                        oi += 1
+                prev_min = cur_min
+
+        return aggregate_otf
 
 
 @functools.lru_cache(maxsize=None)
-def _kernels(nd: int, layout: str, unroll: bool, split: int = 1) -> _Kernels:
-    return _Kernels(nd, layout, unroll, split)
-
+def _kernels(nd: int, layout: str, unroll: bool) -> _Kernels:
+    return _Kernels(nd, layout, unroll)
 
 def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = True) -> int:
-    # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity; planar
-    # adds the transposed cost and the two transposed horizontal path volumes; without a
-    # cost volume both costs go and two transposed census images come.
+    # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity (planar:
+    # nd rounded up to whole words); planar adds the transposed cost and the two transposed
+    # horizontal path volumes; without a cost volume both costs go and two transposed
+    # census images come; the right census' front padding is nd * max(H, W) words.
+    if layout == "planar":
+        nd = 4 * num_words(nd)
     cost = (2 if layout == "planar" else 1) if cost_volume else 0
     per_cell = cost + 8 + 2 + (2 if layout == "planar" else 0)
     return h * w * nd * per_cell + h * w * (4 * 2 + 4 * 4 + (0 if cost_volume else 8))
@@ -519,7 +561,7 @@ class Sgm:
 
     def __init__(self, n: int, height: int, width: int, *, params: SgmParams | None = None, device: str = "cpu",
                  chunk: int | None = None, max_bytes: int | None = None, layout: str | None = None,
-                 cost_volume: bool | None = None, unroll: bool | None = None, split: int | None = None):
+                 cost_volume: bool | None = None, unroll: bool | None = None):
         self.n, self.h, self.w = int(n), int(height), int(width)
         self.p = params or SgmParams()
         self.p1, self.p2 = self.p.int_penalties()
@@ -538,22 +580,29 @@ class Sgm:
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
         most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
+        planar = self.layout == "planar"
+        nw = num_words(nd)
+        cells = 4 * nw if planar else nd  # cells a pixel in a volume
         # The path kernels address a chunk's volumes a row (pair, slot) at a time with a
         # 64-bit row offset (raw2_*): a chunk may pass 2^31 cells (64 VGA pairs at D = 64
         # are 10 G), one volume may not pass 2^31 bytes (Warp's int32 strides; S is uint16).
-        if 2 * nd * self.h * self.w >= 2**31:
+        if 2 * cells * self.h * self.w >= 2**31:
             raise ValueError(f"Sgm: {self.h}x{self.w} x {nd} disparities is over 2^30 cells a volume "
                              f"(Warp's int32 byte strides); reduce the image or num_disp")
         # Equal chunks (64 pairs at most 57 a chunk: 32 + 32, not 57 + 7): a small last
         # chunk would run its passes with too few threads to fill the GPU.
         self.chunk = -(-self.n // -(-self.n // most))
         k, h, w = self.chunk, self.h, self.w
-        planar = self.layout == "planar"
-        vol = (k, nd, h * w) if planar else (k, h * w, nd)
+        vol = (k, nw, h * w * 4) if planar else (k, h * w, nd)
         self.left = wp.empty((self.n, h, w), dtype=float, device=device)
         self.right = wp.empty((self.n, h, w), dtype=float, device=device)
+        # The right census (and its transpose) with nd * max(H, W) words in front: the
+        # on-the-fly path step loads the right pixel p - d for every d without a bounds
+        # select (at most nd - 1 rows or columns before the chunk's first pixel).
+        self._pad = nd * max(h, w)
         self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
-        self.cr = wp.empty((k, h, w), dtype=wp.uint32, device=device)
+        self._cr_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
+        self.cr = self._cr_buf[self._pad:].reshape((k, h, w))
         self.paths = wp.empty((k, 8) + vol[1:], dtype=wp.uint8, device=device)
         self.total = wp.empty(vol, dtype=wp.uint16, device=device)
         if self.cost_volume:
@@ -562,7 +611,8 @@ class Sgm:
                 self.cost_t = wp.empty(vol, dtype=wp.uint8, device=device)
         else:  # costs from the census on the fly; horizontal passes read it transposed
             self.cl_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
-            self.cr_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
+            self._cr_t_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
+            self.cr_t = self._cr_t_buf[self._pad:].reshape((k, w, h))
         if planar:
             self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
@@ -571,23 +621,12 @@ class Sgm:
                   [(du, dv, s) for s, (du, dv) in enumerate(DIRECTIONS) if dv != 0])
         self._dirs_h, self._dirs_v = (wp.array(np.array(g, np.int32), dtype=wp.vec3i, device=device) for g in groups)
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
-        # split: lanes sharing a path line's disparities (CUDA, planar, costs on the fly;
-        # see _Kernels.aggregate_otf); 1 is a thread a line.
-        self.split = DEFAULT_SPLIT if split is None and cuda and planar and not self.cost_volume and \
-            nd % DEFAULT_SPLIT == 0 else int(1 if split is None else split)
-        if self.split != 1:
-            why = ("must be 1, 2, 4, 8 or 16" if self.split not in (1, 2, 4, 8, 16) else
-                   f"must divide num_disp = {nd}" if nd % self.split else
-                   "needs a CUDA device (lane shuffles)" if not cuda else
-                   "needs layout='planar' and cost_volume=False" if not planar or self.cost_volume else "")
-            if why:
-                raise ValueError(f"Sgm: split={self.split} {why}")
-        # unroll: code generation only (same results), default per device, see _Kernels.make
+        # unroll: code generation only (same results), default per device, see _Kernels._make
         unroll = cuda if unroll is None else bool(unroll)
         self.kernels = _kernels(nd, self.layout, unroll)
-        # Only the on-the-fly path pass depends on split; kernels compile at first launch,
-        # so the split instance's other kernels are never built.
-        self._otf = _kernels(nd, self.layout, unroll, self.split).aggregate_otf
+        if not self.cost_volume:  # census steps per disparity: 1 (vertical group), H (horizontal)
+            self._otf_v = self.kernels.aggregate_otf(1 if unroll else 0)
+            self._otf_h = self.kernels.aggregate_otf(h if unroll else 0)
 
     def volumes(self, k: int | None = None) -> dict:
         """The last chunk's cost (k, H*W, D) uint8, paths (k, 8, H*W, D) uint8 and total
@@ -596,8 +635,12 @@ class Sgm:
         out = {"paths": self.paths.numpy()[:k], "total": self.total.numpy()[:k]}
         if self.cost_volume:  # (computed on the fly otherwise: paths and S imply it)
             out["cost"] = self.cost.numpy()[:k]
-        if self.layout == "planar":
-            out = {key: np.swapaxes(a, -1, -2) for key, a in out.items()}
+        if self.layout == "planar":  # (..., word, pixel * 4 + d % 4) -> (..., pixel, d)
+            nd, hw = self.p.num_disp, self.h * self.w
+            for key, a in out.items():
+                a = a.reshape(a.shape[:-2] + (a.shape[-2], hw, 4))
+                a = np.swapaxes(a, -3, -2)
+                out[key] = a.reshape(a.shape[:-2] + (-1,))[..., :nd]
         return out
 
     def disparity_device(self, left: wp.array, right: wp.array, out: wp.array | None = None) -> wp.array:
@@ -611,6 +654,7 @@ class Sgm:
         out = self.out if out is None else out
         planar = self.layout == "planar"
         nd = self.p.num_disp
+        nw = num_words(nd)
         for i0 in range(0, self.n, self.chunk):
             i1 = min(self.n, i0 + self.chunk)
             k = i1 - i0
@@ -624,7 +668,7 @@ class Sgm:
                 wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr], outputs=[cost], device=dev)
                 if planar:
                     cost_t = self.cost_t if k == self.chunk else self.cost_t[:k]
-                    _transpose(cost.reshape((k, nd, h, w)), 1, cost_t.reshape((k, nd, w, h)), 1, dev)
+                    _transpose(_words(cost, (k, nw, h, w)), 1, _words(cost_t, (k, nw, w, h)), 1, dev)
             else:
                 cl_t, cr_t = (a if k == self.chunk else a[:k] for a in (self.cl_t, self.cr_t))
                 for a, b in ((cl, cl_t), (cr, cr_t)):
@@ -648,14 +692,14 @@ class Sgm:
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
                     sig, shift = ((cl_t, cr_t), (0, 1)) if horizontal else ((cl, cr), (1, 0))
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
-                    wp.launch(self._otf, dim=(k, ng * args[0] * self.split),
+                    wp.launch(self._otf_h if horizontal else self._otf_v, dim=(k, ng * args[0]),
                               inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
-                              outputs=[dst.reshape((k * dst.shape[1], nd * h * w))], device=dev)
+                              outputs=[dst.reshape((k * dst.shape[1], dst.shape[2] * dst.shape[3]))], device=dev)
             if planar:  # horizontal slots back to row-major pixels, into slots 0-1
-                _transpose(paths_t.reshape((k * 2, nd, w, h)), 2, paths.reshape((k * 8, nd, h, w)), 8, dev)
-            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths.reshape((k * 8, nd * h * w)), w, h * w,
-                                                      float(self.p.uniqueness)],
-                      outputs=[total.reshape((k, nd * h * w)), dl], device=dev)
+                _transpose(_words(paths_t, (k * 2, nw, w, h)), 2, _words(paths, (k * 8, nw, h, w)), 8, dev)
+            wp.launch(kn.wta, dim=(k, h * w), inputs=[paths.reshape((k * 8, paths.shape[2] * paths.shape[3])), w,
+                                                      h * w, float(self.p.uniqueness)],
+                      outputs=[total.reshape((k, total.shape[1] * total.shape[2])), dl], device=dev)
             wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total, dl, float(self.p.lr_max_diff)],
                       outputs=[out[i0:i1]], device=dev)
         return out

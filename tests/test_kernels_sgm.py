@@ -115,34 +115,23 @@ def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
                                   full)
 
 
-@pytest.mark.parametrize("split", [1, 2, 4, 8, 16])
-def test_sgm_split_lanes_equal_the_reference(device, split):
-    """CUDA: a path line's disparities split over 1-16 lanes (lane shuffles) give the
-    reference's path volumes and disparities bit for bit (two pairs: the chunk's second
-    pair checks the pair offsets; an odd size ends a launch in a partial warp). Elsewhere
-    the split is refused with its reason (not yet run on a GPU: 2026-12-17 had none)."""
+@pytest.mark.parametrize("nd,cost_volume", [(10, False), (10, True), (64, False)])
+def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume):
+    """The planar layout packs 4 disparities a word: nd = 10 leaves a partial last word,
+    61 x 83 ends the transposes in partial tiles, and the unrolled step (CUDA's code, here
+    on every device) takes the census step per disparity as a compile-time constant (1 and
+    H). Every stage equals the reference, for the pair at the chunk's start and the one
+    after it (the right census' front padding and the pair offsets)."""
     L, R, _ = pairs("warehouse", device, n=2, seed=3)
-    if not str(device).startswith("cuda"):
-        if split > 1:
-            with pytest.raises(ValueError, match="CUDA"):
-                Sgm(2, 120, 160, device=device, layout="planar", cost_volume=False, split=split)
-        return
-    sgm = Sgm(2, 120, 160, device=device, layout="planar", cost_volume=False, split=split)
-    assert sgm.split == split
-    d = sgm.disparity(L, R)
-    ref = sgm_reference(L, R)
-    _check_stages(sgm, ref)
-    np.testing.assert_allclose(d, ref["disp"], rtol=0, atol=1e-5)
-    # 61 x 83: a launch of 6 * 83 * split threads ends in a partial warp (whole segments)
-    Ls, Rs = np.ascontiguousarray(L[:1, 20:81, 30:113]), np.ascontiguousarray(R[:1, 20:81, 30:113])
-    odd = Sgm(1, 61, 83, device=device, layout="planar", cost_volume=False, split=split)
-    ref = sgm_reference(Ls, Rs)
-    np.testing.assert_allclose(odd.disparity(Ls, Rs), ref["disp"], rtol=0, atol=1e-5)
-    _check_stages(odd, ref)
-    with pytest.raises(ValueError, match="divide"):
-        Sgm(1, 16, 16, device=device, params=SgmParams(num_disp=24), layout="planar", cost_volume=False, split=16)
-    with pytest.raises(ValueError, match="planar"):
-        Sgm(1, 16, 16, device=device, layout="pixel", split=2)
+    Ls, Rs = np.ascontiguousarray(L[:, 20:81, 30:113]), np.ascontiguousarray(R[:, 20:81, 30:113])
+    params = SgmParams(num_disp=nd)
+    ref = sgm_reference(Ls, Rs, params)
+    for unroll in (True, False):
+        sgm = Sgm(2, 61, 83, params=params, device=device, layout="planar", cost_volume=cost_volume, unroll=unroll)
+        d = sgm.disparity(Ls, Rs)
+        _check_stages(sgm, ref)
+        np.testing.assert_allclose(d, ref["disp"], rtol=0, atol=1e-5)
+        assert (d >= 0).mean() > 0.3
 
 
 def test_sgm_rejects_penalties_that_overflow_uint8():
