@@ -397,10 +397,10 @@ def _vd_pairs(
 
 
 @wp.kernel
-def _bfs26(free: wp.array3d(dtype=wp.uint8), start: wp.vec3i, steps: wp.array3d(dtype=wp.int32),
+def _bfs26(free: wp.array3d(dtype=wp.uint8), start: wp.vec3i, faces: int, steps: wp.array3d(dtype=wp.int32),
            queue: wp.array(dtype=wp.int32)):
-    # One thread: breadth-first 26-neighbour step counts from start over free cells
-    # (steps filled with -1 by the caller; queue holds every cell once).
+    # One thread: breadth-first 26-neighbour (faces != 0: 6-neighbour) step counts from
+    # start over free cells (steps filled with -1 by the caller; queue holds every cell once).
     nx = free.shape[0]
     ny = free.shape[1]
     nz = free.shape[2]
@@ -421,21 +421,24 @@ def _bfs26(free: wp.array3d(dtype=wp.uint8), start: wp.vec3i, steps: wp.array3d(
                     a = i + di
                     b = j + dj
                     c = k + dk
-                    if a >= 0 and a < nx and b >= 0 and b < ny and c >= 0 and c < nz:
+                    face = wp.abs(di) + wp.abs(dj) + wp.abs(dk) == 1
+                    if a >= 0 and a < nx and b >= 0 and b < ny and c >= 0 and c < nz and (faces == 0 or face):
                         if free[a, b, c] != wp.uint8(0) and steps[a, b, c] < 0:
                             steps[a, b, c] = s
                             queue[tail] = (a * ny + b) * nz + c
                             tail = tail + 1
 
 
-def bfs_steps(free: np.ndarray, start) -> np.ndarray:
-    """(cx, cy, cz) int32: 26-connected breadth-first step counts from cell ``start`` over
-    the True cells of ``free`` (-1: not reached; all -1 when start is not free). One
-    thread on the CPU: the numpy frontier walk it replaced took ~0.3 s a forest goal."""
+def bfs_steps(free: np.ndarray, start, *, faces: bool = False) -> np.ndarray:
+    """(cx, cy, cz) int32: 26-connected (``faces``: 6-connected) breadth-first step counts
+    from cell ``start`` over the True cells of ``free`` (-1: not reached; all -1 when start
+    is not free). One thread on the CPU: the numpy frontier walk it replaced took ~0.3 s a
+    forest goal."""
     free = np.ascontiguousarray(free, np.uint8)
     steps = wp.full(free.shape, -1, dtype=wp.int32, device="cpu")
     if free[tuple(start)]:
-        wp.launch(_bfs26, dim=1, inputs=[wp.array(free, dtype=wp.uint8, device="cpu"), wp.vec3i(*(int(v) for v in start))],
+        wp.launch(_bfs26, dim=1, inputs=[wp.array(free, dtype=wp.uint8, device="cpu"), wp.vec3i(*(int(v) for v in start)),
+                                         int(bool(faces))],
                   outputs=[steps, wp.empty(free.size, dtype=wp.int32, device="cpu")], device="cpu")
     return steps.numpy()
 

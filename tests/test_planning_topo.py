@@ -167,6 +167,43 @@ def test_retries_grow_the_box_and_keep_the_roadmap():
         assert m.is_safe(_fine(cl.path), 0.5 - math.sqrt(3) * res / 4).all()
 
 
+def test_grid_path_gives_a_class_where_the_roadmap_finds_none():
+    """The same wall, gap far off the line, with a sampling box that never reaches the gap
+    and no retries: the roadmap has no start-goal path, so the class comes from the
+    6-connected grid path (through the gap, collision-free at the clearance against the
+    map at fine sampling). A goal sealed off by a box of walls has no path at all: no
+    class, and the reason says so."""
+    from rapid_app.planning.esdf_map import EsdfMap
+    from rapid_kernels.esdf import esdf_reference
+    from rapid_kernels.types import GridSpec
+
+    res = 0.4
+    grid = GridSpec((0.0, 0.0, 0.0), res, (75, 100, 10))        # 30 x 40 x 4 m
+    c = grid.centres()
+    wall = (np.abs(c[..., 0] - 15.0) < 0.6) & ~(np.abs(c[..., 1] - 33.0) < 2.0)
+    m = EsdfMap(esdf_reference(wall.astype(np.uint8), res), grid)
+    start, goal = np.array([5.0, 20.0, 2.0]), np.array([25.0, 20.0, 2.0])
+    p = TopoParams(clearance=0.5, max_samples=100, inflate=(1.0, 2.0, 0.5), retries=0)
+    tp = TopoPlanner(m, p)
+    r = tp.search(start, goal, rng=np.random.default_rng(0))
+    assert r.ok and r.grid_fallback and len(r.classes) == 1, r.reason
+    path = r.classes[0].path
+    np.testing.assert_allclose(path[[0, -1]], [start, goal])
+    assert (path[:, 1] > 30.0).any()                           # through the far gap
+    assert m.is_safe(_fine(path), 0.5 - math.sqrt(3) * res / 4).all()
+    raw = tp.grid_path(start, goal)
+    assert m.is_safe(_fine(raw), 0.5).all()                    # the unshortened cell path too
+    # a roadmap that finds the path takes no grid fallback
+    wide = TopoPlanner(m, TopoParams(clearance=0.5, max_samples=300, inflate=(3.0, 6.0, 1.0), retries=2))
+    assert not wide.search(start, goal, rng=np.random.default_rng(0)).grid_fallback
+    # a goal inside a closed box of walls: no path
+    box = wall | ((np.abs(c[..., 0] - 25.0) < 3.0) & (np.abs(c[..., 1] - 20.0) < 3.0) &
+                  ~((np.abs(c[..., 0] - 25.0) < 2.0) & (np.abs(c[..., 1] - 20.0) < 2.0)))
+    sealed = TopoPlanner(EsdfMap(esdf_reference(box.astype(np.uint8), res), grid), p)
+    r = sealed.search(start, goal, rng=np.random.default_rng(0))
+    assert not r.ok and not r.grid_fallback and "no path" in r.reason, r.reason
+
+
 def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
     """raw_paths' hops-to-goal bound returns the same paths in the same order as the plain
     enumeration, on random roadmaps: connected, disconnected (no start-goal route: it
@@ -255,8 +292,8 @@ def test_batched_roadmap_equals_a_launch_a_sample(family):
 def test_retracted_samples_find_a_door_uniform_ones_miss():
     """Two rooms, one 2.2 m door off the start-goal line (an office's): with 300 samples and
     no retry, uniform samples find the door in 1 of 8 queries, samples moved three 0.25 m
-    steps up the ESDF gradient (towards the door's centre line) in 5; every class found
-    goes through the door and keeps the clearance. The indoor families get the retraction
+    steps up the ESDF gradient (towards the door's centre line) in 5 (the grid path gives
+    the rest their class); every class found goes through the door and keeps the clearance. The indoor families get the retraction
     by default, the open ones not."""
     from rapid_app.planning.topo import RETRACT_STEPS
     from rapid_kernels.esdf import esdf_reference
@@ -275,7 +312,8 @@ def test_retracted_samples_find_a_door_uniform_ones_miss():
         for seed in range(8):
             p = TopoParams(clearance=0.5, max_samples=300, inflate=(3.0, 6.0, 1.0), retries=0, retract_steps=steps)
             r = TopoPlanner(m, p).search(start, goal, rng=np.random.default_rng(seed))
-            found[steps] += bool(r.classes)
+            found[steps] += bool(r.classes) and not r.grid_fallback  # the roadmap's own finds
+            assert r.classes  # the grid path stands in for the others
             for cl in r.classes:
                 f = _fine(cl.path)
                 near = f[np.abs(f[:, 0] - 15.0) < 0.3]

@@ -26,6 +26,10 @@ d_min): a point is free when it lies in a lattice cell whose 8 corner values are
   the goal first) up to ``max_raw_paths``; a start that sees the goal adds the straight
   path. When no path exists the sampling box and the sample count are doubled, up to
   ``retries`` times (Algorithm 4 line 10: retry relaxed).
+  Still none: the shortest 6-connected path of safe cells from start to goal
+  (``grid_path``, breadth-first on the map at the roadmap clearance) is the one raw path,
+  so a query has a class whenever a free path exists (rooms whose doors the samples
+  missed); ``TopoResult.grid_fallback`` says so.
 * Before shortening (Fast-Planner's pruneEquivalent and selectShortPaths), the raw paths,
   shortest first, are reduced to at most ``max_short_paths`` (25) pairwise VD-inequivalent
   representatives; only those are shortened.
@@ -127,6 +131,7 @@ class TopoResult:
     raw_paths: int = 0
     samples: int = 0
     time_s: float = 0.0
+    grid_fallback: bool = False  # the class came from grid_path (the roadmap had no path)
 
     @property
     def ok(self) -> bool:
@@ -294,6 +299,36 @@ class TopoPlanner:
             out.append(dense[j])
             i = j
         return np.array(out)
+
+    def grid_path(self, start, goal):
+        """(P, 3) m polyline start -> goal through safe cells (at the roadmap clearance), a
+        shortest 6-connected cell path (breadth-first from the goal's cell) through the
+        cell centres, or None when the two cells are not connected. Face-adjacent safe
+        cells share a face, so every segment lies in safe cells. The roadmap's fallback:
+        rooms joined by doors can defeat the sampling (a door is only found by a sample
+        that sees guards on both sides), while a free path exists."""
+        from rapid_kernels.kino_expand import bfs_steps
+
+        idx, inside = self.map.cell_of(np.stack([start, goal]))
+        if not inside.all():
+            return None
+        safe = self.map.safe_cells(self.p.clearance)
+        s0, g0 = (tuple(int(v) for v in c) for c in idx)
+        if not (safe[s0] and safe[g0]):
+            return None
+        steps = bfs_steps(safe, g0, faces=True)
+        if steps[s0] < 0:
+            return None
+        n = np.array(safe.shape)
+        faces = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+        cells = [np.array(s0)]
+        for s in range(int(steps[s0]) - 1, -1, -1):  # down the step counts to the goal's cell
+            nb = cells[-1] + faces
+            ok = (nb >= 0).all(axis=1) & (nb < n).all(axis=1)
+            nb = nb[ok]
+            cells.append(nb[np.flatnonzero(steps[nb[:, 0], nb[:, 1], nb[:, 2]] == s)[0]])
+        centres = self.map.origin + (np.array(cells, np.float64) + 1.0) * self.map.res
+        return np.concatenate([start[None], centres, goal[None]])
 
     # ---- roadmap -----------------------------------------------------------------------------
     def _samples(self, start, goal, rng, n, inflate):
@@ -489,10 +524,15 @@ class TopoPlanner:
         ns = ns_total
         if self.visible(start, goal)[0]:
             raw.append(np.stack([start, goal]))
+        grid = False
+        if not raw:  # the roadmap found no path: one class from the grid, if there is a path at all
+            g = self.grid_path(start, goal)
+            if g is not None:
+                raw, grid = [g], True
         conn_pos = np.array([c[0] for c in conns]).reshape(-1, 3)
-        info = dict(guards=guards, connectors=conn_pos, raw_paths=len(raw), samples=ns)
+        info = dict(guards=guards, connectors=conn_pos, raw_paths=len(raw), samples=ns, grid_fallback=grid)
         if not raw:
-            return done([], "no roadmap path from start to goal", **info)
+            return done([], "no path from start to goal at the roadmap clearance", **info)
         raw.sort(key=path_length)
         # Fast-Planner's pruneEquivalent + selectShortPaths: the raw paths are first reduced
         # to pairwise inequivalent representatives (shortest first, at most max_short_paths),
@@ -529,7 +569,8 @@ class TopoPlanner:
                 final.append((s, ls))
         final = final[: self.p.max_classes]
         classes = [TopoClass(i + 1, s, ls) for i, (s, ls) in enumerate(final)]
-        return done(classes, f"{len(classes)} classes", **info)
+        return done(classes, f"{len(classes)} classes" + (" (from the grid path: the roadmap found none)" if grid else ""),
+                    **info)
 
 
 # ---- classes -> trajectories (Algorithm 4 lines 13-26) --------------------------------------------
