@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
-# GPU call of 2026-12-17 (fourth session), ~250 s: SGM with 4 disparities a word against the
+# GPU call of 2026-12-17 (fourth session), ~300 s (CALL_S): SGM with 4 disparities a word against the
 # previous kernels (abold/, a copy of the earlier rapid_kernels), the compact-form block
-# L-BFGS at 1024 and 4096 drones, the local-fleet kernel split, the changed CUDA tests.
+# L-BFGS at 1024 and 4096 drones, the camera's kernel split at 1024 drones, the local-fleet kernel split, the changed CUDA tests.
 export PYTHONPATH=/root/site:$PWD
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt"; cat "$OUT/gpu.txt"
 timeout 100 python3 .ci/gpu_sgm.py cuda:0 ab > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"
+timeout 45 python3 .ci/kernel_split.py cuda:0 camera sgm:640x480:1024 > "$OUT/camera_split.txt" 2>&1
+head -24 "$OUT/camera_split.txt"
 timeout 50 python3 .ci/gpu_local.py cuda:0 1024 4096 > "$OUT/local_ab.txt" 2>&1; cat "$OUT/local_ab.txt"
 timeout 30 python3 .ci/kernel_split.py cuda:0 local-fleet wavefront:64x64:1024 > "$OUT/local_fleet.txt" 2>&1
 head -12 "$OUT/local_fleet.txt"
-left=$((${CALL_S:-250} - SECONDS)); echo "tests get ${left} s"
+left=$((${CALL_S:-300} - SECONDS)); echo "tests get ${left} s"
 timeout "$left" python3 -m pytest -q -p no:cacheprovider -n 8 --dist loadfile -rfE -k cuda \
   tests/test_kernels_sgm.py tests/test_kernels_local_opt.py tests/test_planning_local.py \
   tests/test_kernels_occupancy.py tests/test_kernels_localmap.py > "$OUT/pytest_cuda.txt" 2>&1
