@@ -49,6 +49,8 @@ if sys.argv[2:] == ["chunks"]:  # the CUDA default at chunks of 13, ~34 and all 
 elif sys.argv[2:] == ["ab"]:
     configs = [("old-planar-otf", 64, None), ("planar-otf", 64, None), ("planar-otf", 64, 8 << 30),
                ("old-planar-otf", 512, None), ("planar-otf", 512, None)]
+elif sys.argv[2:] == ["ab64"]:  # the short A/B
+    configs = [("old-planar-otf", 64, None), ("planar-otf", 64, None)]
 elif len(sys.argv) > 2:
     configs = [c for c in configs if c[0] in sys.argv[2:]]
 results = {}
