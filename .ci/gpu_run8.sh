@@ -2,6 +2,9 @@
 # GPU call of 2026-12-17 (fourth session), ~300 s (CALL_S): SGM with 4 disparities a word against the
 # previous kernels (abold/, a copy of the earlier rapid_kernels), the compact-form block
 # L-BFGS at 1024 and 4096 drones, the camera's kernel split at 1024 drones, the local-fleet kernel split, the changed CUDA tests.
+# abold/ (ignored): the kernels to compare against, made here first with
+#   mkdir -p abold && git archive 015a960 rapid_kernels | tar x -C abold   (015a960: before the packed SGM step)
+# and carried to the device (carry: ["abold"]); without it the old-* configs are skipped.
 export PYTHONPATH=/root/site:$PWD
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt"; cat "$OUT/gpu.txt"
 timeout 100 python3 .ci/gpu_sgm.py cuda:0 ab > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"

@@ -2,6 +2,9 @@
 # The short form of gpu_run8.sh (~240 s, CALL_S) for a session with little device time left:
 # SGM against the previous kernels (abold/), the camera split at 1024 drones, the compact-form
 # block L-BFGS at 1024 drones, the SGM and local-optimiser CUDA tests.
+# abold/ (ignored): the kernels to compare against, made here first with
+#   mkdir -p abold && git archive 015a960 rapid_kernels | tar x -C abold   (015a960: before the packed SGM step)
+# and carried to the device (carry: ["abold"]); without it the old-* configs are skipped.
 export PYTHONPATH=/root/site:$PWD
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt"; cat "$OUT/gpu.txt"
 timeout 90 python3 .ci/gpu_sgm.py cuda:0 ab > "$OUT/sgm_ab.txt" 2>&1; cat "$OUT/sgm_ab.txt"
