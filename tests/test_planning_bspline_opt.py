@@ -96,6 +96,32 @@ def test_refined_plans_pass_the_gate_at_fine_sampling(device, family, seed, pair
     assert m.distance(r.evaluate(tt)[0]).min() >= CFG.d_min
 
 
+def test_margin_capped_by_the_clearance_of_the_ends(device):
+    """A start 0.73 m from a wall (map distance), under d_min + margin = 0.8 m: the
+    optimiser's margin is capped 5 cm below what the start has, so it does not push the first free
+    control points off the wall; the plan passes the gate and keeps d_min on the curve.
+    A start in the open keeps the configured margin."""
+    from rapid_app.planning.esdf_map import EsdfMap
+    from rapid_kernels.esdf import esdf_reference
+    from rapid_kernels.types import GridSpec
+
+    res = 0.1
+    grid = GridSpec((0.0, -3.0, 0.0), res, (250, 90, 40))          # 25 x 9 x 4 m, wall below y = 0
+    occ = (grid.centres()[..., 1] < 0.0).astype(np.uint8)
+    m = EsdfMap(esdf_reference(occ, res), grid)
+    for y0, capped in ((0.68, True), (3.0, False)):
+        start, goal = np.array([2.0, y0, 2.0]), np.array([22.0, 3.0, 2.0])
+        d0 = float(m.distance(start[None])[0])                        # 0.73 m: voxel-centre distances
+        want = d0 - CFG.d_min - 0.05 if capped else CFG.opt_clearance_margin
+        assert (want < CFG.opt_clearance_margin) == capped
+        kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+        assert kino.ok, kino.reason
+        r = refine(kino, m, CFG, lambda_obs=1.0, device=device)
+        assert r.attempts[0][1] == pytest.approx(want, abs=0.02)
+        assert r.ok, (r.reason, r.attempts)
+        assert m.distance(r.evaluate(np.linspace(0, r.duration, 2000))[0]).min() >= CFG.d_min
+
+
 def test_refine_reports_a_failed_kinodynamic_path():
     from rapid_app.planning.kinodynamic import KinoResult, KinoStatus
 

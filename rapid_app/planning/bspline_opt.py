@@ -37,7 +37,10 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    ``opt_ftol`` (1e-4) per iteration: running on to 200 iterations cost 4x the time and
    passed the gate less often (0.86 vs 0.95 on 22 classes of four families).
    Clearance between control points is not guaranteed by eq. 12:
-   the margin buys it and the gate checks it.
+   the margin buys it and the gate checks it. The margin is capped so that d_min +
+   margin stays 5 cm below the clearance of the path's start and goal: a threshold the
+   fixed end control points cannot meet made the optimiser swerve away from the wall
+   next to the start, and the swerve failed the body rate.
 3. Gate (rapid_kernels.feasibility, fine sampling) and retry (Algorithm 4 line 26): on a
    velocity, acceleration, jerk, thrust or body-rate violation, v_max *= 0.85 and the
    path is re-timed (stretched by 1 / 0.85: acceleration falls by 0.85^2, jerk by
@@ -260,6 +263,12 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     gate = gate or FeasibilityGate(limits, device=device, samples_per_span=cfg.gate_samples_per_span)
     grids = esdf.gate_grids(gate.device)
     v_scale, margin, wc = 1.0, cfg.opt_clearance_margin, cfg.opt_w_collision
+    # The collision threshold d_min + margin never exceeds the clearance of the path's own
+    # ends (less 5 cm): a start 0.71 m from a wall under a 0.8 m threshold had the optimiser
+    # bend the path away right after the fixed start control points, an S-bend at ~1 m/s
+    # whose heading turned faster than the 4 rad/s body rate (office and maze classes).
+    ends = kino.state_at(np.array([0.0, kino.duration]))[0]
+    margin = float(np.clip(esdf.distance(ends).min() - cfg.d_min - 0.05, 0.0, margin))
     # Start no faster than the kinodynamic path allows, and slower when it exceeds the
     # optimiser's limits (v_lim = 0.9 v_max): the retries then have less to do.
     stretch = 1.0
