@@ -23,6 +23,7 @@ import numpy as np
 import warp as wp
 
 from .esdf import ExactEsdf, _is_occ
+from .indexing import Grid, make_grid, row_of, voxel_of
 
 wp.set_module_options({"enable_backward": False})
 
@@ -59,7 +60,7 @@ def _shift_voxel(b: int, i: int, j: int, k: int, dims: wp.vec3i, shift_in: wp.ar
 
 @wp.kernel
 def _shift_kernel(
-    dims: wp.vec3i,
+    g: Grid,
     rows: int,
     shift_in: wp.array(dtype=wp.vec3i),
     # Data in:
@@ -71,21 +72,14 @@ def _shift_kernel(
 ):
     # Thread per voxel (CUDA) or per z row (rows = 1: the CPU), see by_rows.
     tid = wp.tid()
-    nxy = dims[0] * dims[1]
+    dims = g.dims
     if rows != 0:
-        b = tid / nxy
-        q = tid - b * nxy
-        i = q / dims[1]
+        v = row_of(tid, g)
         for k in range(dims[2]):
-            _shift_voxel(b, i, q - i * dims[1], k, dims, shift_in, lo_in, obs_in, lo_out, obs_out)
+            _shift_voxel(v[0], v[1], v[2], k, dims, shift_in, lo_in, obs_in, lo_out, obs_out)
     else:
-        V = nxy * dims[2]
-        b = tid / V
-        r = tid - b * V
-        i = r / (dims[1] * dims[2])
-        r2 = r - i * dims[1] * dims[2]
-        j = r2 / dims[2]
-        _shift_voxel(b, i, j, r2 - j * dims[2], dims, shift_in, lo_in, obs_in, lo_out, obs_out)
+        v4 = voxel_of(tid, g)
+        _shift_voxel(v4[0], v4[1], v4[2], v4[3], dims, shift_in, lo_in, obs_in, lo_out, obs_out)
 
 
 @wp.kernel
@@ -195,9 +189,8 @@ def shift_maps(logodds, observed, shifts, shape, batch, *, device="cpu", out=Non
         out = (wp.empty_like(logodds), wp.empty_like(observed))
     rows = by_rows(device) if rows is None else int(rows)
     nx, ny, nz = (int(v) for v in shape)
-    wp.launch(_shift_kernel, dim=batch * nx * ny * (1 if rows else nz), inputs=[wp.vec3i(*shape), rows, sh, logodds,
-                                                                               observed],
-              outputs=list(out), device=device)
+    wp.launch(_shift_kernel, dim=batch * nx * ny * (1 if rows else nz),
+              inputs=[make_grid(shape, batch), rows, sh, logodds, observed], outputs=list(out), device=device)
     return out
 
 

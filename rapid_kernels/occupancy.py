@@ -256,6 +256,23 @@ class OccupancyMaps:
         (B, 4) xyzw of the optical frame in the world. Arrays may be numpy or Warp.
         ``state_out`` (B*nx*ny*nz,) uint8, where given, receives ``state()`` of the updated
         maps from the same pass."""
+        if state_out is not None and (state_out.size != self.size or state_out.dtype != wp.uint8):
+            raise ValueError(f"integrate: state_out must be {self.size} uint8 codes")  # before any flag is cast
+        self.cast(depth, cam_pos, cam_quat, intr)
+        p = self.params
+        dev = self.device
+        if state_out is not None:
+            wp.launch(_apply_flags_state, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
+                      outputs=[self.flags, self.logodds, self.observed, state_out], device=dev)
+            return
+        wp.launch(_apply_flags, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max],
+                  outputs=[self.flags, self.logodds, self.observed], device=dev)
+
+    def cast(self, depth, cam_pos, cam_quat, intr: Intrinsics):
+        """The first half of :meth:`integrate`: mark the frame's hit / miss flags (in
+        ``flags``, against the current origins) without applying them. Whoever applies
+        them must clear them (the second half of :meth:`integrate` does, and so does
+        ``WavefrontEsdf.update_with_occupancy``). Arguments as :meth:`integrate`."""
         p = self.params
         dev = self.device
         npix = intr.width * intr.height
@@ -274,14 +291,6 @@ class OccupancyMaps:
                   inputs=[self.origins, self.res, self.dims, intr.fx, intr.fy, intr.cx, intr.cy, intr.width, npix,
                           p.min_range, p.max_range, depth.reshape((depth.size,)), cam_pos, cam_quat],
                   outputs=[self.flags], device=dev)
-        if state_out is not None:
-            if state_out.size != self.size or state_out.dtype != wp.uint8:
-                raise ValueError(f"integrate: state_out must be {self.size} uint8 codes")
-            wp.launch(_apply_flags_state, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
-                      outputs=[self.flags, self.logodds, self.observed, state_out], device=dev)
-            return
-        wp.launch(_apply_flags, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max],
-                  outputs=[self.flags, self.logodds, self.observed], device=dev)
 
     def state(self, out=None):
         """uint8 codes (B*nx*ny*nz,): 0 free, 1 occupied, 2 unknown (never observed)."""

@@ -39,6 +39,8 @@ import numpy as np
 import warp as wp
 
 from .esdf import _is_occ, check_grid_size
+from .occupancy import _code
+from .indexing import Grid, make_grid, row_of, voxel_of
 from .localmap import _diff_box, by_rows
 
 wp.set_module_options({"enable_backward": False})
@@ -50,24 +52,6 @@ NOSITE = wp.constant(0x7FFFFFFF)
 def _flat(b: int, i: int, j: int, k: int, dims: wp.vec3i) -> int:
     """Flat index of voxel (i, j, k) of map b: (B, nx, ny, nz) in C order."""
     return ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
-
-
-@wp.func
-def _voxel(t: int, dims: wp.vec3i) -> wp.vec4i:
-    """(map, i, j, k) of flat index t (the inverse of _flat)."""
-    V = dims[0] * dims[1] * dims[2]
-    b = t / V
-    r = t - b * V
-    return wp.vec4i(b, r / (dims[1] * dims[2]), (r / dims[2]) % dims[1], r % dims[2])
-
-
-@wp.func
-def _row(r: int, dims: wp.vec3i) -> wp.vec3i:
-    """(map, i, j) of z row r (row r holds flat indices r * nz .. r * nz + nz - 1)."""
-    b = r / (dims[0] * dims[1])
-    q = r - b * dims[0] * dims[1]
-    i = q / dims[1]
-    return wp.vec3i(b, i, q - i * dims[1])
 
 
 @wp.func
@@ -95,8 +79,7 @@ def _is_site(c: int, channel: int, unknown_occupied: int) -> bool:
 
 @wp.kernel
 def _wf_init(
-    dims: wp.vec3i,
-    total: int,
+    g: Grid,
     unknown_occupied: int,
     self_key: int,
     stamp: int,
@@ -109,10 +92,12 @@ def _wf_init(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
+    dims = g.dims
+    total = g.total
     # Every voxel is its own site in the channel it belongs to; only sites with a
     # neighbour of the other kind start the wavefront (interior sites cannot improve anyone).
     t = wp.tid()
-    v4 = _voxel(t, dims)
+    v4 = voxel_of(t, g)
     b = v4[0]
     i = v4[1]
     j = v4[2]
@@ -224,8 +209,7 @@ def _raise_at(t: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, total: int
 
 @wp.kernel
 def _wf_raise(
-    dims: wp.vec3i,
-    total: int,
+    g: Grid,
     unknown_occupied: int,
     R: int,
     nb: int,
@@ -245,22 +229,23 @@ def _wf_raise(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
+    dims = g.dims
+    total = g.total
     tid = wp.tid()
     if rows != 0:
-        v = _row(tid, dims)
+        v = row_of(tid, g)
         for k in range(dims[2]):
             _raise_at(tid * dims[2] + k, v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, stamp,
                       state_in, a_lo_in, a_hi_in, keys_out, prev_out, nbmark_out, qmark_out, q_out, cnt_out)
     else:
-        v4 = _voxel(tid, dims)
+        v4 = voxel_of(tid, g)
         _raise_at(tid, v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, stamp, state_in,
                   a_lo_in, a_hi_in, keys_out, prev_out, nbmark_out, qmark_out, q_out, cnt_out)
 
 
 @wp.kernel
 def _wf_reseed(
-    dims: wp.vec3i,
-    total: int,
+    g: Grid,
     u: int,
     stamp: int,
     # Data in:
@@ -273,11 +258,12 @@ def _wf_reseed(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
+    total = g.total
     # Voxels next to a dropped one offer their (still valid) sites again.
     t = wp.tid()
     if nbmark_in[t] != u:
         return
-    v4 = _voxel(t, dims)
+    v4 = voxel_of(t, g)
     b = v4[0]
     if not _in_box(v4[1], v4[2], v4[3], c_lo_in[b], c_hi_in[b]):
         return
@@ -289,8 +275,7 @@ def _wf_reseed(
 
 @wp.kernel
 def _wf_lower(
-    dims: wp.vec3i,
-    total: int,
+    g: Grid,
     R: int,
     nb: int,
     cap: int,
@@ -303,13 +288,18 @@ def _wf_lower(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
+    dims = g.dims
+    total = g.total
     e = q_in[wp.tid()]
     key = keys_out[e]
     if key == NOSITE:
         return
-    ch = e / total
-    t = e - ch * total
-    v4 = _voxel(t, dims)
+    ch = int(0)
+    t = e
+    if e >= total:
+        ch = 1
+        t = e - total
+    v4 = voxel_of(t, g)
     b = v4[0]
     i = v4[1]
     j = v4[2]
@@ -362,8 +352,7 @@ def _combine_at(t: int, b: int, i: int, j: int, k: int, total: int, unknown_occu
 
 @wp.kernel
 def _wf_combine(
-    dims: wp.vec3i,
-    total: int,
+    g: Grid,
     unknown_occupied: int,
     nb: int,
     resolution: float,
@@ -377,14 +366,16 @@ def _wf_combine(
     # Out:
     esdf_out: wp.array(dtype=float),
 ):
+    dims = g.dims
+    total = g.total
     tid = wp.tid()
     if rows != 0:
-        v = _row(tid, dims)
+        v = row_of(tid, g)
         for k in range(dims[2]):
             _combine_at(tid * dims[2] + k, v[0], v[1], v[2], k, total, unknown_occupied, nb, resolution, truncation,
                         state_in, keys_in, c_lo_in, c_hi_in, esdf_out)
     else:
-        v4 = _voxel(tid, dims)
+        v4 = voxel_of(tid, g)
         _combine_at(tid, v4[0], v4[1], v4[2], v4[3], total, unknown_occupied, nb, resolution, truncation, state_in,
                     keys_in, c_lo_in, c_hi_in, esdf_out)
 
@@ -433,8 +424,7 @@ def _shift_at(w: int, i: int, j: int, k: int, dims: wp.vec3i, total: int, unknow
 
 @wp.kernel
 def _wf_shift(
-    dims: wp.vec3i,
-    total: int,
+    g: Grid,
     unknown_occupied: int,
     R: int,
     nb: int,
@@ -452,15 +442,97 @@ def _wf_shift(
     prev_out: wp.array(dtype=wp.uint8),
     nbmark_out: wp.array(dtype=wp.int32),
 ):
+    dims = g.dims
+    total = g.total
     # Launched over the n rolled maps' voxels (rows = 0) or z rows (rows = 1, the CPU).
     tid = wp.tid()
     if rows != 0:
-        v = _row(tid, dims)
+        v = row_of(tid, g)
         for k in range(dims[2]):
             _shift_at(v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
                       keys_in, prev_in, keys_out, prev_out, nbmark_out)
     else:
-        v4 = _voxel(tid, dims)
+        v4 = voxel_of(tid, g)
+        _shift_at(v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
+                  keys_in, prev_in, keys_out, prev_out, nbmark_out)
+
+
+@wp.func
+def _roll_occ_at(t: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, s: wp.vec3i, l_hit: float, l_miss: float,
+                 l_min: float, l_max: float, l_occ: float, flags: wp.array(dtype=wp.int32),
+                 lo_in: wp.array(dtype=float), obs_in: wp.array(dtype=wp.uint8), lo_out: wp.array(dtype=float),
+                 obs_out: wp.array(dtype=wp.uint8), state_out: wp.array(dtype=wp.uint8)):
+    # localmap.shift_maps then occupancy's flag application and state code for voxel t of
+    # the rolled map: the same values (tested), read and written once.
+    lo = float(0.0)
+    ob = wp.uint8(0)
+    if _inside(i + s[0], j + s[1], k + s[2], dims):
+        src = _flat(b, i + s[0], j + s[1], k + s[2], dims)
+        lo = lo_in[src]
+        ob = obs_in[src]
+    f = flags[t]
+    if f != 0:
+        if f == 2:
+            lo += l_hit
+        else:
+            lo += l_miss
+        lo = wp.clamp(lo, l_min, l_max)
+        ob = wp.uint8(1)
+        flags[t] = 0
+    lo_out[t] = lo
+    obs_out[t] = ob
+    state_out[t] = _code(ob, lo, l_occ)
+
+
+@wp.kernel
+def _wf_roll_occ(
+    g: Grid,
+    unknown_occupied: int,
+    R: int,
+    nb: int,
+    self_key: int,
+    u: int,
+    rows: int,
+    l_hit: float,
+    l_miss: float,
+    l_min: float,
+    l_max: float,
+    l_occ: float,
+    # Model:
+    maps_in: wp.array(dtype=wp.int32),
+    shift_in: wp.array(dtype=wp.vec3i),
+    # Data in (flags are cleared where applied):
+    flags: wp.array(dtype=wp.int32),
+    lo_in: wp.array(dtype=float),
+    obs_in: wp.array(dtype=wp.uint8),
+    keys_in: wp.array(dtype=wp.int32),
+    prev_in: wp.array(dtype=wp.uint8),
+    # Out: the rolled occupancy, its state codes, the rolled keys and previous state
+    lo_out: wp.array(dtype=float),
+    obs_out: wp.array(dtype=wp.uint8),
+    state_out: wp.array(dtype=wp.uint8),
+    keys_out: wp.array(dtype=wp.int32),
+    prev_out: wp.array(dtype=wp.uint8),
+    nbmark_out: wp.array(dtype=wp.int32),
+):
+    # The occupancy roll, the frame's flag application and the keys' roll in one dense
+    # pass over every map (maps_in = 0..B-1; a map that did not roll is copied): three
+    # dense passes of a local-map update become one.
+    dims = g.dims
+    total = g.total
+    tid = wp.tid()
+    if rows != 0:
+        v = row_of(tid, g)
+        s = shift_in[v[0]]
+        for k in range(dims[2]):
+            _roll_occ_at(tid * dims[2] + k, v[0], v[1], v[2], k, dims, s, l_hit, l_miss, l_min, l_max, l_occ, flags,
+                         lo_in, obs_in, lo_out, obs_out, state_out)
+            _shift_at(v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
+                      keys_in, prev_in, keys_out, prev_out, nbmark_out)
+    else:
+        v4 = voxel_of(tid, g)
+        _roll_occ_at(tid, v4[0], v4[1], v4[2], v4[3], dims, shift_in[v4[0]], l_hit, l_miss, l_min, l_max, l_occ,
+                     flags, lo_in, obs_in, lo_out, obs_out, state_out)
         _shift_at(v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
                   keys_in, prev_in, keys_out, prev_out, nbmark_out)
 
@@ -523,6 +595,7 @@ class WavefrontEsdf:
         self.unknown_occupied = bool(unknown_occupied)
         self.V = int(np.prod(self.shape))
         self.total = self.batch * self.V
+        self.grid = make_grid(self.shape, self.batch)
         # A wave travels one voxel (Chebyshev) a round and no farther than R; the bound only
         # stops a runaway loop, a converged update needs about R + 2 rounds.
         self.max_rounds = int(max_rounds) if max_rounds else 8 * (self.R + 2)
@@ -574,7 +647,7 @@ class WavefrontEsdf:
                 raise RuntimeError(f"WavefrontEsdf: no convergence after {rounds} rounds ({n} voxels still improving)")
             self.stamp += 1
             self.cnt.zero_()
-            wp.launch(_wf_lower, dim=n, inputs=[self.dims, self.total, self.R, self.nb, self.cap, self.stamp, cur],
+            wp.launch(_wf_lower, dim=n, inputs=[self.grid, self.R, self.nb, self.cap, self.stamp, cur],
                       outputs=[self.keys, self.qmark, nxt, self.cnt], device=dev)
             cur, nxt = nxt, cur
             n = int(self.cnt.numpy()[0])
@@ -589,12 +662,12 @@ class WavefrontEsdf:
         self.stamp += 1
         self.cnt.zero_()
         wp.launch(_wf_init, dim=self.total,
-                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.self_key, self.stamp, state],
+                  inputs=[self.grid, int(self.unknown_occupied), self.self_key, self.stamp, state],
                   outputs=[self.keys, self.prev, self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
         lo, hi = self._full_boxes
         wp.launch(_wf_combine, dim=self._launch_size(self.batch),
-                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
+                  inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
                           state, self.keys, lo, hi], outputs=[self.esdf], device=dev)
         self.initialised = True
         self.last_window_voxels = self.total
@@ -608,7 +681,7 @@ class WavefrontEsdf:
             return 0
         dev = self.device
         m = int(rolled.size)
-        args = [self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u, self.rows]
+        args = [self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u, self.rows]
         if 2 * m > self.batch:
             # Most maps rolled (a moving fleet): one pass over all maps into spare buffers
             # (a plain copy for the maps that did not roll), then swap.
@@ -648,12 +721,58 @@ class WavefrontEsdf:
         self._check(state)
         if not self.initialised:
             return self.reset(state)
-        dev = self.device
         self.u += 1
         if shifts is not None:
             self._shift(shifts)
         else:
             self.rolled.zero_()
+        return self._propagate(state)
+
+    def update_with_occupancy(self, occ, shifts, occ_out, state_out):
+        """Roll the occupancy maps and this field together, apply the frame, and update.
+
+        One dense pass does what ``localmap.shift_maps``, ``OccupancyMaps`` flag application
+        and state codes, and the roll of :meth:`update` do in three: ``occ``
+        (:class:`rapid_kernels.occupancy.OccupancyMaps`) holds the maps before the roll
+        and the frame's ray flags, already cast in the rolled maps' frame
+        (``OccupancyMaps.cast`` after the origins moved); ``occ_out`` (logodds, observed)
+        receives the rolled and updated maps and ``state_out`` (uint8, B*nx*ny*nz) their
+        state codes, the same values as that three-step path. shifts (B, 3) int as in
+        :meth:`update`. Needs an initialised field (one :meth:`update` or :meth:`reset`).
+        Returns the number of voxels inside the rewritten boxes.
+        """
+        self._check(state_out)
+        if not self.initialised:
+            raise RuntimeError("WavefrontEsdf.update_with_occupancy: initialise the field with update() first")
+        if tuple(occ.shape) != self.shape or occ.batch != self.batch:
+            raise ValueError(f"update_with_occupancy: occupancy maps {occ.batch} x {occ.shape}, this field "
+                             f"{self.batch} x {self.shape}")
+        lo_out, obs_out = occ_out
+        if lo_out.size != self.total or obs_out.size != self.total:
+            raise ValueError(f"update_with_occupancy: occ_out holds {lo_out.size} / {obs_out.size} voxels, "
+                             f"expected {self.total}")
+        s = np.asarray(shifts, np.int64).reshape(self.batch, 3)
+        dev = self.device
+        self.u += 1
+        self.rolled.assign((np.abs(s).max(axis=1) > 0).astype(np.int32))
+        if "all" not in self._scratch:
+            self._scratch["all"] = (wp.empty_like(self.keys), wp.empty_like(self.prev),
+                                    wp.array(np.arange(self.batch, dtype=np.int32), dtype=wp.int32, device=dev))
+        k_s, p_s, maps = self._scratch["all"]
+        p = occ.params
+        wp.launch(_wf_roll_occ, dim=self._launch_size(self.batch),
+                  inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u, self.rows,
+                          p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ, maps,
+                          wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev), occ.flags, occ.logodds,
+                          occ.observed, self.keys, self.prev],
+                  outputs=[lo_out, obs_out, state_out, k_s, p_s, self.nbmark], device=dev)
+        self._scratch["all"] = (self.keys, self.prev, maps)
+        self.keys, self.prev = k_s, p_s
+        return self._propagate(state_out)
+
+    def _propagate(self, state):
+        """Raise, re-seed, lower and rewrite after the keys follow this update's rolls."""
+        dev = self.device
         self.box.assign(self._box_init)
         wp.launch(_diff_box, dim=(self.batch,) + self.shape[:2],
                   inputs=[self.dims, state, self.prev, int(self.unknown_occupied)], outputs=[self.box], device=dev)
@@ -663,15 +782,15 @@ class WavefrontEsdf:
         self.stamp += 1
         self.cnt.zero_()
         wp.launch(_wf_raise, dim=self._launch_size(self.batch),
-                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
+                  inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
                           self.stamp, self.rows, state, a_lo, a_hi],
                   outputs=[self.keys, self.prev, self.nbmark, self.qmark, self.q[0], self.cnt], device=dev)
-        wp.launch(_wf_reseed, dim=self.total, inputs=[self.dims, self.total, self.u, self.stamp, c_lo, c_hi,
+        wp.launch(_wf_reseed, dim=self.total, inputs=[self.grid, self.u, self.stamp, c_lo, c_hi,
                                                       self.nbmark, self.keys],
                   outputs=[self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
         wp.launch(_wf_combine, dim=self._launch_size(self.batch),
-                  inputs=[self.dims, self.total, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
+                  inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
                           state, self.keys, c_lo, c_hi], outputs=[self.esdf], device=dev)
         lo = c_lo.numpy().astype(np.int64)
         hi = c_hi.numpy().astype(np.int64)

@@ -87,6 +87,17 @@ class LocalMapFleet:
         shift = np.round((want - self.origins) / self.res).astype(np.int32)
         # Algorithm 6: roll only when the drone is more than a voxel off centre.
         shift[np.abs(shift).max(axis=1) <= 1] = 0
+        if shift.any() and self.esdf_method == "wavefront" and self._inc.initialised:
+            # The occupancy roll, the frame and the ESDF keys' roll in one dense pass.
+            self.origins = self.origins + shift * self.res
+            self.occ.set_origins(self.origins)
+            self.occ.cast(depth, cam_pos, cam_quat, intr)
+            self._inc.update_with_occupancy(self.occ, shift, self._spare, self._state)
+            old = (self.occ.logodds, self.occ.observed)
+            self.occ.logodds, self.occ.observed = self._spare
+            self._spare = old
+            bev_min(self.esdf, self.shape, self.batch, device=self.device, out=self._bev)
+            return shift
         if shift.any():
             shift_maps(self.occ.logodds, self.occ.observed, shift, self.shape, self.batch, device=self.device,
                        out=self._spare)
