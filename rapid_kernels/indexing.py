@@ -11,11 +11,26 @@ indexing by ``esdf.check_grid_size``).
 
 from __future__ import annotations
 
+import os
+
+import numpy as np
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
 _N = 31  # dividends are non-negative int32
+
+
+def by_rows(device) -> int:
+    """1 on the CPU: the per-voxel kernels of the local maps (localmap.py, wavefront.py,
+    occupancy.py) then run a thread per z row (one index decomposition and ring lookup a
+    row; the same flat order, so the same results), 0 on CUDA, where a thread per voxel
+    keeps a warp's accesses contiguous. ``RAPID_LOCALMAP_ROWS`` (0 or 1), where set,
+    overrides it for A/B timing."""
+    env = os.environ.get("RAPID_LOCALMAP_ROWS", "")
+    if env in ("0", "1"):
+        return int(env)
+    return int(not str(device).startswith("cuda"))
 
 
 @wp.struct
@@ -85,3 +100,45 @@ def row_of(r: int, g: Grid) -> wp.vec3i:
     q = r - b * (g.dims[0] * g.dims[1])
     i = udiv(q, g.m_y, g.s_y)
     return wp.vec3i(b, i, q - i * g.dims[1])
+
+
+# Ring-buffer maps. A rolling map stores logical voxel (i, j, k) at physical
+# ((i + oi) mod nx, (j + oj) mod ny, (k + ok) mod nz) with its ring offset (oi, oj, ok),
+# each in [0, n): a roll by s (new[i] = old[i + s]) moves the offset by s and resets only
+# the voxels that enter, instead of copying the whole map.
+
+
+@wp.func
+def wrap_add(i: int, o: int, n: int) -> int:
+    """(i + o) mod n for 0 <= i, o < n."""
+    p = i + o
+    if p >= n:
+        p = p - n
+    return p
+
+
+@wp.func
+def ring_flat(b: int, i: int, j: int, k: int, dims: wp.vec3i, off: wp.vec3i) -> int:
+    """Physical flat index of logical voxel (i, j, k) (each in [0, n)) of map b."""
+    return ((b * dims[0] + wrap_add(i, off[0], dims[0])) * dims[1] + wrap_add(j, off[1], dims[1])) * dims[2] + \
+        wrap_add(k, off[2], dims[2])
+
+
+@wp.func
+def ring_row(b: int, i: int, j: int, dims: wp.vec3i, off: wp.vec3i) -> int:
+    """Physical flat index of logical (i, j, 0) with the z wrap left out: logical (i, j, k)
+    is at ``ring_row(...) + wrap_add(k, off[2], nz)``."""
+    return ((b * dims[0] + wrap_add(i, off[0], dims[0])) * dims[1] + wrap_add(j, off[1], dims[1])) * dims[2]
+
+
+@wp.func
+def entering(i: int, s: int, n: int) -> bool:
+    """After a roll by s along an axis of n voxels (new[i] = old[i + s]), logical voxel i
+    holds nothing of the old map."""
+    return (s > 0 and i >= n - s) or (s < 0 and i < -s)
+
+
+def roll_offsets(ring, shifts, shape):
+    """New ring offsets (B, 3) int32 after rolls ``shifts`` (B, 3): (ring + s) mod n."""
+    return np.mod(np.asarray(ring, np.int64) + np.asarray(shifts, np.int64), np.asarray(shape, np.int64)).astype(
+        np.int32)

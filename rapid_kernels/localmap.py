@@ -17,27 +17,14 @@ touched, and the result equals a full recompute.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import warp as wp
 
 from .esdf import ExactEsdf, _is_occ
-from .indexing import Grid, make_grid, row_of, voxel_of
+from .indexing import Grid, by_rows, make_grid, row_of, voxel_of  # noqa: F401  (by_rows: re-exported)
 
 wp.set_module_options({"enable_backward": False})
-
-
-def by_rows(device) -> int:
-    """1 on the CPU: the per-voxel kernels of the local maps (here and in wavefront.py) then
-    run a thread per z row (one index decomposition a row instead of four integer divisions
-    a voxel; the same flat order, so the same results; CPU local-fleet update of 16 maps
-    621 -> 252 ms), 0 on CUDA, where a thread per voxel keeps a warp's accesses contiguous.
-    ``RAPID_LOCALMAP_ROWS`` (0 or 1), where set, overrides it for A/B timing."""
-    env = os.environ.get("RAPID_LOCALMAP_ROWS", "")
-    if env in ("0", "1"):
-        return int(env)
-    return int(not str(device).startswith("cuda"))
 
 
 @wp.func

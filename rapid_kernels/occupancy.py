@@ -25,6 +25,7 @@ import numpy as np
 import warp as wp
 
 from .camera import Intrinsics  # noqa: F401  (re-exported: the one camera model)
+from .indexing import Grid, by_rows, entering, make_grid, ring_flat, ring_row, roll_offsets, row_of, voxel_of, wrap_add
 
 wp.set_module_options({"enable_backward": False})
 
@@ -158,25 +159,40 @@ def _code(observed: wp.uint8, lo: float, l_occ: float) -> wp.uint8:
 
 
 @wp.func
-def _apply_flag(t: int, l_hit: float, l_miss: float, l_min: float, l_max: float, flags: wp.array(dtype=wp.int32),
-                logodds: wp.array(dtype=float), observed: wp.array(dtype=wp.uint8)) -> float:
-    # Voxel t's ray flag (2 hit, 1 miss) applied once and cleared; returns its log-odds.
+def _phys(t: int, g: Grid, ringed: int, ring: wp.array(dtype=wp.vec3i)) -> int:
+    # Where logical voxel t is stored (see indexing's ring buffers); t itself for maps
+    # that never rolled.
+    if ringed == 0:
+        return t
+    v = voxel_of(t, g)
+    return ring_flat(v[0], v[1], v[2], v[3], g.dims, ring[v[0]])
+
+
+@wp.func
+def _apply_flag(t: int, p: int, l_hit: float, l_miss: float, l_min: float, l_max: float,
+                flags: wp.array(dtype=wp.int32), logodds: wp.array(dtype=float),
+                observed: wp.array(dtype=wp.uint8)) -> float:
+    # Logical voxel t's ray flag (2 hit, 1 miss) applied once to its stored voxel p and
+    # cleared; returns its log-odds.
     f = flags[t]
-    lo = logodds[t]
+    lo = logodds[p]
     if f != 0:
         if f == 2:
             lo += l_hit
         else:
             lo += l_miss
         lo = wp.clamp(lo, l_min, l_max)
-        logodds[t] = lo
-        observed[t] = wp.uint8(1)
+        logodds[p] = lo
+        observed[p] = wp.uint8(1)
         flags[t] = 0
     return lo
 
 
 @wp.kernel
 def _apply_flags(
+    g: Grid,
+    ringed: int,
+    ring: wp.array(dtype=wp.vec3i),
     l_hit: float,
     l_miss: float,
     l_min: float,
@@ -186,11 +202,16 @@ def _apply_flags(
     logodds: wp.array(dtype=float),
     observed: wp.array(dtype=wp.uint8),
 ):
-    _apply_flag(wp.tid(), l_hit, l_miss, l_min, l_max, flags, logodds, observed)
+    t = wp.tid()
+    _apply_flag(t, _phys(t, g, ringed, ring), l_hit, l_miss, l_min, l_max, flags, logodds, observed)
 
 
 @wp.kernel
 def _apply_flags_state(
+    g: Grid,
+    ringed: int,
+    ring: wp.array(dtype=wp.vec3i),
+    rows: int,
     l_hit: float,
     l_miss: float,
     l_min: float,
@@ -204,14 +225,30 @@ def _apply_flags_state(
     state_out: wp.array(dtype=wp.uint8),
 ):
     # _apply_flags then _state in one pass over the voxels (one dense pass fewer a
-    # local-map update: logodds and observed are read once).
-    t = wp.tid()
-    lo = _apply_flag(t, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
-    state_out[t] = _code(observed[t], lo, l_occ)
+    # local-map update: logodds and observed are read once). rows: a thread a logical z
+    # row (indexing.by_rows), one ring lookup a row.
+    tid = wp.tid()
+    if rows != 0:
+        v = row_of(tid, g)
+        dims = g.dims
+        off = ring[v[0]]
+        pbase = ring_row(v[0], v[1], v[2], dims, off)
+        for k in range(dims[2]):
+            t = tid * dims[2] + k
+            p = pbase + wrap_add(k, off[2], dims[2])
+            lo = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
+            state_out[t] = _code(observed[p], lo, l_occ)
+    else:
+        p = _phys(tid, g, ringed, ring)
+        lo = _apply_flag(tid, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
+        state_out[tid] = _code(observed[p], lo, l_occ)
 
 
 @wp.kernel
 def _state(
+    g: Grid,
+    ringed: int,
+    ring: wp.array(dtype=wp.vec3i),
     l_occ: float,
     logodds: wp.array(dtype=float),
     observed: wp.array(dtype=wp.uint8),
@@ -219,13 +256,46 @@ def _state(
     state_out: wp.array(dtype=wp.uint8),
 ):
     t = wp.tid()
-    state_out[t] = _code(observed[t], logodds[t], l_occ)
+    p = _phys(t, g, ringed, ring)
+    state_out[t] = _code(observed[p], logodds[p], l_occ)
+
+
+@wp.kernel
+def _ring_reset(
+    g: Grid,
+    shift_in: wp.array(dtype=wp.vec3i),
+    ring_in: wp.array(dtype=wp.vec3i),
+    # Out:
+    logodds: wp.array(dtype=float),
+    observed: wp.array(dtype=wp.uint8),
+):
+    # Thread per logical z row (map, i, j) of every map: after a roll the voxels that
+    # enter (the slabs the roll uncovers) become UNKNOWN; nothing else moves.
+    v = row_of(wp.tid(), g)
+    b = v[0]
+    s = shift_in[b]
+    if s[0] == 0 and s[1] == 0 and s[2] == 0:
+        return
+    dims = g.dims
+    row = entering(v[1], s[0], dims[0]) or entering(v[2], s[1], dims[1])
+    if not row and s[2] == 0:
+        return
+    off = ring_in[b]
+    for k in range(dims[2]):
+        if row or entering(k, s[2], dims[2]):
+            p = ring_flat(b, v[1], v[2], k, dims, off)
+            logodds[p] = 0.0
+            observed[p] = wp.uint8(0)
 
 
 class OccupancyMaps:
     """B log-odds occupancy grids of one shape, resident on a device.
 
     logodds (B*nx*ny*nz,) float32, observed (B*nx*ny*nz,) uint8, origins (B, 3) m.
+    Maps that roll (:meth:`roll`) are ring buffers: logical voxel (i, j, k) of map b is
+    stored at its ring offset ``ring_offsets[b]`` from (i, j, k), modulo the shape (see
+    :mod:`rapid_kernels.indexing`), so ``logodds`` and ``observed`` are in storage order;
+    :meth:`state`, the flags and every other output are in logical order.
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu",
@@ -246,6 +316,32 @@ class OccupancyMaps:
         self.origins = wp.array(np.zeros((self.batch, 3)) if origins is None else
                                 np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=device)
         self.dims = wp.vec3i(*self.shape)
+        self.grid = make_grid(self.shape, self.batch)
+        self.ring_offsets = np.zeros((self.batch, 3), np.int32)
+        self.ring = wp.zeros(self.batch, dtype=wp.vec3i, device=device)
+        self._ringed = 0  # 1 once any map has rolled
+        self.rows = by_rows(device)
+
+    def _ring_args(self):
+        return [self.grid, self._ringed, self.ring]
+
+    def roll(self, shifts):
+        """Move each map's content by -shift voxels (new[i] = old[i + shift], as
+        ``localmap.shift_maps``) by moving its ring offset; only the voxels that enter
+        are written (UNKNOWN). shifts (B, 3) int. The origins are the caller's to move
+        (by shift * resolution, before the next frame is cast)."""
+        s = np.asarray(shifts, np.int64)
+        if s.shape != (self.batch, 3):
+            raise ValueError(f"roll: shifts {s.shape}, expected {(self.batch, 3)}")
+        if not s.any():
+            return
+        self.ring_offsets = roll_offsets(self.ring_offsets, s, self.shape)
+        self.ring.assign(wp.array(self.ring_offsets, dtype=wp.vec3i, device=self.device))
+        self._ringed = 1
+        nx, ny, _ = self.shape
+        wp.launch(_ring_reset, dim=self.batch * nx * ny,
+                  inputs=[self.grid, wp.array(s.astype(np.int32), dtype=wp.vec3i, device=self.device), self.ring],
+                  outputs=[self.logodds, self.observed], device=self.device)
 
     def set_origins(self, origins):
         self.origins.assign(wp.array(np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3,
@@ -262,17 +358,19 @@ class OccupancyMaps:
         p = self.params
         dev = self.device
         if state_out is not None:
-            wp.launch(_apply_flags_state, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
+            rows = int(self._ringed and self.rows)  # a ring lookup a row on the CPU once maps roll
+            wp.launch(_apply_flags_state, dim=self.size // self.shape[2] if rows else self.size,
+                      inputs=self._ring_args() + [rows, p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
                       outputs=[self.flags, self.logodds, self.observed, state_out], device=dev)
             return
-        wp.launch(_apply_flags, dim=self.size, inputs=[p.l_hit, p.l_miss, p.l_min, p.l_max],
+        wp.launch(_apply_flags, dim=self.size, inputs=self._ring_args() + [p.l_hit, p.l_miss, p.l_min, p.l_max],
                   outputs=[self.flags, self.logodds, self.observed], device=dev)
 
     def cast(self, depth, cam_pos, cam_quat, intr: Intrinsics):
         """The first half of :meth:`integrate`: mark the frame's hit / miss flags (in
-        ``flags``, against the current origins) without applying them. Whoever applies
-        them must clear them (the second half of :meth:`integrate` does, and so does
-        ``WavefrontEsdf.update_with_occupancy``). Arguments as :meth:`integrate`."""
+        ``flags``, logical order, against the current origins) without applying them;
+        the second half of :meth:`integrate` applies and clears them. Arguments as
+        :meth:`integrate`."""
         p = self.params
         dev = self.device
         npix = intr.width * intr.height
@@ -295,6 +393,7 @@ class OccupancyMaps:
     def state(self, out=None):
         """uint8 codes (B*nx*ny*nz,): 0 free, 1 occupied, 2 unknown (never observed)."""
         out = wp.empty(self.size, dtype=wp.uint8, device=self.device) if out is None else out
-        wp.launch(_state, dim=self.size, inputs=[self.params.l_occ, self.logodds, self.observed], outputs=[out],
+        wp.launch(_state, dim=self.size, inputs=self._ring_args() + [self.params.l_occ, self.logodds, self.observed],
+                  outputs=[out],
                   device=self.device)
         return out

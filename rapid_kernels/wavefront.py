@@ -39,9 +39,7 @@ import numpy as np
 import warp as wp
 
 from .esdf import _is_occ, check_grid_size
-from .occupancy import _code
-from .indexing import Grid, make_grid, row_of, voxel_of
-from .localmap import _diff_box, by_rows
+from .indexing import Grid, by_rows, entering, make_grid, ring_flat, ring_row, roll_offsets, row_of, voxel_of, wrap_add
 
 wp.set_module_options({"enable_backward": False})
 
@@ -84,6 +82,7 @@ def _wf_init(
     self_key: int,
     stamp: int,
     # Data in:
+    ring_in: wp.array(dtype=wp.vec3i),
     state_in: wp.array(dtype=wp.uint8),
     # Out:
     keys_out: wp.array(dtype=wp.int32),
@@ -92,18 +91,19 @@ def _wf_init(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
-    dims = g.dims
-    total = g.total
     # Every voxel is its own site in the channel it belongs to; only sites with a
     # neighbour of the other kind start the wavefront (interior sites cannot improve anyone).
+    dims = g.dims
+    total = g.total
     t = wp.tid()
     v4 = voxel_of(t, g)
     b = v4[0]
     i = v4[1]
     j = v4[2]
     k = v4[3]
+    p = ring_flat(b, i, j, k, dims, ring_in[b])
     o = _is_occ(int(state_in[t]), unknown_occupied)
-    prev_out[t] = state_in[t]
+    prev_out[p] = state_in[t]
     border = bool(False)
     for dx in range(-1, 2):
         for dy in range(-1, 2):
@@ -114,18 +114,49 @@ def _wf_init(
                 if _inside(a, c, d, dims):
                     if _is_occ(int(state_in[_flat(b, a, c, d, dims)]), unknown_occupied) != o:
                         border = True
-    e0 = t
-    e1 = total + t
     if o:
-        keys_out[e0] = self_key
-        keys_out[e1] = NOSITE
+        keys_out[p] = self_key
+        keys_out[total + p] = NOSITE
         if border:
-            _push(e0, stamp, qmark_out, q_out, cnt_out)
+            _push(t, stamp, qmark_out, q_out, cnt_out)
     else:
-        keys_out[e0] = NOSITE
-        keys_out[e1] = self_key
+        keys_out[p] = NOSITE
+        keys_out[total + p] = self_key
         if border:
-            _push(e1, stamp, qmark_out, q_out, cnt_out)
+            _push(total + t, stamp, qmark_out, q_out, cnt_out)
+
+
+@wp.kernel
+def _wf_diff_box(
+    dims: wp.vec3i,
+    unknown_occupied: int,
+    # Data in:
+    ring_in: wp.array(dtype=wp.vec3i),
+    new_in: wp.array(dtype=wp.uint8),
+    prev_in: wp.array(dtype=wp.uint8),
+    # Out: per map [min i, min j, min k, max i, max j, max k] (atomic)
+    box_out: wp.array2d(dtype=wp.int32),
+):
+    # localmap._diff_box with the previous state stored in ring order (a thread a z row).
+    b, i, j = wp.tid()
+    base = ((b * dims[0] + i) * dims[1] + j) * dims[2]
+    off = ring_in[b]
+    pbase = ring_row(b, i, j, dims, off)
+    kmin = int(1 << 30)
+    kmax = int(-1)
+    for k in range(dims[2]):
+        oa = _is_occ(int(new_in[base + k]), unknown_occupied)
+        oc = _is_occ(int(prev_in[pbase + wrap_add(k, off[2], dims[2])]), unknown_occupied)
+        if oa != oc:
+            kmin = wp.min(kmin, k)
+            kmax = k
+    if kmax >= 0:
+        wp.atomic_min(box_out, b, 0, i)
+        wp.atomic_min(box_out, b, 1, j)
+        wp.atomic_min(box_out, b, 2, kmin)
+        wp.atomic_max(box_out, b, 3, i)
+        wp.atomic_max(box_out, b, 4, j)
+        wp.atomic_max(box_out, b, 5, kmax)
 
 
 @wp.kernel
@@ -181,29 +212,30 @@ def _mark_around(b: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark:
 
 
 @wp.func
-def _raise_at(t: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, total: int, unknown_occupied: int, R: int,
-              nb: int, self_key: int, u: int, stamp: int, state_in: wp.array(dtype=wp.uint8),
-              a_lo_in: wp.array(dtype=wp.vec3i), a_hi_in: wp.array(dtype=wp.vec3i), keys_out: wp.array(dtype=wp.int32),
+def _raise_at(t: int, p: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, total: int, unknown_occupied: int,
+              R: int, nb: int, self_key: int, u: int, stamp: int,
+              state_in: wp.array(dtype=wp.uint8), a_lo_in: wp.array(dtype=wp.vec3i),
+              a_hi_in: wp.array(dtype=wp.vec3i), keys_out: wp.array(dtype=wp.int32),
               prev_out: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32),
               qmark_out: wp.array(dtype=wp.int32), q_out: wp.array(dtype=wp.int32), cnt_out: wp.array(dtype=wp.int32)):
+    # Logical voxel t, stored at p.
     if not _in_box(i, j, k, a_lo_in[b], a_hi_in[b]):
         return
     cs = int(state_in[t])
-    prev_out[t] = state_in[t]  # outside the box the states are equal already
+    prev_out[p] = state_in[t]  # outside the box the states are equal already
     mask = (1 << nb) - 1
     for ch in range(2):
-        e = ch * total + t
-        key = keys_out[e]
+        key = keys_out[ch * total + p]
         if _is_site(cs, ch, unknown_occupied):
             if key != self_key:  # a new site: it starts a wave
-                keys_out[e] = self_key
-                _push(e, stamp, qmark_out, q_out, cnt_out)
+                keys_out[ch * total + p] = self_key
+                _push(ch * total + t, stamp, qmark_out, q_out, cnt_out)
         elif key != NOSITE:
             si = i + ((key >> (2 * nb)) & mask) - R
             sj = j + ((key >> nb) & mask) - R
             sk = k + (key & mask) - R
             if not _is_site(int(state_in[_flat(b, si, sj, sk, dims)]), ch, unknown_occupied):
-                keys_out[e] = NOSITE
+                keys_out[ch * total + p] = NOSITE
                 _mark_around(b, i, j, k, dims, u, nbmark_out)
 
 
@@ -218,6 +250,7 @@ def _wf_raise(
     stamp: int,
     rows: int,
     # Data in:
+    ring_in: wp.array(dtype=wp.vec3i),
     state_in: wp.array(dtype=wp.uint8),
     a_lo_in: wp.array(dtype=wp.vec3i),
     a_hi_in: wp.array(dtype=wp.vec3i),
@@ -234,13 +267,17 @@ def _wf_raise(
     tid = wp.tid()
     if rows != 0:
         v = row_of(tid, g)
+        off = ring_in[v[0]]
+        pbase = ring_row(v[0], v[1], v[2], dims, off)
         for k in range(dims[2]):
-            _raise_at(tid * dims[2] + k, v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, stamp,
-                      state_in, a_lo_in, a_hi_in, keys_out, prev_out, nbmark_out, qmark_out, q_out, cnt_out)
+            _raise_at(tid * dims[2] + k, pbase + wrap_add(k, off[2], dims[2]), v[0], v[1], v[2], k, dims, total,
+                      unknown_occupied, R, nb, self_key, u, stamp, state_in, a_lo_in, a_hi_in, keys_out, prev_out,
+                      nbmark_out, qmark_out, q_out, cnt_out)
     else:
         v4 = voxel_of(tid, g)
-        _raise_at(tid, v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, stamp, state_in,
-                  a_lo_in, a_hi_in, keys_out, prev_out, nbmark_out, qmark_out, q_out, cnt_out)
+        _raise_at(tid, ring_flat(v4[0], v4[1], v4[2], v4[3], dims, ring_in[v4[0]]), v4[0], v4[1], v4[2], v4[3], dims,
+                  total, unknown_occupied, R, nb, self_key, u, stamp, state_in, a_lo_in, a_hi_in, keys_out, prev_out,
+                  nbmark_out, qmark_out, q_out, cnt_out)
 
 
 @wp.kernel
@@ -249,6 +286,7 @@ def _wf_reseed(
     u: int,
     stamp: int,
     # Data in:
+    ring_in: wp.array(dtype=wp.vec3i),
     c_lo_in: wp.array(dtype=wp.vec3i),
     c_hi_in: wp.array(dtype=wp.vec3i),
     nbmark_in: wp.array(dtype=wp.int32),
@@ -258,8 +296,8 @@ def _wf_reseed(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
-    total = g.total
     # Voxels next to a dropped one offer their (still valid) sites again.
+    total = g.total
     t = wp.tid()
     if nbmark_in[t] != u:
         return
@@ -267,10 +305,10 @@ def _wf_reseed(
     b = v4[0]
     if not _in_box(v4[1], v4[2], v4[3], c_lo_in[b], c_hi_in[b]):
         return
+    p = ring_flat(b, v4[1], v4[2], v4[3], g.dims, ring_in[b])
     for ch in range(2):
-        e = ch * total + t
-        if keys_in[e] != NOSITE:
-            _push(e, stamp, qmark_out, q_out, cnt_out)
+        if keys_in[ch * total + p] != NOSITE:
+            _push(ch * total + t, stamp, qmark_out, q_out, cnt_out)
 
 
 @wp.kernel
@@ -281,6 +319,7 @@ def _wf_lower(
     cap: int,
     stamp: int,
     # Data in:
+    ring_in: wp.array(dtype=wp.vec3i),
     q_in: wp.array(dtype=wp.int32),
     # Out:
     keys_out: wp.array(dtype=wp.int32),
@@ -288,12 +327,10 @@ def _wf_lower(
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
+    # Queue entries are logical (channel * total + voxel); keys are stored in ring order.
     dims = g.dims
     total = g.total
     e = q_in[wp.tid()]
-    key = keys_out[e]
-    if key == NOSITE:
-        return
     ch = int(0)
     t = e
     if e >= total:
@@ -304,6 +341,11 @@ def _wf_lower(
     i = v4[1]
     j = v4[2]
     k = v4[3]
+    off = ring_in[b]
+    kbase = ch * total
+    key = keys_out[kbase + ring_flat(b, i, j, k, dims, off)]
+    if key == NOSITE:
+        return
     mask = (1 << nb) - 1
     ox = ((key >> (2 * nb)) & mask) - R
     oy = ((key >> nb) & mask) - R
@@ -322,28 +364,28 @@ def _wf_lower(
                     d2 = px * px + py * py + pz * pz
                     if d2 <= cap:
                         cand = (d2 << (3 * nb)) | ((px + R) << (2 * nb)) | ((py + R) << nb) | (pz + R)
-                        en = ch * total + _flat(b, a, c, d, dims)
-                        old = wp.atomic_min(keys_out, en, cand)
+                        old = wp.atomic_min(keys_out, kbase + ring_flat(b, a, c, d, dims, off), cand)
                         if cand < old:
-                            _push(en, stamp, qmark_out, q_out, cnt_out)
+                            _push(kbase + _flat(b, a, c, d, dims), stamp, qmark_out, q_out, cnt_out)
 
 
 @wp.func
-def _combine_at(t: int, b: int, i: int, j: int, k: int, total: int, unknown_occupied: int, nb: int,
+def _combine_at(t: int, p: int, b: int, i: int, j: int, k: int, total: int, unknown_occupied: int, nb: int,
                 resolution: float, truncation: float, state_in: wp.array(dtype=wp.uint8),
                 keys_in: wp.array(dtype=wp.int32), c_lo_in: wp.array(dtype=wp.vec3i), c_hi_in: wp.array(dtype=wp.vec3i),
                 esdf_out: wp.array(dtype=float)):
+    # Logical voxel t, stored at p.
     if not _in_box(i, j, k, c_lo_in[b], c_hi_in[b]):
         return
     d = float(0.0)
     key = int(0)
     if _is_occ(int(state_in[t]), unknown_occupied):
-        key = keys_in[total + t]
+        key = keys_in[total + p]
         d = -truncation
         if key != NOSITE:
             d = -resolution * wp.sqrt(float(key >> (3 * nb)))
     else:
-        key = keys_in[t]
+        key = keys_in[p]
         d = truncation
         if key != NOSITE:
             d = resolution * wp.sqrt(float(key >> (3 * nb)))
@@ -359,6 +401,7 @@ def _wf_combine(
     truncation: float,
     rows: int,
     # Data in:
+    ring_in: wp.array(dtype=wp.vec3i),
     state_in: wp.array(dtype=wp.uint8),
     keys_in: wp.array(dtype=wp.int32),
     c_lo_in: wp.array(dtype=wp.vec3i),
@@ -371,192 +414,92 @@ def _wf_combine(
     tid = wp.tid()
     if rows != 0:
         v = row_of(tid, g)
+        off = ring_in[v[0]]
+        pbase = ring_row(v[0], v[1], v[2], dims, off)
         for k in range(dims[2]):
-            _combine_at(tid * dims[2] + k, v[0], v[1], v[2], k, total, unknown_occupied, nb, resolution, truncation,
-                        state_in, keys_in, c_lo_in, c_hi_in, esdf_out)
+            _combine_at(tid * dims[2] + k, pbase + wrap_add(k, off[2], dims[2]), v[0], v[1], v[2], k, total,
+                        unknown_occupied, nb, resolution, truncation, state_in, keys_in, c_lo_in, c_hi_in, esdf_out)
     else:
         v4 = voxel_of(tid, g)
-        _combine_at(tid, v4[0], v4[1], v4[2], v4[3], total, unknown_occupied, nb, resolution, truncation, state_in,
-                    keys_in, c_lo_in, c_hi_in, esdf_out)
+        _combine_at(tid, ring_flat(v4[0], v4[1], v4[2], v4[3], dims, ring_in[v4[0]]), v4[0], v4[1], v4[2], v4[3],
+                    total, unknown_occupied, nb, resolution, truncation, state_in, keys_in, c_lo_in, c_hi_in, esdf_out)
 
 
 @wp.func
-def _shift_at(w: int, i: int, j: int, k: int, dims: wp.vec3i, total: int, unknown_occupied: int, R: int, nb: int,
-              self_key: int, u: int, maps_in: wp.array(dtype=wp.int32), shift_in: wp.array(dtype=wp.vec3i),
-              keys_in: wp.array(dtype=wp.int32), prev_in: wp.array(dtype=wp.uint8), keys_out: wp.array(dtype=wp.int32),
-              prev_out: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32)):
-    # new[i] = old[i + s]. Shifted-in voxels are UNKNOWN; keys whose site left the map are
-    # dropped; both flag their neighbourhood for re-seeding.
-    V = dims[0] * dims[1] * dims[2]
-    n = maps_in.shape[0]
-    b = maps_in[w]
-    s = shift_in[w]
-    si = i + s[0]
-    sj = j + s[1]
-    sk = k + s[2]
-    dst = _flat(w, i, j, k, dims)
-    mask = (1 << nb) - 1
+def _ring_roll_at(b: int, i: int, j: int, k: int, enter: bool, edge: bool, dims: wp.vec3i, total: int,
+                  unknown_occupied: int, R: int, nb: int, self_key: int, u: int, off: wp.vec3i,
+                  keys: wp.array(dtype=wp.int32), prev: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32)):
+    # Logical voxel (i, j, k) of map b after its ring offset moved: an entering voxel is
+    # UNKNOWN; a key whose site left the map is dropped; both flag their neighbourhood
+    # for re-seeding (the rules of a copying roll, new[i] = old[i + s]).
+    p = ring_flat(b, i, j, k, dims, off)
     lost = bool(False)
-    if _inside(si, sj, sk, dims):
-        src = _flat(b, si, sj, sk, dims)
-        prev_out[dst] = prev_in[src]
-        for ch in range(2):
-            key = keys_in[ch * total + src]
-            if key != NOSITE:
-                a = i + ((key >> (2 * nb)) & mask) - R
-                c = j + ((key >> nb) & mask) - R
-                d = k + (key & mask) - R
-                if not _inside(a, c, d, dims):
-                    key = NOSITE
-                    lost = True
-            keys_out[ch * n * V + dst] = key
-    else:
-        prev_out[dst] = wp.uint8(2)
+    if enter:
+        prev[p] = wp.uint8(2)
         lost = True
         for ch in range(2):
             key = NOSITE
             if _is_site(2, ch, unknown_occupied):
                 key = self_key
-            keys_out[ch * n * V + dst] = key
+            keys[ch * total + p] = key
+    elif edge:
+        mask = (1 << nb) - 1
+        for ch in range(2):
+            key = keys[ch * total + p]
+            if key != NOSITE:
+                a = i + ((key >> (2 * nb)) & mask) - R
+                c = j + ((key >> nb) & mask) - R
+                d = k + (key & mask) - R
+                if not _inside(a, c, d, dims):
+                    keys[ch * total + p] = NOSITE
+                    lost = True
     if lost:
         _mark_around(b, i, j, k, dims, u, nbmark_out)
 
 
-@wp.kernel
-def _wf_shift(
-    g: Grid,
-    unknown_occupied: int,
-    R: int,
-    nb: int,
-    self_key: int,
-    u: int,
-    rows: int,
-    # Model:
-    maps_in: wp.array(dtype=wp.int32),
-    shift_in: wp.array(dtype=wp.vec3i),
-    # Data in:
-    keys_in: wp.array(dtype=wp.int32),
-    prev_in: wp.array(dtype=wp.uint8),
-    # Out: (n, V) scratch for the rolled maps, and the neighbour flags
-    keys_out: wp.array(dtype=wp.int32),
-    prev_out: wp.array(dtype=wp.uint8),
-    nbmark_out: wp.array(dtype=wp.int32),
-):
-    dims = g.dims
-    total = g.total
-    # Launched over the n rolled maps' voxels (rows = 0) or z rows (rows = 1, the CPU).
-    tid = wp.tid()
-    if rows != 0:
-        v = row_of(tid, g)
-        for k in range(dims[2]):
-            _shift_at(v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
-                      keys_in, prev_in, keys_out, prev_out, nbmark_out)
-    else:
-        v4 = voxel_of(tid, g)
-        _shift_at(v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
-                  keys_in, prev_in, keys_out, prev_out, nbmark_out)
-
-
 @wp.func
-def _roll_occ_at(t: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, s: wp.vec3i, l_hit: float, l_miss: float,
-                 l_min: float, l_max: float, l_occ: float, flags: wp.array(dtype=wp.int32),
-                 lo_in: wp.array(dtype=float), obs_in: wp.array(dtype=wp.uint8), lo_out: wp.array(dtype=float),
-                 obs_out: wp.array(dtype=wp.uint8), state_out: wp.array(dtype=wp.uint8)):
-    # localmap.shift_maps then occupancy's flag application and state code for voxel t of
-    # the rolled map: the same values (tested), read and written once.
-    lo = float(0.0)
-    ob = wp.uint8(0)
-    if _inside(i + s[0], j + s[1], k + s[2], dims):
-        src = _flat(b, i + s[0], j + s[1], k + s[2], dims)
-        lo = lo_in[src]
-        ob = obs_in[src]
-    f = flags[t]
-    if f != 0:
-        if f == 2:
-            lo += l_hit
-        else:
-            lo += l_miss
-        lo = wp.clamp(lo, l_min, l_max)
-        ob = wp.uint8(1)
-        flags[t] = 0
-    lo_out[t] = lo
-    obs_out[t] = ob
-    state_out[t] = _code(ob, lo, l_occ)
+def _near_face(i: int, s: int, n: int, R: int) -> bool:
+    # After a roll by s, only voxels within R of the face the content moved towards can
+    # have their site (|offset| <= R) outside the map.
+    return (s > 0 and i < R) or (s < 0 and i >= n - R)
 
 
 @wp.kernel
-def _wf_roll_occ(
+def _wf_ring_roll(
     g: Grid,
     unknown_occupied: int,
     R: int,
     nb: int,
     self_key: int,
     u: int,
-    rows: int,
-    l_hit: float,
-    l_miss: float,
-    l_min: float,
-    l_max: float,
-    l_occ: float,
     # Model:
-    maps_in: wp.array(dtype=wp.int32),
     shift_in: wp.array(dtype=wp.vec3i),
-    # Data in (flags are cleared where applied):
-    flags: wp.array(dtype=wp.int32),
-    lo_in: wp.array(dtype=float),
-    obs_in: wp.array(dtype=wp.uint8),
-    keys_in: wp.array(dtype=wp.int32),
-    prev_in: wp.array(dtype=wp.uint8),
-    # Out: the rolled occupancy, its state codes, the rolled keys and previous state
-    lo_out: wp.array(dtype=float),
-    obs_out: wp.array(dtype=wp.uint8),
-    state_out: wp.array(dtype=wp.uint8),
-    keys_out: wp.array(dtype=wp.int32),
-    prev_out: wp.array(dtype=wp.uint8),
+    ring_in: wp.array(dtype=wp.vec3i),
+    # Data in/out (ring order):
+    keys: wp.array(dtype=wp.int32),
+    prev: wp.array(dtype=wp.uint8),
+    # Out:
     nbmark_out: wp.array(dtype=wp.int32),
 ):
-    # The occupancy roll, the frame's flag application and the keys' roll in one dense
-    # pass over every map (maps_in = 0..B-1; a map that did not roll is copied): three
-    # dense passes of a local-map update become one.
+    # Thread per logical z row; rows that neither enter nor lie near a face skip to their
+    # z ends (only a z roll touches them).
+    v = row_of(wp.tid(), g)
+    b = v[0]
+    s = shift_in[b]
+    if s[0] == 0 and s[1] == 0 and s[2] == 0:
+        return
     dims = g.dims
-    total = g.total
-    tid = wp.tid()
-    if rows != 0:
-        v = row_of(tid, g)
-        s = shift_in[v[0]]
-        for k in range(dims[2]):
-            _roll_occ_at(tid * dims[2] + k, v[0], v[1], v[2], k, dims, s, l_hit, l_miss, l_min, l_max, l_occ, flags,
-                         lo_in, obs_in, lo_out, obs_out, state_out)
-            _shift_at(v[0], v[1], v[2], k, dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
-                      keys_in, prev_in, keys_out, prev_out, nbmark_out)
-    else:
-        v4 = voxel_of(tid, g)
-        _roll_occ_at(tid, v4[0], v4[1], v4[2], v4[3], dims, shift_in[v4[0]], l_hit, l_miss, l_min, l_max, l_occ,
-                     flags, lo_in, obs_in, lo_out, obs_out, state_out)
-        _shift_at(v4[0], v4[1], v4[2], v4[3], dims, total, unknown_occupied, R, nb, self_key, u, maps_in, shift_in,
-                  keys_in, prev_in, keys_out, prev_out, nbmark_out)
-
-
-@wp.kernel
-def _wf_unshift(
-    V: int,
-    total: int,
-    # Model:
-    maps_in: wp.array(dtype=wp.int32),
-    # Data in:
-    keys_in: wp.array(dtype=wp.int32),
-    prev_in: wp.array(dtype=wp.uint8),
-    # Out:
-    keys_out: wp.array(dtype=wp.int32),
-    prev_out: wp.array(dtype=wp.uint8),
-):
-    w, l = wp.tid()
-    n = maps_in.shape[0]
-    dst = maps_in[w] * V + l
-    src = w * V + l
-    prev_out[dst] = prev_in[src]
-    keys_out[dst] = keys_in[src]
-    keys_out[total + dst] = keys_in[n * V + src]
+    enter_row = entering(v[1], s[0], dims[0]) or entering(v[2], s[1], dims[1])
+    edge_row = _near_face(v[1], s[0], dims[0], R) or _near_face(v[2], s[1], dims[1], R)
+    if not enter_row and not edge_row and s[2] == 0:
+        return
+    off = ring_in[b]
+    for k in range(dims[2]):
+        enter = enter_row or entering(k, s[2], dims[2])
+        edge = edge_row or _near_face(k, s[2], dims[2], R)
+        if enter or edge:
+            _ring_roll_at(b, v[1], v[2], k, enter, edge, dims, g.total, unknown_occupied, R, nb, self_key, u, off,
+                          keys, prev, nbmark_out)
 
 
 class WavefrontEsdf:
@@ -568,7 +511,10 @@ class WavefrontEsdf:
     (unknown counts as free, or as occupied with ``unknown_occupied``).
 
     ``update(state, shifts=...)`` follows the maps' rolls (the state must already be the
-    rolled one) and the occupancy changes since the last update. The rounds of the
+    rolled one) and the occupancy changes since the last update. The keys and previous
+    states are ring buffers (:mod:`rapid_kernels.indexing`): a roll moves a map's ring
+    offset and touches only the voxels that enter and those within R of a face, instead
+    of copying the map; ``state`` and ``esdf`` stay in logical order. The rounds of the
     wavefront read one counter back to the host each (so the update is not yet
     capturable in a CUDA graph); ``last_rounds`` and ``last_window_voxels`` say how much
     work the last update did.
@@ -591,7 +537,7 @@ class WavefrontEsdf:
         self.cap = int(math.floor((self.trunc / self.res) ** 2 + 1e-6))
         self.self_key = (self.R << (2 * self.nb)) | (self.R << self.nb) | self.R
         self.device = device
-        self.rows = by_rows(device) if rows is None else int(rows)  # code path only (see localmap.by_rows)
+        self.rows = by_rows(device) if rows is None else int(rows)  # code path only (see indexing.by_rows)
         self.unknown_occupied = bool(unknown_occupied)
         self.V = int(np.prod(self.shape))
         self.total = self.batch * self.V
@@ -615,7 +561,8 @@ class WavefrontEsdf:
                             wp.array(np.tile(self.shape, (self.batch, 1)).astype(np.int32), dtype=wp.vec3i,
                                      device=dev))
         self._box_init = np.tile(np.array([1 << 30] * 3 + [-1] * 3, np.int32), (self.batch, 1))
-        self._scratch: dict = {}
+        self.ring_offsets = np.zeros((self.batch, 3), np.int32)
+        self.ring = wp.zeros(self.batch, dtype=wp.vec3i, device=dev)
         self.stamp = 0
         self.u = 0
         self.initialised = False
@@ -647,7 +594,7 @@ class WavefrontEsdf:
                 raise RuntimeError(f"WavefrontEsdf: no convergence after {rounds} rounds ({n} voxels still improving)")
             self.stamp += 1
             self.cnt.zero_()
-            wp.launch(_wf_lower, dim=n, inputs=[self.grid, self.R, self.nb, self.cap, self.stamp, cur],
+            wp.launch(_wf_lower, dim=n, inputs=[self.grid, self.R, self.nb, self.cap, self.stamp, self.ring, cur],
                       outputs=[self.keys, self.qmark, nxt, self.cnt], device=dev)
             cur, nxt = nxt, cur
             n = int(self.cnt.numpy()[0])
@@ -662,54 +609,34 @@ class WavefrontEsdf:
         self.stamp += 1
         self.cnt.zero_()
         wp.launch(_wf_init, dim=self.total,
-                  inputs=[self.grid, int(self.unknown_occupied), self.self_key, self.stamp, state],
+                  inputs=[self.grid, int(self.unknown_occupied), self.self_key, self.stamp, self.ring, state],
                   outputs=[self.keys, self.prev, self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
         lo, hi = self._full_boxes
         wp.launch(_wf_combine, dim=self._launch_size(self.batch),
-                  inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
+                  inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows, self.ring,
                           state, self.keys, lo, hi], outputs=[self.esdf], device=dev)
         self.initialised = True
         self.last_window_voxels = self.total
         return self.total
 
-    def _shift(self, shifts):
+    def _roll(self, shifts):
+        """Follow the rolls: move the ring offsets, then reset the entering voxels and drop
+        the keys whose site left the map (one launch, a thread a z row)."""
         s = np.asarray(shifts, np.int64).reshape(self.batch, 3)
-        rolled = np.nonzero(np.abs(s).max(axis=1) > 0)[0]
-        self.rolled.assign(np.isin(np.arange(self.batch), rolled).astype(np.int32))
-        if rolled.size == 0:
+        moved = np.abs(s).max(axis=1) > 0
+        self.rolled.assign(moved.astype(np.int32))
+        if not moved.any():
             return 0
         dev = self.device
-        m = int(rolled.size)
-        args = [self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u, self.rows]
-        if 2 * m > self.batch:
-            # Most maps rolled (a moving fleet): one pass over all maps into spare buffers
-            # (a plain copy for the maps that did not roll), then swap.
-            if "all" not in self._scratch:
-                self._scratch["all"] = (wp.empty_like(self.keys), wp.empty_like(self.prev),
-                                        wp.array(np.arange(self.batch, dtype=np.int32), dtype=wp.int32, device=dev))
-            k_s, p_s, maps = self._scratch["all"]
-            sh = wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev)
-            wp.launch(_wf_shift, dim=self._launch_size(self.batch), inputs=args + [maps, sh, self.keys, self.prev],
-                      outputs=[k_s, p_s, self.nbmark], device=dev)
-            self._scratch["all"] = (self.keys, self.prev, maps)
-            self.keys, self.prev = k_s, p_s
-            return m
-        n = 1 << int(np.ceil(np.log2(m)))  # few scratch sizes
-        if n not in self._scratch:
-            self._scratch[n] = (wp.empty(2 * n * self.V, dtype=wp.int32, device=dev),
-                                wp.empty(n * self.V, dtype=wp.uint8, device=dev))
-        k_s, p_s = self._scratch[n]
-        maps = wp.array(rolled.astype(np.int32), dtype=wp.int32, device=dev)
-        sh = wp.array(s[rolled].astype(np.int32), dtype=wp.vec3i, device=dev)
-        # Scratch holds n map slots; the kernel indexes the first m with stride m.
-        k_s = k_s[: 2 * m * self.V]
-        p_s = p_s[: m * self.V]
-        wp.launch(_wf_shift, dim=self._launch_size(m), inputs=args + [maps, sh, self.keys, self.prev],
-                  outputs=[k_s, p_s, self.nbmark], device=dev)
-        wp.launch(_wf_unshift, dim=(m, self.V), inputs=[self.V, self.total, maps, k_s, p_s],
-                  outputs=[self.keys, self.prev], device=dev)
-        return m
+        self.ring_offsets = roll_offsets(self.ring_offsets, s, self.shape)
+        self.ring.assign(wp.array(self.ring_offsets, dtype=wp.vec3i, device=dev))
+        nx, ny, _ = self.shape
+        wp.launch(_wf_ring_roll, dim=self.batch * nx * ny,
+                  inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
+                          wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev), self.ring],
+                  outputs=[self.keys, self.prev, self.nbmark], device=dev)
+        return int(moved.sum())
 
     def update(self, state, *, shifts=None):
         """Bring ``esdf`` up to date with ``state`` (uint8 codes, B*nx*ny*nz).
@@ -721,61 +648,16 @@ class WavefrontEsdf:
         self._check(state)
         if not self.initialised:
             return self.reset(state)
+        dev = self.device
         self.u += 1
         if shifts is not None:
-            self._shift(shifts)
+            self._roll(shifts)
         else:
             self.rolled.zero_()
-        return self._propagate(state)
-
-    def update_with_occupancy(self, occ, shifts, occ_out, state_out):
-        """Roll the occupancy maps and this field together, apply the frame, and update.
-
-        One dense pass does what ``localmap.shift_maps``, ``OccupancyMaps`` flag application
-        and state codes, and the roll of :meth:`update` do in three: ``occ``
-        (:class:`rapid_kernels.occupancy.OccupancyMaps`) holds the maps before the roll
-        and the frame's ray flags, already cast in the rolled maps' frame
-        (``OccupancyMaps.cast`` after the origins moved); ``occ_out`` (logodds, observed)
-        receives the rolled and updated maps and ``state_out`` (uint8, B*nx*ny*nz) their
-        state codes, the same values as that three-step path. shifts (B, 3) int as in
-        :meth:`update`. Needs an initialised field (one :meth:`update` or :meth:`reset`).
-        Returns the number of voxels inside the rewritten boxes.
-        """
-        self._check(state_out)
-        if not self.initialised:
-            raise RuntimeError("WavefrontEsdf.update_with_occupancy: initialise the field with update() first")
-        if tuple(occ.shape) != self.shape or occ.batch != self.batch:
-            raise ValueError(f"update_with_occupancy: occupancy maps {occ.batch} x {occ.shape}, this field "
-                             f"{self.batch} x {self.shape}")
-        lo_out, obs_out = occ_out
-        if lo_out.size != self.total or obs_out.size != self.total:
-            raise ValueError(f"update_with_occupancy: occ_out holds {lo_out.size} / {obs_out.size} voxels, "
-                             f"expected {self.total}")
-        s = np.asarray(shifts, np.int64).reshape(self.batch, 3)
-        dev = self.device
-        self.u += 1
-        self.rolled.assign((np.abs(s).max(axis=1) > 0).astype(np.int32))
-        if "all" not in self._scratch:
-            self._scratch["all"] = (wp.empty_like(self.keys), wp.empty_like(self.prev),
-                                    wp.array(np.arange(self.batch, dtype=np.int32), dtype=wp.int32, device=dev))
-        k_s, p_s, maps = self._scratch["all"]
-        p = occ.params
-        wp.launch(_wf_roll_occ, dim=self._launch_size(self.batch),
-                  inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u, self.rows,
-                          p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ, maps,
-                          wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev), occ.flags, occ.logodds,
-                          occ.observed, self.keys, self.prev],
-                  outputs=[lo_out, obs_out, state_out, k_s, p_s, self.nbmark], device=dev)
-        self._scratch["all"] = (self.keys, self.prev, maps)
-        self.keys, self.prev = k_s, p_s
-        return self._propagate(state_out)
-
-    def _propagate(self, state):
-        """Raise, re-seed, lower and rewrite after the keys follow this update's rolls."""
-        dev = self.device
         self.box.assign(self._box_init)
-        wp.launch(_diff_box, dim=(self.batch,) + self.shape[:2],
-                  inputs=[self.dims, state, self.prev, int(self.unknown_occupied)], outputs=[self.box], device=dev)
+        wp.launch(_wf_diff_box, dim=(self.batch,) + self.shape[:2],
+                  inputs=[self.dims, int(self.unknown_occupied), self.ring, state, self.prev], outputs=[self.box],
+                  device=dev)
         a_lo, a_hi, c_lo, c_hi = self.boxes
         wp.launch(_wf_boxes, dim=self.batch, inputs=[self.dims, self.R + 1, self.box, self.rolled],
                   outputs=[a_lo, a_hi, c_lo, c_hi], device=dev)
@@ -783,14 +665,14 @@ class WavefrontEsdf:
         self.cnt.zero_()
         wp.launch(_wf_raise, dim=self._launch_size(self.batch),
                   inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
-                          self.stamp, self.rows, state, a_lo, a_hi],
+                          self.stamp, self.rows, self.ring, state, a_lo, a_hi],
                   outputs=[self.keys, self.prev, self.nbmark, self.qmark, self.q[0], self.cnt], device=dev)
-        wp.launch(_wf_reseed, dim=self.total, inputs=[self.grid, self.u, self.stamp, c_lo, c_hi,
+        wp.launch(_wf_reseed, dim=self.total, inputs=[self.grid, self.u, self.stamp, self.ring, c_lo, c_hi,
                                                       self.nbmark, self.keys],
                   outputs=[self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
         wp.launch(_wf_combine, dim=self._launch_size(self.batch),
-                  inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows,
+                  inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows, self.ring,
                           state, self.keys, c_lo, c_hi], outputs=[self.esdf], device=dev)
         lo = c_lo.numpy().astype(np.int64)
         hi = c_hi.numpy().astype(np.int64)

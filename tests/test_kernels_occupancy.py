@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import warp as wp
 from scipy.spatial.transform import Rotation
 
 from rapid_app.scenes.mesh import tessellate
@@ -148,3 +149,44 @@ def test_fused_state_equals_integrate_then_state(device):
     assert {0, 1, 2} <= set(np.unique(want).tolist())
     with pytest.raises(ValueError, match="state_out"):
         b.integrate(depth, cam_pos, cam_q, intr, state_out=wp.zeros(7, dtype=wp.uint8, device=device))
+
+
+@pytest.mark.parametrize("shifts_seq", [
+    [[[2, 0, 0], [0, 0, 0]], [[-1, 3, 2], [5, -6, 0]], [[0, 0, 0], [40, 0, -3]]],
+    [[[9, 9, 9], [-9, -9, -9]], [[1, -1, 1], [0, 0, 0]]],
+])
+def test_ring_roll_equals_a_copying_roll(device, shifts_seq):
+    """OccupancyMaps.roll (ring offsets, only entering voxels written) against
+    localmap.shift_maps (a copy of every voxel): the same states and, read in logical
+    order, the same log-odds and observed flags, frame after frame."""
+    from scipy.spatial.transform import Rotation
+
+    from rapid_kernels.localmap import shift_maps
+
+    shape, B, res = (20, 16, 10), 2, 0.2
+    intr = Intrinsics(12.0, 12.0, 8.0, 6.0, 16, 12)
+    quat = np.tile(Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat(), (B, 1))
+    rng = np.random.default_rng(4)
+    ring, copy = (OccupancyMaps(shape, res, batch=B, device=device) for _ in range(2))
+    origin = np.array([[-0.4, -1.6, -1.0], [5.0, -1.6, -1.0]])
+    st = [wp.empty(ring.size, dtype=wp.uint8, device=device) for _ in range(2)]
+    for shifts in [np.zeros((B, 3), int)] + [np.array(s) for s in shifts_seq]:
+        ring.roll(shifts)
+        if shifts.any():
+            copy.logodds, copy.observed = shift_maps(copy.logodds, copy.observed, shifts, shape, B, device=device)
+        origin = origin + shifts * res
+        for m in (ring, copy):
+            m.set_origins(origin)
+        pos = origin + [0.3, 1.6, 1.0] + rng.normal(0, 0.1, (B, 3))
+        depth = rng.uniform(0.5, 3.0, (B, intr.height, intr.width)).astype(np.float32)
+        ring.integrate(depth, pos, quat, intr, state_out=st[0])
+        copy.integrate(depth, pos, quat, intr, state_out=st[1])
+        np.testing.assert_array_equal(st[0].numpy(), st[1].numpy())
+        np.testing.assert_array_equal(ring.state().numpy(), st[1].numpy())
+        for a, b in ((ring.logodds, copy.logodds), (ring.observed, copy.observed)):
+            phys = a.numpy().reshape((B,) + shape)
+            logical = np.stack([np.roll(phys[k], tuple(-ring.ring_offsets[k]), axis=(0, 1, 2)) for k in range(B)])
+            np.testing.assert_array_equal(logical, b.numpy().reshape((B,) + shape))
+    assert (ring.ring_offsets != 0).any()
+    with pytest.raises(ValueError, match="shifts"):
+        ring.roll(np.zeros((3, 3)))

@@ -101,7 +101,7 @@ def test_wavefront_follows_rolls(device, unknown_occupied, rows):
         shifts = rng.integers(-3, 4, (B, 3))
         shifts[0] = 0  # one map stands still
         if step % 2:
-            shifts[2] = 0  # only one map of three rolls (the subset path, not the all-maps pass)
+            shifts[2] = 0  # only one map of three rolls
         occ = _numpy_shift(occ, shifts)
         c = rng.integers(0, np.array(shape))
         sl = tuple(slice(max(0, c[d] - 3), c[d] + 4) for d in range(3))
@@ -122,74 +122,21 @@ def test_wavefront_rejects_bad_input(device):
 
 
 @pytest.mark.parametrize("rows", [0, 1])
-def test_update_with_occupancy_equals_the_three_step_path(device, rows):
-    """The fused roll (occupancy roll + frame + keys' roll in one pass) against
-    shift_maps, integrate and update(shifts=...): the same log-odds, observed flags,
-    states, keys and ESDF, bit for bit, over rolls of every map, some maps and none."""
-    from scipy.spatial.transform import Rotation
-
-    from rapid_kernels.localmap import shift_maps
-    from rapid_kernels.occupancy import Intrinsics, OccupancyMaps
-
-    rng = np.random.default_rng(11)
-    shape, B, res, trunc = (40, 36, 16), 3, 0.2, 1.0
-    intr = Intrinsics(20.0, 20.0, 12.0, 9.0, 24, 18)
-    quat = np.tile(Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat(), (B, 1))
-    maps = [OccupancyMaps(shape, res, batch=B, device=device) for _ in range(2)]
-    wfs = [WavefrontEsdf(shape, res, trunc, batch=B, device=device, rows=rows) for _ in range(2)]
-    spare = (wp.empty_like(maps[0].logodds), wp.empty_like(maps[0].observed))
-    states = [wp.empty(maps[0].size, dtype=wp.uint8, device=device) for _ in range(2)]
-    origin = np.array([[-1.0, -3.6, -1.6]] * B) + np.arange(B)[:, None] * [8.0, 0, 0]
-    pos = origin + [1.0, 3.6, 1.6]
-    for m in maps:
-        m.set_origins(origin)
-    for step in range(5):
-        depth = rng.uniform(0.8, 6.0, (B, intr.height, intr.width)).astype(np.float32)
-        depth[rng.random(depth.shape) < 0.1] = 0.0  # no return: free carving to max range
-        shifts = rng.integers(-3, 4, (B, 3)) if step else np.zeros((B, 3), np.int64)
-        if step == 2:
-            shifts[1:] = 0  # one map rolls
-        if step == 3:
-            shifts[:] = 0  # none (the path the fleet keeps for updates without a roll)
-        origin = origin + shifts * res
-        pos = pos + rng.normal(0, 0.3, (B, 3))
-        # Reference: three steps.
-        m = maps[1]
-        if shifts.any():
-            lo, ob = shift_maps(m.logodds, m.observed, shifts, shape, B, device=device)
-            m.logodds, m.observed = lo, ob
-        m.set_origins(origin)
-        m.integrate(depth, pos, quat, intr, state_out=states[1])
-        wfs[1].update(states[1], shifts=shifts)
-        # Fused.
-        m = maps[0]
-        m.set_origins(origin)
-        if step == 0 or not shifts.any():
-            m.integrate(depth, pos, quat, intr, state_out=states[0])
-            wfs[0].update(states[0], shifts=shifts)
-        else:
-            m.cast(depth, pos, quat, intr)
-            wfs[0].update_with_occupancy(m, shifts, spare, states[0])
-            old = (m.logodds, m.observed)
-            m.logodds, m.observed = spare
-            spare = old
-        for a, b in ((maps[0].logodds, maps[1].logodds), (maps[0].observed, maps[1].observed),
-                     (states[0], states[1]), (wfs[0].keys, wfs[1].keys), (wfs[0].esdf, wfs[1].esdf)):
-            np.testing.assert_array_equal(a.numpy(), b.numpy())
-        assert not maps[0].flags.numpy().any()  # every flag applied and cleared
-    occ = states[1].numpy().reshape((B,) + shape)
-    _assert_close(wfs[0], occ, res, trunc, False)
-
-
-def test_update_with_occupancy_rejects_mismatched_maps(device):
-    from rapid_kernels.occupancy import OccupancyMaps
-
-    wf = WavefrontEsdf((8, 8, 8), 0.1, 0.3, batch=2, device=device)
-    st = wp.zeros(2 * 512, dtype=wp.uint8, device=device)
-    occ = OccupancyMaps((8, 8, 8), 0.1, batch=2, device=device)
-    out = (wp.empty_like(occ.logodds), wp.empty_like(occ.observed))
-    with pytest.raises(RuntimeError, match="initialise"):
-        wf.update_with_occupancy(occ, np.zeros((2, 3)), out, st)
-    wf.update(st)
-    with pytest.raises(ValueError, match="occupancy maps 1 x"):
-        wf.update_with_occupancy(OccupancyMaps((8, 8, 8), 0.1, batch=1, device=device), np.zeros((2, 3)), out, st)
+def test_wavefront_ring_follows_long_rolls(device, rows):
+    """Rolls past the truncation and past the map (every voxel enters), the ring offsets
+    wrapping several times: still the scipy field of the rolled state."""
+    rng = np.random.default_rng(9)
+    shape, B, res, trunc = (22, 18, 12), 4, 0.2, 0.8
+    occ = (rng.random((B,) + shape) < 0.04).astype(np.uint8)
+    wf = WavefrontEsdf(shape, res, trunc, batch=B, device=device, rows=rows)
+    wf.update(_state(occ, device))
+    plan = [[[7, 0, 0], [0, -9, 0], [0, 0, 5], [22, 18, 12]],
+            [[-5, 6, -4], [11, 11, 11], [0, 0, 0], [-22, 3, 1]],
+            [[13, -17, 9], [-3, 0, 0], [1, 1, -11], [0, 0, 0]]]
+    for shifts in plan:
+        shifts = np.array(shifts)
+        occ = _numpy_shift(occ, shifts)
+        occ[rng.random(occ.shape) < 0.01] = OCCUPIED
+        wf.update(_state(occ, device), shifts=shifts)
+        _assert_close(wf, occ, res, trunc, False)
+    assert (wf.ring_offsets != 0).any()

@@ -22,7 +22,7 @@ import numpy as np
 import warp as wp
 
 from rapid_kernels.esdf import ExactEsdf
-from rapid_kernels.localmap import IncrementalEsdf, bev_min, shift_maps
+from rapid_kernels.localmap import IncrementalEsdf, bev_min
 from rapid_kernels.occupancy import Intrinsics, OccupancyMaps, OccupancyParams
 from rapid_kernels.wavefront import WavefrontEsdf
 
@@ -46,7 +46,6 @@ class LocalMapFleet:
         self.device = device
         self.unknown_occupied = bool(unknown_occupied)
         self.occ = OccupancyMaps(self.shape, self.res, batch=self.batch, device=device, params=params)
-        self._spare = (wp.empty_like(self.occ.logodds), wp.empty_like(self.occ.observed))
         if esdf_method not in ESDF_METHODS:
             raise ValueError(f"LocalMapFleet: esdf_method {esdf_method!r} is not one of {', '.join(ESDF_METHODS)}")
         self.esdf_method = esdf_method
@@ -87,23 +86,9 @@ class LocalMapFleet:
         shift = np.round((want - self.origins) / self.res).astype(np.int32)
         # Algorithm 6: roll only when the drone is more than a voxel off centre.
         shift[np.abs(shift).max(axis=1) <= 1] = 0
-        if shift.any() and self.esdf_method == "wavefront" and self._inc.initialised:
-            # The occupancy roll, the frame and the ESDF keys' roll in one dense pass.
-            self.origins = self.origins + shift * self.res
-            self.occ.set_origins(self.origins)
-            self.occ.cast(depth, cam_pos, cam_quat, intr)
-            self._inc.update_with_occupancy(self.occ, shift, self._spare, self._state)
-            old = (self.occ.logodds, self.occ.observed)
-            self.occ.logodds, self.occ.observed = self._spare
-            self._spare = old
-            bev_min(self.esdf, self.shape, self.batch, device=self.device, out=self._bev)
-            return shift
         if shift.any():
-            shift_maps(self.occ.logodds, self.occ.observed, shift, self.shape, self.batch, device=self.device,
-                       out=self._spare)
-            old = (self.occ.logodds, self.occ.observed)
-            self.occ.logodds, self.occ.observed = self._spare
-            self._spare = old
+            # A ring-buffer roll: only the voxels that enter are written (see OccupancyMaps.roll).
+            self.occ.roll(shift)
             self.origins = self.origins + shift * self.res
             self.occ.set_origins(self.origins)
         self.occ.integrate(depth, cam_pos, cam_quat, intr, state_out=self._state)
