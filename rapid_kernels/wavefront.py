@@ -203,12 +203,18 @@ def _in_box(i: int, j: int, k: int, lo: wp.vec3i, hi: wp.vec3i) -> bool:
 
 
 @wp.func
-def _mark_around(b: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark: wp.array(dtype=wp.int32)):
+def _mark_around(b: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark: wp.array(dtype=wp.int32),
+                 cand: wp.array(dtype=wp.int32), ccnt: wp.array(dtype=wp.int32)):
+    # Flag the 26-neighbourhood for re-seeding: each voxel enters this update's candidate
+    # list once (the first thread to stamp it with u appends it), so the re-seed reads the
+    # list instead of scanning every voxel's flag.
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             for dz in range(-1, 2):
                 if _inside(i + dx, j + dy, k + dz, dims):
-                    nbmark[_flat(b, i + dx, j + dy, k + dz, dims)] = u
+                    e = _flat(b, i + dx, j + dy, k + dz, dims)
+                    if wp.atomic_max(nbmark, e, u) < u:
+                        cand[wp.atomic_add(ccnt, 0, 1)] = e
 
 
 @wp.func
@@ -217,6 +223,7 @@ def _raise_at(t: int, p: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, to
               state_in: wp.array(dtype=wp.uint8), a_lo_in: wp.array(dtype=wp.vec3i),
               a_hi_in: wp.array(dtype=wp.vec3i), keys_out: wp.array(dtype=wp.int32),
               prev_out: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32),
+              cand_out: wp.array(dtype=wp.int32), ccnt_out: wp.array(dtype=wp.int32),
               qmark_out: wp.array(dtype=wp.int32), q_out: wp.array(dtype=wp.int32), cnt_out: wp.array(dtype=wp.int32)):
     # Logical voxel t, stored at p.
     if not _in_box(i, j, k, a_lo_in[b], a_hi_in[b]):
@@ -236,7 +243,7 @@ def _raise_at(t: int, p: int, b: int, i: int, j: int, k: int, dims: wp.vec3i, to
             sk = k + (key & mask) - R
             if not _is_site(int(state_in[_flat(b, si, sj, sk, dims)]), ch, unknown_occupied):
                 keys_out[ch * total + p] = NOSITE
-                _mark_around(b, i, j, k, dims, u, nbmark_out)
+                _mark_around(b, i, j, k, dims, u, nbmark_out, cand_out, ccnt_out)
 
 
 @wp.kernel
@@ -258,6 +265,8 @@ def _wf_raise(
     keys_out: wp.array(dtype=wp.int32),
     prev_out: wp.array(dtype=wp.uint8),
     nbmark_out: wp.array(dtype=wp.int32),
+    cand_out: wp.array(dtype=wp.int32),
+    ccnt_out: wp.array(dtype=wp.int32),
     qmark_out: wp.array(dtype=wp.int32),
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
@@ -272,35 +281,33 @@ def _wf_raise(
         for k in range(dims[2]):
             _raise_at(tid * dims[2] + k, pbase + wrap_add(k, off[2], dims[2]), v[0], v[1], v[2], k, dims, total,
                       unknown_occupied, R, nb, self_key, u, stamp, state_in, a_lo_in, a_hi_in, keys_out, prev_out,
-                      nbmark_out, qmark_out, q_out, cnt_out)
+                      nbmark_out, cand_out, ccnt_out, qmark_out, q_out, cnt_out)
     else:
         v4 = voxel_of(tid, g)
         _raise_at(tid, ring_flat(v4[0], v4[1], v4[2], v4[3], dims, ring_in[v4[0]]), v4[0], v4[1], v4[2], v4[3], dims,
                   total, unknown_occupied, R, nb, self_key, u, stamp, state_in, a_lo_in, a_hi_in, keys_out, prev_out,
-                  nbmark_out, qmark_out, q_out, cnt_out)
+                  nbmark_out, cand_out, ccnt_out, qmark_out, q_out, cnt_out)
 
 
 @wp.kernel
 def _wf_reseed(
     g: Grid,
-    u: int,
     stamp: int,
     # Data in:
     ring_in: wp.array(dtype=wp.vec3i),
     c_lo_in: wp.array(dtype=wp.vec3i),
     c_hi_in: wp.array(dtype=wp.vec3i),
-    nbmark_in: wp.array(dtype=wp.int32),
+    cand_in: wp.array(dtype=wp.int32),
     keys_in: wp.array(dtype=wp.int32),
     # Out:
     qmark_out: wp.array(dtype=wp.int32),
     q_out: wp.array(dtype=wp.int32),
     cnt_out: wp.array(dtype=wp.int32),
 ):
-    # Voxels next to a dropped one offer their (still valid) sites again.
+    # Voxels next to a dropped one (this update's candidate list) offer their (still
+    # valid) sites again.
     total = g.total
-    t = wp.tid()
-    if nbmark_in[t] != u:
-        return
+    t = cand_in[wp.tid()]
     v4 = voxel_of(t, g)
     b = v4[0]
     if not _in_box(v4[1], v4[2], v4[3], c_lo_in[b], c_hi_in[b]):
@@ -428,7 +435,8 @@ def _wf_combine(
 @wp.func
 def _ring_roll_at(b: int, i: int, j: int, k: int, enter: bool, edge: bool, dims: wp.vec3i, total: int,
                   unknown_occupied: int, R: int, nb: int, self_key: int, u: int, off: wp.vec3i,
-                  keys: wp.array(dtype=wp.int32), prev: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32)):
+                  keys: wp.array(dtype=wp.int32), prev: wp.array(dtype=wp.uint8), nbmark_out: wp.array(dtype=wp.int32),
+                  cand_out: wp.array(dtype=wp.int32), ccnt_out: wp.array(dtype=wp.int32)):
     # Logical voxel (i, j, k) of map b after its ring offset moved: an entering voxel is
     # UNKNOWN; a key whose site left the map is dropped; both flag their neighbourhood
     # for re-seeding (the rules of a copying roll, new[i] = old[i + s]).
@@ -454,7 +462,7 @@ def _ring_roll_at(b: int, i: int, j: int, k: int, enter: bool, edge: bool, dims:
                     keys[ch * total + p] = NOSITE
                     lost = True
     if lost:
-        _mark_around(b, i, j, k, dims, u, nbmark_out)
+        _mark_around(b, i, j, k, dims, u, nbmark_out, cand_out, ccnt_out)
 
 
 @wp.func
@@ -480,6 +488,8 @@ def _wf_ring_roll(
     prev: wp.array(dtype=wp.uint8),
     # Out:
     nbmark_out: wp.array(dtype=wp.int32),
+    cand_out: wp.array(dtype=wp.int32),
+    ccnt_out: wp.array(dtype=wp.int32),
 ):
     # Thread per logical z row; rows that neither enter nor lie near a face skip to their
     # z ends (only a z roll touches them).
@@ -499,7 +509,7 @@ def _wf_ring_roll(
         edge = edge_row or _near_face(k, s[2], dims[2], R)
         if enter or edge:
             _ring_roll_at(b, v[1], v[2], k, enter, edge, dims, g.total, unknown_occupied, R, nb, self_key, u, off,
-                          keys, prev, nbmark_out)
+                          keys, prev, nbmark_out, cand_out, ccnt_out)
 
 
 class WavefrontEsdf:
@@ -554,6 +564,7 @@ class WavefrontEsdf:
         self.qmark = wp.zeros(2 * n, dtype=wp.int32, device=dev)
         self.q = (wp.empty(2 * n, dtype=wp.int32, device=dev), wp.empty(2 * n, dtype=wp.int32, device=dev))
         self.cnt = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.ccnt = wp.zeros(1, dtype=wp.int32, device=dev)  # re-seed candidates this update (listed in q[1])
         self.box = wp.zeros((self.batch, 6), dtype=wp.int32, device=dev)
         self.rolled = wp.zeros(self.batch, dtype=wp.int32, device=dev)
         self.boxes = tuple(wp.zeros(self.batch, dtype=wp.vec3i, device=dev) for _ in range(4))
@@ -635,7 +646,7 @@ class WavefrontEsdf:
         wp.launch(_wf_ring_roll, dim=self.batch * nx * ny,
                   inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
                           wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev), self.ring],
-                  outputs=[self.keys, self.prev, self.nbmark], device=dev)
+                  outputs=[self.keys, self.prev, self.nbmark, self.q[1], self.ccnt], device=dev)
         return int(moved.sum())
 
     def update(self, state, *, shifts=None):
@@ -650,6 +661,7 @@ class WavefrontEsdf:
             return self.reset(state)
         dev = self.device
         self.u += 1
+        self.ccnt.zero_()
         if shifts is not None:
             self._roll(shifts)
         else:
@@ -666,10 +678,12 @@ class WavefrontEsdf:
         wp.launch(_wf_raise, dim=self._launch_size(self.batch),
                   inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
                           self.stamp, self.rows, self.ring, state, a_lo, a_hi],
-                  outputs=[self.keys, self.prev, self.nbmark, self.qmark, self.q[0], self.cnt], device=dev)
-        wp.launch(_wf_reseed, dim=self.total, inputs=[self.grid, self.u, self.stamp, self.ring, c_lo, c_hi,
-                                                      self.nbmark, self.keys],
-                  outputs=[self.qmark, self.q[0], self.cnt], device=dev)
+                  outputs=[self.keys, self.prev, self.nbmark, self.q[1], self.ccnt, self.qmark, self.q[0], self.cnt],
+                  device=dev)
+        n_cand = int(self.ccnt.numpy()[0])
+        if n_cand:
+            wp.launch(_wf_reseed, dim=n_cand, inputs=[self.grid, self.stamp, self.ring, c_lo, c_hi, self.q[1], self.keys],
+                      outputs=[self.qmark, self.q[0], self.cnt], device=dev)
         self._waves()
         wp.launch(_wf_combine, dim=self._launch_size(self.batch),
                   inputs=[self.grid, int(self.unknown_occupied), self.nb, self.res, self.trunc, self.rows, self.ring,
