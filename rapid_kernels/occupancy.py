@@ -58,9 +58,16 @@ def _dda_axis(start: float, delta: float, cell: int, step: int):
 
 
 @wp.func
-def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int):
+def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int) -> bool:
+    # Returns whether (i, j, k) lies in the grid. The plain read first skips the atomic
+    # where the flag is already at least value (flags only grow within a frame): near the
+    # camera every ray of a frame crosses the same few voxels, and their atomics serialised.
     if i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]:
-        wp.atomic_max(flags, ((b * dims[0] + i) * dims[1] + j) * dims[2] + k, value)
+        e = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
+        if flags[e] < value:
+            wp.atomic_max(flags, e, value)
+        return True
+    return False
 
 
 @wp.kernel
@@ -128,10 +135,14 @@ def _cast_rays(
     tdy, tmy = _dda_axis(a[1], dvec[1], j, sj)
     tdz, tmz = _dda_axis(a[2], dvec[2], k, sk)
     steps = wp.abs(ie - i) + wp.abs(je - j) + wp.abs(ke - k)
+    entered = bool(False)
     for _s in range(steps):
         if i == ie and j == je and k == ke:
             break
-        _mark(flags_out, b, i, j, k, dims, 1)
+        if _mark(flags_out, b, i, j, k, dims, 1):
+            entered = True
+        elif entered:
+            break  # the grid is convex: a ray that has left it does not come back
         if tmx < tmy and tmx < tmz:
             i += si
             tmx += tdx
