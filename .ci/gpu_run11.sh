@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One GPU call (~200 s, CALL_S): SGM at 64 VGA pairs against the kernels before the packed step
-# (abold/), the local maps of 1024 drones against the tree before the fused roll (abmap/),
+# (abold/), the local maps of 1024 drones against the tree before the ring-buffer maps (abmap/),
 # then the CUDA tests of the changed kernels in what time is left.
 # abold/ and abmap/ (ignored) are made here first with
 #   mkdir -p abold && git archive 015a960 rapid_kernels | tar x -C abold
