@@ -365,6 +365,27 @@ def _resample_point(P: wp.array(dtype=wp.vec3d), C: wp.array(dtype=wp.float64), 
     return out
 
 
+@wp.func
+def vd_equivalent(pa: wp.array(dtype=wp.vec3d), ca: wp.array(dtype=wp.float64), a0: int, a1: int,
+                  pb: wp.array(dtype=wp.vec3d), cb: wp.array(dtype=wp.float64), b0: int, b1: int, N: int,
+                  step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
+                  safe: wp.array3d(dtype=wp.uint8)) -> bool:
+    """Paths pa[a0:a1] and pb[b0:b1] (cumulative arc lengths from 0 in ca, cb) resampled at
+    N uniform parameters are VD-equivalent when every pair of corresponding points sees
+    each other (topo.TopoPlanner.equivalent). A spread subset first: inequivalent paths
+    fail at many pairs."""
+    stride = wp.max(N / 8, 1)
+    for pas in range(2):
+        k = int(0)
+        while k < N:
+            if pas == 0 or (k % stride) != 0:
+                if not _segment_free(_resample_point(pa, ca, a0, a1, N, k), _resample_point(pb, cb, b0, b1, N, k),
+                                     step, origin, res, grid, safe):
+                    return False
+            k = k + wp.where(pas == 0, stride, 1)
+    return True
+
+
 @wp.kernel
 def _vd_pairs(
     pa: wp.array(dtype=wp.vec3d), ca: wp.array(dtype=wp.float64),   # path A's points and arc length
@@ -375,25 +396,10 @@ def _vd_pairs(
     step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8),
     out: wp.array(dtype=wp.int32),
 ):
-    # Pair i: A and B_i resampled at n[i] uniform parameters are VD-equivalent when every
-    # pair of corresponding points sees each other (topo.TopoPlanner.equivalent). A spread
-    # subset first: inequivalent paths fail at many pairs.
+    # Pair i: A against B_i (vd_equivalent).
     i = wp.tid()
-    N = int(n[i])
-    a1 = na
-    b0 = int(ob[i])
-    b1 = int(ob[i + 1])
-    stride = wp.max(N / 8, 1)
-    ok = int(1)
-    for pas in range(2):
-        k = int(0)
-        while k < N and ok == 1:
-            if pas == 0 or (k % stride) != 0:
-                if not _segment_free(_resample_point(pa, ca, 0, a1, N, k), _resample_point(pb, cb, b0, b1, N, k),
-                                     step, origin, res, grid, safe):
-                    ok = 0
-            k = k + wp.where(pas == 0, stride, 1)
-    out[i] = ok
+    out[i] = wp.where(vd_equivalent(pa, ca, 0, na, pb, cb, int(ob[i]), int(ob[i + 1]), int(n[i]), step, origin, res,
+                                    grid, safe), 1, 0)
 
 
 @wp.kernel

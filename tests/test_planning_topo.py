@@ -88,6 +88,46 @@ def test_shortening_never_increases_length():
         assert m.distance(_fine(s)).min() >= tp.p.clearance - math.sqrt(3) * m.res / 4 - 1e-9
 
 
+@pytest.mark.parametrize("family", ["forest", "warehouse", "urban"])
+def test_shorten_kernel_equals_the_python_shortening(family):
+    """shorten_many (a kernel thread a path) against shorten (the Python chords): the same
+    corners, to rounding (the kernel's arithmetic may fuse a multiply-add), on a query's
+    raw paths and on paths bent by random detours."""
+    sc, m, start, goal = case(family, 1, 0)
+    tp = TopoPlanner(m, TopoParams.from_config(CFG, family=family))
+    guards, conns, _ = tp.build_roadmap(start, goal, np.random.default_rng(3))
+    paths = tp.raw_paths(guards, conns, start, goal)[:30]
+    rng = np.random.default_rng(2)
+    for p in list(paths[:10]):
+        q = p.copy()
+        q[1:-1] += rng.normal(0, 0.3, q[1:-1].shape)
+        paths.append(q)
+    paths.append(np.stack([start, goal]))
+    got = tp.shorten_many(paths)
+    assert len(got) == len(paths) > 5
+    for p, g in zip(paths, got):
+        want = tp.shorten(p)
+        assert g.shape == want.shape
+        np.testing.assert_allclose(g, want, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("family", ["forest", "warehouse", "urban"])
+def test_representatives_kernel_equals_the_python_filter(family):
+    """The greedy VD filter as one kernel thread keeps the paths the Python loop of
+    first_equivalent keeps, in order, at several caps."""
+    sc, m, start, goal = case(family, 1, 0)
+    tp = TopoPlanner(m, TopoParams.from_config(CFG, family=family))
+    guards, conns, _ = tp.build_roadmap(start, goal, np.random.default_rng(3))
+    raw = sorted(tp.raw_paths(guards, conns, start, goal), key=path_length)
+    assert len(raw) >= 3
+    for cap in (1, 4, 50):
+        got = tp.representatives(raw, cap)
+        want = tp.representatives(raw, cap, method="python")
+        assert [id(p) for p in got] == [id(p) for p in want]
+    if family == "forest":  # many variants of few classes
+        assert 1 < len(tp.representatives(raw, 50)) < len(raw)
+
+
 def test_same_seed_same_classes_and_failures_are_results():
     m, start, goal = pillar_map()
     tp = TopoPlanner(m, TopoParams())
@@ -271,9 +311,9 @@ def test_batched_roadmap_equals_a_launch_a_sample(family):
     tp = TopoPlanner(m, TopoParams.from_config(CFG, family=family))
     out = {}
     for batched in (True, False):
-        g1, c1, n1 = tp.build_roadmap(start, goal, np.random.default_rng(5), batched=batched)
+        g1, c1, n1 = tp.build_roadmap(start, goal, np.random.default_rng(5), batched=batched, method="python")
         g2, c2, n2 = tp.build_roadmap(start, goal, np.random.default_rng(6), samples=400, roadmap=tp._last_roadmap,
-                                      batched=batched)
+                                      batched=batched, method="python")
         out[batched] = (g1, [(q.copy(), a, b) for q, a, b in c1], g2, c2, n1, n2)
     (g1, c1, g2, c2, n1, n2), (h1, d1, h2, d2, k1, k2) = out[True], out[False]
     assert (n1, n2) == (k1, k2) and len(g1) > 2 and len(c2) >= len(c1) > 0
@@ -287,6 +327,35 @@ def test_batched_roadmap_equals_a_launch_a_sample(family):
     assert len(got) == len(want)
     for a, b in zip(got, want):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("family,seed", [("forest", 1), ("office", 1), ("maze", 2), ("warehouse", 1)])
+def test_roadmap_kernel_equals_the_python_loop(family, seed):
+    """build_roadmap's sample loop as one kernel thread gives the Python loop's guards and
+    connectors (positions bit for bit, guard pairs, order), also when a retry adds
+    samples to the roadmap so far; and the topological query gives the same classes."""
+    sc, m, start, goal = case(family, seed, 0)
+    prm = TopoParams.from_config(CFG, family=family)
+    tp = TopoPlanner(m, prm)
+    out = {}
+    for method in ("kernel", "python"):
+        g1, c1, n1 = tp.build_roadmap(start, goal, np.random.default_rng(5), method=method)
+        c1 = [(q.copy(), a, b) for q, a, b in c1]
+        g2, c2, n2 = tp.build_roadmap(start, goal, np.random.default_rng(6), samples=400, roadmap=tp._last_roadmap,
+                                      method=method)
+        out[method] = (g1, c1, g2, c2, n1, n2)
+    (g1, c1, g2, c2, n1, n2), (h1, d1, h2, d2, k1, k2) = out["kernel"], out["python"]
+    assert (n1, n2) == (k1, k2) and len(g2) > 2 and len(c2) > 0
+    np.testing.assert_array_equal(g1, h1)
+    np.testing.assert_array_equal(g2, h2)
+    for c, d in ((c1, d1), (c2, d2)):
+        assert [(a, b) for _, a, b in c] == [(a, b) for _, a, b in d]
+        np.testing.assert_array_equal(np.array([q for q, _, _ in c]).reshape(-1, 3),
+                                      np.array([q for q, _, _ in d]).reshape(-1, 3))
+    with pytest.raises(ValueError, match="cannot be continued"):
+        tp.build_roadmap(start, goal, np.random.default_rng(6), roadmap=tp._last_roadmap, method="kernel")
+    with pytest.raises(ValueError, match="method"):
+        tp.build_roadmap(start, goal, np.random.default_rng(6), method="gpu")
 
 
 def test_retracted_samples_find_a_door_uniform_ones_miss():

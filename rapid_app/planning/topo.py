@@ -242,6 +242,26 @@ class TopoPlanner:
                               self.map.safe_cells_warp(self.p.vd_clearance))
         return self._vd.first((a, ca), bs, ns)
 
+    def representatives(self, paths, max_keep: int, *, method: str = "kernel") -> list:
+        """The greedy VD filter: in order, each path is kept unless VD-equivalent to one kept
+        before it, at most ``max_keep``. "kernel": one Warp thread runs the loop
+        (rapid_kernels.roadmap.greedy_inequivalent); "python": first_equivalent a path (the
+        reference; the same paths)."""
+        if method == "python":
+            reps = []
+            for r in paths:
+                if len(reps) >= max_keep:
+                    break
+                if self.first_equivalent(r, reps) < 0:
+                    reps.append(r)
+            return reps
+        from rapid_kernels.roadmap import greedy_inequivalent
+
+        keep = greedy_inequivalent(self._profiles_of(paths), max_keep, vd_points=int(self.p.vd_points or 0),
+                                   step=self.step, origin=self.map.origin, res=self.map.res, shape=self.map.grid.shape,
+                                   safe=self.map.safe_cells_warp(self.p.vd_clearance))
+        return [paths[i] for i in keep]
+
     def equivalent_reference(self, p1, p2) -> bool:
         """numpy form of ``equivalent`` (the kernel's test reference)."""
         (a1, l1, c1), (a2, l2, c2) = self._profile(p1), self._profile(p2)
@@ -267,6 +287,21 @@ class TopoPlanner:
         self._profiles[id(path)] = (path, prof)
         return prof
 
+    def _profiles_of(self, paths) -> list:
+        """_profile of each path, the segment lengths of all in one numpy call (the same
+        values: a row's norm does not depend on the rows around it)."""
+        todo = [q for q in paths if not ((h := self._profiles.get(id(q))) is not None and h[0] is q)]
+        if todo:
+            ps = [np.asarray(q, np.float64) for q in todo]
+            seg = np.linalg.norm(np.diff(np.concatenate(ps), axis=0), axis=1)
+            o = 0
+            for q, p in zip(todo, ps):
+                s = seg[o:o + len(p) - 1]
+                o += len(p)
+                self._profiles[id(q)] = (q, (p, float(s.sum()) if len(p) > 1 else 0.0,
+                                             np.concatenate([[0.0], np.cumsum(s)])))
+        return [self._profile(q) for q in paths]
+
     def shorten(self, path, passes: int = 2) -> np.ndarray:
         """Line-of-sight shortening (module docstring), repeated ``passes`` times (a second
         pass starts from the first's corners); never longer than ``path``."""
@@ -277,6 +312,14 @@ class TopoPlanner:
                 break
             p = q
         return p
+
+    def shorten_many(self, paths, passes: int = 2) -> list:
+        """``shorten`` of each path, in one launch (a Warp thread a path,
+        rapid_kernels.roadmap.shorten_paths; ``shorten`` is its test reference)."""
+        from rapid_kernels.roadmap import shorten_paths
+
+        return shorten_paths(paths, res=self.map.res, step=self.step, origin=self.map.origin,
+                             shape=self.map.grid.shape, safe=self.map.safe_cells_warp(self.p.clearance), passes=passes)
 
     def _shorten_once(self, p) -> np.ndarray:
         dense = [p[:1]]
@@ -351,13 +394,21 @@ class TopoPlanner:
         return np.stack([guards[g1], c, guards[g2]])
 
     def build_roadmap(self, start, goal, rng, *, inflate=None, samples: int | None = None, roadmap=None,
-                      batched: bool = True):
+                      batched: bool = True, method: str = "kernel"):
         """(guards (G, 3), connectors list of [position (3,), g1, g2], free samples used).
-        ``roadmap``: a previous attempt's state (``self._last_roadmap``) to add samples to.
-        ``batched``: the samples' lines of sight to the guards in one launch up front plus
-        one a new guard (against the samples after it) instead of a launch a sample: the
-        same segments are tested, so the same roadmap (False: a launch a sample, the
-        test's reference)."""
+        ``roadmap``: a previous attempt's state (``self._last_roadmap``, made by the same
+        method) to add samples to. ``method``: "kernel" (the sample loop as one Warp
+        thread, rapid_kernels.roadmap) or "python" (the loop here, the tests' reference:
+        the same guards and connectors). ``batched`` (python): the samples' lines of sight
+        to the guards in one launch up front plus one a new guard (against the samples
+        after it) instead of a launch a sample: the same segments are tested, so the same
+        roadmap (False: a launch a sample, the reference of that)."""
+        if method == "kernel":
+            return self._build_roadmap_kernel(start, goal, rng, inflate, samples, roadmap)
+        if method != "python":
+            raise ValueError(f"build_roadmap: method {method!r} is not 'kernel' or 'python'")
+        if roadmap is not None and not isinstance(roadmap, tuple):
+            raise ValueError("build_roadmap: a kernel roadmap cannot be continued by the python method")
         if roadmap is None:
             guards, conns, by_pair = [start, goal], [], {}
         else:
@@ -409,6 +460,22 @@ class TopoPlanner:
                 cpath[len(conns)] = new
                 conns.append([q, g1, g2])
         return np.array(guards), conns, len(pts)
+
+    def _build_roadmap_kernel(self, start, goal, rng, inflate, samples, roadmap):
+        from rapid_kernels.roadmap import RoadmapKernel
+
+        inflate = np.asarray(self.p.inflate if inflate is None else inflate, np.float64)
+        pts = self._samples(start, goal, rng, self.p.max_samples if samples is None else samples, inflate)
+        if roadmap is None:
+            roadmap = RoadmapKernel(start, goal, step=self.step, origin=self.map.origin, res=self.map.res,
+                                    shape=self.map.grid.shape, safe_los=self.map.safe_cells_warp(self.p.clearance),
+                                    safe_vd=self.map.safe_cells_warp(self.p.vd_clearance),
+                                    vd_points=int(self.p.vd_points or 0))
+        elif not isinstance(roadmap, RoadmapKernel):
+            raise ValueError("build_roadmap: a python roadmap cannot be continued by the kernel method")
+        roadmap.add(pts)
+        self._last_roadmap = roadmap
+        return roadmap.guards_np, roadmap.connectors, len(pts)
 
     def raw_paths(self, guards, conns, start, goal, *, bound: bool = True, method: str = "kernel"):
         """Simple roadmap paths start (guard 0) -> goal (guard 1), polylines (P, 3).
@@ -538,18 +605,20 @@ class TopoPlanner:
         # to pairwise inequivalent representatives (shortest first, at most max_short_paths),
         # and only those are shortened: most of the 300 raw paths are variants of a few
         # classes, and shortening every one was 60 % of a query.
-        reps = []
-        for r in raw:
-            if len(reps) >= self.p.max_short_paths:
-                break
-            if self.first_equivalent(r, reps) < 0:
-                reps.append(r)
+        reps = self.representatives(raw, self.p.max_short_paths)
         kept = []   # [path, length]
         best = math.inf
-        for r in reps:
+        # The loop below stops at the first representative longer than length_ratio x the
+        # best shortened length, which is at most the first one's: only the ones before
+        # that bound are shortened (in one launch).
+        short = self.shorten_many(reps[:1])
+        if short:
+            bound = self.p.length_ratio * path_length(short[0])
+            n = 1 + sum(1 for r in reps[1:] if path_length(r) <= bound)
+            short += self.shorten_many(reps[1:n])
+        for r, s in zip(reps, short):
             if path_length(r) > self.p.length_ratio * best:
                 break  # raw lengths only grow from here; shortening cannot beat the ratio
-            s = self.shorten(r)
             ls = path_length(s)
             if ls > self.p.length_ratio * best:
                 continue
