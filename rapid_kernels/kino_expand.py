@@ -403,10 +403,12 @@ def _vd_pairs(
 
 
 @wp.kernel
-def _bfs26(free: wp.array3d(dtype=wp.uint8), start: wp.vec3i, faces: int, steps: wp.array3d(dtype=wp.int32),
-           queue: wp.array(dtype=wp.int32)):
+def _bfs26(free: wp.array3d(dtype=wp.uint8), start: wp.vec3i, faces: int, stop: int,
+           steps: wp.array3d(dtype=wp.int32), queue: wp.array(dtype=wp.int32)):
     # One thread: breadth-first 26-neighbour (faces != 0: 6-neighbour) step counts from
     # start over free cells (steps filled with -1 by the caller; queue holds every cell once).
+    # stop >= 0: the flat index of a cell at which to end, once it has its count (every
+    # cell nearer than it has its count then).
     nx = free.shape[0]
     ny = free.shape[1]
     nz = free.shape[2]
@@ -433,18 +435,22 @@ def _bfs26(free: wp.array3d(dtype=wp.uint8), start: wp.vec3i, faces: int, steps:
                             steps[a, b, c] = s
                             queue[tail] = (a * ny + b) * nz + c
                             tail = tail + 1
+                            if queue[tail - 1] == stop:
+                                return
 
 
-def bfs_steps(free: np.ndarray, start, *, faces: bool = False) -> np.ndarray:
+def bfs_steps(free: np.ndarray, start, *, faces: bool = False, stop=None) -> np.ndarray:
     """(cx, cy, cz) int32: 26-connected (``faces``: 6-connected) breadth-first step counts
     from cell ``start`` over the True cells of ``free`` (-1: not reached; all -1 when start
-    is not free). One thread on the CPU: the numpy frontier walk it replaced took ~0.3 s a
-    forest goal."""
+    is not free). ``stop``: a cell at which the search ends once it is reached; then only
+    the cells nearer than it are sure to have their counts (enough to walk down from it).
+    One thread on the CPU: the numpy frontier walk it replaced took ~0.3 s a forest goal."""
     free = np.ascontiguousarray(free, np.uint8)
     steps = wp.full(free.shape, -1, dtype=wp.int32, device="cpu")
+    st = -1 if stop is None else int(np.ravel_multi_index(tuple(int(v) for v in stop), free.shape))
     if free[tuple(start)]:
         wp.launch(_bfs26, dim=1, inputs=[wp.array(free, dtype=wp.uint8, device="cpu"), wp.vec3i(*(int(v) for v in start)),
-                                         int(bool(faces))],
+                                         int(bool(faces)), st],
                   outputs=[steps, wp.empty(free.size, dtype=wp.int32, device="cpu")], device="cpu")
     return steps.numpy()
 

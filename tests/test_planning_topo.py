@@ -394,3 +394,29 @@ def test_retracted_samples_find_a_door_uniform_ones_miss():
     import dataclasses
 
     assert TopoParams.from_config(dataclasses.replace(CFG, topo_retract_steps=0), family="office").retract_steps == 0
+
+
+@pytest.mark.parametrize("faces", [True, False])
+def test_bfs_steps_stop_keeps_every_nearer_count(faces):
+    """bfs_steps with a stop cell against the full search (and scipy's taxicab / chessboard
+    reference on an open grid): every cell nearer than the stop cell has its full count."""
+    from scipy import ndimage
+
+    from rapid_kernels.kino_expand import bfs_steps
+
+    rng = np.random.default_rng(4)
+    free = rng.random((30, 24, 12)) > 0.25
+    free[5, 5, 5] = free[25, 18, 9] = True
+    full = bfs_steps(free, (5, 5, 5), faces=faces)
+    stopped = bfs_steps(free, (5, 5, 5), faces=faces, stop=(25, 18, 9))
+    s = full[25, 18, 9]
+    assert s > 0 and stopped[25, 18, 9] == s
+    near = (full >= 0) & (full < s)
+    np.testing.assert_array_equal(stopped[near], full[near])
+    assert (stopped >= 0).sum() < (full >= 0).sum()
+    open_ = np.ones((15, 15, 15), bool)
+    seed = np.ones_like(open_)
+    seed[7, 7, 7] = False
+    metric = "taxicab" if faces else "chessboard"
+    ref = ndimage.distance_transform_cdt(seed, metric=metric)
+    np.testing.assert_array_equal(bfs_steps(open_, (7, 7, 7), faces=faces), ref)

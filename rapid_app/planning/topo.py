@@ -359,7 +359,7 @@ class TopoPlanner:
         s0, g0 = (tuple(int(v) for v in c) for c in idx)
         if not (safe[s0] and safe[g0]):
             return None
-        steps = bfs_steps(safe, g0, faces=True)
+        steps = bfs_steps(safe, g0, faces=True, stop=s0)  # ends at the start's cell: the walk needs no more
         if steps[s0] < 0:
             return None
         n = np.array(safe.shape)
