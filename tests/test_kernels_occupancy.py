@@ -151,14 +151,16 @@ def test_fused_state_equals_integrate_then_state(device):
         b.integrate(depth, cam_pos, cam_q, intr, state_out=wp.zeros(7, dtype=wp.uint8, device=device))
 
 
+@pytest.mark.parametrize("rows", [0, 1])
 @pytest.mark.parametrize("shifts_seq", [
     [[[2, 0, 0], [0, 0, 0]], [[-1, 3, 2], [5, -6, 0]], [[0, 0, 0], [40, 0, -3]]],
     [[[9, 9, 9], [-9, -9, -9]], [[1, -1, 1], [0, 0, 0]]],
 ])
-def test_ring_roll_equals_a_copying_roll(device, shifts_seq):
+def test_ring_roll_equals_a_copying_roll(device, shifts_seq, rows):
     """OccupancyMaps.roll (ring offsets, only entering voxels written) against
     localmap.shift_maps (a copy of every voxel): the same states and, read in logical
-    order, the same log-odds and observed flags, frame after frame."""
+    order, the same log-odds and observed flags, frame after frame; the flag pass a
+    thread a voxel (CUDA's) and a thread a z row (the CPU's), on every device."""
     from scipy.spatial.transform import Rotation
 
     from rapid_kernels.localmap import shift_maps
@@ -168,6 +170,7 @@ def test_ring_roll_equals_a_copying_roll(device, shifts_seq):
     quat = np.tile(Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat(), (B, 1))
     rng = np.random.default_rng(4)
     ring, copy = (OccupancyMaps(shape, res, batch=B, device=device) for _ in range(2))
+    ring.rows = rows
     origin = np.array([[-0.4, -1.6, -1.0], [5.0, -1.6, -1.0]])
     st = [wp.empty(ring.size, dtype=wp.uint8, device=device) for _ in range(2)]
     for shifts in [np.zeros((B, 3), int)] + [np.array(s) for s in shifts_seq]:
