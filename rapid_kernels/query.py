@@ -113,9 +113,11 @@ def _cone_kernel(
     # Out:
     dclear_out: wp.array(dtype=float),
 ):
-    # One thread per (cone, voxel offset within the cone's bounding cube around the apex):
-    # voxel centres inside the cone contribute their ESDF value to an atomic minimum.
-    b, a, c, e = wp.tid()
+    # One thread per (cone, column (a, c) of the cone's bounding cube around the apex): the
+    # minimum ESDF over the column's voxel centres inside the cone, then one atomic minimum
+    # a column, and only where it improves (a thread a voxel with an atomic each serialised
+    # every voxel of a cone on one address).
+    b, a, c = wp.tid()
     nx = dims[0]
     ny = dims[1]
     nz = dims[2]
@@ -124,20 +126,31 @@ def _cone_kernel(
     base = (apex - origins[m]) / res - wp.vec3(0.5, 0.5, 0.5)
     i = int(wp.round(base[0])) + a - reach
     j = int(wp.round(base[1])) + c - reach
-    k = int(wp.round(base[2])) + e - reach
-    if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
+    if i < 0 or j < 0 or i >= nx or j >= ny:
         return
-    x = origins[m] + (wp.vec3(float(i), float(j), float(k)) + wp.vec3(0.5, 0.5, 0.5)) * res
-    r = x - apex
-    dist = wp.length(r)
-    if dist > length:
-        return
+    k0 = int(wp.round(base[2])) - reach
     d = dir_in[b]
     nd = wp.length(d)
-    if nd > 1.0e-6 and dist > 1.0e-6:
-        if wp.dot(r, d) < cos_half * dist * nd:
-            return
-    wp.atomic_min(dclear_out, b, esdf[m * nx * ny * nz + (i * ny + j) * nz + k])
+    best = float(1.0e30)
+    found = bool(False)
+    col = m * nx * ny * nz + (i * ny + j) * nz
+    for e in range(2 * reach + 1):
+        k = k0 + e
+        if k >= 0 and k < nz:
+            x = origins[m] + (wp.vec3(float(i), float(j), float(k)) + wp.vec3(0.5, 0.5, 0.5)) * res
+            r = x - apex
+            dist = wp.length(r)
+            inside = dist <= length
+            if inside and nd > 1.0e-6 and dist > 1.0e-6:
+                if wp.dot(r, d) < cos_half * dist * nd:
+                    inside = False
+            if inside:
+                v = esdf[col + k]
+                if not found or v < best:
+                    best = v
+                found = True
+    if found and best < dclear_out[b]:
+        wp.atomic_min(dclear_out, b, best)
 
 
 class EsdfQuery:
@@ -197,7 +210,7 @@ class EsdfQuery:
             raise ValueError(f"EsdfQuery.cone_clearance: map_index outside [0, {self.batch})")
         out = wp.full(c, float(empty), dtype=float, device=self.device) if out is None else out
         out.fill_(float(empty))
-        wp.launch(_cone_kernel, dim=(c, 2 * reach + 1, 2 * reach + 1, 2 * reach + 1),
+        wp.launch(_cone_kernel, dim=(c, 2 * reach + 1, 2 * reach + 1),
                   inputs=[self._flat(esdf), self._origins(origins), self.res, self.dims,
                           wp.array(ap, dtype=wp.vec3, device=self.device),
                           wp.array(np.asarray(direction, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device),
