@@ -287,15 +287,19 @@ def _combine(
     esdf_out[t] = _signed(o, d_occ_in[t], d_free_in[t], resolution, far, truncation)
 
 
-def check_grid_size(shape, batch: int = 1, *, device: str = "cpu", bytes_per_voxel: int = 40):
-    """Refuse grids that overflow int32 indexing or the device's memory, naming the fix."""
+def check_grid_size(shape, batch: int = 1, *, device: str = "cpu", bytes_per_voxel: int = 40,
+                    index_factor: int = 1):
+    """Refuse grids that overflow int32 indexing or the device's memory, naming the fix.
+    index_factor: indices up to index_factor x the voxel count must fit int32 (2: the
+    wavefront's two key channels, entries channel * total + voxel)."""
     nx, ny, nz = (int(s) for s in shape)
     total = int(batch) * nx * ny * nz
     names = {"batch": int(batch), "nx": nx, "ny": ny, "nz": nz}
-    if total >= 2**31 - 1:
+    if int(index_factor) * total >= 2**31 - 1:
         biggest = max(names, key=names.get)
         raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} has {total} voxels, more than int32 indexing allows "
-                         f"(2^31 - 1); reduce {biggest} (now {names[biggest]})")
+                         f"({'2^31 - 1' if index_factor == 1 else f'(2^31 - 1) / {index_factor}'}); reduce {biggest} "
+                         f"(now {names[biggest]})")
     if str(device).startswith("cuda"):
         free = wp.get_device(device).free_memory if hasattr(wp.get_device(device), "free_memory") else None
         need = total * bytes_per_voxel

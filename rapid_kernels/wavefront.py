@@ -350,30 +350,59 @@ def _wf_lower(
     k = v4[3]
     off = ring_in[b]
     kbase = ch * total
-    key = keys_out[kbase + ring_flat(b, i, j, k, dims, off)]
+    nx = dims[0]
+    ny = dims[1]
+    nz = dims[2]
+    pi = wrap_add(i, off[0], nx)
+    pj = wrap_add(j, off[1], ny)
+    pk = wrap_add(k, off[2], nz)
+    key = keys_out[kbase + ((b * nx + pi) * ny + pj) * nz + pk]
     if key == NOSITE:
         return
     mask = (1 << nb) - 1
     ox = ((key >> (2 * nb)) & mask) - R
     oy = ((key >> nb) & mask) - R
     oz = (key & mask) - R
+    # Neighbours in logical coordinates (a, c, d), stored at (pa, pc, pd) (one wrap an axis,
+    # the row bases hoisted); a candidate no better than the neighbour's key skips the
+    # atomic (most do: on a GPU that spares the contended atomics).
     for dx in range(-1, 2):
-        for dy in range(-1, 2):
-            for dz in range(-1, 2):
-                a = i + dx
+        a = i + dx
+        if a >= 0 and a < nx:
+            pa = pi + dx
+            if pa < 0:
+                pa = pa + nx
+            elif pa >= nx:
+                pa = pa - nx
+            px = ox - dx
+            for dy in range(-1, 2):
                 c = j + dy
-                d = k + dz
-                if _inside(a, c, d, dims):
-                    # The same site seen from the neighbour: offset o - dn.
-                    px = ox - dx
+                if c >= 0 and c < ny:
+                    pc = pj + dy
+                    if pc < 0:
+                        pc = pc + ny
+                    elif pc >= ny:
+                        pc = pc - ny
                     py = oy - dy
-                    pz = oz - dz
-                    d2 = px * px + py * py + pz * pz
-                    if d2 <= cap:
-                        cand = (d2 << (3 * nb)) | ((px + R) << (2 * nb)) | ((py + R) << nb) | (pz + R)
-                        old = wp.atomic_min(keys_out, kbase + ring_flat(b, a, c, d, dims, off), cand)
-                        if cand < old:
-                            _push(kbase + _flat(b, a, c, d, dims), stamp, qmark_out, q_out, cnt_out)
+                    prow = kbase + ((b * nx + pa) * ny + pc) * nz
+                    lrow = kbase + ((b * nx + a) * ny + c) * nz
+                    for dz in range(-1, 2):
+                        d = k + dz
+                        if d >= 0 and d < nz:
+                            # The same site seen from the neighbour: offset o - dn.
+                            pz = oz - dz
+                            d2 = px * px + py * py + pz * pz
+                            if d2 <= cap:
+                                pd = pk + dz
+                                if pd < 0:
+                                    pd = pd + nz
+                                elif pd >= nz:
+                                    pd = pd - nz
+                                cand = (d2 << (3 * nb)) | ((px + R) << (2 * nb)) | ((py + R) << nb) | (pz + R)
+                                if cand < keys_out[prow + pd]:
+                                    old = wp.atomic_min(keys_out, prow + pd, cand)
+                                    if cand < old:
+                                        _push(lrow + d, stamp, qmark_out, q_out, cnt_out)
 
 
 @wp.func
@@ -542,7 +571,7 @@ class WavefrontEsdf:
         if self.R > 31:
             raise ValueError(f"WavefrontEsdf: truncation / resolution = {self.trunc / self.res:g} voxels, at most 31 "
                              f"fit the int32 key; reduce truncation or use IncrementalEsdf")
-        check_grid_size(self.shape, self.batch, device=device, bytes_per_voxel=30)
+        check_grid_size(self.shape, self.batch, device=device, bytes_per_voxel=30, index_factor=2)
         self.nb = int(2 * self.R).bit_length()
         self.cap = int(math.floor((self.trunc / self.res) ** 2 + 1e-6))
         self.self_key = (self.R << (2 * self.nb)) | (self.R << self.nb) | self.R

@@ -116,6 +116,8 @@ def test_wavefront_rejects_bad_input(device):
         WavefrontEsdf((8, 8, 8), 0.1, 4.0, device=device)
     with pytest.raises(ValueError, match="truncation"):
         WavefrontEsdf((8, 8, 8), 0.1, 0.0, device=device)
+    with pytest.raises(ValueError, match=r"int32 indexing allows \(\(2\^31 - 1\) / 2\); reduce batch"):
+        WavefrontEsdf((100, 100, 30), 0.2, 2.0, batch=4096, device=device)  # 2 x 1.2 G key entries
     wf = WavefrontEsdf((8, 8, 8), 0.1, 0.3, device=device)
     with pytest.raises(ValueError, match="expected 512"):
         wf.update(wp.zeros(100, dtype=wp.uint8, device=device))

@@ -333,7 +333,7 @@ def test_batched_roadmap_equals_a_launch_a_sample(family):
 def test_roadmap_kernel_equals_the_python_loop(family, seed):
     """build_roadmap's sample loop as one kernel thread gives the Python loop's guards and
     connectors (positions bit for bit, guard pairs, order), also when a retry adds
-    samples to the roadmap so far; and the topological query gives the same classes."""
+    samples to the roadmap so far."""
     sc, m, start, goal = case(family, seed, 0)
     prm = TopoParams.from_config(CFG, family=family)
     tp = TopoPlanner(m, prm)
