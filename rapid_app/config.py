@@ -484,6 +484,12 @@ def _validate_cross(cfg: Config):
             raise ConfigError(f"scenes.{name}: {s!r}: height must be in [6, 100] m")
     if -1.0 < cfg.generate.spill_gb < 0.0:
         raise ConfigError(f"generate.spill_gb: {cfg.generate.spill_gb!r}: use -1 (a quarter of memory) or a size >= 0")
+    # A fleet's local maps (LocalMapFleet: 100 x 100 x 30 voxels each) share one wavefront
+    # ESDF, whose queue entries index two key channels in int32 (WavefrontEsdf refuses more).
+    voxels = 100 * 100 * 30
+    if 2 * cfg.generate.drones * voxels >= 2**31 - 1:
+        raise ConfigError(f"generate.drones: {cfg.generate.drones}: a fleet's local maps ({voxels} voxels a drone) "
+                          f"would pass int32 indexing; use at most {(2**31 - 2) // (2 * voxels)} drones")
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")

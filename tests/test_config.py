@@ -59,6 +59,7 @@ def test_spec_table_values():
     ("scenes.scale=[1.5, 0.7]", ["scenes.scale", "min > max"]),
     ("device=gpu", ["device", "gpu", "cuda:N"]),
     ("sensor.depth_mode=lidar", ["sensor.depth_mode", "lidar", "sgm"]),
+    ("generate.drones=4096", ["generate.drones", "4096", "int32", "at most 3579"]),
 ])
 def test_bad_values_name_key_value_and_range(override, words):
     with pytest.raises(ConfigError) as e:
