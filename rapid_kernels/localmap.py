@@ -84,6 +84,18 @@ def _bev_kernel(
     bev_out[(b * dims[0] + i) * dims[1] + j] = m
 
 
+@wp.func
+def grow_box(box_out: wp.array2d(dtype=wp.int32), b: int, i: int, j: int, kmin: int, kmax: int):
+    """Grow map b's change box [min i, min j, min k, max i, max j, max k] by the changed
+    z range [kmin, kmax] of row (i, j) (atomics: one set a changed row)."""
+    wp.atomic_min(box_out, b, 0, i)
+    wp.atomic_min(box_out, b, 1, j)
+    wp.atomic_min(box_out, b, 2, kmin)
+    wp.atomic_max(box_out, b, 3, i)
+    wp.atomic_max(box_out, b, 4, j)
+    wp.atomic_max(box_out, b, 5, kmax)
+
+
 @wp.kernel
 def _diff_box(
     dims: wp.vec3i,
@@ -109,12 +121,7 @@ def _diff_box(
             kmin = wp.min(kmin, k)
             kmax = k
     if kmax >= 0:
-        wp.atomic_min(box_out, b, 0, i)
-        wp.atomic_min(box_out, b, 1, j)
-        wp.atomic_min(box_out, b, 2, kmin)
-        wp.atomic_max(box_out, b, 3, i)
-        wp.atomic_max(box_out, b, 4, j)
-        wp.atomic_max(box_out, b, 5, kmax)
+        grow_box(box_out, b, i, j, kmin, kmax)
 
 
 @wp.kernel

@@ -40,6 +40,7 @@ import warp as wp
 
 from .esdf import _is_occ, check_grid_size
 from .indexing import Grid, by_rows, entering, make_grid, ring_flat, ring_row, roll_offsets, row_of, voxel_of, wrap_add
+from .localmap import grow_box
 
 wp.set_module_options({"enable_backward": False})
 
@@ -151,12 +152,7 @@ def _wf_diff_box(
             kmin = wp.min(kmin, k)
             kmax = k
     if kmax >= 0:
-        wp.atomic_min(box_out, b, 0, i)
-        wp.atomic_min(box_out, b, 1, j)
-        wp.atomic_min(box_out, b, 2, kmin)
-        wp.atomic_max(box_out, b, 3, i)
-        wp.atomic_max(box_out, b, 4, j)
-        wp.atomic_max(box_out, b, 5, kmax)
+        grow_box(box_out, b, i, j, kmin, kmax)
 
 
 @wp.kernel
