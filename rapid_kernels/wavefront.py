@@ -9,8 +9,10 @@ voxels, the depth inside obstacles) as one int32 key::
 
 with d2 the squared distance in voxels and (ox, oy, oz) the offset to the site, |o| <= R
 = ceil(T / res). Keys order by distance first, so ``atomic_min`` keeps the nearest site,
-and ties break the same way whatever the thread order. Relative offsets make a rolled
-map's keys valid after a plain shift. Only sites within the truncation T are kept
+and ties break the same way whatever the thread order. Relative offsets keep a rolled
+map's keys valid: keys and previous states are ring buffers (rapid_kernels.indexing), so
+a roll moves the map's ring offset and rewrites only the voxels that enter and the keys
+within R of a face whose site left. Only sites within the truncation T are kept
 (d2 <= (T / res)^2); voxels with none read +-T.
 
 An update works on what changed since the last one (the state diff, bounded per map by a
