@@ -2,7 +2,8 @@
 
 Per drone a 20 x 20 x 6 m grid at 0.2 m (100 x 100 x 30) centred on the drone. Each
 update: (1) when the drone has moved more than a voxel from the map centre, the map rolls
-by whole voxels so the drone is central again (shifted-in voxels UNKNOWN); (2) the depth
+by whole voxels so the drone is central again (shifted-in voxels UNKNOWN; the maps are
+ring buffers, so a roll writes only the voxels that enter, see OccupancyMaps.roll); (2) the depth
 frame is integrated (free along rays, occupied at returns); (3) the truncated ESDF
 ([-2, 2] m) is brought up to date by one of three methods (``esdf_method``):
 
