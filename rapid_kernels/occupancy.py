@@ -330,6 +330,7 @@ class OccupancyMaps:
         self.grid = make_grid(self.shape, self.batch)
         self.ring_offsets = np.zeros((self.batch, 3), np.int32)
         self.ring = wp.zeros(self.batch, dtype=wp.vec3i, device=device)
+        self._shift = wp.zeros(self.batch, dtype=wp.vec3i, device=device)  # the last roll (no allocation a roll)
         self._ringed = 0  # 1 once any map has rolled
         self.rows = by_rows(device)
 
@@ -347,11 +348,12 @@ class OccupancyMaps:
         if not s.any():
             return
         self.ring_offsets = roll_offsets(self.ring_offsets, s, self.shape)
-        self.ring.assign(wp.array(self.ring_offsets, dtype=wp.vec3i, device=self.device))
+        self.ring.assign(self.ring_offsets)
+        self._shift.assign(s.astype(np.int32))
         self._ringed = 1
         nx, ny, _ = self.shape
         wp.launch(_ring_reset, dim=self.batch * nx * ny,
-                  inputs=[self.grid, wp.array(s.astype(np.int32), dtype=wp.vec3i, device=self.device), self.ring],
+                  inputs=[self.grid, self._shift, self.ring],
                   outputs=[self.logodds, self.observed], device=self.device)
 
     def set_origins(self, origins):

@@ -601,6 +601,7 @@ class WavefrontEsdf:
         self._box_init = np.tile(np.array([1 << 30] * 3 + [-1] * 3, np.int32), (self.batch, 1))
         self.ring_offsets = np.zeros((self.batch, 3), np.int32)
         self.ring = wp.zeros(self.batch, dtype=wp.vec3i, device=dev)
+        self._shift = wp.zeros(self.batch, dtype=wp.vec3i, device=dev)  # the last roll (no allocation a roll)
         self.stamp = 0
         self.u = 0
         self.initialised = False
@@ -668,11 +669,12 @@ class WavefrontEsdf:
             return 0
         dev = self.device
         self.ring_offsets = roll_offsets(self.ring_offsets, s, self.shape)
-        self.ring.assign(wp.array(self.ring_offsets, dtype=wp.vec3i, device=dev))
+        self.ring.assign(self.ring_offsets)
+        self._shift.assign(s.astype(np.int32))
         nx, ny, _ = self.shape
         wp.launch(_wf_ring_roll, dim=self.batch * nx * ny,
                   inputs=[self.grid, int(self.unknown_occupied), self.R, self.nb, self.self_key, self.u,
-                          wp.array(s.astype(np.int32), dtype=wp.vec3i, device=dev), self.ring],
+                          self._shift, self.ring],
                   outputs=[self.keys, self.prev, self.nbmark, self.q[1], self.ccnt], device=dev)
         return int(moved.sum())
 
