@@ -113,6 +113,7 @@ planner:
   kino_geodesic_heuristic: true
   kino_heuristic_weight: 5.0
   kino_goal_tolerance: 0.3
+  kino_yaw_rate_max: 3.0
   kino_shot_radius: 10.0
   guide_tube: 2.0
   lambda_obs: [0.5, 2.0]

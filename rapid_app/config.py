@@ -140,6 +140,9 @@ class PlannerConfig:
                                        doc="raise the heuristic's time bound by a coarse obstacle-aware path length")
     kino_heuristic_weight: float = _f(5.0, range=(1.0, 20.0), doc="weighted A* factor (1: admissible A*; Fast-Planner uses 5)")
     kino_goal_tolerance: float = _f(0.3, range=(0.0, 10.0), doc="epsilon_goal of Algorithm 1 (m)")
+    kino_yaw_rate_max: float = _f(3.0, range=(0.1, 1e6),
+                                  doc="largest turn rate of the heading along the search's primitives and shot (rad/s; "
+                                      "the gate's omega_max less a margin for the roll and pitch rates; 1e6: none)")
     kino_shot_radius: float = _f(10.0, range=(0.0, 1000.0), doc="try the analytic shot within this distance (m)")
     guide_tube: float = _f(2.0, range=(0.1, 100.0), doc="max distance of the search from a guide path (m)")
     lambda_obs: list = _f([0.5, 2.0], pair=(0.0, 100.0), doc="obstacle weight U(min, max) per episode (7.2.2)")

@@ -31,7 +31,7 @@ wp.set_module_options({"enable_backward": False})
 f64 = wp.float64
 
 # out_flags bits
-V_OK = 1       # |v'| <= v_max
+V_OK = 1       # |v'| <= v_max and the heading's turn rate within its limit (_yaw_rate_ok)
 SAFE = 2       # every sample in a safe lattice cell
 IN_TUBE = 4    # within guide_tube of the guide window (always set without a guide)
 REACH = 8      # the geodesic steps reach the end point's coarse cell (always set without)
@@ -180,6 +180,43 @@ def _child_motion(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64):
 
 
 @wp.func
+def _yaw_rate_ok(v: wp.vec3d, u: wp.vec3d, t: wp.float64, hsm: wp.float64, wlim: wp.float64) -> bool:
+    """The heading's turn rate along the primitive (input u for t s from velocity v) within
+    wlim rad/s, as the feasibility gate defines it (rapid_kernels.feasibility.body_rate):
+    the heading follows the horizontal velocity where |v_xy| >= hsm and is held below.
+    psi_dot = (v x u)_z / |v_xy(t)|^2 and the numerator is constant (v' = u), so the largest
+    rate is at the smallest |v_xy(t)|^2 >= hsm^2 on [0, t]: exact, by the quadratic's
+    minimum. The gate's body rate is mostly this yaw rate where fitted kinodynamic paths
+    fail it (office and maze corners at 1-3 m/s)."""
+    cr = wp.abs(v[0] * u[1] - v[1] * u[0])
+    if cr == f64(0.0):
+        return True
+    a0 = v[0] * v[0] + v[1] * v[1]
+    ex = v[0] + u[0] * t
+    ey = v[1] + u[1] * t
+    a1 = ex * ex + ey * ey
+    h2 = hsm * hsm
+    if wp.max(a0, a1) < h2:
+        return True  # heading held all along
+    uu = u[0] * u[0] + u[1] * u[1]
+    s = wp.clamp(-(v[0] * u[0] + v[1] * u[1]) / uu, f64(0.0), t)
+    qx = v[0] + u[0] * s
+    qy = v[1] + u[1] * s
+    m = wp.max(qx * qx + qy * qy, h2)
+    return cr <= wlim * m * f64(1.0 + 1e-9)
+
+
+@wp.func
+def _shot_yaw_ok(vel: wp.vec3d, acc: wp.vec3d, hsm: wp.float64, wlim: wp.float64) -> bool:
+    """The heading's turn rate (vel x acc)_z / |vel_xy|^2 within wlim at one sample of a
+    shot (held heading below |vel_xy| = hsm)."""
+    vxy2 = vel[0] * vel[0] + vel[1] * vel[1]
+    if vxy2 < hsm * hsm or vxy2 == f64(0.0):
+        return True
+    return wp.abs(vel[0] * acc[1] - vel[1] * acc[0]) <= wlim * vxy2 * f64(1.0 + 1e-9)
+
+
+@wp.func
 def _key_cell(p1: wp.vec3d, key_origin: wp.vec3d, kres: wp.float64) -> wp.vec3i:
     """Closed-set cell of p1 (cells of kres m from key_origin)."""
     return wp.vec3i(int(wp.floor((p1[0] - key_origin[0]) / kres)), int(wp.floor((p1[1] - key_origin[1]) / kres)),
@@ -227,7 +264,7 @@ def _geo_bound(p1: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, 
 @wp.func
 def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
            v_max: wp.float64, kres: wp.float64, tube: wp.float64, cm: wp.float64, goal: wp.vec3d, rho: wp.float64,
-           key_origin: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8),
+           hsm: wp.float64, wlim: wp.float64, key_origin: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8),
            gi0: int, gi1: int, use_guide: bool, guide_pts: wp.array(dtype=wp.vec3d),
            guide_s: wp.array(dtype=wp.float64), use_geo: int, coarse: int, geo: wp.array4d(dtype=wp.int32), b: int):
     """One child of node (p, v) by primitive (u, tau = t): (p', v', closed-set key cell,
@@ -235,7 +272,7 @@ def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(
     [gi0, gi1) are its window; geo[b] the search's geodesic steps."""
     p1, v1 = _child_motion(p, v, u, t)
     flags = int(0)
-    if wp.length(v1) <= v_max * f64(1.0 + 1e-9):
+    if wp.length(v1) <= v_max * f64(1.0 + 1e-9) and _yaw_rate_ok(v, u, t, hsm, wlim):
         flags = flags | V_OK
     key = _key_cell(p1, key_origin, kres)
     if _motion_safe(p, v, u, t, frac, origin, res, grid, safe):
@@ -261,7 +298,7 @@ def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(
 @wp.kernel
 def _expand(
     node: wp.array(dtype=wp.float64),  # p (3), v (3), v_max, key resolution, guide tube, geo coarse cell m,
-    # goal (3), lambda_time
+    # goal (3), lambda_time, heading speed min, yaw rate limit
     window: wp.array(dtype=wp.int32),  # guide window [i0, i1) of the dense points, use_guide, use_geo, coarse
     U: wp.array(dtype=wp.vec3d),
     tau: wp.array(dtype=wp.float64),
@@ -288,7 +325,7 @@ def _expand(
     v = wp.vec3d(node[3], node[4], node[5])
     goal = wp.vec3d(node[10], node[11], node[12])
     p1, v1, key, s1, lb, h, flags = _child(p, v, U[c], tau[c], frac, node[6], node[7], node[8], node[9], goal,
-                                           node[13], key_origin, origin, res, grid, safe, window[0], window[1],
+                                           node[13], node[14], node[15], key_origin, origin, res, grid, safe, window[0], window[1],
                                            window[2] != 0, guide_pts, guide_s, window[3], window[4], geo, 0)
     out_p[c] = p1
     out_v[c] = v1
@@ -497,14 +534,16 @@ class Expander:
     U (C, 3) m/s^2, tau (C,) s, sample fractions frac (K,); the map's origin (3,) m, res m,
     value grid shape and safe cells (nx-1, ny-1, nz-1) at d_min (bool numpy, or a uint8
     Warp array on the CPU, used in place); the closed set's
-    key resolution m, v_max m/s and guide tube m. ``set_search(guide, geo)`` per search
+    key resolution m, v_max m/s, guide tube m, and the heading's speed floor m/s and turn
+    rate limit rad/s (_yaw_rate_ok; inf: none). ``set_search(guide, geo)`` per search
     (guide: (dense points (G, 3), arc length (G,)) or None; geo: (steps int32, coarse
     cell m) or None), then ``expand(p, v, window)`` per node -> (flags (C,), key cells
     (C, 3), p' (C, 3), v' (C, 3), guide progress (C,), length bound (C,), unweighted
     heuristic (C,)): host views, valid until the next call."""
 
     def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, key_res: float, v_max: float,
-                 tube: float, device: str = "cpu"):
+                 tube: float, heading_speed_min: float = 0.5, yaw_rate_max: float = float("inf"),
+                 device: str = "cpu"):
         if not str(device).startswith("cpu"):
             # The search fills the node buffers through host views, which only CPU arrays share.
             raise ValueError(f"Expander: device {device!r}: the kinodynamic search's kernel runs on the CPU only")
@@ -518,7 +557,8 @@ class Expander:
         self.grid = wp.vec3i(*(int(x) for x in shape))
         self.safe = safe if isinstance(safe, wp.array) else \
             wp.array(np.ascontiguousarray(safe, np.uint8), dtype=wp.uint8, device=device)
-        self.node = wp.zeros(14, dtype=wp.float64, device=device)
+        self.node = wp.array(np.r_[np.zeros(14), heading_speed_min, min(yaw_rate_max, 1e300)], dtype=wp.float64,
+                             device=device)
         self.win = wp.zeros(5, dtype=wp.int32, device=device)
         self.out = (wp.zeros(C, dtype=wp.vec3d, device=device), wp.zeros(C, dtype=wp.vec3d, device=device),
                     wp.zeros(C, dtype=wp.vec3i, device=device), wp.zeros(C, dtype=wp.float64, device=device),
@@ -534,10 +574,13 @@ class Expander:
         self._geo_key = None
         self._cmd = None
 
-    def set_search(self, guide, geo, goal, rho: float):
-        """goal (3,) m and lambda_time rho of the heuristic; guide and geo as the class says."""
+    def set_search(self, guide, geo, goal, rho: float, yaw_rate_max: float | None = None):
+        """goal (3,) m and lambda_time rho of the heuristic; guide and geo as the class says;
+        yaw_rate_max rad/s (inf: none) for this search, else the constructor's."""
         self.node_np[10:13] = np.asarray(goal, np.float64).reshape(3)
         self.node_np[13] = float(rho)
+        if yaw_rate_max is not None:
+            self.node_np[15] = min(float(yaw_rate_max), 1e300)
         if guide is None:
             gp, gs, use_g = self._empty3, self._empty1, 0
         else:

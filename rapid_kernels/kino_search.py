@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .kino_expand import _cell, _child_motion, _geo_bound, _guide_near, _key_cell, _motion_safe, _piece, heuristic_at
+from .kino_expand import (_cell, _child_motion, _geo_bound, _guide_near, _key_cell, _motion_safe, _piece,
+                          _shot_yaw_ok, _yaw_rate_ok, heuristic_at)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -249,7 +250,8 @@ def _search(
     res: wp.float64,
     grid: wp.vec3i,
     safe: wp.array3d(dtype=wp.uint8),
-    prm: wp.array(dtype=wp.float64),      # v_max, a_max, rho, key res, weight, goal tol, shot radius, tube, ahead
+    prm: wp.array(dtype=wp.float64),      # v_max, a_max, rho, key res, weight, goal tol, shot radius, tube, ahead,
+    # heading speed min, yaw rate limit
     iprm: wp.array(dtype=wp.int32),       # max expansions, shot_every, cap, hash mask
     # work and out
     node_p: wp.array(dtype=wp.vec3d),
@@ -276,6 +278,8 @@ def _search(
     shot_radius = prm[6]
     tube = prm[7]
     ahead = prm[8]
+    hsm = prm[9]
+    wlim = prm[10]
     max_exp = int(iprm[0])
     shot_every = int(iprm[1])
     cap = int(iprm[2])
@@ -357,6 +361,9 @@ def _search(
                         if wp.length(vel) > v_max * f64(1.0 + 1e-9):
                             ok = False
                             break
+                        if not _shot_yaw_ok(vel, f64(2.0) * c2 + f64(6.0) * c3 * t, hsm, wlim):
+                            ok = False
+                            break
                     if not ok:
                         continue
                     for k in range(ns):
@@ -428,7 +435,7 @@ def _search(
             # the tests before it (the Python search's order: speed, closed, safe, tube,
             # reach, cost), so rejected children cost little.
             p1, v1 = _child_motion(p, v, U[c], tau[c])
-            if not (wp.length(v1) <= v_max * f64(1.0 + 1e-9)):
+            if not (wp.length(v1) <= v_max * f64(1.0 + 1e-9)) or not _yaw_rate_ok(v, U[c], tau[c], hsm, wlim):
                 continue
             kc = _cell_key(_key_cell(p1, origin, kres))
             sc = _slot(hkeys, hb, mask, kc)
@@ -480,7 +487,8 @@ class SearchKernel:
     (C, 3) m/s^2, tau (C,) s, frac (K,) sample fractions, the map's origin (3,) m, res m,
     value grid shape and safe cells (a uint8 Warp array on the CPU), the search
     parameters ``prm`` (v_max, a_max, lambda_time, key resolution, heuristic weight,
-    goal tolerance, shot radius, guide tube, guide look-ahead) and ``iprm`` (max
+    goal tolerance, shot radius, guide tube, guide look-ahead, heading speed floor, yaw
+    rate limit: kino_expand._yaw_rate_ok, a large number for none) and ``iprm`` (max
     expansions, shot_every). ``cap``: nodes a search may hold before it stops with POOL."""
 
     def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, prm, iprm, cap: int):

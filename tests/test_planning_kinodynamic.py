@@ -2,6 +2,7 @@
 sampling) and the limits; the heuristic is a lower bound; failures are results."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -174,7 +175,8 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
     ex = a._expander(guide, goal)
     rng = np.random.default_rng(2)
     lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
-    checked = 0
+    checked = yaw_cut = 0
+    assert math.isfinite(P.yaw_rate_max)
     for _ in range(60):
         p = rng.uniform(lo, hi)
         v = rng.normal(0, 3, 3)
@@ -186,7 +188,17 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
         p_ref = p + v * tau[:, None] + 0.5 * U * tau[:, None] ** 2
         np.testing.assert_allclose(v1, v_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(p1, p_ref, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(flags & V_OK != 0, np.linalg.norm(v_ref, axis=1) <= P.v_max * (1 + 1e-9))
+        # The heading's turn rate at 4001 samples a primitive (held below heading_speed_min);
+        # children within 0.1% of the limit may take either answer (the samples miss the peak).
+        ts = tau[:, None] * np.linspace(0.0, 1.0, 4001)[None]
+        vx, vy = v[0] + U[:, :1] * ts, v[1] + U[:, 1:2] * ts
+        vxy2 = vx ** 2 + vy ** 2
+        rate = np.where(vxy2 >= P.heading_speed_min ** 2,
+                        np.abs(vx * U[:, 1:2] - vy * U[:, :1]) / np.maximum(vxy2, 1e-300), 0.0).max(1)
+        clear = np.abs(rate - P.yaw_rate_max) > 1e-3 * P.yaw_rate_max
+        want = (np.linalg.norm(v_ref, axis=1) <= P.v_max * (1 + 1e-9)) & (rate <= P.yaw_rate_max)
+        np.testing.assert_array_equal((flags & V_OK != 0)[clear], want[clear])
+        yaw_cut += int((~(rate <= P.yaw_rate_max) & (np.linalg.norm(v_ref, axis=1) <= P.v_max))[clear].sum())
         np.testing.assert_array_equal(k3, np.floor((p_ref - m.origin) / P.resolution).astype(np.int64))
         s = (tau[:, None] * a.frac[None])[..., None]
         pts = p + v * s + 0.5 * U[:, None, :] * s ** 2
@@ -202,6 +214,7 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
                                    rtol=1e-9)
         checked += int(safe.sum())
     assert checked > 0  # some children were safe (the test saw both outcomes)
+    assert yaw_cut > 0  # and some were cut by the heading's turn rate alone
 
 
 def test_shot_tube_test_equals_the_dense_distance_reference():
@@ -316,3 +329,35 @@ def test_search_kernel_failures_and_pool_overflow_match_python():
     _same_result(KinodynamicAstar(mm, P, method="python").search([5, 24, 3], [25, 24, 3]), b)
     with pytest.raises(ValueError, match="method"):
         KinodynamicAstar(mm, P, method="numba")
+
+
+@pytest.mark.parametrize("family,seed,pair", [("office", 1, 0), ("maze", 1, 1), ("maze", 2, 0)])
+def test_paths_keep_the_heading_turn_rate(family, seed, pair):
+    """A path found under yaw_rate_max turns the heading (along the horizontal velocity,
+    held below heading_speed_min) no faster than that, at fine samples of every primitive
+    and of the shot (checked at its samples ~res/2 apart: 2% slack between them); without
+    the limit the same query turns faster (the limit binds)."""
+    _, m, start, goal = case(family, seed, pair)
+    rates = {}
+    for wl in (P.yaw_rate_max, math.inf):
+        r = KinodynamicAstar(m, dataclasses.replace(P, yaw_rate_max=wl)).search(start, goal)
+        assert r.ok and not r.yaw_relaxed, r.reason
+        p, v, a = r.state_at(np.linspace(0.0, r.duration, 20001))
+        vxy2 = v[:, 0] ** 2 + v[:, 1] ** 2
+        rate = np.where(vxy2 >= P.heading_speed_min ** 2,
+                        np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(vxy2, 1e-300), 0.0)
+        rates[wl] = rate.max()
+    assert rates[P.yaw_rate_max] <= 1.02 * P.yaw_rate_max
+    assert rates[math.inf] > 1.02 * P.yaw_rate_max
+
+
+def test_search_that_fails_under_the_heading_limit_runs_again_without_it():
+    """A limit this query's paths cannot meet (0.05 rad/s: turns only below
+    heading_speed_min) fails the first search; the second, unlimited, finds the same path
+    as a search without the limit, and the result says so."""
+    _, m, start, goal = case("maze", 2, 1)
+    r = KinodynamicAstar(m, dataclasses.replace(P, yaw_rate_max=0.05)).search(start, goal)
+    free = KinodynamicAstar(m, dataclasses.replace(P, yaw_rate_max=math.inf)).search(start, goal)
+    assert r.ok and r.yaw_relaxed and free.ok and not free.yaw_relaxed
+    np.testing.assert_array_equal(r.coef, free.coef)
+    assert r.expansions > free.expansions

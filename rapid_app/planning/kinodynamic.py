@@ -9,7 +9,11 @@ for tau seconds: p' = p + v tau + u tau^2 / 2, v' = v + u tau.
 * Limits: |v'| <= v_max at the primitive's end (velocity is linear in t, so its norm is
   largest at an end: the whole primitive obeys eq. 5); clearance d >= d_min (eq. 4)
   at samples no more than res/2 apart along the primitive, tested by lattice cell
-  (EsdfMap.safe_cells: all 8 corners >= d_min, hence the trilinear field too).
+  (EsdfMap.safe_cells: all 8 corners >= d_min, hence the trilinear field too). The
+  heading, which follows the horizontal velocity above ``heading_speed_min`` as the
+  feasibility gate's body rate assumes, turns at most ``yaw_rate_max`` rad/s along every
+  primitive (exact: kino_expand._yaw_rate_ok) and at the shot's samples; a search that
+  fails under that limit runs once more without it (``search``).
 * Cost (eq. 1 with acceleration as the input, as Fast-Planner's search does):
   g = sum over primitives of (|u|^2 + lambda_time) tau = int |a|^2 dt + lambda_time t_f.
 * Heuristic: the exact optimum of a relaxation. Reaching p_goal from (p, v) with any
@@ -83,6 +87,8 @@ class KinoParams:
     guide_tube: float = 2.0
     geodesic: bool = True
     shot_every: int = 4
+    heading_speed_min: float = 0.5
+    yaw_rate_max: float = math.inf
 
     @staticmethod
     def from_config(p: PlannerConfig, *, v_max: float | None = None) -> "KinoParams":
@@ -91,7 +97,8 @@ class KinoParams:
                           durations=tuple(p.kino_durations), acc_levels=p.kino_acc_levels,
                           max_expansions=p.kino_max_expansions, heuristic_weight=p.kino_heuristic_weight,
                           goal_tolerance=p.kino_goal_tolerance, shot_radius=p.kino_shot_radius,
-                          guide_tube=p.guide_tube, geodesic=p.kino_geodesic_heuristic)
+                          guide_tube=p.guide_tube, geodesic=p.kino_geodesic_heuristic,
+                          heading_speed_min=p.heading_speed_min, yaw_rate_max=p.kino_yaw_rate_max)
 
 
 @dataclass
@@ -110,6 +117,7 @@ class KinoResult:
     time_s: float = 0.0
     node_g: np.ndarray = field(default_factory=lambda: np.zeros(0))   # g at each piece start
     node_h: np.ndarray = field(default_factory=lambda: np.zeros(0))   # h (unweighted) there
+    yaw_relaxed: bool = False  # found (or failed) by the second search, without the heading limit
 
     @property
     def ok(self) -> bool:
@@ -202,6 +210,17 @@ def _shot_cost(coef, T, rho):
     return float(4 * (c2 @ c2) * T + 12 * (c2 @ c3) * T ** 2 + 12 * (c3 @ c3) * T ** 3 + rho * T)
 
 
+def _shot_yaw_ok(vel, acc, hsm: float, wlim: float) -> bool:
+    """The heading's turn rate (vel x acc)_z / |vel_xy|^2 within wlim at every sample (T, 3)
+    where |vel_xy| >= hsm (kino_expand._shot_yaw_ok)."""
+    if not math.isfinite(wlim):
+        return True
+    vxy2 = vel[:, 0] ** 2 + vel[:, 1] ** 2
+    on = (vxy2 >= hsm * hsm) & (vxy2 > 0)
+    cr = np.abs(vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0])
+    return bool(np.all(~on | (cr <= wlim * vxy2 * (1 + 1e-9))))
+
+
 def _seg_dist(points, poly):
     """Distance (M,) of points (M, 3) to the polyline (K, 3)."""
     a, b = poly[:-1], poly[1:]
@@ -275,6 +294,7 @@ class KinodynamicAstar:
         self.map = esdf
         self.p = params or KinoParams()
         P = self.p
+        self._wlim = float(P.yaw_rate_max)  # this search's heading limit (search() sets it)
         L = int(P.acc_levels)
         lv = np.arange(-L, L + 1) / L * P.a_max
         U = np.stack(np.meshgrid(lv, lv, lv, indexing="ij"), -1).reshape(-1, 3)
@@ -321,6 +341,8 @@ class KinodynamicAstar:
             vel = c[1] + 2 * c[2] * t + 3 * c[3] * t ** 2
             if np.linalg.norm(vel, axis=1).max() > P.v_max * (1 + 1e-9):
                 continue
+            if not _shot_yaw_ok(vel, 2 * c[2] + 6 * c[3] * t, P.heading_speed_min, self._wlim):
+                continue
             pts = p + c[1] * t + c[2] * t ** 2 + c[3] * t ** 3
             if not self._safe(pts).all():
                 continue
@@ -358,8 +380,10 @@ class KinodynamicAstar:
             P = self.p
             self._ex = Expander(self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
                                 self.map.safe_cells_warp(P.d_min), key_res=P.resolution, v_max=P.v_max,
-                                tube=P.guide_tube)
-        self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo, goal, self.p.lambda_time)
+                                tube=P.guide_tube, heading_speed_min=P.heading_speed_min,
+                                yaw_rate_max=P.yaw_rate_max)
+        self._ex.set_search(None if guide is None else (guide.pts, guide.s), self._geo, goal, self.p.lambda_time,
+                            self._wlim)
         return self._ex
 
     def _search_kernel(self, start, goal, v0, guide, s0, h0, t_begin, fail):
@@ -377,8 +401,9 @@ class KinodynamicAstar:
                 self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
                 self.map.safe_cells_warp(P.d_min),
                 prm=[P.v_max, P.a_max, P.lambda_time, P.resolution, P.heuristic_weight, P.goal_tolerance,
-                     P.shot_radius, P.guide_tube, ahead],
+                     P.shot_radius, P.guide_tube, ahead, P.heading_speed_min, min(P.yaw_rate_max, 1e300)],
                 iprm=[P.max_expansions, P.shot_every], cap=min(P.max_expansions * C + 1, int(self.pool_cap)))
+        self._sk.prm.numpy()[10] = min(self._wlim, 1e300)  # CPU: a view of the parameters
         geo = self._geo
         coarse = int(round(geo[1] / self.map.res)) if geo is not None else 1
         out = self._sk.run([start], [v0], [goal], [h0], [s0], [None if guide is None else (guide.pts, guide.s)],
@@ -408,7 +433,24 @@ class KinodynamicAstar:
     # ---- search ---------------------------------------------------------------------------
     def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None, method: str | None = None) -> KinoResult:
         """start, goal (3,) m; v0 (3,) m/s; guide (K, 3) m polyline or None; method: this
-        search's "kernel" or "python" (default: the planner's)."""
+        search's "kernel" or "python" (default: the planner's).
+
+        With a finite ``yaw_rate_max`` a search that finds no path (NO_PATH, BUDGET) runs
+        again without the heading limit (``KinoResult.yaw_relaxed``): the limit makes the
+        B-spline's first attempt meet the gate's body rate more often, but with two
+        acceleration levels a half axis some tight classes cannot turn within it at all."""
+        self._wlim = float(self.p.yaw_rate_max)
+        r = self._search(start, goal, v0, guide, method)
+        if r.status in (KinoStatus.NO_PATH, KinoStatus.BUDGET) and math.isfinite(self._wlim):
+            t_first, exp_first = r.time_s, r.expansions
+            self._wlim = math.inf
+            r = self._search(start, goal, v0, guide, method)
+            r.yaw_relaxed = True
+            r.time_s += t_first
+            r.expansions += exp_first
+        return r
+
+    def _search(self, start, goal, v0, guide, method) -> KinoResult:
         method = self.method if method is None else method
         if method not in self.METHODS:
             raise ValueError(f"KinodynamicAstar.search: method {method!r} is not one of {self.METHODS}")
