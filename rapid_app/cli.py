@@ -262,9 +262,10 @@ def cmd_bench(args) -> int:
     cfg = load_config(args.config, args.overrides)
     device = _device(args, cfg)
     rows = run_benchmarks(names, device, repeats=args.repeats, warmup=args.warmup, quick=args.quick,
-                          sizes=args.size, peer=not args.no_peer)
+                          sizes=args.size, peer=not args.no_peer, config_path=args.config, overrides=args.overrides)
     if args.format == "json":
-        print(json.dumps({"device": device, "device_name": _device_name(device), "results": rows}, indent=1))
+        print(json.dumps({"device": device, "device_name": _device_name(device), "config": args.config,
+                          "overrides": list(args.overrides), "results": rows}, indent=1))
     else:
         print(f"device: {device} ({_device_name(device)})")
         print(format_table(rows))

@@ -155,6 +155,9 @@ class PlannerConfig:
                                                      "in an iteration (the gate judges the result)")
     opt_retries: int = _f(3, range=(0, 20), doc="Algorithm 4 line 26 retries")
     opt_retry_factor: float = _f(0.85, range=(0.1, 0.99), doc="v_max factor per retry")
+    opt_retime_steps: int = _f(3, range=(0, 20),
+                               doc="before re-optimising, the optimised spline slowed by 1 / opt_retry_factor up "
+                                   "to this many times (time reallocation, no new optimisation)")
     gate_samples_per_span: int = _f(10, range=(1, 1000), doc="feasibility samples per knot span")
     topo_k_easy: int = _f(5, range=(1, 50), doc="topological classes K per query, easy families (7.1.1: 3-5)")
     topo_k_medium: int = _f(8, range=(1, 50), doc="K, medium families (7.1.1: 5-8)")

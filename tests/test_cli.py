@@ -104,6 +104,22 @@ def test_bench_json_reports_device_sizes_median_and_ratio():
     assert r.returncode == 0 and "voxelize" in r.stdout and "500x500x75" in r.stdout
 
 
+def test_bench_global_plan_applies_the_set_overrides():
+    """--set reaches the config-driven benchmarks: one class a query when every difficulty's
+    K is 1 (the packaged default gives warehouse queries 3-4); the JSON records it."""
+    args = ("bench", "global-plan", "--size", "warehouse", "--repeats", "1", "--warmup", "0", "--format", "json",
+            "--device", "cpu")
+    over = [x for k in ("easy", "medium", "hard") for x in ("--set", f"planner.topo_k_{k}=1")]
+    r = run(*args, *over)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["overrides"] == [f"planner.topo_k_{k}=1" for k in ("easy", "medium", "hard")]
+    assert res["results"][0]["details"]["classes per query"] == 1.0
+    r = run(*args)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["results"][0]["details"]["classes per query"] > 1.0
+
+
 def test_bench_mapping_group_runs_and_skips_heavy_sizes_on_cpu():
     r = run("bench", "mapping", "--quick", "--repeats", "1", "--warmup", "0", "--no-peer", "--format", "json",
             "--device", "cpu")

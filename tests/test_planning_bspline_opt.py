@@ -8,7 +8,8 @@ import pytest
 
 from planning_cases import case
 from rapid_app.config import PlannerConfig
-from rapid_app.planning.bspline_opt import OptParams, cost_and_grad, end_control_points, refine, sample_lambda_obs
+from rapid_app.planning.bspline_opt import (OptParams, cost_and_grad, end_control_points, refine, retime,
+                                           sample_lambda_obs)
 from rapid_app.planning.kinodynamic import KinodynamicAstar, KinoParams
 from rapid_kernels import bspline as bs
 from rapid_kernels import feasibility as fe
@@ -94,6 +95,49 @@ def test_refined_plans_pass_the_gate_at_fine_sampling(device, family, seed, pair
     assert code[0] == fe.OK, (fe.VIOLATION_NAMES[code[0]], t)
     tt = np.linspace(0, r.duration, 2000)
     assert m.distance(r.evaluate(tt)[0]).min() >= CFG.d_min
+
+
+def test_retime_runs_the_same_curve_slower():
+    """retime(Q, dt, s): the same knot span, K' = ceil((n - 3) s) spans, the curve at
+    t' = t K' / (n - 3) within 1 mm and its velocity scaled by (n - 3) / K' within 1 cm/s,
+    ends exact (positions, velocity 0, the start's acceleration scaled by ((n - 3) / K')^2);
+    a whole-number stretch reproduces the curve to rounding."""
+    _, m, start, goal = case("maze", 1, 2)
+    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+    Q = refine(kino, m, dataclasses.replace(CFG, opt_retries=0, opt_retime_steps=0), lambda_obs=1.0).ctrl
+    dt = CFG.knot_dt
+    for stretch, tol in ((1 / 0.85, 1e-3), (1 / 0.85 ** 3, 1e-3), (2.0, 1e-7)):
+        R = retime(Q, dt, stretch)
+        K = len(R) - 3
+        assert K == int(np.ceil((len(Q) - 3) * stretch - 1e-9))
+        s = K / (len(Q) - 3)
+        t = np.linspace(0.0, K * dt, 3001)
+        pR, vR, _, _ = (x[0] for x in bs.evaluate_reference(R, t, dt))
+        pQ, vQ, _, _ = (x[0] for x in bs.evaluate_reference(Q, t / s, dt))
+        assert np.abs(pR - pQ).max() <= tol
+        assert np.abs(vR - vQ / s).max() <= 10 * tol
+        ends = [x[0] for x in bs.evaluate_reference(R, [0.0, K * dt], dt)[:3]]
+        ends_q = [x[0] for x in bs.evaluate_reference(Q, [0.0, (len(Q) - 3) * dt], dt)[:3]]
+        np.testing.assert_allclose(ends[0], np.stack([start, goal]), atol=1e-9)
+        np.testing.assert_allclose(ends[1], 0.0, atol=1e-9)
+        np.testing.assert_allclose(ends[2], ends_q[2] / s ** 2, atol=1e-9)  # the path's start acceleration
+
+
+def test_refine_retimes_before_it_optimises_again(device):
+    """A first attempt that fails the body rate is slowed (time reallocation) before any new
+    optimisation: here three retimings pass with one optimisation where the re-optimising
+    retries need two; the retimed plan passes the reference gate at 5x the sampling."""
+    _, m, start, goal = case("maze", 1, 2)
+    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+    r = refine(kino, m, CFG, lambda_obs=1.0, device=device)
+    assert r.ok and r.reason == "feasible (retimed)", (r.reason, r.attempts)
+    assert r.attempts[0][2] == "body_rate" and r.attempts[-1][2] == "retimed: ok"
+    assert sum(not a[2].startswith("retimed") for a in r.attempts) == 1
+    r0 = refine(kino, m, dataclasses.replace(CFG, opt_retime_steps=0), lambda_obs=1.0, device=device)
+    assert r0.ok and len(r0.attempts) == 2
+    lim = fe.Limits(f_min=CFG.f_min, heading_speed_min=CFG.heading_speed_min)
+    code, t = fe.check_bspline_reference(r.ctrl, r.dt, limits=lim, esdf=m.gate_grids(), samples_per_span=50)
+    assert code[0] == fe.OK, (fe.VIOLATION_NAMES[code[0]], t)
 
 
 def test_margin_capped_by_the_clearance_of_the_ends(device):

@@ -102,10 +102,28 @@ def _stats(ts: list[float]) -> dict:
     return {"median_s": statistics.median(ts), "iqr_s": q[2] - q[0], "min_s": min(ts), "repeats": len(ts)}
 
 
+# The run's --config file and --set overrides, for the benchmarks whose work a config
+# drives (global-plan, generate): bench_config() applies them under the size's own settings.
+_RUN_CONFIG: tuple = (None, ())
+
+
+def bench_config(extra=()):
+    """The run's config (packaged default, --config, --set) with a benchmark's own
+    overrides ``extra`` (KEY=VALUE strings, which define its size) on top."""
+    from ..config import load_config
+
+    path, over = _RUN_CONFIG
+    return load_config(path, [*over, *extra])
+
+
 def run_benchmarks(names: list[str], device: str, *, repeats: int = 5, warmup: int = 1, quick: bool = False,
-                   sizes: list[str] | None = None, peer: bool = True) -> list[dict]:
-    """Run the named benchmarks; returns one result row per (benchmark, size)."""
+                   sizes: list[str] | None = None, peer: bool = True, config_path=None,
+                   overrides=()) -> list[dict]:
+    """Run the named benchmarks; returns one result row per (benchmark, size).
+    config_path and overrides: the config the config-driven benchmarks start from."""
+    global _RUN_CONFIG
     load_cases()
+    _RUN_CONFIG = (config_path, tuple(overrides))
 
     rows = []
     for name in names:

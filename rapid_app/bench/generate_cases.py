@@ -21,7 +21,7 @@ STEPS = 20
 
 
 def _generate_case(size: str, device: str) -> Case:
-    from ..config import load_config
+    from . import bench_config
     from ..pipeline.loop import fly, plan_map
     from ..pipeline.run import schema_for
     from ..pipeline.workplan import make_workplan
@@ -31,7 +31,7 @@ def _generate_case(size: str, device: str) -> Case:
     n, maps = int(n), int(rest[0]) if rest else 1
     if maps < 1 or n % maps:
         raise ValueError(f"bench generate: size {size!r}: N = {n} drones must be a multiple of M = {maps} maps")
-    cfg = load_config(None, [f"sensor.depth_mode={mode}", f"sensor.width={w}", f"sensor.height={h}",
+    cfg = bench_config([f"sensor.depth_mode={mode}", f"sensor.width={w}", f"sensor.height={h}",
                              f"scenes.num_maps={maps}", "planner.global_trajectories_per_map=[1, 1]",
                              "planner.topo_paths=[1, 1]", "scenes.start_goal_distance=[40.0, 60.0]",
                              "generate.families=[forest]"])

@@ -143,7 +143,7 @@ def _global_case(size: str, device: str) -> Case:
     topological classes, then guided kinodynamic A* and the gated B-spline per class. The
     median over the repeats is the median per query; ``details`` gives median and p95 per
     stage and the success rates over every query run (warm-up included)."""
-    from ..config import Config
+    from . import bench_config
     from ..pipeline.loop import privileged_map
     from ..planning.esdf_map import EsdfMap
     from ..planning.topo import plan_classes
@@ -151,7 +151,7 @@ def _global_case(size: str, device: str) -> Case:
     from ..scenes.startgoal import sample_start_goal
 
     family = size
-    cfg = Config()
+    cfg = bench_config()
     maps = []
     for seed in (1, 2):
         scene = generate_scene(family, seed, cfg.scenes)

@@ -125,6 +125,7 @@ planner:
   opt_ftol: 0.0001
   opt_retries: 3
   opt_retry_factor: 0.85
+  opt_retime_steps: 3
   gate_samples_per_span: 10
   topo_k_easy: 5
   topo_k_medium: 8

@@ -42,10 +42,13 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    fixed end control points cannot meet made the optimiser swerve away from the wall
    next to the start, and the swerve failed the body rate.
 3. Gate (rapid_kernels.feasibility, fine sampling) and retry (Algorithm 4 line 26): on a
-   velocity, acceleration, jerk, thrust or body-rate violation, v_max *= 0.85 and the
-   path is re-timed (stretched by 1 / 0.85: acceleration falls by 0.85^2, jerk by
-   0.85^3); on a clearance violation the margin grows by 0.1 m and w_c doubles. At most
-   ``opt_retries`` retries; the result says whether the last attempt passed.
+   velocity, acceleration, jerk, thrust or body-rate violation the optimised spline is
+   first re-timed (``retime``: the same curve 1 / 0.85 slower, up to
+   ``opt_retime_steps`` times, a gate check each, no new optimisation); if none passes,
+   v_max *= 0.85 and the kinodynamic path is re-fitted slower (stretched by 1 / 0.85:
+   acceleration falls by 0.85^2, jerk by 0.85^3) and optimised again; on a clearance
+   violation the margin grows by 0.1 m and w_c doubles. At most ``opt_retries``
+   re-optimisations; the result says whether the last attempt passed.
 """
 
 from __future__ import annotations
@@ -249,6 +252,22 @@ def fit_kino(kino: KinoResult, dt: float, *, a0=None, stretch: float = 1.0) -> n
     return Q
 
 
+def retime(Q: np.ndarray, dt: float, stretch: float) -> np.ndarray:
+    """Control points (K' + 3, 3) on the same knot span dt of the spline Q (n, 3) run
+    ``stretch`` >= 1 times slower: the same curve (refitted at every new knot, ends exact),
+    so its clearance is kept while speed falls by s, acceleration by s^2 and jerk by s^3
+    (s = K' / (n - 3) >= stretch, the duration rounded up to whole knot spans)."""
+    n = len(Q)
+    K = max(1, int(math.ceil((n - 3) * stretch - 1e-9)))
+    s = K / (n - 3)
+    p, v, a, _ = bs.evaluate_reference(Q, np.linspace(0.0, (n - 3) * dt, K + 1), dt)
+    p, v, a = p[0], v[0] / s, a[0] / s ** 2
+    R = bs.fit(p, dt, start_vel=v[0], start_acc=a[0], end_vel=v[-1], end_acc=a[-1])
+    R[:3] = end_control_points(p[0], v[0], a[0], dt)
+    R[-3:] = end_control_points(p[-1], v[-1], a[-1], dt)
+    return R
+
+
 def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *, lambda_obs: float = 1.0,
            mass: float = 1.1, a0=None, device: str = "cpu", gate: FeasibilityGate | None = None) -> BsplineResult:
     """Fit, optimise, gate and retry (module docstring). Returns a BsplineResult; never
@@ -286,6 +305,19 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
         attempts.append((v_scale, margin, VIOLATION_NAMES[code]))
         if code == OK:
             return BsplineResult(True, Q, dt, r, lambda_obs, attempts, time.perf_counter() - t0, "feasible")
+        if code != CLEARANCE and cfg.opt_retime_steps > 0:
+            # Time reallocation first (Algorithm 4 line 26): the optimised curve, slower, with
+            # no new optimisation; its clearance is the one the gate just passed up to here.
+            for k in range(1, cfg.opt_retime_steps + 1):
+                R = retime(Q, dt, cfg.opt_retry_factor ** -k)
+                rr = gate.check_bspline(R[None], dt, esdf=grids)
+                c2 = int(rr.code[0])
+                attempts.append((v_scale * cfg.opt_retry_factor ** k, margin, "retimed: " + VIOLATION_NAMES[c2]))
+                if c2 == OK:
+                    return BsplineResult(True, R, dt, rr, lambda_obs, attempts, time.perf_counter() - t0,
+                                         "feasible (retimed)")
+                if c2 == CLEARANCE:
+                    break
         if code == CLEARANCE:
             margin += 0.1
             wc *= 2.0
