@@ -105,6 +105,13 @@ def test_qc_rejects_and_counts_by_reason(tmp_path):
                                            "inconsistent_failure_flag": 1}
     # Rejections are remembered: a resumed run does not redo them.
     assert len(DatasetWriter(tmp_path / "ds", SMALL).rejected) == 4
+    # Each line says what was lost: the episode's terminal, duration and where it was flown.
+    lines = [json.loads(x) for x in (tmp_path / "ds" / "metadata" / "rejected.jsonl").read_text().splitlines()]
+    short = next(x for x in lines if x["reason"] == "too_short")
+    ep1 = make_episode(SMALL, 1, T=60).meta
+    assert short["duration"] == pytest.approx(ep1["duration"]) and short["duration"] < 5.0
+    for k in ("scene_family", "scene_seed", "pair_id", "homotopy_id", "terminal_reason", "num_steps"):
+        assert short[k] == ep1[k], k
 
 
 def test_malformed_episode_is_an_error_naming_the_field(tmp_path):

@@ -347,7 +347,7 @@ class DatasetWriter:
         if bad and "episode_id" in meta:
             # A diverged simulation is a QC outcome, not a producer bug: rejecting it keeps a
             # deterministic run from stopping at the same episode on every resume.
-            self.reject(meta["episode_id"], f"non_finite:{bad[0]}")
+            self.reject(meta["episode_id"], f"non_finite:{bad[0]}", meta)
             return False, f"non_finite:{bad[0]}"
         T = self.schema.check_steps(ep.steps)
         missing = sorted(set(EPISODE_FIELDS) - set(meta))
@@ -362,7 +362,7 @@ class DatasetWriter:
         ok, reason = episode_qc(meta, ep.steps, min_duration_s=self.min_duration_s,
                                 min_valid_ratio=self.min_valid_ratio)
         if not ok:
-            self.reject(ep_id, reason)
+            self.reject(ep_id, reason, meta)
             return False, reason
         path = self.root / "staging" / f"ep_{ep_id}.h5"
         tmp = path.with_name(path.name + ".tmp")
@@ -383,14 +383,24 @@ class DatasetWriter:
         self.flush(final=False)
         return True, "valid"
 
-    def reject(self, ep_id: str, reason: str):
+    # Episode metadata copied into a QC rejection's line, so users can see what was lost.
+    REJECT_DETAILS = ("scene_family", "scene_seed", "pair_id", "homotopy_id", "terminal_reason", "duration",
+                      "num_steps", "valid_step_ratio", "distance_traveled")
+
+    def reject(self, ep_id: str, reason: str, meta: dict | None = None):
         """Record that episode ``ep_id`` is not in the dataset and why (QC, or no plan):
-        counted in the statistics and not attempted again on resume."""
+        counted in the statistics and not attempted again on resume. ``meta``: the flown
+        episode's metadata, whose REJECT_DETAILS join the line."""
         if ep_id in self.done_ids:
             raise ValueError(f"episode {ep_id} is already in the dataset")
         self.rejected[ep_id] = reason
+        rec = {"episode_id": ep_id, "reason": reason}
+        for k in self.REJECT_DETAILS if meta else ():
+            if k in meta:
+                v = meta[k]
+                rec[k] = v.item() if isinstance(v, np.generic) else v
         with open(self.meta_dir / "rejected.jsonl", "a") as f:
-            f.write(json.dumps({"episode_id": ep_id, "reason": reason}) + "\n")
+            f.write(json.dumps(rec) + "\n")
             f.flush()
             os.fsync(f.fileno())
 

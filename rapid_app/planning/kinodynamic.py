@@ -98,7 +98,8 @@ class KinoParams:
                           max_expansions=p.kino_max_expansions, heuristic_weight=p.kino_heuristic_weight,
                           goal_tolerance=p.kino_goal_tolerance, shot_radius=p.kino_shot_radius,
                           guide_tube=p.guide_tube, geodesic=p.kino_geodesic_heuristic,
-                          heading_speed_min=p.heading_speed_min, yaw_rate_max=p.kino_yaw_rate_max)
+                          heading_speed_min=p.heading_speed_min,
+                          yaw_rate_max=p.kino_yaw_rate_max if p.kino_yaw_rate_max < 1e6 else math.inf)
 
 
 @dataclass
