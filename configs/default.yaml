@@ -126,6 +126,7 @@ planner:
   opt_retries: 3
   opt_retry_factor: 0.85
   opt_retime_steps: 3
+  opt_retime_margin: 0.9
   gate_samples_per_span: 10
   topo_k_easy: 5
   topo_k_medium: 8

@@ -142,7 +142,7 @@ class PlannerConfig:
     kino_goal_tolerance: float = _f(0.3, range=(0.0, 10.0), doc="epsilon_goal of Algorithm 1 (m)")
     kino_yaw_rate_max: float = _f(3.0, range=(0.1, 1e6),
                                   doc="largest turn rate of the heading along the search's primitives and shot (rad/s; "
-                                      "the gate's omega_max less a margin for the roll and pitch rates; 1e6: none)")
+                                      "the gate's omega_max less a margin for the roll and pitch rates; 1.0e+6: none)")
     kino_shot_radius: float = _f(10.0, range=(0.0, 1000.0), doc="try the analytic shot within this distance (m)")
     guide_tube: float = _f(2.0, range=(0.1, 100.0), doc="max distance of the search from a guide path (m)")
     lambda_obs: list = _f([0.5, 2.0], pair=(0.0, 100.0), doc="obstacle weight U(min, max) per episode (7.2.2)")
@@ -158,6 +158,9 @@ class PlannerConfig:
     opt_retime_steps: int = _f(3, range=(0, 20),
                                doc="before re-optimising, the optimised spline slowed by 1 / opt_retry_factor up "
                                    "to this many times (time reallocation, no new optimisation)")
+    opt_retime_margin: float = _f(0.9, range=(0.1, 1.0),
+                                  doc="a re-timed spline is kept when the quantity that failed is within this share "
+                                      "of its limit (room for the local replanner that follows it)")
     gate_samples_per_span: int = _f(10, range=(1, 1000), doc="feasibility samples per knot span")
     topo_k_easy: int = _f(5, range=(1, 50), doc="topological classes K per query, easy families (7.1.1: 3-5)")
     topo_k_medium: int = _f(8, range=(1, 50), doc="K, medium families (7.1.1: 5-8)")

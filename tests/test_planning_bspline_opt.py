@@ -133,6 +133,8 @@ def test_refine_retimes_before_it_optimises_again(device):
     assert r.ok and r.reason == "feasible (retimed)", (r.reason, r.attempts)
     assert r.attempts[0][2] == "body_rate" and r.attempts[-1][2] == "retimed: ok"
     assert sum(not a[2].startswith("retimed") for a in r.attempts) == 1
+    # kept only with the body rate (what failed) within opt_retime_margin of its limit
+    assert r.gate.stats[0][5] <= CFG.opt_retime_margin * CFG.omega_max
     r0 = refine(kino, m, dataclasses.replace(CFG, opt_retime_steps=0), lambda_obs=1.0, device=device)
     assert r0.ok and len(r0.attempts) == 2
     lim = fe.Limits(f_min=CFG.f_min, heading_speed_min=CFG.heading_speed_min)

@@ -44,7 +44,10 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
 3. Gate (rapid_kernels.feasibility, fine sampling) and retry (Algorithm 4 line 26): on a
    velocity, acceleration, jerk, thrust or body-rate violation the optimised spline is
    first re-timed (``retime``: the same curve 1 / 0.85 slower, up to
-   ``opt_retime_steps`` times, a gate check each, no new optimisation); if none passes,
+   ``opt_retime_steps`` times, a gate check each, no new optimisation; a re-timing is
+   kept once it passes with the quantity that failed within ``opt_retime_margin`` = 0.9 of
+   its limit: the local replanner follows the global plan, and one left at 3.65 of 4
+   rad/s gave it no room); if none passes,
    v_max *= 0.85 and the kinodynamic path is re-fitted slower (stretched by 1 / 0.85:
    acceleration falls by 0.85^2, jerk by 0.85^3) and optimised again; on a clearance
    violation the margin grows by 0.1 m and w_c doubles. At most ``opt_retries``
@@ -252,6 +255,18 @@ def fit_kino(kino: KinoResult, dt: float, *, a0=None, stretch: float = 1.0) -> n
     return Q
 
 
+def _within(stats, code: int, lim: Limits, share: float) -> bool:
+    """The quantity violation ``code`` names, from gate stats (STAT_NAMES order), within
+    ``share`` of its limit (thrust_low: above f_min / share)."""
+    bound = {1: (0, lim.v_max), 2: (1, lim.a_max), 3: (2, lim.j_max), 4: (3, lim.f_max), 6: (5, lim.omega_max)}
+    if code == 5:
+        return float(stats[4]) >= lim.f_min / share
+    if code in bound:
+        i, b = bound[code]
+        return float(stats[i]) <= share * b
+    return True
+
+
 def retime(Q: np.ndarray, dt: float, stretch: float) -> np.ndarray:
     """Control points (K' + 3, 3) on the same knot span dt of the spline Q (n, 3) run
     ``stretch`` >= 1 times slower: the same curve (refitted at every new knot, ends exact),
@@ -312,6 +327,8 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
                 R = retime(Q, dt, cfg.opt_retry_factor ** -k)
                 rr = gate.check_bspline(R[None], dt, esdf=grids)
                 c2 = int(rr.code[0])
+                if c2 == OK and not _within(rr.stats[0], code, limits, cfg.opt_retime_margin):
+                    c2 = code  # feasible, but still at the limit it broke: one more step
                 attempts.append((v_scale * cfg.opt_retry_factor ** k, margin, "retimed: " + VIOLATION_NAMES[c2]))
                 if c2 == OK:
                     return BsplineResult(True, R, dt, rr, lambda_obs, attempts, time.perf_counter() - t0,
