@@ -47,7 +47,7 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    ``opt_retime_steps`` times, a gate check each, no new optimisation; a re-timing is
    kept once it passes with the quantity that failed within ``opt_retime_margin`` = 0.9 of
    its limit: the local replanner follows the global plan, and one left at 3.65 of 4
-   rad/s gave it no room); if none passes,
+   rad/s gave it no room, and is returned only when nothing else passes); if none passes,
    v_max *= 0.85 and the kinodynamic path is re-fitted slower (stretched by 1 / 0.85:
    acceleration falls by 0.85^2, jerk by 0.85^3) and optimised again; on a clearance
    violation the margin grows by 0.1 m and w_c doubles. At most ``opt_retries``
@@ -308,6 +308,7 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     stretch = 1.0
     attempts = []
     Q, r = None, None
+    marginal = None  # the first re-timing that passed the gate without the margin: the last resort
     for attempt in range(cfg.opt_retries + 1):
         P = OptParams(dt=dt, w_smooth=cfg.opt_w_smooth, w_collision=wc, w_feasibility=cfg.opt_w_feasibility,
                       lambda_obs=lambda_obs, d_min=cfg.d_min, margin=margin, v_lim=0.9 * cfg.v_max * v_scale,
@@ -328,6 +329,7 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
                 rr = gate.check_bspline(R[None], dt, esdf=grids)
                 c2 = int(rr.code[0])
                 if c2 == OK and not _within(rr.stats[0], code, limits, cfg.opt_retime_margin):
+                    marginal = marginal or (R, rr, len(attempts) + 1)
                     c2 = code  # feasible, but still at the limit it broke: one more step
                 attempts.append((v_scale * cfg.opt_retry_factor ** k, margin, "retimed: " + VIOLATION_NAMES[c2]))
                 if c2 == OK:
@@ -341,5 +343,10 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
         else:
             v_scale *= cfg.opt_retry_factor
             stretch /= cfg.opt_retry_factor
+    if marginal is not None:
+        R, rr, k = marginal
+        attempts[k - 1] = attempts[k - 1][:2] + ("retimed: ok, at the limit",)
+        return BsplineResult(True, R, dt, rr, lambda_obs, attempts, time.perf_counter() - t0,
+                             "feasible (retimed, within the limits but not the margin)")
     return BsplineResult(False, Q, dt, r, lambda_obs, attempts, time.perf_counter() - t0,
                          f"infeasible after {len(attempts)} attempts: {attempts[-1][2]} at t = {float(r.time[0]):.2f} s")
