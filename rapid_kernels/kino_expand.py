@@ -264,7 +264,8 @@ def _geo_bound(p1: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, 
 @wp.func
 def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
            v_max: wp.float64, kres: wp.float64, tube: wp.float64, cm: wp.float64, goal: wp.vec3d, rho: wp.float64,
-           hsm: wp.float64, wlim: wp.float64, key_origin: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8),
+           hsm: wp.float64, wlim: wp.float64, key_origin: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
+           safe: wp.array3d(dtype=wp.uint8),
            gi0: int, gi1: int, use_guide: bool, guide_pts: wp.array(dtype=wp.vec3d),
            guide_s: wp.array(dtype=wp.float64), use_geo: int, coarse: int, geo: wp.array4d(dtype=wp.int32), b: int):
     """One child of node (p, v) by primitive (u, tau = t): (p', v', closed-set key cell,
@@ -325,8 +326,9 @@ def _expand(
     v = wp.vec3d(node[3], node[4], node[5])
     goal = wp.vec3d(node[10], node[11], node[12])
     p1, v1, key, s1, lb, h, flags = _child(p, v, U[c], tau[c], frac, node[6], node[7], node[8], node[9], goal,
-                                           node[13], node[14], node[15], key_origin, origin, res, grid, safe, window[0], window[1],
-                                           window[2] != 0, guide_pts, guide_s, window[3], window[4], geo, 0)
+                                           node[13], node[14], node[15], key_origin, origin, res, grid, safe,
+                                           window[0], window[1], window[2] != 0, guide_pts, guide_s, window[3],
+                                           window[4], geo, 0)
     out_p[c] = p1
     out_v[c] = v1
     out_key[c] = key

@@ -32,9 +32,9 @@ def _generate_case(size: str, device: str) -> Case:
     if maps < 1 or n % maps:
         raise ValueError(f"bench generate: size {size!r}: N = {n} drones must be a multiple of M = {maps} maps")
     cfg = bench_config([f"sensor.depth_mode={mode}", f"sensor.width={w}", f"sensor.height={h}",
-                             f"scenes.num_maps={maps}", "planner.global_trajectories_per_map=[1, 1]",
-                             "planner.topo_paths=[1, 1]", "scenes.start_goal_distance=[40.0, 60.0]",
-                             "generate.families=[forest]"])
+                        f"scenes.num_maps={maps}", "planner.global_trajectories_per_map=[1, 1]",
+                        "planner.topo_paths=[1, 1]", "scenes.start_goal_distance=[40.0, 60.0]",
+                        "generate.families=[forest]"])
     plans = []
     for job in make_workplan(cfg, families=["forest"]):
         plan = plan_map(job, cfg, device=device, log=lambda m: None)

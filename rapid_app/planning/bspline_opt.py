@@ -63,7 +63,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rapid_kernels import bspline as bs
-from rapid_kernels.feasibility import OK, VIOLATION_NAMES, CLEARANCE, FeasibilityGate, GateResult, Limits
+from rapid_kernels.feasibility import (ACCELERATION, BODY_RATE, CLEARANCE, JERK, OK, STAT_NAMES, THRUST_HIGH,
+                                       THRUST_LOW, VELOCITY, VIOLATION_NAMES, FeasibilityGate, GateResult, Limits)
 
 from ..config import PlannerConfig
 from .esdf_map import EsdfMap
@@ -258,12 +259,13 @@ def fit_kino(kino: KinoResult, dt: float, *, a0=None, stretch: float = 1.0) -> n
 def _within(stats, code: int, lim: Limits, share: float) -> bool:
     """The quantity violation ``code`` names, from gate stats (STAT_NAMES order), within
     ``share`` of its limit (thrust_low: above f_min / share)."""
-    bound = {1: (0, lim.v_max), 2: (1, lim.a_max), 3: (2, lim.j_max), 4: (3, lim.f_max), 6: (5, lim.omega_max)}
-    if code == 5:
-        return float(stats[4]) >= lim.f_min / share
+    if code == THRUST_LOW:
+        return float(stats[STAT_NAMES.index("min_thrust")]) >= lim.f_min / share
+    bound = {VELOCITY: ("max_speed", lim.v_max), ACCELERATION: ("max_acc", lim.a_max), JERK: ("max_jerk", lim.j_max),
+             THRUST_HIGH: ("max_thrust", lim.f_max), BODY_RATE: ("max_body_rate", lim.omega_max)}
     if code in bound:
-        i, b = bound[code]
-        return float(stats[i]) <= share * b
+        name, b = bound[code]
+        return float(stats[STAT_NAMES.index(name)]) <= share * b
     return True
 
 
