@@ -169,6 +169,9 @@ class PlannerConfig:
     topo_sample_inflate: list = _f([3.0, 6.0, 2.0], range=(0.0, 100.0),
                                    doc="sampling box growth (m): along start-goal, lateral, vertical (half-extents)")
     topo_max_raw_paths: int = _f(300, range=(1, 10**5), doc="roadmap paths enumerated by the depth-first search")
+    topo_max_dfs_steps: int = _f(20_000_000, range=(1, 2**31 - 1),
+                                 doc="step budget of that search (a step: one neighbour tried or one back-up; ~250 M "
+                                     "a second on one CPU core): the paths found within it are kept")
     topo_vd_clearance: float = _f(0.25, range=(0.0, 5.0), doc="visibility threshold of the VD equivalence test (m)")
     topo_retract_steps: int = _f(-1, range=(-1, 100),
                                  doc="roadmap samples moved this many 0.25 m steps up the ESDF gradient (towards the "

@@ -274,6 +274,49 @@ def test_depth_first_paths_skip_only_branches_that_cannot_reach_the_goal():
     assert kinds == {0, 1, 2}
 
 
+def test_depth_first_step_budget_keeps_a_prefix_and_bounds_the_work():
+    """With max_dfs_steps the search stops after that many steps: its paths are the first
+    ones of the unbudgeted search, in order, the kernel's the same as the Python loop's;
+    on a dense graph whose only short route is hidden behind long detours (the industrial
+    query that took 26 s) the kernel takes exactly the budget's steps."""
+    from rapid_kernels.graph_paths import simple_paths
+
+    _, m, _, _ = case("forest", 1, 0)
+    rng = np.random.default_rng(11)
+    truncated = 0
+    for trial in range(30):
+        G = int(rng.integers(6, 14))
+        guards = rng.uniform(0, 20, (G, 3))
+        conns = [[rng.uniform(0, 20, 3), int(a), int(b)] for a, b in
+                 (sorted(rng.choice(G, 2, replace=False)) for _ in range(3 * G))]
+        full = TopoPlanner(m, TopoParams(max_raw_paths=300, max_path_nodes=12))
+        want = full.raw_paths(guards, conns, guards[0], guards[1], method="python")
+        budget = int(rng.integers(5, 400))
+        tp = TopoPlanner(m, TopoParams(max_raw_paths=300, max_path_nodes=12, max_dfs_steps=budget))
+        got = {meth: tp.raw_paths(guards, conns, guards[0], guards[1], method=meth) for meth in ("kernel", "python")}
+        assert len(got["kernel"]) == len(got["python"]) <= len(want), trial
+        for a, b, c in zip(got["kernel"], got["python"], want):
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(a, c)
+        truncated += len(got["python"]) < len(want)
+    assert truncated >= 5
+    # Dense: a clique of 60 nodes (1-based ids 2..61) that reaches the goal only through
+    # node 62, itself reached only from the clique's last node: every ordering walks the
+    # clique's simple paths first.
+    n = 64
+    order = [[] for _ in range(n)]
+    clique = list(range(2, 62))
+    order[0] = [2]
+    for v in clique:
+        order[v] = [u for u in clique if u != v] + ([62] if v == 61 else [])
+    order[62] = [1]
+    hops = np.zeros(n, np.int32)
+    st = {}
+    paths = simple_paths(order, hops, 40, 300, 100_000, stats=st)
+    assert st["steps"] == 100_000
+    assert all(p[0] == 0 and p[-1] == 1 and len(set(p)) == len(p) for p in paths)
+
+
 def test_vd_kernel_equals_the_numpy_test():
     """TopoPlanner.equivalent / first_equivalent (one launch, a thread a pair, buffers kept)
     decide as equivalent_reference (numpy resampling + line of sight) on pairs of class

@@ -134,6 +134,7 @@ planner:
   topo_max_samples: 1000
   topo_sample_inflate: [3.0, 6.0, 2.0]
   topo_max_raw_paths: 300
+  topo_max_dfs_steps: 20000000
   topo_vd_clearance: 0.25
   topo_retract_steps: -1
   topo_length_ratio: 2.5

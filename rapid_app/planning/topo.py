@@ -23,7 +23,7 @@ d_min): a point is free when it lies in a lattice cell whose 8 corner values are
   by a VD-equivalent connector is not added; it replaces that one when shorter.
 * Guards other than start and goal with one neighbour are dead ends and are pruned;
   simple paths start -> goal are enumerated by depth-first search (neighbours nearest
-  the goal first) up to ``max_raw_paths``; a start that sees the goal adds the straight
+  the goal first) up to ``max_raw_paths`` and within ``max_dfs_steps`` steps; a start that sees the goal adds the straight
   path. When no path exists the sampling box and the sample count are doubled, up to
   ``retries`` times (Algorithm 4 line 10: retry relaxed).
   Still none: the shortest 6-connected path of safe cells from start to goal
@@ -83,6 +83,7 @@ class TopoParams:
     vd_points: int = 0           # 0: one per 2 voxels of the longer path, at least 10
     step: float | None = None
     max_path_nodes: int = 40     # DFS depth limit (nodes on a raw path)
+    max_dfs_steps: int = 20_000_000  # DFS step budget (rapid_kernels.graph_paths)
     retries: int = 2             # regrow the sampling box x2 when no path is found
     retract_steps: int = 0       # samples moved up the ESDF gradient this many steps (RETRACT_STEPS)
     retract_step: float = 0.25   # m a step
@@ -93,7 +94,7 @@ class TopoParams:
         steps = p.topo_retract_steps if p.topo_retract_steps >= 0 else RETRACT_STEPS.get(family, 0)
         return TopoParams(clearance=p.d_min, vd_clearance=p.topo_vd_clearance, max_samples=p.topo_max_samples, inflate=tuple(p.topo_sample_inflate),
                           max_raw_paths=p.topo_max_raw_paths, max_classes=k, length_ratio=p.topo_length_ratio,
-                          retract_steps=int(steps))
+                          retract_steps=int(steps), max_dfs_steps=p.topo_max_dfs_steps)
 
 
 # Families whose roadmaps gain from samples retracted towards the medial axis (a uniform
@@ -531,7 +532,7 @@ class TopoPlanner:
             far = self.p.max_path_nodes + 1
             h = np.array([hops.get(v, far) for v in range(V)], np.int32)
             nodes = simple_paths([order.get(v, []) for v in range(V)], h, self.p.max_path_nodes,
-                                 self.p.max_raw_paths)
+                                 self.p.max_raw_paths, self.p.max_dfs_steps)
             return [np.array([pos[w] for w in ns]) for ns in nodes]
         if method != "python":
             raise ValueError(f"raw_paths: method {method!r} is not 'kernel' or 'python'")
@@ -540,7 +541,9 @@ class TopoPlanner:
         path = [0]
         on_path = {0}
         its = [iter(order[0])]
-        while path and len(paths) < self.p.max_raw_paths:
+        steps = 0
+        while path and len(paths) < self.p.max_raw_paths and steps < self.p.max_dfs_steps:
+            steps += 1
             u = next(its[-1], None)
             if u is None:
                 on_path.discard(path.pop())
