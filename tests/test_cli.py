@@ -114,7 +114,14 @@ def test_bench_global_plan_applies_the_set_overrides():
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["overrides"] == [f"planner.topo_k_{k}=1" for k in ("easy", "medium", "hard")]
-    assert res["results"][0]["details"]["classes per query"] == 1.0
+    d = res["results"][0]["details"]
+    assert d["classes per query"] == 1.0
+    # One class a query: the time per feasible trajectory is the query's own, for each
+    # query that has one.
+    pt, q = d["per feasible trajectory"], d["queries"]
+    assert pt["n"] == round(d["queries with a feasible class"] * q["n"])
+    if pt["n"] == q["n"]:
+        assert pt["median_ms"] == pytest.approx(q["median_ms"])
     r = run(*args)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["results"][0]["details"]["classes per query"] > 1.0

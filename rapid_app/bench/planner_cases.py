@@ -142,7 +142,10 @@ def _global_case(size: str, device: str) -> Case:
     the family):
     topological classes, then guided kinodynamic A* and the gated B-spline per class. The
     median over the repeats is the median per query; ``details`` gives median and p95 per
-    stage and the success rates over every query run (warm-up included)."""
+    stage and the success rates over every query run (warm-up included), and the query's
+    time divided by its feasible classes ("per feasible trajectory": the spec's "<50 ms per
+    trajectory" of the C++ planner, 2.3; queries with none are left out of it and counted
+    by "queries with a feasible class")."""
     from . import bench_config
     from ..pipeline.loop import privileged_map
     from ..planning.esdf_map import EsdfMap
@@ -157,7 +160,7 @@ def _global_case(size: str, device: str) -> Case:
         scene = generate_scene(family, seed, cfg.scenes)
         maps.append((scene, EsdfMap.from_global_map(privileged_map(scene, cfg, "cpu"))))
     rec = {"query": [], "topo": [], "kino": [], "refine": [], "classes": [], "kino_ok": [], "refine_ok": [],
-           "query_ok": []}
+           "query_ok": [], "per_traj": []}
     k = [0]
 
     def run():
@@ -172,6 +175,9 @@ def _global_case(size: str, device: str) -> Case:
         rec["topo"].append(res.time_s)
         rec["classes"].append(len(classes))
         rec["query_ok"].append(any(c.ok for c in classes))
+        n_ok = sum(c.ok for c in classes)
+        if n_ok:
+            rec["per_traj"].append(rec["query"][-1] / n_ok)
         for c in classes:  # the kept search and refinement of each class
             rec["kino"].append(c.kino.time_s)
             rec["kino_ok"].append(c.kino.ok)
@@ -186,7 +192,8 @@ def _global_case(size: str, device: str) -> Case:
             return {"n": int(v.size), "median_ms": float(np.median(v) * 1e3) if v.size else None,
                     "p95_ms": float(np.percentile(v, 95) * 1e3) if v.size else None}
 
-        return {"queries": stat("query"), "topological query": stat("topo"), "kinodynamic search": stat("kino"),
+        return {"queries": stat("query"), "per feasible trajectory": stat("per_traj"),
+                "topological query": stat("topo"), "kinodynamic search": stat("kino"),
                 "B-spline optimisation": stat("refine"),
                 "classes per query": float(np.mean(rec["classes"])) if rec["classes"] else 0.0,
                 "queries with a feasible class": float(np.mean(rec["query_ok"])) if rec["query_ok"] else 0.0,
