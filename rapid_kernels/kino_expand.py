@@ -226,10 +226,18 @@ def _key_cell(p1: wp.vec3d, key_origin: wp.vec3d, kres: wp.float64) -> wp.vec3i:
 @wp.func
 def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
                  origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8)) -> bool:
-    """Every sample t * frac[k] along the primitive lies in a safe lattice cell."""
+    """Every sample along the primitive lies in a safe lattice cell: n samples at t k / n,
+    k = 1..n, n = ceil(s_max t / (res / 2)) + 1 at most K = frac.shape[0] (the count for
+    v_max and the longest duration), s_max = max(|v|, |v + u t|) the primitive's top speed
+    (the velocity is linear in time, so its norm peaks at an end): consecutive samples
+    stay within res / 2 as with K, and a slow or short primitive tests fewer (a 0.25 s
+    primitive at 4 m/s: 11 instead of 41)."""
     half = f64(0.5)
-    for k in range(frac.shape[0]):
-        s = t * frac[k]
+    smax = wp.max(wp.length(v), wp.length(v + u * t))
+    n = wp.min(int(wp.ceil(smax * t / (half * res))) + 1, frac.shape[0])
+    dt = t / f64(n)
+    for k in range(n):
+        s = dt * f64(k + 1)
         q = p + v * s + (half * u) * (s * s)
         idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
         if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):

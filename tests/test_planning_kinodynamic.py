@@ -175,7 +175,7 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
     ex = a._expander(guide, goal)
     rng = np.random.default_rng(2)
     lo, hi = m.origin, m.origin + np.array(m.grid.shape) * m.res
-    checked = yaw_cut = 0
+    checked = yaw_cut = few = 0
     assert math.isfinite(P.yaw_rate_max)
     for _ in range(60):
         p = rng.uniform(lo, hi)
@@ -200,10 +200,17 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
         np.testing.assert_array_equal((flags & V_OK != 0)[clear], want[clear])
         yaw_cut += int((~(rate <= P.yaw_rate_max) & (np.linalg.norm(v_ref, axis=1) <= P.v_max))[clear].sum())
         np.testing.assert_array_equal(k3, np.floor((p_ref - m.origin) / P.resolution).astype(np.int64))
-        s = (tau[:, None] * a.frac[None])[..., None]
-        pts = p + v * s + 0.5 * U[:, None, :] * s ** 2
-        safe = m.is_safe(pts.reshape(-1, 3), P.d_min).reshape(len(U), a.K).all(1)
+        # Samples t k / n, k = 1..n, n from the primitive's top speed (at an end), <= K.
+        top = np.maximum(np.linalg.norm(v), np.linalg.norm(v_ref, axis=1))
+        n = np.minimum(np.ceil(top * tau / (0.5 * m.res)).astype(int) + 1, a.K)
+        safe = np.array([m.is_safe(p + v * s[:, None] + 0.5 * U[c] * s[:, None] ** 2, P.d_min).all()
+                         for c in range(len(U)) for s in [tau[c] * np.arange(1, n[c] + 1) / n[c]]])
         np.testing.assert_array_equal(flags & SAFE != 0, safe)
+        # consecutive samples (and the parent) within res / 2 wherever the speed is within
+        # v_max (as every node of a search is; these random nodes may be faster)
+        gap = top * tau / n
+        assert np.all(gap[top <= P.v_max] <= 0.5 * m.res * (1 + 1e-12))
+        few += int((n < a.K).sum())
         gd, s_ref = guide.project(p_ref, s_par - P.guide_tube, s_par + P.v_max * float(a.tau.max()) + P.guide_tube)
         np.testing.assert_array_equal(flags & IN_TUBE != 0, gd <= P.guide_tube)
         np.testing.assert_array_equal(s1, s_ref)
@@ -215,6 +222,7 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
         checked += int(safe.sum())
     assert checked > 0  # some children were safe (the test saw both outcomes)
     assert yaw_cut > 0  # and some were cut by the heading's turn rate alone
+    assert few > 0      # and some slow primitives tested fewer than K samples
 
 
 def test_shot_tube_test_equals_the_dense_distance_reference():
@@ -331,7 +339,9 @@ def test_search_kernel_failures_and_pool_overflow_match_python():
         KinodynamicAstar(mm, P, method="numba")
 
 
-@pytest.mark.parametrize("family,seed,pair", [("office", 1, 0), ("maze", 1, 1), ("maze", 2, 0)])
+# Queries whose unlimited paths break the limit (maze 2/0's did until the expansion's
+# sample count followed the primitive's speed; its unlimited path now turns at 2 rad/s).
+@pytest.mark.parametrize("family,seed,pair", [("office", 1, 0), ("maze", 1, 1)])
 def test_paths_keep_the_heading_turn_rate(family, seed, pair):
     """A path found under yaw_rate_max turns the heading (along the horizontal velocity,
     held below heading_speed_min) no faster than that, at fine samples of every primitive
