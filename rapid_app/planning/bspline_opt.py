@@ -47,7 +47,8 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    ``opt_retime_steps`` times, a gate check each, no new optimisation; a re-timing is
    kept once it passes with the quantity that failed within ``opt_retime_margin`` = 0.9 of
    its limit: the local replanner follows the global plan, and one left at 3.65 of 4
-   rad/s gave it no room, and is returned only when nothing else passes); if none passes,
+   rad/s gave it no room, and is returned only when nothing else passes and it passes the
+   gate at 5x the sampling too); if none passes,
    v_max *= 0.85 and the kinodynamic path is re-fitted slower (stretched by 1 / 0.85:
    acceleration falls by 0.85^2, jerk by 0.85^3) and optimised again; on a clearance
    violation the margin grows by 0.1 m and w_c doubles. At most ``opt_retries``
@@ -311,6 +312,7 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     attempts = []
     Q, r = None, None
     marginal = None  # the first re-timing that passed the gate without the margin: the last resort
+    fine = None      # the gate at 5x the sampling, for that one
     for attempt in range(cfg.opt_retries + 1):
         P = OptParams(dt=dt, w_smooth=cfg.opt_w_smooth, w_collision=wc, w_feasibility=cfg.opt_w_feasibility,
                       lambda_obs=lambda_obs, d_min=cfg.d_min, margin=margin, v_lim=0.9 * cfg.v_max * v_scale,
@@ -331,7 +333,14 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
                 rr = gate.check_bspline(R[None], dt, esdf=grids)
                 c2 = int(rr.code[0])
                 if c2 == OK and not _within(rr.stats[0], code, limits, cfg.opt_retime_margin):
-                    marginal = marginal or (R, rr, len(attempts) + 1)
+                    # At the limit, the gate's samples may straddle a peak above it: the last
+                    # resort must also pass at 5x the sampling (a maze plan passed at 10 a
+                    # span and broke the body rate at 50).
+                    if marginal is None:
+                        fine = fine or FeasibilityGate(gate.limits, device=gate.device,
+                                                       samples_per_span=5 * gate.samples_per_span)
+                        if int(fine.check_bspline(R[None], dt, esdf=grids).code[0]) == OK:
+                            marginal = (R, rr, len(attempts) + 1)
                     c2 = code  # feasible, but still at the limit it broke: one more step
                 attempts.append((v_scale * cfg.opt_retry_factor ** k, margin, "retimed: " + VIOLATION_NAMES[c2]))
                 if c2 == OK:
