@@ -352,7 +352,9 @@ def _search(
                     acc1 = f64(2.0) * c2 + f64(6.0) * c3 * T
                     if wp.max(wp.length(acc0), wp.length(acc1)) > a_max * f64(1.0 + 1e-9):
                         continue
-                    bound = (wp.length(v) + a_max * T) * T
+                    # path length bound (kinodynamic._try_shot): the speed is within the
+                    # tent min(|v| + a_max t, a_max (T - t)), so its peak is (|v| + a_max T) / 2
+                    bound = f64(0.5) * (wp.length(v) + a_max * T) * T
                     ns = int(wp.ceil(bound / (f64(0.5) * res))) + 2
                     ok = bool(True)
                     for k in range(ns):

@@ -336,7 +336,10 @@ class KinodynamicAstar:
             a0, a1 = 2 * c[2], 2 * c[2] + 6 * c[3] * T
             if max(np.linalg.norm(a0), np.linalg.norm(a1)) > P.a_max * (1 + 1e-9):
                 continue  # acceleration is linear in t: its norm peaks at an end
-            path_len_bound = (np.linalg.norm(v) + P.a_max * T) * T
+            # |a| <= a_max all along and the shot ends at rest, so the speed stays under the
+            # tent min(|v| + a_max t, a_max (T - t)), whose peak is (|v| + a_max T) / 2: samples
+            # that far apart in time are at most res/2 apart in space.
+            path_len_bound = 0.5 * (np.linalg.norm(v) + P.a_max * T) * T
             n = int(math.ceil(path_len_bound / (0.5 * self.map.res))) + 2
             t = np.linspace(0.0, T, n)[:, None]
             vel = c[1] + 2 * c[2] * t + 3 * c[3] * t ** 2
