@@ -228,3 +228,30 @@ def test_lbfgs_kernel_follows_scipy(family, seed, pair):
     np.testing.assert_allclose(Qk15, Qs15, atol=1e-6)
     with pytest.raises(ValueError, match="method"):
         optimize(Q0, m, P, method="adam")
+
+
+def test_plans_at_the_limit_pass_the_gate_at_fine_sampling():
+    """A forest query of the global-plan bench (scene 2, query 5) whose class 7 passed the
+    gate at 10 samples a span on the first attempt with a body rate of 4.014 rad/s at 50:
+    a pass within 5 % of a limit is now checked at 5x the sampling, so every feasible
+    class of the query passes the numpy reference gate there."""
+    from rapid_app.config import Config
+    from rapid_app.pipeline.loop import privileged_map
+    from rapid_app.planning.esdf_map import EsdfMap
+    from rapid_app.planning.topo import plan_classes
+    from rapid_app.scenes import generate_scene
+    from rapid_app.scenes.startgoal import sample_start_goal
+
+    cfg = Config()
+    sc = generate_scene("forest", 2, cfg.scenes)
+    m = EsdfMap.from_global_map(privileged_map(sc, cfg, "cpu"))
+    rng = np.random.default_rng([7, 5])
+    start, goal = sample_start_goal(sc, rng, cfg.scenes)
+    _, classes = plan_classes(m, start, goal, cfg.planner, rng=rng, family="forest", device="cpu")
+    ok = [c for c in classes if c.ok]
+    assert len(ok) >= 7
+    lim = fe.Limits(f_min=CFG.f_min, heading_speed_min=CFG.heading_speed_min)
+    for c in ok:
+        code, t = fe.check_bspline_reference(c.bspline.ctrl, c.bspline.dt, limits=lim, esdf=m.gate_grids(),
+                                             samples_per_span=50)
+        assert code[0] == fe.OK, (c.homotopy_id, c.bspline.reason, fe.VIOLATION_NAMES[code[0]], t)

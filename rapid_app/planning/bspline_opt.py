@@ -47,8 +47,8 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    ``opt_retime_steps`` times, a gate check each, no new optimisation; a re-timing is
    kept once it passes with the quantity that failed within ``opt_retime_margin`` = 0.9 of
    its limit: the local replanner follows the global plan, and one left at 3.65 of 4
-   rad/s gave it no room, and is returned only when nothing else passes and it passes the
-   gate at 5x the sampling too); if none passes,
+   rad/s gave it no room, and is returned only when nothing else passes; every pass
+   within 5 % of a limit is checked again at 5x the sampling); if none passes,
    v_max *= 0.85 and the kinodynamic path is re-fitted slower (stretched by 1 / 0.85:
    acceleration falls by 0.85^2, jerk by 0.85^3) and optimised again; on a clearance
    violation the margin grows by 0.1 m and w_c doubles. At most ``opt_retries``
@@ -270,6 +270,11 @@ def _within(stats, code: int, lim: Limits, share: float) -> bool:
     return True
 
 
+# The gate's quantities that sampling can miss the peak of (jerk is constant on a span;
+# clearance has its own substeps).
+_NEAR = (VELOCITY, ACCELERATION, THRUST_HIGH, THRUST_LOW, BODY_RATE)
+
+
 def retime(Q: np.ndarray, dt: float, stretch: float) -> np.ndarray:
     """Control points (K' + 3, 3) on the same knot span dt of the spline Q (n, 3) run
     ``stretch`` >= 1 times slower: the same curve (refitted at every new knot, ends exact),
@@ -312,7 +317,22 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     attempts = []
     Q, r = None, None
     marginal = None  # the first re-timing that passed the gate without the margin: the last resort
-    fine = None      # the gate at 5x the sampling, for that one
+    fine = []        # the gate at 5x the sampling, built when first needed
+
+    def check(C):
+        """(code, gate result) of control points C; a pass with a quantity within 5 % of its
+        limit is checked again at 5x the sampling, and that check decides: at the limit the
+        gate's samples can straddle a peak above it (a forest and a jungle plan of the
+        bench passed at 10 a span with body rates 4.014 and 4.033 rad/s at 50)."""
+        res = gate.check_bspline(C[None], dt, esdf=grids)
+        c = int(res.code[0])
+        if c == OK and not all(_within(res.stats[0], q, limits, 0.95) for q in _NEAR):
+            if not fine:
+                fine.append(FeasibilityGate(gate.limits, device=gate.device,
+                                            samples_per_span=5 * gate.samples_per_span))
+            res = fine[0].check_bspline(C[None], dt, esdf=grids)
+            c = int(res.code[0])
+        return c, res
     for attempt in range(cfg.opt_retries + 1):
         P = OptParams(dt=dt, w_smooth=cfg.opt_w_smooth, w_collision=wc, w_feasibility=cfg.opt_w_feasibility,
                       lambda_obs=lambda_obs, d_min=cfg.d_min, margin=margin, v_lim=0.9 * cfg.v_max * v_scale,
@@ -320,8 +340,7 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
                       a_z_min=cfg.f_min / mass - 9.81 + 1.0, tilt_lim=0.9 * cfg.omega_max)
         Q0 = fit_kino(kino, dt, a0=a0, stretch=stretch)
         Q, _ = optimize(Q0, esdf, P)
-        r = gate.check_bspline(Q[None], dt, esdf=grids)
-        code = int(r.code[0])
+        code, r = check(Q)
         attempts.append((v_scale, margin, VIOLATION_NAMES[code]))
         if code == OK:
             return BsplineResult(True, Q, dt, r, lambda_obs, attempts, time.perf_counter() - t0, "feasible")
@@ -330,17 +349,9 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
             # no new optimisation; its clearance is the one the gate just passed up to here.
             for k in range(1, cfg.opt_retime_steps + 1):
                 R = retime(Q, dt, cfg.opt_retry_factor ** -k)
-                rr = gate.check_bspline(R[None], dt, esdf=grids)
-                c2 = int(rr.code[0])
+                c2, rr = check(R)  # at the limit, checked at 5x the sampling too
                 if c2 == OK and not _within(rr.stats[0], code, limits, cfg.opt_retime_margin):
-                    # At the limit, the gate's samples may straddle a peak above it: the last
-                    # resort must also pass at 5x the sampling (a maze plan passed at 10 a
-                    # span and broke the body rate at 50).
-                    if marginal is None:
-                        fine = fine or FeasibilityGate(gate.limits, device=gate.device,
-                                                       samples_per_span=5 * gate.samples_per_span)
-                        if int(fine.check_bspline(R[None], dt, esdf=grids).code[0]) == OK:
-                            marginal = (R, rr, len(attempts) + 1)
+                    marginal = marginal or (R, rr, len(attempts) + 1)
                     c2 = code  # feasible, but still at the limit it broke: one more step
                 attempts.append((v_scale * cfg.opt_retry_factor ** k, margin, "retimed: " + VIOLATION_NAMES[c2]))
                 if c2 == OK:
