@@ -299,6 +299,8 @@ def test_depth_first_step_budget_keeps_a_prefix_and_bounds_the_work():
             np.testing.assert_array_equal(a, b)
             np.testing.assert_array_equal(a, c)
         truncated += len(got["python"]) < len(want)
+        # the planner says when the budget cut the search short (both methods)
+        assert tp._dfs_budget_hit == (len(got["python"]) < len(want)), trial
     assert truncated >= 5
     # Dense: a clique of 60 nodes (1-based ids 2..61) that reaches the goal only through
     # node 62, itself reached only from the clique's last node: every ordering walks the

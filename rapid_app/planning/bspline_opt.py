@@ -326,10 +326,11 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
         bench passed at 10 a span with body rates 4.014 and 4.033 rad/s at 50)."""
         res = gate.check_bspline(C[None], dt, esdf=grids)
         c = int(res.code[0])
-        if c == OK and not all(_within(res.stats[0], q, limits, 0.95) for q in _NEAR):
+        if c == OK and not all(_within(res.stats[0], q, gate.limits, 0.95) for q in _NEAR):
             if not fine:
                 fine.append(FeasibilityGate(gate.limits, device=gate.device,
-                                            samples_per_span=5 * gate.samples_per_span))
+                                            samples_per_span=5 * gate.samples_per_span,
+                                            clearance_substeps=gate.clearance_substeps))
             res = fine[0].check_bspline(C[None], dt, esdf=grids)
             c = int(res.code[0])
         return c, res
@@ -350,7 +351,7 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
             for k in range(1, cfg.opt_retime_steps + 1):
                 R = retime(Q, dt, cfg.opt_retry_factor ** -k)
                 c2, rr = check(R)  # at the limit, checked at 5x the sampling too
-                if c2 == OK and not _within(rr.stats[0], code, limits, cfg.opt_retime_margin):
+                if c2 == OK and not _within(rr.stats[0], code, gate.limits, cfg.opt_retime_margin):
                     marginal = marginal or (R, rr, len(attempts) + 1)
                     c2 = code  # feasible, but still at the limit it broke: one more step
                 attempts.append((v_scale * cfg.opt_retry_factor ** k, margin, "retimed: " + VIOLATION_NAMES[c2]))

@@ -133,6 +133,7 @@ class TopoResult:
     samples: int = 0
     time_s: float = 0.0
     grid_fallback: bool = False  # the class came from grid_path (the roadmap had no path)
+    dfs_budget_hit: bool = False  # a depth-first search stopped at max_dfs_steps (paths may be missing)
 
     @property
     def ok(self) -> bool:
@@ -174,6 +175,7 @@ class TopoPlanner:
         self._profiles = {}  # id(path) -> (path, (points, length, arc length)) of the current query
         self._vd = None  # VdTest, built at first use
         self._conn_paths = (None, {})  # (connector list, connector index -> its path)
+        self._dfs_budget_hit = False  # raw_paths stopped at max_dfs_steps in the current query
 
     # ---- geometry ---------------------------------------------------------------------------
     def free(self, pts, threshold: float | None = None) -> np.ndarray:
@@ -531,8 +533,10 @@ class TopoPlanner:
             V = G + len(conns)
             far = self.p.max_path_nodes + 1
             h = np.array([hops.get(v, far) for v in range(V)], np.int32)
+            st = {}
             nodes = simple_paths([order.get(v, []) for v in range(V)], h, self.p.max_path_nodes,
-                                 self.p.max_raw_paths, self.p.max_dfs_steps)
+                                 self.p.max_raw_paths, self.p.max_dfs_steps, stats=st)
+            self._dfs_budget_hit |= len(nodes) < self.p.max_raw_paths and st["steps"] >= self.p.max_dfs_steps
             return [np.array([pos[w] for w in ns]) for ns in nodes]
         if method != "python":
             raise ValueError(f"raw_paths: method {method!r} is not 'kernel' or 'python'")
@@ -560,6 +564,7 @@ class TopoPlanner:
             path.append(u)
             on_path.add(u)
             its.append(iter(order[u]))
+        self._dfs_budget_hit |= bool(path) and len(paths) < self.p.max_raw_paths and steps >= self.p.max_dfs_steps
         return paths
 
     # ---- query --------------------------------------------------------------------------------
@@ -569,6 +574,7 @@ class TopoPlanner:
         start = np.asarray(start, np.float64).reshape(3)
         goal = np.asarray(goal, np.float64).reshape(3)
         self._profiles = {}
+        self._dfs_budget_hit = False
 
         def done(classes, reason, **kw):
             return TopoResult(classes, reason, time_s=time.perf_counter() - t0, **kw)
@@ -600,7 +606,8 @@ class TopoPlanner:
             if g is not None:
                 raw, grid = [g], True
         conn_pos = np.array([c[0] for c in conns]).reshape(-1, 3)
-        info = dict(guards=guards, connectors=conn_pos, raw_paths=len(raw), samples=ns, grid_fallback=grid)
+        info = dict(guards=guards, connectors=conn_pos, raw_paths=len(raw), samples=ns, grid_fallback=grid,
+                    dfs_budget_hit=self._dfs_budget_hit)
         if not raw:
             return done([], "no path from start to goal at the roadmap clearance", **info)
         raw.sort(key=path_length)
@@ -641,7 +648,8 @@ class TopoPlanner:
                 final.append((s, ls))
         final = final[: self.p.max_classes]
         classes = [TopoClass(i + 1, s, ls) for i, (s, ls) in enumerate(final)]
-        return done(classes, f"{len(classes)} classes" + (" (from the grid path: the roadmap found none)" if grid else ""),
+        return done(classes, f"{len(classes)} classes" + (" (from the grid path: the roadmap found none)" if grid else "")
+                    + (" (the roadmap's path search stopped at its step budget)" if self._dfs_budget_hit else ""),
                     **info)
 
 
