@@ -317,21 +317,20 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     attempts = []
     Q, r = None, None
     marginal = None  # the first re-timing that passed the gate without the margin: the last resort
-    fine = []        # the gate at 5x the sampling, built when first needed
+    fine = None      # the gate at 5x the sampling, built when first needed
 
     def check(C):
         """(code, gate result) of control points C; a pass with a quantity within 5 % of its
         limit is checked again at 5x the sampling, and that check decides: at the limit the
         gate's samples can straddle a peak above it (a forest and a jungle plan of the
         bench passed at 10 a span with body rates 4.014 and 4.033 rad/s at 50)."""
+        nonlocal fine
         res = gate.check_bspline(C[None], dt, esdf=grids)
         c = int(res.code[0])
         if c == OK and not all(_within(res.stats[0], q, gate.limits, 0.95) for q in _NEAR):
-            if not fine:
-                fine.append(FeasibilityGate(gate.limits, device=gate.device,
-                                            samples_per_span=5 * gate.samples_per_span,
-                                            clearance_substeps=gate.clearance_substeps))
-            res = fine[0].check_bspline(C[None], dt, esdf=grids)
+            fine = fine or FeasibilityGate(gate.limits, device=gate.device, samples_per_span=5 * gate.samples_per_span,
+                                           clearance_substeps=gate.clearance_substeps)
+            res = fine.check_bspline(C[None], dt, esdf=grids)
             c = int(res.code[0])
         return c, res
     for attempt in range(cfg.opt_retries + 1):
