@@ -9,8 +9,9 @@ where ``len(path) + hops[u] > max_nodes`` (hops: a lower bound on the hops from 
 goal; 0 everywhere walks every branch), and at most ``max_steps`` search steps (a step:
 one neighbour tried or one back-up) are taken: the hop bound ignores the nodes already
 on the path, so in a dense roadmap whose short routes are few the search can wander
-through millions of long detours (an industrial query: 26 s for its 300 paths). Why a kernel: the Python loop took ~0.16 s a
-forest query (~400 k steps of dict and set operations), the thread a few ms.
+through millions of long detours (an industrial query: 26 s for its 300 paths). Why a
+kernel: the Python loop took ~0.16 s a forest query (~400 k steps of dict and set
+operations), the thread a few ms.
 """
 
 from __future__ import annotations
@@ -99,8 +100,8 @@ def simple_paths(order: list, hops: np.ndarray, max_nodes: int, max_paths: int, 
               inputs=[wp.array(offsets, dtype=wp.int32, device=dev),
                       wp.array(flat if flat.size else np.zeros(1, np.int32), dtype=wp.int32, device=dev),
                       wp.array(np.asarray(hops, np.int32), dtype=wp.int32, device=dev), int(max_nodes),
-                      int(max_paths), int(max_steps), wp.zeros(V, dtype=wp.int32, device=dev), wp.zeros(w, dtype=wp.int32, device=dev),
-                      wp.zeros(w, dtype=wp.int32, device=dev)],
+                      int(max_paths), int(max_steps), wp.zeros(V, dtype=wp.int32, device=dev),
+                      wp.zeros(w, dtype=wp.int32, device=dev), wp.zeros(w, dtype=wp.int32, device=dev)],
               outputs=[paths, lengths, count, steps], device=dev)
     n = int(count.numpy()[0])
     if stats is not None:

@@ -224,17 +224,17 @@ def _key_cell(p1: wp.vec3d, key_origin: wp.vec3d, kres: wp.float64) -> wp.vec3i:
 
 
 @wp.func
-def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
+def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, nmax: int,
                  origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8)) -> bool:
     """Every sample along the primitive lies in a safe lattice cell: n samples at t k / n,
-    k = 1..n, n = ceil(s_max t / (res / 2)) + 1 at most K = frac.shape[0] (the count for
+    k = 1..n, n = ceil(s_max t / (res / 2)) + 1 at most nmax = K (the count for
     v_max and the longest duration), s_max = max(|v|, |v + u t|) the primitive's top speed
     (the velocity is linear in time, so its norm peaks at an end): consecutive samples
     stay within res / 2 as with K, and a slow or short primitive tests fewer (a 0.25 s
     primitive at 4 m/s: 11 instead of 41)."""
     half = f64(0.5)
     smax = wp.max(wp.length(v), wp.length(v + u * t))
-    n = wp.min(int(wp.ceil(smax * t / (half * res))) + 1, frac.shape[0])
+    n = wp.min(int(wp.ceil(smax * t / (half * res))) + 1, nmax)
     dt = t / f64(n)
     for k in range(n):
         s = dt * f64(k + 1)
@@ -270,7 +270,7 @@ def _geo_bound(p1: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, 
 
 
 @wp.func
-def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(dtype=wp.float64),
+def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, nmax: int,
            v_max: wp.float64, kres: wp.float64, tube: wp.float64, cm: wp.float64, goal: wp.vec3d, rho: wp.float64,
            hsm: wp.float64, wlim: wp.float64, key_origin: wp.vec3d, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
            safe: wp.array3d(dtype=wp.uint8),
@@ -284,7 +284,7 @@ def _child(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, frac: wp.array(
     if wp.length(v1) <= v_max * f64(1.0 + 1e-9) and _yaw_rate_ok(v, u, t, hsm, wlim):
         flags = flags | V_OK
     key = _key_cell(p1, key_origin, kres)
-    if _motion_safe(p, v, u, t, frac, origin, res, grid, safe):
+    if _motion_safe(p, v, u, t, nmax, origin, res, grid, safe):
         flags = flags | SAFE
     s1 = f64(0.0)
     if use_guide:
@@ -311,7 +311,7 @@ def _expand(
     window: wp.array(dtype=wp.int32),  # guide window [i0, i1) of the dense points, use_guide, use_geo, coarse
     U: wp.array(dtype=wp.vec3d),
     tau: wp.array(dtype=wp.float64),
-    frac: wp.array(dtype=wp.float64),  # sample fractions of tau along a primitive, (K,)
+    nmax: int,  # clearance samples a primitive at most (K: v_max over the longest duration)
     key_origin: wp.vec3d,
     origin: wp.vec3d,
     res: wp.float64,
@@ -333,7 +333,7 @@ def _expand(
     p = wp.vec3d(node[0], node[1], node[2])
     v = wp.vec3d(node[3], node[4], node[5])
     goal = wp.vec3d(node[10], node[11], node[12])
-    p1, v1, key, s1, lb, h, flags = _child(p, v, U[c], tau[c], frac, node[6], node[7], node[8], node[9], goal,
+    p1, v1, key, s1, lb, h, flags = _child(p, v, U[c], tau[c], nmax, node[6], node[7], node[8], node[9], goal,
                                            node[13], node[14], node[15], key_origin, origin, res, grid, safe,
                                            window[0], window[1], window[2] != 0, guide_pts, guide_s, window[3],
                                            window[4], geo, 0)
@@ -541,7 +541,7 @@ class LineOfSight:
 
 class Expander:
     """Buffers and a recorded launch of _expand for one KinodynamicAstar: the C primitives
-    U (C, 3) m/s^2, tau (C,) s, sample fractions frac (K,); the map's origin (3,) m, res m,
+    U (C, 3) m/s^2, tau (C,) s, at most nmax clearance samples a primitive; the map's origin (3,) m, res m,
     value grid shape and safe cells (nx-1, ny-1, nz-1) at d_min (bool numpy, or a uint8
     Warp array on the CPU, used in place); the closed set's
     key resolution m, v_max m/s, guide tube m, and the heading's speed floor m/s and turn
@@ -551,7 +551,7 @@ class Expander:
     (C, 3), p' (C, 3), v' (C, 3), guide progress (C,), length bound (C,), unweighted
     heuristic (C,)): host views, valid until the next call."""
 
-    def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, key_res: float, v_max: float,
+    def __init__(self, U, tau, nmax: int, origin, res: float, shape, safe, *, key_res: float, v_max: float,
                  tube: float, heading_speed_min: float = 0.5, yaw_rate_max: float = float("inf"),
                  device: str = "cpu"):
         if not str(device).startswith("cpu"):
@@ -561,7 +561,7 @@ class Expander:
         C = len(U)
         self.U = wp.array(np.asarray(U, np.float64), dtype=wp.vec3d, device=device)
         self.tau = wp.array(np.asarray(tau, np.float64), dtype=wp.float64, device=device)
-        self.frac = wp.array(np.asarray(frac, np.float64), dtype=wp.float64, device=device)
+        self.nmax = int(nmax)
         self.origin = wp.vec3d(*(float(x) for x in np.asarray(origin, np.float64)))
         self.res = float(res)
         self.grid = wp.vec3i(*(int(x) for x in shape))
@@ -609,7 +609,7 @@ class Expander:
         self.win_np[2:5] = (use_g, use_geo, max(coarse, 1))
         self._n_guide = 0 if guide is None else len(guide[1])
         self._cmd = wp.launch(_expand, dim=self.U.shape[0],
-                              inputs=[self.node, self.win, self.U, self.tau, self.frac, self.origin, self.origin,
+                              inputs=[self.node, self.win, self.U, self.tau, self.nmax, self.origin, self.origin,
                                       f64(self.res), self.grid, self.safe, gp, gs, g],
                               outputs=list(self.out), device=self.device, record_cmd=True)
 

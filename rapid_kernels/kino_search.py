@@ -245,7 +245,7 @@ def _search(
     U: wp.array(dtype=wp.vec3d),
     tau: wp.array(dtype=wp.float64),
     ucost: wp.array(dtype=wp.float64),    # (|u|^2 + rho) tau per primitive
-    frac: wp.array(dtype=wp.float64),
+    nmax: int,                            # clearance samples a primitive at most
     origin: wp.vec3d,
     res: wp.float64,
     grid: wp.vec3i,
@@ -444,7 +444,7 @@ def _search(
             present = hkeys[sc] != wp.int64(0)
             if present and hclosed[sc] != wp.uint8(0):
                 continue
-            if not _motion_safe(p, v, U[c], tau[c], frac, origin, res, grid, safe):
+            if not _motion_safe(p, v, U[c], tau[c], nmax, origin, res, grid, safe):
                 continue
             s1 = f64(0.0)
             if use_guide:
@@ -486,14 +486,14 @@ def _search(
 
 class SearchKernel:
     """Buffers of _search for one KinodynamicAstar (one map, one set of primitives): U
-    (C, 3) m/s^2, tau (C,) s, frac (K,) sample fractions, the map's origin (3,) m, res m,
+    (C, 3) m/s^2, tau (C,) s, nmax clearance samples a primitive at most, the map's origin (3,) m, res m,
     value grid shape and safe cells (a uint8 Warp array on the CPU), the search
     parameters ``prm`` (v_max, a_max, lambda_time, key resolution, heuristic weight,
     goal tolerance, shot radius, guide tube, guide look-ahead, heading speed floor, yaw
     rate limit: kino_expand._yaw_rate_ok, a large number for none) and ``iprm`` (max
     expansions, shot_every). ``cap``: nodes a search may hold before it stops with POOL."""
 
-    def __init__(self, U, tau, frac, origin, res: float, shape, safe, *, prm, iprm, cap: int):
+    def __init__(self, U, tau, nmax: int, origin, res: float, shape, safe, *, prm, iprm, cap: int):
         dev = "cpu"
         U = np.asarray(U, np.float64)
         tau = np.asarray(tau, np.float64)
@@ -501,7 +501,7 @@ class SearchKernel:
         self.tau = wp.array(tau, dtype=wp.float64, device=dev)
         # the Python search's g increment, ((U * U).sum(1) + rho) * tau, bit for bit
         self.ucost = wp.array(((U * U).sum(1) + float(prm[2])) * tau, dtype=wp.float64, device=dev)
-        self.frac = wp.array(np.asarray(frac, np.float64), dtype=wp.float64, device=dev)
+        self.nmax = int(nmax)
         self.origin = wp.vec3d(*(float(x) for x in np.asarray(origin, np.float64)))
         self.res = float(res)
         self.grid = wp.vec3i(*(int(x) for x in shape))
@@ -560,7 +560,7 @@ class SearchKernel:
             wp.array(np.asarray(offs, np.int32), dtype=wp.int32, device=dev),
             wp.array(gp, dtype=wp.vec3d, device=dev), wp.array(gs, dtype=wp.float64, device=dev),
             wp.array(geo_a, dtype=wp.int32, device=dev), int(use_geo), int(coarse), f64(cm),
-            self.U, self.tau, self.ucost, self.frac, self.origin, f64(self.res), self.grid, self.safe,
+            self.U, self.tau, self.ucost, self.nmax, self.origin, f64(self.res), self.grid, self.safe,
             self.prm, self.iprm], outputs=[*self.node, out_i, out_shot], device=dev)
         oi, osh = out_i.numpy(), out_shot.numpy()
         p, v, g, _s, par, prim = (a.numpy() for a in self.node[:6])

@@ -304,9 +304,9 @@ class KinodynamicAstar:
         self.U = np.repeat(U, len(taus), axis=0)
         self.tau = np.tile(taus, len(U))
         # Samples along a primitive no more than res/2 apart at v_max (the cell test needs
-        # consecutive samples in 26-adjacent cells).
+        # consecutive samples in 26-adjacent cells): the most a primitive takes, slower ones
+        # fewer (kino_expand._motion_safe).
         self.K = int(math.ceil(P.v_max * taus.max() / (0.5 * esdf.res))) + 1
-        self.frac = np.arange(1, self.K + 1) / self.K
         self._ex = None  # the expansion kernel's buffers (rapid_kernels.kino_expand), built at first search
 
     # ---- helpers --------------------------------------------------------------------------
@@ -382,7 +382,7 @@ class KinodynamicAstar:
 
         if self._ex is None:
             P = self.p
-            self._ex = Expander(self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
+            self._ex = Expander(self.U, self.tau, self.K, self.map.origin, self.map.res, self.map.grid.shape,
                                 self.map.safe_cells_warp(P.d_min), key_res=P.resolution, v_max=P.v_max,
                                 tube=P.guide_tube, heading_speed_min=P.heading_speed_min,
                                 yaw_rate_max=P.yaw_rate_max)
@@ -402,7 +402,7 @@ class KinodynamicAstar:
             C = len(self.U)
             ahead = P.v_max * float(np.max(self.tau)) + P.guide_tube
             self._sk = ks.SearchKernel(
-                self.U, self.tau, self.frac, self.map.origin, self.map.res, self.map.grid.shape,
+                self.U, self.tau, self.K, self.map.origin, self.map.res, self.map.grid.shape,
                 self.map.safe_cells_warp(P.d_min),
                 prm=[P.v_max, P.a_max, P.lambda_time, P.resolution, P.heuristic_weight, P.goal_tolerance,
                      P.shot_radius, P.guide_tube, ahead, P.heading_speed_min, min(P.yaw_rate_max, 1e300)],

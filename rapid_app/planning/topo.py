@@ -23,8 +23,8 @@ d_min): a point is free when it lies in a lattice cell whose 8 corner values are
   by a VD-equivalent connector is not added; it replaces that one when shorter.
 * Guards other than start and goal with one neighbour are dead ends and are pruned;
   simple paths start -> goal are enumerated by depth-first search (neighbours nearest
-  the goal first) up to ``max_raw_paths`` and within ``max_dfs_steps`` steps; a start that sees the goal adds the straight
-  path. When no path exists the sampling box and the sample count are doubled, up to
+  the goal first) up to ``max_raw_paths`` and within ``max_dfs_steps`` steps; a start
+  that sees the goal adds the straight path. When no path exists the sampling box and the sample count are doubled, up to
   ``retries`` times (Algorithm 4 line 10: retry relaxed).
   Still none: the shortest 6-connected path of safe cells from start to goal
   (``grid_path``, breadth-first on the map at the roadmap clearance) is the one raw path,
