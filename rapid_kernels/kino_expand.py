@@ -224,6 +224,23 @@ def _key_cell(p1: wp.vec3d, key_origin: wp.vec3d, kres: wp.float64) -> wp.vec3i:
 
 
 @wp.func
+def _safe_skip(dist: wp.uint8, res: wp.float64, step_len: wp.float64, left: int) -> int:
+    """Samples to advance after one in a cell of safe distance ``dist`` >= 1
+    (EsdfMap.safe_distance: chessboard cells to the nearest cell not safe or outside):
+    each later sample of the motion lies at most step_len m per sample further on, so the
+    next floor((dist - 1) res / step_len) are in safe cells inside the map (their cells
+    are within dist - 1 of this one on every axis) and need no lookup. At least 1; at most
+    ``left`` (the samples still to test). The 1e-9 keeps a rounding from skipping a sample
+    on the bound."""
+    if dist <= wp.uint8(1):
+        return 1
+    reach = f64(int(dist) - 1) * res * f64(1.0 - 1e-9)
+    if step_len * f64(left) <= reach:
+        return left
+    return wp.max(int(reach / step_len), 1)
+
+
+@wp.func
 def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, nmax: int,
                  origin: wp.vec3d, res: wp.float64, grid: wp.vec3i, safe: wp.array3d(dtype=wp.uint8)) -> bool:
     """Every sample along the primitive lies in a safe lattice cell: n samples at t k / n,
@@ -231,17 +248,25 @@ def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, nmax: int
     v_max and the longest duration), s_max = max(|v|, |v + u t|) the primitive's top speed
     (the velocity is linear in time, so its norm peaks at an end): consecutive samples
     stay within res / 2 as with K, and a slow or short primitive tests fewer (a 0.25 s
-    primitive at 4 m/s: 11 instead of 41)."""
+    primitive at 4 m/s: 11 instead of 41). ``safe`` holds safe distances
+    (EsdfMap.safe_distance): samples that a looked-up one proves safe are skipped
+    (_safe_skip), the same answer as testing each."""
     half = f64(0.5)
     smax = wp.max(wp.length(v), wp.length(v + u * t))
     n = wp.min(int(wp.ceil(smax * t / (half * res))) + 1, nmax)
     dt = t / f64(n)
-    for k in range(n):
-        s = dt * f64(k + 1)
+    step_len = smax * dt  # the most any sample lies from the one before
+    k = int(1)
+    while k <= n:
+        s = dt * f64(k)
         q = p + v * s + (half * u) * (s * s)
         idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
-        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+        if not inside:
             return False
+        dist = safe[idx[0], idx[1], idx[2]]
+        if dist == wp.uint8(0):
+            return False
+        k = k + _safe_skip(dist, res, step_len, n - k + 1)
     return True
 
 
@@ -354,15 +379,22 @@ ALL_OK = V_OK | SAFE | IN_TUBE | REACH
 def _segment_free(a: wp.vec3d, b: wp.vec3d, step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
                   safe: wp.array3d(dtype=wp.uint8)) -> bool:
     # Segment a -> b at n = ceil(|d| / step) + 1 samples, both ends included, each in a safe
-    # lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible).
+    # lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible); samples a
+    # looked-up one proves safe are skipped (_safe_skip: ``safe`` holds safe distances).
     d = b - a
     n = int(wp.ceil(wp.length(d) / step)) + 1
     den = f64(wp.max(n - 1, 1))
-    for k in range(n):
+    step_len = wp.length(d) / den
+    k = int(0)
+    while k < n:
         t = f64(k) / den
         idx, inside = _cell(a + t * d, origin, res, grid[0], grid[1], grid[2])
-        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+        if not inside:
             return False
+        dist = safe[idx[0], idx[1], idx[2]]
+        if dist == wp.uint8(0):
+            return False
+        k = k + _safe_skip(dist, res, step_len, n - k)
     return True
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .kino_expand import (_cell, _child_motion, _geo_bound, _guide_near, _key_cell, _motion_safe, _piece,
+from .kino_expand import (_cell, _child_motion, _geo_bound, _guide_near, _key_cell, _motion_safe, _piece, _safe_skip,
                           _shot_yaw_ok, _yaw_rate_ok, heuristic_at)
 
 wp.set_module_options({"enable_backward": False})
@@ -368,12 +368,20 @@ def _search(
                             break
                     if not ok:
                         continue
-                    for k in range(ns):
+                    # the speed peak bounds the way between samples: skip those a safe
+                    # distance proves (kino_expand._safe_skip)
+                    step_len = f64(0.5) * (wp.length(v) + a_max * T) * (T / f64(ns - 1))
+                    k = int(0)
+                    while k < ns:
                         q = _shot_pos(p, v, c2, c3, _sample_t(k, ns, T))
                         idx, inside = _cell(q, origin, res, nx, ny, nz)
-                        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+                        sd = wp.uint8(0)
+                        if inside:
+                            sd = safe[idx[0], idx[1], idx[2]]
+                        if sd == wp.uint8(0):
                             ok = False
                             break
+                        k = k + _safe_skip(sd, res, step_len, ns - k)
                     if not ok:
                         continue
                     if use_guide:

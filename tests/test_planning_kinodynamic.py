@@ -225,6 +225,31 @@ def test_expansion_kernel_equals_the_numpy_child_evaluation():
     assert few > 0      # and some slow primitives tested fewer than K samples
 
 
+def test_safe_distance_equals_the_scipy_chessboard_transform():
+    """EsdfMap.safe_distance (what the host kernels read: they skip the samples a safe
+    distance proves) is scipy's chessboard distance transform with the outside of the grid
+    not safe, capped; 0 exactly on the cells that are not safe."""
+    from scipy import ndimage
+
+    from rapid_app.planning.esdf_map import SAFE_DISTANCE_CAP, chessboard_distance_capped
+
+    def ref(mask, cap):
+        d = ndimage.distance_transform_cdt(np.pad(mask, 1), metric="chessboard")[1:-1, 1:-1, 1:-1]
+        return np.minimum(d, cap)
+
+    _, m, _, _ = case("forest", 1, 0)
+    for th in (P.d_min, 0.25):
+        got = m.safe_distance(th)
+        np.testing.assert_array_equal(got, ref(m.safe_cells(th), SAFE_DISTANCE_CAP))
+        np.testing.assert_array_equal(got > 0, m.safe_cells(th))
+        assert got.max() == SAFE_DISTANCE_CAP and (got == 2).any()  # the kernels skip samples here
+        np.testing.assert_array_equal(m.safe_cells_warp(th).numpy(), got)
+    rng = np.random.default_rng(3)
+    for shape, p_free, cap in [((40, 31, 9), 0.97, 6), ((5, 1, 4), 1.0, 4), ((2, 7, 7), 0.9, 3), ((12, 12, 12), 0.999, 9)]:
+        mask = rng.random(shape) < p_free
+        np.testing.assert_array_equal(chessboard_distance_capped(mask, cap), ref(mask, cap))
+
+
 def test_shot_tube_test_equals_the_dense_distance_reference():
     """_shot_in_tube (k-d trees) decides as the dense distance matrices do, on random
     guides and shots near and away from them."""

@@ -21,6 +21,32 @@ from rapid_kernels.feasibility import EsdfGrids, trilinear_reference
 from rapid_kernels.types import GridSpec
 
 
+SAFE_DISTANCE_CAP = 4  # cells: 3 erosions; jungle's safe cells have a median distance of 2
+
+
+def chessboard_distance_capped(safe: np.ndarray, cap: int) -> np.ndarray:
+    """uint8 array of safe's shape: min(cap, chessboard distance in cells to the nearest
+    False cell of ``safe`` or to the outside of the array), 0 on False cells. By cap - 1
+    erosions with the 3x3x3 cube (a cell is at distance >= k + 1 when its cube of side
+    2k + 1 is all True): separable, three shifted minima an axis, ~30 ms a pass on jungle's
+    18 M cells; scipy's exact chamfer transform took 1.3 s there."""
+    cur = np.ascontiguousarray(safe, np.uint8)
+    acc = cur.copy()
+    for _ in range(int(cap) - 1):
+        for ax in range(cur.ndim):
+            nxt = np.zeros_like(cur)
+            a = np.moveaxis(cur, ax, 0)
+            b = np.moveaxis(nxt, ax, 0)
+            if a.shape[0] > 2:
+                np.minimum(a[:-2], a[1:-1], out=b[1:-1])
+                np.minimum(b[1:-1], a[2:], out=b[1:-1])
+            cur = nxt  # the first and last layers stay 0: the outside is not safe
+        if not cur.any():
+            break
+        acc += cur
+    return acc
+
+
 class EsdfMap:
     """values (nx, ny, nz) m; grid: GridSpec of the values."""
 
@@ -109,15 +135,32 @@ class EsdfMap:
             self._safe[key] = c
         return self._safe[key]
 
+    def safe_distance(self, threshold: float) -> np.ndarray:
+        """(nx-1, ny-1, nz-1) uint8: min(SAFE_DISTANCE_CAP, chessboard distance in cells from
+        each lattice cell to the nearest cell that is not safe_cells(threshold) or lies
+        outside the grid); 0 exactly where the cell is not safe (cached per threshold).
+
+        The host kernels sample a motion at most res/2 apart and test each sample's cell;
+        a sample in a cell of value D >= 2 proves every point within (D - 1) res of it
+        (any norm: the chessboard bound is the weakest) lies in a safe cell inside the map,
+        so they skip the samples that close (rapid_kernels.kino_expand._safe_skip) and
+        reach the same answer with fewer lookups."""
+        key = round(float(threshold), 9)
+        cache = self.__dict__.setdefault("_safe_d", {})
+        if key not in cache:
+            cache[key] = chessboard_distance_capped(self.safe_cells(threshold), SAFE_DISTANCE_CAP)
+        return cache[key]
+
     def safe_cells_warp(self, threshold: float):
-        """safe_cells as a uint8 Warp array on the CPU, for the planner's host kernels
-        (rapid_kernels.kino_expand; cached per threshold, shared by every planner of the map)."""
+        """safe_distance as a uint8 Warp array on the CPU, for the planner's host kernels
+        (rapid_kernels.kino_expand, .kino_search, .roadmap: nonzero is a safe cell; cached per
+        threshold, shared by every planner of the map)."""
         key = round(float(threshold), 9)
         cache = self.__dict__.setdefault("_safe_w", {})
         if key not in cache:
             import warp as wp
 
-            cache[key] = wp.array(self.safe_cells(threshold).astype(np.uint8), dtype=wp.uint8, device="cpu")
+            cache[key] = wp.array(self.safe_distance(threshold), dtype=wp.uint8, device="cpu")
         return cache[key]
 
     def is_safe(self, points, threshold: float) -> np.ndarray:
