@@ -226,18 +226,18 @@ def _key_cell(p1: wp.vec3d, key_origin: wp.vec3d, kres: wp.float64) -> wp.vec3i:
 @wp.func
 def _safe_skip(dist: wp.uint8, res: wp.float64, step_len: wp.float64, left: int) -> int:
     """Samples to advance after one in a cell of safe distance ``dist`` >= 1
-    (EsdfMap.safe_distance: chessboard cells to the nearest cell not safe or outside):
-    each later sample of the motion lies at most step_len m per sample further on, so the
-    next floor((dist - 1) res / step_len) are in safe cells inside the map (their cells
-    are within dist - 1 of this one on every axis) and need no lookup. At least 1; at most
-    ``left`` (the samples still to test). The 1e-9 keeps a rounding from skipping a sample
-    on the bound."""
+    (EsdfMap.safe_distance: chessboard cells to the nearest cell not safe or outside),
+    ``left`` the samples from this one to the last, inclusive. The j-th sample ahead lies
+    at most j step_len m from this one, so those with j step_len <= (dist - 1) res are in
+    cells within dist - 1 of this one on every axis: safe and inside the map, no lookup
+    needed. Returns 1 + the most such j (the next sample to test), or ``left`` when they
+    reach the last. The 1e-9 keeps a rounding from skipping a sample on the bound."""
     if dist <= wp.uint8(1):
         return 1
     reach = f64(int(dist) - 1) * res * f64(1.0 - 1e-9)
-    if step_len * f64(left) <= reach:
+    if step_len * f64(left - 1) <= reach:
         return left
-    return wp.max(int(reach / step_len), 1)
+    return int(reach / step_len) + 1
 
 
 @wp.func
