@@ -70,22 +70,32 @@ def _search_left(gs: wp.array(dtype=wp.float64), g0: int, ng: int, value: wp.flo
 
 
 @wp.func
-def _near_points(q: wp.vec3d, pts: wp.array(dtype=wp.vec3d), i0: int, i1: int, tube: wp.float64) -> bool:
-    """Some point of pts[i0:i1] lies within tube of q."""
-    for i in range(i0, i1):
+def _near_point_from(q: wp.vec3d, pts: wp.array(dtype=wp.vec3d), i0: int, i1: int, h: int, tube: wp.float64) -> int:
+    """Index of a point of pts[i0:i1] within tube of q, -1 if none: scanned from h up, then
+    from i0 to h. Consecutive shot samples match guide points in order, so starting at the
+    last match finds the next in a few steps instead of a walk from i0 (the answer, some
+    point or none, does not depend on where the scan starts)."""
+    for i in range(h, i1):
         if wp.length(q - pts[i]) <= tube:
-            return True
-    return False
+            return i
+    for i in range(i0, wp.min(h, i1)):
+        if wp.length(q - pts[i]) <= tube:
+            return i
+    return -1
 
 
 @wp.func
-def _near_shot(g: wp.vec3d, p: wp.vec3d, v: wp.vec3d, c2: wp.vec3d, c3: wp.vec3d, ns: int, T: wp.float64,
-               tube: wp.float64) -> bool:
-    """Some of the shot's ns samples lies within tube of g."""
-    for k in range(ns):
+def _near_shot_from(g: wp.vec3d, p: wp.vec3d, v: wp.vec3d, c2: wp.vec3d, c3: wp.vec3d, ns: int, T: wp.float64,
+                    h: int, tube: wp.float64) -> int:
+    """Index of one of the shot's ns samples within tube of g, -1 if none: scanned from
+    sample h up, then from 0 to h (as _near_point_from)."""
+    for k in range(h, ns):
         if wp.length(_shot_pos(p, v, c2, c3, _sample_t(k, ns, T)) - g) <= tube:
-            return True
-    return False
+            return k
+    for k in range(0, wp.min(h, ns)):
+        if wp.length(_shot_pos(p, v, c2, c3, _sample_t(k, ns, T)) - g) <= tube:
+            return k
+    return -1
 
 
 @wp.func
@@ -388,17 +398,22 @@ def _search(
                         # two-sided tube (kinodynamic._shot_in_tube)
                         s_par = node_s[nb + n]
                         i0 = wp.min(_search_left(gs, g0, ng, s_par - tube), ng - 1)
+                        hint = g0 + i0
                         for k in range(ns):
-                            if not _near_points(_shot_pos(p, v, c2, c3, _sample_t(k, ns, T)), gpts, g0 + i0, g0 + ng,
-                                                tube):
+                            hint = _near_point_from(_shot_pos(p, v, c2, c3, _sample_t(k, ns, T)), gpts, g0 + i0,
+                                                    g0 + ng, hint, tube)
+                            if hint < 0:
                                 ok = False
                                 break
                         if ok:
                             hi_s = s_par + tube
+                            kh = int(0)
                             for gi in range(ng):
-                                if gs[g0 + gi] >= hi_s and not _near_shot(gpts[g0 + gi], p, v, c2, c3, ns, T, tube):
-                                    ok = False
-                                    break
+                                if gs[g0 + gi] >= hi_s:
+                                    kh = _near_shot_from(gpts[g0 + gi], p, v, c2, c3, ns, T, kh, tube)
+                                    if kh < 0:
+                                        ok = False
+                                        break
                     if not ok:
                         continue
                     out_shot[b, 0] = v[0]
