@@ -379,22 +379,18 @@ ALL_OK = V_OK | SAFE | IN_TUBE | REACH
 def _segment_free(a: wp.vec3d, b: wp.vec3d, step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
                   safe: wp.array3d(dtype=wp.uint8)) -> bool:
     # Segment a -> b at n = ceil(|d| / step) + 1 samples, both ends included, each in a safe
-    # lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible); samples a
-    # looked-up one proves safe are skipped (_safe_skip: ``safe`` holds safe distances).
+    # lattice cell (the rule of rapid_app.planning.topo.TopoPlanner.visible). Every sample
+    # is looked up: skipping those a safe distance proves (_safe_skip) made the topological
+    # query slower, not faster (jungle's median 50-59 -> 75-101 ms): the skip's division
+    # chains each lookup to the one before, where independent lookups overlap.
     d = b - a
     n = int(wp.ceil(wp.length(d) / step)) + 1
     den = f64(wp.max(n - 1, 1))
-    step_len = wp.length(d) / den
-    k = int(0)
-    while k < n:
+    for k in range(n):
         t = f64(k) / den
         idx, inside = _cell(a + t * d, origin, res, grid[0], grid[1], grid[2])
-        if not inside:
+        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
             return False
-        dist = safe[idx[0], idx[1], idx[2]]
-        if dist == wp.uint8(0):
-            return False
-        k = k + _safe_skip(dist, res, step_len, n - k)
     return True
 
 

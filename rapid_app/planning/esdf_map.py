@@ -140,11 +140,12 @@ class EsdfMap:
         each lattice cell to the nearest cell that is not safe_cells(threshold) or lies
         outside the grid); 0 exactly where the cell is not safe (cached per threshold).
 
-        The host kernels test the cell of each sample of a motion; a sample in a cell of
-        value D >= 2 proves every point within (D - 1) res of it (any norm: the chessboard
-        bound is the weakest) lies in a safe cell inside the map, so they skip the samples
-        that close (rapid_kernels.kino_expand._safe_skip) and reach the same answer with
-        fewer lookups."""
+        The kinodynamic search tests the cell of each sample of a motion; a sample in a
+        cell of value D >= 2 proves every point within (D - 1) res of it (any norm: the
+        chessboard bound is the weakest) lies in a safe cell inside the map, so it skips
+        the samples that close (rapid_kernels.kino_expand._safe_skip: primitives and the
+        analytic shot) and reaches the same answer with fewer lookups. The line of sight
+        reads only whether a value is nonzero."""
         key = round(float(threshold), 9)
         cache = self.__dict__.setdefault("_safe_d", {})
         if key not in cache:
