@@ -256,17 +256,20 @@ def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, nmax: int
     n = wp.min(int(wp.ceil(smax * t / (half * res))) + 1, nmax)
     dt = t / f64(n)
     step_len = smax * dt  # the most any sample lies from the one before
-    k = int(1)
-    while k <= n:
-        s = dt * f64(k)
-        q = p + v * s + (half * u) * (s * s)
-        idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
-        if not inside:
-            return False
-        dist = safe[idx[0], idx[1], idx[2]]
-        if dist == wp.uint8(0):
-            return False
-        k = k + _safe_skip(dist, res, step_len, n - k + 1)
+    # A counted loop that passes over skipped samples (a while loop that jumped k was
+    # 5-20 % slower on the replayed searches: it chains each lookup to the one before).
+    nxt = int(1)
+    for k in range(1, n + 1):
+        if k >= nxt:
+            s = dt * f64(k)
+            q = p + v * s + (half * u) * (s * s)
+            idx, inside = _cell(q, origin, res, grid[0], grid[1], grid[2])
+            if not inside:
+                return False
+            dist = safe[idx[0], idx[1], idx[2]]
+            if dist == wp.uint8(0):
+                return False
+            nxt = k + _safe_skip(dist, res, step_len, n - k + 1)
     return True
 
 
