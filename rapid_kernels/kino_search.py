@@ -381,17 +381,19 @@ def _search(
                     # the speed peak bounds the way between samples: skip those a safe
                     # distance proves (kino_expand._safe_skip)
                     step_len = f64(0.5) * (wp.length(v) + a_max * T) * (T / f64(ns - 1))
-                    k = int(0)
-                    while k < ns:
-                        q = _shot_pos(p, v, c2, c3, _sample_t(k, ns, T))
-                        idx, inside = _cell(q, origin, res, nx, ny, nz)
-                        sd = wp.uint8(0)
-                        if inside:
-                            sd = safe[idx[0], idx[1], idx[2]]
-                        if sd == wp.uint8(0):
-                            ok = False
-                            break
-                        k = k + _safe_skip(sd, res, step_len, ns - k)
+                    # (a counted loop, as kino_expand._motion_safe)
+                    nxt = int(0)
+                    for k in range(ns):
+                        if k >= nxt:
+                            q = _shot_pos(p, v, c2, c3, _sample_t(k, ns, T))
+                            idx, inside = _cell(q, origin, res, nx, ny, nz)
+                            sd = wp.uint8(0)
+                            if inside:
+                                sd = safe[idx[0], idx[1], idx[2]]
+                            if sd == wp.uint8(0):
+                                ok = False
+                                break
+                            nxt = k + _safe_skip(sd, res, step_len, ns - k)
                     if not ok:
                         continue
                     if use_guide:
