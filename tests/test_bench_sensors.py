@@ -27,7 +27,10 @@ def test_sensor_benchmarks_report_throughput_and_peers():
         per_peer = r["peer_median_s"] / r["peer_items"]
         assert r["ratio"] == pytest.approx(per_peer / r["per_item_s"])
     table = format_table(all_rows)
-    assert "M rays/s" in table and "pairs/s" in table
+    # the prefix follows the machine's speed (a slow CI runner gives "k rays/s"), so check the
+    # table carries each row's own formatted rate
+    assert format_rate(d["throughput"], "rays") in table and "rays/s" in table
+    assert "pairs/s" in table
 
 
 def test_format_rate_prefixes():
