@@ -378,6 +378,9 @@ def _expand(
 ALL_OK = V_OK | SAFE | IN_TUBE | REACH
 
 
+LOS_STRIDE = wp.constant(8)  # _segment_free's first sweep takes every 8th sample
+
+
 @wp.func
 def _segment_free(a: wp.vec3d, b: wp.vec3d, step: wp.float64, origin: wp.vec3d, res: wp.float64, grid: wp.vec3i,
                   safe: wp.array3d(dtype=wp.uint8)) -> bool:
@@ -386,14 +389,23 @@ def _segment_free(a: wp.vec3d, b: wp.vec3d, step: wp.float64, origin: wp.vec3d, 
     # is looked up: skipping those a safe distance proves (_safe_skip) made the topological
     # query slower, not faster (jungle's median 50-59 -> 75-101 ms): the skip's division
     # chains each lookup to the one before, where independent lookups overlap.
+    # The samples are visited LOS_STRIDE apart first (k = 0, 8, 16, ..., then 1, 9, ...):
+    # the same samples, so the same answer, but most tested segments are blocked, and the
+    # unsafe band round a wall at the roadmap clearance (~1 m and more) holds a sample of
+    # the first sweep (0.8 m apart at 0.2 m cells), so a blocked segment is found ~8x
+    # sooner than by walking from its end. Topological query, the 9 queries of
+    # topo_ab, 2 interleaved runs each (CPU): office 2.41/2.76 -> 1.69/1.70 s, maze
+    # 1.54/1.35 -> 1.11/1.03 s, jungle 0.93/1.01 -> 0.74/0.54 s, industrial 0.75/0.72 ->
+    # 0.52/0.57 s; forest's mostly free segments within the noise; same roadmaps and classes.
     d = b - a
     n = int(wp.ceil(wp.length(d) / step)) + 1
     den = f64(wp.max(n - 1, 1))
-    for k in range(n):
-        t = f64(k) / den
-        idx, inside = _cell(a + t * d, origin, res, grid[0], grid[1], grid[2])
-        if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
-            return False
+    for s in range(LOS_STRIDE):
+        for k in range(s, n, LOS_STRIDE):
+            t = f64(k) / den
+            idx, inside = _cell(a + t * d, origin, res, grid[0], grid[1], grid[2])
+            if not inside or safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+                return False
     return True
 
 

@@ -178,6 +178,36 @@ def test_visibility_kernel_equals_the_numpy_sampling():
         np.testing.assert_array_equal(tp.visible(a[i], b[i]), tp.visible_reference(a[i], b[i]))
 
 
+def test_visibility_kernel_finds_a_block_at_any_sample_of_its_strided_sweep():
+    """The kernel visits a segment's samples every LOS_STRIDE-th first, then the ones
+    between: segments whose only unsafe samples are their last few (ending just inside the
+    unsafe ball round one occupied voxel), of every sample count from 1 to 60, so the
+    blocked samples fall at every position of the sweep, decide as the numpy sampling."""
+    from rapid_app.planning.esdf_map import EsdfMap
+    from rapid_kernels.esdf import esdf_reference
+    from rapid_kernels.types import GridSpec
+
+    res = 0.2
+    grid = GridSpec((0.0, 0.0, 0.0), res, (60, 60, 30))            # 12 x 12 x 6 m
+    occ = np.zeros(grid.shape, np.uint8)
+    occ[30, 30, 15] = 1
+    m = EsdfMap(esdf_reference(occ, res), grid)
+    tp = TopoPlanner(m, TopoParams(clearance=0.5))
+    centre = grid.centres()[30, 30, 15]
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=(2000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    b = centre + u * rng.uniform(0.3, 0.9, (2000, 1))                # near the unsafe ball's surface
+    n = rng.integers(1, 61, 2000)                                     # samples per segment
+    w = rng.normal(size=(2000, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    w = np.where((w * u).sum(1, keepdims=True) < 0, -w, w)             # a starts on b's side, outside
+    a = b + w * ((n - 1) * tp.step - 1e-9)[:, None]
+    got, want = tp.visible(a, b), tp.visible_reference(a, b)
+    np.testing.assert_array_equal(got, want)
+    assert want.any() and not want.all()
+
+
 def test_retries_grow_the_box_and_keep_the_roadmap():
     """A wall across the map whose only gap lies outside the first sampling box (lateral
     6 m): the first attempt finds no roadmap path, a retry (box and samples x2) does, and
