@@ -495,3 +495,49 @@ def test_bfs_steps_stop_keeps_every_nearer_count(faces):
     metric = "taxicab" if faces else "chessboard"
     ref = ndimage.distance_transform_cdt(seed, metric=metric)
     np.testing.assert_array_equal(bfs_steps(open_, (7, 7, 7), faces=faces), ref)
+
+
+def test_grid_astar_path_is_a_shortest_path_of_free_cells():
+    """rapid_kernels.grid_path.shortest_cell_path (A*, Manhattan heuristic, 0-2 deque) on
+    random grids below and above the percolation density and on a comb of walls that
+    sends the path away from the target: connected exactly where the full breadth-first
+    count says, its length that count, every step to a face neighbour, every cell free;
+    a full deque falls back to the BFS path, of the same length."""
+    from rapid_kernels.grid_path import bfs_cell_path, shortest_cell_path
+    from rapid_kernels.kino_expand import bfs_steps
+
+    rng = np.random.default_rng(11)
+    grids = [rng.random((26, 21, 9)) > p for p in (0.2, 0.35, 0.45, 0.6)]
+    comb = np.ones((40, 30, 3), bool)
+    for x in range(4, 36, 6):                      # walls across y, gaps alternating far ends
+        comb[x, :, :] = False
+        comb[x, 1 if (x // 6) % 2 else 28, :] = True
+    grids.append(comb)
+    reached = {True: 0, False: 0}
+    for free in grids:
+        cells = np.argwhere(free)
+        for _ in range(12):
+            s, t = (tuple(int(v) for v in cells[rng.integers(len(cells))]) for _ in range(2))
+            want = bfs_steps(free, t, faces=True)[s]
+            path = shortest_cell_path(free, s, t)
+            reached[want >= 0] += 1
+            if want < 0:
+                assert path is None
+                continue
+            assert len(path) == want + 1
+            np.testing.assert_array_equal(path[[0, -1]], [s, t])
+            assert (np.abs(np.diff(path, axis=0)).sum(axis=1) == 1).all()
+            assert free[tuple(path.T)].all()
+    assert reached[True] > 20 and reached[False] > 3
+    # the comb's path winds through every gap: far longer than the straight distance
+    s, t = (1, 15, 1), (38, 15, 1)
+    path = shortest_cell_path(comb, s, t)
+    assert len(path) - 1 > 2 * 37
+    assert len(shortest_cell_path(comb, s, t, capacity=1)) == len(path) == len(bfs_cell_path(comb, s, t))
+    # endpoints: the same cell, a blocked one; a Warp array is used in place
+    np.testing.assert_array_equal(shortest_cell_path(comb, s, s), [s])
+    assert shortest_cell_path(comb, (4, 15, 1), t) is None and bfs_cell_path(comb, (4, 15, 1), t) is None
+    import warp as wp
+
+    np.testing.assert_array_equal(shortest_cell_path(wp.array(comb.astype(np.uint8), dtype=wp.uint8, device="cpu"), s, t),
+                                  path)

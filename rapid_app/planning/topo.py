@@ -348,31 +348,19 @@ class TopoPlanner:
 
     def grid_path(self, start, goal):
         """(P, 3) m polyline start -> goal through safe cells (at the roadmap clearance), a
-        shortest 6-connected cell path (breadth-first from the goal's cell) through the
-        cell centres, or None when the two cells are not connected. Face-adjacent safe
+        shortest 6-connected cell path (A*, rapid_kernels.grid_path) through the cell
+        centres, or None when the two cells are not connected. Face-adjacent safe
         cells share a face, so every segment lies in safe cells. The roadmap's fallback:
         rooms joined by doors can defeat the sampling (a door is only found by a sample
         that sees guards on both sides), while a free path exists."""
-        from rapid_kernels.kino_expand import bfs_steps
+        from rapid_kernels.grid_path import shortest_cell_path
 
         idx, inside = self.map.cell_of(np.stack([start, goal]))
         if not inside.all():
             return None
-        safe = self.map.safe_cells(self.p.clearance)
-        s0, g0 = (tuple(int(v) for v in c) for c in idx)
-        if not (safe[s0] and safe[g0]):
+        cells = shortest_cell_path(self.map.safe_cells_warp(self.p.clearance), idx[0], idx[1])
+        if cells is None:
             return None
-        steps = bfs_steps(safe, g0, faces=True, stop=s0)  # ends at the start's cell: the walk needs no more
-        if steps[s0] < 0:
-            return None
-        n = np.array(safe.shape)
-        faces = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
-        cells = [np.array(s0)]
-        for s in range(int(steps[s0]) - 1, -1, -1):  # down the step counts to the goal's cell
-            nb = cells[-1] + faces
-            ok = (nb >= 0).all(axis=1) & (nb < n).all(axis=1)
-            nb = nb[ok]
-            cells.append(nb[np.flatnonzero(steps[nb[:, 0], nb[:, 1], nb[:, 2]] == s)[0]])
         centres = self.map.origin + (np.array(cells, np.float64) + 1.0) * self.map.res
         return np.concatenate([start[None], centres, goal[None]])
 
