@@ -249,17 +249,27 @@ def _motion_safe(p: wp.vec3d, v: wp.vec3d, u: wp.vec3d, t: wp.float64, nmax: int
     (the velocity is linear in time, so its norm peaks at an end): consecutive samples
     stay within res / 2 as with K, and a slow or short primitive tests fewer (a 0.25 s
     primitive at 4 m/s: 11 instead of 41). ``safe`` holds safe distances
-    (EsdfMap.safe_distance): samples that a looked-up one proves safe are skipped
-    (_safe_skip), the same answer as testing each."""
+    (EsdfMap.safe_distance): the last sample is tested first, then samples that a
+    looked-up one proves safe are skipped (_safe_skip), the same answer as testing each."""
     half = f64(0.5)
     smax = wp.max(wp.length(v), wp.length(v + u * t))
     n = wp.min(int(wp.ceil(smax * t / (half * res))) + 1, nmax)
     dt = t / f64(n)
     step_len = smax * dt  # the most any sample lies from the one before
+    # The last sample first (the same point as the loop's k = n, so the same answer): a
+    # child that runs into an obstacle mostly ends in it, and the walk from the start
+    # reaches it last. Kernel time on the 741 replayed searches, interleaved, medians of 3:
+    # jungle -25 %, maze -22 %, office -14 %, forest -10 %, industrial -8 %.
+    s = dt * f64(n)
+    idx, inside = _cell(p + v * s + (half * u) * (s * s), origin, res, grid[0], grid[1], grid[2])
+    if not inside:
+        return False
+    if safe[idx[0], idx[1], idx[2]] == wp.uint8(0):
+        return False
     # A counted loop that passes over skipped samples (a while loop that jumped k was
     # 5-20 % slower on the replayed searches: it chains each lookup to the one before).
     nxt = int(1)
-    for k in range(1, n + 1):
+    for k in range(1, n):
         if k >= nxt:
             s = dt * f64(k)
             q = p + v * s + (half * u) * (s * s)
