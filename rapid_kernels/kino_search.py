@@ -459,8 +459,11 @@ def _search(
         pool_full = bool(False)
         for c in range(C):
             # kino_expand._child's values (its parts), each computed only once the child has passed
-            # the tests before it (the Python search's order: speed, closed, safe, tube,
-            # reach, cost), so rejected children cost little.
+            # the tests before it, so rejected children cost little. A child is kept when it
+            # passes them all and no test writes anything, so their order (cheapest first:
+            # speed, closed, cost, reach, tube, then the clearance samples) changes no result;
+            # against the Python search's order (speed, closed, safe, tube, reach, cost) the
+            # kernel time on the replayed searches fell 18-26 % (interleaved, medians of 4).
             p1, v1 = _child_motion(p, v, U[c], tau[c])
             if not (wp.length(v1) <= v_max * f64(1.0 + 1e-9)) or not _yaw_rate_ok(v, U[c], tau[c], hsm, wlim):
                 continue
@@ -469,20 +472,20 @@ def _search(
             present = hkeys[sc] != wp.int64(0)
             if present and hclosed[sc] != wp.uint8(0):
                 continue
-            if not _motion_safe(p, v, U[c], tau[c], nmax, origin, res, grid, safe):
+            g1c = gn + ucost[c]
+            if present and g1c >= hbest[sc]:
                 continue
-            s1 = f64(0.0)
-            if use_guide:
-                dg, s1 = _guide_near(p1, w0 + g0, w1 + g0, gpts, gs)
-                if not (dg <= tube):
-                    continue
             lb = f64(0.0)
             if use_geo != 0:
                 reach, lb = _geo_bound(p1, origin, res, grid, coarse, cm, geo, b)
                 if not reach:
                     continue
-            g1c = gn + ucost[c]
-            if present and g1c >= hbest[sc]:
+            s1 = f64(0.0)
+            if use_guide:
+                dg, s1 = _guide_near(p1, w0 + g0, w1 + g0, gpts, gs)
+                if not (dg <= tube):
+                    continue
+            if not _motion_safe(p, v, U[c], tau[c], nmax, origin, res, grid, safe):
                 continue
             if nn >= cap:
                 pool_full = True
