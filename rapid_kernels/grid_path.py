@@ -115,6 +115,9 @@ def shortest_cell_path(free, source, target, *, capacity: int | None = None):
     either is not free. ``capacity``: the A* deque's entries (default: the grid's cell
     count); a search that fills it falls back to the breadth-first search (``bfs_cell_path``)."""
     if isinstance(free, wp.array):
+        if not free.device.is_cpu:
+            # The host planner's search: it reads the cost and parent arrays through host views.
+            raise ValueError(f"shortest_cell_path: free is on {free.device}; the grid search runs on the CPU only")
         fw = free
         fnp = free.numpy()
     else:
