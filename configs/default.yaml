@@ -122,6 +122,7 @@ planner:
   opt_w_feasibility: 0.1
   opt_clearance_margin: 0.3
   opt_max_iter: 200
+  opt_precondition: 0.01
   opt_ftol: 0.0001
   opt_retries: 3
   opt_retry_factor: 0.85

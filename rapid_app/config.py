@@ -151,6 +151,9 @@ class PlannerConfig:
     opt_w_feasibility: float = _f(0.1, range=(0.0, 1e6), doc="lambda_d of eq. 10 (velocity, acc, jerk terms)")
     opt_clearance_margin: float = _f(0.3, range=(0.0, 5.0), doc="eq. 12 uses d_min + this (m)")
     opt_max_iter: int = _f(200, range=(1, 100000), doc="L-BFGS iterations per optimisation")
+    opt_precondition: float = _f(0.01, range=(0.0, 1e6),
+                                 doc="mu of L-BFGS's smoothness preconditioner M = 2 lambda_s D2'D2 + mu I "
+                                     "(0: plain L-BFGS)")
     opt_ftol: float = _f(1e-4, range=(0.0, 1.0), doc="L-BFGS stops when the cost falls by less than this share "
                                                      "in an iteration (the gate judges the result)")
     opt_retries: int = _f(3, range=(0, 20), doc="Algorithm 4 line 26 retries")

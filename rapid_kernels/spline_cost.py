@@ -245,6 +245,67 @@ def _sup_rows(A: wp.array(dtype=wp.vec3d), lo: int, hi: int) -> wp.float64:
     return m
 
 
+# ---- the smoothness preconditioner -----------------------------------------------------------
+# L-BFGS's first guess of the inverse Hessian is a multiple of the identity; on a spline of
+# 300 control points the smoothness term alone (second differences) has a Hessian whose
+# condition number grows as n^4, and plain L-BFGS met its 200-iteration cap in most maze
+# optimisations at costs 4-57x the optimum. With mu > 0 the guess is instead gamma M^-1,
+# M = 2 w_s D2^T D2 + mu I over the free rows (pentadiagonal, factored once per launch),
+# gamma = s.y / (y^T M^-1 y): exactly L-BFGS in the variables x = L^T q (M = L L^T), which
+# is how optimize(method="scipy") runs the reference.
+
+
+@wp.func
+def _d2_gram(n: int, j: int, k: int) -> wp.float64:
+    """(D2^T D2)[j, k] for the (n - 2) x n second-difference matrix (rows 1 -2 1)."""
+    acc = f64(0.0)
+    for i in range(j - 2, j + 1):
+        if i >= 0 and i <= n - 3 and k - i >= 0 and k - i <= 2:
+            cj = wp.where(j - i == 1, f64(-2.0), f64(1.0))
+            ck = wp.where(k - i == 1, f64(-2.0), f64(1.0))
+            acc += cj * ck
+    return acc
+
+
+@wp.func
+def _pc_factor(PB: wp.array2d(dtype=wp.float64), n: int, lo: int, hi: int, w_s: wp.float64, mu: wp.float64):
+    """Banded Cholesky M = L L^T of the free rows [lo, hi): PB[0, k] = L[k, k], PB[1, k] =
+    L[k, k - 1], PB[2, k] = L[k, k - 2] (k = row - lo)."""
+    two = f64(2.0)
+    for k in range(hi - lo):
+        j = lo + k
+        l2 = f64(0.0)
+        l1 = f64(0.0)
+        if k >= 2:
+            l2 = two * w_s * _d2_gram(n, j, j - 2) / PB[0, k - 2]
+        if k >= 1:
+            l1 = (two * w_s * _d2_gram(n, j, j - 1) - l2 * PB[1, k - 1]) / PB[0, k - 1]
+        PB[0, k] = wp.sqrt(two * w_s * _d2_gram(n, j, j) + mu - l1 * l1 - l2 * l2)
+        PB[1, k] = l1
+        PB[2, k] = l2
+
+
+@wp.func
+def _pc_solve(PB: wp.array2d(dtype=wp.float64), D: wp.array(dtype=wp.vec3d), lo: int, hi: int):
+    """D[lo:hi] <- M^-1 D[lo:hi] (each axis), by the factor of _pc_factor."""
+    nf = hi - lo
+    for k in range(nf):
+        v = D[lo + k]
+        if k >= 1:
+            v = v - PB[1, k] * D[lo + k - 1]
+        if k >= 2:
+            v = v - PB[2, k] * D[lo + k - 2]
+        D[lo + k] = v / PB[0, k]
+    for kk in range(nf):
+        k = nf - 1 - kk
+        v = D[lo + k]
+        if k + 1 < nf:
+            v = v - PB[1, k + 1] * D[lo + k + 1]
+        if k + 2 < nf:
+            v = v - PB[2, k + 2] * D[lo + k + 2]
+        D[lo + k] = v / PB[0, k]
+
+
 @wp.func
 def _dcstep(stx: wp.float64, fx: wp.float64, dx: wp.float64, sty: wp.float64, fy: wp.float64, dy: wp.float64,
             stp: wp.float64, fp: wp.float64, dp: wp.float64, brackt: bool, stpmin: wp.float64,
@@ -360,7 +421,7 @@ def _lbfgs(
     w: wp.array(dtype=wp.float64),
     use_az: int,
     use_tilt: int,
-    opts: wp.array(dtype=wp.float64),     # ftol, gtol
+    opts: wp.array(dtype=wp.float64),     # ftol, gtol, mu (the preconditioner's; 0: none)
     iopts: wp.array(dtype=wp.int32),      # maxiter, memory m, maxls
     parts: wp.array(dtype=wp.float64),
     G: wp.array(dtype=wp.vec3d),
@@ -371,10 +432,16 @@ def _lbfgs(
     Y: wp.array2d(dtype=wp.vec3d),        # (m, n) gradient changes
     rho: wp.array(dtype=wp.float64),      # (m,) 1 / s.y
     alpha: wp.array(dtype=wp.float64),    # (m,)
+    ymy: wp.array(dtype=wp.float64),      # (m,) y^T M^-1 y (preconditioned only)
+    PB: wp.array2d(dtype=wp.float64),     # (3, n) the preconditioner's band factor
     out: wp.array(dtype=wp.int32),        # status, iterations, evaluations
 ):
     ftol = opts[0]
     gtol = opts[1]
+    mu = opts[2]
+    pc = mu > f64(0.0)
+    if pc:
+        _pc_factor(PB, Q.shape[0], lo, hi, w[0], mu)
     maxiter = int(iopts[0])
     m = int(iopts[1])
     maxls = int(iopts[2])
@@ -400,7 +467,11 @@ def _lbfgs(
                 for i in range(lo, hi):
                     D[i] = D[i] - a * Y[k, i]
             kn = (head + col - 1) % m
-            gam = (f64(1.0) / rho[kn]) / _dot_hh(Y, Y, kn, lo, hi)
+            if pc:
+                _pc_solve(PB, D, lo, hi)
+                gam = (f64(1.0) / rho[kn]) / ymy[kn]
+            else:
+                gam = (f64(1.0) / rho[kn]) / _dot_hh(Y, Y, kn, lo, hi)
             for i in range(lo, hi):
                 D[i] = gam * D[i]
             for jj in range(col):
@@ -408,6 +479,8 @@ def _lbfgs(
                 bb = rho[k] * _dot_hist(Y, k, D, lo, hi)
                 for i in range(lo, hi):
                     D[i] = D[i] + (alpha[k] - bb) * S[k, i]
+        elif pc:
+            _pc_solve(PB, D, lo, hi)  # no memory: d = -M^-1 g (x-space steepest descent)
         gd = _dot_rows(G, D, lo, hi)
         if not (gd < zero):
             if col == 0:
@@ -418,7 +491,9 @@ def _lbfgs(
         stpmx = f64(1.0e10)
         stp = f64(1.0)
         if iters == 0:
-            stp = wp.min(f64(1.0) / wp.sqrt(_dot_rows(D, D, lo, hi)), stpmx)
+            # 1 / |d| in the variables L-BFGS runs in: |d_x|^2 = g^T M^-1 g = -g.d preconditioned
+            dd = wp.where(pc, -gd, _dot_rows(D, D, lo, hi))
+            stp = wp.min(f64(1.0) / wp.sqrt(dd), stpmx)
         f0 = f
         for i in range(lo, hi):
             X0[i] = Q[i]
@@ -523,6 +598,11 @@ def _lbfgs(
                 S[k, i] = stp * D[i]
                 Y[k, i] = G[i] - G0[i]
             rho[k] = f64(1.0) / dr  # L-BFGS-B keeps this s.y (theta = y.y / dr)
+            if pc:  # X0 is free until the next iteration: M^-1 y for the scaling gamma
+                for i in range(lo, hi):
+                    X0[i] = Y[k, i]
+                _pc_solve(PB, X0, lo, hi)
+                ymy[k] = _dot_hist(Y, k, X0, lo, hi)
     _eval(Q, lo, hi, E, origin, res, outside, w, use_az, use_tilt, parts, G)  # parts of the result
     out[0] = status
     out[1] = iters
@@ -569,9 +649,13 @@ class SplineCost:
         self._flags = (int(np.isfinite(P.a_z_min)), int(np.isfinite(P.tilt_lim)))
 
     def minimize(self, Q: np.ndarray, free: slice, *, max_iter: int, ftol: float, gtol: float = 1e-8,
-                 memory: int = 10, maxls: int = 20):
+                 memory: int = 10, maxls: int = 20, precond: float = 0.0):
         """L-BFGS over the rows ``free`` of Q (n, 3) m from Q, in one launch (module notes
-        above _lbfgs). Returns (Q* (n, 3), J*, status LB_*, iterations, evaluations)."""
+        above _lbfgs). ``precond`` mu > 0: preconditioned by M = 2 w_s D2^T D2 + mu I (notes
+        above _pc_factor; the gradient test stays on the gradient in q). Returns (Q* (n, 3),
+        J*, status LB_*, iterations, evaluations)."""
+        if not precond >= 0.0:
+            raise ValueError(f"SplineCost.minimize: precond must be >= 0, got {precond}")
         if self._flags is None:
             raise RuntimeError("SplineCost: call set_params(OptParams) before minimizing")
         Q = np.asarray(Q, np.float64).reshape(-1, 3)
@@ -583,11 +667,12 @@ class SplineCost:
             self._lb = (wp.zeros(n, dtype=wp.vec3d, device=dev), wp.zeros(n, dtype=wp.vec3d, device=dev),
                         wp.zeros(n, dtype=wp.vec3d, device=dev), wp.zeros((memory, n), dtype=wp.vec3d, device=dev),
                         wp.zeros((memory, n), dtype=wp.vec3d, device=dev), wp.zeros(memory, dtype=wp.float64, device=dev),
-                        wp.zeros(memory, dtype=wp.float64, device=dev))
+                        wp.zeros(memory, dtype=wp.float64, device=dev), wp.zeros(memory, dtype=wp.float64, device=dev),
+                        wp.zeros((3, n), dtype=wp.float64, device=dev))
             self._lb_out = wp.zeros(3, dtype=wp.int32, device=dev)
             self._lb_n = (n, memory)
         self.Q.assign(Q)
-        opts = wp.array(np.array([ftol, gtol], np.float64), dtype=wp.float64, device=self.device)
+        opts = wp.array(np.array([ftol, gtol, precond], np.float64), dtype=wp.float64, device=self.device)
         iopts = wp.array(np.array([max_iter, memory, maxls], np.int32), dtype=wp.int32, device=self.device)
         wp.launch(_lbfgs, dim=1, inputs=[self.Q, lo, hi, self.E, self.origin, f64(self.res), f64(self.outside), self.w,
                                          *self._flags, opts, iopts],

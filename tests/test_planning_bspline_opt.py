@@ -185,14 +185,17 @@ def test_refine_reports_a_failed_kinodynamic_path():
     assert not r.ok and "no kinodynamic path" in r.reason
 
 
+@pytest.mark.parametrize("precond", [0.0, 0.01])
 @pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("cave", 3, 0),
                                               ("warehouse", 4, 0), ("office", 3, 2)])
-def test_lbfgs_kernel_follows_scipy(family, seed, pair):
+def test_lbfgs_kernel_follows_scipy(family, seed, pair, precond):
     """The optimisation as one kernel thread (SplineCost.minimize, L-BFGS-B's unbounded
     algorithm) against scipy's L-BFGS-B on the same cost: short runs take the same steps
     (same iterations, evaluations and point to 1e-8 m), every run's first 15 iterations
-    coincide to 1e-6 m; long runs drift apart by rounding only, both stopping by the same
-    rule at costs close to each other."""
+    coincide to 1e-6 m (12 preconditioned); long runs drift apart by rounding only, both
+    stopping by the same rule at costs close to each other. Preconditioned (precond = mu > 0), scipy runs in the
+    variables x = L^T q of M = L L^T, a dense Cholesky: the kernel's banded factor and its
+    scaling gamma = s.y / y^T M^-1 y must give the same iterates."""
     from rapid_app.planning.bspline_opt import fit_kino, optimize
 
     sc, m, start, goal = case(family, seed, pair)
@@ -201,7 +204,8 @@ def test_lbfgs_kernel_follows_scipy(family, seed, pair):
     P = OptParams(dt=CFG.knot_dt, w_smooth=CFG.opt_w_smooth, w_collision=CFG.opt_w_collision,
                   w_feasibility=CFG.opt_w_feasibility, lambda_obs=1.0, d_min=CFG.d_min, margin=CFG.opt_clearance_margin,
                   v_lim=0.9 * CFG.v_max, a_lim=0.9 * CFG.a_max, j_lim=0.9 * CFG.j_max, max_iter=CFG.opt_max_iter,
-                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max)
+                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max,
+                  precond=precond)
     Qs, rs = optimize(Q0, m, P, method="scipy")
     Qk, rk = optimize(Q0, m, P)
     np.testing.assert_array_equal(Qk[:3], Q0[:3])
@@ -212,7 +216,10 @@ def test_lbfgs_kernel_follows_scipy(family, seed, pair):
     assert Jk == pytest.approx(rk.fun, rel=1e-12) and Js == pytest.approx(rs.fun, rel=1e-12)
     assert rk.kernel_status == 1 and rs.message.startswith("CONVERGENCE: RELATIVE REDUCTION")
     assert (rk.status, rk.success) == (rs.status, rs.success) == (0, True)
-    if rs.nit < 60:  # rounding has not yet moved the iterates apart
+    # Preconditioned steps are longer, and office-3-2's line searches from iteration 12 on
+    # take up to 25 evaluations each: rounding moves the iterates apart sooner there.
+    exact_runs, exact_iters = (60, 15) if precond == 0 else (30, 12)
+    if rs.nit < exact_runs:  # rounding has not yet moved the iterates apart
         assert (rk.nit, rk.nfev) == (rs.nit, rs.nfev)
         np.testing.assert_allclose(Qk, Qs, atol=1e-8)
     # Long runs on this non-convex cost drift apart by rounding (scipy's BLAS differs from
@@ -222,12 +229,74 @@ def test_lbfgs_kernel_follows_scipy(family, seed, pair):
     # against scipy's 0.078 from J0 = 603 (both removed 99.98% of it).
     J0 = cost(Q0, slice(3, len(Q0) - 3))[0]
     assert Jk < J0 and Jk <= 1.25 * Js + 1e-4 * J0, (Jk, Js, J0)
-    P15 = dataclasses.replace(P, max_iter=15)
+    P15 = dataclasses.replace(P, max_iter=exact_iters)
     (Qs15, rs15), (Qk15, rk15) = optimize(Q0, m, P15, method="scipy"), optimize(Q0, m, P15)
     assert (rk15.nit, rk15.nfev, rk15.status) == (rs15.nit, rs15.nfev, rs15.status)
     np.testing.assert_allclose(Qk15, Qs15, atol=1e-6)
     with pytest.raises(ValueError, match="method"):
         optimize(Q0, m, P, method="adam")
+
+
+@pytest.mark.parametrize("n,lo,hi,w_s,mu", [(40, 3, 37, 1.0, 0.01), (300, 3, 297, 1.0, 0.01), (12, 0, 12, 2.5, 0.3),
+                                         (9, 1, 8, 0.0, 1.0), (7, 3, 4, 1.0, 1e-3)])
+def test_preconditioner_solve_equals_numpy(device, n, lo, hi, w_s, mu):
+    """The kernel's banded Cholesky of M = 2 w_s D2^T D2 + mu I over rows [lo, hi) and its
+    solve M z = b against numpy's dense solve, for interior and end rows, a smoothness
+    weight of 0 and a single free row; n = 300 is a maze-length spline (M's condition
+    number ~1e9 at mu = 0.01)."""
+    import warp as wp
+
+    from rapid_kernels.spline_cost import _pc_factor, _pc_solve
+
+    @wp.kernel
+    def solve(PB: wp.array2d(dtype=wp.float64), D: wp.array(dtype=wp.vec3d), n: int, lo: int, hi: int,
+              w_s: wp.float64, mu: wp.float64):
+        _pc_factor(PB, n, lo, hi, w_s, mu)
+        _pc_solve(PB, D, lo, hi)
+
+    rng = np.random.default_rng(n)
+    b = rng.normal(0.0, 1.0, (n, 3))
+    D = wp.array(b, dtype=wp.vec3d, device=device)
+    PB = wp.zeros((3, n), dtype=wp.float64, device=device)
+    wp.launch(solve, dim=1, inputs=[PB, D, n, lo, hi, wp.float64(w_s), wp.float64(mu)], device=device)
+    D2 = np.zeros((n - 2, n))
+    for i in range(n - 2):
+        D2[i, i:i + 3] = (1.0, -2.0, 1.0)
+    M = (2.0 * w_s * D2.T @ D2 + mu * np.eye(n))[lo:hi, lo:hi]
+    want = b.copy()
+    want[lo:hi] = np.linalg.solve(M, b[lo:hi])
+    got = D.numpy()
+    np.testing.assert_array_equal(got[:lo], b[:lo])
+    np.testing.assert_array_equal(got[hi:], b[hi:])
+    # relative to the solution's size: M's condition number is ~1e9 at n = 300
+    np.testing.assert_allclose(got[lo:hi], want[lo:hi], rtol=0, atol=1e-9 * np.abs(want).max())
+    L = np.linalg.cholesky(M)
+    PBn = PB.numpy()[:, :hi - lo]
+    np.testing.assert_allclose(PBn[0], np.diag(L), rtol=1e-12)
+    np.testing.assert_allclose(PBn[1, 1:], np.diag(L, -1), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(PBn[2, 2:], np.diag(L, -2), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("office", 3, 2)])
+def test_preconditioned_lbfgs_converges_lower_in_fewer_iterations(family, seed, pair):
+    """Why refine preconditions (planner.opt_precondition): from the same fitted path, at
+    the same stopping rule, the preconditioned optimisation stops in fewer iterations at a
+    cost no higher than plain L-BFGS's."""
+    from rapid_app.planning.bspline_opt import fit_kino, optimize
+
+    sc, m, start, goal = case(family, seed, pair)
+    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+    Q0 = fit_kino(kino, CFG.knot_dt)
+    P = OptParams(dt=CFG.knot_dt, w_smooth=CFG.opt_w_smooth, w_collision=CFG.opt_w_collision,
+                  w_feasibility=CFG.opt_w_feasibility, lambda_obs=1.0, d_min=CFG.d_min, margin=CFG.opt_clearance_margin,
+                  v_lim=0.9 * CFG.v_max, a_lim=0.9 * CFG.a_max, j_lim=0.9 * CFG.j_max, max_iter=CFG.opt_max_iter,
+                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max)
+    Qp, rp = optimize(Q0, m, P)
+    Qc, rc = optimize(Q0, m, dataclasses.replace(P, precond=CFG.opt_precondition))
+    assert rc.success and rp.success
+    assert rc.nit < rp.nit and rc.fun <= rp.fun, ((rc.nit, rc.fun), (rp.nit, rp.fun))
+    with pytest.raises(ValueError, match="precond"):
+        m.spline_cost().minimize(Q0, slice(3, len(Q0) - 3), max_iter=5, ftol=1e-4, precond=-1.0)
 
 
 def test_plans_at_the_limit_pass_the_gate_at_fine_sampling():

@@ -33,7 +33,12 @@ cubic, knot span dt = 0.1 s, control points q_0 .. q_M).
    body rate is mostly the thrust direction's turn rate |j x f| / |f|^2, which eq. 13
    does not see; penalised at both ends of every span (bound 0.9 omega_max) it cut the
    first-attempt body-rate failures by about a fifth; the rest is the yaw rate of a
-   heading that follows the velocity at low horizontal speed. L-BFGS stops at a relative cost decrease of
+   heading that follows the velocity at low horizontal speed. L-BFGS is preconditioned by
+   the smoothness term's Hessian (``opt_precondition`` mu: M = 2 w_s D2^T D2 + mu I, its
+   inverse the first guess of the inverse Hessian; rapid_kernels.spline_cost): on the
+   300 control points of a maze path plain L-BFGS stopped at its 200-iteration cap in most
+   optimisations at costs 4-57x the optimum; preconditioned it stops by ftol in 30-110
+   iterations at 1-4x, and the refinement takes half the time. L-BFGS stops at a relative cost decrease of
    ``opt_ftol`` (1e-4) per iteration: running on to 200 iterations cost 4x the time and
    passed the gate less often (0.86 vs 0.95 on 22 classes of four families).
    Clearance between control points is not guaranteed by eq. 12:
@@ -88,6 +93,7 @@ class OptParams:
     tilt_lim: float = math.inf   # bound on the thrust direction's turn rate (rad/s)
     max_iter: int = 200
     ftol: float = 1e-4
+    precond: float = 0.0         # mu of the smoothness preconditioner (optimize); 0: plain L-BFGS
 
 
 def sample_lambda_obs(rng: np.random.Generator, cfg: PlannerConfig | None = None) -> float:
@@ -188,6 +194,7 @@ def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams, method: str = "kernel"
     evaluation); "scipy": scipy's L-BFGS-B on the same cost kernel, the reference it is
     tested against (same iterates up to rounding)."""
     from scipy.optimize import OptimizeResult, minimize  # scipy is a core dependency; import lazily
+    from scipy.linalg import solve_triangular
 
     if method not in ("kernel", "scipy"):
         raise ValueError(f"optimize: method {method!r} is not 'kernel' or 'scipy'")
@@ -201,22 +208,32 @@ def optimize(Q0: np.ndarray, esdf: EsdfMap, P: OptParams, method: str = "kernel"
     cost.set_params(P)
     if method == "kernel":
         Q, J, st, nit, nfev = cost.minimize(Q0, free, max_iter=int(P.max_iter), ftol=float(P.ftol), gtol=1e-8,
-                                            memory=10, maxls=20)
+                                            memory=10, maxls=20, precond=float(P.precond))
         msg = ("CONVERGENCE: NORM OF PROJECTED GRADIENT <= PGTOL", "CONVERGENCE: RELATIVE REDUCTION OF F <= FACTR*EPSMCH",
                "STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT", "ABNORMAL: LINE SEARCH FAILED")[st]
         # status and success as scipy's L-BFGS-B reports them; kernel_status: the LB_* code
         return Q, OptimizeResult(fun=J, nit=nit, nfev=nfev, status={0: 0, 1: 0, 2: 1, 3: 2}[st], message=msg,
                                  success=st in (0, 1), kernel_status=st)
     Q = Q0.copy()
+    # Preconditioned: L-BFGS-B in x = L^T q, M = L L^T = 2 w_s D2^T D2 + mu I over the free
+    # rows (dense here: this is the reference). Unpreconditioned: L = I.
+    nf = n - 6
+    if P.precond > 0:
+        D2 = np.zeros((n - 2, n))
+        for i in range(n - 2):
+            D2[i, i:i + 3] = (1.0, -2.0, 1.0)
+        L = np.linalg.cholesky(2.0 * P.w_smooth * (D2.T @ D2)[free, free] + P.precond * np.eye(nf))
+    else:
+        L = np.eye(nf)
 
     def fun(x):
-        Q[free] = x.reshape(-1, 3)
+        Q[free] = solve_triangular(L, x.reshape(nf, 3), lower=True, trans="T")
         J, g, _ = cost(Q, free)
-        return J, g[free].reshape(-1)
+        return J, solve_triangular(L, g[free], lower=True).reshape(-1)
 
-    res = minimize(fun, Q0[free].reshape(-1), jac=True, method="L-BFGS-B",
+    res = minimize(fun, (L.T @ Q0[free]).reshape(-1), jac=True, method="L-BFGS-B",
                    options={"maxiter": int(P.max_iter), "maxcor": 10, "gtol": 1e-8, "ftol": float(P.ftol)})
-    Q[free] = res.x.reshape(-1, 3)
+    Q[free] = solve_triangular(L, res.x.reshape(nf, 3), lower=True, trans="T")
     return Q, res
 
 
@@ -337,7 +354,8 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
         P = OptParams(dt=dt, w_smooth=cfg.opt_w_smooth, w_collision=wc, w_feasibility=cfg.opt_w_feasibility,
                       lambda_obs=lambda_obs, d_min=cfg.d_min, margin=margin, v_lim=0.9 * cfg.v_max * v_scale,
                       a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max, max_iter=cfg.opt_max_iter, ftol=cfg.opt_ftol,
-                      a_z_min=cfg.f_min / mass - 9.81 + 1.0, tilt_lim=0.9 * cfg.omega_max)
+                      a_z_min=cfg.f_min / mass - 9.81 + 1.0, tilt_lim=0.9 * cfg.omega_max,
+                      precond=cfg.opt_precondition)
         Q0 = fit_kino(kino, dt, a0=a0, stretch=stretch)
         Q, _ = optimize(Q0, esdf, P)
         code, r = check(Q)
