@@ -122,6 +122,9 @@ def test_bench_global_plan_applies_the_set_overrides():
     assert pt["n"] == round(d["queries with a feasible class"] * q["n"])
     if pt["n"] == q["n"]:
         assert pt["median_ms"] == pytest.approx(q["median_ms"])
+    # one class cannot duplicate another: every feasible one is distinct
+    assert d["distinct feasible classes per query"] == d["queries with a feasible class"]
+    assert d["per distinct feasible trajectory"] == pt
     r = run(*args)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["results"][0]["details"]["classes per query"] > 1.0

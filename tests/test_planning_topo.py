@@ -155,6 +155,48 @@ def test_classes_refine_into_gated_trajectories_in_their_class():
         np.testing.assert_allclose(pos[-1], goal, atol=1e-6)
 
 
+def test_duplicate_trajectories_are_marked_and_the_rest_are_distinct():
+    """A warehouse query of the global-plan bench (scene 2, query 1, 4 classes) whose class
+    paths are pairwise VD-inequivalent but whose trajectories 2 and 3 are VD-equivalent to
+    class 1's: they are marked duplicates of 1 (generate skips them), and the trajectories
+    kept are pairwise inequivalent by the numpy test; on the pillar map (one class each
+    side) nothing is marked."""
+    from rapid_app.config import Config
+    from rapid_app.pipeline.loop import privileged_map
+    from rapid_app.planning.esdf_map import EsdfMap
+    from rapid_app.scenes import generate_scene
+    from rapid_app.scenes.startgoal import sample_start_goal
+
+    cfg = Config()
+    sc = generate_scene("warehouse", 2, cfg.scenes)
+    m = EsdfMap.from_global_map(privileged_map(sc, cfg, "cpu"))
+    rng = np.random.default_rng([7, 1])
+    start, goal = sample_start_goal(sc, rng, cfg.scenes)
+    r, plans = plan_classes(m, start, goal, cfg.planner, rng=rng, family="warehouse", max_classes=4)
+    tp = TopoPlanner(m, TopoParams.from_config(cfg.planner, family="warehouse"))
+    for a in range(len(r.classes)):
+        for b in range(a + 1, len(r.classes)):
+            assert not tp.equivalent_reference(r.classes[a].path, r.classes[b].path)
+
+    def traj(c):
+        return c.bspline.evaluate(np.linspace(0.0, c.bspline.duration, max(2, int(c.bspline.duration / 0.05) + 1)))[0]
+
+    ok = {c.homotopy_id: c for c in plans if c.ok}
+    dups = {h: c.duplicate_of for h, c in ok.items() if c.duplicate_of}
+    assert dups, "this query has trajectories in the same class"
+    kept = [c for c in ok.values() if not c.duplicate_of]
+    for h, d in dups.items():
+        assert d in ok and not ok[d].duplicate_of
+        assert tp.equivalent_reference(traj(ok[h]), traj(ok[d]))
+        assert ok[d].in_class or not ok[h].in_class  # an in-class trajectory is kept first
+    for a in range(len(kept)):
+        for b in range(a + 1, len(kept)):
+            assert not tp.equivalent_reference(traj(kept[a]), traj(kept[b]))
+    pm, ps, pg = pillar_map()
+    _, pplans = plan_classes(pm, ps, pg, CFG, rng=np.random.default_rng(0), max_classes=3)
+    assert all(p.duplicate_of == 0 for p in pplans)
+
+
 def test_visibility_kernel_equals_the_numpy_sampling():
     """TopoPlanner.visible (one launch, a thread a segment, kept buffers) decides as the numpy sampling
     of visible_reference on random segments of a forest map, short and long, blocked and

@@ -160,7 +160,7 @@ def _global_case(size: str, device: str) -> Case:
         scene = generate_scene(family, seed, cfg.scenes)
         maps.append((scene, EsdfMap.from_global_map(privileged_map(scene, cfg, "cpu"))))
     rec = {"query": [], "topo": [], "kino": [], "refine": [], "classes": [], "kino_ok": [], "refine_ok": [],
-           "query_ok": [], "per_traj": []}
+           "query_ok": [], "per_traj": [], "distinct": [], "per_distinct": []}
     k = [0]
 
     def run():
@@ -178,6 +178,11 @@ def _global_case(size: str, device: str) -> Case:
         n_ok = sum(c.ok for c in classes)
         if n_ok:
             rec["per_traj"].append(rec["query"][-1] / n_ok)
+        # feasible and not the class of another's trajectory (topo.mark_duplicates): what generate flies
+        n_distinct = sum(c.ok and not c.duplicate_of for c in classes)
+        rec["distinct"].append(n_distinct)
+        if n_distinct:
+            rec["per_distinct"].append(rec["query"][-1] / n_distinct)
         for c in classes:  # the kept search and refinement of each class
             rec["kino"].append(c.kino.time_s)
             rec["kino_ok"].append(c.kino.ok)
@@ -193,9 +198,11 @@ def _global_case(size: str, device: str) -> Case:
                     "p95_ms": float(np.percentile(v, 95) * 1e3) if v.size else None}
 
         return {"queries": stat("query"), "per feasible trajectory": stat("per_traj"),
+                "per distinct feasible trajectory": stat("per_distinct"),
                 "topological query": stat("topo"), "kinodynamic search": stat("kino"),
                 "B-spline optimisation": stat("refine"),
                 "classes per query": float(np.mean(rec["classes"])) if rec["classes"] else 0.0,
+                "distinct feasible classes per query": float(np.mean(rec["distinct"])) if rec["distinct"] else 0.0,
                 "queries with a feasible class": float(np.mean(rec["query_ok"])) if rec["query_ok"] else 0.0,
                 "kinodynamic success": float(np.mean(rec["kino_ok"])) if rec["kino_ok"] else None,
                 "B-spline success": float(np.mean(rec["refine_ok"])) if rec["refine_ok"] else None}

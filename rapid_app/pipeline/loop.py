@@ -110,7 +110,7 @@ class MapPlan:
     gmap: object
     dynamic: object
     episodes: list = field(default_factory=list)
-    skipped: dict = field(default_factory=dict)  # episode id -> reason (no class, infeasible)
+    skipped: dict = field(default_factory=dict)  # episode id -> reason (no class, infeasible, duplicate)
 
 
 PAIR_TRIES = 3
@@ -170,6 +170,8 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
                 plan.skipped[ep_id] = "no_homotopy_class"
             elif not c.ok:
                 plan.skipped[ep_id] = "global_plan_infeasible"
+            elif c.duplicate_of:
+                plan.skipped[ep_id] = "duplicate_homotopy_class"
             else:
                 seed = int(np.random.SeedSequence([job.scene_seed, job.index, pair, h]).generate_state(1)[0])
                 plan.episodes.append(PlannedEpisode(ep_id, pair, h, np.asarray(start, float), np.asarray(goal, float),

@@ -214,7 +214,7 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
                 progress.map_done()
                 say(f"map {plan.job.index + 1}/{len(jobs)} {plan.job.family}/{plan.job.scene_seed}: "
                     f"{len(plan.episodes)} flown ({', '.join(f'{k} {v}' for k, v in sorted(out.items())) or 'none new'}), "
-                    f"{len(plan.skipped)} without a feasible class; fleet of {len(plans)} map(s): plan (waited) {t1 - t0:.1f} s, "
+                    f"{len(plan.skipped)} skipped (no feasible class or a duplicate one); fleet of {len(plans)} map(s): plan (waited) {t1 - t0:.1f} s, "
                     f"fly {t2 - t1:.1f} s")
     except BaseException:
         # Interrupted or failed (Ctrl-C, full disk): no more writing. Staged episodes stay

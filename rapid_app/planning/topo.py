@@ -654,6 +654,7 @@ class ClassPlan:
     ok: bool
     reason: str
     in_class: bool = False   # the refined trajectory is VD-equivalent to the class path
+    duplicate_of: int = 0    # > 0: the trajectory is VD-equivalent to that class's (kept) trajectory
 
 
 def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *, rng: np.random.Generator,
@@ -694,4 +695,29 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
             if plan.ok and plan.in_class:
                 break
         plans.append(plan)
+    mark_duplicates(topo, plans)
     return res, plans
+
+
+def mark_duplicates(topo: TopoPlanner, plans: list) -> None:
+    """Set ``duplicate_of`` on every feasible plan whose trajectory is VD-equivalent to the
+    trajectory of a feasible plan kept before it (in-class plans first, then by id).
+
+    The class paths are pairwise VD-inequivalent, but that does not make their classes
+    distinct (the test is sufficient for homotopy, not necessary), while two trajectories
+    that are VD-equivalent are homotopic: the same class flown under two ids. As
+    generate plans (3-5 classes a pair, 9 queries a family) that was 25-33 % of the
+    feasible trajectories of warehouse, ruins, cave and jungle, most of them with both
+    trajectories in their own class: the shortened class paths hug obstacles where the
+    smoother trajectories do not."""
+    ok = sorted((c for c in plans if c.ok and c.bspline is not None), key=lambda c: (not c.in_class, c.homotopy_id))
+    kept, kept_pos = [], []
+    for c in ok:
+        b = c.bspline
+        pos = b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
+        hit = topo.first_equivalent(pos, kept_pos)
+        if hit >= 0:
+            c.duplicate_of = kept[hit].homotopy_id
+        else:
+            kept.append(c)
+            kept_pos.append(pos)
