@@ -86,7 +86,10 @@ def test_full_disk_is_a_clear_error_and_finished_shards_stay(tmp_path):
 
     cfg = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "rapid_app.cli", "generate", "--config", cfg, "--device", "cpu", "--out", str(out)]
+    # Seed 2: both maps' episodes pass QC, so the run after the first has one to write (at
+    # seed 0 the office episode ends in an emergency stop after 2.8 s and is rejected).
+    cmd = [sys.executable, "-m", "rapid_app.cli", "generate", "--config", cfg, "--device", "cpu", "--out", str(out),
+           "--seed", "2"]
     r = subprocess.run(cmd + ["--max-episodes", "1"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     shards = {p: p.read_bytes() for p in (out / "shards").rglob("*.h5")}

@@ -195,6 +195,22 @@ def test_duplicate_trajectories_are_marked_and_the_rest_are_distinct():
     pm, ps, pg = pillar_map()
     _, pplans = plan_classes(pm, ps, pg, CFG, rng=np.random.default_rng(0), max_classes=3)
     assert all(p.duplicate_of == 0 for p in pplans)
+    # As generate asks (distinct=slots, the family's K classes from the roadmap): classes
+    # are planned in order until that many distinct feasible ones are found, the rest are
+    # not planned; the same plans and marks as far as it goes. Here class 4 fills the second
+    # slot past the duplicates 2 and 3, and class 5 (not among 4 classes) the third.
+    want = len(kept)
+    for n_slots, n_planned in ((want, max(ok)), (want + 1, max(ok) + 1)):
+        rng = np.random.default_rng([7, 1])
+        start2, goal2 = sample_start_goal(sc, rng, cfg.scenes)
+        np.testing.assert_array_equal(start2, start)
+        r2, p2 = plan_classes(m, start, goal, cfg.planner, rng=rng, family="warehouse", distinct=n_slots)
+        assert len(r2.classes) > len(r.classes)
+        assert sum(c.ok and not c.duplicate_of for c in p2) == n_slots
+        assert len(p2) == n_planned and p2[-1].ok and not p2[-1].duplicate_of
+        for a, b in zip(p2, plans):
+            assert (a.homotopy_id, a.ok, a.duplicate_of) == (b.homotopy_id, b.ok, b.duplicate_of)
+            np.testing.assert_array_equal(a.bspline.ctrl, b.bspline.ctrl)
 
 
 def test_visibility_kernel_equals_the_numpy_sampling():

@@ -153,8 +153,11 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
         for attempt in range(PAIR_TRIES):
             rng = _pair_rng(job, pair, 1 + 100 * attempt)
             start, goal = sample_start_goal(scene, rng, cfg.scenes, device="cpu")
+            # The family's K classes (Table 4's 3-5 slots are fewer), planned in order until
+            # the slots are filled with distinct feasible ones: classes whose trajectories
+            # turn out homotopic to another's (topo.mark_duplicates) leave room for the next.
             _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3 + 100 * attempt),
-                                      lambda_obs=lam, family=job.family, max_classes=job.classes_per_pair,
+                                      lambda_obs=lam, family=job.family, distinct=job.classes_per_pair,
                                       device="cpu")
             if not classes:
                 # No roadmap class (rooms and mazes: the detour leaves the sampling box):
@@ -163,21 +166,23 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
             if any(c.ok for c in classes):
                 break
         starts.append((start, goal))
-        found = {c.homotopy_id: c for c in classes}
+        # Slot h flies the h-th distinct feasible class (by class id: by length). Slots left
+        # over are skipped, their reasons the pair's duplicates first, then its infeasible
+        # classes, then classes the topological planner did not find.
+        fly_ok = [c for c in classes if c.ok and not c.duplicate_of]
+        short = (["duplicate_homotopy_class"] * sum(c.ok and c.duplicate_of > 0 for c in classes)
+                 + ["global_plan_infeasible"] * sum(not c.ok for c in classes))
         for h, ep_id in enumerate(ids, start=1):
-            c = found.get(h)
+            c = fly_ok[h - 1] if h <= len(fly_ok) else None
             if c is None:
-                plan.skipped[ep_id] = "no_homotopy_class"
-            elif not c.ok:
-                plan.skipped[ep_id] = "global_plan_infeasible"
-            elif c.duplicate_of:
-                plan.skipped[ep_id] = "duplicate_homotopy_class"
+                k = h - 1 - len(fly_ok)
+                plan.skipped[ep_id] = short[k] if k < len(short) else "no_homotopy_class"
             else:
                 seed = int(np.random.SeedSequence([job.scene_seed, job.index, pair, h]).generate_state(1)[0])
                 plan.episodes.append(PlannedEpisode(ep_id, pair, h, np.asarray(start, float), np.asarray(goal, float),
                                                     np.asarray(c.bspline.ctrl, float), float(c.bspline.dt), lam, seed))
-        log(f"map {job.index} ({job.family}/{job.scene_seed}) pair {pair}: {len(classes)} classes, "
-            f"{sum(c.ok for c in classes)} feasible")
+        log(f"map {job.index} ({job.family}/{job.scene_seed}) pair {pair}: {len(classes)} classes planned, "
+            f"{sum(c.ok for c in classes)} feasible, {len(fly_ok)} distinct")
     # Moving obstacles (7.3): for dynamic_share of the maps, along the first pair's route.
     if starts:
         L = float(scene.bounds()[1][0] - scene.bounds()[0][0])

@@ -659,9 +659,14 @@ class ClassPlan:
 
 def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *, rng: np.random.Generator,
                  lambda_obs: float = 1.0, v0=(0.0, 0.0, 0.0), family: str | None = None,
-                 max_classes: int | None = None, device: str = "cpu", gate=None):
+                 max_classes: int | None = None, distinct: int | None = None, device: str = "cpu", gate=None):
     """(TopoResult, [ClassPlan per class]): topological classes, each searched by
-    kinodynamic A* with the class path as guide and refined into a gated B-spline."""
+    kinodynamic A* with the class path as guide and refined into a gated B-spline, and
+    marked as duplicates where their trajectories are homotopic (``mark_duplicates``).
+
+    ``distinct``: stop once that many feasible classes are not duplicates (the classes
+    after it are not planned and not in the list): generate asks for the topological
+    planner's K classes of the family and flies the first ``distinct`` distinct ones."""
     cfg = cfg or PlannerConfig()
     topo = TopoPlanner(esdf, TopoParams.from_config(cfg, family=family, max_classes=max_classes))
     res = topo.search(start, goal, rng=rng)
@@ -695,6 +700,10 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
             if plan.ok and plan.in_class:
                 break
         plans.append(plan)
+        if distinct and plan.ok:
+            mark_duplicates(topo, plans)
+            if sum(c.ok and not c.duplicate_of for c in plans) >= distinct:
+                break
     mark_duplicates(topo, plans)
     return res, plans
 
@@ -713,8 +722,11 @@ def mark_duplicates(topo: TopoPlanner, plans: list) -> None:
     ok = sorted((c for c in plans if c.ok and c.bspline is not None), key=lambda c: (not c.in_class, c.homotopy_id))
     kept, kept_pos = [], []
     for c in ok:
-        b = c.bspline
-        pos = b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
+        c.duplicate_of = 0
+        pos = getattr(c, "_traj", None)
+        if pos is None:  # sampled once per plan (plan_classes marks again after each feasible one)
+            b = c.bspline
+            pos = c._traj = b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
         hit = topo.first_equivalent(pos, kept_pos)
         if hit >= 0:
             c.duplicate_of = kept[hit].homotopy_id
