@@ -185,6 +185,20 @@ def test_refine_reports_a_failed_kinodynamic_path():
     assert not r.ok and "no kinodynamic path" in r.reason
 
 
+def _refine_problem(family, seed, pair, precond=0.0):
+    """(map, fitted control points, OptParams as refine's first attempt) of a planning case."""
+    from rapid_app.planning.bspline_opt import fit_kino
+
+    _, m, start, goal = case(family, seed, pair)
+    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
+    P = OptParams(dt=CFG.knot_dt, w_smooth=CFG.opt_w_smooth, w_collision=CFG.opt_w_collision,
+                  w_feasibility=CFG.opt_w_feasibility, lambda_obs=1.0, d_min=CFG.d_min, margin=CFG.opt_clearance_margin,
+                  v_lim=0.9 * CFG.v_max, a_lim=0.9 * CFG.a_max, j_lim=0.9 * CFG.j_max, max_iter=CFG.opt_max_iter,
+                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max,
+                  precond=precond)
+    return m, fit_kino(kino, CFG.knot_dt), P
+
+
 @pytest.mark.parametrize("precond", [0.0, 0.01])
 @pytest.mark.parametrize("family,seed,pair", [("forest", 1, 0), ("urban", 2, 1), ("cave", 3, 0),
                                               ("warehouse", 4, 0), ("office", 3, 2)])
@@ -196,16 +210,9 @@ def test_lbfgs_kernel_follows_scipy(family, seed, pair, precond):
     stopping by the same rule at costs close to each other. Preconditioned (precond = mu > 0), scipy runs in the
     variables x = L^T q of M = L L^T, a dense Cholesky: the kernel's banded factor and its
     scaling gamma = s.y / y^T M^-1 y must give the same iterates."""
-    from rapid_app.planning.bspline_opt import fit_kino, optimize
+    from rapid_app.planning.bspline_opt import optimize
 
-    sc, m, start, goal = case(family, seed, pair)
-    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
-    Q0 = fit_kino(kino, CFG.knot_dt)
-    P = OptParams(dt=CFG.knot_dt, w_smooth=CFG.opt_w_smooth, w_collision=CFG.opt_w_collision,
-                  w_feasibility=CFG.opt_w_feasibility, lambda_obs=1.0, d_min=CFG.d_min, margin=CFG.opt_clearance_margin,
-                  v_lim=0.9 * CFG.v_max, a_lim=0.9 * CFG.a_max, j_lim=0.9 * CFG.j_max, max_iter=CFG.opt_max_iter,
-                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max,
-                  precond=precond)
+    m, Q0, P = _refine_problem(family, seed, pair, precond)
     Qs, rs = optimize(Q0, m, P, method="scipy")
     Qk, rk = optimize(Q0, m, P)
     np.testing.assert_array_equal(Qk[:3], Q0[:3])
@@ -282,15 +289,9 @@ def test_preconditioned_lbfgs_converges_lower_in_fewer_iterations(family, seed, 
     """Why refine preconditions (planner.opt_precondition): from the same fitted path, at
     the same stopping rule, the preconditioned optimisation stops in fewer iterations at a
     cost no higher than plain L-BFGS's."""
-    from rapid_app.planning.bspline_opt import fit_kino, optimize
+    from rapid_app.planning.bspline_opt import optimize
 
-    sc, m, start, goal = case(family, seed, pair)
-    kino = KinodynamicAstar(m, KinoParams.from_config(CFG)).search(start, goal)
-    Q0 = fit_kino(kino, CFG.knot_dt)
-    P = OptParams(dt=CFG.knot_dt, w_smooth=CFG.opt_w_smooth, w_collision=CFG.opt_w_collision,
-                  w_feasibility=CFG.opt_w_feasibility, lambda_obs=1.0, d_min=CFG.d_min, margin=CFG.opt_clearance_margin,
-                  v_lim=0.9 * CFG.v_max, a_lim=0.9 * CFG.a_max, j_lim=0.9 * CFG.j_max, max_iter=CFG.opt_max_iter,
-                  ftol=CFG.opt_ftol, a_z_min=CFG.f_min / 1.1 - 9.81 + 1.0, tilt_lim=0.9 * CFG.omega_max)
+    m, Q0, P = _refine_problem(family, seed, pair)
     Qp, rp = optimize(Q0, m, P)
     Qc, rc = optimize(Q0, m, dataclasses.replace(P, precond=CFG.opt_precondition))
     assert rc.success and rp.success
