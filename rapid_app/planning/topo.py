@@ -655,6 +655,12 @@ class ClassPlan:
     reason: str
     in_class: bool = False   # the refined trajectory is VD-equivalent to the class path
     duplicate_of: int = 0    # > 0: the trajectory is VD-equivalent to that class's (kept) trajectory
+    traj: np.ndarray | None = field(default=None, repr=False)  # (M, 3) m the B-spline at 0.05 s
+
+
+def _sample_traj(b) -> np.ndarray:
+    """(M, 3) m positions of a BsplineResult every 0.05 s, ends included (the VD tests' input)."""
+    return b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
 
 
 def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *, rng: np.random.Generator,
@@ -692,9 +698,9 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
                 plan = plan or ClassPlan(c.homotopy_id, c.path, kino, None, False, f"kinodynamic search: {kino.reason}")
                 continue
             b = refine(kino, esdf, cfg, lambda_obs=lambda_obs, device=device, gate=gate)
-            pos = b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
+            pos = _sample_traj(b)
             cand = ClassPlan(c.homotopy_id, c.path, kino, b, b.ok, b.reason if not b.ok else "feasible",
-                             topo.equivalent(pos, c.path))
+                             topo.equivalent(pos, c.path), traj=pos)
             if plan is None or plan.bspline is None or (cand.ok and cand.in_class) or (cand.ok and not plan.ok):
                 plan = cand
             if plan.ok and plan.in_class:
@@ -723,10 +729,9 @@ def mark_duplicates(topo: TopoPlanner, plans: list) -> None:
     kept, kept_pos = [], []
     for c in ok:
         c.duplicate_of = 0
-        pos = getattr(c, "_traj", None)
-        if pos is None:  # sampled once per plan (plan_classes marks again after each feasible one)
-            b = c.bspline
-            pos = c._traj = b.evaluate(np.linspace(0.0, b.duration, max(2, int(b.duration / 0.05) + 1)))[0]
+        if c.traj is None:  # a plan not made by plan_classes' search (which samples each once)
+            c.traj = _sample_traj(c.bspline)
+        pos = c.traj
         hit = topo.first_equivalent(pos, kept_pos)
         if hit >= 0:
             c.duplicate_of = kept[hit].homotopy_id
