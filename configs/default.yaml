@@ -93,6 +93,8 @@ planner:
   esdf_rate_hz: 20.0
   local_replan_hz: 10.0
   horizon_s: 1.5
+  local_opt_iterations: 40
+  local_opt_precondition: 0.1
   v_max: 8.0
   a_max: 10.0
   j_max: 30.0

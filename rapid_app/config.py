@@ -117,6 +117,11 @@ class PlannerConfig:
     esdf_rate_hz: float = _f(20.0, range=(1.0, 200.0))
     local_replan_hz: float = _f(10.0, range=(10.0, 20.0), doc="Table 4: 10-20 Hz")
     horizon_s: float = _f(1.5, range=(1.0, 2.0), doc="receding horizon T_h (s)")
+    local_opt_iterations: int = _f(40, range=(1, 100000),
+                                   doc="local replan: L-BFGS iterations per attempt (a fixed budget on the device)")
+    local_opt_precondition: float = _f(0.1, range=(0.0, 1e6),
+                                       doc="local replan: mu of L-BFGS's preconditioner M = 2 w_s D3'D3 + end-point "
+                                           "Hessian + mu I (0: plain L-BFGS, which needs ~200 iterations)")
     v_max: float = _f(8.0, range=(0.1, 50.0), doc="m/s")
     a_max: float = _f(10.0, range=(0.1, 100.0), doc="m/s^2")
     j_max: float = _f(30.0, range=(0.1, 1000.0), doc="m/s^3")

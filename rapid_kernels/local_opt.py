@@ -102,6 +102,7 @@ class LocalOptParams:
     armijo: float = 1.0e-4
     first_step: float = 0.2  # m: length of the first (steepest-descent) step
     gtol: float = 1.0e-6
+    precond: float = 0.0  # mu of the quadratic-part preconditioner (_pc_factor); 0: plain L-BFGS
 
     def row(self, lambda_obs: float = 1.0) -> np.ndarray:
         """The default parameter row (NPAR,) for a drone with this lambda_obs."""
@@ -129,6 +130,7 @@ class _Opt:
     armijo: float
     first_step: float
     gtol: float
+    precond: float
 
 
 def _opt_struct(p: LocalOptParams) -> _Opt:
@@ -141,6 +143,7 @@ def _opt_struct(p: LocalOptParams) -> _Opt:
     s.armijo = float(p.armijo)
     s.first_step = float(p.first_step)
     s.gtol = float(p.gtol)
+    s.precond = float(p.precond)
     return s
 
 
@@ -224,6 +227,96 @@ def _cost_grad(
         G[i, b] = zero
     total = ws * js + wc * jc + wd * jd + je
     return total, js, jc, jd, je
+
+
+# ---- the quadratic-part preconditioner ---------------------------------------------------
+# The smoothness term's Hessian 2 w_s D3^T D3 has a condition number that grows as n^6 and
+# plain L-BFGS (first guess gamma I) spends most of its fixed budget on it. With mu > 0 the
+# guess is gamma M^-1, M = the exact Hessian of the quadratic terms (2 w_s D3^T D3 and the
+# end-point terms) + mu I over the free rows: band width 3, factored once per launch, an
+# O(n) solve per use. Same algorithm as L-BFGS in x = L^T q (spline_cost._pc_factor).
+@wp.func
+def _d3c(o: int) -> float:
+    # Coefficient of q_{k+o} in the third difference q_{k+3} - 3 q_{k+2} + 3 q_{k+1} - q_k.
+    if o == 0:
+        return -1.0
+    if o == 1:
+        return 3.0
+    if o == 2:
+        return -3.0
+    return 1.0
+
+
+@wp.func
+def _endp(o: int) -> float:
+    # p(T) weights of q_{n-3+o}, times 6.
+    if o == 1:
+        return 4.0
+    return 1.0
+
+
+@wp.func
+def _endv(o: int) -> float:
+    # v(T) weights of q_{n-3+o}, times 2 dt.
+    if o == 0:
+        return -1.0
+    if o == 2:
+        return 1.0
+    return 0.0
+
+
+@wp.func
+def _m_entry(n: int, i: int, j: int, ws: float, we: float, wev: float, dt: float, mu: float) -> float:
+    # M[i, j] for |i - j| <= 3, both free (absolute control-point indices).
+    s = float(0.0)
+    lo = wp.max(wp.max(i, j) - 3, 0)
+    hi = wp.min(wp.min(i, j), n - 4)
+    for k in range(lo, hi + 1):
+        s += _d3c(i - k) * _d3c(j - k)
+    s = 2.0 * ws * s
+    if i >= n - 3 and j >= n - 3:
+        s += 2.0 * we * _endp(i - (n - 3)) * _endp(j - (n - 3)) / 36.0
+        s += 2.0 * wev * _endv(i - (n - 3)) * _endv(j - (n - 3)) / (4.0 * dt * dt)
+    if i == j:
+        s += mu
+    return s
+
+
+@wp.func
+def _pc_factor(PB: wp.array3d(dtype=float), b: int, n: int, ws: float, we: float, wev: float, dt: float, mu: float):
+    # Banded Cholesky M = L L^T over the free rows: PB[o, i, b] = L[i, i - o], o = 0..3.
+    for i in range(N_FIXED, n):
+        for o in range(3, 0, -1):
+            j = i - o
+            if j >= N_FIXED:
+                v = _m_entry(n, i, j, ws, we, wev, dt, mu)
+                for k in range(wp.max(i - 3, N_FIXED), j):
+                    v -= PB[i - k, i, b] * PB[j - k, j, b]
+                PB[o, i, b] = v / PB[0, j, b]
+            else:
+                PB[o, i, b] = 0.0
+        d = _m_entry(n, i, i, ws, we, wev, dt, mu)
+        for o in range(1, 4):
+            d -= PB[o, i, b] * PB[o, i, b]
+        PB[0, i, b] = wp.sqrt(wp.max(d, 1.0e-20))
+
+
+@wp.func
+def _pc_solve(PB: wp.array3d(dtype=float), b: int, n: int, D: wp.array2d(dtype=wp.vec3)):
+    # D[free, b] <- M^-1 D[free, b] (each axis) by the factor of _pc_factor.
+    for i in range(N_FIXED, n):
+        v = D[i, b]
+        for o in range(1, 4):
+            if i - o >= N_FIXED:
+                v = v - D[i - o, b] * PB[o, i, b]
+        D[i, b] = v / PB[0, i, b]
+    for ii in range(N_FIXED, n):
+        i = n - 1 - (ii - N_FIXED)
+        v = D[i, b]
+        for o in range(1, 4):
+            if i + o < n:
+                v = v - D[i + o, b] * PB[o, i + o, b]
+        D[i, b] = v / PB[0, i, b]
 
 
 @wp.func
@@ -312,6 +405,7 @@ def _lbfgs_kernel(
     Y: wp.array3d(dtype=wp.vec3),
     rho: wp.array2d(dtype=float),
     alpha: wp.array2d(dtype=float),
+    PB: wp.array3d(dtype=float),
     # Out:
     ctrl_out: wp.array2d(dtype=wp.vec3),
     cost_out: wp.array2d(dtype=float),
@@ -328,6 +422,10 @@ def _lbfgs_kernel(
     org = origins[b]
     _load(ctrl_in, b, n, X)
     f, js, jc, jd, je = _cost_grad(X, G, b, n, par_in, tgt, tgv, esdf, org, res, dims, opt)
+    pc = opt.precond > 0.0
+    if pc:
+        _pc_factor(PB, b, n, par_in[b, PAR_WS], par_in[b, PAR_WE], par_in[b, PAR_WEV], opt.dt, opt.precond)
+    ymy = float(1.0)  # y^T M^-1 y of the newest pair (preconditioned)
     nh = int(0)     # history pairs held
     head = int(0)   # slot the next pair goes to
     it = int(0)
@@ -345,14 +443,18 @@ def _lbfgs_kernel(
             for i in range(N_FIXED, n):
                 Dir[i, b] = Dir[i, b] - Y[h, i, b] * a
         scale = float(0.0)
+        if pc:
+            _pc_solve(PB, b, n, Dir)
         if nh > 0:
             h0 = (head - 1 + m) % m
-            yy = float(0.0)
-            for i in range(N_FIXED, n):
-                yy += wp.dot(Y[h0, i, b], Y[h0, i, b])
+            yy = ymy
+            if not pc:
+                yy = float(0.0)
+                for i in range(N_FIXED, n):
+                    yy += wp.dot(Y[h0, i, b], Y[h0, i, b])
             scale = 1.0 / (rho[h0, b] * wp.max(yy, 1.0e-30))
         else:
-            scale = opt.first_step / wp.sqrt(gg)
+            scale = opt.first_step / wp.sqrt(wp.max(_dot_free(Dir, Dir, b, n), 1.0e-30))
         for i in range(N_FIXED, n):
             Dir[i, b] = Dir[i, b] * scale
         for jj in range(nh):
@@ -365,10 +467,16 @@ def _lbfgs_kernel(
         if gd >= 0.0:
             # not a descent direction (curvature broke down at a kink): restart from -G
             nh = 0
-            s0 = opt.first_step / wp.sqrt(gg)
             for i in range(N_FIXED, n):
-                Dir[i, b] = -G[i, b] * s0
+                Dir[i, b] = -G[i, b]
+            if pc:
+                _pc_solve(PB, b, n, Dir)
+            s0 = opt.first_step / wp.sqrt(wp.max(_dot_free(Dir, Dir, b, n), 1.0e-30))
+            for i in range(N_FIXED, n):
+                Dir[i, b] = Dir[i, b] * s0
             gd = -gg * s0
+            if pc:
+                gd = _dot_free(G, Dir, b, n)
         # Armijo backtracking
         t = float(1.0)
         ok = int(0)
@@ -397,6 +505,11 @@ def _lbfgs_kernel(
                 S[head, i, b] = Xt[i, b] - X[i, b]
                 Y[head, i, b] = Gt[i, b] - G[i, b]
             rho[head, b] = 1.0 / sy
+            if pc:  # Dir is free until the next direction
+                for i in range(N_FIXED, n):
+                    Dir[i, b] = Y[head, i, b]
+                _pc_solve(PB, b, n, Dir)
+                ymy = _dot_hist(Y, head, Dir, b, n)
             head = (head + 1) % m
             nh = wp.min(nh + 1, m)
         for i in range(n):
@@ -436,6 +549,8 @@ class LocalOptimizer:
         self.params = params or LocalOptParams()
         if self.params.memory < 1 or self.params.iterations < 0:
             raise ValueError("LocalOptimizer: memory must be >= 1 and iterations >= 0")
+        if not self.params.precond >= 0.0:
+            raise ValueError(f"LocalOptimizer: precond must be >= 0, got {self.params.precond}")
         self.device = device
         B, n, m = self.batch, self.n, self.params.memory
         self._opt = _opt_struct(self.params)
@@ -447,6 +562,7 @@ class LocalOptimizer:
             self._Y = wp.zeros((m, n, B), dtype=v3, device=device)
             self._rho = wp.zeros((m, B), dtype=float, device=device)
             self._alpha = wp.zeros((m, B), dtype=float, device=device)
+            self._PB = wp.zeros((4, n, B), dtype=float, device=device)
         self.ctrl_out = wp.zeros((B, n), dtype=v3, device=device)
         self.cost_out = wp.zeros((B, NCOST), dtype=float, device=device)
         self.iters_out = wp.zeros(B, dtype=wp.int32, device=device)
@@ -456,6 +572,9 @@ class LocalOptimizer:
 
             if m > lob.MAX_MEMORY:
                 raise ValueError(f"LocalOptimizer: memory {m} > {lob.MAX_MEMORY}, the block method's most")
+            if self.params.precond > 0.0 and n > lob.LANES:
+                raise ValueError(f"LocalOptimizer: n_ctrl {n} > {lob.LANES} with precond > 0: the block method keeps "
+                                 f"a row of M^-1 a lane (use method='thread' or precond=0)")
             self._lanes = lob.block_dim(n)
 
     def _check_map(self, esdf, origins):
@@ -485,7 +604,7 @@ class LocalOptimizer:
         wp.launch(_lbfgs_kernel, dim=self.batch,
                   inputs=[esdf.reshape((esdf.size,)), origins, self.res, self.dims, self._opt, active, ctrl_in, par,
                           target, target_v, self._X, self._G, self._Xt, self._Gt, self._D, self._S, self._Y,
-                          self._rho, self._alpha],
+                          self._rho, self._alpha, self._PB],
                   outputs=[out, self.cost_out, self.iters_out], device=self.device)
         return out
 

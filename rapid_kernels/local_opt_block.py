@@ -32,11 +32,12 @@ kernel is the faster one there.
 from __future__ import annotations
 
 import contextlib
+from typing import Any
 
 import warp as wp
 
 from .local_opt import (N_FIXED, NPAR, PAR_ALIM, PAR_DTHR, PAR_JLIM, PAR_VLIM, PAR_WC, PAR_WD, PAR_WE, PAR_WEV,
-                        PAR_WS, _hinge_grad, _Opt, _store_costs)
+                        PAR_WS, _hinge_grad, _m_entry, _Opt, _store_costs)
 from .query import trilinear
 
 wp.set_module_options({"enable_backward": False})
@@ -47,11 +48,15 @@ _vecm = wp.types.vector(length=MAX_MEMORY, dtype=float)
 _matm = wp.types.matrix(shape=(MAX_MEMORY, MAX_MEMORY), dtype=float)
 _hist = wp.types.matrix(shape=(MAX_MEMORY, 3), dtype=float)
 _vpar = wp.types.vector(length=NPAR, dtype=float)
-# One block reduction an iteration: s.y, y.y, g.g, s.g, y.g of the new pair and gradient,
-# then S_j.y, Y_j.y, S_j.g, Y_j.g over the held slots j.
-_R_SY, _R_YY, _R_GG, _R_SG, _R_YG, _R_SJY, _R_YJY, _R_SJG, _R_YJG = 0, 1, 2, 3, 4, 5, 5 + MAX_MEMORY, \
-    5 + 2 * MAX_MEMORY, 5 + 3 * MAX_MEMORY
-_vecr = wp.types.vector(length=5 + 4 * MAX_MEMORY, dtype=float)
+# One block reduction an iteration: s.y, y.w, g.g, s.g, w.g, g.h, h.h of the new pair and
+# gradient (w = M^-1 y, h = M^-1 g; M = I unpreconditioned), then S_j.y, W_j.y, S_j.g,
+# W_j.g over the held slots j.
+_R_SY, _R_YY, _R_GG, _R_SG, _R_YG, _R_GH, _R_HH = range(7)
+_R_SJY, _R_YJY, _R_SJG, _R_YJG = 7, 7 + MAX_MEMORY, 7 + 2 * MAX_MEMORY, 7 + 3 * MAX_MEMORY
+_vecr = wp.types.vector(length=7 + 4 * MAX_MEMORY, dtype=float)
+# The preconditioner (local_opt._pc_factor) as lane i's row of the dense M^-1: n <= LANES.
+_vpc = wp.types.vector(length=LANES, dtype=float)
+_band = wp.types.matrix(shape=(4, LANES), dtype=float)
 
 
 def block_dim(n_ctrl: int) -> int:
@@ -93,6 +98,65 @@ def _bdot(a: wp.vec3, c: wp.vec3, i: int, n: int) -> float:
     if i >= N_FIXED and i < n:
         v = wp.dot(a, c)
     return _bsum(v)
+
+
+@wp.func
+def _pc_row(i: int, n: int, ws: float, we: float, wev: float, dt: float, mu: float) -> _vpc:
+    # Row i of M^-1 (zero off the free points): every lane factors M (band width 3, the
+    # same arithmetic as local_opt._pc_factor, no memory traffic) and solves M x = e_i.
+    L = _band()
+    for r in range(N_FIXED, n):
+        for o in range(3, 0, -1):
+            j = r - o
+            if j >= N_FIXED:
+                val = _m_entry(n, r, j, ws, we, wev, dt, mu)
+                for k in range(wp.max(r - 3, N_FIXED), j):
+                    val -= L[r - k, r] * L[j - k, j]
+                L[o, r] = val / L[0, j]
+        dg = _m_entry(n, r, r, ws, we, wev, dt, mu)
+        for o in range(1, 4):
+            dg -= L[o, r] * L[o, r]
+        L[0, r] = wp.sqrt(wp.max(dg, 1.0e-20))
+    x = _vpc()
+    if i >= N_FIXED and i < n:
+        x[i] = 1.0
+        for r in range(N_FIXED, n):
+            val = x[r]
+            for o in range(1, 4):
+                if r - o >= N_FIXED:
+                    val -= x[r - o] * L[o, r]
+            x[r] = val / L[0, r]
+        for rr in range(N_FIXED, n):
+            r = n - 1 - (rr - N_FIXED)
+            val = x[r]
+            for o in range(1, 4):
+                if r + o < n:
+                    val -= x[r + o] * L[o, r + o]
+            x[r] = val / L[0, r]
+    return x
+
+
+@wp.func
+def _pc_mul(row: _vpc, tv: Any, i: int, n: int) -> wp.vec3:
+    # (M^-1 v)_i from the tile of the lanes' v (zero off the free points).
+    out = wp.vec3(0.0, 0.0, 0.0)
+    if i >= N_FIXED and i < n:
+        for j in range(N_FIXED, n):
+            out = out + tv[j] * row[j]
+    return out
+
+
+@wp.func
+def _pc_mul2(row: _vpc, tm: Any, i: int, n: int):
+    # (M^-1 a)_i, (M^-1 c)_i from the tile of the lanes' rows [a; c] (mat23).
+    oa = wp.vec3(0.0, 0.0, 0.0)
+    oc = wp.vec3(0.0, 0.0, 0.0)
+    if i >= N_FIXED and i < n:
+        for j in range(N_FIXED, n):
+            mj = tm[j]
+            oa = oa + mj[0] * row[j]
+            oc = oc + mj[1] * row[j]
+    return oa, oc
 
 
 @wp.func
@@ -294,25 +358,41 @@ def _lbfgs_block_kernel(
     if i < n:
         x = ctrl_in[b, i]
     f, js, jc, jd, je, g = _cost_grad_lane(i, x, n, b, row, tgt, tgv, esdf, org, res, dims, opt)
-    S = _hist()    # this lane's part of each held pair (s, y), by slot
+    pc = opt.precond > 0.0
+    prow = _vpc()
+    h = g          # M^-1 g (M = I unpreconditioned)
+    # The products by M^-1 read other lanes' values from tiles made here, outside any
+    # branch or wp.func: a tile is freed at the end of its C++ scope, and the next tile,
+    # reusing its shared memory, is written before any barrier while other lanes may
+    # still be reading the old one.
+    tg0 = wp.tile(g, preserve_type=True)
+    if pc:
+        prow = _pc_row(i, n, row[PAR_WS], row[PAR_WE], row[PAR_WEV], opt.dt, opt.precond)
+        h = _pc_mul(prow, tg0, i, n)
+    S = _hist()    # this lane's part of each held pair (s, w = M^-1 y), by slot
     Y = _hist()
     SY = _matm()   # SY[i, j] = s_i . y_j for slot i older than or equal to slot j (R, D)
-    YY = _matm()   # y_i . y_j
+    YY = _matm()   # y_i . M^-1 y_j
     u = _vecm()    # S_j . g of the current gradient
-    v = _vecm()    # Y_j . g
+    v = _vecm()    # W_j . g
     w1 = _vecm()
     top = _vecm()
     gamma = float(1.0)
     gg = _bdot(g, g, i, n)
+    gh = gg        # g . M^-1 g
+    hh = gg        # |M^-1 g|^2
+    if pc:
+        gh = _bdot(g, h, i, n)
+        hh = _bdot(h, h, i, n)
     nh = int(0)     # history pairs held
     head = int(0)   # slot the next pair goes to
     it = int(0)
     while it < opt.iterations:
         if gg <= opt.gtol * opt.gtol:
             break
-        s0 = opt.first_step / wp.sqrt(gg)
-        d = -g * s0
-        gd = -gg * s0
+        s0 = opt.first_step / wp.sqrt(wp.max(hh, 1.0e-30))
+        d = -h * s0
+        gd = -gh * s0
         if nh > 0:
             # w1 = R^-1 u (back substitution), top = R^-T ((D + gamma Y^T Y) w1 - gamma v)
             for cc in range(nh):
@@ -333,9 +413,9 @@ def _lbfgs_block_kernel(
                     s2 = _slot(c2, head, nh, m)
                     z -= SY[s2, sc] * top[s2]
                 top[sc] = z / SY[sc, sc]
-            # H g = gamma g + S top - gamma Y w1; g^T H g from the same scalars
-            hg = g * gamma
-            ghg = gamma * gg
+            # H g = gamma M^-1 g + S top - gamma W w1; g^T H g from the same scalars
+            hg = h * gamma
+            ghg = gamma * gh
             for c in range(nh):
                 sc = _slot(c, head, nh, m)
                 hg = hg + _hrow(S, sc) * top[sc] - _hrow(Y, sc) * (gamma * w1[sc])
@@ -345,8 +425,8 @@ def _lbfgs_block_kernel(
             if gd >= 0.0:
                 # not a descent direction (curvature broke down at a kink): restart from -g
                 nh = 0
-                d = -g * s0
-                gd = -gg * s0
+                d = -h * s0
+                gd = -gh * s0
         if not free:
             d = zero
         # Armijo backtracking
@@ -371,18 +451,25 @@ def _lbfgs_block_kernel(
         # the iteration's one reduction: the new pair's products and the new gradient's
         sv = xt - x
         yv = gt - g
+        wv = yv
+        ht = gt
+        tyg = wp.tile(wp.matrix_from_rows(yv, gt), preserve_type=True)
+        if pc:
+            wv, ht = _pc_mul2(prow, tyg, i, n)
         r = _vecr()
         if free:
             r[_R_SY] = wp.dot(sv, yv)
-            r[_R_YY] = wp.dot(yv, yv)
+            r[_R_YY] = wp.dot(yv, wv)
             r[_R_GG] = wp.dot(gt, gt)
             r[_R_SG] = wp.dot(sv, gt)
-            r[_R_YG] = wp.dot(yv, gt)
+            r[_R_YG] = wp.dot(wv, gt)
+            r[_R_GH] = wp.dot(gt, ht)
+            r[_R_HH] = wp.dot(ht, ht)
             for j in range(m):
                 sj = _hrow(S, j)
                 yj = _hrow(Y, j)
                 r[_R_SJY + j] = wp.dot(sj, yv)
-                r[_R_YJY + j] = wp.dot(yj, yv)
+                r[_R_YJY + j] = wp.dot(yj, yv)  # w_j . y = y_j^T M^-1 y (M symmetric)
                 r[_R_SJG + j] = wp.dot(sj, gt)
                 r[_R_YJG + j] = wp.dot(yj, gt)
         r = wp.tile_sum(wp.tile(r, preserve_type=True))[0]
@@ -393,7 +480,7 @@ def _lbfgs_block_kernel(
         if sy > 1.0e-12:  # curvature condition: keep the pair in slot head
             for k in range(3):
                 S[head, k] = sv[k]
-                Y[head, k] = yv[k]
+                Y[head, k] = wv[k]
             for j in range(m):
                 SY[j, head] = r[_R_SJY + j]
                 YY[j, head] = r[_R_YJY + j]
@@ -406,8 +493,11 @@ def _lbfgs_block_kernel(
             head = (head + 1) % m
             nh = wp.min(nh + 1, m)
         gg = r[_R_GG]
+        gh = r[_R_GH]
+        hh = r[_R_HH]
         x = xt
         g = gt
+        h = ht
         f = ft
         it += 1
     if i < n:

@@ -172,6 +172,97 @@ def test_block_direction_is_the_two_loop_direction(device):
         np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
 
 
+def _quadratic_problem(B=16, n=18):
+    """_random_problem with the obstacle and limit terms out of reach: the cost is the
+    quadratic w_s J_s + end-point terms."""
+    rng = np.random.default_rng(11)
+    esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
+    esdf[:] = 2.0
+    par[:, lo.PAR_VLIM], par[:, lo.PAR_ALIM], par[:, lo.PAR_JLIM] = 100.0, 1000.0, 1.0e4
+    return esdf, org, Q, par, tg, tv
+
+
+def _quadratic_hessian(n, ws, we, wev, dt=0.1):
+    """numpy: the quadratic terms' Hessian over the free points ((n - 3) x (n - 3), per axis)."""
+    D = np.zeros((n - 3, n))
+    for k in range(n - 3):
+        D[k, k:k + 4] = [-1.0, 3.0, -3.0, 1.0]
+    a = np.zeros(n)
+    a[-3:] = np.array([1.0, 4.0, 1.0]) / 6.0
+    c = np.zeros(n)
+    c[-3], c[-1] = -1.0 / (2 * dt), 1.0 / (2 * dt)
+    H = 2 * ws * D.T @ D + 2 * we * np.outer(a, a) + 2 * wev * np.outer(c, c)
+    return H[lo.N_FIXED:, lo.N_FIXED:]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_preconditioned_first_step_is_the_numpy_one(device, method):
+    """precond mu: the first step is -first_step M^-1 g / |M^-1 g| with M the quadratic
+    terms' Hessian + mu I (numpy, float64) and g the kernel's own gradient."""
+    B, n, mu = 16, 18, 0.1
+    esdf, org, Q, par, tg, tv = _random_problem(np.random.default_rng(12), B, n)
+    p = lo.LocalOptParams(iterations=1, line_search=1, precond=mu, first_step=0.05)
+    opt = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=method, params=p)
+    _, g = opt.cost_and_grad(esdf, org, Q, par, tg, tv)
+    Q1, _, iters = opt.optimize(esdf, org, Q, par, tg, tv)
+    moved = iters == 1  # Armijo holds at t = 1 for a short step of a descent direction
+    assert moved.mean() >= 0.9
+    for b in np.flatnonzero(moved):
+        M = _quadratic_hessian(n, par[b, lo.PAR_WS], par[b, lo.PAR_WE], par[b, lo.PAR_WEV]) + mu * np.eye(n - 3)
+        h = np.linalg.solve(M, g[b, lo.N_FIXED:].astype(np.float64))
+        step = -p.first_step * h / np.linalg.norm(h)
+        np.testing.assert_allclose(Q1[b, lo.N_FIXED:] - Q[b, lo.N_FIXED:].astype(np.float32), step, atol=2e-5)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_preconditioned_lbfgs_solves_a_quadratic_in_a_few_iterations(device, method):
+    """On the quadratic cost the preconditioner is the Hessian (+ mu I): 3 iterations reach
+    the numpy least-squares minimum, where plain L-BFGS is still far off (it needs a few
+    hundred: the smoothness term's condition number grows as n^6)."""
+    B, n = 16, 18
+    esdf, org, Q, par, tg, tv = _quadratic_problem(B, n)
+    f_min = np.zeros(B)
+    for b in range(B):
+        ws, we, wev = (float(par[b, k]) for k in (lo.PAR_WS, lo.PAR_WE, lo.PAR_WEV))
+        H = _quadratic_hessian(n, ws, we, wev)
+        q = Q[b].astype(np.float32).astype(np.float64)
+        c0, g0 = lo.cost_and_grad_reference(q, par[b], tg[b], tv[b], esdf[b], org[b], RES)
+        q_opt = q.copy()
+        q_opt[lo.N_FIXED:] -= np.linalg.solve(H, g0[lo.N_FIXED:])  # one Newton step solves a quadratic
+        f_min[b] = lo.cost_and_grad_reference(q_opt, par[b], tg[b], tv[b], esdf[b], org[b], RES)[0][4]
+    runs = {}
+    for mu in (0.0, 1e-4, 0.1):
+        p = lo.LocalOptParams(iterations=3, precond=mu)
+        opt = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=method, params=p)
+        runs[mu] = opt.optimize(esdf, org, Q, par, tg, tv)[1][:, 4]
+    assert (runs[0.0] > 4.0 * f_min).all()
+    np.testing.assert_allclose(runs[1e-4], f_min, rtol=1e-4)
+    # mu = 0.1 departs further from Newton: within a few % of the minimum, plain's gap / 20
+    assert np.median(runs[0.1] / f_min - 1) < 0.1
+    assert ((runs[0.1] - f_min) < 0.05 * (runs[0.0] - f_min)).all()
+    p = lo.LocalOptParams(iterations=12, precond=0.1)
+    f12 = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=method,
+                            params=p).optimize(esdf, org, Q, par, tg, tv)[1][:, 4]
+    np.testing.assert_allclose(f12, f_min, rtol=1e-4)
+
+
+def test_preconditioned_block_layout_is_the_thread_layout(device):
+    """precond > 0: the block kernel's rows of M^-1 (a dense product) give the thread
+    kernel's banded solves to float32 rounding: on the quadratic their first iterations
+    agree, and both converge to the same minimum."""
+    B, n = 16, 18
+    esdf, org, Q, par, tg, tv = _quadratic_problem(B, n)
+    for iters, q_tol, f_tol in ((1, 1e-5, 1e-5), (3, 2e-3, 1e-4), (40, None, 1e-4)):
+        p = lo.LocalOptParams(iterations=iters, precond=0.1)
+        (Qt, ft, it), (Qb, fb, ib) = (
+            lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=m, params=p)
+            .optimize(esdf, org, Q, par, tg, tv) for m in METHODS)
+        if q_tol is not None:
+            assert (it == iters).all() and (ib == iters).all()
+            np.testing.assert_allclose(Qb, Qt, rtol=0, atol=q_tol)
+        np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
+
+
 def test_gate_buffers_equal_feasibility_gate(device):
     rng = np.random.default_rng(7)
     B, n = 32, 18
@@ -199,6 +290,10 @@ def test_bad_sizes_are_refused():
         lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="warp")
     with pytest.raises(ValueError, match="memory 9"):
         lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(memory=9))
+    with pytest.raises(ValueError, match="precond must be >= 0"):
+        lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, params=lo.LocalOptParams(precond=-1.0))
+    with pytest.raises(ValueError, match="n_ctrl 40 > 32 with precond"):
+        lo.LocalOptimizer(2, 40, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(precond=0.1))
     opt = lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES)
     with pytest.raises(ValueError, match="ESDF has"):
         opt.optimize(np.zeros((1,) + SHAPE, np.float32), np.zeros((2, 3)), np.zeros((2, 8, 3)),

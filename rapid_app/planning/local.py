@@ -12,8 +12,9 @@ One replan, per drone with mask set:
    with ``set_reference``) sampled from ``t_ref`` (the guide time that corresponds to now)
    at the local knots, shifted so it starts at the drone, clipped into the local map;
    the local target is the guide at ``t_ref + T_h``.
-2. optimise (rapid_kernels.local_opt, L-BFGS, one thread per drone) eq. 10-13 with a soft
-   end point and the drone's lambda_obs.
+2. optimise (rapid_kernels.local_opt: L-BFGS preconditioned by the quadratic terms'
+   Hessian, ``local_opt_iterations`` an attempt; a thread a drone on the CPU, a block a
+   drone on CUDA) eq. 10-13 with a soft end point and the drone's lambda_obs.
 3. gate (rapid_kernels.feasibility's kernel on preallocated outputs, 0.01 s samples,
    clearance on the local map; outside the map is a violation).
 4. Algorithm 8 (kernel, per drone, by the first violation): velocity / acceleration ->
@@ -112,7 +113,8 @@ class LocalReplanner:
         self.params = opt_params or lo.LocalOptParams(
             dt=self.dt, w_collision=cfg.opt_w_collision,
             v_lim=0.9 * cfg.v_max, a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max,
-            d_thr=cfg.d_min + cfg.opt_clearance_margin, outside=self.trunc)
+            d_thr=cfg.d_min + cfg.opt_clearance_margin, outside=self.trunc, iterations=cfg.local_opt_iterations,
+            precond=cfg.local_opt_precondition)
         self.opt = lo.LocalOptimizer(B, n, map_shape=self.shape, resolution=self.res, params=self.params, device=dev,
                                      method=opt_method)
         self.gate = lo.GateBuffers(B, n, self.limits, map_shape=self.shape, resolution=self.res,
