@@ -68,10 +68,12 @@ def _local_case(size: str, device: str) -> Case:
     import warp as wp
 
     from ..planning.local import LocalReplanner
+    from . import bench_config
 
     B = int(size)
     esdf, origins, pos, vel, refs = _forest_fleet(B, device)
-    rp = LocalReplanner(B, map_shape=_LOCAL_SHAPE, resolution=_RES, global_fallback=False, device=device)
+    rp = LocalReplanner(B, map_shape=_LOCAL_SHAPE, resolution=_RES, cfg=bench_config().planner, global_fallback=False,
+                        device=device)
     rp.set_reference(refs)
     rp.set_lambda_obs(np.random.default_rng(1).uniform(0.5, 2.0, B))
     r = rp.replan(np.ones(B, bool), pos, vel, np.zeros((B, 3)), np.zeros(B), esdf, origins)
@@ -80,7 +82,7 @@ def _local_case(size: str, device: str) -> Case:
     if graph:
         rp.replan(np.ones(B, bool), pos, vel, np.zeros((B, 3)), np.zeros(B), esdf, origins, use_graph=True)
     p = rp.params
-    work = (f"{B} drones x {rp.n} ctrl pts, {p.iterations} L-BFGS iters (m={p.memory}) x up to "
+    work = (f"{B} drones x {rp.n} ctrl pts, {p.iterations} L-BFGS iters (m={p.memory}, precond mu={p.precond:g}) x up to "
             f"{rp.attempts + 1} attempts, {'CUDA graph' if graph else 'launches'}; {counts}")
     return Case(size=size, work=work, run=lambda: rp._run_step(esdf, graph), items=B, unit="drones")
 
