@@ -102,7 +102,7 @@ class LocalOptParams:
     armijo: float = 1.0e-4
     first_step: float = 0.2  # m: length of the first (steepest-descent) step
     gtol: float = 1.0e-6
-    precond: float = 0.0  # mu of the quadratic-part preconditioner (_pc_factor); 0: plain L-BFGS
+    precond: float = 0.0  # mu of the quadratic-part preconditioner (_pc_band); 0: plain L-BFGS
 
     def row(self, lambda_obs: float = 1.0) -> np.ndarray:
         """The default parameter row (NPAR,) for a drone with this lambda_obs."""
@@ -282,41 +282,46 @@ def _m_entry(n: int, i: int, j: int, ws: float, we: float, wev: float, dt: float
     return s
 
 
+PC_MAX = 64  # control points the preconditioner's band factor holds (a local matrix)
+_band = wp.types.matrix(shape=(4, PC_MAX), dtype=float)
+
+
 @wp.func
-def _pc_factor(PB: wp.array3d(dtype=float), b: int, n: int, ws: float, we: float, wev: float, dt: float, mu: float):
-    # Banded Cholesky M = L L^T over the free rows: PB[o, i, b] = L[i, i - o], o = 0..3.
+def _pc_band(n: int, ws: float, we: float, wev: float, dt: float, mu: float) -> _band:
+    # Banded Cholesky M = L L^T over the free rows: L[o, i] = L_{i, i - o}, o = 0..3 (zero
+    # where i - o is fixed). Local memory only, so both layouts' kernels can call it.
+    L = _band()
     for i in range(N_FIXED, n):
         for o in range(3, 0, -1):
             j = i - o
             if j >= N_FIXED:
                 v = _m_entry(n, i, j, ws, we, wev, dt, mu)
                 for k in range(wp.max(i - 3, N_FIXED), j):
-                    v -= PB[i - k, i, b] * PB[j - k, j, b]
-                PB[o, i, b] = v / PB[0, j, b]
-            else:
-                PB[o, i, b] = 0.0
+                    v -= L[i - k, i] * L[j - k, j]
+                L[o, i] = v / L[0, j]
         d = _m_entry(n, i, i, ws, we, wev, dt, mu)
         for o in range(1, 4):
-            d -= PB[o, i, b] * PB[o, i, b]
-        PB[0, i, b] = wp.sqrt(wp.max(d, 1.0e-20))
+            d -= L[o, i] * L[o, i]
+        L[0, i] = wp.sqrt(wp.max(d, 1.0e-20))
+    return L
 
 
 @wp.func
-def _pc_solve(PB: wp.array3d(dtype=float), b: int, n: int, D: wp.array2d(dtype=wp.vec3)):
-    # D[free, b] <- M^-1 D[free, b] (each axis) by the factor of _pc_factor.
+def _pc_solve(L: _band, b: int, n: int, D: wp.array2d(dtype=wp.vec3)):
+    # D[free, b] <- M^-1 D[free, b] (each axis) by the factor of _pc_band.
     for i in range(N_FIXED, n):
         v = D[i, b]
         for o in range(1, 4):
             if i - o >= N_FIXED:
-                v = v - D[i - o, b] * PB[o, i, b]
-        D[i, b] = v / PB[0, i, b]
+                v = v - D[i - o, b] * L[o, i]
+        D[i, b] = v / L[0, i]
     for ii in range(N_FIXED, n):
         i = n - 1 - (ii - N_FIXED)
         v = D[i, b]
         for o in range(1, 4):
             if i + o < n:
-                v = v - D[i + o, b] * PB[o, i + o, b]
-        D[i, b] = v / PB[0, i, b]
+                v = v - D[i + o, b] * L[o, i + o]
+        D[i, b] = v / L[0, i]
 
 
 @wp.func
@@ -405,7 +410,6 @@ def _lbfgs_kernel(
     Y: wp.array3d(dtype=wp.vec3),
     rho: wp.array2d(dtype=float),
     alpha: wp.array2d(dtype=float),
-    PB: wp.array3d(dtype=float),
     # Out:
     ctrl_out: wp.array2d(dtype=wp.vec3),
     cost_out: wp.array2d(dtype=float),
@@ -423,8 +427,9 @@ def _lbfgs_kernel(
     _load(ctrl_in, b, n, X)
     f, js, jc, jd, je = _cost_grad(X, G, b, n, par_in, tgt, tgv, esdf, org, res, dims, opt)
     pc = opt.precond > 0.0
+    PB = _band()
     if pc:
-        _pc_factor(PB, b, n, par_in[b, PAR_WS], par_in[b, PAR_WE], par_in[b, PAR_WEV], opt.dt, opt.precond)
+        PB = _pc_band(n, par_in[b, PAR_WS], par_in[b, PAR_WE], par_in[b, PAR_WEV], opt.dt, opt.precond)
     ymy = float(1.0)  # y^T M^-1 y of the newest pair (preconditioned)
     nh = int(0)     # history pairs held
     head = int(0)   # slot the next pair goes to
@@ -551,6 +556,8 @@ class LocalOptimizer:
             raise ValueError("LocalOptimizer: memory must be >= 1 and iterations >= 0")
         if not self.params.precond >= 0.0:
             raise ValueError(f"LocalOptimizer: precond must be >= 0, got {self.params.precond}")
+        if self.params.precond > 0.0 and self.n > PC_MAX:
+            raise ValueError(f"LocalOptimizer: n_ctrl {self.n} > {PC_MAX} with precond > 0 (the band factor's most)")
         self.device = device
         B, n, m = self.batch, self.n, self.params.memory
         self._opt = _opt_struct(self.params)
@@ -562,7 +569,6 @@ class LocalOptimizer:
             self._Y = wp.zeros((m, n, B), dtype=v3, device=device)
             self._rho = wp.zeros((m, B), dtype=float, device=device)
             self._alpha = wp.zeros((m, B), dtype=float, device=device)
-            self._PB = wp.zeros((4, n, B), dtype=float, device=device)
         self.ctrl_out = wp.zeros((B, n), dtype=v3, device=device)
         self.cost_out = wp.zeros((B, NCOST), dtype=float, device=device)
         self.iters_out = wp.zeros(B, dtype=wp.int32, device=device)
@@ -604,7 +610,7 @@ class LocalOptimizer:
         wp.launch(_lbfgs_kernel, dim=self.batch,
                   inputs=[esdf.reshape((esdf.size,)), origins, self.res, self.dims, self._opt, active, ctrl_in, par,
                           target, target_v, self._X, self._G, self._Xt, self._Gt, self._D, self._S, self._Y,
-                          self._rho, self._alpha, self._PB],
+                          self._rho, self._alpha],
                   outputs=[out, self.cost_out, self.iters_out], device=self.device)
         return out
 

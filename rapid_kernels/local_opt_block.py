@@ -37,7 +37,7 @@ from typing import Any
 import warp as wp
 
 from .local_opt import (N_FIXED, NPAR, PAR_ALIM, PAR_DTHR, PAR_JLIM, PAR_VLIM, PAR_WC, PAR_WD, PAR_WE, PAR_WEV,
-                        PAR_WS, _hinge_grad, _m_entry, _Opt, _store_costs)
+                        PAR_WS, _hinge_grad, _Opt, _pc_band, _store_costs)
 from .query import trilinear
 
 wp.set_module_options({"enable_backward": False})
@@ -56,7 +56,6 @@ _R_SJY, _R_YJY, _R_SJG, _R_YJG = 7, 7 + MAX_MEMORY, 7 + 2 * MAX_MEMORY, 7 + 3 * 
 _vecr = wp.types.vector(length=7 + 4 * MAX_MEMORY, dtype=float)
 # The preconditioner (local_opt._pc_factor) as lane i's row of the dense M^-1: n <= LANES.
 _vpc = wp.types.vector(length=LANES, dtype=float)
-_band = wp.types.matrix(shape=(4, LANES), dtype=float)
 
 
 def block_dim(n_ctrl: int) -> int:
@@ -102,21 +101,9 @@ def _bdot(a: wp.vec3, c: wp.vec3, i: int, n: int) -> float:
 
 @wp.func
 def _pc_row(i: int, n: int, ws: float, we: float, wev: float, dt: float, mu: float) -> _vpc:
-    # Row i of M^-1 (zero off the free points): every lane factors M (band width 3, the
-    # same arithmetic as local_opt._pc_factor, no memory traffic) and solves M x = e_i.
-    L = _band()
-    for r in range(N_FIXED, n):
-        for o in range(3, 0, -1):
-            j = r - o
-            if j >= N_FIXED:
-                val = _m_entry(n, r, j, ws, we, wev, dt, mu)
-                for k in range(wp.max(r - 3, N_FIXED), j):
-                    val -= L[r - k, r] * L[j - k, j]
-                L[o, r] = val / L[0, j]
-        dg = _m_entry(n, r, r, ws, we, wev, dt, mu)
-        for o in range(1, 4):
-            dg -= L[o, r] * L[o, r]
-        L[0, r] = wp.sqrt(wp.max(dg, 1.0e-20))
+    # Row i of M^-1 (zero off the free points): every lane factors M (local_opt._pc_band,
+    # no memory traffic) and solves M x = e_i.
+    L = _pc_band(n, ws, we, wev, dt, mu)
     x = _vpc()
     if i >= N_FIXED and i < n:
         x[i] = 1.0

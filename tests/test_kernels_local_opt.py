@@ -292,6 +292,8 @@ def test_bad_sizes_are_refused():
         lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(memory=9))
     with pytest.raises(ValueError, match="precond must be >= 0"):
         lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, params=lo.LocalOptParams(precond=-1.0))
+    with pytest.raises(ValueError, match="n_ctrl 70 > 64 with precond"):
+        lo.LocalOptimizer(2, 70, map_shape=SHAPE, resolution=RES, method="thread", params=lo.LocalOptParams(precond=0.1))
     with pytest.raises(ValueError, match="n_ctrl 40 > 32 with precond"):
         lo.LocalOptimizer(2, 40, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(precond=0.1))
     opt = lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES)
