@@ -513,6 +513,12 @@ def _validate_cross(cfg: Config):
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")
+    p = cfg.planner
+    n_local = int(round(p.horizon_s / p.knot_dt)) + 3
+    if p.local_opt_precondition > 0.0 and n_local > 64:  # rapid_kernels.local_opt.PC_MAX
+        raise ConfigError(f"planner.local_opt_precondition: {p.local_opt_precondition!r} needs at most 64 local "
+                          f"control points, and horizon_s / knot_dt + 3 = {n_local}; raise planner.knot_dt to >= "
+                          f"{p.horizon_s / 61:.3f} or set planner.local_opt_precondition: 0")
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None, *,

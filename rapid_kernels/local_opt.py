@@ -234,7 +234,8 @@ def _cost_grad(
 # plain L-BFGS (first guess gamma I) spends most of its fixed budget on it. With mu > 0 the
 # guess is gamma M^-1, M = the exact Hessian of the quadratic terms (2 w_s D3^T D3 and the
 # end-point terms) + mu I over the free rows: band width 3, factored once per launch, an
-# O(n) solve per use. Same algorithm as L-BFGS in x = L^T q (spline_cost._pc_factor).
+# O(n) solve per use. L-BFGS in x = L^T q (spline_cost._pc_factor), except that the first
+# step and a restart are first_step long in q (|M^-1 g|), not in x.
 @wp.func
 def _d3c(o: int) -> float:
     # Coefficient of q_{k+o} in the third difference q_{k+3} - 3 q_{k+2} + 3 q_{k+1} - q_k.
@@ -557,7 +558,8 @@ class LocalOptimizer:
         if not self.params.precond >= 0.0:
             raise ValueError(f"LocalOptimizer: precond must be >= 0, got {self.params.precond}")
         if self.params.precond > 0.0 and self.n > PC_MAX:
-            raise ValueError(f"LocalOptimizer: n_ctrl {self.n} > {PC_MAX} with precond > 0 (the band factor's most)")
+            raise ValueError(f"LocalOptimizer: n_ctrl {self.n} > {PC_MAX} with precond > 0 (the band factor and a "
+                             f"block lane's row of M^-1 hold {PC_MAX} points; use precond=0)")
         self.device = device
         B, n, m = self.batch, self.n, self.params.memory
         self._opt = _opt_struct(self.params)
@@ -578,9 +580,6 @@ class LocalOptimizer:
 
             if m > lob.MAX_MEMORY:
                 raise ValueError(f"LocalOptimizer: memory {m} > {lob.MAX_MEMORY}, the block method's most")
-            if self.params.precond > 0.0 and n > lob.LANES:
-                raise ValueError(f"LocalOptimizer: n_ctrl {n} > {lob.LANES} with precond > 0: the block method keeps "
-                                 f"a row of M^-1 a lane (use method='thread' or precond=0)")
             self._lanes = lob.block_dim(n)
 
     def _check_map(self, esdf, origins):

@@ -32,12 +32,11 @@ kernel is the faster one there.
 from __future__ import annotations
 
 import contextlib
-from typing import Any
 
 import warp as wp
 
 from .local_opt import (N_FIXED, NPAR, PAR_ALIM, PAR_DTHR, PAR_JLIM, PAR_VLIM, PAR_WC, PAR_WD, PAR_WE, PAR_WEV,
-                        PAR_WS, _hinge_grad, _Opt, _pc_band, _store_costs)
+                        PAR_WS, PC_MAX, _hinge_grad, _Opt, _pc_band, _store_costs)
 from .query import trilinear
 
 wp.set_module_options({"enable_backward": False})
@@ -54,8 +53,8 @@ _vpar = wp.types.vector(length=NPAR, dtype=float)
 _R_SY, _R_YY, _R_GG, _R_SG, _R_YG, _R_GH, _R_HH = range(7)
 _R_SJY, _R_YJY, _R_SJG, _R_YJG = 7, 7 + MAX_MEMORY, 7 + 2 * MAX_MEMORY, 7 + 3 * MAX_MEMORY
 _vecr = wp.types.vector(length=7 + 4 * MAX_MEMORY, dtype=float)
-# The preconditioner (local_opt._pc_factor) as lane i's row of the dense M^-1: n <= LANES.
-_vpc = wp.types.vector(length=LANES, dtype=float)
+# The preconditioner (local_opt._pc_band) as lane i's row of the dense M^-1: n <= PC_MAX.
+_vpc = wp.types.vector(length=PC_MAX, dtype=float)
 
 
 def block_dim(n_ctrl: int) -> int:
@@ -121,29 +120,6 @@ def _pc_row(i: int, n: int, ws: float, we: float, wev: float, dt: float, mu: flo
                     val -= x[r + o] * L[o, r + o]
             x[r] = val / L[0, r]
     return x
-
-
-@wp.func
-def _pc_mul(row: _vpc, tv: Any, i: int, n: int) -> wp.vec3:
-    # (M^-1 v)_i from the tile of the lanes' v (zero off the free points).
-    out = wp.vec3(0.0, 0.0, 0.0)
-    if i >= N_FIXED and i < n:
-        for j in range(N_FIXED, n):
-            out = out + tv[j] * row[j]
-    return out
-
-
-@wp.func
-def _pc_mul2(row: _vpc, tm: Any, i: int, n: int):
-    # (M^-1 a)_i, (M^-1 c)_i from the tile of the lanes' rows [a; c] (mat23).
-    oa = wp.vec3(0.0, 0.0, 0.0)
-    oc = wp.vec3(0.0, 0.0, 0.0)
-    if i >= N_FIXED and i < n:
-        for j in range(N_FIXED, n):
-            mj = tm[j]
-            oa = oa + mj[0] * row[j]
-            oc = oc + mj[1] * row[j]
-    return oa, oc
 
 
 @wp.func
@@ -348,14 +324,21 @@ def _lbfgs_block_kernel(
     pc = opt.precond > 0.0
     prow = _vpc()
     h = g          # M^-1 g (M = I unpreconditioned)
-    # The products by M^-1 read other lanes' values from tiles made here, outside any
-    # branch or wp.func: a tile is freed at the end of its C++ scope, and the next tile,
-    # reusing its shared memory, is written before any barrier while other lanes may
-    # still be reading the old one.
+    # The products by M^-1 (lane i: sum_j M^-1[i, j] v_j) read the other lanes' v from
+    # tiles made and indexed here, in the kernel, every lane running the loop: a tile made
+    # in a wp.func is freed on return and the next tile, reusing its shared memory, is
+    # written before any barrier; and Warp puts a tile in shared memory only when it
+    # generates the code that indexes it, so a tile indexed inside a generic wp.func stays
+    # a register tile if another specialisation was built first, and each read becomes
+    # two barriers that lanes skipping the loop never reach.
     tg0 = wp.tile(g, preserve_type=True)
     if pc:
         prow = _pc_row(i, n, row[PAR_WS], row[PAR_WE], row[PAR_WEV], opt.dt, opt.precond)
-        h = _pc_mul(prow, tg0, i, n)
+        h = zero
+        for j in range(N_FIXED, n):
+            h = h + tg0[j] * prow[j]
+        if not free:
+            h = zero
     S = _hist()    # this lane's part of each held pair (s, w = M^-1 y), by slot
     Y = _hist()
     SY = _matm()   # SY[i, j] = s_i . y_j for slot i older than or equal to slot j (R, D)
@@ -442,7 +425,15 @@ def _lbfgs_block_kernel(
         ht = gt
         tyg = wp.tile(wp.matrix_from_rows(yv, gt), preserve_type=True)
         if pc:
-            wv, ht = _pc_mul2(prow, tyg, i, n)
+            wv = zero
+            ht = zero
+            for j in range(N_FIXED, n):
+                mj = tyg[j]
+                wv = wv + mj[0] * prow[j]
+                ht = ht + mj[1] * prow[j]
+            if not free:
+                wv = zero
+                ht = zero
         r = _vecr()
         if free:
             r[_R_SY] = wp.dot(sv, yv)

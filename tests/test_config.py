@@ -60,12 +60,18 @@ def test_spec_table_values():
     ("device=gpu", ["device", "gpu", "cuda:N"]),
     ("sensor.depth_mode=lidar", ["sensor.depth_mode", "lidar", "sgm"]),
     ("generate.drones=4096", ["generate.drones", "4096", "int32", "at most 3579"]),
+    ("planner.knot_dt=0.02", ["planner.local_opt_precondition", "at most 64", "= 78", "knot_dt to >= 0.025"]),
 ])
 def test_bad_values_name_key_value_and_range(override, words):
     with pytest.raises(ConfigError) as e:
         load_config(overrides=[override])
     for w in words:
         assert w in str(e.value)
+
+
+def test_fine_knots_load_without_the_local_preconditioner():
+    c = load_config(overrides=["planner.knot_dt=0.02", "planner.local_opt_precondition=0"])
+    assert c.planner.knot_dt == 0.02 and c.planner.local_opt_precondition == 0.0
 
 
 def test_unknown_key_in_file(tmp_path):

@@ -195,12 +195,18 @@ def _quadratic_hessian(n, ws, we, wev, dt=0.1):
     return H[lo.N_FIXED:, lo.N_FIXED:]
 
 
+@pytest.mark.parametrize("n", [5, 18, 40])
 @pytest.mark.parametrize("method", METHODS)
-def test_preconditioned_first_step_is_the_numpy_one(device, method):
+def test_preconditioned_first_step_is_the_numpy_one(device, method, n):
     """precond mu: the first step is -first_step M^-1 g / |M^-1 g| with M the quadratic
-    terms' Hessian + mu I (numpy, float64) and g the kernel's own gradient."""
-    B, n, mu = 16, 18, 0.1
+    terms' Hessian + mu I (numpy, float64) and g the kernel's own gradient; per-drone
+    weights as the retries leave them (w_s 0 to 160, end weights halved), two free points
+    up to two warps a drone."""
+    B, mu = 16, 0.1
     esdf, org, Q, par, tg, tv = _random_problem(np.random.default_rng(12), B, n)
+    par[:, lo.PAR_WS] = np.array([0.0, 10.0, 40.0, 160.0])[np.arange(B) % 4]
+    par[::3, lo.PAR_WE] *= 0.5
+    par[::3, lo.PAR_WEV] *= 0.5
     p = lo.LocalOptParams(iterations=1, line_search=1, precond=mu, first_step=0.05)
     opt = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=method, params=p)
     _, g = opt.cost_and_grad(esdf, org, Q, par, tg, tv)
@@ -263,6 +269,29 @@ def test_preconditioned_block_layout_is_the_thread_layout(device):
         np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
 
 
+@pytest.mark.parametrize("n", [18, 40])
+def test_preconditioned_layouts_agree_round_a_pillar(device, n):
+    """Preconditioned, on the pillar cases (hinge kinks, line-search restarts) with
+    per-drone smoothing weights: the two layouts end at the same costs (to a tolerance:
+    the dense M^-1 rows and the banded solves round differently). On _random_problem's
+    noise maps both jump between local minima, so that comparison stays unpreconditioned."""
+    rng = np.random.default_rng(6)
+    B = 48
+    occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
+    esdf = esdf_of(occ, device=device)
+    Q0 = _straight_guess(pos, vel, n)
+    par = np.tile(lo.LocalOptParams().row(1.0), (B, 1))
+    par[:, lo.PAR_WS] = np.array([10.0, 40.0, 160.0])[np.arange(B) % 3]
+    p = lo.LocalOptParams(iterations=40, precond=0.1)
+    (Qt, ft, it), (Qb, fb, ib) = (
+        lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method=m, params=p)
+        .optimize(esdf, org, Q0, par, Q0[:, -2], vel) for m in METHODS)
+    rel = np.abs(fb[:, 4] - ft[:, 4]) / ft[:, 4]
+    assert np.median(rel) < 0.01 and np.quantile(rel, 0.8) < 0.05, rel.round(4)
+    assert abs(fb[:, 4].sum() / ft[:, 4].sum() - 1) < 0.02
+    assert abs(ib.mean() - it.mean()) < 0.1 * p.iterations
+
+
 def test_gate_buffers_equal_feasibility_gate(device):
     rng = np.random.default_rng(7)
     B, n = 32, 18
@@ -294,8 +323,8 @@ def test_bad_sizes_are_refused():
         lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES, params=lo.LocalOptParams(precond=-1.0))
     with pytest.raises(ValueError, match="n_ctrl 70 > 64 with precond"):
         lo.LocalOptimizer(2, 70, map_shape=SHAPE, resolution=RES, method="thread", params=lo.LocalOptParams(precond=0.1))
-    with pytest.raises(ValueError, match="n_ctrl 40 > 32 with precond"):
-        lo.LocalOptimizer(2, 40, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(precond=0.1))
+    with pytest.raises(ValueError, match="n_ctrl 70 > 64 with precond"):
+        lo.LocalOptimizer(2, 70, map_shape=SHAPE, resolution=RES, method="block", params=lo.LocalOptParams(precond=0.1))
     opt = lo.LocalOptimizer(2, 8, map_shape=SHAPE, resolution=RES)
     with pytest.raises(ValueError, match="ESDF has"):
         opt.optimize(np.zeros((1,) + SHAPE, np.float32), np.zeros((2, 3)), np.zeros((2, 8, 3)),
