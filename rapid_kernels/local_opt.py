@@ -1021,3 +1021,94 @@ def cost_and_grad_reference(Q, par, target, target_v, esdf, origin, res: float, 
     g[:N_FIXED] = 0.0
     total = ws * js + wc * jc + wd * jd + je
     return np.array([js, jc, jd, je, total]), g
+
+
+def quadratic_hessian_reference(n: int, ws: float, we: float, wev: float, dt: float = 0.1) -> np.ndarray:
+    """numpy: the Hessian of the cost's quadratic terms (w_s J_s, the end point and end
+    velocity terms) over the free points, (n - 3) x (n - 3), the same for each axis: the
+    preconditioner's M less mu I."""
+    D = np.zeros((n - 3, n))
+    for k in range(n - 3):
+        D[k, k:k + 4] = [-1.0, 3.0, -3.0, 1.0]
+    a = np.zeros(n)
+    a[-3:] = np.array([1.0, 4.0, 1.0]) / 6.0
+    c = np.zeros(n)
+    c[-3], c[-1] = -1.0 / (2 * dt), 1.0 / (2 * dt)
+    H = 2 * ws * D.T @ D + 2 * we * np.outer(a, a) + 2 * wev * np.outer(c, c)
+    return H[N_FIXED:, N_FIXED:]
+
+
+def lbfgs_reference(Q0, par, target, target_v, esdf, origin, res: float, params: LocalOptParams | None = None):
+    """float64 twin of the thread kernel's L-BFGS for one drone (same arguments as
+    cost_and_grad_reference): the two-loop recursion with H0 = gamma M^-1 (gamma I when
+    precond is 0), the first step and restarts first_step long, Armijo backtracking, the
+    curvature skip. Returns (Q (n, 3), final cost, iterations, restarts)."""
+    P = params or LocalOptParams()
+    Q = np.asarray(Q0, np.float64).copy()
+    par = np.asarray(par, np.float64)
+    n, F = len(Q), N_FIXED
+
+    def cg(X):
+        return cost_and_grad_reference(X, par, target, target_v, esdf, origin, res, P)
+
+    c, g = cg(Q)
+    f = c[4]
+    if P.precond > 0.0:
+        M = quadratic_hessian_reference(n, par[PAR_WS], par[PAR_WE], par[PAR_WEV], P.dt) + P.precond * np.eye(n - F)
+
+        def minv(v):
+            return np.linalg.solve(M, v)
+    else:
+        def minv(v):
+            return v
+    S, Y, rho = [], [], []
+    ymy, it, restarts = 1.0, 0, 0
+    while it < P.iterations:
+        if float((g[F:] ** 2).sum()) <= P.gtol ** 2:
+            break
+        q = -g[F:].copy()
+        al = []
+        for s, y, r in zip(reversed(S), reversed(Y), reversed(rho)):
+            al.append(r * float((s * q).sum()))
+            q -= al[-1] * y
+        q = minv(q)
+        if S:
+            yy = ymy if P.precond > 0.0 else float((Y[-1] ** 2).sum())
+            q *= 1.0 / (rho[-1] * max(yy, 1e-30))
+        else:
+            q *= P.first_step / np.sqrt(max(float((q ** 2).sum()), 1e-30))
+        for (s, y, r), a in zip(zip(S, Y, rho), reversed(al)):
+            q += s * (a - r * float((y * q).sum()))
+        d = q
+        gd = float((g[F:] * d).sum())
+        if gd >= 0.0:
+            S, Y, rho = [], [], []
+            restarts += 1
+            d = minv(-g[F:])
+            d *= P.first_step / np.sqrt(max(float((d ** 2).sum()), 1e-30))
+            gd = float((g[F:] * d).sum())
+        t, ok = 1.0, False
+        for _ in range(P.line_search):
+            Xt = Q.copy()
+            Xt[F:] += t * d
+            ct, gt = cg(Xt)
+            if ct[4] <= f + P.armijo * t * gd:
+                ok = True
+                break
+            t *= 0.5
+        if not ok:
+            break
+        s, y = Xt[F:] - Q[F:], gt[F:] - g[F:]
+        sy = float((s * y).sum())
+        if sy > 1e-12:
+            S.append(s)
+            Y.append(y)
+            rho.append(1.0 / sy)
+            if len(S) > P.memory:
+                S.pop(0)
+                Y.pop(0)
+                rho.pop(0)
+            ymy = float((y * minv(y)).sum())
+        Q, g, f = Xt, gt, ct[4]
+        it += 1
+    return Q, f, it, restarts

@@ -182,19 +182,6 @@ def _quadratic_problem(B=16, n=18):
     return esdf, org, Q, par, tg, tv
 
 
-def _quadratic_hessian(n, ws, we, wev, dt=0.1):
-    """numpy: the quadratic terms' Hessian over the free points ((n - 3) x (n - 3), per axis)."""
-    D = np.zeros((n - 3, n))
-    for k in range(n - 3):
-        D[k, k:k + 4] = [-1.0, 3.0, -3.0, 1.0]
-    a = np.zeros(n)
-    a[-3:] = np.array([1.0, 4.0, 1.0]) / 6.0
-    c = np.zeros(n)
-    c[-3], c[-1] = -1.0 / (2 * dt), 1.0 / (2 * dt)
-    H = 2 * ws * D.T @ D + 2 * we * np.outer(a, a) + 2 * wev * np.outer(c, c)
-    return H[lo.N_FIXED:, lo.N_FIXED:]
-
-
 @pytest.mark.parametrize("n", [5, 18, 40])
 @pytest.mark.parametrize("method", METHODS)
 def test_preconditioned_first_step_is_the_numpy_one(device, method, n):
@@ -214,7 +201,7 @@ def test_preconditioned_first_step_is_the_numpy_one(device, method, n):
     moved = iters == 1  # Armijo holds at t = 1 for a short step of a descent direction
     assert moved.mean() >= 0.9
     for b in np.flatnonzero(moved):
-        M = _quadratic_hessian(n, par[b, lo.PAR_WS], par[b, lo.PAR_WE], par[b, lo.PAR_WEV]) + mu * np.eye(n - 3)
+        M = lo.quadratic_hessian_reference(n, par[b, lo.PAR_WS], par[b, lo.PAR_WE], par[b, lo.PAR_WEV]) + mu * np.eye(n - 3)
         h = np.linalg.solve(M, g[b, lo.N_FIXED:].astype(np.float64))
         step = -p.first_step * h / np.linalg.norm(h)
         np.testing.assert_allclose(Q1[b, lo.N_FIXED:] - Q[b, lo.N_FIXED:].astype(np.float32), step, atol=2e-5)
@@ -230,7 +217,7 @@ def test_preconditioned_lbfgs_solves_a_quadratic_in_a_few_iterations(device, met
     f_min = np.zeros(B)
     for b in range(B):
         ws, we, wev = (float(par[b, k]) for k in (lo.PAR_WS, lo.PAR_WE, lo.PAR_WEV))
-        H = _quadratic_hessian(n, ws, we, wev)
+        H = lo.quadratic_hessian_reference(n, ws, we, wev)
         q = Q[b].astype(np.float32).astype(np.float64)
         c0, g0 = lo.cost_and_grad_reference(q, par[b], tg[b], tv[b], esdf[b], org[b], RES)
         q_opt = q.copy()
@@ -267,6 +254,30 @@ def test_preconditioned_block_layout_is_the_thread_layout(device):
             assert (it == iters).all() and (ib == iters).all()
             np.testing.assert_allclose(Qb, Qt, rtol=0, atol=q_tol)
         np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
+
+
+@pytest.mark.parametrize("precond", [0.0, 0.1])
+def test_thread_lbfgs_follows_the_numpy_twin(device, precond):
+    """The thread kernel's whole L-BFGS (directions, steps, history) against the float64
+    twin (local_opt.lbfgs_reference) round a pillar, hinge terms active, per-drone w_s:
+    5 iterations agree to float32 rounding (line-search ties aside)."""
+    rng = np.random.default_rng(6)
+    B, n = 24, 18
+    occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
+    esdf = esdf_of(occ, device=device)
+    E = esdf.numpy().copy().reshape(occ.shape)
+    Q0 = _straight_guess(pos, vel, n).astype(np.float32)
+    par = np.tile(lo.LocalOptParams().row(1.0), (B, 1)).astype(np.float32)
+    par[:, lo.PAR_WS] = np.array([10.0, 40.0, 160.0])[np.arange(B) % 3]
+    p = lo.LocalOptParams(iterations=5, precond=precond)
+    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method="thread", params=p)
+    Qk, fk, ik = opt.optimize(esdf, org, Q0, par, Q0[:, -2], vel)
+    err = []
+    for b in range(B):
+        Qr, fr, ir, _ = lo.lbfgs_reference(Q0[b], par[b], Q0[b, -2], vel[b].astype(np.float32), E[b], org[b], RES, p)
+        assert ir == ik[b]
+        err.append(abs(fk[b, 4] - fr) / fr)
+    assert np.median(err) < 2e-4 and np.max(err) < 5e-3, np.round(err, 6)
 
 
 @pytest.mark.parametrize("n", [18, 40])
