@@ -150,24 +150,26 @@ def test_block_layout_matches_the_thread_layout(device, n):
     np.testing.assert_array_equal(Qb[:, :lo.N_FIXED], Q[:, :lo.N_FIXED].astype(np.float32))
 
 
-def test_block_direction_is_the_two_loop_direction(device):
+@pytest.mark.parametrize("precond", [0.0, 0.1])
+def test_block_direction_is_the_two_loop_direction(device, precond):
     """The block kernel's compact-form direction is the thread kernel's two-loop one: on
-    a smooth quadratic (no obstacle within reach, limits out of reach) their first 8
-    iterations agree to rounding, and run to convergence they reach the same minimum."""
-    rng = np.random.default_rng(11)
+    a smooth quadratic (no obstacle within reach, limits out of reach) their first
+    iterations agree to rounding, and run to convergence they reach the same minimum.
+    precond > 0: the block kernel's rows of M^-1 (a dense product) and the thread
+    kernel's banded solves round differently in float32, so the tolerances are wider."""
     B, n = 16, 18
-    esdf, org, Q, par, tg, tv = _random_problem(rng, B, n)
-    esdf[:] = 2.0
-    par[:, lo.PAR_VLIM], par[:, lo.PAR_ALIM], par[:, lo.PAR_JLIM] = 100.0, 1000.0, 1.0e4
-    for iters, q_tol, f_tol in ((1, 1e-6, 1e-7), (3, 1e-5, 1e-6), (8, 1e-4, 1e-5), (1000, None, 1e-3)):
-        p = lo.LocalOptParams(iterations=iters)
+    esdf, org, Q, par, tg, tv = _quadratic_problem(B, n)
+    steps = {0.0: ((1, 1e-6, 1e-7), (3, 1e-5, 1e-6), (8, 1e-4, 1e-5), (1000, None, 1e-3)),
+             0.1: ((1, 1e-5, 1e-5), (3, 2e-3, 1e-4), (40, None, 1e-4))}[precond]
+    for iters, q_tol, f_tol in steps:
+        p = lo.LocalOptParams(iterations=iters, precond=precond)
         (Qt, ft, it), (Qb, fb, ib) = (
             lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=m, params=p)
             .optimize(esdf, org, Q, par, tg, tv) for m in METHODS)
         if q_tol is not None:
             assert (it == iters).all() and (ib == iters).all()
             np.testing.assert_allclose(Qb, Qt, rtol=0, atol=q_tol)
-        else:
+        elif precond == 0.0:
             assert (it < iters).mean() >= 0.9 and (ib < iters).mean() >= 0.9  # stopped on their own
         np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
 
@@ -237,23 +239,6 @@ def test_preconditioned_lbfgs_solves_a_quadratic_in_a_few_iterations(device, met
     f12 = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=method,
                             params=p).optimize(esdf, org, Q, par, tg, tv)[1][:, 4]
     np.testing.assert_allclose(f12, f_min, rtol=1e-4)
-
-
-def test_preconditioned_block_layout_is_the_thread_layout(device):
-    """precond > 0: the block kernel's rows of M^-1 (a dense product) give the thread
-    kernel's banded solves to float32 rounding: on the quadratic their first iterations
-    agree, and both converge to the same minimum."""
-    B, n = 16, 18
-    esdf, org, Q, par, tg, tv = _quadratic_problem(B, n)
-    for iters, q_tol, f_tol in ((1, 1e-5, 1e-5), (3, 2e-3, 1e-4), (40, None, 1e-4)):
-        p = lo.LocalOptParams(iterations=iters, precond=0.1)
-        (Qt, ft, it), (Qb, fb, ib) = (
-            lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=m, params=p)
-            .optimize(esdf, org, Q, par, tg, tv) for m in METHODS)
-        if q_tol is not None:
-            assert (it == iters).all() and (ib == iters).all()
-            np.testing.assert_allclose(Qb, Qt, rtol=0, atol=q_tol)
-        np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
 
 
 @pytest.mark.parametrize("precond", [0.0, 0.1])
