@@ -15,7 +15,7 @@ import rapid_kernels
 
 # Modules whose kernels launch tiled with a fixed block size (the module is built per
 # block_dim): build them at the size they run at.
-_BLOCK_DIM = {"rapid_kernels.local_opt_block": 32}
+_BLOCK_DIM = {"rapid_kernels.local_opt_block": 32, "rapid_kernels.sgm": 128}
 
 
 def _modules():
