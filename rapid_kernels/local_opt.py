@@ -471,7 +471,7 @@ def _lbfgs_kernel(
                 Dir[i, b] = Dir[i, b] + S[h, i, b] * (alpha[h, b] - beta)
         gd = _dot_free(G, Dir, b, n)
         if gd >= 0.0:
-            # not a descent direction (curvature broke down at a kink): restart from -G
+            # not a descent direction (curvature broke down at a kink): restart from -M^-1 G (-G unpreconditioned)
             nh = 0
             for i in range(N_FIXED, n):
                 Dir[i, b] = -G[i, b]

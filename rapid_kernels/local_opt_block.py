@@ -305,7 +305,9 @@ def _lbfgs_block_kernel(
     # the two loops need 2m dependent block reductions an iteration, the compact form one
     # batched reduction (S^T g, Y^T g and the new pair's products, all independent). The
     # m x m algebra is done by every lane on its own copy (identical values). Every branch
-    # depends on block-wide values only, so all lanes take it together.
+    # depends on block-wide values only, so all lanes take it together. Preconditioned
+    # (opt.precond > 0) gamma I becomes gamma M^-1: the history holds W = M^-1 Y in place
+    # of Y, Y^T Y becomes Y^T M^-1 Y, and g is replaced by h = M^-1 g where H0 acts on it.
     b, i = wp.tid()
     if active_in[b] == 0:
         return
@@ -364,7 +366,7 @@ def _lbfgs_block_kernel(
         d = -h * s0
         gd = -gh * s0
         if nh > 0:
-            # w1 = R^-1 u (back substitution), top = R^-T ((D + gamma Y^T Y) w1 - gamma v)
+            # w1 = R^-1 u (back substitution), top = R^-T ((D + gamma Y^T M^-1 Y) w1 - gamma v)
             for cc in range(nh):
                 c = nh - 1 - cc
                 sc = _slot(c, head, nh, m)
@@ -393,7 +395,7 @@ def _lbfgs_block_kernel(
             d = -hg
             gd = -ghg
             if gd >= 0.0:
-                # not a descent direction (curvature broke down at a kink): restart from -g
+                # not a descent direction (curvature broke down at a kink): restart from -M^-1 g
                 nh = 0
                 d = -h * s0
                 gd = -gh * s0
