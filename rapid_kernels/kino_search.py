@@ -276,7 +276,7 @@ def _search(
     hbest: wp.array(dtype=wp.float64),
     hclosed: wp.array(dtype=wp.uint8),
     out_i: wp.array2d(dtype=wp.int32),    # (B, 4): status, end node, expansions, node count
-    out_shot: wp.array2d(dtype=wp.float64),  # (B, 13): c1 (3), c2 (3), c3 (3), T, p (3)
+    out_shot: wp.array2d(dtype=wp.float64),  # (B, 13): c1 (3), c2 (3), c3 (3), T, guide read whole (1 / 0), -, -
 ):
     b = wp.tid()
     v_max = prm[0]
@@ -397,7 +397,9 @@ def _search(
                     if not ok:
                         continue
                     if use_guide:
-                        # two-sided tube (kinodynamic._shot_in_tube)
+                        # two-sided tube (kinodynamic._shot_in_tube); it reads the guide past the
+                        # expansion windows, so a failed search's result then depends on all of it
+                        out_shot[b, 10] = f64(1.0)
                         s_par = node_s[nb + n]
                         i0 = wp.min(_search_left(gs, g0, ng, s_par - tube), ng - 1)
                         hint = g0 + i0
@@ -560,8 +562,10 @@ class SearchKernel:
         """B searches in one launch. starts, v0s, goals (B, 3); h0s, s0s (B,); guides: B
         entries of (dense points (G, 3), arc length (G,)) or None; geo: (B, cx, cy, cz)
         int32 geodesic steps or None, with coarse cell cm m of ``coarse`` lattice cells.
-        Returns a list of B dicts: status, end (node index), expansions, nodes, and host
-        copies of the search's nodes (p, v, g, par, prim) and shot (v, c2, c3, T)."""
+        Returns a list of B dicts: status, end (node index), expansions, nodes, host
+        copies of the search's nodes (p, v, g, guide progress s, par, prim) and shot (v, c2,
+        c3, T), and ``guide_whole``: a shot's tube test read the guide beyond the windows of
+        the expanded nodes (which read it only up to their progress + look-ahead)."""
         dev = "cpu"
         starts = np.asarray(starts, np.float64).reshape(-1, 3)
         B = len(starts)
@@ -591,12 +595,12 @@ class SearchKernel:
             self.U, self.tau, self.ucost, self.nmax, self.origin, f64(self.res), self.grid, self.safe,
             self.prm, self.iprm], outputs=[*self.node, out_i, out_shot], device=dev)
         oi, osh = out_i.numpy(), out_shot.numpy()
-        p, v, g, _s, par, prim = (a.numpy() for a in self.node[:6])
+        p, v, g, s, par, prim = (a.numpy() for a in self.node[:6])
         res = []
         for b in range(B):
             n = int(oi[b, 3])
             sl = slice(b * self.cap, b * self.cap + n)
             res.append(dict(status=int(oi[b, 0]), end=int(oi[b, 1]), expansions=int(oi[b, 2]), nodes=n,
-                            p=p[sl].copy(), v=v[sl].copy(), g=g[sl].copy(), par=par[sl].copy(),
-                            prim=prim[sl].copy(), shot=osh[b, :10].copy()))
+                            p=p[sl].copy(), v=v[sl].copy(), g=g[sl].copy(), s=s[sl].copy(), par=par[sl].copy(),
+                            prim=prim[sl].copy(), shot=osh[b, :10].copy(), guide_whole=bool(osh[b, 10] != 0)))
         return res

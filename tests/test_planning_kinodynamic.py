@@ -396,3 +396,68 @@ def test_search_that_fails_under_the_heading_limit_runs_again_without_it():
     assert r.ok and r.yaw_relaxed and free.ok and not free.yaw_relaxed
     np.testing.assert_array_equal(r.coef, free.coef)
     assert r.expansions > free.expansions
+
+
+def _fresh(mm, params, start, goal, guide):
+    """The same search on a new planner (nothing remembered)."""
+    return KinodynamicAstar(mm, params).search(start, goal, guide=guide)
+
+
+def test_a_failure_is_reused_only_for_a_guide_that_agrees_where_the_search_read_it():
+    """A wall with one gap far from the guides: every guide along y = 24 stalls at the wall
+    (the tube holds no way round). Guides that share the first 17 m (the search reads up to
+    its progress at the wall + look-ahead) get the first failure back without a search, and
+    that is what a search of their own gives; a guide that differs within that part, and a
+    search that succeeds, are searched."""
+    m = _open_map(size=(30.0, 30.0, 6.0))
+    c = m.grid.centres()
+    from rapid_kernels.esdf import esdf_reference
+
+    wall = (np.abs(c[..., 0] - 15) < 0.6) & ~(np.abs(c[..., 1] - 6) < 2.0)
+    mm = EsdfMap(esdf_reference(wall.astype(np.uint8), m.res), m.grid)
+    p = dataclasses.replace(P, guide_tube=1.0)
+    start, goal = np.array([5.0, 24.0, 3.0]), np.array([25.0, 15.0, 3.0])
+    guide_a = np.array([start, [22, 24, 3], goal])
+    guide_b = np.array([start, [22, 24, 3], [20, 15, 3], goal])      # splits from a at 17 m
+    guide_c = np.array([start, [10, 25, 3], [22, 24, 3], goal])      # differs from a at once
+    astar = KinodynamicAstar(mm, p)
+    astar.reuse_failures = True
+    a = astar.search(start, goal, guide=guide_a)
+    assert a.status == KinoStatus.NO_PATH and a.expansions > 0 and not a.reused
+    b = astar.search(start, goal, guide=guide_b)
+    fb = _fresh(mm, p, start, goal, guide_b)
+    assert b.reused and b.expansions == 0
+    assert (b.status, b.reason, b.yaw_relaxed) == (fb.status, fb.reason, fb.yaw_relaxed)
+    assert fb.expansions == a.expansions  # the fresh search of b repeats a's, node for node
+    cc = astar.search(start, goal, guide=guide_c)
+    assert not cc.reused and cc.expansions > 0
+    _same_result(cc, _fresh(mm, p, start, goal, guide_c))
+    # through the gap: found, and never remembered (only failures are)
+    n_failed = len(astar._failures)
+    guide_d = np.array([start, [15, 6, 3], goal])
+    d = astar.search(start, goal, guide=guide_d)
+    assert d.ok and not d.reused and len(astar._failures) == n_failed
+    # other start, goal or v0: searched
+    e = astar.search(start, goal, (0.5, 0.0, 0.0), guide=guide_b)
+    assert not e.reused
+
+
+def test_a_failure_whose_shot_read_the_whole_guide_is_reused_only_for_that_guide():
+    """In open space the start's straight shot is collision-free and within the speed
+    limits, so its tube test runs (and fails: the guide detours), reading the guide to its
+    end; a budget of a few expansions then ends the search. A guide that shares the first
+    part but ends otherwise is searched again; the same guide gets the failure back."""
+    m = _open_map(size=(30.0, 30.0, 6.0))
+    p = dataclasses.replace(P, max_expansions=5, yaw_rate_max=math.inf)
+    start, goal = np.array([5.0, 15.0, 3.0]), np.array([25.0, 15.0, 3.0])
+    guide_a = np.array([start, [5, 27, 3], [25, 27, 3], goal])
+    guide_b = np.array([start, [5, 27, 3], [20, 27, 3], goal])
+    astar = KinodynamicAstar(m, p)
+    astar.reuse_failures = True
+    a = astar.search(start, goal, guide=guide_a)
+    assert a.status == KinoStatus.BUDGET and not a.reused
+    assert astar._failures[-1][3]  # remembered with the whole guide
+    b = astar.search(start, goal, guide=guide_b)
+    assert not b.reused and b.expansions == 5
+    again = astar.search(start, goal, guide=guide_a)
+    assert again.reused and again.status == KinoStatus.BUDGET

@@ -119,6 +119,7 @@ class KinoResult:
     node_g: np.ndarray = field(default_factory=lambda: np.zeros(0))   # g at each piece start
     node_h: np.ndarray = field(default_factory=lambda: np.zeros(0))   # h (unweighted) there
     yaw_relaxed: bool = False  # found (or failed) by the second search, without the heading limit
+    reused: bool = False       # a failure not searched again: an earlier guide's search read the same (expansions 0)
 
     @property
     def ok(self) -> bool:
@@ -307,6 +308,12 @@ class KinodynamicAstar:
         # consecutive samples in 26-adjacent cells): the most a primitive takes, slower ones
         # fewer (kino_expand._motion_safe).
         self.K = int(math.ceil(P.v_max * taus.max() / (0.5 * esdf.res))) + 1
+        # Failed guided kernel searches, reused for a later guide that agrees with theirs over
+        # every part the search read (``_reused_failure``). Off by default: plan_classes turns
+        # it on for its per-query searches (classes often share the guide's first tens of
+        # metres, and a search that stalls there stalls identically for each of them).
+        self.reuse_failures = False
+        self._failures = []
         self._ex = None  # the expansion kernel's buffers (rapid_kernels.kino_expand), built at first search
 
     # ---- helpers --------------------------------------------------------------------------
@@ -416,11 +423,13 @@ class KinodynamicAstar:
         if st == ks.POOL:
             self.pool_fallbacks += 1
             return None
-        if st == ks.BUDGET:
-            return fail(KinoStatus.BUDGET, f"no path within {P.max_expansions} expansions",
-                        expansions=expansions, heuristic_start=h0)
-        if st == ks.EXHAUSTED:
-            return fail(KinoStatus.NO_PATH, "search space exhausted", expansions=expansions, heuristic_start=h0)
+        if st in (ks.BUDGET, ks.EXHAUSTED):
+            r = (fail(KinoStatus.BUDGET, f"no path within {P.max_expansions} expansions", expansions=expansions,
+                      heuristic_start=h0) if st == ks.BUDGET else
+                 fail(KinoStatus.NO_PATH, "search space exhausted", expansions=expansions, heuristic_start=h0))
+            if self.reuse_failures and guide is not None:
+                self._remember_failure(start, goal, v0, s0, guide, out, r)
+            return r
         shot = None
         end = out["end"]
         if st == ks.FOUND_SHOT:
@@ -433,6 +442,39 @@ class KinodynamicAstar:
         tau = np.where(prim >= 0, self.tau[np.maximum(prim, 0)], 0.0)
         return self._assemble(goal, out["p"], out["v"], out["g"], out["par"], u, tau, end, shot, h0, expansions,
                               t_begin)
+
+    def _failure_key(self, start, goal, v0, s0):
+        return (start.tobytes(), goal.tobytes(), v0.tobytes(), float(self._wlim), float(s0))
+
+    def _remember_failure(self, start, goal, v0, s0, guide: "_Guide", out, r: KinoResult):
+        """Keep a failed kernel search with the guide prefix it read. An expanded node at
+        progress s reads the dense guide's arc lengths up to the first one past
+        s + look-ahead and its points before that (kino_search: the window, then the
+        children's progress and tube distance); the stored nodes' largest progress bounds
+        that of the expanded ones. A shot's tube test reads the guide to its end."""
+        if out["guide_whole"]:
+            n = len(guide.s)
+        else:
+            smax = float(out["s"].max()) if len(out["s"]) else float(s0)
+            ahead = self.p.v_max * float(np.max(self.tau)) + self.p.guide_tube
+            n = min(int(np.searchsorted(guide.s, smax + ahead, side="right")) + 1, len(guide.s))
+        whole = n == len(guide.s)
+        self._failures.append((self._failure_key(start, goal, v0, s0), guide.pts[:n].copy(), guide.s[:n].copy(),
+                               whole, r))
+
+    def _reused_failure(self, start, goal, v0, s0, guide: "_Guide", t_begin):
+        """A copy of a remembered failure whose search read only a prefix of the guide
+        that this guide shares (same points and arc lengths, bit for bit; the same start,
+        goal, v0, heading limit and start progress), or None. The kernel reads nothing
+        else of the guide, so this search would repeat that one expansion for expansion."""
+        key = self._failure_key(start, goal, v0, s0)
+        for k, pts, ss, whole, r in self._failures:
+            n = len(ss)
+            if k != key or len(guide.s) < n or (whole and len(guide.s) != n):
+                continue
+            if np.array_equal(guide.s[:n], ss) and np.array_equal(guide.pts[:n], pts):
+                return dataclasses.replace(r, expansions=0, reused=True, time_s=time.perf_counter() - t_begin)
+        return None
 
     # ---- search ---------------------------------------------------------------------------
     def search(self, start, goal, v0=(0.0, 0.0, 0.0), *, guide=None, method: str | None = None) -> KinoResult:
@@ -495,6 +537,10 @@ class KinodynamicAstar:
         s0 = float(guide.project(start[None])[1][0]) if guide is not None else 0.0
         h0 = float(self._h((goal - start)[None], v0[None], self._length_lb(start[None])[0])[0])
         if method == "kernel":
+            if self.reuse_failures and guide is not None:
+                r = self._reused_failure(start, goal, v0, s0, guide, t_begin)
+                if r is not None:
+                    return r
             r = self._search_kernel(start, goal, v0, guide, s0, h0, t_begin, fail)
             if r is not None:
                 return r

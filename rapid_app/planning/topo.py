@@ -685,6 +685,11 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
     # only after the coarse search failed (9 classes of urban and mine: 8 -> 9 found).
     fine_d = tuple(sorted({0.5 * min(kp.durations)} | set(kp.durations)))
     fine = KinodynamicAstar(esdf, dataclasses.replace(kp, durations=fine_d))
+    # Classes often share their first tens of metres (one way out of a clearing, then they
+    # split): a search that fails there fails the same way for each, so it is not repeated
+    # (KinodynamicAstar.reuse_failures: exact, the same result as searching again).
+    for search in (astar, narrow, fine):
+        search.reuse_failures = True
     plans = []
     for c in res.classes:
         plan = None
