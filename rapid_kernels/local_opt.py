@@ -103,6 +103,11 @@ class LocalOptParams:
     first_step: float = 0.2  # m: length of the first (steepest-descent) step
     gtol: float = 1.0e-6
     precond: float = 0.0  # mu of the quadratic-part preconditioner (_pc_band); 0: plain L-BFGS
+    # a history pair is kept when s.y > curvature_min (the curvature condition). Then every
+    # update keeps H positive definite and each direction is a descent one; the restart from
+    # -M^-1 g is for rounding. Tests set it negative to keep negative-curvature pairs and
+    # so reach the restart.
+    curvature_min: float = 1.0e-12
 
     def row(self, lambda_obs: float = 1.0) -> np.ndarray:
         """The default parameter row (NPAR,) for a drone with this lambda_obs."""
@@ -131,6 +136,7 @@ class _Opt:
     first_step: float
     gtol: float
     precond: float
+    curvature_min: float
 
 
 def _opt_struct(p: LocalOptParams) -> _Opt:
@@ -144,6 +150,7 @@ def _opt_struct(p: LocalOptParams) -> _Opt:
     s.first_step = float(p.first_step)
     s.gtol = float(p.gtol)
     s.precond = float(p.precond)
+    s.curvature_min = float(p.curvature_min)
     return s
 
 
@@ -506,7 +513,7 @@ def _lbfgs_kernel(
         sy = float(0.0)
         for i in range(N_FIXED, n):
             sy += wp.dot(Xt[i, b] - X[i, b], Gt[i, b] - G[i, b])
-        if sy > 1.0e-12:
+        if sy > opt.curvature_min:
             for i in range(N_FIXED, n):
                 S[head, i, b] = Xt[i, b] - X[i, b]
                 Y[head, i, b] = Gt[i, b] - G[i, b]
@@ -1100,7 +1107,7 @@ def lbfgs_reference(Q0, par, target, target_v, esdf, origin, res: float, params:
             break
         s, y = Xt[F:] - Q[F:], gt[F:] - g[F:]
         sy = float((s * y).sum())
-        if sy > 1e-12:
+        if sy > P.curvature_min:
             S.append(s)
             Y.append(y)
             rho.append(1.0 / sy)

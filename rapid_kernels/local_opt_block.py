@@ -457,7 +457,7 @@ def _lbfgs_block_kernel(
             u[j] = r[_R_SJG + j]
             v[j] = r[_R_YJG + j]
         sy = r[_R_SY]
-        if sy > 1.0e-12:  # curvature condition: keep the pair in slot head
+        if sy > opt.curvature_min:  # curvature condition: keep the pair in slot head
             for k in range(3):
                 S[head, k] = sv[k]
                 Y[head, k] = wv[k]

@@ -265,6 +265,37 @@ def test_thread_lbfgs_follows_the_numpy_twin(device, precond):
     assert np.median(err) < 2e-4 and np.max(err) < 5e-3, np.round(err, 6)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_restart_from_a_non_descent_direction_follows_the_numpy_twin(device, method):
+    """With the curvature condition off (curvature_min -1e30: negative-curvature pairs are
+    kept, so H loses positive definiteness) the two-loop direction is sometimes uphill
+    round the pillar's hinge kinks: the optimiser drops its history and steps along
+    -M^-1 g, first_step long. Both layouts take those restarts where the float64 twin does
+    (it counts them) and end where it ends."""
+    rng = np.random.default_rng(6)
+    B, n = 24, 18
+    occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
+    esdf = esdf_of(occ, device=device)
+    E = esdf.numpy().copy().reshape(occ.shape)
+    Q0 = _straight_guess(pos, vel, n).astype(np.float32)
+    par = np.tile(lo.LocalOptParams().row(1.0), (B, 1)).astype(np.float32)
+    par[:, lo.PAR_WS] = np.array([10.0, 40.0, 160.0])[np.arange(B) % 3]
+    p = lo.LocalOptParams(iterations=5, precond=0.1, curvature_min=-1e30)
+    opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method=method, params=p)
+    Qk, fk, ik = opt.optimize(esdf, org, Q0, par, Q0[:, -2], vel)
+    err, restarts = [], []
+    for b in range(B):
+        Qr, fr, ir, rs = lo.lbfgs_reference(Q0[b], par[b], Q0[b, -2], vel[b].astype(np.float32), E[b], org[b], RES, p)
+        assert ir == ik[b]
+        restarts.append(rs)
+        err.append(abs(fk[b, 4] - fr) / fr)
+    assert sum(r > 0 for r in restarts) >= 6, restarts  # the branch is taken (11 of 24 here)
+    assert np.median(err) < 5e-4 and np.max(err) < 1e-2, np.round(err, 6)
+    # and with the default condition, on the same drones, no restart at all
+    assert all(lo.lbfgs_reference(Q0[b], par[b], Q0[b, -2], vel[b].astype(np.float32), E[b], org[b], RES,
+                                  lo.LocalOptParams(iterations=5, precond=0.1))[3] == 0 for b in range(B))
+
+
 @pytest.mark.parametrize("n", [18, 40])
 def test_preconditioned_layouts_agree_round_a_pillar(device, n):
     """Preconditioned, on the pillar cases (hinge kinks, line-search restarts) with
