@@ -95,6 +95,10 @@ planner:
   horizon_s: 1.5
   local_opt_iterations: 40
   local_opt_precondition: 0.1
+  local_opt_w_smooth: 10.0
+  local_opt_w_feasibility: 300.0
+  local_opt_w_end: 0.5
+  local_opt_w_end_vel: 0.1
   v_max: 8.0
   a_max: 10.0
   j_max: 30.0

@@ -122,6 +122,16 @@ class PlannerConfig:
     local_opt_precondition: float = _f(0.1, range=(0.0, 1e6),
                                        doc="local replan: mu of L-BFGS's preconditioner M = 2 w_s D3'D3 + end-point "
                                            "Hessian + mu I (0: plain L-BFGS, which needs ~200 iterations)")
+    local_opt_w_smooth: float = _f(10.0, range=(1e-6, 1e6),
+                                   doc="local replan: weight of the jerk (third-difference) smoothness term; a "
+                                       "retry multiplies it by 4")
+    local_opt_w_feasibility: float = _f(300.0, range=(0.0, 1e9),
+                                        doc="local replan: weight of the velocity, acceleration and jerk penalties "
+                                            "(control points beyond 0.9 x the limits)")
+    local_opt_w_end: float = _f(0.5, range=(0.0, 1e6),
+                                doc="local replan: weight pulling the horizon's end point to the guide's point")
+    local_opt_w_end_vel: float = _f(0.1, range=(0.0, 1e6),
+                                    doc="local replan: weight pulling the horizon's end velocity to the guide's")
     v_max: float = _f(8.0, range=(0.1, 50.0), doc="m/s")
     a_max: float = _f(10.0, range=(0.1, 100.0), doc="m/s^2")
     j_max: float = _f(30.0, range=(0.1, 1000.0), doc="m/s^3")

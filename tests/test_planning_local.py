@@ -158,3 +158,26 @@ def test_bad_reference_is_refused():
         rp.set_reference([np.zeros((2, 3)), np.zeros((5, 3))])
     with pytest.raises(ValueError, match="splines for"):
         rp.set_reference([np.zeros((5, 3))])
+
+
+def test_config_weights_reach_the_optimiser(device):
+    """planner.local_opt_w_*: the replanner's parameters take them, and they act: a 20x
+    smoothness weight gives the first-attempt plans round the pillars less jerk (third
+    differences of the control points) than the default."""
+    from rapid_app.config import PlannerConfig
+
+    cfg = PlannerConfig(local_opt_w_smooth=200.0, local_opt_w_feasibility=30.0, local_opt_w_end=0.25,
+                        local_opt_w_end_vel=0.05)
+    B = 16
+    jerk = {}
+    for name, c in (("default", PlannerConfig()), ("smooth", cfg)):
+        rp, occ, org, pos, vel, esdf = _fleet(B, 11, device, global_fallback=False, cfg=c)
+        if name == "smooth":
+            p = rp.params
+            assert (p.w_smooth, p.w_feasibility, p.w_end, p.w_end_vel) == (200.0, 30.0, 0.25, 0.05)
+        r = rp.replan(np.ones(B, bool), pos, vel, np.zeros((B, 3)), np.zeros(B), esdf, org)
+        first = r.status == lp.OK
+        assert first.sum() >= B // 2, r.counts()
+        d3 = np.diff(r.ctrl[first], 3, axis=1)
+        jerk[name] = float(np.median((d3 ** 2).sum((1, 2))))
+    assert jerk["smooth"] < 0.5 * jerk["default"], jerk

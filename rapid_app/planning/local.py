@@ -111,7 +111,8 @@ class LocalReplanner:
         # acceleration check (the construction keeps |a| <= a_stop exactly otherwise)
         self.a_stop = 0.99 * float(cfg.a_max)
         self.params = opt_params or lo.LocalOptParams(
-            dt=self.dt, w_collision=cfg.opt_w_collision,
+            dt=self.dt, w_collision=cfg.opt_w_collision, w_smooth=cfg.local_opt_w_smooth,
+            w_feasibility=cfg.local_opt_w_feasibility, w_end=cfg.local_opt_w_end, w_end_vel=cfg.local_opt_w_end_vel,
             v_lim=0.9 * cfg.v_max, a_lim=0.9 * cfg.a_max, j_lim=0.9 * cfg.j_max,
             d_thr=cfg.d_min + cfg.opt_clearance_margin, outside=self.trunc, iterations=cfg.local_opt_iterations,
             precond=cfg.local_opt_precondition)
