@@ -444,7 +444,9 @@ class KinodynamicAstar:
                               t_begin)
 
     def _failure_key(self, start, goal, v0, s0):
-        return (start.tobytes(), goal.tobytes(), v0.tobytes(), float(self._wlim), float(s0))
+        # the parameters too: a caller may replace self.p between searches
+        return (dataclasses.astuple(self.p), start.tobytes(), goal.tobytes(), v0.tobytes(), float(self._wlim),
+                float(s0))
 
     def _remember_failure(self, start, goal, v0, s0, guide: "_Guide", out, r: KinoResult):
         """Keep a failed kernel search with the guide prefix it read. An expanded node at
@@ -459,8 +461,9 @@ class KinodynamicAstar:
             ahead = self.p.v_max * float(np.max(self.tau)) + self.p.guide_tube
             n = min(int(np.searchsorted(guide.s, smax + ahead, side="right")) + 1, len(guide.s))
         whole = n == len(guide.s)
+        # a copy: search() edits the result it returns (yaw_relaxed, time, expansions)
         self._failures.append((self._failure_key(start, goal, v0, s0), guide.pts[:n].copy(), guide.s[:n].copy(),
-                               whole, r))
+                               whole, dataclasses.replace(r)))
 
     def _reused_failure(self, start, goal, v0, s0, guide: "_Guide", t_begin):
         """A copy of a remembered failure whose search read only a prefix of the guide
