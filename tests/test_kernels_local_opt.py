@@ -241,11 +241,9 @@ def test_preconditioned_lbfgs_solves_a_quadratic_in_a_few_iterations(device, met
     np.testing.assert_allclose(f12, f_min, rtol=1e-4)
 
 
-@pytest.mark.parametrize("precond", [0.0, 0.1])
-def test_thread_lbfgs_follows_the_numpy_twin(device, precond):
-    """The thread kernel's whole L-BFGS (directions, steps, history) against the float64
-    twin (local_opt.lbfgs_reference) round a pillar, hinge terms active, per-drone w_s:
-    5 iterations agree to float32 rounding (line-search ties aside)."""
+def _twin_case(device):
+    """24 drones, 18 points, a pillar 4-5 m ahead, straight float32 guesses, per-drone w_s
+    10 / 40 / 160: (occ, org, vel, esdf, E (host ESDF), Q0, par, B, n)."""
     rng = np.random.default_rng(6)
     B, n = 24, 18
     occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
@@ -254,6 +252,15 @@ def test_thread_lbfgs_follows_the_numpy_twin(device, precond):
     Q0 = _straight_guess(pos, vel, n).astype(np.float32)
     par = np.tile(lo.LocalOptParams().row(1.0), (B, 1)).astype(np.float32)
     par[:, lo.PAR_WS] = np.array([10.0, 40.0, 160.0])[np.arange(B) % 3]
+    return occ, org, vel, esdf, E, Q0, par, B, n
+
+
+@pytest.mark.parametrize("precond", [0.0, 0.1])
+def test_thread_lbfgs_follows_the_numpy_twin(device, precond):
+    """The thread kernel's whole L-BFGS (directions, steps, history) against the float64
+    twin (local_opt.lbfgs_reference) round a pillar, hinge terms active, per-drone w_s:
+    5 iterations agree to float32 rounding (line-search ties aside)."""
+    occ, org, vel, esdf, E, Q0, par, B, n = _twin_case(device)
     p = lo.LocalOptParams(iterations=5, precond=precond)
     opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method="thread", params=p)
     Qk, fk, ik = opt.optimize(esdf, org, Q0, par, Q0[:, -2], vel)
@@ -272,14 +279,7 @@ def test_restart_from_a_non_descent_direction_follows_the_numpy_twin(device, met
     round the pillar's hinge kinks: the optimiser drops its history and steps along
     -M^-1 g, first_step long. Both layouts take those restarts where the float64 twin does
     (it counts them) and end where it ends."""
-    rng = np.random.default_rng(6)
-    B, n = 24, 18
-    occ, org, pos, vel, ref, _ = pillar_maps(B, rng, ahead=(4.0, 5.0))
-    esdf = esdf_of(occ, device=device)
-    E = esdf.numpy().copy().reshape(occ.shape)
-    Q0 = _straight_guess(pos, vel, n).astype(np.float32)
-    par = np.tile(lo.LocalOptParams().row(1.0), (B, 1)).astype(np.float32)
-    par[:, lo.PAR_WS] = np.array([10.0, 40.0, 160.0])[np.arange(B) % 3]
+    occ, org, vel, esdf, E, Q0, par, B, n = _twin_case(device)
     p = lo.LocalOptParams(iterations=5, precond=0.1, curvature_min=-1e30)
     opt = lo.LocalOptimizer(B, n, map_shape=occ.shape[1:], resolution=RES, device=device, method=method, params=p)
     Qk, fk, ik = opt.optimize(esdf, org, Q0, par, Q0[:, -2], vel)
