@@ -688,8 +688,8 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
     # Classes often share their first tens of metres (one way out of a clearing, then they
     # split): a search that fails there fails the same way for each, so it is not repeated
     # (KinodynamicAstar.reuse_failures: exact, the same result as searching again).
-    for search in (astar, narrow, fine):
-        search.reuse_failures = True
+    for planner in (astar, narrow, fine):
+        planner.reuse_failures = True
     plans = []
     for c in res.classes:
         plan = None
