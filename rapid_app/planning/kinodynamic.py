@@ -223,6 +223,13 @@ def _shot_yaw_ok(vel, acc, hsm: float, wlim: float) -> bool:
     return bool(np.all(~on | (cr <= wlim * vxy2 * (1 + 1e-9))))
 
 
+def _params_key(P: KinoParams) -> tuple:
+    """KinoParams' values as a hashable tuple: dataclasses.astuple without its deep copy
+    (the fields are numbers and tuples of numbers), which cost ~2 % of a maze query as two
+    keys a search."""
+    return tuple(getattr(P, f.name) for f in dataclasses.fields(P))
+
+
 def _seg_dist(points, poly):
     """Distance (M,) of points (M, 3) to the polyline (K, 3)."""
     a, b = poly[:-1], poly[1:]
@@ -269,6 +276,20 @@ class _Guide:
         d2 = ((points[:, None, :] - g[None]) ** 2).sum(-1)
         k = d2.argmin(1)
         return np.sqrt(d2[np.arange(len(points)), k]), self.s[i0:i1][k]
+
+
+_last_guide: list = [None, None]  # (key, _Guide) of the last guide densified
+
+
+def _guide_of(poly) -> _Guide:
+    """_Guide(poly), kept for the next call with the same polyline: a class is searched
+    by up to three planners (coarse, fine, narrow), each with and without the heading
+    limit, on one guide (plan_classes). A _Guide is not changed after it is made."""
+    poly = np.ascontiguousarray(np.asarray(poly, np.float64).reshape(-1, 3))
+    key = (poly.shape, poly.tobytes())
+    if _last_guide[0] != key:
+        _last_guide[:] = [key, _Guide(poly)]
+    return _last_guide[1]
 
 
 def _cell_key(i):
@@ -403,7 +424,7 @@ class KinodynamicAstar:
         from rapid_kernels import kino_search as ks
 
         P = self.p
-        key = (dataclasses.astuple(P), int(self.pool_cap))
+        key = (_params_key(P), int(self.pool_cap))
         if self._sk is None or self._sk_key != key:  # rebuilt when the parameters or the pool change
             self._sk_key = key
             C = len(self.U)
@@ -445,7 +466,7 @@ class KinodynamicAstar:
 
     def _failure_key(self, start, goal, v0, s0):
         # the parameters too: a caller may replace self.p between searches
-        return (dataclasses.astuple(self.p), start.tobytes(), goal.tobytes(), v0.tobytes(), float(self._wlim),
+        return (_params_key(self.p), start.tobytes(), goal.tobytes(), v0.tobytes(), float(self._wlim),
                 float(s0))
 
     def _remember_failure(self, start, goal, v0, s0, guide: "_Guide", out, r: KinoResult):
@@ -508,7 +529,7 @@ class KinodynamicAstar:
         start = np.asarray(start, np.float64).reshape(3)
         goal = np.asarray(goal, np.float64).reshape(3)
         v0 = np.asarray(v0, np.float64).reshape(3)
-        guide = None if guide is None else _Guide(guide)
+        guide = None if guide is None else _guide_of(guide)
 
         def fail(status, reason, **kw):
             return KinoResult(status, reason, time_s=time.perf_counter() - t_begin, **kw)
