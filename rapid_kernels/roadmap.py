@@ -234,7 +234,8 @@ def shorten_paths(paths, *, res: float, step: float, origin, shape, safe, passes
     lens = np.array([len(q) for q in ps])
     # Scratch per path: the densified first pass bounds the others' points (each pass keeps
     # a subset of its dense points; the next pass densifies chords no longer than the path).
-    dense = np.array([1 + sum(max(1, int(np.ceil(np.linalg.norm(b - a) / res))) for a, b in zip(q[:-1], q[1:]))
+    # (A bound only: the buffers' size, not the kernel's densification.)
+    dense = np.array([1 + int(np.maximum(1, np.ceil(np.linalg.norm(np.diff(q, axis=0), axis=1) / res)).sum())
                       for q in ps])
     caps = 2 * dense + lens + 8
     offs = np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)

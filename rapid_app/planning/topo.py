@@ -514,7 +514,9 @@ class TopoPlanner:
         if not bound:
             hops = {v: 0 for v in adj}
         pos = {v: (guards[v] if v < G else conns[v - G][0]) for v in adj}
-        order = {v: sorted(adj[v], key=lambda u: float(np.linalg.norm(pos[u] - goal))) for v in adj}
+        # the same norms as one per neighbour visit, computed once a vertex
+        dgoal = {v: float(np.linalg.norm(pos[v] - goal)) for v in adj}
+        order = {v: sorted(adj[v], key=dgoal.__getitem__) for v in adj}
         if method == "kernel":
             from rapid_kernels.graph_paths import simple_paths
 
