@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -30,6 +31,16 @@ TIMES_OF_DAY = ("dawn", "noon", "dusk", "night")
 
 class ConfigError(ValueError):
     """A configuration value or key that is not allowed; the message names both."""
+
+
+# Keys that were in the config but never acted (each duplicated a key that does): a stored
+# config that has them (a dataset's metadata/generation_config.yaml) still loads, without
+# them and with a warning; an override that sets one is refused, naming where it lives.
+REMOVED_KEYS = {
+    "randomization.depth_noise_sigma": "sensor.sigma0 and sensor.sigma0_low_light",
+    "randomization.dropout": "sensor.textureless_dropout and sensor.specular_dropout",
+    "randomization.wind_speed": "sim.wind_light, sim.wind_strong and their shares",
+}
 
 
 def _f(default, *, range=None, choices=None, pair=None, doc=""):
@@ -233,15 +244,15 @@ class ActionConfig:
 
 @dataclass
 class RandomizationConfig:
-    """Table 14: domain randomisation."""
+    """Table 14: domain randomisation of the dynamics, per episode. Table 14's other rows
+    live where they act: depth noise sigma in [0.02, 0.05] m is sensor.sigma0 (0.02) and
+    sensor.sigma0_low_light (0.05), dropout of 10-30 % of pixels sensor.textureless_dropout
+    and sensor.specular_dropout, wind of 0-5 m/s sim.wind_* (7.4.2)."""
 
-    depth_noise_sigma: list = _f([0.02, 0.05], pair=(0.0, 1.0), doc="m")
-    dropout: list = _f([0.10, 0.30], pair=(0.0, 1.0), doc="share of pixels")
     gain_scale: float = _f(0.15, range=(0.0, 1.0), doc="controller gains +- fraction")
     motor_tau: list = _f([0.015, 0.025], pair=(0.0, 1.0), doc="first-order motor lag (s)")
     mass: list = _f([1.0, 1.2], pair=(0.05, 100.0), doc="kg")
     inertia_scale: float = _f(0.10, range=(0.0, 1.0), doc="+- fraction")
-    wind_speed: list = _f([0.0, 5.0], pair=(0.0, 50.0), doc="m/s")
 
 
 @dataclass
@@ -417,6 +428,10 @@ def _build(cls, data: Any, prefix: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key, value in data.items():
         full = f"{prefix}.{key}" if prefix else str(key)
+        if key not in fields and full in REMOVED_KEYS:
+            warnings.warn(f"config key '{full}' is ignored: it never had an effect and is no longer a key "
+                          f"(set {REMOVED_KEYS[full]} instead)", stacklevel=2)
+            continue
         if key not in fields:
             raise ConfigError(f"unknown key '{full}'; allowed keys here: {', '.join(fields)}")
         f = fields[key]
@@ -559,6 +574,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
             value = raw
+        if key.strip() in REMOVED_KEYS:
+            raise ConfigError(f"override {item!r}: '{key.strip()}' is no longer a key (it never had an effect); "
+                              f"set {REMOVED_KEYS[key.strip()]} instead")
         node = data
         parts = key.strip().split(".")
         for part in parts[:-1]:

@@ -43,7 +43,7 @@ def test_spec_table_values():
     assert (d.avg_velocity, d.logging_hz, d.controller_hz, d.timeout_s) == (7.0, 20.0, 50.0, 60.0)
     assert c.action.dr_range == [0.0, 0.8] and c.action.dt == 0.1  # Table 6
     r = c.randomization  # Table 14
-    assert r.motor_tau == [0.015, 0.025] and r.mass == [1.0, 1.2] and r.wind_speed == [0.0, 5.0]
+    assert r.motor_tau == [0.015, 0.025] and r.mass == [1.0, 1.2]
     s = c.sensor  # Table 12, 3.5.1, 10.2.2
     assert (s.width, s.height, s.hfov_deg, s.baseline, s.min_range, s.max_range) == (640, 480, 72.0, 0.075, 0.3, 10.0)
     assert (s.sigma0, s.k_d, s.sigma0_low_light, s.dropout, s.specular_dropout) == (0.02, 0.001, 0.05, 0.05, 0.3)
@@ -119,3 +119,30 @@ def test_every_field_declares_what_is_allowed():
     for cls in (m.ScenesConfig, m.PlannerConfig, m.DataConfig, m.ActionConfig, m.RandomizationConfig, m.FamilyParams,
                 m.SensorConfig, m.GenerateConfig):
         walk(cls)
+
+
+def test_removed_keys_load_from_a_stored_config_and_are_refused_as_overrides(tmp_path):
+    # A dataset started before randomization.{depth_noise_sigma, dropout, wind_speed} were
+    # removed (they never acted) keeps them in metadata/generation_config.yaml: it must still
+    # load (viewer, resume) and resume against today's config; a new override is refused.
+    from rapid_app.config import REMOVED_KEYS
+    from rapid_app.pipeline.run import _check_same_config
+
+    old = to_dict(Config())
+    old["randomization"].update(depth_noise_sigma=[0.02, 0.05], dropout=[0.1, 0.3], wind_speed=[0.0, 5.0])
+    meta = tmp_path / "metadata"
+    meta.mkdir()
+    (meta / "generation_config.yaml").write_text(yaml.safe_dump(old))
+    with pytest.warns(UserWarning) as rec:
+        c = load_config(str(meta / "generation_config.yaml"))
+    assert sorted(str(w.message).split("'")[1] for w in rec) == sorted(REMOVED_KEYS)
+    assert to_dict(c) == to_dict(Config())
+    _check_same_config(tmp_path, Config())  # no difference
+    for key, where in REMOVED_KEYS.items():
+        with pytest.raises(ConfigError, match=f"set {where.split()[0]}"):
+            load_config(None, [f"{key}=[0.1, 0.2]"])
+    # another changed key is still a difference
+    cfg = Config()
+    cfg.randomization.mass = [1.0, 1.3]
+    with pytest.raises(Exception, match="randomization.mass"):
+        _check_same_config(tmp_path, cfg)

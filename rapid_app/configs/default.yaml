@@ -168,13 +168,10 @@ action:
   clear_speed_factor: [0.5, 0.75]
   speed_cap_to_path: true
 randomization:
-  depth_noise_sigma: [0.02, 0.05]
-  dropout: [0.1, 0.3]
   gain_scale: 0.15
   motor_tau: [0.015, 0.025]
   mass: [1.0, 1.2]
   inertia_scale: 0.1
-  wind_speed: [0.0, 5.0]
 sensor: {width: 640, height: 480, hfov_deg: 72.0, baseline: 0.075, min_range: 0.3, max_range: 10.0, rate_hz: 20.0,
   output_size: 64, depth_mode: sgm, sigma0: 0.02, k_d: 0.001, sigma0_low_light: 0.05, low_light_lux: 100.0,
   dropout: 0.05, specular_dropout: 0.3, specular_metallic: 0.7, textureless_dropout: 0.1, textureless_gradient: 5.0,

@@ -25,7 +25,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from ..config import Config, dump_yaml, to_dict
+from ..config import REMOVED_KEYS, Config, dump_yaml, to_dict
 from ..dataset.schema import Schema
 from ..dataset.writer import DatasetError, DatasetWriter, atomic_write_bytes
 from .workplan import make_workplan
@@ -62,7 +62,8 @@ def _check_same_config(root: Path, cfg: Config):
     except (OSError, yaml.YAMLError) as e:
         raise DatasetError(f"{path} is unreadable ({e})") from None
     a, b = _flat(old), _flat(to_dict(cfg))
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in _MAY_CHANGE)
+    # a key removed since (it never acted) is no difference
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in _MAY_CHANGE and k not in REMOVED_KEYS)
     if diff:
         shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
         raise DatasetError(f"{root} was generated with another config ({shown}{', ...' if len(diff) > 6 else ''}); "
