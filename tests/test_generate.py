@@ -141,3 +141,32 @@ def test_episode_keeps_its_global_plan(dataset):
     pts = global_plan_points(ep.meta["global_plan"])
     np.testing.assert_allclose(pts[0], ep.meta["start_pose"]["position"], atol=1e-3)
     np.testing.assert_allclose(pts[-1], ep.meta["goal_pose"]["position"], atol=0.5)
+
+
+def test_the_documented_reading_example_runs_without_pandas(dataset):
+    """docs/dataset-format.md's reading example, as written (DATASET -> the tiny dataset),
+    in a process where pandas and our package cannot be imported: the doc's promise that
+    h5py, hdf5plugin and pyarrow suffice."""
+    import re
+
+    import pyarrow.parquet as pq
+
+    out, _ = dataset
+    doc = (Path(__file__).parents[1] / "docs" / "dataset-format.md").read_text()
+    code = re.search(r"## Reading\s+```python\n(.*?)```", doc, re.S).group(1)
+    rows = pq.read_table(out / "metadata" / "global_index.parquet").to_pylist()
+    lo, hi = re.search(r"(\d\.\d) <= r\[\"difficulty_score\"\] < (\d\.\d)", code).groups()
+    if not any(float(lo) <= r["difficulty_score"] < float(hi) and r["success"] for r in rows):
+        # the tiny dataset's scores are fixed by its seed; widen only the example's bounds
+        code = code.replace(f"{lo} <= ", "0.0 <= ").replace(f"< {hi}", "<= 1.0")
+    code = code.replace("DATASET", str(out))
+    guard = ("import sys\n"
+             "class _No:\n"
+             "    def find_spec(self, name, path=None, target=None):\n"
+             "        if name.split('.')[0] in ('pandas', 'rapid_app', 'rapid_kernels'):\n"
+             "            raise ModuleNotFoundError(name)\n"
+             "sys.meta_path.insert(0, _No())\n")
+    probe = "\nprint(depth.shape[1:], depth.dtype, type(meta).__name__, 'pandas' in sys.modules)\n"
+    r = subprocess.run([sys.executable, "-c", guard + code + probe], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().endswith("(4, 64, 64) float32 dict False"), r.stdout

@@ -115,7 +115,7 @@ class Schema:
             Field("goal_vector", (3,), "float32", "goal minus position (m, world frame, eq. 28)"),
             Field("action/delta_r", (N,), "float32", "cylindrical waypoint steps (m), padded with 0 beyond num_valid"),
             Field("action/delta_psi", (N,), "float32", "cylindrical heading steps (rad), padded with 0"),
-            Field("action/waypoints", (N, 3), "float32", "the same waypoints, Cartesian (m, body frame at t)"),
+            Field("action/waypoints", (N, 3), "float32", "the same waypoints, Cartesian (m, heading frame at t: origin p_0, x along psi_t, z up)"),
             Field("action/num_valid", (), "int8", "adaptive horizon N_t in {10, 15, 20} (eq. 30)"),
             Field("action/valid", (), "bool", "the action passed the feasibility gate"),
             Field("planning/costs", (4,), "float32", "smoothness, collision, dynamics, total"),
