@@ -589,6 +589,13 @@ class Sgm:
         if 2 * cells * self.h * self.w >= 2**31:
             raise ValueError(f"Sgm: {self.h}x{self.w} x {nd} disparities is over 2^30 cells a volume "
                              f"(Warp's int32 byte strides); reduce the image or num_disp")
+        # The stored-cost pass (aggregate) takes a chunk's 8 path volumes as one 4D array,
+        # whose first stride (8 volumes of bytes) must fit int32 too: Warp truncates it
+        # silently, and every pair after a chunk's first would write over the wrong volume.
+        if self.cost_volume and 8 * cells * self.h * self.w >= 2**31:
+            raise ValueError(f"Sgm: {self.h}x{self.w} x {nd} disparities with a stored cost volume is over 2^28 "
+                             f"cells a volume (its 8 path volumes' int32 byte stride); use cost_volume=False "
+                             f"(the CUDA default), or reduce the image or num_disp")
         # Equal chunks (64 pairs at most 57 a chunk: 32 + 32, not 57 + 7): a small last
         # chunk would run its passes with too few threads to fill the GPU.
         self.chunk = -(-self.n // -(-self.n // most))

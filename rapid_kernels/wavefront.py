@@ -569,7 +569,8 @@ class WavefrontEsdf:
         if self.R > 31:
             raise ValueError(f"WavefrontEsdf: truncation / resolution = {self.trunc / self.res:g} voxels, at most 31 "
                              f"fit the int32 key; reduce truncation or use IncrementalEsdf")
-        check_grid_size(self.shape, self.batch, device=device, bytes_per_voxel=30, index_factor=2)
+        # keys 8, two queue marks 8, two queues 16, prev 1, esdf 4, neighbour marks 4 bytes a voxel
+        check_grid_size(self.shape, self.batch, device=device, bytes_per_voxel=41, index_factor=2)
         self.nb = int(2 * self.R).bit_length()
         self.cap = int(math.floor((self.trunc / self.res) ** 2 + 1e-6))
         self.self_key = (self.R << (2 * self.nb)) | (self.R << self.nb) | self.R

@@ -14,8 +14,24 @@ import warp as wp
 import rapid_kernels
 
 # Modules whose kernels launch tiled with a fixed block size (the module is built per
-# block_dim): build them at the size they run at.
-_BLOCK_DIM = {"rapid_kernels.local_opt_block": 32, "rapid_kernels.sgm": 128}
+# block_dim): build them at the sizes they run at (the L-BFGS block: a warp per 32 control
+# points, 64 at most).
+_BLOCK_DIM = {"rapid_kernels.local_opt_block": (32, 64), "rapid_kernels.sgm": (128,)}
+
+
+def _sgm_stage_modules():
+    """SGM's stage kernels are made per disparity count and layout (``module="unique"``,
+    built on first use), so they are not module-level kernels: the instance the camera
+    runs on CUDA by default (64 disparities, planar words, unrolled, costs on the fly with
+    the census step 1 and H = 480 a compile-time constant; the stored-cost pair too), and
+    10 disparities (a last word with spare bytes)."""
+    from rapid_kernels import sgm
+
+    k64 = sgm._kernels(64, "planar", True)
+    k10 = sgm._kernels(10, "planar", True)
+    ks = {"64": [k64.aggregate_otf(1), k64.aggregate_otf(480), k64.wta, k64.lr_check, k64.cost, k64.aggregate],
+          "10": [k10.aggregate_otf(1), k10.wta]}
+    return {f"{k.module.name} (sgm {nd})": k.module for nd, kk in ks.items() for k in kk}
 
 
 def _modules():
@@ -25,24 +41,27 @@ def _modules():
         for v in vars(m).values():
             if isinstance(v, wp.Kernel) and v.module.name.startswith("rapid_kernels."):
                 mods[v.module.name] = v.module
+    mods.update(_sgm_stage_modules())
     return mods
 
 
 MODULES = _modules()
+CASES = [(name, bd) for name in sorted(MODULES) for bd in _BLOCK_DIM.get(name, (None,))]
 
 
 def test_every_kernel_module_is_listed():
-    assert len(MODULES) >= 30 and "rapid_kernels.local_opt_block" in MODULES and "rapid_kernels.sgm" in MODULES
+    assert len(MODULES) >= 38 and "rapid_kernels.local_opt_block" in MODULES and "rapid_kernels.sgm" in MODULES
+    assert sum("aggregate_otf" in n for n in MODULES) == 3
 
 
-@pytest.mark.parametrize("name", sorted(MODULES))
-def test_module_builds_for_sm90(name, tmp_path):
+@pytest.mark.parametrize("name,block_dim", CASES)
+def test_module_builds_for_sm90(name, block_dim, tmp_path):
     if wp.is_cuda_available():
         pytest.skip("a GPU is present: the CUDA tests build and run this module")
     m = MODULES[name]
     had, old = "block_dim" in m.options, m.options.get("block_dim")
-    if name in _BLOCK_DIM:
-        m.options["block_dim"] = _BLOCK_DIM[name]
+    if block_dim is not None:
+        m.options["block_dim"] = block_dim
     try:
         paths = wp.compile_aot_module(m, arch=90, module_dir=tmp_path, use_ptx=False)
     finally:

@@ -137,3 +137,13 @@ def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume):
 def test_sgm_rejects_penalties_that_overflow_uint8():
     with pytest.raises(ValueError, match="P2"):
         Sgm(1, 8, 8, params=SgmParams(p2=32 * 3 * 5**2 * 4))
+
+
+def test_sgm_refuses_a_stored_cost_volume_past_int32_strides():
+    # 2048 x 2048 x 64 disparities: 2^28 cells a volume, under the 2^30 of one volume, but
+    # the stored-cost pass's 8 path volumes would have a 2^31-byte first stride (Warp keeps
+    # int32 strides and truncates). Refused before anything is allocated; on the fly it fits.
+    with pytest.raises(ValueError, match="cost_volume=False"):
+        Sgm(1, 2048, 2048, params=SgmParams(num_disp=64), cost_volume=True)
+    with pytest.raises(ValueError, match="over 2\\^30 cells"):
+        Sgm(1, 4096, 4096, params=SgmParams(num_disp=64), cost_volume=False)
