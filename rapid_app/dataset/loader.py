@@ -1,0 +1,288 @@
+"""Training samples from a RAPID dataset (spec 8.7): state-action pairs for a PyTorch
+DataLoader, read straight from the shards.
+
+    from torch.utils.data import DataLoader
+    from rapid_app.dataset.loader import RAPIDv2Dataset
+
+    ds = RAPIDv2Dataset("rapid_v2_dataset", difficulty_range=(0.3, 0.6))  # a curriculum stage
+    loader = DataLoader(ds, batch_size=128, num_workers=8, shuffle=True, pin_memory=True)
+    for depth_seq, odom, history, esdf, goal, action, terminal in loader:
+        ...
+
+A map-style dataset (``len``, ``[i]``) of numpy arrays: torch's default collate makes the
+batches, and this module needs no torch (nor does anything else of the package). A
+sample is one logged step t of one episode (:class:`Step`, the state of spec Table 5,
+the action of section 6, the terminal flags of 8.4); frames and units are those of
+docs/dataset-format.md:
+
+- depth_seq (K, S, S) float32: the K depth frames (m, 0 = no return), oldest first,
+  aligned to the body frame at t;
+- odom (7,) float32: body velocity (m/s, body FLU) then attitude [w, x, y, z] (body to
+  world), the VIO estimate the policy sees;
+- history (L, 9) float32: the normalised motion history (eqs. 20-23);
+- esdf (B, B) float32: the BEV of the local ESDF (m), (0, 0) when not logged;
+- goal (3,) float32: goal minus position (m, world);
+- action: {"delta_r" (N,) m, "delta_psi" (N,) rad (zero beyond num_valid),
+  "waypoints" (N, 3) m (heading frame at t), "num_valid" int64, "valid" bool};
+- terminal: {"done" bool (the last step only), "type" int64 (index into
+  TERMINAL_TYPES), "reward" float32 (the episode's absorbing reward on its last step,
+  0 before)}.
+
+Steps are numbered episode after episode in index order (filters first), so an index
+maps to (episode, t) by a binary search over the episodes' step counts. Each process
+opens the shards it reads on first use and keeps them open (a DataLoader worker opens
+its own: an HDF5 handle must not cross a fork).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from .reader import Dataset
+from .writer import DatasetError
+
+_FIELDS = ("depth_seq", "odom/velocity_body", "odom/quaternion", "delta_history", "goal_vector",
+           "action/delta_r", "action/delta_psi", "action/waypoints", "action/num_valid", "action/valid",
+           "terminal_flags", "terminal_type")
+
+
+MAX_OPEN = 16  # shards a process keeps open (the oldest opened is closed first)
+
+
+class Step(NamedTuple):
+    """One training sample (module docstring): unpacks as spec 8.7's batch."""
+
+    depth_seq: np.ndarray
+    odom: np.ndarray
+    history: np.ndarray
+    esdf: np.ndarray
+    goal: np.ndarray
+    action: dict
+    terminal: dict
+
+
+class DepthAugment(NamedTuple):
+    """Per-sample perturbation of the depth frames (``augment=True``), on top of the
+    simulated sensor: each frame gets Gaussian noise of sigma0 + k_d d m at depth d with
+    sigma0 ~ U(sigma0) and loses a share ~ U(dropout) of its returns (set to 0, the
+    dataset's no-return value), the per-frame ranges of spec Table 14. Depths stay in
+    [0, max_range]."""
+
+    sigma0: tuple = (0.02, 0.05)
+    k_d: float = 0.001
+    dropout: tuple = (0.0, 0.1)
+    max_range: float = 10.0
+
+
+def _check_range(name, r):
+    if r is None:
+        return None
+    try:
+        lo, hi = (float(x) for x in r)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{name}: expected (lo, hi), got {r!r}") from None
+    if not lo <= hi:
+        raise DatasetError(f"{name}: lo {lo} > hi {hi}")
+    return lo, hi
+
+
+class RAPIDv2Dataset:
+    """Steps of the episodes of a dataset directory that pass the filters (module
+    docstring), as :class:`Step` samples.
+
+    root: the dataset directory (or give spec 8.7's ``index_path``,
+    DATASET/metadata/global_index.parquet; ``shard_dir``, DATASET/shards, is then
+    optional and only checked). Filters on the index: ``difficulty_range`` (lo, hi) with
+    lo <= score < hi, ``families`` (names), ``success`` (bool), ``terminal_reasons``.
+    ``qc_only``: only steps whose five QC flags (Table 9) all pass and whose action
+    passed the gate; it reads each selected episode's flags once here. ``augment``:
+    False, True (:class:`DepthAugment` defaults) or a DepthAugment; the noise of sample
+    i is drawn from (seed, epoch, i), so it is the same in any worker and changes with
+    :meth:`set_epoch`."""
+
+    def __init__(self, root=None, *, shard_dir=None, index_path=None, difficulty_range=None, families=None,
+                 success=None, terminal_reasons=None, qc_only: bool = False, augment=False, seed: int = 0):
+        if root is None:
+            if index_path is None:
+                raise DatasetError("RAPIDv2Dataset: give the dataset directory (root) or index_path")
+            ip = Path(index_path)
+            if ip.parent.name != "metadata":
+                raise DatasetError(f"RAPIDv2Dataset: index_path {ip} is not DATASET/metadata/global_index.parquet")
+            root = ip.parent.parent
+        self.ds = Dataset(root)
+        self.root = self.ds.root
+        if shard_dir is not None and Path(shard_dir).resolve() != (self.root / "shards").resolve():
+            raise DatasetError(f"RAPIDv2Dataset: shard_dir {shard_dir} is not {self.root / 'shards'} (the index's "
+                               f"shard paths are relative to the dataset directory)")
+        self.difficulty_range = _check_range("difficulty_range", difficulty_range)
+        fams = None if families is None else ({families} if isinstance(families, str) else set(families))
+        reasons = None if terminal_reasons is None else (
+            {terminal_reasons} if isinstance(terminal_reasons, str) else set(terminal_reasons))
+        rows = []
+        for r in self.ds.rows:
+            if self.difficulty_range is not None and not (
+                    self.difficulty_range[0] <= r["difficulty_score"] < self.difficulty_range[1]):
+                continue
+            if fams is not None and r["scene_family"] not in fams:
+                continue
+            if success is not None and bool(r["success"]) != bool(success):
+                continue
+            if reasons is not None and r["terminal_reason"] not in reasons:
+                continue
+            rows.append(r)
+        self.rows = rows
+        self.schema = self.ds.schema
+        if augment is True:
+            augment = DepthAugment()
+        if augment is not False and augment is not None and not isinstance(augment, DepthAugment):
+            raise DatasetError(f"RAPIDv2Dataset: augment must be a bool or a DepthAugment, got {augment!r}")
+        self.augment = augment or None
+        if self.augment is not None:
+            _check_range("DepthAugment.sigma0", self.augment.sigma0)
+            lo, hi = _check_range("DepthAugment.dropout", self.augment.dropout)
+            if not 0.0 <= lo <= hi <= 1.0:
+                raise DatasetError(f"DepthAugment.dropout: {self.augment.dropout!r} is not within [0, 1]")
+        if int(seed) < 0:
+            raise DatasetError(f"RAPIDv2Dataset: seed {seed!r} must be >= 0")
+        self.seed, self.epoch = int(seed), 0
+        self._files, self._datasets = {}, {}
+        self._pid = None
+        # Steps per episode: all of them, or those that pass QC (a (T,) index array each).
+        self._steps = None
+        if qc_only:
+            self._steps = [self._good_steps(r) for r in rows]
+            counts = np.array([len(s) for s in self._steps], np.int64)
+        else:
+            counts = np.array([int(r["num_steps"]) for r in rows], np.int64)
+        self._ends = np.cumsum(counts)
+
+    # ---- index -------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self._ends[-1]) if len(self._ends) else 0
+
+    def locate(self, i: int) -> tuple[int, int]:
+        """(row of ``self.rows``, step t of that episode) of sample i."""
+        n = len(self)
+        i = int(i)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"sample {i} out of range (0..{n - 1})")
+        e = int(np.searchsorted(self._ends, i, side="right"))
+        k = i - (int(self._ends[e - 1]) if e else 0)
+        t = int(self._steps[e][k]) if self._steps is not None else k
+        return e, t
+
+    def set_epoch(self, epoch: int) -> None:
+        """The augmentation's draws depend on the epoch (call it in every worker's copy,
+        e.g. through a worker_init_fn, or before iterating with num_workers = 0)."""
+        self.epoch = int(epoch)
+
+    # ---- reading -----------------------------------------------------------------------
+    def _group(self, row):
+        import h5py
+
+        try:
+            import hdf5plugin  # noqa: F401  (registers the LZ4 filter)
+        except ImportError:  # gzip shards read without it
+            pass
+        if self._pid != os.getpid():  # a forked worker: the parent's handles are not ours
+            self._files, self._datasets, self._pid = {}, {}, os.getpid()
+        path = self.root / row["shard_path"]
+        f = self._files.get(path)
+        if f is None:
+            try:
+                # A chunk cache that holds a whole chunk of every field (the writer's are
+                # ~1 MiB along time): with h5py's 1 MiB default none fits, and each step
+                # read decompressed its chunks again (4x slower sequential reads). At
+                # most MAX_OPEN shards open, so a worker keeps ~MAX_OPEN x 16 MiB.
+                if len(self._files) >= MAX_OPEN:
+                    old = next(iter(self._files))
+                    self._datasets = {k: v for k, v in self._datasets.items() if k[0] != old}
+                    self._files.pop(old).close()
+                f = h5py.File(path, "r", rdcc_nbytes=16 << 20, rdcc_nslots=1021)
+            except OSError as e:
+                raise DatasetError(f"{path} is not a readable HDF5 shard ({e})") from None
+            self._files[path] = f
+        key = (path, row["episode_id"])
+        ds = self._datasets.get(key)
+        if ds is None:
+            try:
+                g = f[f"episodes/ep_{row['episode_id']}"]
+                names = _FIELDS + (("local_esdf_bev",) if self.schema.with_bev else ())
+                ds = {name: g[name] for name in names + ("qc_flags",)}
+                ds[".reward"] = float(g.attrs["absorbing_reward"])
+            except KeyError as err:
+                raise DatasetError(f"{path}: episode {row['episode_id']} is missing or lacks {err} (index and "
+                                   f"shard disagree)") from None
+            if len(self._datasets) >= 4096:  # handles of the episodes read last, not of all
+                self._datasets.pop(next(iter(self._datasets)))
+            self._datasets[key] = ds
+        return ds
+
+    def _good_steps(self, row) -> np.ndarray:
+        g = self._group(row)
+        return np.flatnonzero(g["qc_flags"][()].all(axis=1) & g["action/valid"][()])
+
+    def __getitem__(self, i) -> Step:
+        i = int(i) + (len(self) if int(i) < 0 else 0)
+        e, t = self.locate(i)
+        row = self.rows[e]
+        g = self._group(row)
+        v = {name: g[name][t] for name in _FIELDS}
+        bev = g["local_esdf_bev"][t] if self.schema.with_bev else np.zeros((0, 0), np.float32)
+        depth = np.asarray(v["depth_seq"], np.float32)
+        if self.augment is not None:
+            depth = self._augment(depth, i)
+        done = bool(v["terminal_flags"])
+        return Step(
+            depth_seq=depth,
+            odom=np.concatenate([v["odom/velocity_body"], v["odom/quaternion"]]).astype(np.float32),
+            history=np.asarray(v["delta_history"], np.float32),
+            esdf=np.asarray(bev, np.float32),
+            goal=np.asarray(v["goal_vector"], np.float32),
+            action={"delta_r": np.asarray(v["action/delta_r"], np.float32),
+                    "delta_psi": np.asarray(v["action/delta_psi"], np.float32),
+                    "waypoints": np.asarray(v["action/waypoints"], np.float32),
+                    "num_valid": np.int64(v["action/num_valid"]), "valid": np.bool_(v["action/valid"])},
+            terminal={"done": np.bool_(done), "type": np.int64(v["terminal_type"]),
+                      "reward": np.float32(g[".reward"] if done else 0.0)},
+        )
+
+    def _augment(self, depth: np.ndarray, i: int) -> np.ndarray:
+        a = self.augment
+        rng = np.random.default_rng([self.seed, self.epoch, int(i)])
+        K = depth.shape[0]
+        s0 = rng.uniform(a.sigma0[0], a.sigma0[1], (K, 1, 1))
+        drop = rng.uniform(a.dropout[0], a.dropout[1], (K, 1, 1))
+        ret = depth > 0
+        out = depth + rng.standard_normal(depth.shape) * (s0 + a.k_d * depth)
+        out = np.clip(out, 0.0, a.max_range)
+        out = np.where(ret & (rng.random(depth.shape) >= drop), out, 0.0)
+        return out.astype(np.float32)
+
+    def close(self) -> None:
+        self._datasets = {}
+        for f in self._files.values():
+            f.close()
+        self._files = {}
+
+    def __getstate__(self):
+        # Pickled into spawned workers: without open handles (each process opens its own).
+        d = dict(self.__dict__)
+        d["_files"], d["_datasets"], d["_pid"] = {}, {}, None
+        return d
+
+    def __del__(self):
+        try:
+            if self._pid == os.getpid():
+                self.close()
+        except Exception:  # noqa: BLE001 (interpreter shutdown)
+            pass
+
+
+__all__ = ["DepthAugment", "RAPIDv2Dataset", "Step"]
