@@ -210,3 +210,15 @@ def test_shards_past_the_open_limit_are_closed_and_reopened(root, monkeypatch):
         np.testing.assert_array_equal(ds[i].depth_seq, _reference(root, ds.rows[ds.locate(i)[0]], ds.locate(i)[1])[1]["depth_seq"])
         assert len(ds._files) == 1 and all(k[0] in ds._files for k in ds._datasets)
     assert [float(ds[i].goal.sum()) for i in order] == [float(ref[i].goal.sum()) for i in order]
+
+
+def test_the_loader_benchmark_runs_at_its_quick_sizes():
+    # rows only, no timing claims (speed is the benchmark's to show); its synthetic
+    # dataset passes the reader's schema check
+    from rapid_app.bench import dataset_cases, run_benchmarks
+
+    rows = run_benchmarks(["dataset-load"], "cpu", repeats=1, warmup=0, quick=True)
+    assert [r["size"] for r in rows] == ["random:2", "sequential:2", "episode:2"]
+    assert all(r["median_s"] > 0 and r["unit"] == "steps" for r in rows)
+    assert [r["peer"] for r in rows] == ["h5py per sample", "h5py per sample", None]
+    assert open_dataset(dataset_cases._dataset(2)).verify() == []

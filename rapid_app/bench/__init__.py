@@ -54,7 +54,7 @@ REGISTRY: dict[str, Benchmark] = {}
 GROUPS: dict[str, list[str]] = {"mapping": ["esdf", "esdf-incremental", "occupancy", "local-esdf", "local-fleet"],
                                 "scenes-all": ["scenes", "voxelize"], "sensors": ["depth", "sgm", "stereo-sgm", "camera"],
                                 "planner": ["local-replan", "gate", "global-plan"],
-                                "sim": ["sim-fleet"], "generate": ["generate"]}
+                                "sim": ["sim-fleet"], "generate": ["generate"], "dataset": ["dataset-load"]}
 
 
 def expand(names: list[str]) -> list[str]:
@@ -72,7 +72,7 @@ def register(bench: Benchmark) -> Benchmark:
 
 
 # Every module that registers benchmarks on import; the one place a new one is added.
-CASE_MODULES = ("cases", "planner_cases", "sim_cases", "generate_cases")
+CASE_MODULES = ("cases", "planner_cases", "sim_cases", "generate_cases", "dataset_cases")
 
 
 def load_cases() -> dict[str, Benchmark]:
