@@ -197,6 +197,10 @@ def test_a_torch_dataloader_batches_the_spec_tuple(root):
         assert terminal["done"].dtype == torch.bool and terminal["reward"].shape == (B,)
         n += B
     assert n == len(ds)
+    pairs = DataLoader(RAPIDv2Dataset(root, window=2, qc_only=True), batch_size=8, num_workers=2)
+    depth_seq, odom, history, esdf, goal, action, terminal = next(iter(pairs))
+    assert depth_seq.shape == (8, 2, 2, 16, 16) and action["delta_r"].shape == (8, 2, 20)
+    assert terminal["done"].shape == (8, 2) and esdf.shape == (8, 2, 10, 10)
 
 
 def test_shards_past_the_open_limit_are_closed_and_reopened(root, monkeypatch):
@@ -222,3 +226,40 @@ def test_the_loader_benchmark_runs_at_its_quick_sizes():
     assert all(r["median_s"] > 0 and r["unit"] == "steps" for r in rows)
     assert [r["peer"] for r in rows] == ["h5py per sample", "h5py per sample", None]
     assert open_dataset(dataset_cases._dataset(2)).verify() == []
+
+
+def test_windows_are_consecutive_steps_of_one_episode(root):
+    rows = open_dataset(root).rows
+    ds = RAPIDv2Dataset(root, window=5, stride=3)
+    assert len(ds) == sum((r["num_steps"] - 5) // 3 + 1 for r in rows)
+    ends = np.cumsum([(r["num_steps"] - 5) // 3 + 1 for r in rows])
+    for i in [0, 1, int(ends[0]) - 1, int(ends[0]), len(ds) - 1, 77]:
+        e, t = ds.locate(i)
+        assert t % 3 == 0 and t + 5 <= rows[e]["num_steps"]
+        ep = load_episode(root / rows[e]["shard_path"], rows[e]["shard_offset"])
+        w = ds[i]
+        np.testing.assert_array_equal(w.depth_seq, ep.steps["depth_seq"][t:t + 5])
+        np.testing.assert_array_equal(w.odom[:, 3:], ep.steps["odom/quaternion"][t:t + 5])
+        np.testing.assert_array_equal(w.esdf, ep.steps["local_esdf_bev"][t:t + 5])
+        np.testing.assert_array_equal(w.action["num_valid"], ep.steps["action/num_valid"][t:t + 5])
+        assert w.depth_seq.shape == (5, 2, 16, 16) and w.history.shape == (5, 8, 9) and w.goal.shape == (5, 3)
+        last = np.arange(t, t + 5) == rows[e]["num_steps"] - 1
+        np.testing.assert_array_equal(w.terminal["done"], last)
+        np.testing.assert_array_equal(w.terminal["reward"], np.where(last, ep.meta["absorbing_reward"], 0.0))
+    # transitions, QC-clean: both steps pass; the windows containing a bad step are gone
+    tr = RAPIDv2Dataset(root, window=2, qc_only=True)
+    # bad steps 0..bad-1 and 5: runs of good steps bad..4 and 6..T-1 hold (4 - bad) + (T - 7) pairs
+    assert len(tr) == sum(T - 7 + max(4 - bad, 0) for _, _, bad, T in EPISODES)
+    for i in range(0, len(tr), 37):
+        e, t = tr.locate(i)
+        bad = next(b for (f, rs, b, T) in EPISODES if T == tr.rows[e]["num_steps"])
+        assert t >= bad and t not in (4, 5)
+    assert len(RAPIDv2Dataset(root, window=131)) == 0  # longer than every episode
+    with pytest.raises(DatasetError, match="window"):
+        RAPIDv2Dataset(root, window=0)
+    with pytest.raises(DatasetError, match="stride"):
+        RAPIDv2Dataset(root, stride=1.5)
+    # a window keeps its augmentation per step and frame, and its draw
+    a = RAPIDv2Dataset(root, window=3, augment=True, seed=1)
+    np.testing.assert_array_equal(a[10].depth_seq, RAPIDv2Dataset(root, window=3, augment=True, seed=1)[10].depth_seq)
+    assert (a[10].depth_seq[RAPIDv2Dataset(root, window=3)[10].depth_seq == 0] == 0).all()

@@ -28,6 +28,9 @@ docs/dataset-format.md:
   TERMINAL_TYPES), "reward" float32 (the episode's absorbing reward on its last step,
   0 before)}.
 
+With ``window`` W > 1 a sample is W consecutive steps of one episode, every field
+with a leading (W,) axis (``RAPIDv2Dataset``).
+
 Steps are numbered episode after episode in index order (filters first), so an index
 maps to (episode, t) by a binary search over the episodes' step counts. Each process
 opens the shards it reads on first use and keeps them open (a DataLoader worker opens
@@ -102,10 +105,17 @@ class RAPIDv2Dataset:
     passed the gate; it reads each selected episode's flags once here. ``augment``:
     False, True (:class:`DepthAugment` defaults) or a DepthAugment; the noise of sample
     i is drawn from (seed, epoch, i), so it is the same in any worker and changes with
-    :meth:`set_epoch`."""
+    :meth:`set_epoch`.
+
+    ``window`` W > 1: a sample is W consecutive steps t..t + W - 1 of one episode (every
+    field gains a leading (W,) axis; windows never cross episodes, an episode shorter
+    than W gives none; with ``qc_only`` every step of the window passes), a window
+    starting every ``stride`` steps (default 1): the trajectory segments of sequence
+    models and of IRL on transitions (window 2: (s_t, a_t, s_t+1))."""
 
     def __init__(self, root=None, *, shard_dir=None, index_path=None, difficulty_range=None, families=None,
-                 success=None, terminal_reasons=None, qc_only: bool = False, augment=False, seed: int = 0):
+                 success=None, terminal_reasons=None, qc_only: bool = False, augment=False, seed: int = 0,
+                 window: int = 1, stride: int = 1):
         if root is None:
             if index_path is None:
                 raise DatasetError("RAPIDv2Dataset: give the dataset directory (root) or index_path")
@@ -149,15 +159,22 @@ class RAPIDv2Dataset:
         if int(seed) < 0:
             raise DatasetError(f"RAPIDv2Dataset: seed {seed!r} must be >= 0")
         self.seed, self.epoch = int(seed), 0
+        if not (isinstance(window, (int, np.integer)) and window >= 1):
+            raise DatasetError(f"RAPIDv2Dataset: window {window!r} must be an integer >= 1")
+        if not (isinstance(stride, (int, np.integer)) and stride >= 1):
+            raise DatasetError(f"RAPIDv2Dataset: stride {stride!r} must be an integer >= 1")
+        self.window, self.stride = int(window), int(stride)
         self._files, self._datasets = {}, {}
         self._pid = None
-        # Steps per episode: all of them, or those that pass QC (a (T,) index array each).
+        # The first step of every sample, per episode: None where they are simply
+        # 0, stride, 2 stride, ... (no QC selection), else an index array.
         self._steps = None
+        W = self.window
         if qc_only:
-            self._steps = [self._good_steps(r) for r in rows]
+            self._steps = [self._good_starts(r) for r in rows]
             counts = np.array([len(s) for s in self._steps], np.int64)
         else:
-            counts = np.array([int(r["num_steps"]) for r in rows], np.int64)
+            counts = np.array([max(0, (int(r["num_steps"]) - W) // self.stride + 1) for r in rows], np.int64)
         self._ends = np.cumsum(counts)
 
     # ---- index -------------------------------------------------------------------------
@@ -165,7 +182,7 @@ class RAPIDv2Dataset:
         return int(self._ends[-1]) if len(self._ends) else 0
 
     def locate(self, i: int) -> tuple[int, int]:
-        """(row of ``self.rows``, step t of that episode) of sample i."""
+        """(row of ``self.rows``, step t of that episode) of sample i (its first step)."""
         n = len(self)
         i = int(i)
         if i < 0:
@@ -174,7 +191,7 @@ class RAPIDv2Dataset:
             raise IndexError(f"sample {i} out of range (0..{n - 1})")
         e = int(np.searchsorted(self._ends, i, side="right"))
         k = i - (int(self._ends[e - 1]) if e else 0)
-        t = int(self._steps[e][k]) if self._steps is not None else k
+        t = int(self._steps[e][k]) if self._steps is not None else k * self.stride
         return e, t
 
     def set_epoch(self, epoch: int) -> None:
@@ -224,41 +241,51 @@ class RAPIDv2Dataset:
             self._datasets[key] = ds
         return ds
 
-    def _good_steps(self, row) -> np.ndarray:
+    def _good_starts(self, row) -> np.ndarray:
         g = self._group(row)
-        return np.flatnonzero(g["qc_flags"][()].all(axis=1) & g["action/valid"][()])
+        good = g["qc_flags"][()].all(axis=1) & g["action/valid"][()]
+        W = self.window
+        if len(good) < W:
+            return np.zeros(0, np.int64)
+        # windows of W passing steps: a run of W ones in the running count
+        c = np.concatenate([[0], np.cumsum(good)])
+        ok = np.flatnonzero(c[W:] - c[:-W] == W)
+        return ok[ok % self.stride == 0] if self.stride > 1 else ok
 
     def __getitem__(self, i) -> Step:
         i = int(i) + (len(self) if int(i) < 0 else 0)
         e, t = self.locate(i)
         row = self.rows[e]
         g = self._group(row)
-        v = {name: g[name][t] for name in _FIELDS}
-        bev = g["local_esdf_bev"][t] if self.schema.with_bev else np.zeros((0, 0), np.float32)
+        W = self.window
+        sl = t if W == 1 else slice(t, t + W)  # one step, or a window along time
+        v = {name: g[name][sl] for name in _FIELDS}
+        bev = g["local_esdf_bev"][sl] if self.schema.with_bev else np.zeros((0, 0) if W == 1 else (W, 0, 0),
+                                                                              np.float32)
         depth = np.asarray(v["depth_seq"], np.float32)
         if self.augment is not None:
             depth = self._augment(depth, i)
-        done = bool(v["terminal_flags"])
+        done = np.asarray(v["terminal_flags"], bool)
         return Step(
             depth_seq=depth,
-            odom=np.concatenate([v["odom/velocity_body"], v["odom/quaternion"]]).astype(np.float32),
+            odom=np.concatenate([v["odom/velocity_body"], v["odom/quaternion"]], axis=-1).astype(np.float32),
             history=np.asarray(v["delta_history"], np.float32),
             esdf=np.asarray(bev, np.float32),
             goal=np.asarray(v["goal_vector"], np.float32),
             action={"delta_r": np.asarray(v["action/delta_r"], np.float32),
                     "delta_psi": np.asarray(v["action/delta_psi"], np.float32),
                     "waypoints": np.asarray(v["action/waypoints"], np.float32),
-                    "num_valid": np.int64(v["action/num_valid"]), "valid": np.bool_(v["action/valid"])},
-            terminal={"done": np.bool_(done), "type": np.int64(v["terminal_type"]),
-                      "reward": np.float32(g[".reward"] if done else 0.0)},
+                    "num_valid": np.asarray(v["action/num_valid"], np.int64), "valid": np.asarray(v["action/valid"], bool)},
+            terminal={"done": done, "type": np.asarray(v["terminal_type"], np.int64),
+                      "reward": np.where(done, np.float32(g[".reward"]), np.float32(0.0))},
         )
 
     def _augment(self, depth: np.ndarray, i: int) -> np.ndarray:
         a = self.augment
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])
-        K = depth.shape[0]
-        s0 = rng.uniform(a.sigma0[0], a.sigma0[1], (K, 1, 1))
-        drop = rng.uniform(a.dropout[0], a.dropout[1], (K, 1, 1))
+        frames = depth.shape[:-2] + (1, 1)  # (K, 1, 1), or (W, K, 1, 1) for a window
+        s0 = rng.uniform(a.sigma0[0], a.sigma0[1], frames)
+        drop = rng.uniform(a.dropout[0], a.dropout[1], frames)
         ret = depth > 0
         out = depth + rng.standard_normal(depth.shape) * (s0 + a.k_d * depth)
         out = np.clip(out, 0.0, a.max_range)
