@@ -220,4 +220,6 @@ generate:
   drones: 64
   plan_workers: -1
   spill_gb: -1.0
+  part_index: 0
+  part_count: 1
   expert_map_depth: analytic

@@ -1,6 +1,6 @@
 """``rapid-app``: command-line entry point.
 
-Commands: ``generate``, ``scenes``, ``config show``, ``bench``, ``view``. Exit codes: 0 success,
+Commands: ``generate``, ``merge``, ``scenes``, ``config show``, ``bench``, ``view``. Exit codes: 0 success,
 2 bad input (argument, config value, unwritable output), 1 unexpected failure.
 """
 
@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="restrict to these families (repeatable; default: all, Table 10 shares)")
     ge.add_argument("--max-episodes", type=int, default=None, help="stop after this many committed episodes")
     ge.add_argument("--seed", type=int, default=None, help="run seed: which maps (default: config scenes.seed)")
+    ge.add_argument("--part", default=None, metavar="K/N",
+                    help="fly part K of N of the work plan (K = 0..N-1, one run per GPU or node, each into its own "
+                         "--out); rapid-app merge joins the parts into the dataset one run would write")
     ge.add_argument("--drones", type=int, default=None,
                     help="drones in flight at once (default: config generate.drones; consecutive maps' episodes "
                          "share fleets of at most this many)")
@@ -93,6 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--no-peer", action="store_true", help="skip the peer implementations")
     bn.add_argument("--format", choices=["table", "json"], default="table")
     _common(bn)
+
+    mg = sub.add_parser("merge", help="join the datasets of generate --part K/N runs into one",
+                        description="Join the directories of finished generate --part K/N runs of one config into "
+                                    "the dataset a single run writes (shards hard-linked where possible). OUT must "
+                                    "be new or empty; nothing is written when a check fails.")
+    mg.add_argument("out", metavar="OUT", help="the merged dataset's directory (new or empty)")
+    mg.add_argument("parts", nargs="+", metavar="PART_DIR", help="the parts' dataset directories")
 
     vw = sub.add_parser("view", help="web viewer of a dataset or a scene (Viser; the 'viewer' extra)",
                         description="Serve a Viser web viewer of a dataset (scenes, privileged ESDF and rolling "
@@ -211,6 +221,11 @@ def cmd_generate(args) -> int:
             over.append(f"{key}={value}")
     if args.family:
         over.append(f"generate.families=[{','.join(args.family)}]")
+    if args.part is not None:
+        k, _, n = args.part.partition("/")
+        if not (k.isdigit() and n.isdigit() and int(n) >= 1 and int(k) < int(n)):
+            raise UsageError(f"--part: {args.part!r} is not K/N with 0 <= K < N (e.g. --part 0/4)")
+        over += [f"generate.part_index={int(k)}", f"generate.part_count={int(n)}"]
     cfg = load_config(args.config, over, layers=[preset_path("generate_quick")] if args.preset == "quick" else [])
     bad = [f for f in cfg.generate.families if f not in FAMILIES]
     if bad:
@@ -326,11 +341,24 @@ def _device_name(device: str) -> str:
         return device
 
 
+def cmd_merge(args) -> int:
+    from .dataset.writer import DatasetError
+    from .pipeline.merge import merge
+
+    out = Path(args.out)
+    _writable_dir(str(out.parent if out.parent != Path("") else Path(".")))
+    try:
+        merge(out, args.parts)
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {"generate": cmd_generate, "scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench,
-                "view": cmd_view}
+                "view": cmd_view, "merge": cmd_merge}
     try:
         import rapid_kernels  # noqa: F401  (quiet Warp before first use)
 

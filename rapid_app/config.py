@@ -322,6 +322,11 @@ class GenerateConfig:
                          doc="image fields of a fleet's step records (depth frames, BEV) go to scratch files "
                              "under the output dir while it flies once they would exceed this many GB (-1: a "
                              "quarter of physical memory); the dataset does not depend on it")
+    part_index: int = _f(0, range=(0, 4095), doc="this run flies part part_index of part_count (--part K/N): the "
+                                                 "work plan's fleets k with k % part_count == part_index")
+    part_count: int = _f(1, range=(1, 4096), doc="parts the work plan is split into, one run each (GPUs, nodes); "
+                                                 "rapid-app merge joins their directories into the single run's "
+                                                 "dataset")
     expert_map_depth: str = _f("analytic", choices=["analytic", "sensor"],
                                doc="depth the expert's local map integrates: analytic (ray cast + eq. 77 noise + "
                                    "artefacts) or sensor (the logged depth, e.g. SGM)")
@@ -527,6 +532,9 @@ def _validate_cross(cfg: Config):
             raise ConfigError(f"scenes.{name}: {s!r}: side L must be in [40, 1000] m (layouts need room)")
         if s[2] < 6.0 or s[2] > 100.0:
             raise ConfigError(f"scenes.{name}: {s!r}: height must be in [6, 100] m")
+    if not cfg.generate.part_index < cfg.generate.part_count:
+        raise ConfigError(f"generate.part_index: {cfg.generate.part_index} must be below generate.part_count = "
+                          f"{cfg.generate.part_count} (parts 0..{cfg.generate.part_count - 1})")
     if -1.0 < cfg.generate.spill_gb < 0.0:
         raise ConfigError(f"generate.spill_gb: {cfg.generate.spill_gb!r}: use -1 (a quarter of memory) or a size >= 0")
     # A fleet's local maps (LocalMapFleet: 100 x 100 x 30 voxels each) share one wavefront

@@ -154,11 +154,19 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
         log(msg)
         writer.log(msg)
 
-    say(f"generate: {len(jobs)} maps on {device}; {len(writer.rows)} episodes committed, {len(writer.pending)} "
+    n_plan = len(jobs)
+    groups = fleet_groups(jobs, g.drones)
+    part = ""
+    if g.part_count > 1:
+        # Whole fleets, not maps: a fleet's composition fixes its drones' noise streams, so
+        # the parts fly exactly the fleets one run would, and their merge is that run's data.
+        groups = [grp for k, grp in enumerate(groups) if k % g.part_count == g.part_index]
+        jobs = [job for grp in groups for job in grp]
+        part = f" (part {g.part_index}/{g.part_count}: {len(groups)} of the plan's fleets)"
+    say(f"generate: {len(jobs)} maps{part} on {device}; {len(writer.rows)} episodes committed, {len(writer.pending)} "
         f"staged, {len(writer.rejected)} rejected/skipped so far")
     progress = Progress(len(jobs), log)
     committed = len(writer.rows) + len(writer.pending)
-    groups = fleet_groups(jobs, g.drones)
     done0 = writer.done_ids | set(writer.rejected)
     todo = [k for k, grp in enumerate(groups) if not all(i in done0 for job in grp for i in job.episode_ids())]
     planner = MapPlanner(cfg, device, g.plan_workers)
@@ -213,7 +221,7 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
             t2 = time.perf_counter()
             for plan, out in zip(plans, outcomes):
                 progress.map_done()
-                say(f"map {plan.job.index + 1}/{len(jobs)} {plan.job.family}/{plan.job.scene_seed}: "
+                say(f"map {plan.job.index + 1}/{n_plan} {plan.job.family}/{plan.job.scene_seed}: "
                     f"{len(plan.episodes)} flown ({', '.join(f'{k} {v}' for k, v in sorted(out.items())) or 'none new'}), "
                     f"{len(plan.skipped)} skipped (no feasible class or a duplicate one); fleet of {len(plans)} map(s): plan (waited) {t1 - t0:.1f} s, "
                     f"fly {t2 - t1:.1f} s")

@@ -1,0 +1,124 @@
+"""Scale-out (``generate --part K/N`` and ``rapid-app merge``): two parts of a two-fleet
+plan, merged, are the single run's dataset episode for episode and array for array; a
+merge of a subset resumes to it; the merge refuses what cannot be one run's data and
+writes nothing then. Its own file so that pytest-xdist runs it beside the rest."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rapid_app.dataset import open_dataset
+
+CFG = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "rapid_app.cli", *args], capture_output=True, text=True, timeout=900)
+
+
+def _generate(out, *args):
+    # drones 1: each of the two maps is a fleet of its own, so each part gets one
+    r = _cli("generate", "--config", CFG, "--device", "cpu", "--drones", "1", "--out", str(out), *args)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def _episodes(root):
+    ds = open_dataset(root)
+    return {r["episode_id"]: ds.load(r["episode_id"]) for r in ds.rows}
+
+
+def _same(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert a[k].meta == b[k].meta, k
+        assert sorted(a[k].steps) == sorted(b[k].steps)
+        for name in a[k].steps:
+            np.testing.assert_array_equal(a[k].steps[name], b[k].steps[name], err_msg=f"{k} {name}")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("parts")
+    single, p0, p1 = base / "single", base / "p0", base / "p1"
+    _generate(single)
+    r0 = _generate(p0, "--part", "0/2")
+    _generate(p1, "--part", "1/2")
+    assert "part 0/2: 1 of the plan's fleets" in r0.stdout
+    return base, single, p0, p1
+
+
+def test_merged_parts_are_the_single_run(runs):
+    base, single, p0, p1 = runs
+    a, b0, b1 = _episodes(single), _episodes(p0), _episodes(p1)
+    assert len(b0) >= 1 and len(b1) >= 1 and not set(b0) & set(b1)
+    assert {open_dataset(p0).rows[0]["scene_family"], open_dataset(p1).rows[0]["scene_family"]} == \
+        {r["scene_family"] for r in open_dataset(single).rows}
+    out = base / "merged"
+    p1c = base / "p1_copy"  # merged, then deleted: the merge keeps its own links or copies
+    shutil.copytree(p1, p1c)
+    r = _cli("merge", str(out), str(p1c), str(p0))
+    shutil.rmtree(p1c)
+    assert r.returncode == 0, r.stderr
+    assert "from parts [0, 1] of 2" in r.stdout
+    _same(_episodes(out), a)
+    ds = open_dataset(out)
+    assert ds.verify() == []
+    assert not list(out.parent.glob(".merged.merge-*"))
+    stats = (out / "metadata" / "dataset_stats.json").read_text()
+    assert '"episodes": %d' % len(a) in stats
+    assert "part_count: 1" in (out / "metadata" / "generation_config.yaml").read_text()
+    log = (out / "documentation" / "generation_log.txt").read_text()
+    assert "==== part 0/2" in log and "==== part 1/2" in log and "merged parts [0, 1] of 2" in log
+    # the merged dataset is complete for the unsplit config: generate finds nothing to fly
+    again = _generate(out)
+    assert "map 1/2" not in again.stdout and "map 2/2" not in again.stdout
+    _same(_episodes(out), a)
+
+
+def test_a_merged_subset_resumes_to_the_single_run(runs, tmp_path):
+    base, single, p0, p1 = runs
+    out = tmp_path / "half"
+    r = _cli("merge", str(out), str(p0))
+    assert r.returncode == 0, r.stderr
+    assert "parts [1] missing" in r.stdout
+    assert sorted(_episodes(out)) == sorted(_episodes(p0))
+    _generate(out)  # the unsplit config flies the missing part's fleet, as the single run did
+    _same(_episodes(out), _episodes(single))
+
+
+def test_merge_refuses_what_is_not_one_runs_parts(runs, tmp_path):
+    base, single, p0, p1 = runs
+
+    def refused(out, *parts, match):
+        before = sorted(out.iterdir()) if out.exists() else None
+        r = _cli("merge", str(out), *map(str, parts))
+        assert r.returncode == 2 and match in r.stderr, (r.returncode, r.stderr)
+        assert (sorted(out.iterdir()) if out.exists() else None) == before  # nothing written
+        assert not list(out.parent.glob(f".{out.name}.merge-*"))
+
+    refused(tmp_path / "m1", p0, p0, match="given twice")
+    refused(tmp_path / "m2", p0, tmp_path / "nope", match="does not exist")
+    # another config: the single run (part 0/1 of an unsplit plan) holds part 0's episodes
+    refused(tmp_path / "m3", p0, single, match="another config")
+    # the same part twice (a copy): distinct parts only
+    cp = tmp_path / "p0_copy"
+    shutil.copytree(p0, cp)
+    refused(tmp_path / "m4", p0, cp, match="same part")
+    # an unfinished part (an episode still staged)
+    st = tmp_path / "p1_staged"
+    shutil.copytree(p1, st)
+    (st / "staging" / "ep_00000000-0000-0000-0000-000000000000.h5").write_bytes(b"")
+    refused(tmp_path / "m5", p0, st, match="not finished")
+    # an output that holds something
+    full = tmp_path / "m6"
+    full.mkdir()
+    (full / "x").write_text("keep")
+    refused(full, p0, p1, match="not an empty directory")
+    assert (full / "x").read_text() == "keep"
+    r = _cli("generate", "--config", CFG, "--device", "cpu", "--part", "2/2", "--out", str(tmp_path / "g"))
+    assert r.returncode == 2 and "--part" in r.stderr
