@@ -1,6 +1,6 @@
 """``rapid-app``: command-line entry point.
 
-Commands: ``generate``, ``merge``, ``scenes``, ``config show``, ``bench``, ``view``. Exit codes: 0 success,
+Commands: ``generate``, ``merge``, ``info``, ``scenes``, ``config show``, ``bench``, ``view``. Exit codes: 0 success,
 2 bad input (argument, config value, unwritable output), 1 unexpected failure.
 """
 
@@ -103,6 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
                                     "be new or empty; nothing is written when a check fails.")
     mg.add_argument("out", metavar="OUT", help="the merged dataset's directory (new or empty)")
     mg.add_argument("parts", nargs="+", metavar="PART_DIR", help="the parts' dataset directories")
+
+    inf = sub.add_parser("info", help="a dataset's contents and integrity",
+                         description="Print a dataset's statistics (episodes, outcomes, families, difficulty, "
+                                     "rejections) and check that every indexed shard holds what the index says. "
+                                     "Exit 2 when a check fails.")
+    inf.add_argument("dataset", metavar="DATASET_DIR")
+    inf.add_argument("--verify", action="store_true",
+                     help="also read every episode and check it against the schema (reads the whole dataset)")
+    inf.add_argument("--format", choices=["text", "json"], default="text")
 
     vw = sub.add_parser("view", help="web viewer of a dataset or a scene (Viser; the 'viewer' extra)",
                         description="Serve a Viser web viewer of a dataset (scenes, privileged ESDF and rolling "
@@ -341,6 +350,45 @@ def _device_name(device: str) -> str:
         return device
 
 
+def cmd_info(args) -> int:
+    from .dataset.reader import Dataset
+    from .dataset.writer import DatasetError
+
+    try:
+        ds = Dataset(args.dataset)
+        stats = json.loads((ds.root / "metadata" / "dataset_stats.json").read_text())
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{args.dataset}: metadata/dataset_stats.json is unreadable ({e})") from None
+    problems = ds.check_shards()
+    if args.verify and not problems:
+        problems = ds.verify()
+    p = ds.info
+    if args.format == "json":
+        print(json.dumps({"dataset": str(ds.root), "schema": p, "stats": stats, "problems": problems,
+                          "verified": bool(args.verify)}, indent=1))
+    else:
+        n = stats["episodes"]
+        print(f"{ds.root}: {n} episodes in {stats['shards']} shards, {stats['steps']} steps, "
+              f"{stats['bytes'] / 1e9:.2f} GB ({p['compression']}; K {p['K']}, depth {p['depth_size']}, "
+              f"BEV {p['bev_size'] if p['with_bev'] else 'off'})")
+        if n:
+            print(f"  successful {stats['successful']} ({stats['successful'] / n:.1%}); mean duration "
+                  f"{stats['mean_duration_s']:.1f} s, mean difficulty {stats['mean_difficulty']:.2f}; moving obstacles "
+                  f"{stats['with_moving_obstacles']}, wind {stats['with_wind']}")
+        for key, title in (("by_family", "families"), ("by_terminal_reason", "terminal"),
+                           ("rejected_by_reason", "rejected")):
+            if stats.get(key):
+                print(f"  {title}: " + ", ".join(f"{k} {v}" for k, v in stats[key].items()))
+        for msg in problems:
+            print(f"  problem: {msg}")
+        what = "every episode read and checked against the schema" if args.verify else \
+            "shards hold what the index lists (--verify reads every episode)"
+        print(f"  {'FAILED' if problems else 'ok'}: {what}")
+    return EXIT_BAD_INPUT if problems else 0
+
+
 def cmd_merge(args) -> int:
     from .dataset.writer import DatasetError
     from .pipeline.merge import merge
@@ -358,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {"generate": cmd_generate, "scenes": cmd_scenes, "config": cmd_config, "bench": cmd_bench,
-                "view": cmd_view, "merge": cmd_merge}
+                "view": cmd_view, "merge": cmd_merge, "info": cmd_info}
     try:
         import rapid_kernels  # noqa: F401  (quiet Warp before first use)
 

@@ -211,3 +211,52 @@ def test_corrupt_shard_on_resume_is_a_clear_error_and_nothing_is_touched(tmp_pat
     with pytest.raises(DatasetError, match=shards[1].name):
         DatasetWriter(root, SMALL, episodes_per_shard=1)
     assert {p: p.read_bytes() for p in shards} == before  # nothing rewritten or removed
+
+
+def test_info_reports_contents_and_names_damage(tmp_path, capsys):
+    """``rapid-app info``: statistics and the read-only shard check (exit 0), and each kind
+    of damage named with exit 2: a missing shard, a truncated one, a shard the index
+    lacks, staged episodes; --verify reads every episode against the schema."""
+    import json
+    import shutil
+
+    from rapid_app.cli import main
+
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, SMALL, episodes_per_shard=1)
+    for s, fam in enumerate(["office", "forest", "mine"]):
+        assert w.add(make_episode(SMALL, s, family=fam))[0]
+    w.close()
+    assert main(["info", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "3 episodes in 3 shards" in out and "families: forest 1, mine 1, office 1" in out and "ok:" in out
+    assert main(["info", str(root), "--verify", "--format", "json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["stats"]["episodes"] == 3 and d["problems"] == [] and d["verified"]
+    rows = open_dataset(root).rows
+
+    def damaged(make, words, verify=False):
+        bad = tmp_path / f"bad{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(root, bad)
+        make(bad)
+        assert main(["info", str(bad)] + (["--verify"] if verify else [])) == 2
+        out = capsys.readouterr().out
+        assert words in out and "FAILED" in out, out
+
+    damaged(lambda b: (b / rows[0]["shard_path"]).unlink(), "missing on disk")
+    damaged(lambda b: (b / rows[1]["shard_path"]).write_bytes((b / rows[1]["shard_path"]).read_bytes()[:4096]),
+            "unreadable")
+    damaged(lambda b: shutil.copy(b / rows[2]["shard_path"], b / rows[2]["shard_path"].replace("_0000", "_0007")),
+            "not in the index")
+    damaged(lambda b: (b / "staging" / "ep_x.h5").write_bytes(b""), "1 episodes staged")
+
+    def wrong_shape(b):
+        import h5py
+
+        with h5py.File(b / rows[0]["shard_path"], "r+") as f:
+            g = f[f"episodes/ep_{rows[0]['episode_id']}"]
+            del g["goal_vector"]
+            g["goal_vector"] = np.zeros((3, 2), np.float32)
+    damaged(wrong_shape, rows[0]["episode_id"], verify=True)
+    assert main(["info", str(tmp_path)]) == 2
+    assert "not a RAPID dataset" in capsys.readouterr().err

@@ -101,6 +101,45 @@ class Dataset:
         r = self._by_id[episode_id]
         return load_episode(self.root / r["shard_path"], r["shard_offset"], fields=fields)
 
+    def check_shards(self) -> list[str]:
+        """The cheap, read-only check (``rapid-app info``): every indexed shard exists,
+        opens and holds the episodes its index rows name at their offsets; shards on disk
+        that the index lacks and episodes still staged are named too (a run that was
+        interrupted: running it again finishes them). Returns a list of problems."""
+        import h5py
+
+        try:
+            import hdf5plugin  # noqa: F401
+        except ImportError:
+            pass
+        problems = []
+        by_shard: dict = {}
+        for r in self.rows:
+            by_shard.setdefault(r["shard_path"], {})[int(r["shard_offset"])] = r["episode_id"]
+        for rel in sorted(by_shard):
+            path = self.root / rel
+            if not path.exists():
+                problems.append(f"{rel}: named by the index, missing on disk")
+                continue
+            try:
+                with h5py.File(path, "r") as f:
+                    ids = [x.decode() for x in f["shard_metadata/episode_ids"][()]]
+                    bad = [ep for off, ep in by_shard[rel].items()
+                           if off >= len(ids) or ids[off] != ep or f"ep_{ep}" not in f["episodes"]]
+            except (OSError, KeyError) as e:
+                problems.append(f"{rel}: unreadable ({e})")
+                continue
+            if bad:
+                problems.append(f"{rel}: does not hold {len(bad)} of the episodes the index lists there")
+        on_disk = {p.relative_to(self.root).as_posix() for p in (self.root / "shards").glob("*/*.h5")}
+        for rel in sorted(on_disk - set(by_shard)):
+            problems.append(f"{rel}: on disk but not in the index (an interrupted run: running it again indexes it)")
+        staged = len(list((self.root / "staging").glob("ep_*.h5"))) if (self.root / "staging").is_dir() else 0
+        if staged:
+            problems.append(f"{staged} episodes staged, not yet in shards (an interrupted run: running it again "
+                            f"shards them)")
+        return problems
+
     def verify(self) -> list[str]:
         """Check every indexed episode against the schema; returns a list of problems."""
         problems = []
