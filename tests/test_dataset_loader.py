@@ -72,8 +72,9 @@ def test_samples_are_the_shards_steps_in_index_order(root):
         assert s.depth_seq.shape == (2, 16, 16) and s.odom.shape == (7,) and s.history.shape == (8, 9)
         assert s.esdf.shape == (10, 10) and s.action["waypoints"].shape == (20, 3)
     assert ds[-1].terminal["done"] and ds.locate(-1) == ds.locate(len(ds) - 1)
-    with pytest.raises(IndexError):
-        ds[len(ds)]
+    for bad in (len(ds), -len(ds) - 1):
+        with pytest.raises(IndexError):
+            ds[bad]
     assert float(ds[len(ds) - 1].terminal["reward"]) == ABSORBING_REWARD[rows[-1]["terminal_reason"]]
 
 
@@ -98,10 +99,15 @@ def test_filters_and_qc_selection(root):
         steps = [qc.locate(i)[1] for i in range(int(qc._ends[e - 1]) if e else 0, int(qc._ends[e]))]
         assert 5 not in steps and min(steps) >= bad and steps == sorted(steps)
         assert qc[int(qc._ends[e]) - 1].terminal["done"]  # the terminal step passes QC here
-    empty = RAPIDv2Dataset(root, families="maze")
-    assert len(empty) == 0
-    with pytest.raises(IndexError):
-        empty[0]
+    with pytest.raises(DatasetError, match="no episode .* matches"):
+        RAPIDv2Dataset(root, families="maze")
+    with pytest.raises(DatasetError, match="unknown families \\['mazes'\\]"):
+        RAPIDv2Dataset(root, families=["mazes"])
+    with pytest.raises(DatasetError, match="unknown terminal reasons"):
+        RAPIDv2Dataset(root, terminal_reasons="CRASH")
+    with pytest.raises(DatasetError, match="success must be"):
+        RAPIDv2Dataset(root, success="false")
+    assert RAPIDv2Dataset(root, qc_only=True)._files == {}  # the scan's handles are closed
     # spec 8.7's constructor
     spec = RAPIDv2Dataset(shard_dir=root / "shards", index_path=root / "metadata" / "global_index.parquet",
                           difficulty_range=(0.0, 1.0))
@@ -254,7 +260,7 @@ def test_windows_are_consecutive_steps_of_one_episode(root):
         e, t = tr.locate(i)
         bad = next(b for (f, rs, b, T) in EPISODES if T == tr.rows[e]["num_steps"])
         assert t >= bad and t not in (4, 5)
-    assert len(RAPIDv2Dataset(root, window=131)) == 0  # longer than every episode
+    assert len(RAPIDv2Dataset(root, window=131)) == 0  # longer than every episode: no window
     with pytest.raises(DatasetError, match="window"):
         RAPIDv2Dataset(root, window=0)
     with pytest.raises(DatasetError, match="stride"):

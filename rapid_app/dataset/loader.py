@@ -53,7 +53,9 @@ _FIELDS = ("depth_seq", "odom/velocity_body", "odom/quaternion", "delta_history"
            "terminal_flags", "terminal_type")
 
 
-MAX_OPEN = 16  # shards a process keeps open (the oldest opened is closed first)
+MAX_OPEN = 64  # shards a process keeps open (the least recently read is closed first)
+MAX_EPISODES = 64  # episodes whose field handles (and so chunk caches) a process keeps
+CHUNK_CACHE = 2 << 20  # bytes of chunk cache a field (h5py sets it per dataset)
 
 
 class Step(NamedTuple):
@@ -132,11 +134,25 @@ class RAPIDv2Dataset:
         fams = None if families is None else ({families} if isinstance(families, str) else set(families))
         reasons = None if terminal_reasons is None else (
             {terminal_reasons} if isinstance(terminal_reasons, str) else set(terminal_reasons))
+        from ..config import FAMILIES
+        from .schema import TERMINAL_TYPES
+
+        if fams is not None and fams - set(FAMILIES):
+            raise DatasetError(f"RAPIDv2Dataset: unknown families {sorted(fams - set(FAMILIES))}; families: "
+                               f"{', '.join(FAMILIES)}")
+        if reasons is not None and reasons - set(TERMINAL_TYPES[1:]):
+            raise DatasetError(f"RAPIDv2Dataset: unknown terminal reasons {sorted(reasons - set(TERMINAL_TYPES[1:]))}; "
+                               f"reasons: {', '.join(TERMINAL_TYPES[1:])}")
+        if success is not None and not isinstance(success, (bool, np.bool_)):
+            raise DatasetError(f"RAPIDv2Dataset: success must be True, False or None, got {success!r}")
         rows = []
         for r in self.ds.rows:
-            if self.difficulty_range is not None and not (
-                    self.difficulty_range[0] <= r["difficulty_score"] < self.difficulty_range[1]):
-                continue
+            if self.difficulty_range is not None:
+                lo, hi = self.difficulty_range
+                d = r["difficulty_score"]
+                # [lo, hi), closed at 1: scores are clipped to [0, 1] and the hard bucket is [0.6, 1.0]
+                if not (lo <= d < hi or d == hi == 1.0):
+                    continue
             if fams is not None and r["scene_family"] not in fams:
                 continue
             if success is not None and bool(r["success"]) != bool(success):
@@ -145,6 +161,10 @@ class RAPIDv2Dataset:
                 continue
             rows.append(r)
         self.rows = rows
+        if not rows:
+            raise DatasetError(f"RAPIDv2Dataset: no episode of {self.root} matches the filters (difficulty_range "
+                               f"{self.difficulty_range}, families {families}, success {success}, terminal_reasons "
+                               f"{terminal_reasons})")
         self.schema = self.ds.schema
         if augment is True:
             augment = DepthAugment()
@@ -173,6 +193,7 @@ class RAPIDv2Dataset:
         if qc_only:
             self._steps = [self._good_starts(r) for r in rows]
             counts = np.array([len(s) for s in self._steps], np.int64)
+            self.close()  # the scan's handles: workers open their own
         else:
             counts = np.array([max(0, (int(r["num_steps"]) - W) // self.stride + 1) for r in rows], np.int64)
         self._ends = np.cumsum(counts)
@@ -195,8 +216,9 @@ class RAPIDv2Dataset:
         return e, t
 
     def set_epoch(self, epoch: int) -> None:
-        """The augmentation's draws depend on the epoch (call it in every worker's copy,
-        e.g. through a worker_init_fn, or before iterating with num_workers = 0)."""
+        """The augmentation's draws depend on the epoch: call it before each
+        ``iter(loader)``, whose workers copy the dataset as it is then (a DataLoader with
+        ``persistent_workers=True`` keeps the epoch its workers started with)."""
         self.epoch = int(epoch)
 
     # ---- reading -----------------------------------------------------------------------
@@ -210,24 +232,27 @@ class RAPIDv2Dataset:
         if self._pid != os.getpid():  # a forked worker: the parent's handles are not ours
             self._files, self._datasets, self._pid = {}, {}, os.getpid()
         path = self.root / row["shard_path"]
-        f = self._files.get(path)
+        f = self._files.pop(path, None)
         if f is None:
             try:
-                # A chunk cache that holds a whole chunk of every field (the writer's are
-                # ~1 MiB along time): with h5py's 1 MiB default none fits, and each step
-                # read decompressed its chunks again (4x slower sequential reads). At
-                # most MAX_OPEN shards open, so a worker keeps ~MAX_OPEN x 16 MiB.
+                # A chunk cache that holds a whole chunk of a field (the writer's are ~1 MiB
+                # along time): with h5py's 1 MiB default none fits, and each step read
+                # decompressed its chunks again (4x slower sequential reads). h5py keeps
+                # it per field, so the episodes kept (MAX_EPISODES) bound the memory: a
+                # few MiB an episode read, ~200 MiB a process at most.
                 if len(self._files) >= MAX_OPEN:
-                    old = next(iter(self._files))
+                    old = next(iter(self._files))  # least recently read
                     self._datasets = {k: v for k, v in self._datasets.items() if k[0] != old}
                     self._files.pop(old).close()
-                f = h5py.File(path, "r", rdcc_nbytes=16 << 20, rdcc_nslots=1021)
+                f = h5py.File(path, "r", rdcc_nbytes=CHUNK_CACHE, rdcc_nslots=521)
             except OSError as e:
                 raise DatasetError(f"{path} is not a readable HDF5 shard ({e})") from None
-            self._files[path] = f
+        self._files[path] = f  # (re)inserted last: the dicts are LRU orders
         key = (path, row["episode_id"])
-        ds = self._datasets.get(key)
-        if ds is None:
+        ds = self._datasets.pop(key, None)
+        if ds is not None:
+            self._datasets[key] = ds
+        else:
             try:
                 g = f[f"episodes/ep_{row['episode_id']}"]
                 names = _FIELDS + (("local_esdf_bev",) if self.schema.with_bev else ())
@@ -236,7 +261,7 @@ class RAPIDv2Dataset:
             except KeyError as err:
                 raise DatasetError(f"{path}: episode {row['episode_id']} is missing or lacks {err} (index and "
                                    f"shard disagree)") from None
-            if len(self._datasets) >= 4096:  # handles of the episodes read last, not of all
+            if len(self._datasets) >= MAX_EPISODES:  # the handles of the episodes read last
                 self._datasets.pop(next(iter(self._datasets)))
             self._datasets[key] = ds
         return ds
@@ -253,8 +278,10 @@ class RAPIDv2Dataset:
         return ok[ok % self.stride == 0] if self.stride > 1 else ok
 
     def __getitem__(self, i) -> Step:
-        i = int(i) + (len(self) if int(i) < 0 else 0)
+        i = int(i)
         e, t = self.locate(i)
+        if i < 0:
+            i += len(self)  # (locate checked the range) the augmentation's key is the index
         row = self.rows[e]
         g = self._group(row)
         W = self.window
