@@ -399,6 +399,8 @@ def cmd_merge(args) -> int:
         merge(out, args.parts)
     except DatasetError as e:
         raise UsageError(str(e)) from None
+    except OSError as e:  # a full disk, a vanished file: the merge left no OUT behind
+        raise UsageError(f"merge: cannot write {str(out)!r}: {e.strerror or e}; nothing was merged") from None
     return 0
 
 

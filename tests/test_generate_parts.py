@@ -120,5 +120,35 @@ def test_merge_refuses_what_is_not_one_runs_parts(runs, tmp_path):
     (full / "x").write_text("keep")
     refused(full, p0, p1, match="not an empty directory")
     assert (full / "x").read_text() == "keep"
+    # OUT inside a part (deleting the part would delete it)
+    refused(p0 / "merged", p0, p1, match="inside or around the part")
+    # parts that ran with a budget are no single run's episodes
+    b0, b1 = tmp_path / "b0", tmp_path / "b1"
+    for src, dst in ((p0, b0), (p1, b1)):
+        shutil.copytree(src, dst)
+        c = dst / "metadata" / "generation_config.yaml"
+        c.write_text(c.read_text().replace("max_episodes: 0", "max_episodes: 1"))
+    refused(tmp_path / "m7", b0, b1, match="max_episodes = 1")
     r = _cli("generate", "--config", CFG, "--device", "cpu", "--part", "2/2", "--out", str(tmp_path / "g"))
     assert r.returncode == 2 and "--part" in r.stderr
+
+
+def test_a_part_killed_between_fleets_is_named_unfinished(runs, tmp_path):
+    # Killed after its last shard was written and before its next fleet landed, a part
+    # has nothing staged; the merge names it from the work plan's fleets.
+    from rapid_app.dataset import DatasetWriter
+    from rapid_app.pipeline.run import schema_for
+    from rapid_app.config import load_config
+
+    base, single, p0, p1 = runs
+    cut = tmp_path / "p1_cut"
+    shutil.copytree(p1, cut)
+    cfg = load_config(str(cut / "metadata" / "generation_config.yaml"))
+    w = DatasetWriter(cut, schema_for(cfg), episodes_per_shard=cfg.generate.episodes_per_shard)
+    w.rows = []
+    w._write_index()
+    for sh in (cut / "shards").glob("*/*.h5"):
+        sh.unlink()
+    r = _cli("merge", str(tmp_path / "m"), str(p0), str(cut))
+    assert r.returncode == 0, r.stderr
+    assert "parts [1] unfinished" in r.stdout and "flies what is missing" in r.stdout

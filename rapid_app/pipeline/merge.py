@@ -17,15 +17,18 @@ as the single run would, when some were not).
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
 from pathlib import Path
 
 from ..dataset.writer import _SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes
-from .run import _MAY_CHANGE, _flat, schema_for
+from .run import _MAY_CHANGE, _flat, fleet_groups, schema_for
 
 _PART_KEYS = ("generate.part_index",)
+# A part stopped by its own budget is no part of a single run: the budget must agree (0).
+_COMPARED = ("generate.max_episodes",)
 
 
 def _part_config(root: Path) -> dict:
@@ -55,8 +58,13 @@ def merge(out, parts, *, log=print) -> dict:
         raise DatasetError("merge: a part directory is given twice")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DatasetError(f"merge: {out} exists and is not an empty directory; merge into a new one")
-    if any(out.resolve() == r.resolve() for r in roots):
-        raise DatasetError(f"merge: {out} is one of the parts")
+    for r in roots:
+        a, b = out.resolve(), r.resolve()
+        if a == b or a.is_relative_to(b) or b.is_relative_to(a):
+            # inside a part, deleting the part (which the merge allows) deletes it, and
+            # the part's resume would sweep its *.tmp files
+            raise DatasetError(f"merge: {out} is {'one of' if a == b else 'inside or around'} the part {r}; merge "
+                               f"into a directory of its own")
     cfgs, infos, dsets = [], [], []
     for r in roots:
         if not r.is_dir():
@@ -68,7 +76,7 @@ def merge(out, parts, *, log=print) -> dict:
             raise DatasetError(f"merge: part {r} is not finished ({len(staged)} episodes staged, not yet in shards): "
                                f"run its generate command again to finish it")
         infos.append(json.loads((r / "metadata" / "dataset.json").read_text()))
-    ignore = set(_MAY_CHANGE) | set(REMOVED_KEYS) | set(_PART_KEYS)
+    ignore = (set(_MAY_CHANGE) - set(_COMPARED)) | set(REMOVED_KEYS) | set(_PART_KEYS)
     base = {k: v for k, v in _flat(cfgs[0]).items() if k not in ignore}
     for r, c, info in zip(roots[1:], cfgs[1:], infos[1:]):
         flat = {k: v for k, v in _flat(c).items() if k not in ignore}
@@ -81,6 +89,11 @@ def merge(out, parts, *, log=print) -> dict:
             raise DatasetError(f"merge: {r} has other dataset settings than {roots[0]} ({info} vs {infos[0]})")
     idx = [int(_flat(c).get("generate.part_index", 0)) for c in cfgs]
     n = int(_flat(cfgs[0]).get("generate.part_count", 1))
+    budget = int(_flat(cfgs[0]).get("generate.max_episodes", 0) or 0)
+    if budget:
+        raise DatasetError(f"merge: the parts ran with generate.max_episodes = {budget}, each its own budget over "
+                           f"its first fleets: together they are no single run's episodes; merge parts run without "
+                           f"a budget (generate on the merged directory can apply one)")
     if len(set(idx)) != len(idx):
         raise DatasetError(f"merge: two directories are the same part ({sorted(idx)} of {n})")
     seen: dict = {}
@@ -90,10 +103,11 @@ def merge(out, parts, *, log=print) -> dict:
                 raise DatasetError(f"merge: episode {row['episode_id']} is in both {seen[row['episode_id']]} and {r}")
             seen[row["episode_id"]] = r
     missing = sorted(set(range(n)) - set(idx))
+    incomplete = _incomplete_parts(cfgs[0], roots, dsets, idx, n)
     # The merged config: the parts' own (every key, as generate stored it), unsplit.
     merged_cfg = dict(cfgs[0])
     merged_cfg.setdefault("generate", {})
-    merged_cfg["generate"] = dict(merged_cfg["generate"], part_index=0, part_count=1)
+    merged_cfg["generate"] = dict(merged_cfg["generate"], part_index=0, part_count=1, out=str(out))
     import yaml
 
     tmp_path = out.parent / f".{out.name}.merge-tmp"
@@ -130,9 +144,14 @@ def merge(out, parts, *, log=print) -> dict:
                 sid = w._next_shard_id(m["family"], bucket)
                 new = f"shards/{bucket_name}/shard_{m['family']}_d{m['lo']}-{m['hi']}_{sid:04d}.h5"
                 dst = tmp_path / new
+                if not (r / rel).exists():
+                    raise DatasetError(f"merge: the index of {r} names shard {rel}, which does not exist")
                 try:
                     os.link(r / rel, dst)
-                except OSError:  # another file system: a copy, renamed into place complete
+                except OSError as e:
+                    if e.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP, errno.EACCES):
+                        raise
+                    # another file system (or no links there): a copy, renamed into place complete
                     part = dst.with_name(dst.name + ".tmp")
                     shutil.copyfile(r / rel, part)
                     os.replace(part, dst)
@@ -157,7 +176,9 @@ def merge(out, parts, *, log=print) -> dict:
         w.rows.sort(key=lambda row: (row["shard_path"], row["shard_offset"]))
         w._write_index()
         w.log(f"merged parts {sorted(idx)} of {n} from {', '.join(str(r) for r in roots)}"
-              + (f"; parts {missing} not merged: generate with the unsplit config resumes them" if missing else ""))
+              + (f"; parts {missing} not merged" if missing else "")
+              + (f"; parts {incomplete} unfinished" if incomplete else "")
+              + ("; generate with the unsplit config flies what is missing" if missing or incomplete else ""))
         # As a resumed run would: every shard opens and holds what the index says.
         stats = DatasetWriter(tmp_path, w.schema, compression=w.compression).stats()
         if stats["episodes"] != len(seen):
@@ -169,5 +190,42 @@ def merge(out, parts, *, log=print) -> dict:
         shutil.rmtree(tmp_path, ignore_errors=True)
         raise
     log(f"merge: {stats['episodes']} episodes in {stats['shards']} shards from parts {sorted(idx)} of {n} -> {out}"
-        + (f" (parts {missing} missing: generate on {out} with the unsplit config flies them)" if missing else ""))
+        + (f" (parts {missing} missing)" if missing else "")
+        + (f" (parts {incomplete} unfinished: killed runs)" if incomplete else "")
+        + (f"; generate on {out} with the unsplit config flies what is missing" if missing or incomplete else ""))
     return stats
+
+
+def _incomplete_parts(cfg_dict: dict, roots, dsets, idx, n) -> list:
+    """Part indices whose fleets (the work plan's, as generate groups it) hold an episode
+    that is neither in the part nor rejected there: a part killed between fleets leaves
+    nothing staged and looks finished otherwise."""
+    import tempfile
+
+    import yaml
+
+    from ..config import load_config
+    from .workplan import make_workplan
+
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        yaml.safe_dump(cfg_dict, f)
+    try:
+        cfg = load_config(f.name)
+    finally:
+        os.unlink(f.name)
+    g = cfg.generate
+    groups = fleet_groups(make_workplan(cfg, families=g.families or None), g.drones)
+    out = []
+    for r, d, k in zip(roots, dsets, idx):
+        have = {row["episode_id"] for row in d.rows}
+        rej = r / "metadata" / "rejected.jsonl"
+        if rej.exists():
+            for line in rej.read_text().splitlines():
+                try:
+                    have.add(json.loads(line)["episode_id"])
+                except (ValueError, KeyError):
+                    continue
+        want = {e for j, grp in enumerate(groups) if j % n == k for job in grp for e in job.episode_ids()}
+        if want - have:
+            out.append(k)
+    return sorted(out)
