@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("dataset", metavar="DATASET_DIR")
     inf.add_argument("--verify", action="store_true",
                      help="also read every episode and check it against the schema (reads the whole dataset)")
+    inf.add_argument("--report", action="store_true",
+                     help="the quality scorecard of spec 9.4.1 and the dataset checks of 9.3 (reads every episode's "
+                          "time stamps and QC flags)")
     inf.add_argument("--format", choices=["text", "json"], default="text")
 
     vw = sub.add_parser("view", help="web viewer of a dataset or a scene (Viser; the 'viewer' extra)",
@@ -365,9 +368,14 @@ def cmd_info(args) -> int:
     if args.verify and not problems:
         problems = ds.verify()
     p = ds.info
+    report = None
+    if args.report and not problems:
+        from .dataset.report import quality_report
+
+        report = quality_report(ds)
     if args.format == "json":
         print(json.dumps({"dataset": str(ds.root), "schema": p, "stats": stats, "problems": problems,
-                          "verified": bool(args.verify)}, indent=1))
+                          "verified": bool(args.verify), "report": report}, indent=1))
     else:
         n = stats["episodes"]
         print(f"{ds.root}: {n} episodes in {stats['shards']} shards, {stats['steps']} steps, "
@@ -386,6 +394,10 @@ def cmd_info(args) -> int:
         what = "every episode read and checked against the schema" if args.verify else \
             "shards hold what the index lists (--verify reads every episode)"
         print(f"  {'FAILED' if problems else 'ok'}: {what}")
+        if report is not None:
+            from .dataset.report import format_report
+
+            print(format_report(report))
     return EXIT_BAD_INPUT if problems else 0
 
 

@@ -260,3 +260,50 @@ def test_info_reports_contents_and_names_damage(tmp_path, capsys):
     damaged(wrong_shape, rows[0]["episode_id"], verify=True)
     assert main(["info", str(tmp_path)]) == 2
     assert "not a RAPID dataset" in capsys.readouterr().err
+
+
+def test_quality_report_scores_a_known_dataset(tmp_path, capsys):
+    """Spec 9.4.1's scorecard and 9.3's checks on a dataset of known make-up: tiers 20 /
+    40 / 40 (met), 9 of 10 successful (eq. 75's band, met), 2 / 4 / 4 classes in three
+    start-goal pairs (a third of the pairs under 3: failed), one episode with 4 steps
+    failing temporal_ok, then one whose time runs backwards (eq. 76: failed)."""
+    import h5py
+
+    from rapid_app.cli import main
+    from rapid_app.dataset.report import quality_report
+
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, SMALL)
+    plan = [("office", 0, 2), ("forest", 1, 4), ("mine", 2, 4)]
+    k = 0
+    for fam, seed, classes in plan:
+        for h in range(1, classes + 1):
+            reason = "COLLISION" if (fam, h) == ("mine", 4) else "GOAL_REACHED"
+            ep = make_episode(SMALL, seed, family=fam, homotopy=h, reason=reason, invalid_steps=4 if k == 0 else 0)
+            if reason != "GOAL_REACHED":
+                ep.meta["absorbing_reward"] = -2.0
+            assert w.add(ep)[0], k
+            k += 1
+    w.close()
+    rep = quality_report(open_dataset(root))
+    assert rep["episodes"] == rep["collected"] == 10
+    assert rep["tiers"] == {"easy": 0.2, "medium": 0.4, "hard": 0.4} and rep["checks"]["scene_tiers"][0]
+    assert rep["success_rate"] == 0.9 and rep["checks"]["success_rate"][0]
+    assert rep["pairs"] == 3 and rep["classes_per_pair"] == 10 / 3 and abs(rep["pairs_short"] - 1 / 3) < 1e-12
+    assert not rep["checks"]["homotopy_diversity"][0]
+    d = [r["difficulty_score"] for r in open_dataset(root).rows]
+    assert rep["difficulty_bins"] == [sum(1 for x in d if b / 10 <= x < (b + 1) / 10 or (b == 9 and x == 1.0))
+                                      for b in range(10)]
+    assert rep["steps"] == 10 * 101 and rep["qc_pass_rate"]["temporal_ok"] == 1 - 4 / 1010
+    assert rep["qc_pass_rate"]["esdf_ok"] == 1.0 and rep["checks"]["time_order"][0]
+    assert not rep["passed"]
+    row = open_dataset(root).rows[3]
+    with h5py.File(root / row["shard_path"], "r+") as f:
+        t = f[f"episodes/ep_{row['episode_id']}/t"]
+        t[5] = t[4] - 1.0
+    rep = quality_report(open_dataset(root))
+    assert not rep["checks"]["time_order"][0] and row["episode_id"] in rep["checks"]["time_order"][1]
+    assert main(["info", str(root), "--report"]) == 0  # the report informs; damage is what fails info
+    out = capsys.readouterr().out
+    assert "Quality Control Report" in out and "[FAIL] homotopy diversity" in out and "[ok] scene tiers" in out
+    assert "Final Dataset Status: FAILED" in out
