@@ -269,3 +269,22 @@ def test_windows_are_consecutive_steps_of_one_episode(root):
     a = RAPIDv2Dataset(root, window=3, augment=True, seed=1)
     np.testing.assert_array_equal(a[10].depth_seq, RAPIDv2Dataset(root, window=3, augment=True, seed=1)[10].depth_seq)
     assert (a[10].depth_seq[RAPIDv2Dataset(root, window=3)[10].depth_seq == 0] == 0).all()
+
+
+def test_balance_weights_follow_the_target_shares(root):
+    ds = RAPIDv2Dataset(root)
+    w = ds.balance_weights()  # tiers: office easy, forest medium, mine and jungle hard
+    fam = np.repeat([r["scene_family"] for r in ds.rows], np.diff(np.concatenate([[0], ds._ends])))
+    tier = {"office": "easy", "forest": "medium", "mine": "hard", "jungle": "hard"}
+    got = {t: w[np.array([tier[f] == t for f in fam])].sum() for t in ("easy", "medium", "hard")}
+    assert abs(w.sum() - 1) < 1e-12 and all(abs(got[t] - s) < 1e-12 for t, s in
+                                            (("easy", 0.2), ("medium", 0.4), ("hard", 0.4)))
+    for t in ("easy", "medium", "hard"):  # equal within a group
+        m = np.array([tier[f] == t for f in fam])
+        assert np.ptp(w[m]) < 1e-15
+    f = ds.balance_weights(by="family", target={"forest": 1.0, "jungle": 1.0, "maze": 2.0})
+    assert abs(f[fam == "forest"].sum() - 0.5) < 1e-12 and (f[fam == "office"] == 0).all()  # maze absent
+    with pytest.raises(DatasetError, match="by="):
+        ds.balance_weights(by="size")
+    with pytest.raises(DatasetError, match="no sample"):
+        ds.balance_weights(by="family", target={"maze": 1.0})

@@ -215,6 +215,39 @@ class RAPIDv2Dataset:
         t = int(self._steps[e][k]) if self._steps is not None else k * self.stride
         return e, t
 
+    def balance_weights(self, by: str = "tier", target: dict | None = None) -> np.ndarray:
+        """(len,) float64 weights, summing to 1, for torch's WeightedRandomSampler: samples
+        drawn with spec 9.3.1's balance instead of the dataset's own mix. ``by="tier"``:
+        the difficulty tiers of Table 10 in ``target``'s shares (default easy 0.2, medium
+        0.4, hard 0.4); ``by="family"``: the families of ``target`` (default: the families
+        present, equal shares). Within a group every sample weighs the same (so long
+        episodes are not favoured over short ones beyond their steps); a group of the
+        target with no sample gives its share to the others, and a sample outside the
+        target weighs 0."""
+        from ..config import DIFFICULTY
+
+        if by not in ("tier", "family"):
+            raise DatasetError(f"balance_weights: by={by!r} is not 'tier' or 'family'")
+        if by == "tier":
+            key = [DIFFICULTY[r["scene_family"]] for r in self.rows]
+            target = {"easy": 0.2, "medium": 0.4, "hard": 0.4} if target is None else dict(target)
+        else:
+            key = [r["scene_family"] for r in self.rows]
+            target = {f: 1.0 for f in sorted(set(key))} if target is None else dict(target)
+        if any(not (float(v) >= 0.0) for v in target.values()) or not sum(target.values()) > 0:
+            raise DatasetError(f"balance_weights: target {target} needs non-negative shares with a positive sum")
+        counts = np.diff(np.concatenate([[0], self._ends]))
+        group = np.repeat(np.array(key, dtype=object), counts)
+        w = np.zeros(len(self))
+        present = {g: int((group == g).sum()) for g in target}
+        mass = sum(float(target[g]) for g, c in present.items() if c)
+        if mass <= 0:
+            raise DatasetError(f"balance_weights: no sample is in any group of {sorted(target)}")
+        for g, c in present.items():
+            if c:
+                w[group == g] = float(target[g]) / mass / c
+        return w
+
     def set_epoch(self, epoch: int) -> None:
         """The augmentation's draws depend on the epoch: call it before each
         ``iter(loader)``, whose workers copy the dataset as it is then (a DataLoader with
