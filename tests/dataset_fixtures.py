@@ -1,48 +1,12 @@
-"""Schema-conformant episodes for the storage tests (the writer's input format).
+"""Schema-conformant episodes for the storage tests (the writer's input format):
+``rapid_app.dataset.synthetic.make_episode`` and a small schema.
 
 The storage layer is tested on its own here; the end-to-end test of ``rapid-app
 generate`` feeds it real episodes."""
 
-import numpy as np
-
-from rapid_app.dataset import TERMINAL_TYPES, Schema, difficulty, episode_uuid
-from rapid_app.dataset.writer import Episode
+from rapid_app.dataset import Schema
+from rapid_app.dataset.synthetic import make_episode
 
 SMALL = Schema(K=2, M=8, N=20, depth_size=16, bev_size=10, with_bev=True)
 
-
-def make_episode(schema: Schema, seed: int, *, family="forest", T=101, reason="GOAL_REACHED", pair=0, homotopy=1,
-                 invalid_steps=0, wind=0.0, moving=0):
-    rng = np.random.default_rng(seed)
-    steps = {}
-    for f in schema.fields():
-        shape = (T,) + f.shape
-        if f.dtype == "bool":
-            steps[f.name] = np.ones(shape, bool)
-        elif f.dtype.startswith("int"):
-            steps[f.name] = np.zeros(shape, f.dtype)
-        else:
-            steps[f.name] = rng.normal(size=shape).astype(f.dtype)
-    steps["t"] = np.arange(T) * 0.05
-    steps["timestep"] = np.arange(T, dtype=np.int32)
-    steps["terminal_flags"] = np.zeros(T, bool)
-    steps["terminal_flags"][-1] = True
-    steps["terminal_type"] = np.zeros(T, np.int8)
-    steps["terminal_type"][-1] = TERMINAL_TYPES.index(reason)
-    steps["qc_flags"][:invalid_steps, 0] = False
-    speed = np.abs(rng.normal(5.0, 1.0, T))
-    d = difficulty(family, float(speed.mean()), moving, wind)
-    meta = {
-        "episode_id": episode_uuid(family, seed, pair, homotopy), "scene_seed": seed, "scene_hash": f"h{seed}",
-        "scene_family": family, "pair_id": pair, "sim_profile": {"engine": "newton", "physics_dt": 0.002},
-        "planner_profile": {"planner_type": "FastPlanner", "v_max": 8.0}, "controller_profile": {"K_p": [5, 5, 8]},
-        "start_pose": {"position": [0, 0, 1], "quaternion": [1, 0, 0, 0]},
-        "goal_pose": {"position": [40, 0, 1], "quaternion": [1, 0, 0, 0]}, "homotopy_id": homotopy,
-        "global_plan": {"dt": 0.1, "ctrl": [[0.0, 0.0, 1.0]] * 4 + [[40.0, 0.0, 1.0]] * 4},
-        "success": reason == "GOAL_REACHED", "terminal_reason": reason, "absorbing_reward": 0.0,
-        "duration": float(steps["t"][-1]), "distance_traveled": float(speed.sum() * 0.05),
-        "avg_speed": float(speed.mean()), "max_speed": float(speed.max()), "num_replans": 3, "num_steps": T,
-        **d, "has_moving_obstacles": moving > 0, "num_moving_obstacles": moving, "wind_speed": wind,
-        "obstacle_cost_lambda": 1.0, "valid_step_ratio": float(1 - invalid_steps / T),
-    }
-    return Episode(meta, steps)
+__all__ = ["SMALL", "make_episode"]

@@ -32,8 +32,8 @@ def _dataset(E: int) -> Path:
     """A dataset of E episodes (made once per process)."""
     if E in _MADE:
         return _MADE[E]
-    from ..dataset import TERMINAL_TYPES, DatasetWriter, Schema, difficulty, episode_uuid
-    from ..dataset.writer import Episode
+    from ..dataset import DatasetWriter, Schema
+    from ..dataset.synthetic import make_episode
 
     root = Path(tempfile.mkdtemp(prefix="rapid_bench_ds_")) / "ds"
     atexit.register(shutil.rmtree, root.parent, True)
@@ -41,38 +41,15 @@ def _dataset(E: int) -> Path:
     w = DatasetWriter(root, schema)
     T = T_STEPS
     for e in range(E):
+        ep = make_episode(schema, e, family="forest", T=T)
         rng = np.random.default_rng(e)
-        steps = {}
-        for f in schema.fields():
-            shape = (T,) + f.shape
-            if f.dtype == "bool":
-                steps[f.name] = np.ones(shape, bool)
-            elif f.dtype.startswith("int"):
-                steps[f.name] = np.zeros(shape, f.dtype)
-            else:
-                steps[f.name] = rng.normal(size=shape).astype(f.dtype)
         u = np.linspace(-1, 1, 64, dtype=np.float32)
         plane = 4.0 + 2.0 * u[None, :] + 1.0 * u[:, None]
         d = plane[None, None] + 0.02 * rng.standard_normal((T, 4, 64, 64)).astype(np.float32)
         d[rng.random(d.shape) < 0.1] = 0.0
-        steps["depth_seq"] = d
-        steps["t"] = np.arange(T) * 0.05
-        steps["timestep"] = np.arange(T, dtype=np.int32)
-        steps["terminal_flags"] = np.arange(T) == T - 1
-        steps["terminal_type"] = np.where(np.arange(T) == T - 1, TERMINAL_TYPES.index("GOAL_REACHED"), 0).astype(np.int8)
-        steps["action/num_valid"][:] = 20
-        speed = 5.0
-        meta = {"episode_id": episode_uuid("forest", e, 0, 1), "scene_seed": e, "scene_hash": f"h{e}",
-                "scene_family": "forest", "pair_id": 0, "sim_profile": {}, "planner_profile": {},
-                "controller_profile": {}, "start_pose": {"position": [0, 0, 1], "quaternion": [1, 0, 0, 0]},
-                "goal_pose": {"position": [40, 0, 1], "quaternion": [1, 0, 0, 0]}, "homotopy_id": 1,
-                "global_plan": {"dt": 0.1, "ctrl": [[0.0, 0.0, 1.0]] * 4}, "success": True,
-                "terminal_reason": "GOAL_REACHED", "absorbing_reward": 0.0, "duration": float(steps["t"][-1]),
-                "distance_traveled": speed * float(steps["t"][-1]), "avg_speed": speed, "max_speed": speed,
-                "num_replans": 1, "num_steps": T, **difficulty("forest", speed, 0, 0.0),
-                "has_moving_obstacles": False, "num_moving_obstacles": 0, "wind_speed": 0.0,
-                "obstacle_cost_lambda": 1.0, "valid_step_ratio": 1.0}
-        ok, why = w.add(Episode(meta, steps))
+        ep.steps["depth_seq"] = d
+        ep.steps["action/num_valid"][:] = 20
+        ok, why = w.add(ep)
         if not ok:
             raise RuntimeError(f"dataset-load: the synthetic episode was refused ({why})")
     w.close()
