@@ -43,11 +43,30 @@ def _part_config(root: Path) -> dict:
         raise DatasetError(f"{path} is unreadable ({e})") from None
 
 
+def _config_of(d: dict):
+    """The Config of a stored config dict (a part's generation_config.yaml), or a
+    DatasetError naming why this version cannot read it."""
+    import tempfile
+
+    import yaml
+
+    from ..config import load_config
+
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        yaml.safe_dump(d, f, sort_keys=False)
+    try:
+        return load_config(f.name)
+    except Exception as e:  # noqa: BLE001 (ConfigError, or a YAML this version cannot take)
+        raise DatasetError(f"merge: the parts' config does not load ({e})") from None
+    finally:
+        os.unlink(f.name)
+
+
 def merge(out, parts, *, log=print) -> dict:
     """Merge the part directories ``parts`` into the new directory ``out``; returns the
     merged dataset's statistics. Raises DatasetError naming what is wrong (nothing is
     written then)."""
-    from ..config import REMOVED_KEYS, load_config
+    from ..config import REMOVED_KEYS
     from ..dataset.reader import Dataset
 
     out = Path(out)
@@ -110,17 +129,10 @@ def merge(out, parts, *, log=print) -> dict:
     merged_cfg["generate"] = dict(merged_cfg["generate"], part_index=0, part_count=1, out=str(out))
     import yaml
 
+    cfg = _config_of(merged_cfg)
     tmp_path = out.parent / f".{out.name}.merge-tmp"
-    cfg_file = out.parent / f".{out.name}.merge-cfg.yaml"
     shutil.rmtree(tmp_path, ignore_errors=True)  # a merge killed before
     try:
-        cfg_file.write_text(yaml.safe_dump(merged_cfg, sort_keys=False))
-        try:
-            cfg = load_config(str(cfg_file))
-        except Exception as e:  # noqa: BLE001 (a config this version cannot read)
-            raise DatasetError(f"merge: the parts' config does not load ({e})") from None
-        finally:
-            cfg_file.unlink(missing_ok=True)
         g = cfg.generate
         w = DatasetWriter(tmp_path, schema_for(cfg), compression=infos[0]["compression"],
                           max_shard_bytes=int(g.max_shard_gb * 1e9), episodes_per_shard=g.episodes_per_shard,
@@ -200,19 +212,9 @@ def _incomplete_parts(cfg_dict: dict, roots, dsets, idx, n) -> list:
     """Part indices whose fleets (the work plan's, as generate groups it) hold an episode
     that is neither in the part nor rejected there: a part killed between fleets leaves
     nothing staged and looks finished otherwise."""
-    import tempfile
-
-    import yaml
-
-    from ..config import load_config
     from .workplan import make_workplan
 
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
-        yaml.safe_dump(cfg_dict, f)
-    try:
-        cfg = load_config(f.name)
-    finally:
-        os.unlink(f.name)
+    cfg = _config_of(cfg_dict)
     g = cfg.generate
     groups = fleet_groups(make_workplan(cfg, families=g.families or None), g.drones)
     out = []
