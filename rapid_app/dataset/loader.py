@@ -145,21 +145,7 @@ class RAPIDv2Dataset:
                                f"reasons: {', '.join(TERMINAL_TYPES[1:])}")
         if success is not None and not isinstance(success, (bool, np.bool_)):
             raise DatasetError(f"RAPIDv2Dataset: success must be True, False or None, got {success!r}")
-        rows = []
-        for r in self.ds.rows:
-            if self.difficulty_range is not None:
-                lo, hi = self.difficulty_range
-                d = r["difficulty_score"]
-                # [lo, hi), closed at 1: scores are clipped to [0, 1] and the hard bucket is [0.6, 1.0]
-                if not (lo <= d < hi or d == hi == 1.0):
-                    continue
-            if fams is not None and r["scene_family"] not in fams:
-                continue
-            if success is not None and bool(r["success"]) != bool(success):
-                continue
-            if reasons is not None and r["terminal_reason"] not in reasons:
-                continue
-            rows.append(r)
+        rows = self.ds.query(family=fams, success=success, terminal_reason=reasons, difficulty=self.difficulty_range)
         self.rows = rows
         if not rows:
             raise DatasetError(f"RAPIDv2Dataset: no episode of {self.root} matches the filters (difficulty_range "

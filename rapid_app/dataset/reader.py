@@ -81,17 +81,24 @@ class Dataset:
         return len(self.rows)
 
     def query(self, *, family=None, success=None, terminal_reason=None, difficulty=None) -> list[dict]:
-        """Index rows matching the filters (difficulty: (lo, hi) with lo <= d < hi)."""
+        """Index rows matching the filters: family and terminal_reason a name or a
+        collection of names; difficulty (lo, hi) with lo <= d < hi, closed at 1 (scores
+        are clipped to [0, 1] and the hard bucket is [0.6, 1.0])."""
+        fams = None if family is None else ({family} if isinstance(family, str) else set(family))
+        reasons = None if terminal_reason is None else (
+            {terminal_reason} if isinstance(terminal_reason, str) else set(terminal_reason))
         out = []
         for r in self.rows:
-            if family is not None and r["scene_family"] != family:
+            if fams is not None and r["scene_family"] not in fams:
                 continue
             if success is not None and bool(r["success"]) != bool(success):
                 continue
-            if terminal_reason is not None and r["terminal_reason"] != terminal_reason:
+            if reasons is not None and r["terminal_reason"] not in reasons:
                 continue
-            if difficulty is not None and not difficulty[0] <= r["difficulty_score"] < difficulty[1]:
-                continue
+            if difficulty is not None:
+                d, (lo, hi) = r["difficulty_score"], difficulty
+                if not (lo <= d < hi or d == hi == 1.0):
+                    continue
             out.append(r)
         return out
 
