@@ -161,6 +161,20 @@ def read_meta(g) -> dict:
     return out
 
 
+def read_rejected(root) -> list[dict]:
+    """The records of ROOT/metadata/rejected.jsonl, in order ([] without the file); a line
+    torn by a kill is skipped (that episode is simply redone)."""
+    path = Path(root) / "metadata" / "rejected.jsonl"
+    out = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                continue
+    return out
+
+
 def index_row(meta: dict, size: int) -> dict:
     row = {k: meta[k] for k in INDEX_COLUMNS if k in meta}
     row["data_size_bytes"] = int(size)
@@ -294,14 +308,8 @@ class DatasetWriter:
             except (OSError, KeyError) as e:
                 raise DatasetError(f"staged episode {staged} is unreadable ({e})") from None
             self._add_pending(ep_id, staged, meta, size, seq)
-        rej = self.meta_dir / "rejected.jsonl"
-        if rej.exists():
-            for line in rej.read_text().splitlines():
-                try:
-                    d = json.loads(line)
-                except ValueError:  # a line torn by a kill: that episode is simply redone
-                    continue
-                self.rejected[d["episode_id"]] = d["reason"]
+        for d in read_rejected(r):
+            self.rejected[d["episode_id"]] = d["reason"]
         reg = self.meta_dir / "scene_registry.json"
         if reg.exists():
             self.scenes = json.loads(reg.read_text()).get("scenes", {})

@@ -23,7 +23,7 @@ import os
 import shutil
 from pathlib import Path
 
-from ..dataset.writer import _SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes
+from ..dataset.writer import _SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes, read_rejected
 from .run import _MAY_CHANGE, _flat, fleet_groups, schema_for
 
 _PART_KEYS = ("generate.part_index",)
@@ -170,16 +170,10 @@ def merge(out, parts, *, log=print) -> dict:
                 w.rows.extend(dict(row, shard_path=new) for row in by_shard[rel])
             w.scenes.update(json.loads((r / "metadata" / "scene_registry.json").read_text()).get("scenes", {})
                             if (r / "metadata" / "scene_registry.json").exists() else {})
-            rej = r / "metadata" / "rejected.jsonl"
-            if rej.exists():
-                for line in rej.read_text().splitlines():
-                    try:
-                        rec = json.loads(line)
-                    except ValueError:  # a line torn by a kill: that episode is redone on resume
-                        continue
-                    if rec["episode_id"] not in w.rejected:
-                        w.rejected[rec["episode_id"]] = rec["reason"]
-                        rejected_lines.append(json.dumps(rec))
+            for rec in read_rejected(r):
+                if rec["episode_id"] not in w.rejected:
+                    w.rejected[rec["episode_id"]] = rec["reason"]
+                    rejected_lines.append(json.dumps(rec))
             lg = r / "documentation" / "generation_log.txt"
             logs.append(f"==== part {k}/{n}: {r} ====\n" + (lg.read_text() if lg.exists() else ""))
         if rejected_lines:
@@ -219,14 +213,7 @@ def _incomplete_parts(cfg_dict: dict, roots, dsets, idx, n) -> list:
     groups = fleet_groups(make_workplan(cfg, families=g.families or None), g.drones)
     out = []
     for r, d, k in zip(roots, dsets, idx):
-        have = {row["episode_id"] for row in d.rows}
-        rej = r / "metadata" / "rejected.jsonl"
-        if rej.exists():
-            for line in rej.read_text().splitlines():
-                try:
-                    have.add(json.loads(line)["episode_id"])
-                except (ValueError, KeyError):
-                    continue
+        have = {row["episode_id"] for row in d.rows} | {rec["episode_id"] for rec in read_rejected(r)}
         want = {e for j, grp in enumerate(groups) if j % n == k for job in grp for e in job.episode_ids()}
         if want - have:
             out.append(k)
