@@ -188,6 +188,40 @@ def test_worker_processes_read_the_same_samples(root, method):
     assert got[0] + got[1] == want
 
 
+def _persistent_worker(ds, todo, done):
+    for idx in iter(todo.get, None):
+        done.put(np.stack([ds[i].depth_seq for i in idx]))
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_persistent_workers_see_the_parents_epoch(root, method):
+    # A DataLoader with persistent_workers=True makes its workers once, with the dataset as
+    # an argument, and set_epoch runs in the parent between epochs.
+    ds = RAPIDv2Dataset(root, augment=True, seed=2)
+    idx = [0, 7, 250, len(ds) - 1]
+    ctx = mp.get_context(method)
+    todo, done = ctx.Queue(), ctx.Queue()
+    w = ctx.Process(target=_persistent_worker, args=(ds, todo, done))
+    w.start()
+    try:
+        for epoch in (0, 3, 1):
+            ds.set_epoch(epoch)
+            todo.put(idx)
+            got = done.get(timeout=120)
+            np.testing.assert_array_equal(got, np.stack([ds[i].depth_seq for i in idx]))
+        assert not np.array_equal(got, np.stack([RAPIDv2Dataset(root, augment=True, seed=2)[i].depth_seq for i in idx]))
+    finally:
+        todo.put(None)
+        w.join(60)
+    # pickled other than into a new process, the epoch travels as a value
+    copy = pickle.loads(pickle.dumps(ds))
+    assert copy.epoch == 1
+    copy.set_epoch(5)
+    assert ds.epoch == 1
+    with pytest.raises(DatasetError, match="epoch"):
+        ds.set_epoch(-1)
+
+
 def test_a_torch_dataloader_batches_the_spec_tuple(root):
     torch = pytest.importorskip("torch")
     from torch.utils.data import DataLoader
@@ -207,6 +241,13 @@ def test_a_torch_dataloader_batches_the_spec_tuple(root):
     depth_seq, odom, history, esdf, goal, action, terminal = next(iter(pairs))
     assert depth_seq.shape == (8, 2, 2, 16, 16) and action["delta_r"].shape == (8, 2, 20)
     assert terminal["done"].shape == (8, 2) and esdf.shape == (8, 2, 10, 10)
+    # persistent workers draw each epoch's augmentation
+    sub = torch.utils.data.Subset(ds, range(0, 64, 4))
+    kept = DataLoader(sub, batch_size=8, num_workers=2, persistent_workers=True)
+    for epoch in (0, 1):
+        ds.set_epoch(epoch)
+        got = torch.cat([b[0] for b in kept]).numpy()
+        np.testing.assert_array_equal(got, np.stack([ds[i].depth_seq for i in range(0, 64, 4)]))
 
 
 def test_shards_past_the_open_limit_are_closed_and_reopened(root, monkeypatch):

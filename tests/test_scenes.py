@@ -56,7 +56,7 @@ def test_same_family_seed_same_geometry_and_hash_in_two_processes():
         assert (sc.scene_hash, _digest(sc)) == (h, d)
     # Different seeds or families give different scenes.
     assert scene("office", 2).scene_hash != scene("office", 3).scene_hash
-    assert len({l.split()[1] for l in outs[0].strip().splitlines()}) == len(args)
+    assert len({ln.split()[1] for ln in outs[0].strip().splitlines()}) == len(args)
 
 
 @pytest.mark.parametrize("family", FAMILIES)

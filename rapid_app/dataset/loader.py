@@ -39,6 +39,7 @@ its own: an HDF5 handle must not cross a fork).
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 from pathlib import Path
 from typing import NamedTuple
@@ -164,7 +165,11 @@ class RAPIDv2Dataset:
                 raise DatasetError(f"DepthAugment.dropout: {self.augment.dropout!r} is not within [0, 1]")
         if int(seed) < 0:
             raise DatasetError(f"RAPIDv2Dataset: seed {seed!r} must be >= 0")
-        self.seed, self.epoch = int(seed), 0
+        self.seed = int(seed)
+        # The epoch in shared memory: worker processes made from this dataset (forked, or
+        # spawned with it as an argument, as a DataLoader's are) read the value the parent
+        # sets, persistent workers included. Pickled any other way it is a plain int.
+        self._epoch = mp.RawValue("q", 0)
         if not (isinstance(window, (int, np.integer)) and window >= 1):
             raise DatasetError(f"RAPIDv2Dataset: window {window!r} must be an integer >= 1")
         if not (isinstance(stride, (int, np.integer)) and stride >= 1):
@@ -234,11 +239,22 @@ class RAPIDv2Dataset:
                 w[group == g] = float(target[g]) / mass / c
         return w
 
+    @property
+    def epoch(self) -> int:
+        e = self._epoch
+        return e if isinstance(e, int) else int(e.value)
+
     def set_epoch(self, epoch: int) -> None:
         """The augmentation's draws depend on the epoch: call it before each
-        ``iter(loader)``, whose workers copy the dataset as it is then (a DataLoader with
-        ``persistent_workers=True`` keeps the epoch its workers started with)."""
-        self.epoch = int(epoch)
+        ``iter(loader)``. Workers share it with the dataset they were made from, so a
+        DataLoader's ``persistent_workers=True`` sees it too (its workers start on an
+        epoch's samples only at ``iter(loader)``)."""
+        if not (isinstance(epoch, (int, np.integer)) and epoch >= 0):
+            raise DatasetError(f"RAPIDv2Dataset.set_epoch: epoch {epoch!r} must be an integer >= 0")
+        if isinstance(self._epoch, int):
+            self._epoch = int(epoch)
+        else:
+            self._epoch.value = int(epoch)
 
     # ---- reading -----------------------------------------------------------------------
     def _group(self, row):
@@ -348,6 +364,10 @@ class RAPIDv2Dataset:
         # Pickled into spawned workers: without open handles (each process opens its own).
         d = dict(self.__dict__)
         d["_files"], d["_datasets"], d["_pid"] = {}, {}, None
+        from multiprocessing.context import get_spawning_popen
+
+        if get_spawning_popen() is None:  # not a process's argument: shared memory cannot travel
+            d["_epoch"] = self.epoch
         return d
 
     def __del__(self):
