@@ -364,6 +364,12 @@ def cmd_info(args) -> int:
         raise UsageError(str(e)) from None
     except (OSError, ValueError) as e:
         raise UsageError(f"{args.dataset}: metadata/dataset_stats.json is unreadable ({e})") from None
+    from .pipeline.run import read_devices
+
+    try:
+        devices = read_devices(ds.root)
+    except DatasetError as e:
+        raise UsageError(str(e)) from None
     problems = ds.check_shards()
     if args.verify and not problems:
         problems = ds.verify()
@@ -375,7 +381,7 @@ def cmd_info(args) -> int:
         report = quality_report(ds)
     if args.format == "json":
         print(json.dumps({"dataset": str(ds.root), "schema": p, "stats": stats, "problems": problems,
-                          "verified": bool(args.verify), "report": report}, indent=1))
+                          "devices": devices, "verified": bool(args.verify), "report": report}, indent=1))
     else:
         n = stats["episodes"]
         print(f"{ds.root}: {n} episodes in {stats['shards']} shards, {stats['steps']} steps, "
@@ -385,6 +391,9 @@ def cmd_info(args) -> int:
             print(f"  successful {stats['successful']} ({stats['successful'] / n:.1%}); mean duration "
                   f"{stats['mean_duration_s']:.1f} s, mean difficulty {stats['mean_difficulty']:.2f}; moving obstacles "
                   f"{stats['with_moving_obstacles']}, wind {stats['with_wind']}")
+        if devices:
+            print(f"  flown on: {'; '.join(devices)}" + (" (mixed kinds: the same config gives the same episodes only "
+                                                         "on one)" if len(devices) > 1 else ""))
         for key, title in (("by_family", "families"), ("by_terminal_reason", "terminal"),
                            ("rejected_by_reason", "rejected")):
             if stats.get(key):

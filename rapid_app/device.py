@@ -61,3 +61,18 @@ def synchronize(device: str) -> None:
 def available_devices() -> list[str]:
     """'cpu' and every CUDA device: what tests parametrise over."""
     return ["cpu"] + [f"cuda:{i}" for i in range(cuda_count())]
+
+
+def device_kind(device: str) -> str:
+    """What results depend on besides config and seed: the same kernels give the same
+    bits on the same kind (a CUDA architecture, or the host's CPU type; Warp compiles CPU
+    kernels for the host) and may differ in the last bits across kinds. 'cuda sm_90
+    (NVIDIA H100 80GB HBM3)' or 'cpu x86_64'."""
+    import platform
+
+    import warp as wp
+
+    if str(device).startswith("cuda"):
+        d = wp.get_device(device)
+        return f"cuda sm_{d.arch} ({d.name})"
+    return f"cpu {platform.machine()}"

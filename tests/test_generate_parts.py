@@ -3,6 +3,8 @@ plan, merged, are the single run's dataset episode for episode and array for arr
 merge of a subset resumes to it; the merge refuses what cannot be one run's data and
 writes nothing then. Its own file so that pytest-xdist runs it beside the rest."""
 
+import json
+import platform
 import shutil
 import subprocess
 import sys
@@ -74,6 +76,10 @@ def test_merged_parts_are_the_single_run(runs):
     assert "part_count: 1" in (out / "metadata" / "generation_config.yaml").read_text()
     log = (out / "documentation" / "generation_log.txt").read_text()
     assert "==== part 0/2" in log and "==== part 1/2" in log and "merged parts [0, 1] of 2" in log
+    cpu = [f"cpu {platform.machine()}"]
+    for d in (single, p0, p1, out):  # the kind of device that flew it
+        assert json.loads((d / "metadata" / "devices.json").read_text()) == {"devices": cpu}
+    assert "warning" not in r.stdout
     # the merged dataset is complete for the unsplit config: generate finds nothing to fly
     again = _generate(out)
     assert "map 1/2" not in again.stdout and "map 2/2" not in again.stdout
@@ -89,6 +95,32 @@ def test_a_merged_subset_resumes_to_the_single_run(runs, tmp_path):
     assert sorted(_episodes(out)) == sorted(_episodes(p0))
     _generate(out)  # the unsplit config flies the missing part's fleet, as the single run did
     _same(_episodes(out), _episodes(single))
+
+
+def test_device_kinds_are_recorded_and_mixing_them_is_named(runs, tmp_path):
+    base, single, p0, p1 = runs
+    gpu = "cuda sm_90 (NVIDIA H100 80GB HBM3)"
+    p1g = tmp_path / "p1_gpu"  # as if flown on a GPU
+    shutil.copytree(p1, p1g)
+    (p1g / "metadata" / "devices.json").write_text(json.dumps({"devices": [gpu]}))
+    out = tmp_path / "mixed"
+    r = _cli("merge", str(out), str(p0), str(p1g))
+    assert r.returncode == 0, r.stderr
+    assert "warning: the parts were flown on 2 kinds of device" in r.stdout and gpu in r.stdout
+    assert gpu in (out / "documentation" / "generation_log.txt").read_text()
+    assert json.loads((out / "metadata" / "devices.json").read_text()) == {"devices": [f"cpu {platform.machine()}", gpu]}
+    info = _cli("info", str(out))
+    assert info.returncode == 0 and f"flown on: cpu {platform.machine()}; {gpu} (mixed kinds" in info.stdout
+    # a resume on another kind of device says so and adds it
+    half = tmp_path / "half"
+    assert _cli("merge", str(half), str(p0)).returncode == 0
+    (half / "metadata" / "devices.json").write_text(json.dumps({"devices": [gpu]}))
+    g = _generate(half)
+    assert f"flown on {gpu}; this run flies on cpu" in g.stdout
+    assert json.loads((half / "metadata" / "devices.json").read_text())["devices"] == [gpu, f"cpu {platform.machine()}"]
+    (half / "metadata" / "devices.json").write_text("{")
+    r = _cli("merge", str(tmp_path / "m"), str(half))
+    assert r.returncode == 2 and "devices.json is unreadable" in r.stderr
 
 
 def test_merge_refuses_what_is_not_one_runs_parts(runs, tmp_path):

@@ -24,7 +24,7 @@ import shutil
 from pathlib import Path
 
 from ..dataset.writer import _SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes, read_rejected
-from .run import _MAY_CHANGE, _flat, fleet_groups, schema_for
+from .run import _MAY_CHANGE, _flat, fleet_groups, read_devices, schema_for
 
 _PART_KEYS = ("generate.part_index",)
 # A part stopped by its own budget is no part of a single run: the budget must agree (0).
@@ -121,6 +121,12 @@ def merge(out, parts, *, log=print) -> dict:
             if row["episode_id"] in seen:
                 raise DatasetError(f"merge: episode {row['episode_id']} is in both {seen[row['episode_id']]} and {r}")
             seen[row["episode_id"]] = r
+    kinds = []
+    for r in roots:
+        kinds += [k for k in read_devices(r) if k not in kinds]
+    mixed = (f"warning: the parts were flown on {len(kinds)} kinds of device ({'; '.join(kinds)}): the merge holds "
+             f"the same episodes as a single run, but their arrays are those of the device each part ran on"
+             if len(kinds) > 1 else "")
     missing = sorted(set(range(n)) - set(idx))
     incomplete = _incomplete_parts(cfgs[0], roots, dsets, idx, n)
     # The merged config: the parts' own (every key, as generate stored it), unsplit.
@@ -176,6 +182,9 @@ def merge(out, parts, *, log=print) -> dict:
                     rejected_lines.append(json.dumps(rec))
             lg = r / "documentation" / "generation_log.txt"
             logs.append(f"==== part {k}/{n}: {r} ====\n" + (lg.read_text() if lg.exists() else ""))
+        if kinds:
+            atomic_write_bytes(tmp_path / "metadata" / "devices.json",
+                               (json.dumps({"devices": kinds}, indent=1) + "\n").encode())
         if rejected_lines:
             atomic_write_bytes(tmp_path / "metadata" / "rejected.jsonl", ("\n".join(rejected_lines) + "\n").encode())
         atomic_write_bytes(tmp_path / "documentation" / "generation_log.txt", "".join(logs).encode())
@@ -185,6 +194,8 @@ def merge(out, parts, *, log=print) -> dict:
               + (f"; parts {missing} not merged" if missing else "")
               + (f"; parts {incomplete} unfinished" if incomplete else "")
               + ("; generate with the unsplit config flies what is missing" if missing or incomplete else ""))
+        if mixed:
+            w.log(f"merge: {mixed}")
         # As a resumed run would: every shard opens and holds what the index says.
         stats = DatasetWriter(tmp_path, w.schema, compression=w.compression).stats()
         if stats["episodes"] != len(seen):
@@ -195,6 +206,8 @@ def merge(out, parts, *, log=print) -> dict:
     except BaseException:
         shutil.rmtree(tmp_path, ignore_errors=True)
         raise
+    if mixed:
+        log(f"merge: {mixed}")
     log(f"merge: {stats['episodes']} episodes in {stats['shards']} shards from parts {sorted(idx)} of {n} -> {out}"
         + (f" (parts {missing} missing)" if missing else "")
         + (f" (parts {incomplete} unfinished: killed runs)" if incomplete else "")

@@ -20,6 +20,7 @@ Maps are planned ahead of the fleet in ``generate.plan_workers`` processes
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 from dataclasses import replace
@@ -27,7 +28,7 @@ from pathlib import Path
 
 from ..config import REMOVED_KEYS, Config, dump_yaml, to_dict
 from ..dataset.schema import Schema
-from ..dataset.writer import DatasetError, DatasetWriter, atomic_write_bytes
+from ..dataset.writer import DatasetError, DatasetWriter, atomic_write_bytes, atomic_write_json
 from .workplan import make_workplan
 
 _MAY_CHANGE = ("generate.max_episodes", "device", "generate.out", "generate.plan_workers", "generate.spill_gb")
@@ -131,6 +132,39 @@ class Progress:
             print()
 
 
+def read_devices(root) -> list:
+    """The device kinds (rapid_app.device.device_kind) that flew fleets into the dataset
+    at ``root``, in the order they first did: metadata/devices.json, [] when it has none
+    (a dataset from before it was kept)."""
+    path = Path(root) / "metadata" / "devices.json"
+    if not path.exists():
+        return []
+    try:
+        kinds = json.loads(path.read_text())["devices"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise DatasetError(f"{path} is unreadable ({e})") from None
+    if not (isinstance(kinds, list) and all(isinstance(k, str) for k in kinds)):
+        raise DatasetError(f"{path}: 'devices' is not a list of device names")
+    return kinds
+
+
+def _record_device(writer, device: str, say) -> None:
+    """Add this run's device kind to metadata/devices.json before it flies: episodes of one
+    config and seed are the same only on one kind of device, and a resume or a part may run
+    on another (a merge warns when its parts mix kinds)."""
+    from ..device import device_kind
+
+    kinds = read_devices(writer.root)
+    kind = device_kind(device)
+    if kind in kinds:
+        return
+    if kinds:
+        say(f"generate: warning: this dataset's episodes so far were flown on {', '.join(kinds)}; this run flies on "
+            f"{kind}: the same config gives the same episodes only on one kind of device (they differ in the last "
+            f"bits, and a trajectory can then branch)")
+    atomic_write_json(writer.meta_dir / "devices.json", {"devices": kinds + [kind]})
+
+
 def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
     """Run the work plan of ``cfg`` into ``out`` (default cfg.generate.out); returns the
     dataset statistics. Ctrl-C or a kill leaves a consistent, resumable directory."""
@@ -169,6 +203,8 @@ def generate(cfg: Config, *, device: str, out=None, log=print) -> dict:
     committed = len(writer.rows) + len(writer.pending)
     done0 = writer.done_ids | set(writer.rejected)
     todo = [k for k, grp in enumerate(groups) if not all(i in done0 for job in grp for i in job.episode_ids())]
+    if todo:
+        _record_device(writer, device, say)
     planner = MapPlanner(cfg, device, g.plan_workers)
     ahead = max(2 * planner.workers, 1)  # maps queued beyond the fleet in flight
     try:
