@@ -11,6 +11,8 @@ import pytest
 
 from rapid_app.dataset import open_dataset
 
+from dataset_fixtures import assert_actions_gated
+
 TINY = str(Path(__file__).parent / "data" / "tiny_generate.yaml")
 
 
@@ -98,6 +100,7 @@ def test_dataset_reads_back_with_h5py_and_pyarrow_alone(dataset):
             dr = g["action/delta_r"][:]
             assert all((dr[i, nv[i]:] == 0).all() for i in range(T))  # zero-padded beyond the horizon
             assert (dr >= 0).all() and (dr <= 8.0 * 0.1 + 1e-5).all()  # Table 6: [0, v_max dt]
+            assert_actions_gated(g["action/waypoints"][:], nv, g["action/valid"][:], g["qc_flags"][:])
 
 
 def test_generate_resumes_without_duplicates(dataset):

@@ -15,6 +15,8 @@ import pytest
 
 from rapid_app.dataset import open_dataset
 
+from dataset_fixtures import assert_actions_gated
+
 CFG = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
 
 
@@ -57,6 +59,10 @@ def runs(tmp_path_factory):
 def test_merged_parts_are_the_single_run(runs):
     base, single, p0, p1 = runs
     a, b0, b1 = _episodes(single), _episodes(p0), _episodes(p1)
+    for ep in a.values():  # office's tight rooms need the rescaled actions (the test of 9.1.1 end to end)
+        st = ep.steps
+        assert_actions_gated(st["action/waypoints"], st["action/num_valid"], st["action/valid"], st["qc_flags"])
+    assert sum(ep.meta["num_actions_rescaled"] for ep in a.values()) > 0
     assert len(b0) >= 1 and len(b1) >= 1 and not set(b0) & set(b1)
     assert {open_dataset(p0).rows[0]["scene_family"], open_dataset(p1).rows[0]["scene_family"]} == \
         {r["scene_family"] for r in open_dataset(single).rows}

@@ -199,3 +199,54 @@ def test_expert_actions_from_bsplines(device):
     assert out.v[-1, :out.n[-1]].max() <= 0.75 * 8.0 + 1e-5
     pos, _, _, _ = bs.evaluate_reference(ctrl[-1], np.array([0.0]), 0.1)
     np.testing.assert_allclose(p0[-1], pos[0, 0], atol=1e-5)
+
+
+def test_logged_actions_pass_the_gate_or_are_named(device):
+    # Eq. 36 bounds only the rise of the speed: a plan accelerating at 6 m/s^2 into a
+    # clearance band (the wall 1.2 m away: 0.75 v_max = 6 m/s) has its profile cut from
+    # 6 m/s^2 to 0 within a step (60 m/s^3 > 30). extract_gated logs the plan flown
+    # uniformly slower there, which passes; a plan that fails by itself stays failed.
+    from rapid_kernels.feasibility import VIOLATION_NAMES, EsdfGrids, Limits, check_waypoints_reference
+
+    nb, h, K = 4, 0.1, 40
+    esdf, org, grid = _open_esdf(nb, wall_y=3.0)
+    tau = (np.arange(K) - 1) * h
+    ctrl = np.zeros((nb, K, 3))
+    #            v0 m/s, a m/s^2, y m
+    for b, (v0, acc, y) in enumerate([(2.0, 6.0, 1.5), (2.0, 0.0, -3.0), (3.0, 1.0, -2.0), (3.0, 0.0, -2.0)]):
+        # a uniform cubic B-spline reproduces a quadratic with control points p(tau_k) - a h^2 / 6
+        ctrl[b, :, 0] = v0 * tau + 0.5 * acc * tau ** 2 - acc * h * h / 6
+        ctrl[b, :, 1], ctrl[b, :, 2] = y, 2.0
+    ctrl[3, 6:, 1] += 0.15 * (-1.0) ** np.arange(K - 6)  # a zigzag: the plan's own jerk is far over
+    lim = Limits()
+    ex = ExpertActions(nb, device=device)
+    t0, psi, n_ctrl = np.zeros(nb), np.zeros(nb), np.full(nb, K)
+    _, vel, _, _ = bs.evaluate_reference(ctrl[0], np.array([0.0, 0.5]), h)
+    np.testing.assert_allclose(vel[0, :, 0], [2.0, 5.0], atol=1e-9)
+    p0, wpts, v = ex.sample(ctrl, n_ctrl, t0)
+    plain = ex.extract(p0, wpts, v, psi, esdf, org, 0.2, grid.shape)
+    grids = EsdfGrids(esdf, org, 0.2)
+
+    def ref_code(ab):
+        pts = np.concatenate([p0[:, None], ab.waypoints], axis=1)
+        return check_waypoints_reference(pts, 0.1, ab.n + 1, limits=lim, esdf=grids, map_index=np.arange(nb))[0]
+
+    assert VIOLATION_NAMES[ref_code(plain)[0]] == "jerk"  # the profile as eq. 36 writes it
+    got, code, rescaled, scale = ex.extract_gated(ctrl, n_ctrl, t0, psi, esdf, org, 0.2, grid.shape, limits=lim)
+    np.testing.assert_array_equal(code, ref_code(got))  # the kernel's verdict is the reference's on what is logged
+    assert code[0] == 0 and rescaled[0]
+    # the rescaled action lies on the plan, sampled at t + alpha i dt, and keeps the band
+    alpha = scale[0]
+    times = alpha * 0.1 * np.arange(1, N + 1)
+    pos, _, _, _ = bs.evaluate_reference(ctrl[0], times, h)
+    np.testing.assert_allclose(got.waypoints[0, :got.n[0]], pos[0, :got.n[0]], atol=1e-5)
+    assert 0.5 < alpha < 1 and got.v[0, :got.n[0]].max() <= 0.75 * 8.0 + 1e-4
+    back = A.to_cartesian_reference(got.dr, got.dpsi, p0, got.psi, got.n, got.dz)
+    val = _valid(got.n)
+    np.testing.assert_allclose(np.where(val[..., None], back, 0), np.where(val[..., None], got.waypoints, 0), atol=1e-6)
+    # profiles that pass are logged as extract gives them
+    assert (code[1:3] == 0).all() and not rescaled[1:3].any() and (scale[1:3] == 1).all()
+    for f in ("dr", "dpsi", "waypoints", "waypoints_body", "v"):
+        np.testing.assert_array_equal(getattr(got, f)[1:3], getattr(plain, f)[1:3])
+    # an infeasible plan is not made feasible: its action is reported
+    assert rescaled[3] and VIOLATION_NAMES[code[3]] in ("acceleration", "jerk")

@@ -71,6 +71,8 @@ EPISODE_FIELDS = {
     "avg_speed": (float, "m/s"),
     "max_speed": (float, "m/s"),
     "num_replans": (int, "local replans triggered"),
+    "num_actions_rescaled": (int, "logged steps whose eq. 33-37 waypoints failed the feasibility gate and were "
+                                  "replaced by the plan flown uniformly slower (Algorithm 8)"),
     "num_steps": (int, "T, logged steps"),
     "difficulty_score": (float, "eq. 54 in [0, 1]"),
     "D_scene": (float, "eq. 55"),

@@ -42,7 +42,7 @@ def make_episode(schema: Schema, seed: int, *, family="forest", T=101, reason="G
         "global_plan": {"dt": 0.1, "ctrl": [[0.0, 0.0, 1.0]] * 4 + [[40.0, 0.0, 1.0]] * 4},
         "success": reason == "GOAL_REACHED", "terminal_reason": reason, "absorbing_reward": 0.0,
         "duration": float(steps["t"][-1]), "distance_traveled": float(speed.sum() * 0.05),
-        "avg_speed": float(speed.mean()), "max_speed": float(speed.max()), "num_replans": 3, "num_steps": T,
+        "avg_speed": float(speed.mean()), "max_speed": float(speed.max()), "num_replans": 3, "num_actions_rescaled": 0, "num_steps": T,
         **d, "has_moving_obstacles": moving > 0, "num_moving_obstacles": moving, "wind_speed": wind,
         "obstacle_cost_lambda": 1.0, "valid_step_ratio": float(1 - invalid_steps / T),
     }

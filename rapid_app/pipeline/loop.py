@@ -237,6 +237,7 @@ class _Track:
     active: bool = True
     terminal: str = "NONE"
     replans: int = 0
+    rescaled: int = 0  # logged actions whose eq. 33-37 profile failed the gate (ExpertActions.extract_gated)
     bad_tracking: int = 0
     estop: bool = False  # the last replan ended in an emergency stop
     frame_ok: list = field(default_factory=list)
@@ -605,15 +606,17 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                                 yaw_rate=ref_tab[5], offset=offsets)
         lap("replan")
         # 5. the action: the current plan's waypoints at 0.1 s from now, adaptive horizon
-        # (eq. 30), speed profile (eqs. 33-37), cylindrical (Algorithm 9), padded to N.
-        p0, wps, vel0 = actions.sample(plan_ctrl, np.full(n, plan_ctrl.shape[1]), t - plan_t0, lrp.dt)
+        # (eq. 30), speed profile (eqs. 33-37), cylindrical (Algorithm 9), padded to N, and
+        # gated as logged (Algorithm 8 line 1; ExpertActions.extract_gated).
         yaw_est = yaw_of(q_est)
         # d_clear (eq. 31) from the privileged map: the local maps are truncated at 2 m, below
         # eq. 30's thresholds (3 m, 6 m), so they would always give the short horizon.
         d_clear = clearance(p_est, v_est, length=cfg.action.cone_length,
                             half_angle_deg=cfg.action.cone_half_angle_deg, empty=8.0)
-        ab = actions.extract(p0, wps, vel0, yaw_est, local.esdf, local.origins, local.res, local.shape,
-                             d_clear=d_clear)
+        ab, act_code, rescaled, _ = actions.extract_gated(plan_ctrl, np.full(n, plan_ctrl.shape[1]), t - plan_t0, yaw_est,
+                                                       local.esdf, local.origins, local.res, local.shape,
+                                                       limits=lrp.limits, knot_dt=lrp.dt, d_clear=d_clear)
+        act_ok = plan_ok & (act_code == 0)
         lap("action")
         # 6. safety, tracking, QC.
         hit, _ = fleet.collisions()
@@ -633,6 +636,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         for i in np.flatnonzero(alive):
             tr = tracks[i]
             tr.frame_ok.append(bool(frame_ok[i]))
+            tr.rescaled += bool(rescaled[i])
             tracking_ok = e_p[i] < 0.5 and e_v[i] < 1.0
             tr.bad_tracking = 0 if tracking_ok else tr.bad_tracking + 1
             # One decision, in order of precedence: a collision or a reached goal is what
@@ -647,7 +651,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             elif t >= d.timeout_s:
                 tr.terminal = "TIMEOUT"
             temporal_ok = len(tr.frame_ok) >= schema.K and all(tr.frame_ok[-schema.K:])
-            qc = [temporal_ok, bool(plan_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
+            qc = [temporal_ok, bool(act_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
             rec = {
                 "t": t, "timestep": k, "depth_seq": seq[i], "odom/position": p_est[i], "odom/velocity_body": v_body[i],
                 "odom/quaternion": quat_wxyz(q_est[i]), "odom/angular_vel": omega[i],
@@ -655,7 +659,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                 "ground_truth/quaternion": quat_wxyz(q_true[i]), "delta_history": hist[i],
                 "goal_vector": goals[i] - p_est[i], "action/delta_r": ab.dr[i], "action/delta_psi": ab.dpsi[i],
                 "action/waypoints": ab.waypoints_body[i], "action/num_valid": ab.n[i],
-                "action/valid": bool(plan_ok[i]),
+                "action/valid": bool(act_ok[i]),
                 "planning/costs": plan_costs[i], "planning/clearance_min": plan_clear[i],
                 "planning/replan_triggered": bool(replanned[i]), "control/body_rates": rates[i],
                 "control/thrust": thrust[i], "control/tracking_error": [e_p[i], e_v[i], e_y[i]],
@@ -735,7 +739,7 @@ def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg:
         "homotopy_id": pe.homotopy_id, "success": tr.terminal == "GOAL_REACHED",
         "terminal_reason": tr.terminal, "absorbing_reward": 0.0, "duration": duration,
         "distance_traveled": dist, "avg_speed": avg, "max_speed": float(max(speeds.max(), avg)),
-        "num_replans": int(tr.replans), "num_steps": T, **diff, "has_moving_obstacles": nmov > 0,
+        "num_replans": int(tr.replans), "num_actions_rescaled": int(tr.rescaled), "num_steps": T, **diff, "has_moving_obstacles": nmov > 0,
         "num_moving_obstacles": nmov, "wind_speed": wind, "obstacle_cost_lambda": float(pe.lambda_obs),
         "valid_step_ratio": float(qc.all(axis=1).mean()),
     }

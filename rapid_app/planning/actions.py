@@ -33,6 +33,10 @@ from ..config import ActionConfig, DataConfig, PlannerConfig
 N_MAX = ak.N_MAX
 
 
+def _np(a) -> np.ndarray:
+    return np.asarray(a, np.float64).copy() if isinstance(a, np.ndarray) else ak.copy_out(a)
+
+
 def sample_perturbation(rng: np.random.Generator, batch: int, max_rad: float | None = None) -> np.ndarray:
     """(batch, 2) (roll, yaw) rad ~ U(-max_rad, max_rad) (7.2.1; default DataConfig.perturbation_rad),
     drawn once per episode from its generator."""
@@ -79,22 +83,27 @@ class ExpertActions:
         self.device = device
         self.k = ak.ActionKernels(self.B, device=device)
 
-    def sample(self, ctrl, n_ctrl, t, knot_dt: float | None = None):
+    def sample(self, ctrl, n_ctrl, t, knot_dt: float | None = None, scale=None):
         """(p0 (B, 3), waypoints (B, 20, 3), velocity at t (B, 3)) of B-splines ctrl (B, n_max, 3)
-        with n_ctrl (B,) control points, at times t (B,) s (clamped to each spline's end)."""
+        with n_ctrl (B,) control points, at times t (B,) s (clamped to each spline's end).
+        ``scale`` (B,) in (0, 1]: waypoint i at t + scale * i * 0.1 s instead, the spline
+        flown slower by that factor (velocities x scale, accelerations x scale^2, jerks x
+        scale^3); velocity at t unscaled."""
         dt_k = self.p.knot_dt if knot_dt is None else knot_dt
-        times = np.asarray(t, np.float64).reshape(-1, 1) + self.a.dt * np.arange(N_MAX + 1)[None]
+        step = self.a.dt * (np.ones(self.B) if scale is None else np.asarray(scale, np.float64).reshape(self.B))
+        times = np.asarray(t, np.float64).reshape(-1, 1) + step[:, None] * np.arange(N_MAX + 1)[None]
         pos, vel, _, _ = bs.evaluate(ctrl, times, dt_k, n_ctrl, device=self.device)
         return pos[:, 0].astype(np.float64), pos[:, 1:].astype(np.float64), vel[:, 0].astype(np.float64)
 
     def extract(self, p0, waypoints, vel, psi, esdf, origins, res: float, shape, *, q_wxyz=None,
-                delta=None, d_clear=None) -> ActionBatch:
+                delta=None, d_clear=None, profile: bool = True) -> ActionBatch:
         """Steps 2-6 of the module docstring. p0 (B, 3), waypoints (B, 20, 3) at 0.1 s, vel (B, 3),
         psi (B,) rad; esdf (B, nx, ny, nz) local maps (m, float32; numpy, or a Warp array of
         B * nx * ny * nz values on the device, read in place) with origins (B, 3) m;
         q_wxyz (B, 4) and delta (B, 2) for the perturbation (both or neither); d_clear (B,) m
         replaces the cone clearance read from ``esdf`` (eq. 31's thresholds of 3 and 6 m
-        need a map truncated beyond 6 m; the local maps stop at 2 m)."""
+        need a map truncated beyond 6 m; the local maps stop at 2 m). ``profile`` False:
+        the waypoints as given (no eq. 33-37 profile; ``v`` their segment speeds)."""
         from rapid_kernels.query import EsdfQuery
 
         a, P = self.a, self.p
@@ -112,10 +121,16 @@ class ExpertActions:
         else:  # given by the caller, e.g. read from a map with a longer truncation than the local one
             d_clear = np.asarray(d_clear, np.float64).reshape(self.B)
         n = self.k.horizon(d_clear, speed, clear=a.horizon_clearance, fast=a.horizon_speed)
-        v, wpts, _, _ = self.k.speed_profile(flat, origins, res, shape, waypoints, p0, n, speed, v_max=P.v_max,
-                                             a_max=P.a_max, dt=a.dt, cap_to_path=a.speed_cap_to_path,
-                                             straight=a.straight_heading, clear_d=a.clear_speed_distance,
-                                             clear_f=a.clear_speed_factor)
+        if profile:
+            v, wpts, _, _ = self.k.speed_profile(flat, origins, res, shape, waypoints, p0, n, speed, v_max=P.v_max,
+                                                 a_max=P.a_max, dt=a.dt, cap_to_path=a.speed_cap_to_path,
+                                                 straight=a.straight_heading, clear_d=a.clear_speed_distance,
+                                                 clear_f=a.clear_speed_factor)
+        else:
+            n_np = ak.copy_out(n)
+            wpts = np.where((np.arange(N_MAX)[None] < n_np[:, None])[..., None], np.asarray(waypoints, np.float64), 0.0)
+            prev = np.concatenate([np.asarray(p0, np.float64)[:, None], wpts[:, :-1]], axis=1)
+            v = np.where(np.arange(N_MAX)[None] < n_np[:, None], np.linalg.norm(wpts - prev, axis=2) / a.dt, 0.0)
         dr, dpsi, dz = self.k.to_cylindrical(wpts, p0, psi, n)
         psi_out = np.asarray(psi, np.float64).copy()
         q_out = None
@@ -126,6 +141,63 @@ class ExpertActions:
             qk, pk, dk = self.k.perturb(q_wxyz, psi, dpsi, delta)
             q_out, psi_out, dpsi_np = ak.copy_out(qk), ak.copy_out(pk), ak.copy_out(dk)
         n_np = ak.copy_out(n)
-        w_np = ak.copy_out(wpts)
+        w_np = _np(wpts)
         return ActionBatch(n_np, ak.copy_out(dr), dpsi_np, ak.copy_out(dz), w_np,
-                           heading_frame(w_np, p0, psi_out, n_np), ak.copy_out(v), d_clear, psi_out, q_out)
+                           heading_frame(w_np, p0, psi_out, n_np), _np(v), d_clear, psi_out, q_out)
+
+    def extract_gated(self, ctrl, n_ctrl, t, psi, esdf, origins, res: float, shape, *, limits, knot_dt=None,
+                      q_wxyz=None, delta=None, d_clear=None):
+        """The action of B-splines ctrl (B, n_max, 3) (n_ctrl (B,) control points) at times t
+        (B,) s, passed through the feasibility gate before it is logged (Algorithm 8 line 1,
+        spec 9.1.1: the logged waypoints p_0..p_N, not only the plan they come from, keep
+        v, a, j, thrust and body rate within ``limits`` (rapid_kernels.feasibility.Limits)
+        and d_min from the local map). Returns (ActionBatch, code (B,) the final gate
+        result (0 ok; VIOLATION_NAMES), rescaled (B,) bool, scale (B,): alpha below where
+        rescaled, 1 elsewhere).
+
+        First the eq. 33-37 profile (``extract``). Eq. 36 bounds only the rise of the
+        speed: a clearance or curvature limit met at speed cuts it within one 0.1 s step
+        (~30 % of an office episode's actions passed the 30 m/s^3 jerk limit that way).
+        Where the profiled waypoints fail, Algorithm 8's "reduce the target speed" is
+        taken on the plan itself: the spline flown uniformly slower by the factor the
+        profile wanted at its slowest, alpha = min_i v_i / |plan speed there| (<= 1),
+        which keeps every eq. 33-35 limit and scales v, a and j by alpha, alpha^2,
+        alpha^3: a plan that passed the gate passes again, sampled on itself."""
+        from rapid_kernels.feasibility import EsdfGrids, FeasibilityGate
+
+        if getattr(self, "_gate_limits", None) != limits:
+            self._gate = FeasibilityGate(limits, device=self.device)
+            self._gate_limits = limits
+        import warp as wp
+
+        full = (self.B,) + tuple(int(x) for x in shape)
+        vals = esdf.reshape(full) if isinstance(esdf, wp.array) else np.asarray(esdf, np.float32).reshape(full)
+        grids = EsdfGrids(vals, np.asarray(origins, np.float32).reshape(self.B, 3), float(res))
+        mine = np.arange(self.B, dtype=np.int32)  # drone b's own local map
+        dt = self.a.dt
+
+        def gate(ab, p0):
+            pts = np.concatenate([np.asarray(p0, np.float64)[:, None], ab.waypoints], axis=1)
+            return self._gate.check_waypoints(pts, dt, ab.n + 1, esdf=grids, map_index=mine).code
+
+        p0, wps, vel0 = self.sample(ctrl, n_ctrl, t, knot_dt)
+        kw = dict(q_wxyz=q_wxyz, delta=delta, d_clear=d_clear)
+        ab = self.extract(p0, wps, vel0, psi, esdf, origins, res, shape, **kw)
+        code = gate(ab, p0)
+        bad = code != 0
+        if not bad.any():
+            return ab, code, bad, np.ones(self.B)
+        # the plan's own speed over the profile's segments (waypoint i lies on segment seg_i)
+        prev = np.concatenate([p0[:, None], wps[:, :-1]], axis=1)
+        v_plan = np.linalg.norm(wps - prev, axis=2) / dt
+        seg = ak.copy_out(self.k.seg).astype(np.int64)
+        vp = np.take_along_axis(v_plan, np.clip(seg, 0, N_MAX - 1), axis=1)
+        live = (np.arange(N_MAX)[None] < ab.n[:, None]) & (vp > 1e-6)
+        alpha = np.clip(np.where(live, ab.v / np.where(live, vp, 1.0), 1.0).min(axis=1), 1e-3, 1.0)
+        p0s, wps_s, _ = self.sample(ctrl, n_ctrl, t, knot_dt, scale=alpha)
+        ab2 = self.extract(p0s, wps_s, vel0, psi, esdf, origins, res, shape, profile=False, **kw)
+        code2 = gate(ab2, p0s)
+        for f in ("dr", "dpsi", "dz", "waypoints", "waypoints_body", "v"):
+            getattr(ab, f)[bad] = getattr(ab2, f)[bad]
+        code = np.where(bad, code2, code)
+        return ab, code, bad, np.where(bad, alpha, 1.0)
