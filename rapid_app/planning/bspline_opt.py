@@ -287,10 +287,6 @@ def _within(stats, code: int, lim: Limits, share: float) -> bool:
     return True
 
 
-# The gate's quantities that sampling can miss the peak of (jerk is constant on a span;
-# clearance has its own substeps).
-_NEAR = (VELOCITY, ACCELERATION, THRUST_HIGH, THRUST_LOW, BODY_RATE)
-
 
 def retime(Q: np.ndarray, dt: float, stretch: float) -> np.ndarray:
     """Control points (K' + 3, 3) on the same knot span dt of the spline Q (n, 3) run
@@ -337,14 +333,17 @@ def refine(kino: KinoResult, esdf: EsdfMap, cfg: PlannerConfig | None = None, *,
     fine = None      # the gate at 5x the sampling, built when first needed
 
     def check(C):
-        """(code, gate result) of control points C; a pass with a quantity within 5 % of its
-        limit is checked again at 5x the sampling, and that check decides: at the limit the
-        gate's samples can straddle a peak above it (a forest and a jungle plan of the
-        bench passed at 10 a span with body rates 4.014 and 4.033 rad/s at 50)."""
+        """(code, gate result) of control points C; a pass is checked again at 5x the
+        sampling, and that check decides: the gate's samples can straddle a peak above a
+        limit (a forest and a jungle plan of the bench passed at 10 a span with body rates
+        4.014 and 4.033 rad/s at 50), and the body rate's heading term switches on as the
+        horizontal speed passes heading_speed_min, a peak a few ms wide that samples 10 ms
+        apart can miss with every sample well below the limit (a ruins plan: 4.22 rad/s
+        over 3 ms, 2.4 and 2.6 at the samples either side)."""
         nonlocal fine
         res = gate.check_bspline(C[None], dt, esdf=grids)
         c = int(res.code[0])
-        if c == OK and not all(_within(res.stats[0], q, gate.limits, 0.95) for q in _NEAR):
+        if c == OK:
             fine = fine or FeasibilityGate(gate.limits, device=gate.device, samples_per_span=5 * gate.samples_per_span,
                                            clearance_substeps=gate.clearance_substeps)
             res = fine.check_bspline(C[None], dt, esdf=grids)
