@@ -153,6 +153,11 @@ def test_classes_refine_into_gated_trajectories_in_their_class():
         pos = b.evaluate(np.linspace(0.0, b.duration, 400))[0]
         assert m.distance(pos).min() >= CFG.d_min - 1e-6
         np.testing.assert_allclose(pos[-1], goal, atol=1e-6)
+    assert {p.bspline.lambda_obs for p in plans} == {1.0}
+    # 7.2.2: lambda_obs per episode, i.e. per class, when given as a function of the class index
+    lams = (0.5, 2.0, 1.3)
+    r2, per = plan_classes(m, start, goal, CFG, rng=np.random.default_rng(0), max_classes=3, lambda_obs=lams.__getitem__)
+    assert [p.bspline.lambda_obs for p in per] == list(lams[:len(per)])
 
 
 def test_duplicate_trajectories_are_marked_and_the_rest_are_distinct():

@@ -147,7 +147,10 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
     starts = []
     for pair in range(job.num_pairs):
         ids = [episode_uuid(job.family, job.scene_seed, pair, h) for h in range(1, job.classes_per_pair + 1)]
-        lam = sample_lambda_obs(_pair_rng(job, pair, 2), cfg.planner)
+        # 7.2.2: lambda_obs per episode, i.e. per class (class k's from its own stream, the
+        # same on every try of the pair)
+        def lam_of(k, pair=pair):
+            return sample_lambda_obs(_pair_rng(job, pair, 2 + 1000 * k), cfg.planner)
         # Algorithm 4 line 10: a pair with no feasible class is drawn again (at most
         # PAIR_TRIES times, each try from its own stream so the outcome is deterministic).
         for attempt in range(PAIR_TRIES):
@@ -157,12 +160,12 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
             # the slots are filled with distinct feasible ones: classes whose trajectories
             # turn out homotopic to another's (topo.mark_duplicates) leave room for the next.
             _, classes = plan_classes(emap, start, goal, cfg.planner, rng=_pair_rng(job, pair, 3 + 100 * attempt),
-                                      lambda_obs=lam, family=job.family, distinct=job.classes_per_pair,
+                                      lambda_obs=lam_of, family=job.family, distinct=job.classes_per_pair,
                                       device="cpu")
             if not classes:
                 # No roadmap class (rooms and mazes: the detour leaves the sampling box):
                 # kinodynamic A* alone, guided by its geodesic heuristic, is class 1.
-                classes = _unguided_class(emap, start, goal, cfg, lam, "cpu")
+                classes = _unguided_class(emap, start, goal, cfg, lam_of(0), "cpu")
             if any(c.ok for c in classes):
                 break
         starts.append((start, goal))
@@ -180,7 +183,8 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
             else:
                 seed = int(np.random.SeedSequence([job.scene_seed, job.index, pair, h]).generate_state(1)[0])
                 plan.episodes.append(PlannedEpisode(ep_id, pair, h, np.asarray(start, float), np.asarray(goal, float),
-                                                    np.asarray(c.bspline.ctrl, float), float(c.bspline.dt), lam, seed))
+                                                    np.asarray(c.bspline.ctrl, float), float(c.bspline.dt),
+                                                    float(c.bspline.lambda_obs), seed))
         log(f"map {job.index} ({job.family}/{job.scene_seed}) pair {pair}: {len(classes)} classes planned, "
             f"{sum(c.ok for c in classes)} feasible, {len(fly_ok)} distinct")
     # Moving obstacles (7.3): for dynamic_share of the maps, along the first pair's route.

@@ -666,7 +666,7 @@ def _sample_traj(b) -> np.ndarray:
 
 
 def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *, rng: np.random.Generator,
-                 lambda_obs: float = 1.0, v0=(0.0, 0.0, 0.0), family: str | None = None,
+                 lambda_obs=1.0, v0=(0.0, 0.0, 0.0), family: str | None = None,
                  max_classes: int | None = None, distinct: int | None = None, device: str = "cpu", gate=None):
     """(TopoResult, [ClassPlan per class]): topological classes, each searched by
     kinodynamic A* with the class path as guide and refined into a gated B-spline, and
@@ -674,7 +674,10 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
 
     ``distinct``: stop once that many feasible classes are not duplicates (the classes
     after it are not planned and not in the list): generate asks for the topological
-    planner's K classes of the family and flies the first ``distinct`` distinct ones."""
+    planner's K classes of the family and flies the first ``distinct`` distinct ones.
+    ``lambda_obs``: the B-spline's obstacle weight, one value, or a function of the class
+    index (0-based, in the order classes are planned) giving each its own: 7.2.2 draws it
+    per episode, and each class is an episode."""
     cfg = cfg or PlannerConfig()
     topo = TopoPlanner(esdf, TopoParams.from_config(cfg, family=family, max_classes=max_classes))
     res = topo.search(start, goal, rng=rng)
@@ -693,7 +696,8 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
     for planner in (astar, narrow, fine):
         planner.reuse_failures = True
     plans = []
-    for c in res.classes:
+    for ci, c in enumerate(res.classes):
+        lam = float(lambda_obs(ci)) if callable(lambda_obs) else float(lambda_obs)
         plan = None
         # A trajectory that left its class (the tube is 2 m wide, classes can be closer)
         # is searched once more in a tube half as wide.
@@ -704,7 +708,7 @@ def plan_classes(esdf: EsdfMap, start, goal, cfg: PlannerConfig | None = None, *
             if not kino.ok:
                 plan = plan or ClassPlan(c.homotopy_id, c.path, kino, None, False, f"kinodynamic search: {kino.reason}")
                 continue
-            b = refine(kino, esdf, cfg, lambda_obs=lambda_obs, device=device, gate=gate)
+            b = refine(kino, esdf, cfg, lambda_obs=lam, device=device, gate=gate)
             pos = _sample_traj(b)
             cand = ClassPlan(c.homotopy_id, c.path, kino, b, b.ok, b.reason if not b.ok else "feasible",
                              topo.equivalent(pos, c.path), traj=pos)
