@@ -90,7 +90,7 @@ def _local_case(size: str, device: str) -> Case:
 register(Benchmark(
     name="local-replan",
     description="batched local replan (L-BFGS on local ESDFs + gate + Algorithm 8 retries + E-stop), whole fleet",
-    sizes=["16", "1024", "4096"],
+    sizes=["1", "16", "64", "1024", "4096"],  # issue 5: N = 1, 64, 1024
     quick_sizes=["16"],
     heavy=["1024", "4096"],
     peer_name=None,
