@@ -135,7 +135,7 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
     from ..planning.esdf_map import EsdfMap
     from ..planning.topo import plan_classes
     from ..scenes import generate_scene
-    from ..scenes.dynamic import empty, sample_dynamic_obstacles
+    from ..scenes.dynamic import empty
     from ..scenes.startgoal import sample_start_goal
 
     scene = generate_scene(job.family, job.scene_seed, cfg.scenes)
@@ -187,11 +187,8 @@ def plan_map(job: MapJob, cfg: Config, *, device: str | None = "cpu", log=print)
                                                     float(c.bspline.lambda_obs), seed))
         log(f"map {job.index} ({job.family}/{job.scene_seed}) pair {pair}: {len(classes)} classes planned, "
             f"{sum(c.ok for c in classes)} feasible, {len(fly_ok)} distinct")
-    # Moving obstacles (7.3): for dynamic_share of the maps, along the first pair's route.
     if starts:
-        L = float(scene.bounds()[1][0] - scene.bounds()[0][0])
-        plan.dynamic = sample_dynamic_obstacles(cfg.scenes, _pair_rng(job, 0, 4), starts[0][0], starts[0][1], L=L,
-                                                speed=cfg.data.avg_velocity)
+        plan.dynamic = pair_obstacles(job, cfg, starts, float(scene.bounds()[1][0] - scene.bounds()[0][0]))
     if device is None:
         plan.gmap = None  # a planning worker's result: the flight builds its own (attach_map)
     else:
@@ -218,6 +215,33 @@ def attach_map(plan: MapPlan, cfg: Config, device: str) -> MapPlan:
     if plan.gmap is None:
         plan.gmap = privileged_map(plan.scene, cfg, device)
     return plan
+
+
+def pair_obstacles(job: MapJob, cfg: Config, starts, L: float):
+    """The map's moving obstacles (7.3: "~10 % of episodes include 1-3 moving
+    obstacles"). A map's drones share one world, so the draw is per map: with probability
+    scenes.dynamic_share, U{dynamic_count} obstacles along the first pair's route and one
+    along each other pair's, each pair's from its own stream. Along the first pair's route
+    alone (before 2026-12-21) the other pairs' episodes met them only where routes
+    crossed: on 40 maps each of forest, urban and office (8 pairs, straight flights at
+    7 m/s, within 5 m as eq. 57 counts) 5 % of the episodes against the 10 % asked; with
+    one along every route 98 % of a dynamic map's episodes meet one (70 % meet 1-3, the
+    rest up to 8 where routes cross; D_dynamic is 1 from 2 on). starts: [(start, goal)]
+    m; L: the map side m."""
+    import dataclasses
+
+    from ..scenes.dynamic import concatenate, empty, sample_dynamic_obstacles
+
+    if not starts:
+        return empty()
+    first = sample_dynamic_obstacles(cfg.scenes, _pair_rng(job, 0, 4), starts[0][0], starts[0][1], L=L,
+                                     speed=cfg.data.avg_velocity)
+    if not first.count:
+        return first
+    one = dataclasses.replace(cfg.scenes, dynamic_count=[1, 1])
+    return concatenate([first] + [sample_dynamic_obstacles(one, _pair_rng(job, pair, 4), s, g, L=L,
+                                                           speed=cfg.data.avg_velocity, force=True)
+                                  for pair, (s, g) in enumerate(starts) if pair > 0])
 
 
 def _unguided_class(emap, start, goal, cfg: Config, lam: float, device: str) -> list:

@@ -55,6 +55,14 @@ class DynamicObstacles:
         return {k: getattr(self, k).tolist() for k in self.__dataclass_fields__}
 
 
+def concatenate(parts) -> DynamicObstacles:
+    """One DynamicObstacles holding every obstacle of ``parts``, in order."""
+    parts = list(parts)
+    if not parts:
+        return empty()
+    return DynamicObstacles(*(np.concatenate([getattr(p, f) for p in parts]) for f in DynamicObstacles.__dataclass_fields__))
+
+
 def empty() -> DynamicObstacles:
     z = np.zeros((0,))
     z3 = np.zeros((0, 3))
