@@ -302,7 +302,7 @@ class GenerateConfig:
     out: str = _f("rapid_v2_dataset", doc="dataset directory (created; an existing one is resumed)")
     compression: str = _f("lz4", choices=["lz4", "gzip", "none"], doc="HDF5 filter; gzip needs no plugin to read")
     episodes_per_shard: int = _f(150, range=(1, 100000), doc="spec 8.2.1: ~100-200")
-    max_shard_gb: float = _f(2.0, range=(0.001, 2.0), doc="spec 8.2.1: at most 2 GB")
+    max_shard_gb: float = _f(2.0, range=(0.0011, 2.0), doc="spec 8.2.1: at most 2 GB (at least 1 MiB)")
     families: list = _f([], choices=list(FAMILIES), doc="restrict the run to these families (empty: all ten, "
                                                             "Table 10 shares)")
     max_episodes: int = _f(0, range=(0, 10**9), doc="stop after this many committed episodes (0: the whole plan)")

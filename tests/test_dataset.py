@@ -78,6 +78,38 @@ def test_write_and_read_back(tmp_path, compression):
             assert ds0.compression == "gzip"
     schema = (root / "documentation" / "schema.yaml").read_text()
     assert "depth_seq" in schema and "terminal_types" in schema
+    # spec 8.4.1: the writer sets the absorbing reward from the terminal type
+    want = {"GOAL_REACHED": 0.0, "COLLISION": -2.0, "TIMEOUT": -0.5}
+    for ep in eps:
+        got = ds.load(ep.meta["episode_id"]).meta
+        assert got["absorbing_reward"] == want[got["terminal_reason"]]
+
+
+def test_shards_stop_at_max_shard_bytes(tmp_path):
+    # 8.2.1's size cap (2 GB by default), here at its 1 MiB floor: incompressible depth of
+    # ~0.35 MB an episode, so a shard takes two and the five episodes of one family and
+    # bucket make three shards, none over the cap by more than HDF5's own overhead
+    rng = np.random.default_rng(0)
+    cap = 1 << 20
+    w = DatasetWriter(tmp_path / "ds", SMALL, max_shard_bytes=cap, episodes_per_shard=100)
+    for s in range(5):
+        ep = make_episode(SMALL, s, family="office", T=120)
+        ep.steps["depth_seq"] = rng.uniform(0.3, 10.0, ep.steps["depth_seq"].shape).astype(np.float32)
+        assert w.add(ep) == (True, "valid")
+    w.close()
+    shards = sorted((tmp_path / "ds" / "shards").rglob("*.h5"))
+    counts = [len(h5py.File(p, "r")["episodes"]) for p in shards]
+    assert len(shards) == 3 and sorted(counts) == [1, 2, 2], counts
+    assert all(p.stat().st_size <= 1.1 * cap for p in shards)
+    assert len(open_dataset(tmp_path / "ds")) == 5
+
+
+def test_emergency_stop_is_absorbed_as_a_collision(tmp_path):
+    w = DatasetWriter(tmp_path / "ds", SMALL)
+    ep = make_episode(SMALL, 9, reason="EMERGENCY_STOP")
+    assert w.add(ep) == (True, "valid")
+    w.close()
+    assert open_dataset(tmp_path / "ds").load(ep.meta["episode_id"]).meta["absorbing_reward"] == -2.0
 
 
 def test_scene_registry_is_written_when_a_scene_is_added(tmp_path):

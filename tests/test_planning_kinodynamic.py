@@ -103,6 +103,8 @@ def test_failures_are_clear_results():
     s = KinodynamicAstar(shell, P)
     r = s.search([5, 5, 5], [20, 20, 5])
     assert r.status == KinoStatus.UNREACHABLE and not r.ok and "not connected" in r.reason
+    r = s.search([20, 20, 5], [5, 5, 5])  # the start enclosed
+    assert r.status == KinoStatus.UNREACHABLE and not r.ok and "not connected" in r.reason
     assert s.search([20, 17.6, 5], [5, 5, 5]).status == KinoStatus.START_IN_COLLISION
     assert s.search([5, 5, 5], [20, 17.6, 5]).status == KinoStatus.GOAL_IN_COLLISION
     assert s.search([5, 5, 5], [50, 5, 5]).status == KinoStatus.GOAL_OUTSIDE_MAP

@@ -160,6 +160,20 @@ def test_classes_refine_into_gated_trajectories_in_their_class():
     assert [p.bspline.lambda_obs for p in per] == list(lams[:len(per)])
 
 
+@pytest.mark.parametrize("limit", [dict(f_max=8.0), dict(v_max=0.1), dict(a_max=0.1), dict(omega_max=0.1),
+                                   dict(j_max=0.1)])
+def test_limits_no_motion_can_meet_give_failed_plans_not_exceptions(limit):
+    """Limits that make every motion infeasible (thrust below the weight, crawling speed,
+    no acceleration, no turning): each class comes back not ok, with a reason."""
+    import dataclasses
+
+    m, start, goal = pillar_map()
+    r, plans = plan_classes(m, start, goal, dataclasses.replace(CFG, **limit), rng=np.random.default_rng(0),
+                            max_classes=2)
+    assert plans and not any(p.ok for p in plans)
+    assert all(p.reason and p.reason != "feasible" for p in plans)
+
+
 def test_duplicate_trajectories_are_marked_and_the_rest_are_distinct():
     """A warehouse query of the global-plan bench (scene 2, query 1, 4 classes) whose class
     paths are pairwise VD-inequivalent but whose trajectories 2 and 3 are VD-equivalent to
