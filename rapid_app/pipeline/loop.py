@@ -224,10 +224,10 @@ def pair_obstacles(job: MapJob, cfg: Config, starts, L: float):
     along each other pair's, each pair's from its own stream. Along the first pair's route
     alone (before 2026-12-21) the other pairs' episodes met them only where routes
     crossed: on 40 maps each of forest, urban and office (8 pairs, straight flights at
-    7 m/s, within 5 m as eq. 57 counts) 5 % of the episodes against the 10 % asked; with
-    one along every route 98 % of a dynamic map's episodes meet one (70 % meet 1-3, the
-    rest up to 8 where routes cross; D_dynamic is 1 from 2 on). starts: [(start, goal)]
-    m; L: the map side m."""
+    7 m/s, within 5 m as eq. 57 counts) 4.7-5.9 % of the episodes met one against the
+    10 % asked; now 12.2-12.5 % (5 of the 40 maps dynamic by chance), every episode of a
+    dynamic map meets one, 60-70 % of them 1-3 and the rest up to 7 where routes cross
+    (D_dynamic is 1 from 2 on). starts: [(start, goal)] m; L: the map side m."""
     import dataclasses
 
     from ..scenes.dynamic import concatenate, empty, sample_dynamic_obstacles
