@@ -334,7 +334,7 @@ class Viewer:
         m = self.episode.meta
         keys = ["episode_id", "scene_family", "scene_seed", "pair_id", "homotopy_id", "success", "terminal_reason",
                 "duration", "distance_traveled", "avg_speed", "max_speed", "num_steps", "num_replans",
-                "difficulty_score", "D_scene", "D_speed", "D_dynamic", "D_wind", "wind_speed",
+                "num_actions_rescaled", "difficulty_score", "D_scene", "D_speed", "D_dynamic", "D_wind", "wind_speed",
                 "num_moving_obstacles", "valid_step_ratio"]
 
         def fmt(v):
