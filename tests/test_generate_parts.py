@@ -18,6 +18,7 @@ from rapid_app.dataset import open_dataset
 from dataset_fixtures import assert_actions_gated
 
 CFG = str(Path(__file__).parent / "data" / "tiny_generate_2maps.yaml")
+GPU = "cuda sm_90 (NVIDIA H100 80GB HBM3)"  # a device kind as rapid_app.device.device_kind names one
 
 
 def _cli(*args):
@@ -99,13 +100,17 @@ def test_a_merged_subset_resumes_to_the_single_run(runs, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "parts [1] missing" in r.stdout
     assert sorted(_episodes(out)) == sorted(_episodes(p0))
-    _generate(out)  # the unsplit config flies the missing part's fleet, as the single run did
+    # as if part 0 had flown on a GPU: the resume on the CPU says so and records both kinds
+    (out / "metadata" / "devices.json").write_text(json.dumps({"devices": [GPU]}))
+    g = _generate(out)  # the unsplit config flies the missing part's fleet, as the single run did
     _same(_episodes(out), _episodes(single))
+    assert f"flown on {GPU}; this run flies on cpu" in g.stdout
+    assert json.loads((out / "metadata" / "devices.json").read_text())["devices"] == [GPU, f"cpu {platform.machine()}"]
 
 
 def test_device_kinds_are_recorded_and_mixing_them_is_named(runs, tmp_path):
     base, single, p0, p1 = runs
-    gpu = "cuda sm_90 (NVIDIA H100 80GB HBM3)"
+    gpu = GPU
     p1g = tmp_path / "p1_gpu"  # as if flown on a GPU
     shutil.copytree(p1, p1g)
     (p1g / "metadata" / "devices.json").write_text(json.dumps({"devices": [gpu]}))
@@ -117,15 +122,8 @@ def test_device_kinds_are_recorded_and_mixing_them_is_named(runs, tmp_path):
     assert json.loads((out / "metadata" / "devices.json").read_text()) == {"devices": [f"cpu {platform.machine()}", gpu]}
     info = _cli("info", str(out))
     assert info.returncode == 0 and f"flown on: cpu {platform.machine()}; {gpu} (mixed kinds" in info.stdout
-    # a resume on another kind of device says so and adds it
-    half = tmp_path / "half"
-    assert _cli("merge", str(half), str(p0)).returncode == 0
-    (half / "metadata" / "devices.json").write_text(json.dumps({"devices": [gpu]}))
-    g = _generate(half)
-    assert f"flown on {gpu}; this run flies on cpu" in g.stdout
-    assert json.loads((half / "metadata" / "devices.json").read_text())["devices"] == [gpu, f"cpu {platform.machine()}"]
-    (half / "metadata" / "devices.json").write_text("{")
-    r = _cli("merge", str(tmp_path / "m"), str(half))
+    (p1g / "metadata" / "devices.json").write_text("{")
+    r = _cli("merge", str(tmp_path / "m"), str(p0), str(p1g))
     assert r.returncode == 2 and "devices.json is unreadable" in r.stderr
 
 

@@ -1,7 +1,8 @@
 """The whole global planner (plan_classes: topological classes, guided kinodynamic A*,
-gated B-spline) on every scene family, two scenes each (issue 5: "many random scenes of
-every family"). Every plan reported feasible passes the numpy reference gate at 5x the
-kernel's sampling, keeps d_min on the planning map along the curve and, against the
+gated B-spline) on every scene family, two scenes each, jungle and ruins one (issue 5:
+"many random scenes of every family"). Every plan reported feasible passes the numpy
+reference gate at 5x the kernel's sampling (ruins scene 2 found a body-rate peak the
+kernel's samples missed), keeps d_min on the planning map along the curve and, against the
 scene's own shapes, d_min less what the voxel map cannot see (covered_case: occupancy
 covers every voxel a shape touches, so the true distance is at least the map's less half
 a voxel diagonal). Its own file so that pytest-xdist runs it beside the rest."""
@@ -20,10 +21,14 @@ from planning_cases import covered_case
 CFG = PlannerConfig()
 
 
+# jungle and ruins take 24 and 10 s a scene to generate: one scene each
+SEEDS = {"jungle": (2,), "ruins": (2,)}
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 def test_feasible_plans_of_every_family_keep_the_limits_and_the_clearance(family):
     feasible = 0
-    for seed in (1, 2):
+    for seed in SEEDS.get(family, (1, 2)):
         sc, m, start, goal = covered_case(family, seed, 0)
         if not (m.is_safe(start[None], CFG.d_min)[0] and m.is_safe(goal[None], CFG.d_min)[0]):
             continue  # a start or goal within d_min of a sub-voxel shape of the covering map
@@ -43,4 +48,4 @@ def test_feasible_plans_of_every_family_keep_the_limits_and_the_clearance(family
             assert m.distance(pos).min() >= CFG.d_min - 1e-6
             d_true = sc.primitives().distance(pos[::4], cutoff=3.0)
             assert d_true.min() >= CFG.d_min - math.sqrt(3) * m.res / 2 - 1e-3, (family, seed, d_true.min())
-    assert feasible >= 1, f"{family}: no feasible plan in two scenes"
+    assert feasible >= 1, f"{family}: no feasible plan"
