@@ -157,7 +157,8 @@ class ExpertActions:
 
         First the eq. 33-37 profile (``extract``). Eq. 36 bounds only the rise of the
         speed: a clearance or curvature limit met at speed cuts it within one 0.1 s step
-        (~30 % of an office episode's actions passed the 30 m/s^3 jerk limit that way).
+        (617 of the 2588 actions of a default generate broke the limits that way, 599 of
+        them the 30 m/s^3 jerk limit).
         Where the profiled waypoints fail, Algorithm 8's "reduce the target speed" is
         taken on the plan itself: the spline flown uniformly slower by the factor the
         profile wanted at its slowest, alpha = min_i v_i / |plan speed there| (<= 1),
