@@ -641,9 +641,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         # eq. 30's thresholds (3 m, 6 m), so they would always give the short horizon.
         d_clear = clearance(p_est, v_est, length=cfg.action.cone_length,
                             half_angle_deg=cfg.action.cone_half_angle_deg, empty=8.0)
-        ab, act_code, rescaled, _ = actions.extract_gated(plan_ctrl, np.full(n, plan_ctrl.shape[1]), t - plan_t0, yaw_est,
-                                                       local.esdf, local.origins, local.res, local.shape,
-                                                       limits=lrp.limits, knot_dt=lrp.dt, d_clear=d_clear)
+        ab, act_code, rescaled, _ = actions.extract_gated(plan_ctrl, np.full(n, plan_ctrl.shape[1]), t - plan_t0,
+                                                          yaw_est, local.esdf, local.origins, local.res, local.shape,
+                                                          limits=lrp.limits, knot_dt=lrp.dt, d_clear=d_clear)
         act_ok = plan_ok & (act_code == 0)
         lap("action")
         # 6. safety, tracking, QC.
@@ -767,7 +767,8 @@ def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg:
         "homotopy_id": pe.homotopy_id, "success": tr.terminal == "GOAL_REACHED",
         "terminal_reason": tr.terminal, "absorbing_reward": 0.0, "duration": duration,
         "distance_traveled": dist, "avg_speed": avg, "max_speed": float(max(speeds.max(), avg)),
-        "num_replans": int(tr.replans), "num_actions_rescaled": int(tr.rescaled), "num_steps": T, **diff, "has_moving_obstacles": nmov > 0,
+        "num_replans": int(tr.replans), "num_actions_rescaled": int(tr.rescaled), "num_steps": T, **diff,
+        "has_moving_obstacles": nmov > 0,
         "num_moving_obstacles": nmov, "wind_speed": wind, "obstacle_cost_lambda": float(pe.lambda_obs),
         "valid_step_ratio": float(qc.all(axis=1).mean()),
     }

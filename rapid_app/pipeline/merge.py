@@ -23,7 +23,8 @@ import os
 import shutil
 from pathlib import Path
 
-from ..dataset.writer import _SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes, read_rejected
+from ..dataset.writer import (_SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes, atomic_write_json,
+                              read_rejected)
 from .run import _MAY_CHANGE, _flat, fleet_groups, read_devices, schema_for
 
 _PART_KEYS = ("generate.part_index",)
@@ -183,8 +184,7 @@ def merge(out, parts, *, log=print) -> dict:
             lg = r / "documentation" / "generation_log.txt"
             logs.append(f"==== part {k}/{n}: {r} ====\n" + (lg.read_text() if lg.exists() else ""))
         if kinds:
-            atomic_write_bytes(tmp_path / "metadata" / "devices.json",
-                               (json.dumps({"devices": kinds}, indent=1) + "\n").encode())
+            atomic_write_json(tmp_path / "metadata" / "devices.json", {"devices": kinds})
         if rejected_lines:
             atomic_write_bytes(tmp_path / "metadata" / "rejected.jsonl", ("\n".join(rejected_lines) + "\n").encode())
         atomic_write_bytes(tmp_path / "documentation" / "generation_log.txt", "".join(logs).encode())

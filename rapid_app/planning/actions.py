@@ -127,7 +127,7 @@ class ExpertActions:
                                                  straight=a.straight_heading, clear_d=a.clear_speed_distance,
                                                  clear_f=a.clear_speed_factor)
         else:
-            n_np = ak.copy_out(n)
+            n_np = ak.copy_out(n)  # the horizon, which the profile would have walked
             wpts = np.where((np.arange(N_MAX)[None] < n_np[:, None])[..., None], np.asarray(waypoints, np.float64), 0.0)
             prev = np.concatenate([np.asarray(p0, np.float64)[:, None], wpts[:, :-1]], axis=1)
             v = np.where(np.arange(N_MAX)[None] < n_np[:, None], np.linalg.norm(wpts - prev, axis=2) / a.dt, 0.0)
@@ -164,17 +164,18 @@ class ExpertActions:
         profile wanted at its slowest, alpha = min_i v_i / |plan speed there| (<= 1),
         which keeps every eq. 33-35 limit and scales v, a and j by alpha, alpha^2,
         alpha^3: a plan that passed the gate passes again, sampled on itself."""
+        import warp as wp
+
         from rapid_kernels.feasibility import EsdfGrids, FeasibilityGate
 
         if getattr(self, "_gate_limits", None) != limits:
             self._gate = FeasibilityGate(limits, device=self.device)
             self._gate_limits = limits
-        import warp as wp
-
+            self._mine = np.arange(self.B, dtype=np.int32)  # drone b reads its own local map
         full = (self.B,) + tuple(int(x) for x in shape)
         vals = esdf.reshape(full) if isinstance(esdf, wp.array) else np.asarray(esdf, np.float32).reshape(full)
         grids = EsdfGrids(vals, np.asarray(origins, np.float32).reshape(self.B, 3), float(res))
-        mine = np.arange(self.B, dtype=np.int32)  # drone b's own local map
+        mine = self._mine
         dt = self.a.dt
 
         def gate(ab, p0):
