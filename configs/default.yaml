@@ -91,6 +91,8 @@ scenes:
 planner:
   esdf_resolution: 0.2
   esdf_rate_hz: 20.0
+  local_esdf_method: auto
+  unknown_space: optimistic
   local_replan_hz: 10.0
   horizon_s: 1.5
   local_opt_iterations: 40

@@ -125,7 +125,17 @@ class PlannerConfig:
     """Table 2: Fast-Planner configuration."""
 
     esdf_resolution: float = _f(0.2, range=(0.1, 0.2), doc="ESDF voxel size (m)")
-    esdf_rate_hz: float = _f(20.0, range=(1.0, 200.0))
+    esdf_rate_hz: float = _f(20.0, range=(1.0, 200.0),
+                             doc="local-map update rate (Hz): every data.logging_hz / esdf_rate_hz logged steps "
+                                 "the drone's latest frame is integrated and its ESDF updated (a whole divisor of "
+                                 "the logging rate)")
+    local_esdf_method: str = _f("auto", choices=["auto", "wavefront", "full", "windowed"],
+                                doc="local-map ESDF update: the nearest-site wavefront, the full exact transform, "
+                                    "or the windowed exact update; auto: the one measured fastest for the device "
+                                    "and fleet size (rapid_app.mapping.local_map.resolve_esdf_method)")
+    unknown_space: str = _f("optimistic", choices=["optimistic", "pessimistic"],
+                            doc="UNKNOWN (never seen) voxels of the local maps enter the ESDF, and so every "
+                                "planner query and gate, as free (optimistic) or occupied (pessimistic)")
     local_replan_hz: float = _f(10.0, range=(10.0, 20.0), doc="Table 4: 10-20 Hz")
     horizon_s: float = _f(1.5, range=(1.0, 2.0), doc="receding horizon T_h (s)")
     local_opt_iterations: int = _f(40, range=(1, 100000),
@@ -543,6 +553,14 @@ def _validate_cross(cfg: Config):
     if 2 * cfg.generate.drones * voxels >= 2**31 - 1:
         raise ConfigError(f"generate.drones: {cfg.generate.drones}: a fleet's local maps ({voxels} voxels a drone) "
                           f"would pass int32 indexing; use at most {(2**31 - 2) // (2 * voxels)} drones")
+    ratio = cfg.data.logging_hz / cfg.planner.esdf_rate_hz
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise ConfigError(f"planner.esdf_rate_hz: {cfg.planner.esdf_rate_hz!r} must divide data.logging_hz = "
+                          f"{cfg.data.logging_hz!r} (the local maps update on logged steps), e.g. "
+                          f"{cfg.data.logging_hz!r} or {cfg.data.logging_hz / 2!r}")
+    if abs(cfg.sensor.rate_hz - cfg.data.logging_hz) > 1e-9:
+        raise ConfigError(f"sensor.rate_hz: {cfg.sensor.rate_hz!r} must equal data.logging_hz = {cfg.data.logging_hz!r}: "
+                          f"the camera renders one frame a logged step (spec Algorithm 5, both 20 Hz)")
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")

@@ -71,6 +71,24 @@ def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims:
 
 
 @wp.kernel
+def _mark_free_box(
+    origins: wp.array(dtype=wp.vec3),
+    res: float,
+    dims: wp.vec3i,
+    centres: wp.array(dtype=wp.vec3),
+    half: int,
+    # Out:
+    flags_out: wp.array(dtype=wp.int32),
+):
+    # A miss flag on every voxel of the (2 half + 1)^3 cube around each map's centre point
+    # (flags only grow within a frame, so a hit of the same frame still wins).
+    b, i, j, k = wp.tid()
+    c = (centres[b] - origins[b]) / res
+    _mark(flags_out, b, int(wp.floor(c[0])) - half + i, int(wp.floor(c[1])) - half + j,
+          int(wp.floor(c[2])) - half + k, dims, MISS)
+
+
+@wp.kernel
 def _cast_rays(
     # Model:
     origins: wp.array(dtype=wp.vec3),
@@ -359,6 +377,18 @@ class OccupancyMaps:
     def set_origins(self, origins):
         self.origins.assign(wp.array(np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3,
                                      device=self.device))
+
+    def mark_free(self, centres, radius: float):
+        """Flag the voxels within ``radius`` m (a cube of whole voxels) of each map's point
+        ``centres`` (B, 3) world m as seen free; the next :meth:`integrate` applies them
+        with the frame's rays. The space a drone occupies is free (it is flying there),
+        but its camera never sees it: with UNKNOWN space occupied (a pessimistic map),
+        a drone would otherwise start inside an obstacle."""
+        half = max(0, int(math.ceil(float(radius) / self.res - 0.5)))
+        c = wp.array(np.asarray(centres, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=self.device)
+        n = 2 * half + 1
+        wp.launch(_mark_free_box, dim=(self.batch, n, n, n),
+                  inputs=[self.origins, self.res, self.dims, c, half], outputs=[self.flags], device=self.device)
 
     def integrate(self, depth, cam_pos, cam_quat, intr: Intrinsics, *, state_out=None):
         """One depth image per map: depth (B, H, W) m (z-depth), cam_pos (B, 3) m, cam_quat

@@ -61,6 +61,11 @@ def test_spec_table_values():
     ("sensor.depth_mode=lidar", ["sensor.depth_mode", "lidar", "sgm"]),
     ("generate.drones=4096", ["generate.drones", "4096", "int32", "at most 3579"]),
     ("planner.knot_dt=0.02", ["planner.local_opt_precondition", "at most 64", "= 78", "knot_dt to >= 0.025"]),
+    ("planner.esdf_rate_hz=7", ["planner.esdf_rate_hz", "7", "divide data.logging_hz", "20.0"]),
+    ("planner.esdf_rate_hz=40", ["planner.esdf_rate_hz", "40", "divide data.logging_hz"]),
+    ("sensor.rate_hz=10", ["sensor.rate_hz", "10", "equal data.logging_hz"]),
+    ("planner.local_esdf_method=octree", ["planner.local_esdf_method", "octree", "wavefront"]),
+    ("planner.unknown_space=maybe", ["planner.unknown_space", "maybe", "pessimistic"]),
 ])
 def test_bad_values_name_key_value_and_range(override, words):
     with pytest.raises(ConfigError) as e:
@@ -146,3 +151,16 @@ def test_removed_keys_load_from_a_stored_config_and_are_refused_as_overrides(tmp
     cfg.randomization.mass = [1.0, 1.3]
     with pytest.raises(Exception, match="randomization.mass"):
         _check_same_config(tmp_path, cfg)
+
+
+def test_local_map_keys_reach_the_fleet():
+    from rapid_app.mapping.local_map import resolve_esdf_method
+
+    c = load_config(overrides=["planner.esdf_rate_hz=10", "planner.unknown_space=pessimistic"])
+    assert c.planner.esdf_rate_hz == 10.0 and c.planner.unknown_space == "pessimistic"
+    assert load_config().planner.local_esdf_method == "auto"
+    # auto: the update measured fastest (docs/benchmarks.md); a named method stays itself.
+    assert resolve_esdf_method("auto", "cpu", 4) == resolve_esdf_method("auto", "cpu", 1024) == "wavefront"
+    assert resolve_esdf_method("auto", "cuda:0", 16) == "full"
+    assert resolve_esdf_method("auto", "cuda:0", 1024) == "wavefront"
+    assert resolve_esdf_method("windowed", "cuda:0", 16) == "windowed"

@@ -22,13 +22,11 @@ def test_shift_preserves_overlap_and_marks_unknown(device, rows):
     nlo = nlo.numpy().reshape((B,) + shape)
     nobs = nobs.numpy().reshape((B,) + shape)
     # new[i] = old[i + s]: overlap copied bit for bit, the rest unknown (0, unobserved).
-    s = shifts[0]
     np.testing.assert_array_equal(nlo[0, :18, 3:, :7], lo[0, 2:, :13, 1:])
     np.testing.assert_array_equal(nobs[0, :18, 3:, :7], obs[0, 2:, :13, 1:])
     assert (nlo[0, 18:] == 0).all() and (nobs[0, :, :3] == 0).all() and (nobs[0, :, :, 7] == 0).all()
     np.testing.assert_array_equal(nlo[1], lo[1])
     assert (nobs[2] == 0).all()  # shifted farther than the map: all unknown
-    assert s.shape == (3,)
 
 
 def test_bev_is_min_over_z(device):
@@ -127,7 +125,6 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
     st1 = fleet.state.numpy().reshape(2, 50, 50, 20)
     s = shift[0, 0]
     # Occupied voxels seen before keep their world position unless carved by the new rays.
-    g0 = GridSpec(tuple(org0[0]), 0.2, (50, 50, 20))
     occ0 = np.argwhere(st0[0] == 1)
     occ0 = occ0[occ0[:, 0] >= s]
     moved = st1[0][occ0[:, 0] - s, occ0[:, 1], occ0[:, 2]]
@@ -140,4 +137,100 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
     ref = np.stack([np.clip(esdf_reference(st1[b], 0.2), -2, 2) for b in range(2)])
     np.testing.assert_allclose(fleet.esdf.numpy().reshape(ref.shape), ref, atol=1e-6)
     np.testing.assert_allclose(fleet.bev.numpy(), ref.min(axis=3), atol=1e-6)
-    assert g0.resolution == 0.2 and math.isfinite(float(fleet.bev.numpy().min()))
+    assert math.isfinite(float(fleet.bev.numpy().min()))
+
+
+def test_privileged_clearance_sees_moving_obstacles_as_a_restamped_map_would(device):
+    # d_clear (eq. 31) of the flight takes the moving obstacles analytically; the reference
+    # is Algorithm 10's re-stamped global map read by the same cone query.
+    from rapid_app.config import load_config
+    from rapid_app.pipeline.loop import _PrivilegedClearance, privileged_map
+    from rapid_app.scenes import generate_scene
+    from rapid_app.scenes.dynamic import SHAPE_BOX, SHAPE_SPHERE, DynamicObstacles
+    from rapid_kernels.query import EsdfQuery
+
+    cfg = load_config()
+    sc = generate_scene("office", 5)
+    static = privileged_map(sc, cfg, device)
+    moved = privileged_map(sc, cfg, device)
+    rng = np.random.default_rng(11)
+    free = np.argwhere(static.distance_field() > 3.4)  # no static shape within a 3 m cone
+    pick = free[rng.choice(len(free), 3, replace=False)]
+    pos = static.grid.origin + (pick + 0.5) * static.grid.resolution
+    vel = rng.normal(size=(3, 3))
+    vel[2] = 0.0  # at rest: the whole ball
+    # One obstacle 2-2.5 m ahead of each drone (a sphere, a box, a sphere), moving across.
+    ahead = np.where(np.linalg.norm(vel, axis=1, keepdims=True) > 0, vel, [1.0, 0, 0])
+    ahead = ahead / np.linalg.norm(ahead, axis=1, keepdims=True)
+    t = 0.7
+    v_obs = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.5]])
+    p0 = pos + ahead * np.array([[2.0], [2.5], [2.2]]) - v_obs * t
+    dyn = DynamicObstacles(kind=np.zeros(3, np.int32), shape=np.array([SHAPE_SPHERE, SHAPE_BOX, SHAPE_SPHERE]),
+                           size=np.array([[0.4, 0, 0], [0.3, 0.5, 0.4], [0.6, 0, 0]]), p0=p0, vel=v_obs,
+                           amp=np.zeros(3), omega=np.zeros(3), phase=np.zeros(3), direction=np.tile([1.0, 0, 0], (3, 1)))
+    clear = _PrivilegedClearance([static], np.zeros(3, int), device=device, dynamics=[dyn], margin=static.margin)
+    kw = dict(length=3.0, half_angle_deg=30.0, empty=8.0)
+    without = _PrivilegedClearance([static], np.zeros(3, int), device=device)(pos, vel, **kw)
+    ours = clear(pos, vel, t=t, **kw)
+    moved.update_dynamic(dyn, t)
+    q = EsdfQuery(moved.grid.shape, moved.grid.resolution, device=device)
+    ref = q.cone_clearance(moved.esdf.esdf, [moved.grid.origin], pos, vel, map_index=np.zeros(3, np.int32),
+                           **kw)
+    assert np.all(without > ref + 0.5), (without, ref)  # the obstacles are what the cones see nearest
+    np.testing.assert_allclose(ours, ref, atol=0.2)  # voxel centres against the cone's own lattice: a voxel
+
+
+def _looking_along_x():
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat()
+
+
+def test_local_map_rolls_once_the_drone_is_more_than_a_voxel_off_centre(device):
+    from rapid_app.mapping.local_map import LocalMapFleet
+    from rapid_kernels.occupancy import Intrinsics
+
+    fleet = LocalMapFleet(4, shape=(40, 40, 20), resolution=0.2, device=device)
+    intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
+    quat = np.tile(_looking_along_x(), (4, 1))
+    depth = np.full((4, 24, 32), 3.0, np.float32)
+    pos = np.array([[0.0, 0.0, 2.0], [10.03, 5.0, 2.0], [-4.0, 3.07, 2.0], [1.0, 1.0, 2.0]])
+    fleet.update(pos, depth, pos, quat, intr)
+    centre = fleet.origins + 0.5 * np.array([40, 40, 20]) * 0.2
+    # Offsets from the map centre: 0.19 (stay), 0.21 (roll 1), 0.15 diagonal (stay), 0.35 (roll 2).
+    off = np.array([[0.19, 0, 0], [0.21, 0, 0], [0.15, 0.15, 0], [0, -0.35, 0]])
+    shift = fleet.update(centre + off, depth, centre + off, quat, intr)
+    np.testing.assert_array_equal(shift, [[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, -2, 0]])
+
+
+@pytest.mark.parametrize("method", ["wavefront", "full"])
+def test_pessimistic_local_map_reads_unknown_as_occupied_but_the_drone_free(device, method):
+    from rapid_app.mapping.local_map import FREE_RADIUS, LocalMapFleet
+    from rapid_kernels.occupancy import Intrinsics
+
+    shape, res = (40, 40, 20), 0.2
+    intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
+    quat = np.tile(_looking_along_x(), (2, 1))
+    depth = np.random.default_rng(4).uniform(2.5, 3.5, (2, 24, 32)).astype(np.float32)
+    pos = np.array([[0.0, 0.0, 2.0], [3.0, -1.0, 2.1]])
+    out = {}
+    for pess in (False, True):
+        fleet = LocalMapFleet(2, shape=shape, resolution=res, device=device, esdf_method=method,
+                              unknown_occupied=pess)
+        fleet.update(pos, depth, pos, quat, intr)
+        st = fleet.state.numpy().reshape((2,) + shape)
+        e = fleet.esdf.numpy().reshape((2,) + shape)
+        for b in range(2):  # the ESDF of the map's own state under its policy
+            ref = np.clip(esdf_reference(st[b], res, unknown_occupied=pess), -2, 2)
+            np.testing.assert_allclose(e[b], ref, atol=1e-6)
+        out[pess] = (st, e, fleet.origins)
+    st, e, org = out[True]
+    c = np.floor((pos - org) / res).astype(int)  # the drone's voxel
+    h = int(np.ceil(FREE_RADIUS / res - 0.5))
+    for b in range(2):
+        cube = st[b, c[b, 0] - h:c[b, 0] + h + 1, c[b, 1] - h:c[b, 1] + h + 1, c[b, 2] - h:c[b, 2] + h + 1]
+        assert (cube == 0).all()  # seen free: the drone's own space
+        assert e[b][tuple(c[b])] > 0.0
+        behind = (c[b, 0] - 10, c[b, 1], c[b, 2])  # 2 m behind the camera: never seen
+        assert st[b][behind] == UNKNOWN and e[b][behind] < 0.0 < out[False][1][b][behind]
+    assert (out[False][0] == UNKNOWN).sum() > (st == UNKNOWN).sum()  # only the cubes differ

@@ -62,7 +62,7 @@ class GlobalMap:
             params = np.zeros((dyn.count, 4))
             params[:, :3] = dyn.size
             shapes = PrimitiveSet(kind, pos, np.tile([0, 0, 0, 1.0], (dyn.count, 1)), params, device=self.device)
-            dyn_occ = shapes.occupancy(self.grid, out=self._dyn_buf)
+            dyn_occ = shapes.occupancy(self.grid, out=self._dyn_buf, margin=self.margin)  # as the static shapes
         else:
             self._dyn_buf.zero_()
             dyn_occ = self._dyn_buf

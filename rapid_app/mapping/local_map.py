@@ -15,6 +15,12 @@ frame is integrated (free along rays, occupied at returns); (3) the truncated ES
   recomputed whole.
 
 (4) the BEV min-projection of eq. 25.
+
+``"auto"`` (the config's default, :func:`resolve_esdf_method`) picks the one measured
+fastest for the fleet at hand. UNKNOWN voxels enter the ESDF as free (optimistic, the
+default) or occupied (``unknown_occupied``, pessimistic); a pessimistic map also marks the
+space around each drone free at every update (the drone is flying there; its camera never
+sees it, and the drone would otherwise sit inside an obstacle of its own map).
 """
 
 from __future__ import annotations
@@ -28,6 +34,23 @@ from rapid_kernels.occupancy import Intrinsics, OccupancyMaps, OccupancyParams
 from rapid_kernels.wavefront import WavefrontEsdf
 
 ESDF_METHODS = ("wavefront", "full", "windowed")
+
+# Pessimistic maps: the cube of whole voxels within this distance (m) of the drone is free.
+FREE_RADIUS = 0.4
+
+
+def resolve_esdf_method(method: str, device: str, batch: int) -> str:
+    """``method`` as given, or for ``"auto"`` the update measured fastest for ``batch`` maps
+    on ``device`` (docs/benchmarks.md, local-fleet: maps rolling 2 voxels and a 64x64 frame
+    each update). CPU (2 cores, 2026-12-21): wavefront 163 / 387 ms against the full
+    recompute's 513 / 1933 and the windowed one's 361 / 2889 ms at 4 / 16 maps. CUDA
+    (H100, 2026-12-14): at 16 maps the full recompute (1.08 ms) beat the wavefront
+    (1.98 ms), at 1024 the wavefront (23.5 ms) beat it (41 ms)."""
+    if method != "auto":
+        return method
+    if str(device).startswith("cuda") and int(batch) <= 16:
+        return "full"
+    return "wavefront"
 
 
 class LocalMapFleet:
@@ -47,8 +70,9 @@ class LocalMapFleet:
         self.device = device
         self.unknown_occupied = bool(unknown_occupied)
         self.occ = OccupancyMaps(self.shape, self.res, batch=self.batch, device=device, params=params)
+        esdf_method = resolve_esdf_method(esdf_method, device, self.batch)
         if esdf_method not in ESDF_METHODS:
-            raise ValueError(f"LocalMapFleet: esdf_method {esdf_method!r} is not one of {', '.join(ESDF_METHODS)}")
+            raise ValueError(f"LocalMapFleet: esdf_method {esdf_method!r} is not one of auto, {', '.join(ESDF_METHODS)}")
         self.esdf_method = esdf_method
         if esdf_method == "wavefront":
             self._inc = WavefrontEsdf(self.shape, self.res, self.trunc, batch=self.batch, device=device,
@@ -85,13 +109,17 @@ class LocalMapFleet:
             self.reset(pos)
         want = self._centred_origin(pos)
         shift = np.round((want - self.origins) / self.res).astype(np.int32)
-        # Algorithm 6: roll only when the drone is more than a voxel off centre.
-        shift[np.abs(shift).max(axis=1) <= 1] = 0
+        # Algorithm 6: roll only when the drone is more than a voxel off centre (the
+        # rounded offset alone would roll at half a voxel).
+        off = np.abs(pos - (self.origins + 0.5 * np.asarray(self.shape) * self.res)).max(axis=1)
+        shift[off <= self.res] = 0
         if shift.any():
             # A ring-buffer roll: only the voxels that enter are written (see OccupancyMaps.roll).
             self.occ.roll(shift)
             self.origins = self.origins + shift * self.res
             self.occ.set_origins(self.origins)
+        if self.unknown_occupied:
+            self.occ.mark_free(pos, FREE_RADIUS)
         self.occ.integrate(depth, cam_pos, cam_quat, intr, state_out=self._state)
         if self.esdf_method == "wavefront":
             self._inc.update(self._state, shifts=shift)

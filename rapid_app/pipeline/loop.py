@@ -393,9 +393,18 @@ class _PrivilegedClearance:
     (the map's own frame). Maps of one grid shape and resolution (easy/medium maps
     250x250x50, hard ones 500x500x75 at 0.2 m) share one :class:`EsdfQuery`: their ESDFs
     are copied once into one (B, nx, ny, nz) array and each cone reads ``map_index``; a
-    group of one map reads that map's ESDF in place."""
+    group of one map reads that map's ESDF in place.
 
-    def __init__(self, gmaps, owner, *, device: str):
+    Moving obstacles (``dynamics``, one DynamicObstacles a map) enter analytically: a
+    drone's d_clear is also at most the least signed distance from the voxel-spaced points
+    of its cone to the obstacles at time t, less the static shapes' voxel margin. That is
+    what Algorithm 10's re-stamped global map would give, at the cost of a few thousand
+    distances a drone: ``GlobalMap.update_dynamic`` re-stamps and updates a map's exact
+    ESDF, which took 1-5 s a tick for a 250 x 250 x 50 forest map with an 8 m truncation
+    on this 2-core CPU (a moving obstacle's window spans 16 m beyond it), and the flight
+    reads the global map only here."""
+
+    def __init__(self, gmaps, owner, *, device: str, dynamics=None, margin: float = 0.0):
         from rapid_kernels.query import EsdfQuery
 
         import warp as wp
@@ -417,13 +426,56 @@ class _PrivilegedClearance:
             drones = np.flatnonzero(np.isin(owner, maps))
             local = np.searchsorted(np.asarray(maps), owner[drones]).astype(np.int32)
             self.groups.append((q, esdf, [gmaps[j].grid.origin for j in maps], drones, local))
+        self.res = float(gmaps[0].grid.resolution) if gmaps else 0.2
+        self.margin = float(margin)
+        self.dyn = [] if dynamics is None else [(d, np.flatnonzero(owner == j)) for j, d in enumerate(dynamics)
+                                                if d.count and (owner == j).any()]
+        self._lattice = {}
 
-    def __call__(self, pos, vel, *, length: float, half_angle_deg: float, empty: float) -> np.ndarray:
-        """pos, vel (N, 3) world m, m/s -> d_clear (N,) m (``empty`` where a cone has no voxel)."""
+    def _cone_points(self, length: float, half_angle_deg: float):
+        """Points of a cone along +x at the map's voxel spacing (the centres the cone kernel
+        reads, in the cone's own frame), and of the whole ball (a drone at rest)."""
+        key = (float(length), float(half_angle_deg))
+        if key not in self._lattice:
+            r = np.arange(-length, length + 1e-9, self.res)
+            g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+            g = g[np.linalg.norm(g, axis=1) <= length]
+            cone = g[g[:, 0] >= np.linalg.norm(g, axis=1) * math.cos(math.radians(half_angle_deg))]
+            self._lattice[key] = (cone, g)
+        return self._lattice[key]
+
+    def dynamic_clearance(self, pos, vel, t: float, *, length: float, half_angle_deg: float) -> np.ndarray:
+        """(N,) m: the least distance from each drone's cone (eq. 31) to its map's moving
+        obstacles at time t, less the voxel margin; +inf for drones on maps without."""
+        out = np.full(len(pos), np.inf)
+        if not self.dyn:
+            return out
+        cone, ball = self._cone_points(length, half_angle_deg)
+        for dyn, drones in self.dyn:
+            for b in drones:
+                v = np.asarray(vel[b], np.float64)
+                nv = np.linalg.norm(v)
+                if nv <= 1e-6:  # as the cone kernel
+                    pts = ball
+                else:  # the cone's frame: x along the velocity
+                    x = v / nv
+                    a = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+                    y = np.cross(a, x)
+                    y /= np.linalg.norm(y)
+                    pts = cone @ np.stack([x, y, np.cross(x, y)])
+                out[b] = dyn.signed_distance(pts + pos[b], t).min() - self.margin
+        return out
+
+    def __call__(self, pos, vel, *, length: float, half_angle_deg: float, empty: float, t: float = 0.0) -> np.ndarray:
+        """pos, vel (N, 3) world m, m/s -> d_clear (N,) m (``empty`` where a cone has no voxel)
+        at time t (s), the moving obstacles included."""
         out = np.empty(len(pos), np.float32)
         for q, esdf, origins, drones, local in self.groups:
             out[drones] = q.cone_clearance(esdf, origins, pos[drones], vel[drones], length=length,
                                            half_angle_deg=half_angle_deg, map_index=local, empty=empty)
+        if self.dyn:
+            out = np.minimum(out, self.dynamic_clearance(pos, vel, t, length=length,
+                                                         half_angle_deg=half_angle_deg)).astype(np.float32)
         return out
 
 
@@ -459,6 +511,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
 
     from rapid_kernels.camera import Intrinsics
     from rapid_kernels.collision import CollisionMonitor
+    from rapid_kernels.occupancy import OccupancyParams
     from rapid_kernels.temporal import DepthHistory, MotionHistory
 
     from ..mapping.local_map import LocalMapFleet
@@ -512,14 +565,18 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     S = s_cfg.output_size
     ci = cam.intr
     intr_s = Intrinsics(ci.fx * S / ci.width, ci.fy * S / ci.height, ci.cx * S / ci.width, ci.cy * S / ci.height, S, S)
-    local = LocalMapFleet(n, device=device, esdf_method=cfg.planner.local_esdf_method
-                          if hasattr(cfg.planner, "local_esdf_method") else "wavefront")
+    # The occupancy model's range is the sensor's: a return beyond it reads 0 (no return).
+    local = LocalMapFleet(n, device=device, esdf_method=p_cfg.local_esdf_method,
+                          unknown_occupied=p_cfg.unknown_space == "pessimistic",
+                          params=OccupancyParams(min_range=s_cfg.min_range, max_range=s_cfg.max_range))
+    map_every = int(round(d.logging_hz / p_cfg.esdf_rate_hz))  # planner.esdf_rate_hz (validated a divisor)
     lrp = LocalReplanner(n, map_shape=local.shape, resolution=local.res, truncation=local.trunc, cfg=p_cfg,
                          mass=float(params.mass.mean()), device=device)
     lrp.set_reference(ctrl_g)
     lrp.set_lambda_obs(np.array([e.lambda_obs for e in eps]))
     actions = ExpertActions(n, action=cfg.action, planner=p_cfg, device=device)
-    clearance = _PrivilegedClearance([p.gmap for p in plans], owner, device=device)
+    clearance = _PrivilegedClearance([p.gmap for p in plans], owner, device=device,
+                                     dynamics=[p.dynamic for p in plans], margin=plans[0].gmap.margin)
     dh = DepthHistory(n, schema.K, intr_s, device=device, min_range=s_cfg.min_range, max_range=s_cfg.max_range)
     mh = MotionHistory(n, schema.M, f_log=d.logging_hz, v_max=p_cfg.v_max, a_max=p_cfg.a_max,
                        omega_max=p_cfg.omega_max, device=device)
@@ -559,9 +616,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         alive = np.array([tr.active for tr in tracks])
         if not alive.any():
             break
-        # Moving obstacles reach the expert through its camera (local map) and the exact
-        # collision test; the privileged global ESDF stays the static one (global planning,
-        # d_clear), which saves re-stamping a map of up to 19 M voxels every step.
+        # Moving obstacles reach the expert through its camera (local map), the exact
+        # collision test and d_clear (analytically, _PrivilegedClearance); the global ESDF
+        # itself stays the static one it planned on.
         bq = fleet.state_0.body_q.numpy().copy()
         bqd = fleet.state_0.body_qd.numpy().copy()
         p_true, q_true, v_true = bq[:, :3], bq[:, 3:7], bqd[:, :3]
@@ -590,7 +647,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         cpe, cqe = camera_pose(p_est, q_est)
         pose_hist.append((cpe, cqe))
         cap_p, cap_q = pose_hist[max(0, len(pose_hist) - 1 - cam.delay_frames)]
-        local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cap_p, cap_q, intr_s)
+        if k % map_every == 0:
+            local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cap_p, cap_q, intr_s)
         lap("map")
         dh.push(depth, cap_p, cap_q)
         seq = dh.aligned(cpe, cqe).numpy().copy()
@@ -640,7 +698,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         # d_clear (eq. 31) from the privileged map: the local maps are truncated at 2 m, below
         # eq. 30's thresholds (3 m, 6 m), so they would always give the short horizon.
         d_clear = clearance(p_est, v_est, length=cfg.action.cone_length,
-                            half_angle_deg=cfg.action.cone_half_angle_deg, empty=8.0)
+                            half_angle_deg=cfg.action.cone_half_angle_deg, empty=8.0, t=t)
         ab, act_code, rescaled, _ = actions.extract_gated(plan_ctrl, np.full(n, plan_ctrl.shape[1]), t - plan_t0,
                                                           yaw_est, local.esdf, local.origins, local.res, local.shape,
                                                           limits=lrp.limits, knot_dt=lrp.dt, d_clear=d_clear)

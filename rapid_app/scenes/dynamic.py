@@ -51,6 +51,19 @@ class DynamicObstacles:
         osc = np.sin(self.omega * t + self.phase)  # (..., K)
         return self.p0 + self.vel * t[..., None] + (self.amp * osc)[..., None] * self.direction
 
+    def signed_distance(self, points, t: float) -> np.ndarray:
+        """Signed distance (m, negative inside) from points (..., 3) world m to the nearest
+        obstacle at time t (s): (...,); +inf with no obstacle. Spheres |p - c| - r; boxes
+        upright with half extents ``size``."""
+        pts = np.asarray(points, np.float64)
+        if not self.count:
+            return np.full(pts.shape[:-1], np.inf)
+        d = pts[..., None, :] - self.positions(t)  # (..., K, 3)
+        sphere = np.linalg.norm(d, axis=-1) - self.size[:, 0]
+        q = np.abs(d) - self.size
+        box = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+        return np.where(self.shape == SHAPE_SPHERE, sphere, box).min(axis=-1)
+
     def to_dict(self) -> dict:
         return {k: getattr(self, k).tolist() for k in self.__dataclass_fields__}
 
