@@ -287,26 +287,61 @@ def _combine(
     esdf_out[t] = _signed(o, d_occ_in[t], d_free_in[t], resolution, far, truncation)
 
 
+def free_memory(device: str = "cpu") -> int | None:
+    """Bytes a new allocation on ``device`` can take: the CUDA device's free memory, or on
+    the CPU the host's available memory (/proc/meminfo MemAvailable: free plus reclaimable
+    cache; else free pages from sysconf). None where it cannot be told (no check then)."""
+    import os
+
+    if str(device).startswith("cuda"):
+        d = wp.get_device(device)
+        return int(d.free_memory) if hasattr(d, "free_memory") else None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
 def check_grid_size(shape, batch: int = 1, *, device: str = "cpu", bytes_per_voxel: int = 40,
                     index_factor: int = 1):
-    """Refuse grids that overflow int32 indexing or the device's memory, naming the fix.
-    index_factor: indices up to index_factor x the voxel count must fit int32 (2: the
-    wavefront's two key channels, entries channel * total + voxel)."""
+    """Refuse grids that overflow int32 indexing or the device's memory (host memory on
+    the CPU, see :func:`free_memory`), naming the dimension to reduce.
+
+    Indices: up to index_factor x the voxel count must fit int32 (2: the wavefront's two
+    key channels, entries channel * total + voxel), and so must the exact ESDF's envelope
+    scratch, which holds n + 1 entries a line of the y or x pass (entry k of line l at
+    k * lines + l, up to total + lines - 1 with lines = B * nz * nx or B * nz * ny)."""
     nx, ny, nz = (int(s) for s in shape)
     total = int(batch) * nx * ny * nz
     names = {"batch": int(batch), "nx": nx, "ny": ny, "nz": nz}
-    if int(index_factor) * total >= 2**31 - 1:
-        biggest = max(names, key=names.get)
+    biggest = max(names, key=names.get)
+    limit = 2**31 - 1
+    if int(index_factor) * total >= limit:
         raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} has {total} voxels, more than int32 indexing allows "
                          f"({'2^31 - 1' if index_factor == 1 else f'(2^31 - 1) / {index_factor}'}); reduce {biggest} "
                          f"(now {names[biggest]})")
-    if str(device).startswith("cuda"):
-        free = wp.get_device(device).free_memory if hasattr(wp.get_device(device), "free_memory") else None
-        need = total * bytes_per_voxel
-        if free is not None and need > free:
-            biggest = max(names, key=names.get)
-            raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} needs about {need / 2**30:.1f} GiB on {device} but "
-                             f"{free / 2**30:.1f} GiB are free; reduce {biggest} (now {names[biggest]})")
+    scratch = total + int(batch) * nz * max(nx, ny)
+    if scratch >= limit:
+        raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} has {total} voxels and its ESDF envelope scratch {scratch} "
+                         f"entries (a line of the y or x pass holds n + 1), more than int32 indexing allows "
+                         f"(2^31 - 1); reduce {biggest} (now {names[biggest]})")
+    free = free_memory(device)
+    need = total * int(bytes_per_voxel)
+    if free is not None and need > free:
+        what = "free on it" if str(device).startswith("cuda") else "available on the host"
+        raise ValueError(f"grid {batch}x{nx}x{ny}x{nz} needs about {_bytes(need)} on {device}, more than the "
+                         f"{_bytes(free)} {what}; reduce {biggest} (now {names[biggest]})")
+
+
+def _bytes(n: int) -> str:
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
 
 
 class ExactEsdf:

@@ -8,8 +8,9 @@ voxels, the depth inside obstacles) as one int32 key::
     key = d2 << 3 nb | (ox + R) << 2 nb | (oy + R) << nb | (oz + R)
 
 with d2 the squared distance in voxels and (ox, oy, oz) the offset to the site, |o| <= R
-= ceil(T / res). Keys order by distance first, so ``atomic_min`` keeps the nearest site,
-and ties break the same way whatever the thread order. Relative offsets keep a rolled
+= ceil(T / res). Keys order by distance first, so ``atomic_min`` keeps the nearest site
+of the offers a voxel gets, ties broken by the offset bits (which offers arrive first
+within a round can depend on thread order; see the last paragraph). Relative offsets keep a rolled
 map's keys valid: keys and previous states are ring buffers (rapid_kernels.indexing), so
 a roll moves the map's ring offset and rewrites only the voxels that enter and the keys
 within R of a face whose site left. Only sites within the truncation T are kept
@@ -29,8 +30,10 @@ box kept on the device):
 Nearest-site propagation on the 26-neighbourhood is the classic fast approximation
 (Danielsson / FIESTA / voxblox): it equals the exact transform except in rare
 configurations where a voxel's nearest site reaches it through no neighbour that holds
-the same site, where it is off by a small fraction of a voxel. The tests measure that
-against scipy; :class:`rapid_kernels.localmap.IncrementalEsdf` is the exact variant.
+the same site, where it is off by a small fraction of a voxel: on random grids the
+tests find none, on real maps ties do it (1 voxel of 3.1 M of a forest map, 0.014 m; a
+crop of it is a strict expected failure in tests/test_kernels_wavefront.py).
+:class:`rapid_kernels.localmap.IncrementalEsdf` is the exact variant.
 """
 
 from __future__ import annotations

@@ -83,6 +83,34 @@ def test_refuses_grids_that_cannot_fit():
     with pytest.raises(ValueError, match="reduce nx"):
         check_grid_size((2**20, 2**10, 4), 1)
     check_grid_size((500, 500, 100), 1)
+    # 2.15 G voxels fit int32, but the envelope scratch does not: an x-pass line holds
+    # nx + 1 entries, total + ny * nz in all (indices up to total + ny * nz - 1).
+    with pytest.raises(ValueError, match=r"envelope scratch 3218079744 entries .* reduce ny \(now 1048576\)"):
+        check_grid_size((2, 2**20, 1023), 1)
+
+
+def test_refuses_grids_past_host_memory(monkeypatch):
+    """On the CPU the memory check reads the host's available memory (here patched to
+    64 MiB); the message names the size, the memory and the dimension to reduce."""
+    import sys
+
+    import rapid_kernels.esdf as esdf_mod
+    from rapid_kernels.wavefront import WavefrontEsdf
+
+    free = esdf_mod.free_memory("cpu")
+    assert free > 0 if sys.platform.startswith("linux") else free is None or free > 0  # MemAvailable on Linux
+    monkeypatch.setattr(esdf_mod, "free_memory", lambda device="cpu": 64 * 2**20)
+    msg = r"grid 1024x20x20x10 needs about {} MiB on cpu, more than the 64.0 MiB available on the host; reduce batch " \
+          r"\(now 1024\)"
+    with pytest.raises(ValueError, match=msg.format("156.2")):  # 4.1 M voxels x 40 bytes
+        check_grid_size((20, 20, 10), 1024, device="cpu")
+    with pytest.raises(ValueError, match=msg.format("156.2")):
+        ExactEsdf((20, 20, 10), 0.2, batch=1024, device="cpu")
+    with pytest.raises(ValueError, match=msg.format("160.2")):  # 41 bytes a voxel
+        WavefrontEsdf((20, 20, 10), 0.2, 1.0, batch=1024, device="cpu")
+    with pytest.raises(ValueError, match=r"needs about 2.8 GiB on cpu, more than the 64.0 MiB .* reduce nx \(now 500\)"):
+        check_grid_size((500, 500, 100), 3, device="cpu")
+    ExactEsdf((20, 20, 10), 0.2, batch=16, device="cpu")  # 2.4 MiB: fits
 
 
 def test_both_first_pass_kernels_agree(device):

@@ -105,9 +105,19 @@ def _incremental_case(size: str, device: str) -> Case:
     from ..scenes import generate_scene
     from ..scenes.dynamic import sample_dynamic_obstacles
 
-    family, height, L = {"250x250x50": ("forest", None, 50.0), "500x500x100": ("jungle", 20.0, 100.0)}[size]
+    method, _, dims = size.rpartition(":")
+    family, height, L = {"250x250x50": ("forest", None, 50.0), "500x500x100": ("jungle", 20.0, 100.0)}[dims]
     scene = generate_scene(family, 1)
     gm = GlobalMap(scene, 0.2, truncation=2.0, device=device, height=height)
+    if method == "wavefront":
+        from rapid_kernels.wavefront import WavefrontEsdf
+
+        # The same tick with the wavefront in place of the map's windowed exact update
+        # (GlobalMap.update_dynamic calls esdf.update(state), which both provide). T = 2 m
+        # at 0.2 m is R = 10 voxels: the key fits (R <= 31), and 2 x the voxels (its two
+        # key channels) fit int32 at both sizes (25 M voxels at 500x500x100, 41 bytes each).
+        gm.esdf = WavefrontEsdf(gm.grid.shape, 0.2, 2.0, device=device)
+        gm.esdf.update(gm.state)
     rng = np.random.default_rng(0)
     h = 0.3 * L
     dyn = sample_dynamic_obstacles(ScenesConfig(), rng, [-h, -h, 2], [h, h, 3], L=L, force=True)
@@ -118,16 +128,18 @@ def _incremental_case(size: str, device: str) -> Case:
         return gm.update_dynamic(dyn, clock["t"])
 
     host = gm.state.numpy().reshape(gm.grid.shape)
+    how = "wavefront (nearest-site) update" if method == "wavefront" else "windowed exact update"
     return Case(size=size, work=f"{gm.grid.num_voxels / 1e6:.2f} M voxels, {dyn.count} moving obstacle(s), "
-                                f"truncation 2 m: stamp + windowed exact update",
+                                f"truncation 2 m: stamp + {how}",
                 run=tick, peer=lambda: esdf_reference(host, 0.2))
 
 
 register(Benchmark(
     name="esdf-incremental",
-    description="global ESDF update per 10 Hz tick with moving obstacles (Algorithm 10) vs scipy full recompute",
-    sizes=["250x250x50", "500x500x100"],
-    quick_sizes=["250x250x50"],
+    description="global ESDF update per 10 Hz tick with moving obstacles (Algorithm 10), windowed exact (SIZE) or "
+                "wavefront (wavefront:SIZE), vs scipy full recompute",
+    sizes=["250x250x50", "500x500x100", "wavefront:250x250x50", "wavefront:500x500x100"],
+    quick_sizes=["250x250x50", "wavefront:250x250x50"],
     peer_name="scipy edt",
     prepare=_incremental_case,
 ))
@@ -190,12 +202,20 @@ def _local_esdf_case(size: str, device: str) -> Case:
     rng = np.random.default_rng(2)
     occ = (rng.random((batch, nx, ny, nz)) < 0.02).astype(np.uint8)
     occ_w = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
+    # scipy on every map up to 16, on 4 of them past that (its time per map does not
+    # depend on N): the ratio compares the time per map (Case.peer_items).
+    n_peer = batch if batch <= 16 else 4
+
+    def peer():
+        return [esdf_reference(occ[b], 0.2) for b in range(n_peer)]
+
+    peer_note = "" if n_peer == batch else f"; scipy on {n_peer} of them"
     if mode == "full":
         eng = ExactEsdf((nx, ny, nz), 0.2, batch=batch, device=device)
         out = eng.compute(occ_w, truncation=2.0, far=2.0)
-        peer = (lambda: [esdf_reference(occ[b], 0.2) for b in range(batch)]) if batch <= 16 else None
-        return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, truncated 2 m",
-                    run=lambda: eng.compute(occ_w, truncation=2.0, far=2.0, out=out), peer=peer)
+        return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, truncated 2 m{peer_note}",
+                    run=lambda: eng.compute(occ_w, truncation=2.0, far=2.0, out=out), peer=peer, items=batch,
+                    unit="maps", peer_items=n_peer)
     if mode == "wavefront":
         from rapid_kernels.wavefront import WavefrontEsdf
 
@@ -215,13 +235,14 @@ def _local_esdf_case(size: str, device: str) -> Case:
         flip["k"] ^= 1
         return inc.update(states[flip["k"]])
 
-    return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, one 1 m blob changed per map",
-                run=step, peer=(lambda: [esdf_reference(occ[b], 0.2) for b in range(batch)]) if batch <= 16 else None)
+    return Case(size=size, work=f"{batch} local maps {nx}x{ny}x{nz}, one 1 m blob changed per map{peer_note}",
+                run=step, peer=peer, items=batch, unit="maps", peer_items=n_peer)
 
 
 register(Benchmark(
     name="local-esdf",
-    description="ESDF of N local maps: batched full recompute vs windowed exact vs wavefront incremental update",
+    description="ESDF of N local maps: batched full recompute vs windowed exact vs wavefront incremental update, vs "
+                "scipy edt per map (on 4 of the maps past 16)",
     sizes=["full:16x100x100x30", "incremental:16x100x100x30", "wavefront:16x100x100x30", "full:1024x100x100x30",
            "incremental:1024x100x100x30", "wavefront:1024x100x100x30"],
     quick_sizes=["full:16x100x100x30", "wavefront:16x100x100x30"],
