@@ -561,6 +561,11 @@ def _validate_cross(cfg: Config):
     if abs(cfg.sensor.rate_hz - cfg.data.logging_hz) > 1e-9:
         raise ConfigError(f"sensor.rate_hz: {cfg.sensor.rate_hz!r} must equal data.logging_hz = {cfg.data.logging_hz!r}: "
                           f"the camera renders one frame a logged step (spec Algorithm 5, both 20 Hz)")
+    per = cfg.sensor.imu_rate_hz / cfg.data.logging_hz
+    if abs(per - round(per)) > 1e-6 or round(per) < 1 or cfg.sensor.imu_rate_hz > cfg.data.physics_hz:
+        raise ConfigError(f"sensor.imu_rate_hz: {cfg.sensor.imu_rate_hz!r} must be a whole multiple of data.logging_hz "
+                          f"= {cfg.data.logging_hz!r} (a step logs the samples since the last) and at most "
+                          f"data.physics_hz = {cfg.data.physics_hz!r}")
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")

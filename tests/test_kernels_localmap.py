@@ -104,7 +104,6 @@ def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device,
 
     from rapid_app.mapping.local_map import LocalMapFleet
     from rapid_kernels.occupancy import Intrinsics
-    from rapid_kernels.types import GridSpec
 
     fleet = LocalMapFleet(2, shape=(50, 50, 20), resolution=0.2, device=device, esdf_method=method)
     intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)

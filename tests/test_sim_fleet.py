@@ -264,3 +264,33 @@ def test_moving_sphere_hits_the_hovering_drone_on_the_analytic_step(device):
     for o in outs[1:]:
         np.testing.assert_array_equal(o[0], outs[0][0])
         np.testing.assert_allclose(o[1], outs[0][1], atol=1e-6)
+
+
+def test_imu_log_reads_the_specific_force_and_rates_at_200_hz(device):
+    """A free body under constant thrust (analytic): the accelerometer reads thrust / m on
+    body z whatever the tilt, the gyroscope zero; a 20 Hz logged step gets 10 samples."""
+    from rapid_app.sim.imu_log import ImuLog
+    from rapid_kernels.imu import ImuParams
+
+    f = _fleet(2, device)
+    f.reset(nominal_episode(2), pos=[[0, 0, 1.0], [0, 0, 1.0]], thrust=15.0)
+    f.set_command(15.0, np.zeros((2, 3)))
+    q = f.state_0.body_q.numpy().copy()
+    q[1, 3:7] = [np.sin(0.15), 0, 0, np.cos(0.15)]  # drone 1 rolled 0.3 rad
+    f.state_0.body_q.assign(q)
+    exact = ImuParams(200.0, 0.0, 0.0, 0.0, 0.0)
+    imu = ImuLog(2, exact, physics_hz=500.0, logging_hz=20.0, device=device)
+    assert imu.take()[0].shape == (2, 10, 3)
+    for _ in range(3):
+        f.advance_physics(25, imu=imu)
+        n = imu.count
+        acc, gyro = imu.take()
+        assert n == 10
+        np.testing.assert_allclose(acc, np.broadcast_to([0, 0, 15.0 / 1.1], acc.shape), atol=2e-3)
+        np.testing.assert_allclose(gyro, 0.0, atol=1e-5)
+    # With the spec's noise the samples scatter by sigma_acc around the same reading.
+    noisy = ImuLog(2, ImuParams(), physics_hz=500.0, logging_hz=20.0, seed=3, device=device)
+    for _ in range(10):
+        f.advance_physics(25, imu=noisy)
+        acc, _ = noisy.take()
+        assert 0.003 < acc[..., 0].std() < 0.03

@@ -90,7 +90,8 @@ EPISODE_FIELDS = {
 @dataclass(frozen=True)
 class Schema:
     """Step-level layout for one dataset: K depth frames of ``depth_size``^2, motion
-    history M x 9, N action waypoints (adaptive horizon padded to N), optional BEV."""
+    history M x 9, N action waypoints (adaptive horizon padded to N), optional BEV,
+    ``imu_samples`` IMU samples a step (0: no IMU fields, as datasets before them)."""
 
     K: int = 4
     M: int = 8
@@ -98,6 +99,7 @@ class Schema:
     depth_size: int = 64
     bev_size: int = 100
     with_bev: bool = True
+    imu_samples: int = 0
 
     def fields(self) -> list[Field]:
         K, M, N, S, B = self.K, self.M, self.N, self.depth_size, self.bev_size
@@ -135,6 +137,12 @@ class Schema:
         ]
         if self.with_bev:
             f.insert(10, Field("local_esdf_bev", (B, B), "float32", "BEV min-projection of the local ESDF (m, eq. 25)"))
+        if self.imu_samples:
+            n = self.imu_samples
+            f += [Field("imu/accel", (n, 3), "float32", "IMU specific force (m/s^2, body FLU; hover reads +9.81 on z), "
+                                                        "the samples since the previous step, oldest first (zeros at "
+                                                        "step 0)"),
+                  Field("imu/gyro", (n, 3), "float32", "IMU body rates (rad/s, body FLU), as imu/accel")]
         return f
 
     def field_map(self) -> dict[str, Field]:
@@ -145,7 +153,7 @@ class Schema:
         return {
             "schema_version": SCHEMA_VERSION,
             "parameters": {"K": self.K, "M": self.M, "N": self.N, "depth_size": self.depth_size,
-                           "bev_size": self.bev_size, "with_bev": self.with_bev},
+                           "bev_size": self.bev_size, "with_bev": self.with_bev, "imu_samples": self.imu_samples},
             "layout": "/episodes/ep_{uuid}/{field} datasets [T, ...]; episode metadata as attributes",
             "episode_metadata": {k: {"type": t.__name__, "doc": d} for k, (t, d) in EPISODE_FIELDS.items()},
             "step_fields": {f.name: {"shape": ["T", *f.shape], "dtype": f.dtype, "doc": f.doc} for f in self.fields()},

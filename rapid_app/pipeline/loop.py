@@ -511,6 +511,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
 
     from rapid_kernels.camera import Intrinsics
     from rapid_kernels.collision import CollisionMonitor
+    from rapid_kernels.imu import ImuParams
     from rapid_kernels.occupancy import OccupancyParams
     from rapid_kernels.temporal import DepthHistory, MotionHistory
 
@@ -519,6 +520,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     from ..planning.local import EMERGENCY_STOP, LocalReplanner
     from ..sim.episode import sample_episode
     from ..sim.fleet import QuadrotorFleet
+    from ..sim.imu_log import ImuLog
 
     # Maps without a planned episode add no drone (and no camera of zero drones).
     plans = [p for p in (plan if isinstance(plan, (list, tuple)) else [plan]) if p.episodes]
@@ -582,6 +584,12 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                        omega_max=p_cfg.omega_max, device=device)
 
     phys_per_log = int(round(d.physics_hz / d.logging_hz))
+    imu = None
+    if schema.imu_samples:
+        sc = cfg.sensor
+        imu = ImuLog(n, ImuParams(sc.imu_rate_hz, sc.sigma_acc, sc.sigma_gyro, sc.bias_acc_rw, sc.bias_gyro_rw),
+                     physics_hz=d.physics_hz, logging_hz=d.logging_hz, seed=int(eps[0].seed) & 0x7FFFFFFF,
+                     device=device)
     ticks_per_log = d.controller_hz / d.logging_hz
     replan_every = max(1, int(round(d.logging_hz / p_cfg.local_replan_hz)))
     steps_cap = int(math.ceil(d.timeout_s * d.logging_hz))
@@ -719,6 +727,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         frame_ok = delayed_ok & (kept >= 0.8)
         thrust = fleet.controller.thrust.numpy().copy()
         rates = fleet.controller.rate.numpy().copy()
+        if imu is not None:  # the 200 Hz samples of the physics since the last step
+            imu_acc, imu_gyro = imu.take()
         for i in np.flatnonzero(alive):
             tr = tracks[i]
             tr.frame_ok.append(bool(frame_ok[i]))
@@ -755,6 +765,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             }
             if schema.with_bev:
                 rec["local_esdf_bev"] = bev[i]
+            if imu is not None:
+                rec["imu/accel"], rec["imu/gyro"] = imu_acc[i], imu_gyro[i]
             row = len(tr.steps.get("t", ()))
             for name, v in rec.items():
                 if spill is not None and name in spill:
@@ -764,7 +776,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             if tr.terminal != "NONE":
                 tr.active = False
         lap("record")
-        fleet.advance_physics(phys_per_log)
+        fleet.advance_physics(phys_per_log, imu=imu)
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))

@@ -37,7 +37,8 @@ _MAY_CHANGE = ("generate.max_episodes", "device", "generate.out", "generate.plan
 def schema_for(cfg: Config) -> Schema:
     g = cfg.generate
     return Schema(K=g.depth_history_k, M=g.motion_history_l, N=int(cfg.action.horizon_n_range[1]),
-                  depth_size=cfg.sensor.output_size, bev_size=100, with_bev=g.log_bev)
+                  depth_size=cfg.sensor.output_size, bev_size=100, with_bev=g.log_bev,
+                  imu_samples=int(round(cfg.sensor.imu_rate_hz / cfg.data.logging_hz)))
 
 
 def _flat(d, prefix=""):

@@ -228,17 +228,20 @@ class QuadrotorFleet:
             wp.copy(self.state_0.body_q, s0.body_q)
             wp.copy(self.state_0.body_qd, s0.body_qd)
 
-    def advance_physics(self, n: int):
+    def advance_physics(self, n: int, imu=None):
         """Advance ``n`` physics steps, running the controller whenever a control tick is
         due (every ``substeps`` physics steps since the reset). Sensing and logging can then
         happen at times that are not control ticks (20 Hz logging against the 50 Hz
         controller: a log step is 25 physics steps, 2.5 control periods). Plain launches;
-        the end state is always in ``state_0``."""
+        the end state is always in ``state_0``. ``imu`` (rapid_app.sim.imu_log.ImuLog) sees
+        every step's states before and after."""
         s0, s1 = self.state_0, self.state_1
         for _ in range(int(n)):
             if self.phys_steps % self.substeps == 0:
                 self._control_tick(s0)
             self._physics_step(s0, s1)
+            if imu is not None:
+                imu.physics_step(s0, s1, self.phys_steps)
             wp.copy(s0.body_q, s1.body_q)
             wp.copy(s0.body_qd, s1.body_qd)
             self.phys_steps += 1
