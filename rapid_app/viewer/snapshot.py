@@ -66,7 +66,11 @@ def screenshot(url: str, out, *, size=(1280, 800), timeout_s: float = 300.0, rea
         # Its own process group: the renderer and GPU processes go with the browser.
         # stderr to a file: a pipe nobody reads would fill and stall the browser.
         log = tempfile.TemporaryFile(mode="w+")
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True)
+        # TMPDIR inside the profile: Chromium's singleton socket directories
+        # (org.chromium.Chromium.*) otherwise stay behind in /tmp after every run.
+        env = dict(os.environ, TMPDIR=profile)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, text=True, start_new_session=True,
+                                env=env)
         proc.log = log
         # Loopback only: no proxy (urllib and websockets would honour http_proxy).
         opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
