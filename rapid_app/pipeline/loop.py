@@ -444,26 +444,40 @@ class _PrivilegedClearance:
             self._lattice[key] = (cone, g)
         return self._lattice[key]
 
-    def dynamic_clearance(self, pos, vel, t: float, *, length: float, half_angle_deg: float) -> np.ndarray:
+    def dynamic_clearance(self, pos, vel, t: float, *, length: float, half_angle_deg: float,
+                          upper=None) -> np.ndarray:
         """(N,) m: the least distance from each drone's cone (eq. 31) to its map's moving
-        obstacles at time t, less the voxel margin; +inf for drones on maps without."""
+        obstacles at time t, less the voxel margin; +inf for drones on maps without, and
+        for drones whose obstacles are all too far to come below ``upper`` (N,) m (the
+        static d_clear: only the smaller of the two is used)."""
         out = np.full(len(pos), np.inf)
         if not self.dyn:
             return out
         cone, ball = self._cone_points(length, half_angle_deg)
+        pos = np.asarray(pos, np.float64)
+        vel = np.asarray(vel, np.float64)
         for dyn, drones in self.dyn:
-            for b in drones:
-                v = np.asarray(vel[b], np.float64)
-                nv = np.linalg.norm(v)
-                if nv <= 1e-6:  # as the cone kernel
-                    pts = ball
-                else:  # the cone's frame: x along the velocity
-                    x = v / nv
-                    a = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-                    y = np.cross(a, x)
-                    y /= np.linalg.norm(y)
-                    pts = cone @ np.stack([x, y, np.cross(x, y)])
-                out[b] = dyn.signed_distance(pts + pos[b], t).min() - self.margin
+            if upper is not None:  # a lower bound of each obstacle's distance to the ball
+                reach = np.where(dyn.shape == 0, dyn.size[:, 0], np.linalg.norm(dyn.size, axis=1))
+                gap = np.linalg.norm(pos[drones, None] - dyn.positions(t)[None], axis=2) - reach - length
+                drones = drones[gap.min(axis=1) - self.margin < np.asarray(upper)[drones]]
+                if not len(drones):
+                    continue
+            v = vel[drones]
+            nv = np.linalg.norm(v, axis=1)
+            moving = nv > 1e-6  # as the cone kernel: at rest, the whole ball
+            for b in drones[~moving]:
+                out[b] = dyn.signed_distance(ball + pos[b], t).min() - self.margin
+            if moving.any():  # each cone in its frame (x along the velocity), one batch a map
+                x = v[moving] / nv[moving, None]
+                a = np.where((np.abs(x[:, 2]) < 0.9)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+                y = np.cross(a, x)
+                y /= np.linalg.norm(y, axis=1, keepdims=True)
+                frames = np.stack([x, y, np.cross(x, y)], axis=1)  # (m, 3, 3), rows the cone's axes
+                ids = drones[moving]
+                for c in range(0, len(ids), 16):  # 16 cones at a time: (16, P, K, 3) doubles
+                    pts = np.einsum("pk,mkj->mpj", cone, frames[c:c + 16]) + pos[ids[c:c + 16], None]
+                    out[ids[c:c + 16]] = dyn.signed_distance(pts, t).min(axis=1) - self.margin
         return out
 
     def __call__(self, pos, vel, *, length: float, half_angle_deg: float, empty: float, t: float = 0.0) -> np.ndarray:
@@ -474,8 +488,8 @@ class _PrivilegedClearance:
             out[drones] = q.cone_clearance(esdf, origins, pos[drones], vel[drones], length=length,
                                            half_angle_deg=half_angle_deg, map_index=local, empty=empty)
         if self.dyn:
-            out = np.minimum(out, self.dynamic_clearance(pos, vel, t, length=length,
-                                                         half_angle_deg=half_angle_deg)).astype(np.float32)
+            out = np.minimum(out, self.dynamic_clearance(pos, vel, t, length=length, half_angle_deg=half_angle_deg,
+                                                         upper=out)).astype(np.float32)
         return out
 
 
