@@ -5,7 +5,9 @@ frame (FLU), f = R^T (a - g) with g = (0, 0, -9.81) m/s^2, so a hovering drone r
 +9.81 on z; gyroscope = body rates. Each sample adds white noise (sigma_acc 0.01 m/s^2,
 sigma_gyro 0.001 rad/s) and a bias that performs a random walk,
 b_{k+1} = b_k + sigma_bias * sqrt(dt) * N(0, I) (bias instability densities are ours:
-the spec gives none). Random numbers are keyed by (seed, step, drone).
+the spec gives none). Random numbers are keyed by (seed, step, drone): a hashed stream
+per (seed, step) (``noise.stream_key``; the old ``step * 65537`` overflowed int32 after
+164 s at 200 Hz) with the drone index as the offset.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
+
+from .noise import STREAM_IMU, stream_key
 
 wp.set_module_options({"enable_backward": False})
 
@@ -40,8 +44,7 @@ def _imu_kernel(
     sigma_gyro: float,
     bias_acc_step: float,
     bias_gyro_step: float,
-    seed: int,
-    step: int,
+    key: int,
     # Data in:
     rot_in: wp.array(dtype=wp.quat),
     acc_world_in: wp.array(dtype=wp.vec3),
@@ -54,7 +57,7 @@ def _imu_kernel(
     gyro_out: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
-    state = wp.rand_init(seed, step * 65537 + i)
+    state = wp.rand_init(key, i)  # key: stream (seed, step, STREAM_IMU), see noise.stream_key
     ba = bias_acc[i] + bias_acc_step * _randn3(state)
     bg = bias_gyro[i] + bias_gyro_step * _randn3(state)
     bias_acc[i] = ba
@@ -90,7 +93,7 @@ class Imu:
 
         wp.launch(_imu_kernel, dim=self.n,
                   inputs=[self.p.sigma_acc, self.p.sigma_gyro, self.p.bias_acc_rw * np.sqrt(dt),
-                          self.p.bias_gyro_rw * np.sqrt(dt), self.seed, self.step,
+                          self.p.bias_gyro_rw * np.sqrt(dt), stream_key(self.seed, self.step, STREAM_IMU),
                           arr(quat, wp.quat, 4), arr(acc_world, wp.vec3, 3), arr(omega_body, wp.vec3, 3)],
                   outputs=[self.bias_acc, self.bias_gyro, self.acc, self.gyro], device=dev)
         self.step += 1

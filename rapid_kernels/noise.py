@@ -4,9 +4,21 @@ Per pixel with a return z (m): z' = z + N(0, sigma(z)), sigma = sigma0 + k_d z (
 sigma0 raised to ``sigma0_low_light`` when the scene's illuminance is below
 ``low_light_lux``; the pixel drops out (reads 0) with probability ``p_drop`` (5 %), and
 with ``p_specular`` (30 %) more where the hit surface's metallic exceeds
-``specular_metallic`` (0.7). Results outside [min_range, max_range] read 0. Random numbers
-come from Warp's counter-based generator keyed by (seed, frame, camera, pixel), so a
-frame is reproducible and independent of thread order.
+``specular_metallic`` (0.7), and with 10 % more where the image gradient is below 5 grey
+levels per pixel (textureless). Results outside [min_range, max_range] read 0.
+
+Two ways to apply it: per pixel of the frame the masks come from (``add_depth_noise``,
+``textureless_dropout``), or on a downsampled frame (``footprint_shares`` carries the
+full-resolution textureless and specular masks to the output grid, ``apply_noise_model``
+draws the noise and all dropouts there): the depth camera does the latter, so that the
+64x64 frame the dataset stores carries the model rather than a 4-pixel average of it.
+
+Random numbers come from Warp's counter-based generator, ``wp.rand_init(key, t)`` with
+t the flat pixel index of the batch (camera-major) and ``key = stream_key(seed, frame,
+stage)`` a hash of the rest: each (seed, frame, stage) is its own stream, so no frame,
+camera, eye or stage repeats another's numbers shifted, a frame is reproducible and
+independent of thread order, and nothing overflows int32 (frames below 2^28, batches
+below 2^31 pixels: 1024 VGA cameras are 3.1e8).
 """
 
 from __future__ import annotations
@@ -20,6 +32,56 @@ from .arrays import flat, images, is_device, result, shape_of
 from .imageops import sort_prefix, vec9
 
 wp.set_module_options({"enable_backward": False})
+
+# ---- random streams ------------------------------------------------------------------------
+# Stage ids of stream_key: every random stage of the sensor models draws from its own
+# stream. The image sensor noise of eye e (0 left, 1 right, 2 the RGB sensor) is
+# STREAM_IMAGE + e (rapid_kernels.stereo.add_image_noise).
+STREAM_DEPTH_NOISE = 0  # add_depth_noise: eq. 77 Gaussian, random and specular dropout
+STREAM_TEXTURELESS = 1  # textureless_dropout
+STREAM_IMAGE = 2  # 2, 3, 4: left, right, RGB image noise
+STREAM_IMU = 5  # rapid_kernels.imu: white noise and bias walk
+STREAM_NOISE_MODEL = 6  # apply_noise_model: the whole 10.2.2 model on one grid
+STREAMS = 16  # stage ids lie below this
+
+_M32 = 0xFFFFFFFF
+_M64 = 0xFFFFFFFFFFFFFFFF
+
+
+def _fmix32(h: int) -> int:
+    # MurmurHash3's finaliser: a bijection of uint32 whose every output bit depends on
+    # every input bit, so neighbouring inputs give unrelated outputs.
+    h ^= h >> 16
+    h = (h * 0x85EBCA6B) & _M32
+    h ^= h >> 13
+    h = (h * 0xC2B2AE35) & _M32
+    return h ^ (h >> 16)
+
+
+def _splitmix64(x: int) -> int:
+    x = (x + 0x9E3779B97F4A7C15) & _M64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
+    return x ^ (x >> 31)
+
+
+def stream_key(seed: int, frame: int, stage: int) -> int:
+    """The int32 ``seed`` argument of ``wp.rand_init(key, t)`` for stream (seed, frame,
+    stage); a kernel then takes its thread's flat index t as the offset.
+
+    key = fmix32(fmix32(frame * STREAMS + stage) ^ h(seed)), h a splitmix64 hash of the
+    seed folded to 32 bits. For one seed it is injective in (frame, stage) for frames in
+    [0, 2^28) (both fmix32 are bijections), so no two frames or stages share a key; a key
+    differs from its neighbours' in about half its bits, and Warp hashes the offset too
+    (state = pcg(key + pcg(t))), so streams are not shifts of each other. Computed on the
+    host in Python integers, so nothing overflows (the old ``frame * 1000003 + t`` passed
+    int32 at frame 2148, and repeated itself shifted once a batch passed 1,000,003 pixels).
+    """
+    if not 0 <= int(stage) < STREAMS:
+        raise ValueError(f"stream_key: stage must lie in [0, {STREAMS}), got {stage}")
+    s = _splitmix64(int(seed) & _M64)
+    k = _fmix32(_fmix32((int(frame) * STREAMS + int(stage)) & _M32) ^ ((s >> 32) ^ (s & _M32)))
+    return k - (1 << 32) if k >= 1 << 31 else k  # Warp's int is signed 32-bit
 
 
 @dataclass(frozen=True)
@@ -35,6 +97,11 @@ class NoiseParams:
     max_range: float = 10.0
 
 
+def _sigma0(p: NoiseParams, illuminance_lux: float) -> float:
+    """eq. 77's sigma0 (m): raised to sigma0_low_light below low_light_lux (10.2.2)."""
+    return float(p.sigma0_low_light if illuminance_lux < p.low_light_lux else p.sigma0)
+
+
 @wp.kernel
 def _noise_kernel(
     sigma0: float,
@@ -44,9 +111,7 @@ def _noise_kernel(
     specular_metallic: float,
     min_range: float,
     max_range: float,
-    seed: int,
-    frame: int,
-    npix: int,
+    key: int,
     # Data in:
     depth_in: wp.array(dtype=float),
     obj_in: wp.array(dtype=wp.int32),
@@ -59,7 +124,7 @@ def _noise_kernel(
     if z <= 0.0:
         depth_out[t] = 0.0
         return
-    state = wp.rand_init(seed, frame * 1000003 + t)
+    state = wp.rand_init(key, t)
     zn = z + (sigma0 + k_d * z) * wp.randn(state)
     drop = wp.randf(state) < p_drop
     o = obj_in[t]
@@ -85,12 +150,10 @@ def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, 
     met = np.asarray(metallic, np.float32).reshape(-1)
     if met.size == 0:
         met = np.zeros(1, np.float32)
-    sigma0 = p.sigma0_low_light if illuminance_lux < p.low_light_lux else p.sigma0
     out = wp.empty(d.size, dtype=float, device=device)
     wp.launch(_noise_kernel, dim=d.size,
-              inputs=[float(sigma0), p.k_d, p.p_drop, p.p_specular, p.specular_metallic, p.min_range, p.max_range,
-                      int(seed), int(frame), int(shape[-1] * shape[-2]) if len(shape) >= 2 else d.size,
-                      d, o, wp.array(met, dtype=float, device=device)],
+              inputs=[_sigma0(p, illuminance_lux), p.k_d, p.p_drop, p.p_specular, p.specular_metallic, p.min_range, p.max_range,
+                      stream_key(seed, frame, STREAM_DEPTH_NOISE), d, o, wp.array(met, dtype=float, device=device)],
               outputs=[out], device=device)
     return result(out, shape, is_device(depth))
 
@@ -218,14 +281,25 @@ def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu"):
     return result(out, (n, h, w), is_device(depth))
 
 
+@wp.func
+def _gradient(image: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int) -> float:
+    # |grad I| in grey levels per pixel: central differences, one-sided at the border.
+    ul = wp.max(u - 1, 0)
+    ur = wp.min(u + 1, width - 1)
+    vu = wp.max(v - 1, 0)
+    vd = wp.min(v + 1, height - 1)
+    gx = (image[base + v * width + ur] - image[base + v * width + ul]) / float(wp.max(ur - ul, 1))
+    gy = (image[base + vd * width + u] - image[base + vu * width + u]) / float(wp.max(vd - vu, 1))
+    return wp.sqrt(gx * gx + gy * gy)
+
+
 @wp.kernel
 def _textureless_kernel(
     width: int,
     height: int,
     grad_min: float,
     p_drop: float,
-    seed: int,
-    frame: int,
+    key: int,
     image_in: wp.array(dtype=float),
     depth_in: wp.array(dtype=float),
     depth_out: wp.array(dtype=float),
@@ -236,15 +310,9 @@ def _textureless_kernel(
     v = pix // width
     u = pix - v * width
     base = c * width * height
-    ul = wp.max(u - 1, 0)
-    ur = wp.min(u + 1, width - 1)
-    vu = wp.max(v - 1, 0)
-    vd = wp.min(v + 1, height - 1)
-    gx = (image_in[base + v * width + ur] - image_in[base + v * width + ul]) / float(wp.max(ur - ul, 1))
-    gy = (image_in[base + vd * width + u] - image_in[base + vu * width + u]) / float(wp.max(vd - vu, 1))
     z = depth_in[base + pix]
-    if z > 0.0 and wp.sqrt(gx * gx + gy * gy) < grad_min:
-        state = wp.rand_init(seed, frame * 1000003 + base + pix + 7777777)
+    if z > 0.0 and _gradient(image_in, base, u, v, width, height) < grad_min:
+        state = wp.rand_init(key, base + pix)
         if wp.randf(state) < p_drop:
             z = 0.0
     depth_out[base + pix] = z
@@ -260,6 +328,149 @@ def textureless_dropout(depth, image, *, grad_min: float = 5.0, p_drop: float = 
         raise ValueError(f"textureless_dropout: depth {(n, h, w)} and image {ishape} differ")
     out = wp.empty(d.size, dtype=float, device=device)
     wp.launch(_textureless_kernel, dim=(n, h * w),
-              inputs=[w, h, float(grad_min), float(p_drop), int(seed), int(frame), im, d], outputs=[out],
-              device=device)
+              inputs=[w, h, float(grad_min), float(p_drop), stream_key(seed, frame, STREAM_TEXTURELESS), im, d],
+              outputs=[out], device=device)
     return result(out, (n, h, w), is_device(depth))
+
+
+# ---- the model on a downsampled grid -------------------------------------------------------
+@wp.kernel
+def _footprint_kernel(
+    width: int,
+    height: int,
+    out_w: int,
+    out_h: int,
+    grad_min: float,
+    specular_metallic: float,
+    # Data in (full resolution):
+    depth_in: wp.array(dtype=float),
+    obj_in: wp.array(dtype=wp.int32),
+    metallic_in: wp.array(dtype=float),
+    image_in: wp.array(dtype=float),
+    # Out (output grid):
+    textureless_out: wp.array(dtype=float),
+    specular_out: wp.array(dtype=float),
+):
+    # Output pixel (x, y) covers the source box [x W / w, (x + 1) W / w) x [y H / h, ...)
+    # (at least one pixel), centred where the bilinear downsample samples it.
+    c, pix = wp.tid()
+    y = pix // out_w
+    x = pix - y * out_w
+    u0 = x * width // out_w
+    u1 = wp.min(wp.max((x + 1) * width // out_w, u0 + 1), width)
+    v0 = y * height // out_h
+    v1 = wp.min(wp.max((y + 1) * height // out_h, v0 + 1), height)
+    base = c * width * height
+    n_valid = int(0)
+    n_flat = int(0)
+    n_spec = int(0)
+    for v in range(v0, v1):
+        for u in range(u0, u1):
+            q = base + v * width + u
+            if depth_in[q] > 0.0:
+                n_valid += 1
+                if _gradient(image_in, base, u, v, width, height) < grad_min:
+                    n_flat += 1
+                o = obj_in[q]
+                if o >= 0 and metallic_in[o] > specular_metallic:
+                    n_spec += 1
+    t = c * out_w * out_h + pix
+    textureless_out[t] = float(n_flat) / float(wp.max(n_valid, 1))
+    specular_out[t] = float(n_spec) / float(wp.max(n_valid, 1))
+
+
+def footprint_shares(depth, obj, metallic, image, out_shape, *, grad_min: float = 5.0,
+                     specular_metallic: float = 0.7, device: str = "cpu"):
+    """The textureless and specular masks of 10.2.2, computed at full resolution and
+    carried to an output grid: for each output pixel, the share of the pixels with a
+    return (depth > 0) in its source footprint (the box of source pixels it covers,
+    centred where ``downsample_depth`` samples) whose left-image gradient is below
+    ``grad_min`` grey levels per pixel (textureless), or whose hit object's metallic
+    exceeds ``specular_metallic`` (specular); 0 where the footprint has no return.
+
+    A share rather than the mask at the pixel's centre: the expected count of dropped
+    output pixels over any region is then the dropout probability times the masked area,
+    wherever mask edges fall on the output grid, and one noisy gradient pixel cannot
+    decide a 10 x 7.5 pixel footprint. At out_shape == (H, W) the footprint is the pixel
+    itself and the shares are the 0/1 masks.
+
+    depth (N, H, W) m, obj (N, H, W) hit object ids (-1 none, < -1 moving obstacles, never
+    specular), metallic (O,) per object, image (N, H, W) grey levels; out_shape (h, w).
+    Returns (textureless, specular), each (N, h, w) in [0, 1], numpy or Warp following
+    ``depth`` (rapid_kernels.arrays)."""
+    d, (n, h, w) = images(depth, "footprint_shares: depth", device)
+    im, ishape = images(image, "footprint_shares: image", device)
+    o = flat(obj, wp.int32, device, "footprint_shares: obj")
+    if ishape != (n, h, w) or o.size != d.size:
+        raise ValueError(f"footprint_shares: depth {(n, h, w)}, image {ishape} and obj {shape_of(obj)} differ")
+    oh, ow = (int(s) for s in out_shape)
+    met = np.asarray(metallic, np.float32).reshape(-1)
+    if met.size == 0:
+        met = np.zeros(1, np.float32)
+    tex = wp.empty(n * oh * ow, dtype=float, device=device)
+    spec = wp.empty(n * oh * ow, dtype=float, device=device)
+    wp.launch(_footprint_kernel, dim=(n, oh * ow),
+              inputs=[w, h, ow, oh, float(grad_min), float(specular_metallic), d, o,
+                      wp.array(met, dtype=float, device=device), im],
+              outputs=[tex, spec], device=device)
+    on_device = is_device(depth)
+    return result(tex, (n, oh, ow), on_device), result(spec, (n, oh, ow), on_device)
+
+
+@wp.kernel
+def _model_kernel(
+    sigma0: float,
+    k_d: float,
+    p_drop: float,
+    p_specular: float,
+    p_textureless: float,
+    min_range: float,
+    max_range: float,
+    key: int,
+    # Data in:
+    depth_in: wp.array(dtype=float),
+    textureless_in: wp.array(dtype=float),
+    specular_in: wp.array(dtype=float),
+    # Out:
+    depth_out: wp.array(dtype=float),
+):
+    t = wp.tid()
+    z = depth_in[t]
+    if z <= 0.0:
+        depth_out[t] = 0.0
+        return
+    state = wp.rand_init(key, t)
+    zn = z + (sigma0 + k_d * z) * wp.randn(state)
+    # Three draws, always taken: each dropout is independent of the others and of the masks.
+    drop = wp.randf(state) < p_drop
+    if wp.randf(state) < p_specular * specular_in[t]:
+        drop = True
+    if wp.randf(state) < p_textureless * textureless_in[t]:
+        drop = True
+    if drop or zn < min_range or zn > max_range:
+        zn = 0.0
+    depth_out[t] = zn
+
+
+def apply_noise_model(depth, textureless, specular, *, params: NoiseParams | None = None,
+                      p_textureless: float = 0.10, illuminance_lux: float = 1e4, seed: int = 0, frame: int = 0,
+                      device: str = "cpu"):
+    """The whole 10.2.2 model on one grid (the depth camera's output frame): per pixel with
+    a return z (m), z + N(0, sigma0 + k_d z) (eq. 77; params.sigma0 = k_d = 0 for none),
+    then dropout with p_drop, with p_specular * specular and with p_textureless *
+    textureless (independent draws; the shares from ``footprint_shares``), then the range
+    clip. depth, textureless, specular (N, h, w) (m, shares in [0, 1]), numpy or Warp; the
+    result follows ``depth``. Stream (seed, frame, STREAM_NOISE_MODEL), offset the flat
+    pixel index."""
+    p = params or NoiseParams()
+    d, shape = images(depth, "apply_noise_model: depth", device)
+    tx, tshape = images(textureless, "apply_noise_model: textureless", device)
+    sp, sshape = images(specular, "apply_noise_model: specular", device)
+    if tshape != shape or sshape != shape:
+        raise ValueError(f"apply_noise_model: depth {shape}, textureless {tshape} and specular {sshape} differ")
+    out = wp.empty(d.size, dtype=float, device=device)
+    wp.launch(_model_kernel, dim=d.size,
+              inputs=[_sigma0(p, illuminance_lux), p.k_d, p.p_drop, p.p_specular, float(p_textureless), p.min_range,
+                      p.max_range, stream_key(seed, frame, STREAM_NOISE_MODEL), d, tx, sp],
+              outputs=[out], device=device)
+    return result(out, shape, is_device(depth))

@@ -34,6 +34,7 @@ import warp as wp
 from .arrays import flat, is_device, result, shape_of
 from .depth import DepthRenderer, Obstacles, Pinhole, PrimScene, RowPoses, pixel_dir, row_fraction, row_pose
 from .geometry import sdf_primitive
+from .noise import STREAM_IMAGE, stream_key
 from .rain import RainParams, add_rain, sample_drops
 
 wp.set_module_options({"enable_backward": False})
@@ -401,11 +402,11 @@ class StereoRenderer:
 
 
 @wp.kernel
-def _image_noise_kernel(gain: float, read: float, seed: int, frame: int, image_in: wp.array(dtype=float),
+def _image_noise_kernel(gain: float, read: float, key: int, image_in: wp.array(dtype=float),
                         image_out: wp.array(dtype=float)):
     t = wp.tid()
     x = image_in[t]
-    state = wp.rand_init(seed, frame * 1000003 + t + 424242)
+    state = wp.rand_init(key, t)  # key: stream (seed, frame, eye), see noise.stream_key
     sigma = wp.sqrt(gain * wp.max(x, 0.0) + read * read)
     image_out[t] = wp.clamp(x + sigma * wp.randn(state), 0.0, 255.0)
 
@@ -418,15 +419,19 @@ def image_noise_params(illuminance_lux: float, *, read: float = 1.0, gain_at_100
     return gain_at_1000_lux * 1000.0 / lux, float(read)
 
 
-def add_image_noise(image, illuminance_lux: float, *, seed: int = 0, frame: int = 0, device: str = "cpu",
-                    read: float = 1.0, gain_at_1000_lux: float = 0.05):
+def add_image_noise(image, illuminance_lux: float, *, seed: int = 0, frame: int = 0, eye: int = 0,
+                    device: str = "cpu", read: float = 1.0, gain_at_1000_lux: float = 0.05):
     """Photon (shot) + read noise on grey images (N, H, W) in [0, 255]:
     I + N(0, gain * I + read^2), gain from ``image_noise_params``. numpy in, numpy out;
-    a Warp array in, a Warp array out (rapid_kernels.arrays)."""
+    a Warp array in, a Warp array out (rapid_kernels.arrays). eye: 0 left, 1 right, 2 the
+    RGB sensor; each (seed, frame, eye) is its own random stream (noise.stream_key)."""
+    if eye not in (0, 1, 2):
+        raise ValueError(f"add_image_noise: eye must be 0 (left), 1 (right) or 2 (RGB), got {eye}")
     shape = shape_of(image)
     im = flat(image, wp.float32, device, "add_image_noise: image")
     gain, rd = image_noise_params(illuminance_lux, read=read, gain_at_1000_lux=gain_at_1000_lux)
     out = wp.empty(im.size, dtype=float, device=device)
-    wp.launch(_image_noise_kernel, dim=im.size, inputs=[float(gain), float(rd), int(seed), int(frame), im],
+    wp.launch(_image_noise_kernel, dim=im.size,
+              inputs=[float(gain), float(rd), stream_key(seed, frame, STREAM_IMAGE + int(eye)), im],
               outputs=[out], device=device)
     return result(out, shape, is_device(image))

@@ -202,3 +202,117 @@ def test_textureless_dropout_rate(device):
     gy, gx = np.gradient(img[0])
     weak = (np.hypot(gx, gy) < 5.0)[2:-2, 152:-2]  # the few flat spots of the texture
     assert abs((tex == 0).mean() - 0.10 * weak.mean()) < 0.01 and weak.mean() < 0.2
+
+
+# ---- random streams and the model on the output grid --------------------------------------
+def max_shift_corr(a, b):
+    """max over every shift s of |sum_t a[t] b[t + s]| / n for a, b standardised (n each):
+    1 for a shifted copy, its overlap share for a partial one, about 5 / sqrt(n) for
+    independent noise (the largest of 2n lags)."""
+    a = (a - a.mean()) / a.std()
+    b = (b - b.mean()) / b.std()
+    m = 1 << (2 * a.size - 1).bit_length()
+    c = np.fft.irfft(np.fft.rfft(a, m) * np.conj(np.fft.rfft(b, m)), m)
+    return np.abs(c).max() / a.size
+
+
+def test_stream_keys_are_distinct_and_int32():
+    from rapid_kernels.noise import STREAMS, stream_key
+
+    for seed in (0, 1, 2**31 - 3, -5):
+        keys = {stream_key(seed, f, s) for f in [*range(3000), *range(10**7 - 1000, 10**7 + 1000)]
+                for s in range(7)}
+        assert len(keys) == 5000 * 7  # injective in (frame, stage) for one seed
+        assert all(-2**31 <= k < 2**31 for k in keys)
+    assert stream_key(1, 5, 0) != stream_key(2, 5, 0)
+    with pytest.raises(ValueError, match="stage"):
+        stream_key(0, 0, STREAMS)
+
+
+def test_noise_streams_do_not_repeat_across_frames_cameras_and_stages(device):
+    """A batch of 4 VGA cameras (1.23 M pixels, past the old key's 1,000,003 stride): the
+    depth noise of consecutive frames, the textureless stream and the depth stream, and
+    cameras within a frame, are uncorrelated at every shift; the same (seed, frame)
+    repeats exactly; frames past int32 of the old key (10^7) work."""
+    from rapid_kernels.noise import NoiseParams, add_depth_noise, textureless_dropout
+
+    n, h, w = 4, 480, 640
+    depth = np.full((n, h, w), 5.0, np.float32)
+    obj = np.zeros((n, h, w), np.int32)
+    gauss = NoiseParams(p_drop=0.0, p_specular=0.0)
+
+    def noise(frame, seed=1):
+        return add_depth_noise(depth, obj, [0.0], params=gauss, seed=seed, frame=frame, device=device).reshape(-1) - 5.0
+
+    a, b = noise(0), noise(1)
+    off = 1000003  # the old key made frame 1 pixel t equal frame 0 pixel t + 1000003
+    assert np.mean(a[off:] == b[: a.size - off]) < 1e-3
+    limit = 0.01  # a copy over the old overlap would read 0.19; independent noise ~0.005
+    assert max_shift_corr(a, b) < limit
+    assert max_shift_corr(a[: h * w], a[3 * h * w:]) < limit  # camera 0 against camera 3
+    assert max_shift_corr(noise(7), noise(0, seed=2)) < limit  # another seed
+    np.testing.assert_array_equal(noise(0), a)  # deterministic
+    big = noise(10**7)
+    assert abs(big.std() - 0.025) < 0.001 and max_shift_corr(big, noise(10**7 + 1)) < limit
+    # Stages: the textureless draws against the depth noise's first draws (|randn| is large
+    # where its first uniform is small) of this frame and of frame + 7: the old textureless
+    # offset 7,777,777 made it frame + 7's depth stream shifted by 777,756 (corr 0.20).
+    tex = textureless_dropout(depth, np.zeros((n, h, w), np.float32), p_drop=0.5, seed=1, frame=0,
+                              device=device).reshape(-1) > 0
+    assert abs(tex.mean() - 0.5) < 0.01
+    for f in (0, 7):
+        assert max_shift_corr(np.abs(noise(f)), tex.astype(float)) < limit
+
+
+def test_footprint_shares_match_a_box_reference(device):
+    from rapid_kernels.noise import footprint_shares
+
+    rng = np.random.default_rng(4)
+    n, h, w, oh, ow = 2, 60, 80, 8, 16
+    img = np.full((n, h, w), 100.0, np.float32)
+    img[:, :, 37:] += rng.uniform(0, 120, (n, h, w - 37)).astype(np.float32)  # textured from column 37
+    depth = np.where(rng.random((n, h, w)) < 0.8, 3.0, 0.0).astype(np.float32)
+    obj = rng.integers(-3, 3, (n, h, w)).astype(np.int32)  # ids -3..2; -2, -3: moving obstacles
+    metallic = np.array([0.1, 0.9, 0.75])
+    tex, spec = footprint_shares(depth, obj, metallic, img, (oh, ow), device=device)
+    gy, gx = np.gradient(img, axis=(1, 2))
+    flat = np.hypot(gx, gy) < 5.0
+    shiny = (obj >= 0) & (metallic[np.clip(obj, 0, None)] > 0.7)
+    valid = depth > 0
+    for c in range(n):
+        for y in range(oh):
+            for x in range(ow):
+                box = (c, slice(y * h // oh, (y + 1) * h // oh), slice(x * w // ow, (x + 1) * w // ow))
+                k = max(valid[box].sum(), 1)
+                assert tex[c, y, x] == pytest.approx((flat & valid)[box].sum() / k, abs=1e-6)
+                assert spec[c, y, x] == pytest.approx((shiny & valid)[box].sum() / k, abs=1e-6)
+    assert (tex[:, :, :7] == 1).all() and (tex[:, :, 8:] < 0.3).all() and 0.1 < tex[:, :, 7].mean() < 0.9
+    # At the source resolution the footprint is the pixel: the shares are the masks.
+    tex1, spec1 = footprint_shares(depth, obj, metallic, img, (h, w), device=device)
+    np.testing.assert_array_equal(tex1, (flat & valid).astype(np.float32))
+    np.testing.assert_array_equal(spec1, (shiny & valid).astype(np.float32))
+
+
+def test_noise_model_rates_follow_the_shares(device):
+    from rapid_kernels.noise import NoiseParams, apply_noise_model
+
+    n, s = 4, 128
+    depth = np.full((n, s, s), 4.0, np.float32)
+    share = np.zeros_like(depth)
+    share[:, :, s // 2:] = 1.0
+    share[:, : s // 2, : s // 2] = 0.5
+    p = NoiseParams(p_drop=0.0, p_specular=0.3)
+    spec = apply_noise_model(depth, np.zeros_like(depth), share, params=p, p_textureless=0.0, seed=3, frame=1,
+                             device=device)
+    tex = apply_noise_model(depth, share, np.zeros_like(depth), params=NoiseParams(p_drop=0.0, p_specular=0.0),
+                            p_textureless=0.1, seed=3, frame=1, device=device)
+    for out, prob in ((spec, 0.3), (tex, 0.1)):
+        for sel, k in ((share == 1, 1.0), (share == 0.5, 0.5), (share == 0, 0.0)):
+            assert abs((out[sel] == 0).mean() - prob * k) < 0.01, (prob, k)
+    valid = spec > 0
+    assert abs(spec[valid].std() - 0.024) < 0.0012 and abs(spec[valid].mean() - 4.0) < 0.001
+    both = apply_noise_model(depth, share, share, params=NoiseParams(), p_textureless=0.1, seed=3, frame=1,
+                             device=device)
+    assert abs((both[share == 1] == 0).mean() - (1 - 0.95 * 0.7 * 0.9)) < 0.01
+    np.testing.assert_array_equal(both, apply_noise_model(depth, share, share, p_textureless=0.1, seed=3, frame=1,
+                                                          device=device))

@@ -36,3 +36,32 @@ def test_noise_and_bias_random_walk_statistics(device):
     t = 200 / 200.0
     assert (acc - [0, 0, 9.81]).std() == pytest.approx(0.01 * np.sqrt(t), rel=0.05)
     assert gyro.std() == pytest.approx(0.001 * np.sqrt(t), rel=0.05)
+
+
+def test_noise_streams_do_not_repeat_across_steps_and_drones(device):
+    """The old key step * 65537 + drone made drone i at step k + 1 drone i + 65537 at step
+    k, and overflowed int32 after 164 s (32768 steps) at 200 Hz. Now consecutive steps are
+    independent at every drone shift, steps past 10^7 work, and a seed repeats exactly."""
+    n = 70000
+    p = ImuParams(bias_acc_rw=0.0, bias_gyro_rw=0.0)
+    q = np.tile([0, 0, 0, 1.0], (n, 1))
+    zero = np.zeros((n, 3))
+
+    def max_shift_corr(a, b):  # as in test_kernels_depth: ~0.02 for 70,000 independent values
+        a = (a - a.mean()) / a.std()
+        b = (b - b.mean()) / b.std()
+        m = 1 << (2 * a.size - 1).bit_length()
+        return np.abs(np.fft.irfft(np.fft.rfft(a, m) * np.conj(np.fft.rfft(b, m)), m)).max() / a.size
+
+    imu = Imu(n, params=p, seed=3, device=device)
+    a0, _ = imu.sample(q, zero, zero)
+    a1, _ = imu.sample(q, zero, zero)
+    x0, x1 = a0[:, 0], a1[:, 0]
+    assert np.mean(x1[: n - 65537] == x0[65537:]) < 0.01
+    assert max_shift_corr(x0, x1) < 0.03
+    np.testing.assert_array_equal(Imu(n, params=p, seed=3, device=device).sample(q, zero, zero)[0], a0)
+    for step in (32768, 10**7):
+        imu.step = step
+        acc, gyro = imu.sample(q, zero, zero)
+        assert abs(acc[:, 0].std() - 0.01) < 0.0005 and abs(gyro.std() - 0.001) < 0.00005
+        assert max_shift_corr(acc[:, 0], x0) < 0.03

@@ -55,6 +55,36 @@ def test_image_noise_grows_as_light_falls(device):
     assert image_noise_params(20.0)[0] > image_noise_params(1000.0)[0] > image_noise_params(10000.0)[0]
 
 
+def test_image_noise_streams_of_eyes_and_frames_are_independent(device):
+    """4 VGA cameras (1.23 M pixels): the old key frame * 1000003 + t, with the camera
+    passing frames 2k and 2k + 1 for the eyes, made camera c's right-eye noise camera c +
+    3's left-eye noise. Now left, right and RGB (eye 0, 1, 2) and consecutive frames are
+    uncorrelated at every shift, and (seed, frame, eye) repeats exactly."""
+    from rapid_kernels.stereo import add_image_noise
+
+    n, h, w = 4, 480, 640
+    img = np.full((n, h, w), 100.0, np.float32)
+
+    def noise(frame, eye, seed=3):
+        return add_image_noise(img, 1e4, seed=seed, frame=frame, eye=eye, device=device).reshape(-1) - 100.0
+
+    def max_shift_corr(a, b):  # as in test_kernels_depth: ~0.005 for independent noise
+        a = (a - a.mean()) / a.std()
+        b = (b - b.mean()) / b.std()
+        m = 1 << (2 * a.size - 1).bit_length()
+        return np.abs(np.fft.irfft(np.fft.rfft(a, m) * np.conj(np.fft.rfft(b, m)), m)).max() / a.size
+
+    left, right = noise(5, 0), noise(5, 1)
+    off = 1000003
+    assert np.mean(right[: left.size - off] == left[off:]) < 1e-3
+    for a, b in ((left, right), (left, noise(5, 2)), (left, noise(6, 0)), (right, noise(6, 0)),
+                 (left, noise(5, 0, seed=4))):
+        assert max_shift_corr(a, b) < 0.01
+    np.testing.assert_array_equal(noise(5, 0), left)
+    with pytest.raises(ValueError, match="eye"):
+        add_image_noise(img[:1, :4, :4], 1e4, eye=3, device=device)
+
+
 # ---- material shading (PBR: Lambert x (1 - metallic) + GGX), RGB -------------------------
 SUN = np.array([-0.5, 0.35, 0.8])  # towards the sun; lights the wall's camera-facing side
 

@@ -2,11 +2,19 @@
 
 ``sgm`` mode (default, 3.5.2): render the stereo pair, add the image sensor noise (shot
 + read, stronger in low light), run SGM, convert disparity to
-depth (3x3 median, clip to [0.3, 10] m); the matching supplies the noise, and the
-artefacts of 10.2.2 apply on top (random and specular dropout, textureless dropout, edge
-fattening, motion blur). ``analytic`` mode: ray-cast depth with the eq. 77 Gaussian and
-the same dropouts and artefacts. Both end with the hole-aware bilinear downsample to
-``output_size`` (64 or 128). Frames are reproducible from (seed, frame).
+depth (3x3 median, clip to [0.3, 10] m); the matching supplies the noise. ``analytic``
+mode: the ray-cast depth, with the eq. 77 Gaussian. In both, edge fattening and motion
+blur act at full resolution, then the hole-aware bilinear downsample to ``output_size``
+(64 or 128), and the noise model of 10.2.2 is drawn on that output grid: the eq. 77
+Gaussian (analytic mode only) on the downsampled clean depth, then random, specular and
+textureless dropout, the last two with the masks computed at full resolution and
+carried over as the share of each output pixel's footprint
+(``rapid_kernels.noise.footprint_shares``). The stored frame thus has eq. 77's sigma and
+the configured dropout rates; drawn at full resolution, the downsample's ~4-pixel
+average cut sigma to 0.63x and removed every dropout (an output pixel was empty only
+when all its inputs were). ``full_resolution`` frames draw the same model per native
+pixel (rapid_app.sensors.calibration measures them). Frames are reproducible from
+(seed, frame).
 
 The stereo images are shaded from each object's material (``shading``: PBR Lambert +
 GGX, or Lambert), with the scene's fog and, when ``rain`` is on, rain streaks at the
@@ -34,10 +42,11 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from rapid_kernels.arrays import is_device
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.delay import FrameDelay, delay_frames
 from rapid_kernels.imageops import positive_share
-from rapid_kernels.noise import NoiseParams, add_depth_noise, edge_fatten, motion_blur, textureless_dropout
+from rapid_kernels.noise import NoiseParams, apply_noise_model, edge_fatten, footprint_shares, motion_blur
 from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
 from rapid_kernels.rain import RainParams
 from rapid_kernels.shapes import quat_from_axis_angle, quat_mul
@@ -135,7 +144,8 @@ class DepthCamera:
         """The camera's own matcher (N pairs), None in analytic mode."""
         if self._sgm is None and self.cfg.depth_mode == "sgm":
             c = self.cfg
-            self._sgm = Sgm(self.n, c.height, c.width, params=SgmParams(), device=self.device)
+            self._sgm = Sgm(self.n, c.height, c.width, params=SgmParams(num_disp=c.num_disparities),
+                            device=self.device)
         return self._sgm
 
     def begin_capture(self, cam_pos, cam_quat, *, frame: int = 0, speed=None, exclude_obj=None,
@@ -161,18 +171,19 @@ class DepthCamera:
         # dropout is judged against it, not against sky or far space (QC sensor_ok, 9.1.2).
         self.last_truth_valid = positive_share(fr.depth, dev)
         if c.rgb:
-            # Its own noise stream (seed + 1): the RGB sensor is not the left mono sensor.
+            # Its own noise stream (eye 2): the RGB sensor is not the left mono sensor.
             # The noisy image stays on the device; ``rgb`` fetches it only when read (the
             # host round trip of a 64-drone VGA stack cost an H100 0.5 s a frame).
             n, h, w = left.shape
             self._rgb_dev = add_image_noise(fr.rgb.view(wp.float32).reshape((n, h, w * 3)), self.illuminance,
-                                            seed=self.seed + 1, frame=frame, device=dev)
+                                            seed=self.seed, frame=frame, eye=2, device=dev)
             self._rgb_host = None
         st = dict(fr=fr, left=left, right=None, obj=obj, frame=frame, speed=speed, full_resolution=full_resolution)
         if c.depth_mode == "sgm":
-            # Sensor noise of both eyes (shot + read, stronger in low light), then matching.
-            st["left"] = add_image_noise(left, self.illuminance, seed=self.seed, frame=2 * frame, device=dev)
-            st["right"] = add_image_noise(fr.right, self.illuminance, seed=self.seed, frame=2 * frame + 1, device=dev)
+            # Sensor noise of both eyes (shot + read, stronger in low light; a stream per
+            # eye), then matching.
+            st["left"] = add_image_noise(left, self.illuminance, seed=self.seed, frame=frame, eye=0, device=dev)
+            st["right"] = add_image_noise(fr.right, self.illuminance, seed=self.seed, frame=frame, eye=1, device=dev)
         return st
 
     def finish_capture(self, st: dict, disp=None):
@@ -196,23 +207,33 @@ class DepthCamera:
         return out
 
     def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool):
-        """The 10.2.2 model on a full-resolution depth (Warp arrays on the device; the result
-        is a host (N, out, out) or (N, H, W) array): Gaussian noise (analytic mode only;
-        in sgm mode the matching is the noise), dropouts, textureless dropout, edge
-        fattening, motion blur, then the downsample to the output size."""
+        """The 10.2.2 model on a full-resolution depth (N, H, W) m (Warp arrays on the
+        device, or numpy for a host chain; obj (N, H, W) hit ids, left (N, H, W) the left
+        image the textureless mask reads). Returns a host (N, out, out) array, or (N, H, W)
+        with full_resolution, m, 0 = no data.
+
+        Edge fattening and motion blur act on the native pixels (10.2.2 states them in
+        native pixels), then the downsample; the eq. 77 Gaussian (``sigma``: analytic
+        mode only, in sgm mode the matching is the noise) and the random, specular and
+        textureless dropouts are drawn on the returned grid, the two masks carried from
+        full resolution as footprint shares: drawn before the downsample, they did not
+        survive its ~4-input average (module docstring)."""
         c = self.cfg
         dev = self.device
-        noise = self._noise(sigma=sigma)
-        depth = add_depth_noise(depth, obj, self.metallic, params=noise, illuminance_lux=self.illuminance,
-                                seed=self.seed, frame=frame, device=dev)
-        depth = textureless_dropout(depth, left, grad_min=c.textureless_gradient, p_drop=c.textureless_dropout,
-                                    seed=self.seed, frame=frame, device=dev)
         depth = edge_fatten(depth, jump=c.edge_jump_m, device=dev)
         if speed is not None:
             depth = motion_blur(depth, speed, px_per_mps=c.motion_blur_px_per_mps, device=dev)
-        if full_resolution:
-            return depth.numpy().copy() if not isinstance(depth, np.ndarray) else depth
-        return downsample_depth(depth, c.output_size, device=dev, host=True)
+        h, w = depth.shape[1:]
+        grid = (h, w) if full_resolution else (c.output_size, c.output_size)
+        textureless, specular = footprint_shares(depth, obj, self.metallic, left, grid,
+                                                 grad_min=c.textureless_gradient,
+                                                 specular_metallic=c.specular_metallic, device=dev)
+        if not full_resolution:
+            depth = downsample_depth(depth, c.output_size, device=dev)
+        out = apply_noise_model(depth, textureless, specular, params=self._noise(sigma=sigma),
+                                p_textureless=c.textureless_dropout, illuminance_lux=self.illuminance,
+                                seed=self.seed, frame=frame, device=dev)
+        return out.numpy() if is_device(out) else out
 
     def step(self, cam_pos, cam_quat, *, dyn=None, t: float = 0.0, **kw) -> np.ndarray:
         """capture(...) through the frame-delay ring: returns the (N, out, out) depth captured
