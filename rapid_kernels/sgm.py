@@ -2,24 +2,36 @@
 subpixel refinement, left-right check, 3x3 median, disparity -> depth. Batched over N
 rectified pairs (grey images, 0-255, shape (N, H, W)).
 
-Cost: Hamming distance of 5x5 census signatures (24 bits), C(p, d) in 0..24 between left
-pixel p and right pixel p - d (24 where p - d leaves the image). Aggregation along each
-of the 8 directions r:
+Cost: Hamming distance of 32-bit census signatures, C(p, d) in 0..32 between left pixel p
+and right pixel p - d (32 where p - d leaves the image). A signature is 8 bits of the raw
+3x3 neighbourhood (neighbour < centre) and 24 bits of a 9x9 window sampled every other
+pixel (a 5x5 grid at offsets -4, -2, 0, 2, 4) on the image's 3x3 box sums: the camera's
+shot + read noise (1-10 grey levels) exceeds the rendered textures' neighbour-to-neighbour
+contrast (median under 1 grey level), so a plain 5x5 census of the raw image is mostly
+noise (VGA, forest / warehouse at their own light: 4.1 / 17.8 % bad pixels against
+OpenCV's 0.8 / 8.1 %); the box sums cut the noise 3x and the wider grid sees larger
+differences, while the raw 3x3 bits keep depth edges sharp (docs/sensors.md has the
+variants measured). Aggregation along each of the 8 directions r:
 L_r(p, d) = C(p, d) + min(L_r(p-r, d), L_r(p-r, d+-1) + P1, min_k L_r(p-r, k) + P2)
 - min_k L_r(p-r, k), and S(p, d) = sum_r L_r(p, d). P1 = 8*3*5^2 and P2 = 32*3*5^2 are
-OpenCV's SAD-scaled penalties from the spec; census costs (0-24) get them rescaled by
-``penalty_scale`` and rounded to integers (19 and 75 by default, P2/P1 ~ 4), see
+OpenCV's SAD-scaled penalties from the spec; census costs get them rescaled by
+``penalty_scale`` and rounded to integers (25 and 100 by default, P2/P1 = 4), see
 ``SgmParams``.
 
-Everything is integer, so every stage is exact and deterministic, and small:
-C and L_r are uint8 (0 <= L_r <= 24 + P2 <= 255: the subtraction of the previous minimum
-bounds it), S is uint16 (<= 8 * 255). Work per pair at W x H, D disparities:
+Everything after the census is integer, so every stage is exact and deterministic, and
+small: C and L_r are uint8 (0 <= L_r <= 32 + P2 <= 255: the subtraction of the previous
+minimum bounds it), S is uint16 (<= 8 * 255). The box sums are float sums of 9 pixels in
+a fixed order (no division: the census compares are scale-free), which the reference
+rounds identically. Work per pair at W x H, D disparities:
 W H D cost cells, 8 W H D path updates (a thread walks a path line with the previous
 pixel's D costs in registers: no cross-thread traffic), and the bytes are
 W H D (cost, written once, read 8x) + 8 W H D (one uint8 volume per direction, written
 once, no read-modify-write) + 2 W H D (S, uint16) -- see docs/benchmarks.md.
-Pipeline: census (both eyes, one launch) -> cost -> 8 path launches -> WTA + subpixel
-(writes S) -> LR check with the right-image WTA computed on the fly from S.
+Pipeline: 3x3 box sums and census (both eyes, a launch each) -> cost -> 8 path launches ->
+WTA + subpixel (writes S) -> LR check with the right-image WTA computed on the fly from S
+(OpenCV's rule: a pixel passes if the right disparity at u - floor(d) or at u - ceil(d)
+agrees). The 3x3 median is ``median_disparity`` (disparities) or part of
+``disparity_to_depth``.
 
 Choices that change speed only (results bitwise equal, all tested; defaults per device):
 - volume layout: ``pixel`` (pair, pixel, d), the CPU's, or ``planar`` (pair, d, pixel),
@@ -43,12 +55,23 @@ import warp as wp
 
 from .arrays import images, is_device, result
 from .imageops import sort_prefix, vec9
-from .raw import raw2_store_u8, raw2_store_u16, raw2_store_u32h, raw2_store_u32w, raw2_u8, raw2_u32w, raw_u32
+from .raw import raw2_store_u8, raw2_store_u16, raw2_store_u32h, raw2_store_u32w, raw2_u8, raw2_u32w, raw_f32, raw_u32
 
 wp.set_module_options({"enable_backward": False})
 
+
+@wp.func_native("return reinterpret_cast<const uint16_t*>(reinterpret_cast<const char*>(a.data) + "
+                "(long long)r * a.strides[0])[i];")
+def raw2_u16(a: wp.array2d(dtype=wp.uint16), r: int, i: int) -> wp.uint16:
+    """Unchecked a[r, i] of a 2D uint16 array with contiguous rows (the raw2_* of .raw)."""
+    ...
+
 INVALID = -1.0
-CENSUS_MAX = 24  # bits in a 5x5 census signature (centre excluded)
+CENSUS_MAX = 32  # bits in a census signature: 8 (raw 3x3) + 24 (9x9 grid of every other pixel, box sums)
+# (du, dv) of the census bits: 0-7 compare the raw image, 8-31 the 3x3 box sums.
+CENSUS_RAW = tuple((du, dv) for dv in range(-1, 2) for du in range(-1, 2) if (du, dv) != (0, 0))
+CENSUS_BOX = tuple((du, dv) for dv in range(-4, 5, 2) for du in range(-4, 5, 2) if (du, dv) != (0, 0))
+assert len(CENSUS_RAW) + len(CENSUS_BOX) == CENSUS_MAX
 # (du, dv) of the 8 aggregation directions; the index is the path volume's slot.
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1))
 # The planar layout's transposed horizontal volume holds slots 0-1 (Sgm.paths_t).
@@ -57,17 +80,26 @@ assert [s for s, (du, dv) in enumerate(DIRECTIONS) if dv == 0] == [0, 1]
 
 @dataclass(frozen=True)
 class SgmParams:
-    num_disp: int = 64
+    num_disp: int = 64  # disparities 0 .. num_disp - 1 (0-63 by default)
     p1: float = 8 * 3 * 5**2
     p2: float = 32 * 3 * 5**2
-    # Census costs are 0-24 where OpenCV's block SAD is 0-(3*5^2*255): rescale the
-    # penalties by the ratio of the cost ranges so that they weigh the same.
-    penalty_scale: float = 24.0 / (3 * 5**2 * 255.0) * 25.0
+    # OpenCV's penalties are in units of its block cost, a sum of 3 * 5^2 absolute
+    # differences (0-255 each): P1 = 8 grey levels per pixel and channel. Rescaling by the
+    # ratio of whole cost ranges, CENSUS_MAX / (3 * 5^2 * 255), would make P1 about one
+    # census bit, i.e. next to no smoothing: a mismatched block's SAD sits far below its
+    # range's top, while a mismatched census flips about half its bits. So the ratio is
+    # taken per pixel instead of per block (x 5^2): P1 = 600 * 32 / 765 = 25.1 -> 25,
+    # P2 = 100.4 -> 100 (P2/P1 = 4, the spec's). Measured (640x480, 3 pairs each, image
+    # noise at the scenes' light; bad pixels, noisy forest / warehouse): x1, x4, x10 of the
+    # range ratio give 10.4 / 29.8, 3.0 / 14.1, 1.0 / 8.0 % against 0.74 / 6.9 % here;
+    # x0.75 of this (19, 75) gives 0.76 / 6.7 % but loses 1.4 / 0.6 points at 50 lux, x1.5
+    # gives 0.78 / 7.8 % (docs/sensors.md).
+    penalty_scale: float = CENSUS_MAX / (3 * 5**2 * 255.0) * 5**2
     lr_max_diff: float = 1.0
     uniqueness: float = 0.0
 
     def int_penalties(self) -> tuple[int, int]:
-        """(P1, P2) in census-cost units, rounded to integers (default 19, 75)."""
+        """(P1, P2) in census-cost units, rounded to integers (default 25, 100)."""
         p1 = int(round(self.p1 * self.penalty_scale))
         p2 = int(round(self.p2 * self.penalty_scale))
         if not 0 <= p1 <= p2 or CENSUS_MAX + p2 > 255:
@@ -79,17 +111,64 @@ class SgmParams:
 
 
 @wp.func
-def _census_at(img: wp.array3d(dtype=float), c: int, u: int, v: int, width: int, height: int) -> wp.uint32:
-    centre = img[c, v, u]
+def _box_at(img: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int) -> float:
+    # Sum (not mean: the census compares are scale-free, and a sum of 9 floats in this
+    # fixed order is reproduced bit for bit by the reference) of the 3x3 window, edges
+    # replicated. img: the chunk's images flat (pair, v, u), base the pair's first pixel.
+    s = float(0.0)
+    for dv in range(-1, 2):
+        row = base + wp.clamp(v + dv, 0, height - 1) * width
+        for du in range(-1, 2):
+            s += raw_f32(img, row + wp.clamp(u + du, 0, width - 1))
+    return s
+
+
+@wp.kernel
+def _box3(
+    # Data in: the chunk's images, flat (pair, v, u)
+    left_in: wp.array(dtype=float),
+    right_in: wp.array(dtype=float),
+    width: int,
+    height: int,
+    # Out: their 3x3 box sums, same layout
+    bl_out: wp.array(dtype=float),
+    br_out: wp.array(dtype=float),
+):
+    # Both eyes in one launch (eye = 0 left, 1 right). Flat unchecked loads (raw_f32): a
+    # 3D index costs more than the add it feeds.
+    eye, c, pix = wp.tid()
+    v = pix // width
+    u = pix - v * width
+    base = c * width * height
+    if eye == 0:
+        bl_out[base + pix] = _box_at(left_in, base, u, v, width, height)
+    else:
+        br_out[base + pix] = _box_at(right_in, base, u, v, width, height)
+
+
+@wp.func
+def _census_at(img: wp.array(dtype=float), box: wp.array(dtype=float), base: int, u: int, v: int, width: int,
+               height: int) -> wp.uint32:
+    # Bit order as CENSUS_RAW then CENSUS_BOX; a bit is set where the sample is below the
+    # centre's (raw pixel, or box sum); samples outside the image replicate the edge.
+    centre = raw_f32(img, base + v * width + u)
     sig = wp.uint32(0)
     bit = int(0)
-    for dv in range(-2, 3):
-        for du in range(-2, 3):
+    for dv in range(-1, 2):
+        row = base + wp.clamp(v + dv, 0, height - 1) * width
+        for du in range(-1, 2):
             if du == 0 and dv == 0:
                 continue
-            vv = wp.clamp(v + dv, 0, height - 1)
-            uu = wp.clamp(u + du, 0, width - 1)
-            if img[c, vv, uu] < centre:
+            if raw_f32(img, row + wp.clamp(u + du, 0, width - 1)) < centre:
+                sig = sig | (wp.uint32(1) << wp.uint32(bit))
+            bit += 1
+    centre = raw_f32(box, base + v * width + u)
+    for j in range(5):
+        row = base + wp.clamp(v + 2 * j - 4, 0, height - 1) * width
+        for i in range(5):
+            if i == 2 and j == 2:
+                continue
+            if raw_f32(box, row + wp.clamp(u + 2 * i - 4, 0, width - 1)) < centre:
                 sig = sig | (wp.uint32(1) << wp.uint32(bit))
             bit += 1
     return sig
@@ -97,23 +176,26 @@ def _census_at(img: wp.array3d(dtype=float), c: int, u: int, v: int, width: int,
 
 @wp.kernel
 def _census(
-    # Data in:
-    left_in: wp.array3d(dtype=float),
-    right_in: wp.array3d(dtype=float),
+    # Data in: the chunk's images and their 3x3 box sums (_box3), flat (pair, v, u)
+    left_in: wp.array(dtype=float),
+    right_in: wp.array(dtype=float),
+    bl_in: wp.array(dtype=float),
+    br_in: wp.array(dtype=float),
+    width: int,
+    height: int,
     # Out:
     cl_out: wp.array3d(dtype=wp.uint32),
     cr_out: wp.array3d(dtype=wp.uint32),
 ):
     # Both eyes in one launch (eye = 0 left, 1 right); border pixels replicate the edge.
     eye, c, pix = wp.tid()
-    height = left_in.shape[1]
-    width = left_in.shape[2]
     v = pix // width
     u = pix - v * width
+    base = c * width * height
     if eye == 0:
-        cl_out[c, v, u] = _census_at(left_in, c, u, v, width, height)
+        cl_out[c, v, u] = _census_at(left_in, bl_in, base, u, v, width, height)
     else:
-        cr_out[c, v, u] = _census_at(right_in, c, u, v, width, height)
+        cr_out[c, v, u] = _census_at(right_in, br_in, base, u, v, width, height)
 
 
 def num_lines(du: int, dv: int, width: int, height: int) -> int:
@@ -381,36 +463,60 @@ class _Kernels:
                         out = float(bd) + 0.5 * float(a - b) / float(den)
             disp_out[c, pix // width, u] = out
 
+        @wp.func
+        def right_wta(total_in: wp.array2d(dtype=wp.uint16), c: int, pix: int, n: int, hw: int) -> int:
+            # The right image's disparity at pixel pix (row-major in its pair): argmin over
+            # k < n of S(pix + k, k) (right pixel q matches left pixel q + k; n = the k that
+            # stay in the row), first minimum. Flat unchecked loads (raw2_u16) stepped per
+            # k: the 3D index cost more than the compare it feeds.
+            rb = int(-1)
+            rc = int(1 << 30)
+            i = pix * nd  # pixel layout: cell (pix + k, k) is i + k * (nd + 1)
+            if wp.static(planar):
+                i = pix * 4  # planar: word plane k // 4 (4 * hw cells), cell (pix + k) * 4 + k % 4
+            for k in range(wp.static(nd)):
+                if k < n:
+                    x = int(raw2_u16(total_in, c, i))
+                    if x < rc:
+                        rc = x
+                        rb = k
+                if wp.static(planar):
+                    i += 5
+                    if (k & 3) == 3:
+                        i += 4 * hw - 4
+                else:
+                    i += nd + 1
+            return rb
+
         def lr_check(
-            # Data in:
-            total_in: wp.array3d(dtype=wp.uint16),
+            # Data in: S (pair, volume cells) of the layout, rows contiguous
+            total_in: wp.array2d(dtype=wp.uint16),
             disp_in: wp.array3d(dtype=float),
             max_diff: float,
+            hw: int,
             # Out:
             disp_out: wp.array3d(dtype=float),
         ):
-            # The right image's disparity at q = u - round(d) is argmin_k S(q + k, k) (right
-            # pixel q matches left pixel q + k, first minimum), computed here from S for the
-            # one q each left pixel needs, instead of a right-disparity image and a pass.
+            # OpenCV's rule (StereoSGBM, disp12MaxDiff): d passes if the right disparity at
+            # q = u - floor(d) or at u - ceil(d) is within max_diff of it (checking only the
+            # rounded q rejected correct subpixel matches: up to 2.9 points more bad pixels
+            # on noisy VGA pairs, docs/sensors.md). The right disparity is computed here from
+            # S for the q each left pixel needs, the rounded one first and the other only
+            # where that fails, instead of a right-disparity image and a pass.
             c, v, u = wp.tid()
             width = disp_in.shape[2]
             d = disp_in[c, v, u]
             res = float(INVALID)
             if d >= 0.0:
-                q = u - int(wp.round(d))
-                if q >= 0:
-                    row = v * width + q
-                    rb = int(-1)
-                    rc = int(1 << 30)
-                    for k in range(wp.static(nd)):
-                        if q + k < width:
-                            i = at(c, k, row + k)
-                            x = int(total_in[i[0], i[1], i[2]])
-                            if x < rc:
-                                rc = x
-                                rb = k
-                    if wp.abs(float(rb) - d) <= max_diff:
-                        res = d
+                near = int(wp.round(d))
+                for t in range(2):
+                    k = near
+                    if t == 1:  # the other of floor(d), ceil(d) (none where d is whole)
+                        k = int(wp.floor(d)) + int(wp.ceil(d)) - near
+                    q = u - k
+                    if res < 0.0 and (t == 0 or k != near) and q >= 0:
+                        if wp.abs(float(right_wta(total_in, c, v * width + q, width - q, hw)) - d) <= max_diff:
+                            res = d
             disp_out[c, v, u] = res
 
         self.cost = self._make(cost, "cost")
@@ -538,12 +644,13 @@ def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = Tr
     # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity (planar:
     # nd rounded up to whole words); planar adds the transposed cost and the two transposed
     # horizontal path volumes; without a cost volume both costs go and two transposed
-    # census images come; the right census' front padding is nd * max(H, W) words.
+    # census images come; the right census' front padding is nd * max(H, W) words. Per
+    # pixel: census and box sums of both eyes (4 x 4 bytes), images in, WTA and out (4 x 4).
     if layout == "planar":
         nd = 4 * num_words(nd)
     cost = (2 if layout == "planar" else 1) if cost_volume else 0
     per_cell = cost + 8 + 2 + (2 if layout == "planar" else 0)
-    return h * w * nd * per_cell + h * w * (4 * 2 + 4 * 4 + (0 if cost_volume else 8))
+    return h * w * nd * per_cell + h * w * (4 * 4 + 4 * 4 + (0 if cost_volume else 8))
 
 
 class Sgm:
@@ -608,6 +715,8 @@ class Sgm:
         # select (at most nd - 1 rows or columns before the chunk's first pixel).
         self._pad = nd * max(h, w)
         self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
+        self.bl = wp.empty(k * h * w, dtype=float, device=device)  # 3x3 box sums of each eye (census input)
+        self.br = wp.empty(k * h * w, dtype=float, device=device)
         self._cr_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
         self.cr = self._cr_buf[self._pad:].reshape((k, h, w))
         self.paths = wp.empty((k, 8) + vol[1:], dtype=wp.uint8, device=device)
@@ -667,7 +776,11 @@ class Sgm:
             k = i1 - i0
             cl, cr, paths, total, dl = (a if k == self.chunk else a[:k] for a in
                                         (self.cl, self.cr, self.paths, self.total, self.dl))
-            wp.launch(_census, dim=(2, k, h * w), inputs=[left[i0:i1], right[i0:i1]], outputs=[cl, cr], device=dev)
+            # flat views (contiguous: asserted by reshape); the box sums' buffers hold a chunk
+            imgs = [a[i0:i1].reshape((k * h * w,)) for a in (left, right)]
+            bl, br = (a[:k * h * w] for a in (self.bl, self.br))
+            wp.launch(_box3, dim=(2, k, h * w), inputs=[*imgs, w, h], outputs=[bl, br], device=dev)
+            wp.launch(_census, dim=(2, k, h * w), inputs=[*imgs, bl, br, w, h], outputs=[cl, cr], device=dev)
             kn = self.kernels
             paths_t = (self.paths_t if k == self.chunk else self.paths_t[:k]) if planar else None
             if self.cost_volume:
@@ -707,7 +820,8 @@ class Sgm:
             wp.launch(kn.wta, dim=(k, h * w), inputs=[paths.reshape((k * 8, paths.shape[2] * paths.shape[3])), w,
                                                       h * w, float(self.p.uniqueness)],
                       outputs=[total.reshape((k, total.shape[1] * total.shape[2])), dl], device=dev)
-            wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total, dl, float(self.p.lr_max_diff)],
+            wp.launch(kn.lr_check, dim=(k, h, w), inputs=[total.reshape((k, total.shape[1] * total.shape[2])), dl,
+                                                          float(self.p.lr_max_diff), h * w],
                       outputs=[out[i0:i1]], device=dev)
         return out
 
@@ -728,8 +842,9 @@ class Sgm:
 def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     """Numpy reference of every stage above, same integer arithmetic: census (N, H, W)
     uint32 of both eyes, cost (N, H*W, D) uint8, paths (N, 8, H*W, D) uint8 (slots as in
-    DIRECTIONS), total (N, H*W, D) and disparities before ("wta") and after ("disp") the
-    LR check, (N, H, W) float32 px with -1 invalid."""
+    DIRECTIONS), total (N, H*W, D), the right image's WTA ("disp_right", (N, H, W) int)
+    and disparities before ("wta") and after ("disp") the LR check, (N, H, W) float32 px
+    with -1 invalid."""
     p = params or SgmParams()
     p1, p2 = p.int_penalties()
     nd = p.num_disp
@@ -738,15 +853,16 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     n, h, w = L.shape
 
     def census(img):
-        pad = np.pad(img, ((0, 0), (2, 2), (2, 2)), mode="edge")
+        pad = np.pad(img, ((0, 0), (1, 1), (1, 1)), mode="edge")
+        box = np.zeros((n, h, w), np.float32)  # 3x3 sums, float32 adds in _box_at's order
+        for dv in range(-1, 2):
+            for du in range(-1, 2):
+                box = box + pad[:, 1 + dv:1 + dv + h, 1 + du:1 + du + w]
+        pad_box = np.pad(box, ((0, 0), (4, 4), (4, 4)), mode="edge")
         sig = np.zeros((n, h, w), np.uint32)
-        bit = 0
-        for dv in range(-2, 3):
-            for du in range(-2, 3):
-                if du == 0 and dv == 0:
-                    continue
-                sig |= (pad[:, 2 + dv:2 + dv + h, 2 + du:2 + du + w] < img).astype(np.uint32) << np.uint32(bit)
-                bit += 1
+        for bit, (du, dv) in enumerate(CENSUS_RAW + CENSUS_BOX):
+            src, r, centre = (pad, 1, img) if bit < len(CENSUS_RAW) else (pad_box, 4, box)
+            sig |= (src[:, r + dv:r + dv + h, r + du:r + du + w] < centre).astype(np.uint32) << np.uint32(bit)
         return sig
 
     cl, cr = census(L), census(R)
@@ -808,24 +924,21 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     for k in range(min(nd, w)):
         tr[:, :, :w - k, k] = total[:, :, k:, k]
     disp_r = tr.argmin(-1)
-    q = u - np.floor(wta + 0.5).astype(np.int64)  # wp.round: halves away from zero (wta >= 0 here)
-    valid = (wta >= 0) & (q >= 0)
-    dr = np.take_along_axis(disp_r, np.clip(q, 0, w - 1), -1)
-    disp = np.where(valid & (np.abs(dr - wta) <= p.lr_max_diff), wta, np.float32(INVALID)).astype(np.float32)
+    # OpenCV's rule: valid if the right disparity at u - floor(d) or at u - ceil(d) agrees.
+    valid = np.zeros((n, h, w), bool)
+    for q in (u - np.floor(wta).astype(np.int64), u - np.ceil(wta).astype(np.int64)):
+        dr = np.take_along_axis(disp_r, np.clip(q, 0, w - 1), -1)
+        valid |= (wta >= 0) & (q >= 0) & (np.abs(dr - wta) <= p.lr_max_diff)
+    disp = np.where(valid, wta, np.float32(INVALID)).astype(np.float32)
     return {"census_left": cl, "census_right": cr, "cost": cost.reshape(n, h * w, nd).astype(np.uint8),
             "paths": paths.reshape(n, 8, h * w, nd).astype(np.uint8), "total": total.reshape(n, h * w, nd),
-            "wta": wta, "disp": disp}
+            "wta": wta, "disp_right": disp_r, "disp": disp}
 
 
-@wp.kernel
-def _to_depth(disp: wp.array(dtype=float), width: int, height: int, fb: float, zmin: float, zmax: float,
-              depth_out: wp.array(dtype=float)):
+@wp.func
+def _median_valid(disp: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int) -> float:
     # 3x3 median over the valid disparities of the window (needs 5 of 9; else the pixel
-    # keeps its own value), then z = f b / (d + 1e-6), clipped to [zmin, zmax] (else 0).
-    c, pix = wp.tid()
-    v = pix // width
-    u = pix - v * width
-    base = c * width * height
+    # keeps its own value); invalid pixels stay invalid.
     vals = vec9()
     n = int(0)
     for dv in range(-1, 2):
@@ -837,13 +950,33 @@ def _to_depth(disp: wp.array(dtype=float), width: int, height: int, fb: float, z
                 if x >= 0.0:
                     vals[n] = x
                     n += 1
-    d = disp[base + pix]
+    d = disp[base + v * width + u]
     if d >= 0.0 and n >= 5:
         vals = sort_prefix(vals, n)
         if n % 2 == 1:
             d = vals[n // 2]
         else:
             d = 0.5 * (vals[n // 2 - 1] + vals[n // 2])
+    return d
+
+
+@wp.kernel
+def _median(disp: wp.array(dtype=float), width: int, height: int, out: wp.array(dtype=float)):
+    c, pix = wp.tid()
+    v = pix // width
+    base = c * width * height
+    out[base + pix] = _median_valid(disp, base, pix - v * width, v, width, height)
+
+
+@wp.kernel
+def _to_depth(disp: wp.array(dtype=float), width: int, height: int, fb: float, zmin: float, zmax: float,
+              depth_out: wp.array(dtype=float)):
+    # The 3x3 median (_median_valid), then z = f b / (d + 1e-6), clipped to [zmin, zmax]
+    # (else 0).
+    c, pix = wp.tid()
+    v = pix // width
+    base = c * width * height
+    d = _median_valid(disp, base, pix - v * width, v, width, height)
     z = float(0.0)
     if d > 0.0:
         z = fb / (d + 1.0e-6)
@@ -880,6 +1013,18 @@ def _downsample(src: wp.array(dtype=float), w: int, h: int, ow: int, oh: int, ou
     if wsum > 1.0e-6:
         r = acc / wsum
     out[c * ow * oh + pix] = r
+
+
+def median_disparity(disp, *, device: str = "cpu"):
+    """The 3x3 median of spec 3.5.2 step 4 on disparities (N, H, W) px (< 0 invalid):
+    each valid pixel takes the median of the valid ones of its window where at least 5 of
+    the 9 are; invalid pixels stay invalid. ``disparity_to_depth`` applies the same median
+    (same code) before its depth conversion. numpy or Warp in, the same kind out."""
+    src, shape = images(disp, "median_disparity: disp", device)
+    n, h, w = shape
+    out = wp.empty_like(src)
+    wp.launch(_median, dim=(n, h * w), inputs=[src, w, h], outputs=[out], device=device)
+    return result(out, shape, is_device(disp))
 
 
 def disparity_to_depth(disp, fx: float, baseline: float, *, min_range: float = 0.3, max_range: float = 10.0,

@@ -1,5 +1,7 @@
 """SGM on stereo pairs rendered from known geometry, against ground truth and OpenCV."""
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
@@ -7,39 +9,70 @@ import pytest
 from rapid_app.scenes import generate_scene
 from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_kernels.camera import Intrinsics
-from rapid_kernels.sgm import LAYOUTS, Sgm, SgmParams, disparity_to_depth, sgm_reference
-from rapid_kernels.stereo import StereoRenderer
+from rapid_kernels.sgm import LAYOUTS, Sgm, SgmParams, disparity_to_depth, median_disparity, sgm_reference
+from rapid_kernels.stereo import StereoRenderer, add_image_noise
 
 INTR = Intrinsics.from_fov(160, 120, 72.0)
+VGA = Intrinsics.from_fov(640, 480, 72.0)
 
 
-def pairs(family, device, n=3, seed=1):
+def pairs(family, device, n=3, seed=1, intr=INTR):
     sc = generate_scene(family, 2)
-    r = StereoRenderer.for_scene(sc, INTR, device=device)
+    r = StereoRenderer.for_scene(sc, intr, device=device)
     cams, quat = free_camera_poses(sc, n, seed=seed, device=device)
     L, R, D = r.render_pair(cams, quat)
-    gt = np.where(D > 0, INTR.fx * 0.075 / np.maximum(D, 1e-6), -1.0)
+    gt = np.where(D > 0, intr.fx * 0.075 / np.maximum(D, 1e-6), -1.0)
     return L, R, gt
 
 
-@pytest.mark.parametrize("family", ["forest", "warehouse"])
-def test_sgm_against_ground_truth_and_opencv(device, family):
-    L, R, gt = pairs(family, device)
-    disp = Sgm(len(L), 120, 160, device=device).disparity(L, R)
+def bad_pixel_rate(disp, gt):
+    """Share of the pixels with ground truth in 0-63 px, columns >= 64 (OpenCV leaves the
+    first num_disp columns invalid), that are invalid or over 1 px off: invalid pixels
+    count as bad for both matchers."""
+    ok = (gt > 0) & (gt < 63)
+    ok[..., :64] = False
+    return (ok & ((disp < 0) | (np.abs(disp - gt) > 1.0))).sum() / ok.sum(), ok.sum()
+
+
+def opencv_disparity(L, R):
+    """cv2.StereoSGBM with the spec's P1, P2, 5x5 block, 64 disparities, 8 paths (HH), 1 px
+    LR check (disp12MaxDiff), no uniqueness test; on the images rounded to uint8 (our
+    SGM takes the float images). Its compute() ends with a 3x3 median (medianBlur)."""
     cv = cv2.StereoSGBM_create(minDisparity=0, numDisparities=64, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
                                disp12MaxDiff=1, uniquenessRatio=0, mode=cv2.STEREO_SGBM_MODE_HH)
-    bad_ours = bad_cv = total = 0
-    for c in range(len(L)):
-        cvd = cv.compute(L[c].astype(np.uint8), R[c].astype(np.uint8)).astype(np.float32) / 16.0
-        ok = (gt[c] > 0) & (gt[c] < 63)
-        ok[:, :64] = False  # OpenCV leaves the first num_disp columns invalid
-        bad_ours += (ok & ((disp[c] < 0) | (np.abs(disp[c] - gt[c]) > 1.0))).sum()
-        bad_cv += (ok & ((cvd < 0) | (np.abs(cvd - gt[c]) > 1.0))).sum()
-        total += ok.sum()
-    rate_ours, rate_cv = bad_ours / total, bad_cv / total
-    print(f"{family}: bad-pixel rate (>1 px or invalid) ours {rate_ours:.4f}, OpenCV {rate_cv:.4f}")
-    assert total > 10000
-    assert rate_ours < 0.05 and rate_ours <= rate_cv + 0.005
+    def u8(a):
+        return np.clip(np.rint(a), 0, 255).astype(np.uint8)
+
+    return np.stack([cv.compute(u8(L[c]), u8(R[c])).astype(np.float32) / 16.0 for c in range(len(L))])
+
+
+@pytest.mark.parametrize("family", ["forest", "warehouse"])
+def test_sgm_against_ground_truth_and_opencv_on_noisy_vga(device, family):
+    """640x480 pairs rendered from the scene, noise-free and with the camera's image noise
+    (add_image_noise, as DepthCamera applies it) at the scene's own light and at 50 lux:
+    our bad-pixel rate, after the spec's 3x3 median (median_disparity; OpenCV's output has
+    its own), is no worse than OpenCV StereoSGBM's with the same P1, P2, block and range.
+    No tolerance: on these pairs ours is 0.3-9.6 points better (docs/sensors.md); the
+    noise is seeded, so the rates are deterministic for a given noise stream."""
+    L, R, gt = pairs(family, device, n=2, intr=VGA)
+    lux = float(generate_scene(family, 2).appearance["illuminance_lux"])
+    sgm = Sgm(len(L), 480, 640, device=device)
+    rates = {}
+    for name, light in (("noise-free", None), (f"{lux:.0f} lux", lux), ("50 lux", 50.0)):
+        if light is None:
+            left, right = L, R
+        else:  # distinct streams for the two eyes, as the camera's
+            left = add_image_noise(L, light, seed=0, frame=0, device=device)
+            right = add_image_noise(R, light, seed=0, frame=1, device=device)
+        raw = sgm.disparity(left, right)
+        ours = median_disparity(raw, device=device)
+        (rate_ours, total), (rate_cv, _) = bad_pixel_rate(ours, gt), bad_pixel_rate(opencv_disparity(left, right), gt)
+        rates[name] = (rate_ours, rate_cv)
+        print(f"{family} {name}: bad-pixel rate (>1 px or invalid) ours {rate_ours:.4f} (before the median "
+              f"{bad_pixel_rate(raw, gt)[0]:.4f}), OpenCV {rate_cv:.4f}")
+        assert total > 100000
+        assert rate_ours <= rate_cv, name
+    assert rates["noise-free"][0] < 0.05
 
 
 def test_disparity_to_depth_median_clip_and_downsample(device):
@@ -60,6 +93,27 @@ def test_disparity_to_depth_median_clip_and_downsample(device):
     full = disparity_to_depth(disp, fx, b, out_size=None, device=device)[0]
     ref = cv2.resize(full, (16, 16), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_allclose(small, ref, atol=1e-3)
+
+
+def test_median_disparity_is_the_depth_median(device):
+    """median_disparity: each valid pixel takes the median of the valid disparities of its
+    3x3 window where at least 5 of 9 are valid (even counts: the mean of the middle two),
+    else keeps its value; invalid pixels stay invalid. disparity_to_depth's depth is f b
+    over the same median."""
+    rng = np.random.default_rng(4)
+    d = rng.uniform(1.0, 30.0, (2, 23, 31)).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] = -1.0
+    med = median_disparity(d, device=device)
+    pad = np.pad(np.where(d >= 0, d, np.nan), ((0, 0), (1, 1), (1, 1)), constant_values=np.nan)
+    win = np.stack([pad[:, 1 + dv:24 + dv, 1 + du:32 + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # windows with no valid value
+        ref = np.where((d >= 0) & (np.isfinite(win).sum(0) >= 5), np.nanmedian(win, 0), d)
+    np.testing.assert_allclose(med, ref, rtol=1e-6)
+    assert ((med < 0) == (d < 0)).all() and (med != d).mean() > 0.3
+    fb = 100.0 * 0.075
+    z = disparity_to_depth(d, 100.0, 0.075, min_range=0.0, max_range=1e9, out_size=None, device=device)
+    np.testing.assert_allclose(z, np.where(med > 0, fb / (med + 1e-6), 0.0), rtol=1e-6)
 
 
 def _check_stages(sgm, ref):
@@ -90,6 +144,11 @@ def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout, 
     _check_stages(sgm, ref)
     np.testing.assert_allclose(disp, ref["disp"], rtol=0, atol=1e-5)
     assert (disp >= 0).mean() > 0.5  # the check is not vacuous
+    if nd == 64:  # and the LR check's second candidate (u - floor / ceil, not the rounded one) decides some pixels
+        wta, u = ref["wta"], np.arange(w)
+        q = np.clip(u - np.floor(wta + 0.5).astype(int), 0, w - 1)
+        first = np.abs(np.take_along_axis(ref["disp_right"], q, -1) - wta) <= 1
+        assert ((disp >= 0) & ~first).sum() > 0
 
 
 def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):

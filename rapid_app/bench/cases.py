@@ -467,8 +467,8 @@ def _sgm_case(size: str, device: str) -> Case:
     Lw = wp.array(L.astype(np.float32), dtype=float, device=device)
     Rw = wp.array(R.astype(np.float32), dtype=float, device=device)
     peer, k = _opencv_peer(L, R, n)
-    return Case(size=size, work=f"{n} pair(s) {w}x{h}, 64 disparities, 8 paths (census 5x5), chunks of "
-                                f"{sgm.chunk}; OpenCV on {k} pair(s)",
+    return Case(size=size, work=f"{n} pair(s) {w}x{h}, 64 disparities, 8 paths (3x3 + sampled 9x9 box-sum "
+                                f"census), chunks of {sgm.chunk}; OpenCV on {k} pair(s)",
                 run=lambda: sgm.disparity_device(Lw, Rw), peer=peer, items=n, unit="pairs", peer_items=k)
 
 
