@@ -279,6 +279,9 @@ class SensorConfig:
     rate_hz: float = _f(20.0, range=(1.0, 200.0))
     output_size: int = _f(64, choices=[64, 128], doc="downsampled depth for training (px)")
     depth_mode: str = _f("sgm", choices=["sgm", "analytic"], doc="stereo matching or ray-cast + eq. 77 noise")
+    num_disparities: int = _f(64, choices=[64, 128],
+                              doc="SGM disparity range 0 .. n - 1 (px); 64 sees no nearer than f b / 63 (0.52 m at "
+                                  "640x480), 128 reaches 0.26 m at twice the matching cost")
     sigma0: float = _f(0.02, range=(0.0, 1.0), doc="eq. 77 base noise (m)")
     k_d: float = _f(0.001, range=(0.0, 0.1), doc="eq. 77 depth-proportional noise")
     sigma0_low_light: float = _f(0.05, range=(0.0, 1.0), doc="sigma0 below low_light_lux (m)")

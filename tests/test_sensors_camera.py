@@ -234,7 +234,7 @@ def test_device_resident_capture_equals_the_host_chain(device, mode):
     """DepthCamera.capture keeps its full-resolution images on the device between kernels
     (rapid_kernels.arrays); the same kernels chained through numpy give the same frame,
     bit for bit, with rain, fog, RGB, rolling shutter and motion blur on."""
-    from rapid_kernels.sgm import disparity_to_depth, downsample_depth
+    from rapid_kernels.sgm import disparity_to_depth
     from rapid_kernels.stereo import add_image_noise
 
     sc = _rainy_forest()
@@ -256,16 +256,17 @@ def test_device_resident_capture_equals_the_host_chain(device, mode):
     np.testing.assert_array_equal(cam.last_truth_valid, (fr.depth > 0).mean(axis=(1, 2)))
     left = fr.left
     if mode == "sgm":
-        left = add_image_noise(fr.left, cam.illuminance, seed=cam.seed, frame=4, device=device)
-        right = add_image_noise(fr.right, cam.illuminance, seed=cam.seed, frame=5, device=device)
+        left = add_image_noise(fr.left, cam.illuminance, seed=cam.seed, frame=2, eye=0, device=device)
+        right = add_image_noise(fr.right, cam.illuminance, seed=cam.seed, frame=2, eye=1, device=device)
         disp = cam.sgm.disparity(left, right)
         assert isinstance(disp, np.ndarray)
         z = disparity_to_depth(disp, cam.intr.fx, cfg.baseline, out_size=None, device=device)
     else:
         z = fr.depth
-    ref = cam._artefacts(z, fr.objects, left, 2, speed, mode == "analytic", True)
-    np.testing.assert_array_equal(d, downsample_depth(ref, 64, device=device))
-    col = add_image_noise(fr.rgb.reshape(3, 120, 480), cam.illuminance, seed=cam.seed + 1, frame=2, device=device)
+    # The artefacts, downsample and output-grid noise model, every step through numpy.
+    ref = cam._artefacts(z, fr.objects, left, 2, speed, mode == "analytic", False)
+    np.testing.assert_array_equal(d, ref)
+    col = add_image_noise(fr.rgb.reshape(3, 120, 480), cam.illuminance, seed=cam.seed, frame=2, eye=2, device=device)
     np.testing.assert_array_equal(cam.rgb, np.rint(col).reshape(3, 120, 160, 3).astype(np.uint8))
 
 
@@ -283,6 +284,7 @@ def test_image_wrappers_take_warp_arrays_and_return_them(device):
     img = rng.uniform(0, 255, (2, 24, 32)).astype(np.float32)
     obj = rng.integers(-1, 3, (2, 24, 32)).astype(np.int32)
     disp = np.where(rng.random((2, 24, 32)) < 0.9, rng.uniform(1, 60, (2, 24, 32)), -1).astype(np.float32)
+    share = rng.uniform(0, 1, (2, 24, 32)).astype(np.float32)
 
     def W(a):
         return wp.array(a, device=device)
@@ -298,6 +300,14 @@ def test_image_wrappers_take_warp_arrays_and_return_them(device):
         (lambda x: disparity_to_depth(x, 100.0, 0.075, out_size=None, device=device), disp),
         (lambda x: disparity_to_depth(x, 100.0, 0.075, out_size=8, device=device), disp),
         (lambda x: downsample_depth(x, 8, device=device), depth),
+        (lambda x: noise.apply_noise_model(x, *(share if isinstance(x, np.ndarray) else W(share),) * 2,
+                                           seed=1, frame=2, device=device), depth),
+        (lambda x: noise.footprint_shares(x, obj if isinstance(x, np.ndarray) else W(obj), [0.1, 0.9, 0.0],
+                                          img if isinstance(x, np.ndarray) else W(img), (8, 8), grad_min=80.0,
+                                          device=device)[0], depth),
+        (lambda x: noise.footprint_shares(x, obj if isinstance(x, np.ndarray) else W(obj), [0.1, 0.9, 0.0],
+                                          img if isinstance(x, np.ndarray) else W(img), (8, 8),
+                                          device=device)[1], depth),
     ]
     for fn, x in calls:
         host = fn(x)
@@ -308,3 +318,98 @@ def test_image_wrappers_take_warp_arrays_and_return_them(device):
         noise.edge_fatten(wp.array(depth.astype(np.int32), device=device), device=device)
     with pytest.raises(ValueError, match=r"expected \(N, H, W\)"):
         noise.edge_fatten(depth[0], device=device)
+
+
+# ---- the 10.2.2 noise model in the output frame ---------------------------------------------
+def _wall_camera(device, z, n, *, metallic=0.1, textureless=False, **kw):
+    """n cameras at the origin facing calibration's wall (it fills the view) z m away."""
+    from rapid_app.sensors.calibration import wall_scene
+    from rapid_kernels.shapes import optical_quat_from_yaw
+
+    sc = wall_scene(z)
+    sc.materials = dict(sc.materials, metallic=np.array([metallic]))
+    cam = DepthCamera(sc, n, SensorConfig(rgb=False, rain=False, frame_delay_s=0.0, **kw), device=device, seed=11)
+    if textureless:
+        cam.stereo.tex_contrast = 0.0  # a uniform surface: |grad I| ~ 0 everywhere
+    return cam, np.tile([[0.0, 0.0, 1.5]], (n, 1)), optical_quat_from_yaw(np.zeros(n))
+
+
+@pytest.mark.parametrize("z, size", [(0.5, 64), (2.0, 64), (5.0, 64), (8.0, 64), (3.0, 128)])
+def test_output_frame_carries_eq77_sigma_and_random_dropout(device, z, size):
+    """analytic mode, 4 VGA cameras on a flat wall: the stored frame (64x64 or 128x128)
+    has eq. 77's sigma and the 5 % random dropout (before: 0.63x sigma, 0 % dropout, the
+    model drawn at 640x480 and averaged away by the downsample)."""
+    cam, pos, q = _wall_camera(device, z, 4, depth_mode="analytic", output_size=size, textureless_dropout=0.0,
+                               specular_dropout=0.0)
+    frame = int(10 * z)  # a dropout sample of its own per case
+    d = cam.capture(pos, q, frame=frame)
+    assert d.shape == (4, size, size) and (cam.last_truth_valid == 1).all()
+    valid = d > 0
+    want = 0.02 + 0.001 * z
+    print(z, size, "sigma", d[valid].std(), "eq. 77", want, "dropout", 1 - valid.mean())
+    assert abs(d[valid].std() - want) < 0.1 * want and abs(d[valid].mean() - z) < 0.1 * want
+    assert abs((1 - valid.mean()) - 0.05) < 0.01
+    np.testing.assert_array_equal(cam.capture(pos, q, frame=frame), d)  # reproducible
+    assert not np.array_equal(cam.capture(pos, q, frame=frame + 1), d)
+
+
+@pytest.mark.parametrize("kind", ["textureless", "specular"])
+def test_output_frame_carries_textureless_and_specular_dropout(device, kind):
+    """Each mask on its own (random dropout off), on a wall made uniform (gradient < 5
+    everywhere: 10 %) or metallic (0.9 > 0.7: 30 %), 64x64 from 640x480."""
+    if kind == "textureless":
+        cam, pos, q = _wall_camera(device, 3.0, 4, textureless=True, depth_mode="analytic", dropout=0.0,
+                                   specular_dropout=0.0)
+        want = 0.10
+    else:
+        cam, pos, q = _wall_camera(device, 3.0, 8, metallic=0.9, depth_mode="analytic", dropout=0.0,
+                                   textureless_dropout=0.0)
+        want = 0.30
+    d = cam.capture(pos, q, frame=1)
+    print(kind, "dropout", (d == 0).mean(), "want", want)
+    assert abs((d == 0).mean() - want) < 0.01
+    assert abs(d[d > 0].std() - 0.023) < 0.0023
+    if kind == "specular":  # the matte wall (metallic 0.1) keeps every pixel
+        plain, pos, q = _wall_camera(device, 3.0, 2, depth_mode="analytic", dropout=0.0, textureless_dropout=0.0)
+        assert (plain.capture(pos, q, frame=1) > 0).all()
+
+
+def test_sgm_output_frame_carries_the_dropouts(device):
+    """sgm mode: the matching noise stays SGM's at full resolution and the dropouts are
+    drawn on the 64x64 frame: with 5 % random dropout the frame is the dropout-free frame
+    (same render, image noise and SGM) with 5 % of its valid pixels emptied."""
+    kw = dict(depth_mode="sgm", width=320, height=240, specular_dropout=0.0, textureless_dropout=0.0)
+    on, pos, q = _wall_camera(device, 2.0, 2, **kw)
+    off, _, _ = _wall_camera(device, 2.0, 2, **{**kw, "dropout": 0.0})
+    a, b = on.capture(pos, q, frame=2), off.capture(pos, q, frame=2)
+    kept = a > 0
+    assert (b > 0).mean() > 0.5 and not (kept & (b == 0)).any()
+    np.testing.assert_array_equal(a[kept], b[kept])
+    print("sgm dropout among valid", 1 - kept.sum() / (b > 0).sum())
+    assert abs(1 - kept.sum() / (b > 0).sum() - 0.05) < 0.01
+
+
+def test_full_resolution_calibration_still_measures_eq77(device):
+    """calibration.sigma_curve reads full_resolution frames: those draw the model per
+    native pixel, so in analytic mode they keep eq. 77's sigma (and the dropouts: 5 %
+    random, 10 % textureless on this wall, whose texture is smooth at 640x480)."""
+    from rapid_app.sensors.calibration import sigma_curve
+
+    for z, sigma, want, valid in sigma_curve("analytic", [1.0, 8.0], device=device):
+        print(z, sigma, want, valid)
+        assert abs(sigma - want) < 0.1 * want and 0.84 < valid < 0.96
+
+
+def test_128_disparities_see_nearer_than_64(device):
+    """sensor.num_disparities: at 640x480 (f = 440 px) 64 disparities see no nearer than
+    f b / 63 = 0.52 m; a wall at 0.35 m (94 px) needs 128."""
+    kw = dict(depth_mode="sgm", dropout=0.0, specular_dropout=0.0, textureless_dropout=0.0, output_size=64)
+    got = {}
+    for nd in (64, 128):
+        cam, pos, q = _wall_camera(device, 0.35, 1, num_disparities=nd, **kw)
+        d = cam.capture(pos, q, frame=1)
+        valid = d > 0
+        got[nd] = (valid.mean(), float(np.median(d[valid])) if valid.any() else float("nan"))
+    print(got)
+    assert got[128][0] > 0.6 and abs(got[128][1] - 0.35) < 0.02, got
+    assert got[64][0] < 0.2 or abs(got[64][1] - 0.35) > 0.05, got  # out of its range: no match or a wrong one
