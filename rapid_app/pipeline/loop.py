@@ -268,7 +268,7 @@ class _Track:
     rescaled: int = 0  # logged actions whose eq. 33-37 profile failed the gate (ExpertActions.extract_gated)
     bad_tracking: int = 0
     estop: bool = False  # the last replan ended in an emergency stop
-    frame_ok: list = field(default_factory=list)
+    frame_in: list = field(default_factory=list)  # a frame was delivered (past the delay)
 
     def add(self, name, value):
         self.steps.setdefault(name, []).append(np.asarray(value))
@@ -746,7 +746,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             imu_acc, imu_gyro = imu.take()
         for i in np.flatnonzero(alive):
             tr = tracks[i]
-            tr.frame_ok.append(bool(frame_ok[i]))
+            tr.frame_in.append(bool(delayed_ok[i]))
             tr.rescaled += bool(rescaled[i])
             tracking_ok = e_p[i] < 0.5 and e_v[i] < 1.0
             tr.bad_tracking = 0 if tracking_ok else tr.bad_tracking + 1
@@ -761,7 +761,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                 tr.terminal = "EMERGENCY_STOP"
             elif t >= d.timeout_s:
                 tr.terminal = "TIMEOUT"
-            temporal_ok = len(tr.frame_ok) >= schema.K and all(tr.frame_ok[-schema.K:])
+            # temporal_ok: the depth sequence is complete (spec 8.1.2), its K frames all
+            # delivered; a frame's dropout is sensor_ok's, on its own step only.
+            temporal_ok = len(tr.frame_in) >= schema.K and all(tr.frame_in[-schema.K:])
             qc = [temporal_ok, bool(act_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
             rec = {
                 "t": t, "timestep": k, "depth_seq": seq[i], "odom/position": p_est[i], "odom/velocity_body": v_body[i],
