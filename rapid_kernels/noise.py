@@ -103,37 +103,15 @@ def _sigma0(p: NoiseParams, illuminance_lux: float) -> float:
 
 
 @wp.kernel
-def _noise_kernel(
-    sigma0: float,
-    k_d: float,
-    p_drop: float,
-    p_specular: float,
-    specular_metallic: float,
-    min_range: float,
-    max_range: float,
-    key: int,
-    # Data in:
-    depth_in: wp.array(dtype=float),
-    obj_in: wp.array(dtype=wp.int32),
-    metallic_in: wp.array(dtype=float),
-    # Out:
-    depth_out: wp.array(dtype=float),
-):
+def _specular_kernel(specular_metallic: float, obj_in: wp.array(dtype=wp.int32),
+                     metallic_in: wp.array(dtype=float), share_out: wp.array(dtype=float)):
+    # A pixel's specular mask at full resolution: its hit object is metallic enough.
     t = wp.tid()
-    z = depth_in[t]
-    if z <= 0.0:
-        depth_out[t] = 0.0
-        return
-    state = wp.rand_init(key, t)
-    zn = z + (sigma0 + k_d * z) * wp.randn(state)
-    drop = wp.randf(state) < p_drop
     o = obj_in[t]
-    if o >= 0 and metallic_in[o] > specular_metallic:
-        if wp.randf(state) < p_specular:
-            drop = True
-    if drop or zn < min_range or zn > max_range:
-        zn = 0.0
-    depth_out[t] = zn
+    share_out[t] = 0.0
+    if o >= 0:
+        if metallic_in[o] > specular_metallic:
+            share_out[t] = 1.0
 
 
 def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, illuminance_lux: float = 1e4,
@@ -150,10 +128,15 @@ def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, 
     met = np.asarray(metallic, np.float32).reshape(-1)
     if met.size == 0:
         met = np.zeros(1, np.float32)
+    # The whole-model kernel with each pixel's own specular mask and no textureless term
+    # (p_textureless 0: the mask passed there is never read as a probability).
+    spec = wp.empty(d.size, dtype=float, device=device)
+    wp.launch(_specular_kernel, dim=d.size, inputs=[p.specular_metallic, o, wp.array(met, dtype=float, device=device)],
+              outputs=[spec], device=device)
     out = wp.empty(d.size, dtype=float, device=device)
-    wp.launch(_noise_kernel, dim=d.size,
-              inputs=[_sigma0(p, illuminance_lux), p.k_d, p.p_drop, p.p_specular, p.specular_metallic, p.min_range, p.max_range,
-                      stream_key(seed, frame, STREAM_DEPTH_NOISE), d, o, wp.array(met, dtype=float, device=device)],
+    wp.launch(_model_kernel, dim=d.size,
+              inputs=[_sigma0(p, illuminance_lux), p.k_d, p.p_drop, p.p_specular, 0.0, p.min_range, p.max_range,
+                      stream_key(seed, frame, STREAM_DEPTH_NOISE), d, spec, spec],
               outputs=[out], device=device)
     return result(out, shape, is_device(depth))
 
