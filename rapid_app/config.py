@@ -564,6 +564,10 @@ def _validate_cross(cfg: Config):
     if abs(cfg.sensor.rate_hz - cfg.data.logging_hz) > 1e-9:
         raise ConfigError(f"sensor.rate_hz: {cfg.sensor.rate_hz!r} must equal data.logging_hz = {cfg.data.logging_hz!r}: "
                           f"the camera renders one frame a logged step (spec Algorithm 5, both 20 Hz)")
+    steps = cfg.data.physics_hz / cfg.data.logging_hz
+    if abs(steps - round(steps)) > 1e-6:
+        raise ConfigError(f"data.physics_hz: {cfg.data.physics_hz!r} must be a whole multiple of data.logging_hz = "
+                          f"{cfg.data.logging_hz!r} (a logged step is a whole number of physics steps)")
     per = cfg.sensor.imu_rate_hz / cfg.data.logging_hz
     if abs(per - round(per)) > 1e-6 or round(per) < 1 or cfg.sensor.imu_rate_hz > cfg.data.physics_hz:
         raise ConfigError(f"sensor.imu_rate_hz: {cfg.sensor.imu_rate_hz!r} must be a whole multiple of data.logging_hz "

@@ -289,18 +289,24 @@ def _combine(
 
 def free_memory(device: str = "cpu") -> int | None:
     """Bytes a new allocation on ``device`` can take: the CUDA device's free memory, or on
-    the CPU the host's available memory (/proc/meminfo MemAvailable: free plus reclaimable
-    cache; else free pages from sysconf). None where it cannot be told (no check then)."""
+    the CPU the host's available memory and free swap (/proc/meminfo MemAvailable + SwapFree;
+    else free pages from sysconf). None where it cannot be told (no check then)."""
     import os
 
     if str(device).startswith("cuda"):
         d = wp.get_device(device)
         return int(d.free_memory) if hasattr(d, "free_memory") else None
     try:
+        # MemAvailable + SwapFree: what the host can give before an allocation fails (a
+        # grid that only fits with swap is slow, not impossible).
+        have = {}
         with open("/proc/meminfo") as f:
             for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024  # kB
+                key = line.split(":")[0]
+                if key in ("MemAvailable", "SwapFree"):
+                    have[key] = int(line.split()[1]) * 1024  # kB
+        if "MemAvailable" in have:
+            return have["MemAvailable"] + have.get("SwapFree", 0)
     except (OSError, ValueError, IndexError):
         pass
     try:

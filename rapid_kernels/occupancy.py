@@ -379,12 +379,13 @@ class OccupancyMaps:
                                      device=self.device))
 
     def mark_free(self, centres, radius: float):
-        """Flag the voxels within ``radius`` m (a cube of whole voxels) of each map's point
+        """Flag the voxels within ``radius`` m along each axis (a cube of whole voxels; 3^3 at
+        0.4 m and 0.2 m voxels) of each map's point
         ``centres`` (B, 3) world m as seen free; the next :meth:`integrate` applies them
         with the frame's rays. The space a drone occupies is free (it is flying there),
         but its camera never sees it: with UNKNOWN space occupied (a pessimistic map),
         a drone would otherwise start inside an obstacle."""
-        half = max(0, int(math.ceil(float(radius) / self.res - 0.5)))
+        half = max(0, int(float(radius) / self.res - 0.5))  # whole voxels whose centre lies within radius
         c = wp.array(np.asarray(centres, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=self.device)
         n = 2 * half + 1
         wp.launch(_mark_free_box, dim=(self.batch, n, n, n),

@@ -101,9 +101,12 @@ def test_dataset_reads_back_with_h5py_and_pyarrow_alone(dataset):
             assert all((dr[i, nv[i]:] == 0).all() for i in range(T))  # zero-padded beyond the horizon
             assert (dr >= 0).all() and (dr <= 8.0 * 0.1 + 1e-5).all()  # Table 6: [0, v_max dt]
             assert_actions_gated(g["action/waypoints"][:], nv, g["action/valid"][:], g["qc_flags"][:])
-            # temporal_ok: the K = 4 frame sequence is complete (8.1.2), false only until
-            # K frames have come through the one-frame (50 ms) delay.
-            np.testing.assert_array_equal(g["qc_flags"][:, 0], np.arange(T) >= 4)
+            # temporal_ok (9.1.2): the last K = 4 frames all present and passing the depth
+            # check (sensor_ok); none at step 0 (the 50 ms delay), so false until step 4.
+            qf = g["qc_flags"][:]
+            want = [t >= 3 and qf[t - 3:t + 1, 2].all() for t in range(T)]
+            np.testing.assert_array_equal(qf[:, 0], want)
+            assert not qf[:4, 0].any() and qf[:, 0].mean() > 0.9
             # IMU: 10 samples a step at 200 Hz, hovering-like specific force along body z.
             acc = g["imu/accel"][:]
             assert acc.shape == (T, 10, 3) and g["imu/gyro"].shape == (T, 10, 3) and (acc[0] == 0).all()

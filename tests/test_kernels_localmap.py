@@ -225,7 +225,7 @@ def test_pessimistic_local_map_reads_unknown_as_occupied_but_the_drone_free(devi
         out[pess] = (st, e, fleet.origins)
     st, e, org = out[True]
     c = np.floor((pos - org) / res).astype(int)  # the drone's voxel
-    h = int(np.ceil(FREE_RADIUS / res - 0.5))
+    h = int(FREE_RADIUS / res - 0.5)  # 1: the 3^3 voxels around the drone
     for b in range(2):
         cube = st[b, c[b, 0] - h:c[b, 0] + h + 1, c[b, 1] - h:c[b, 1] + h + 1, c[b, 2] - h:c[b, 2] + h + 1]
         assert (cube == 0).all()  # seen free: the drone's own space

@@ -203,8 +203,9 @@ def test_extrapolated_pose_turns_about_the_world_angular_velocity():
 
 
 def test_sgm_mode_keeps_the_analytic_frame_of_the_same_render(device):
-    """keep_analytic: an sgm-mode capture also yields exactly the analytic-mode frame, and
-    step() delays it like the sensor frame (the generator's expert map can read it)."""
+    """keep_analytic: an sgm-mode capture also yields the analytic-mode frame without its
+    dropouts (the same noise draws, every pixel kept), and step() delays it like the sensor
+    frame (the generator's expert map reads it)."""
     from rapid_app.config import SensorConfig
     from rapid_app.scenes import generate_scene
     from rapid_app.scenes.startgoal import free_camera_poses
@@ -213,7 +214,8 @@ def test_sgm_mode_keeps_the_analytic_frame_of_the_same_render(device):
     scene = generate_scene("warehouse", 3)
     pos, quat = free_camera_poses(scene, 2, seed=1)
     base = dict(width=96, height=72, output_size=32)
-    ana = DepthCamera(scene, 2, SensorConfig(depth_mode="analytic", **base), device=device, seed=4)
+    ana = DepthCamera(scene, 2, SensorConfig(depth_mode="analytic", dropout=0.0, specular_dropout=0.0,
+                                             textureless_dropout=0.0, **base), device=device, seed=4)
     sgm = DepthCamera(scene, 2, SensorConfig(depth_mode="sgm", **base), device=device, seed=4)
     sgm.keep_analytic = True
     want = [np.asarray(ana.capture(pos, quat, frame=f)).copy() for f in range(3)]
@@ -224,6 +226,13 @@ def test_sgm_mode_keeps_the_analytic_frame_of_the_same_render(device):
         delayed.append(np.asarray(sgm.analytic_delayed).copy())
     for f in range(3):
         np.testing.assert_array_equal(got[f], want[f])
+    # The analytic-mode camera's own twin is its frame with the dropped pixels restored.
+    full = DepthCamera(scene, 2, SensorConfig(depth_mode="analytic", **base), device=device, seed=4)
+    full.keep_analytic = True
+    seen = np.asarray(full.capture(pos, quat, frame=0)).copy()
+    twin = np.asarray(full.last_analytic)
+    assert (seen == 0).sum() > (twin == 0).sum()
+    np.testing.assert_array_equal(seen[seen > 0], twin[seen > 0])
     lag = sgm.delay.frames
     for f in range(lag, 3):
         np.testing.assert_array_equal(delayed[f], want[f - lag])

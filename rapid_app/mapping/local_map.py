@@ -19,7 +19,7 @@ frame is integrated (free along rays, occupied at returns); (3) the truncated ES
 ``"auto"`` (the config's default, :func:`resolve_esdf_method`) picks the one measured
 fastest for the fleet at hand. UNKNOWN voxels enter the ESDF as free (optimistic, the
 default) or occupied (``unknown_occupied``, pessimistic); a pessimistic map also marks the
-space around each drone free at every update (the drone is flying there; its camera never
+drone's own voxel and its 26 neighbours free at every update (the drone is flying there; its camera never
 sees it, and the drone would otherwise sit inside an obstacle of its own map).
 """
 
@@ -35,7 +35,8 @@ from rapid_kernels.wavefront import WavefrontEsdf
 
 ESDF_METHODS = ("wavefront", "full", "windowed")
 
-# Pessimistic maps: the cube of whole voxels within this distance (m) of the drone is free.
+# Pessimistic maps: the whole voxels whose centres lie within this distance (m) of the
+# drone's voxel along each axis are free (3^3 at 0.2 m; an obstacle that near is a collision).
 FREE_RADIUS = 0.4
 
 

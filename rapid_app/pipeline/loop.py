@@ -268,7 +268,7 @@ class _Track:
     rescaled: int = 0  # logged actions whose eq. 33-37 profile failed the gate (ExpertActions.extract_gated)
     bad_tracking: int = 0
     estop: bool = False  # the last replan ended in an emergency stop
-    frame_in: list = field(default_factory=list)  # a frame was delivered (past the delay)
+    frame_ok: list = field(default_factory=list)
 
     def add(self, name, value):
         self.steps.setdefault(name, []).append(np.asarray(value))
@@ -438,7 +438,8 @@ class _PrivilegedClearance:
         reads, in the cone's own frame), and of the whole ball (a drone at rest)."""
         key = (float(length), float(half_angle_deg))
         if key not in self._lattice:
-            r = np.arange(-length, length + 1e-9, self.res)
+            step = max(self.res, 2.0 * length / 120.0)  # at most 121^3 points before the cut (long cones coarser)
+            r = np.arange(-length, length + 1e-9, step)
             g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
             g = g[np.linalg.norm(g, axis=1) <= length]
             cone = g[g[:, 0] >= np.linalg.norm(g, axis=1) * math.cos(math.radians(half_angle_deg))]
@@ -577,7 +578,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     # The expert's local map integrates the analytic frame of the same render (privileged,
     # like its global map): SGM's phantom returns in dim, textureless scenes would otherwise
     # stop it. The logged depth is always the sensor's (generate.expert_map_depth).
-    expert_analytic = cfg.generate.expert_map_depth == "analytic" and s_cfg.depth_mode != "analytic"
+    # Its twin has no dropouts (DepthCamera._artefacts): a dropout reads 0, and the map
+    # would carve free space through the surface along that ray.
+    expert_analytic = cfg.generate.expert_map_depth == "analytic"
     cam = _MapCameras(plans, [len(p.episodes) for p in plans], s_cfg, device=device, keep_analytic=expert_analytic)
     S = s_cfg.output_size
     ci = cam.intr
@@ -746,7 +749,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             imu_acc, imu_gyro = imu.take()
         for i in np.flatnonzero(alive):
             tr = tracks[i]
-            tr.frame_in.append(bool(delayed_ok[i]))
+            tr.frame_ok.append(bool(frame_ok[i]))
             tr.rescaled += bool(rescaled[i])
             tracking_ok = e_p[i] < 0.5 and e_v[i] < 1.0
             tr.bad_tracking = 0 if tracking_ok else tr.bad_tracking + 1
@@ -761,9 +764,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                 tr.terminal = "EMERGENCY_STOP"
             elif t >= d.timeout_s:
                 tr.terminal = "TIMEOUT"
-            # temporal_ok: the depth sequence is complete (spec 8.1.2), its K frames all
-            # delivered; a frame's dropout is sensor_ok's, on its own step only.
-            temporal_ok = len(tr.frame_in) >= schema.K and all(tr.frame_in[-schema.K:])
+            # temporal_ok (9.1.2): the K frames all present and passing the depth check.
+            temporal_ok = len(tr.frame_ok) >= schema.K and all(tr.frame_ok[-schema.K:])
             qc = [temporal_ok, bool(act_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
             rec = {
                 "t": t, "timestep": k, "depth_seq": seq[i], "odom/position": p_est[i], "odom/velocity_body": v_body[i],

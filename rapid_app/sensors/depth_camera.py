@@ -39,6 +39,8 @@ with ``rolling_shutter_s = 0``, the shutter is global.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import warp as wp
 
@@ -198,15 +200,17 @@ class DepthCamera:
                 disp = self.sgm.disparity(st["left"], st["right"])
             depth = disparity_to_depth(disp, self.intr.fx, c.baseline, min_range=c.min_range, max_range=c.max_range,
                                        out_size=None, device=dev)
-            if self.keep_analytic:  # exactly what analytic mode returns for this render
-                self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution)
+            if self.keep_analytic:  # analytic mode's frame of this render, without its dropouts
+                self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution,
+                                                     dropouts=False)
             return self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution)
         out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution)
         if self.keep_analytic:
-            self.last_analytic = out
+            self.last_analytic = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution,
+                                                 dropouts=False)
         return out
 
-    def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool):
+    def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool, dropouts: bool = True):
         """The 10.2.2 model on a full-resolution depth (N, H, W) m (Warp arrays on the
         device, or numpy for a host chain; obj (N, H, W) hit ids, left (N, H, W) the left
         image the textureless mask reads). Returns a host (N, out, out) array, or (N, H, W)
@@ -217,7 +221,9 @@ class DepthCamera:
         mode only, in sgm mode the matching is the noise) and the random, specular and
         textureless dropouts are drawn on the returned grid, the two masks carried from
         full resolution as footprint shares: drawn before the downsample, they did not
-        survive its ~4-input average (module docstring)."""
+        survive its ~4-input average (module docstring). ``dropouts`` False: the same frame
+        (the same Gaussian draws) with no pixel dropped, the expert map's twin (a dropout
+        reads 0, and a map carves free space along a ray with no return)."""
         c = self.cfg
         dev = self.device
         depth = edge_fatten(depth, jump=c.edge_jump_m, device=dev)
@@ -230,9 +236,13 @@ class DepthCamera:
                                                  specular_metallic=c.specular_metallic, device=dev)
         if not full_resolution:
             depth = downsample_depth(depth, c.output_size, device=dev)
-        out = apply_noise_model(depth, textureless, specular, params=self._noise(sigma=sigma),
-                                p_textureless=c.textureless_dropout, illuminance_lux=self.illuminance,
-                                seed=self.seed, frame=frame, device=dev)
+        params = self._noise(sigma=sigma)
+        p_tex = c.textureless_dropout
+        if not dropouts:
+            params = dataclasses.replace(params, p_drop=0.0, p_specular=0.0)
+            p_tex = 0.0
+        out = apply_noise_model(depth, textureless, specular, params=params, p_textureless=p_tex,
+                                illuminance_lux=self.illuminance, seed=self.seed, frame=frame, device=dev)
         return out.numpy() if is_device(out) else out
 
     def step(self, cam_pos, cam_quat, *, dyn=None, t: float = 0.0, **kw) -> np.ndarray:

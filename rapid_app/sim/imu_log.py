@@ -2,9 +2,9 @@
 IMU at 200 Hz (buffered)"), sampled inside the physics loop and handed to each logged step.
 
 IMU tick j falls at t_j = j / rate. The physics step that covers it ((m dt, (m + 1) dt])
-gives the sample: the acceleration is that step's velocity change over dt (world), the
-attitude and body rates those at its end, so a sample lags its tick by under one physics
-step (2 ms at 500 Hz). rapid_kernels.imu adds the noise and bias walk. A logged step holds
+gives the sample: the acceleration is that step's velocity change over dt (world), read
+in the body frame of the step's start (where its forces were computed), the body rates
+those at its end, so a sample lags its tick by under one physics step (2 ms at 500 Hz). rapid_kernels.imu adds the noise and bias walk. A logged step holds
 the ``per_step`` samples since the previous one, oldest first (spec 8: "depth + RGB + IMU
 logged synchronously").
 """
@@ -24,6 +24,7 @@ wp.set_module_options({"enable_backward": False})
 @wp.kernel
 def _imu_inputs(
     dt: float,
+    q_before: wp.array(dtype=wp.transform),
     qd_before: wp.array(dtype=wp.spatial_vector),
     q_after: wp.array(dtype=wp.transform),
     qd_after: wp.array(dtype=wp.spatial_vector),
@@ -33,10 +34,13 @@ def _imu_inputs(
     omega_out: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
-    q = wp.transform_get_rotation(q_after[i])
-    rot_out[i] = q
+    # The step's forces were computed at its start attitude (the actuators read s0): the
+    # accelerometer reads the velocity change in that frame; the gyro the end rates.
+    q0 = wp.transform_get_rotation(q_before[i])
+    q1 = wp.transform_get_rotation(q_after[i])
+    rot_out[i] = q0
     acc_out[i] = (wp.spatial_top(qd_after[i]) - wp.spatial_top(qd_before[i])) / dt
-    omega_out[i] = wp.quat_rotate_inv(q, wp.spatial_bottom(qd_after[i]))
+    omega_out[i] = wp.quat_rotate_inv(q1, wp.spatial_bottom(qd_after[i]))
 
 
 class ImuLog:
@@ -67,7 +71,7 @@ class ImuLog:
         """Called after physics step m (from state ``before`` to ``after``, Newton states)."""
         if self._ticks_by(m + 1) == self._ticks_by(m):
             return
-        wp.launch(_imu_inputs, dim=self.n, inputs=[self.dt, before.body_qd, after.body_q, after.body_qd],
+        wp.launch(_imu_inputs, dim=self.n, inputs=[self.dt, before.body_q, before.body_qd, after.body_q, after.body_qd],
                   outputs=[self.rot, self.acc_w, self.omega], device=self.device)
         acc, gyro = self.imu.sample(self.rot, self.acc_w, self.omega)
         if self.count == self.per_step:  # a step's worth already held: keep the newest
