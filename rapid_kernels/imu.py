@@ -84,6 +84,12 @@ class Imu:
     def sample(self, quat, acc_world, omega_body):
         """quat (N, 4) xyzw body-to-world, acc_world (N, 3) m/s^2, omega_body (N, 3) rad/s.
         Returns (acc (N, 3) m/s^2, gyro (N, 3) rad/s) in the body frame."""
+        self.advance(quat, acc_world, omega_body)
+        return self.acc.numpy().copy(), self.gyro.numpy().copy()
+
+    def advance(self, quat, acc_world, omega_body):
+        """``sample`` without the host copy: the readings stay in ``self.acc`` and
+        ``self.gyro`` (N vec3 on the device) until the next call."""
         dev = self.device
         dt = 1.0 / self.p.rate_hz
 
@@ -97,4 +103,3 @@ class Imu:
                           arr(quat, wp.quat, 4), arr(acc_world, wp.vec3, 3), arr(omega_body, wp.vec3, 3)],
                   outputs=[self.bias_acc, self.bias_gyro, self.acc, self.gyro], device=dev)
         self.step += 1
-        return self.acc.numpy().copy(), self.gyro.numpy().copy()

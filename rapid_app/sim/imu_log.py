@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import warp as wp
 
 from rapid_kernels.imu import Imu, ImuParams
@@ -43,6 +42,20 @@ def _imu_inputs(
     omega_out[i] = wp.quat_rotate_inv(q1, wp.spatial_bottom(qd_after[i]))
 
 
+@wp.kernel
+def _store(slot: int, shift: int, per: int, acc_in: wp.array(dtype=wp.vec3), gyro_in: wp.array(dtype=wp.vec3),
+           acc_buf: wp.array2d(dtype=wp.vec3), gyro_buf: wp.array2d(dtype=wp.vec3)):
+    # Drone i's sample into column ``slot`` of the step's buffer; ``shift``: the buffer is
+    # full, drop its oldest first (keep the newest per_step).
+    i = wp.tid()
+    if shift != 0:
+        for k in range(per - 1):
+            acc_buf[i, k] = acc_buf[i, k + 1]
+            gyro_buf[i, k] = gyro_buf[i, k + 1]
+    acc_buf[i, slot] = acc_in[i]
+    gyro_buf[i, slot] = gyro_in[i]
+
+
 class ImuLog:
     """n drones' IMUs at ``params.rate_hz`` for a fleet stepping at ``physics_hz`` and
     logging at ``logging_hz`` (rate a whole multiple of the logging rate)."""
@@ -58,8 +71,10 @@ class ImuLog:
         self.rot = wp.empty(self.n, dtype=wp.quat, device=device)
         self.acc_w = wp.empty(self.n, dtype=wp.vec3, device=device)
         self.omega = wp.empty(self.n, dtype=wp.vec3, device=device)
-        self.accel = np.zeros((self.n, self.per_step, 3), np.float32)
-        self.gyro = np.zeros((self.n, self.per_step, 3), np.float32)
+        # The step's samples stay on the device until take(): one host copy a logged step,
+        # not one a 200 Hz tick.
+        self.accel = wp.zeros((self.n, self.per_step), dtype=wp.vec3, device=device)
+        self.gyro = wp.zeros((self.n, self.per_step), dtype=wp.vec3, device=device)
         self.count = 0
 
     def _ticks_by(self, m: int) -> int:
@@ -73,20 +88,20 @@ class ImuLog:
             return
         wp.launch(_imu_inputs, dim=self.n, inputs=[self.dt, before.body_q, before.body_qd, after.body_q, after.body_qd],
                   outputs=[self.rot, self.acc_w, self.omega], device=self.device)
-        acc, gyro = self.imu.sample(self.rot, self.acc_w, self.omega)
-        if self.count == self.per_step:  # a step's worth already held: keep the newest
-            self.accel[:, :-1] = self.accel[:, 1:]
-            self.gyro[:, :-1] = self.gyro[:, 1:]
+        self.imu.advance(self.rot, self.acc_w, self.omega)
+        full = self.count == self.per_step  # a step's worth already held: keep the newest
+        if full:
             self.count -= 1
-        self.accel[:, self.count] = acc
-        self.gyro[:, self.count] = gyro
+        wp.launch(_store, dim=self.n, inputs=[self.count, int(full), self.per_step, self.imu.acc, self.imu.gyro],
+                  outputs=[self.accel, self.gyro], device=self.device)
         self.count += 1
 
     def take(self):
         """(accel, gyro) (n, per_step, 3) of the samples since the last take (zeros where
         fewer came), and start the next step's buffer."""
-        a, g = self.accel.copy(), self.gyro.copy()
-        self.accel[:] = 0.0
-        self.gyro[:] = 0.0
+        a = self.accel.numpy().reshape(self.n, self.per_step, 3).copy()
+        g = self.gyro.numpy().reshape(self.n, self.per_step, 3).copy()
+        self.accel.zero_()
+        self.gyro.zero_()
         self.count = 0
         return a, g
