@@ -118,6 +118,10 @@ class ScenesConfig:
     metallic_metal: list = _f([0.7, 1.0], pair=(0.0, 1.0),
                               doc="metallic of glass and metal categories (our extension of eq. 78: "
                                   "Table 3's glass reflections, Table 14's specular dropout)")
+    bare_metal_share: float = _f(0.3, range=(0.0, 1.0),
+                                 doc="share of the metal-category objects (containers, tanks, cars, ...) that are bare "
+                                     "metal (metallic_metal); the rest are painted, a dielectric (eq. 78). Glass is "
+                                     "always metallic_metal")
 
 
 @dataclass

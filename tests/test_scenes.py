@@ -229,11 +229,33 @@ def test_appearance_and_materials_in_ranges(family):
     assert m["albedo"].shape == (n,) and (m["albedo"] >= 0.1).all() and (m["albedo"] <= 0.9).all()
     assert m["tint"].shape == (n, 3)
     assert (m["roughness"] >= 0.2).all() and (m["roughness"] <= 0.9).all()
-    metal = np.array([c in ("glass_facade", "scaffold_pole", "container", "tank", "rail") for c in sc.categories])
-    if metal.any():
-        assert (m["metallic"][metal] > 0.7).all()
+    glass = np.array([c == "glass_facade" for c in sc.categories])
+    assert (m["metallic"][glass] > 0.7).all()
     plain = np.array([c in ("tree", "rock", "bush", "floor", "stalagmite", "maze_wall", "rubble") for c in sc.categories])
     assert (m["metallic"][plain] <= 0.3).all()
+
+
+def test_bare_metal_share_of_metal_objects_is_specular():
+    """Of the metal-category objects (containers, tanks, cars, ...), scenes.bare_metal_share
+    (30 %) are bare metal (metallic in [0.7, 1.0]); the rest are painted, a dielectric
+    (eq. 78's U(0, 0.3)); 0 and 1 make all painted or all bare. Glass is always specular."""
+    from rapid_app.config import ScenesConfig
+    from rapid_app.scenes.appearance import sample_materials
+
+    cats = ["container"] * 4000 + ["glass_facade"] * 500 + ["rock"] * 500
+    flags = [True] * 4000 + [True] * 500 + [False] * 500
+    for share in (0.0, 0.3, 1.0):
+        cfg = ScenesConfig(bare_metal_share=share)
+        m = sample_materials(cats, flags, cfg, np.random.default_rng(1))["metallic"]
+        metal = m[:4000]
+        assert ((metal >= 0.7) | (metal <= 0.3)).all()
+        assert abs((metal >= 0.7).mean() - share) < 0.025
+        assert (m[4000:4500] >= 0.7).all() and (m[4500:] <= 0.3).all()
+    # The share draws after the others: albedo, roughness and texture seeds do not move.
+    a, b = (sample_materials(cats, flags, ScenesConfig(bare_metal_share=s), np.random.default_rng(1))
+            for s in (0.0, 1.0))
+    for k in ("albedo", "roughness", "texture_seed"):
+        np.testing.assert_array_equal(a[k], b[k])
 
 
 def test_registry_entry_replays_the_scene():

@@ -65,17 +65,28 @@ CATEGORY_TINT = {
 }
 
 
+GLASS = frozenset({"glass_facade"})  # always specular (Table 3's glass reflections)
+
+
 def sample_materials(categories, metal_flags, cfg: ScenesConfig, rng: np.random.Generator) -> dict:
     """Per-object PBR material (eq. 78): albedo U(0.1, 0.9), roughness U(0.2, 0.9),
-    metallic U(0, 0.3) (glass and metal categories: cfg.metallic_metal), a texture seed,
-    and the category's RGB tint (for colour renders; the albedo is its brightness).
-    Shapes: albedo, roughness, metallic, texture_seed (O,); tint (O, 3).
+    metallic U(0, 0.3), a texture seed, and the category's RGB tint (for colour renders;
+    the albedo is its brightness). Specular objects take metallic from
+    cfg.metallic_metal: every glass object (category in ``GLASS``) and, of the objects
+    flagged metal, a ``cfg.bare_metal_share`` drawn per object (bare steel); the other
+    metal objects are painted, and paint is a dielectric (eq. 78). Shapes: albedo,
+    roughness, metallic, texture_seed (O,); tint (O, 3).
     """
     n = len(categories)
     albedo = rng.uniform(*cfg.albedo, size=n)
     tint = np.array([CATEGORY_TINT.get(c, (0.6, 0.6, 0.6)) for c in categories], dtype=np.float64).reshape(n, 3)
     rough = rng.uniform(*cfg.roughness, size=n)
-    metal = np.where(np.asarray(metal_flags, bool), rng.uniform(*cfg.metallic_metal, size=n),
-                     rng.uniform(*cfg.metallic, size=n))
+    shiny_metal = rng.uniform(*cfg.metallic_metal, size=n)
+    dielectric = rng.uniform(*cfg.metallic, size=n)
     tex = rng.integers(0, 2**31 - 1, size=n, dtype=np.int64)
+    # Drawn after the other draws, so that albedo, roughness and texture seeds stay
+    # those of the same seed before the share existed.
+    bare = rng.random(n) < cfg.bare_metal_share
+    glass = np.array([c in GLASS for c in categories], bool).reshape(n)
+    metal = np.where(glass | (np.asarray(metal_flags, bool).reshape(n) & bare), shiny_metal, dielectric)
     return {"albedo": albedo, "tint": tint, "roughness": rough, "metallic": metal, "texture_seed": tex}

@@ -213,7 +213,7 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
                           "fog": list(fp.fog), "rain_max": fp.rain_max, "times_of_day": list(fp.times_of_day)},
         "size": [L, L, H],
         "materials": {"albedo": list(cfg.albedo), "roughness": list(cfg.roughness), "metallic": list(cfg.metallic),
-                      "metallic_metal": list(cfg.metallic_metal)},
+                      "metallic_metal": list(cfg.metallic_metal), "bare_metal_share": cfg.bare_metal_share},
         "lighting": {"sun_angular_diameter_deg": list(cfg.sun_angular_diameter_deg),
                      "dynamic_light_share": cfg.dynamic_light_share},
         "forced": {"density": density, "trap": trap},
