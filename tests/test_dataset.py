@@ -144,6 +144,13 @@ def test_qc_rejects_and_counts_by_reason(tmp_path):
     assert short["duration"] == pytest.approx(ep1["duration"]) and short["duration"] < 5.0
     for k in ("scene_family", "scene_seed", "pair_id", "homotopy_id", "terminal_reason", "num_steps"):
         assert short[k] == ep1[k], k
+    # ... and which QC flag made its valid-step ratio low.
+    low = next(x for x in lines if x["reason"] == "low_valid_ratio")
+    flags = make_episode(SMALL, 2, invalid_steps=10).steps["qc_flags"]
+    assert low["qc_fail_share"] == {k: pytest.approx(1 - flags[:, j].mean(), abs=1e-4)
+                                    for j, k in enumerate(("temporal_ok", "feasible_ok", "sensor_ok", "tracking_ok",
+                                                           "esdf_ok"))}
+    assert max(low["qc_fail_share"].values()) > 0
 
 
 def test_malformed_episode_is_an_error_naming_the_field(tmp_path):

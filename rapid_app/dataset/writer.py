@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .qc import episode_qc
-from .schema import ABSORBING_REWARD, BUCKETS, EPISODE_FIELDS, SCHEMA_VERSION, Schema, bucket_of
+from .schema import ABSORBING_REWARD, BUCKETS, EPISODE_FIELDS, QC_FLAGS, SCHEMA_VERSION, Schema, bucket_of
 
 INDEX_COLUMNS = ("episode_id", "shard_path", "shard_offset", "scene_family", "scene_seed", "pair_id", "homotopy_id",
                  "success", "terminal_reason", "difficulty_score", "duration", "avg_speed", "has_moving_obstacles",
@@ -370,7 +370,7 @@ class DatasetWriter:
         ok, reason = episode_qc(meta, ep.steps, min_duration_s=self.min_duration_s,
                                 min_valid_ratio=self.min_valid_ratio)
         if not ok:
-            self.reject(ep_id, reason, meta)
+            self.reject(ep_id, reason, meta, steps=ep.steps)
             return False, reason
         path = self.root / "staging" / f"ep_{ep_id}.h5"
         tmp = path.with_name(path.name + ".tmp")
@@ -395,10 +395,12 @@ class DatasetWriter:
     REJECT_DETAILS = ("scene_family", "scene_seed", "pair_id", "homotopy_id", "terminal_reason", "duration",
                       "num_steps", "valid_step_ratio", "distance_traveled")
 
-    def reject(self, ep_id: str, reason: str, meta: dict | None = None):
+    def reject(self, ep_id: str, reason: str, meta: dict | None = None, *, steps: dict | None = None):
         """Record that episode ``ep_id`` is not in the dataset and why (QC, or no plan):
         counted in the statistics and not attempted again on resume. ``meta``: the flown
-        episode's metadata, whose REJECT_DETAILS join the line."""
+        episode's metadata, whose REJECT_DETAILS join the line; ``steps``: its step
+        fields, whose ``qc_flags`` (T, 5) give ``qc_fail_share``, each flag's share of
+        failing steps (which check made the valid-step ratio low)."""
         if ep_id in self.done_ids:
             raise ValueError(f"episode {ep_id} is already in the dataset")
         self.rejected[ep_id] = reason
@@ -407,6 +409,10 @@ class DatasetWriter:
             if k in meta:
                 v = meta[k]
                 rec[k] = v.item() if isinstance(v, np.generic) else v
+        flags = None if steps is None else steps.get("qc_flags")
+        if flags is not None and np.ndim(flags) == 2 and len(flags) and np.shape(flags)[1] == len(QC_FLAGS):
+            rec["qc_fail_share"] = {name: round(float(1.0 - np.mean(np.asarray(flags)[:, j])), 4)
+                                    for j, name in enumerate(QC_FLAGS)}
         with open(self.meta_dir / "rejected.jsonl", "a") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()
