@@ -295,6 +295,14 @@ class SensorConfig:
     specular_metallic: float = _f(0.7, range=(0.0, 1.0))
     textureless_dropout: float = _f(0.10, range=(0.0, 1.0), doc="dropout where |grad I| < textureless_gradient")
     textureless_gradient: float = _f(5.0, range=(0.0, 255.0))
+    ir_projector_lux_m2: float = _f(30.0, range=(0.0, 1e5),
+                                    doc="the Oak-D Pro's IR dot projector (active stereo): its dots' irradiance at 1 m "
+                                        "(lux m^2, ours), seen by the stereo pair over the scene's illuminance; it "
+                                        "gives SGM texture in the dark to a few metres and fades in daylight; 0 = off")
+    sgm_dropouts: str = _f("specular", choices=["specular", "all", "none"],
+                           doc="which of the emulated dropouts (10.2.2) sgm mode also draws: SGM itself fails on "
+                               "texture-poor surfaces (the random and textureless terms emulate it for the analytic "
+                               "mode), but the renderer has no reflections for it to fail on (specular)")
     edge_jump_m: float = _f(2.0, range=(0.0, 100.0), doc="edge fattening at depth jumps above this (m)")
     frame_delay_s: float = _f(0.05, range=(0.0, 1.0), doc="depth latency (10.2.2), whole frames at rate_hz; 0 = off")
     motion_blur_px_per_mps: float = _f(0.3, range=(0.0, 10.0), doc="blur sigma (px) per m/s of speed, ours")

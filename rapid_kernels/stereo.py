@@ -73,6 +73,78 @@ def shade_channel(c: float, metallic: float, terms: wp.vec3, ambient: float, pbr
     return ambient * c + (1.0 - ambient) * terms[0] * (c * (1.0 - metallic) + wp.pi * terms[1] * fres)
 
 
+# The IR dot projector (Oak-D Pro's active stereo): dots on a jittered grid in the
+# projector's image plane, one cell every DOT_PITCH (tan units: 4 px of a 640 px, 72 deg
+# camera), a dot in DOT_FILL of the cells, a Gaussian of DOT_SIGMA cells. Fixed to the
+# projector, so a dot lands on the same surface point in both eyes and SGM can match it.
+DOT_PITCH = 4.0 / 440.4
+DOT_FILL = 0.5
+DOT_SIGMA = 0.2
+# The hash's odd multipliers as uint32 constants (literals above 2^31 would be int32).
+_M1 = wp.constant(wp.uint32(0x7FEB352D))
+_M2 = wp.constant(wp.uint32(0x846CA68B))
+_M3 = wp.constant(wp.uint32(0x9E3779B1))
+_M4 = wp.constant(wp.uint32(0x632BE5AB))
+
+
+@wp.func
+def _mix32(x: wp.uint32) -> wp.uint32:
+    # lowbias32 (Chris Wellons): a full-avalanche 32-bit integer hash.
+    x = x ^ (x >> wp.uint32(16))
+    x = x * _M1
+    x = x ^ (x >> wp.uint32(15))
+    x = x * _M2
+    return x ^ (x >> wp.uint32(16))
+
+
+@wp.func
+def _cell_hash(i: int, j: int) -> wp.uint32:
+    return _mix32(wp.uint32(i) * _M3 + _mix32(wp.uint32(j) + _M4))
+
+
+@wp.func
+def ir_dots(a: float, b: float) -> float:
+    """The dot pattern in [0, 1] at projector-plane coordinates (a, b) in cells (tan of
+    the ray's angle / DOT_PITCH): the sum over the 2 x 2 nearest cells of their dots."""
+    i0 = int(wp.floor(a - 0.5))
+    j0 = int(wp.floor(b - 0.5))
+    val = float(0.0)
+    for dj in range(2):
+        for di in range(2):
+            h = _cell_hash(i0 + di, j0 + dj)
+            if float(h & wp.uint32(0xFF)) < DOT_FILL * 256.0:
+                # centre jittered in the cell's middle half: farther cells' dots are < 1e-3 here
+                cx = float(i0 + di) + 0.25 + 0.5 * float((h >> wp.uint32(8)) & wp.uint32(0xFFF)) / 4096.0
+                cy = float(j0 + dj) + 0.25 + 0.5 * float((h >> wp.uint32(20)) & wp.uint32(0xFFF)) / 4096.0
+                r2 = (a - cx) * (a - cx) + (b - cy) * (b - cy)
+                val += wp.exp(-0.5 * r2 / (DOT_SIGMA * DOT_SIGMA))
+    return wp.min(val, 1.0)
+
+
+def ir_dots_reference(a, b):
+    """numpy reference of ``ir_dots`` (same hash, float64) on arrays a, b (cells)."""
+    def mix(x):
+        x = x ^ (x >> np.uint32(16))
+        x = x * np.uint32(0x7FEB352D)
+        x = x ^ (x >> np.uint32(15))
+        x = x * np.uint32(0x846CA68B)
+        return x ^ (x >> np.uint32(16))
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    i0, j0 = np.floor(a - 0.5).astype(np.int64), np.floor(b - 0.5).astype(np.int64)
+    val = np.zeros(np.broadcast(a, b).shape)
+    with np.errstate(over="ignore"):
+        for dj in range(2):
+            for di in range(2):
+                i, j = (i0 + di).astype(np.uint32), (j0 + dj).astype(np.uint32)
+                h = mix(i * np.uint32(0x9E3779B1) + mix(j + np.uint32(0x632BE5AB)))
+                on = (h & np.uint32(0xFF)).astype(np.float64) < DOT_FILL * 256.0
+                cx = (i0 + di) + 0.25 + 0.5 * ((h >> np.uint32(8)) & np.uint32(0xFFF)) / 4096.0
+                cy = (j0 + dj) + 0.25 + 0.5 * ((h >> np.uint32(20)) & np.uint32(0xFFF)) / 4096.0
+                val += np.where(on, np.exp(-0.5 * ((a - cx) ** 2 + (b - cy) ** 2) / DOT_SIGMA**2), 0.0)
+    return np.minimum(val, 1.0)
+
+
 @wp.struct
 class Materials:
     """Per-object (static objects) or per-obstacle (moving ones) materials, each (O,):
@@ -112,6 +184,8 @@ def _shade_kernel(
     haze: float,
     pbr: int,
     want_rgb: int,
+    dots: float,
+    dots_offset: float,
     # Data in: the poses, obstacles and hits of the eye's last cast (DepthRenderer.render)
     poses: RowPoses,
     obs: Obstacles,
@@ -182,7 +256,20 @@ def _shade_kernel(
     terms = ggx_terms(nrm, sun, view, rough)
     base = alb * tex
     att = wp.exp(-fog * z)
-    i = 255.0 * wp.clamp(shade_channel(base, m, terms, ambient, pbr), 0.0, 1.0)
+    rad = shade_channel(base, m, terms, ambient, pbr)
+    if dots > 0.0:
+        # The IR dot projector (grey images only: the RGB sensor has an IR-cut filter):
+        # irradiance dots / r^2 (relative to the scene's) on a diffuse surface, in the dots
+        # of the projector's pattern; it sits dots_offset along the row's optical +x.
+        prj, _ = row_pose(poses.pos[c], poses.pos_end[c], poses.rot[c], poses.rot_end[c], a, dots_offset)
+        to_p = prj - x
+        r2 = wp.max(wp.dot(to_p, to_p), 1.0e-6)
+        e = dots * wp.max(wp.dot(nrm, to_p), 0.0) / (r2 * wp.sqrt(r2))
+        if 255.0 * alb * e > 0.25:  # else below a quarter grey level: skip the pattern
+            d = wp.quat_rotate_inv(rot, x - prj)
+            if d[2] > 1.0e-6:
+                rad += alb * e * ir_dots(d[0] / (d[2] * DOT_PITCH), d[1] / (d[2] * DOT_PITCH))
+    i = 255.0 * wp.clamp(rad, 0.0, 1.0)
     image_out[t] = i * att + haze * (1.0 - att)
     if want_rgb != 0:
         r = 255.0 * wp.clamp(shade_channel(base * tn[0], m, terms, ambient, pbr), 0.0, 1.0)
@@ -326,8 +413,9 @@ class StereoRenderer:
                               m["albedo"], m["texture_seed"], intr, roughness=m.get("roughness"),
                               metallic=m.get("metallic"), tint=m.get("tint"), **kw)
 
-    def _shade(self, obs_mats: Materials, sun, ambient, fog, haze, rgb: bool):
-        """Shade the hits of the depth renderer's last cast (its poses, obstacles, hits)."""
+    def _shade(self, obs_mats: Materials, sun, ambient, fog, haze, rgb: bool, dots: float = 0.0):
+        """Shade the hits of the depth renderer's last cast (its poses, obstacles, hits);
+        dots: the IR projector's irradiance at 1 m relative to the scene's (m^2; 0 = off)."""
         d = self.depth
         i = self.intr
         n = d.last_poses.pos.shape[0]
@@ -336,7 +424,7 @@ class StereoRenderer:
         wp.launch(_shade_kernel, dim=(n, i.width * i.height),
                   inputs=[d.scene_struct(), self.materials, d.pinhole(), self.tex_scale, self.tex_contrast,
                           wp.vec3(*sun), float(ambient), float(fog), float(haze), int(self.shading == "pbr"), int(rgb),
-                          d.last_poses, d.last_obstacles, obs_mats, d.last_depth, d.last_objs, d.last_prims],
+                          float(dots), 0.5 * self.baseline, d.last_poses, d.last_obstacles, obs_mats, d.last_depth, d.last_objs, d.last_prims],
                   outputs=[out, rgb_out], device=self.device)
         return out.reshape((n, i.height, i.width)), (rgb_out.reshape((n, i.height, i.width)) if rgb else None)
 
@@ -344,7 +432,7 @@ class StereoRenderer:
                ambient: float = 0.35, fog: float = 0.0, haze: float = 180.0, exclude_obj=None, rain: float = 0.0,
                rain_params: RainParams | None = None, seed: int = 0, frame: int = 0, dyn_kind=None, dyn_pos=None,
                dyn_size=None, dyn_pos_end=None, dyn_material: dict | None = None, cam_pos_end=None,
-               cam_quat_end=None, on_device: bool = False) -> StereoFrame:
+               cam_quat_end=None, ir_dots: float = 0.0, on_device: bool = False) -> StereoFrame:
         """Render N cameras: cam_pos (N, 3) m, cam_quat (N, 4) xyzw of the left optical frames
         in the world (at the first row's read-out); sun (3,) world direction towards the sun
         (normalised here); ambient in [0, 1]; fog 1/m; haze grey level. rain in [0, 1]
@@ -362,6 +450,12 @@ class StereoRenderer:
         when the last row is read; row v of *each* eye is cast from the pose interpolated to
         v / (H - 1), the right eye one baseline along that row's own optical +x.
 
+        ir_dots: the IR dot projector (Oak-D Pro's active stereo), half a baseline along
+        the left optical +x: its irradiance at 1 m on a surface facing it, relative to the
+        scene's illuminance (m^2; e.g. 30 lux m^2 / 5 lux); 0 (default) = off. It adds
+        ``albedo * ir_dots * cos / r^2 * pattern`` to the grey images' radiance (the dot
+        pattern ``ir_dots`` fixed in the projector's frame), not to RGB (IR-cut filter).
+
         on_device: the frame's images stay Warp arrays on the renderer's device (shapes as
         below; rgb (N, H, W) of vec3) for a device-side pipeline; else numpy."""
         cp = np.asarray(cam_pos, np.float64).reshape(-1, 3)
@@ -375,11 +469,11 @@ class StereoRenderer:
         # Device arrays throughout (each render allocates its own): the host sees them only
         # at the end, unless the caller keeps them on the device.
         dl, ol = self.depth.render(cp, cq, on_device=True, **cast)
-        left, col = self._shade(obs_mats, sun, ambient, fog, haze, rgb)
+        left, col = self._shade(obs_mats, sun, ambient, fog, haze, rgb, ir_dots)
         fr = StereoFrame(left=left, depth=dl, objects=ol, rgb=col)
         if right:
             fr.right_depth, _ = self.depth.render(cp, cq, eye_offset=self.baseline, on_device=True, **cast)
-            fr.right, _ = self._shade(obs_mats, sun, ambient, fog, haze, False)
+            fr.right, _ = self._shade(obs_mats, sun, ambient, fog, haze, False, ir_dots)
         if rain > 0.0:
             # One set of drops for both eyes; each eye projects it from its own position.
             drops = sample_drops(cp.shape[0], rain, self.intr, baseline=self.baseline, params=rain_params, seed=seed,

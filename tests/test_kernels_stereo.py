@@ -301,3 +301,58 @@ def test_positive_share_counts_like_numpy(device, shape):
     img[0, 0, 0] = -1.0  # negative: not a return
     got = positive_share(wp.array(img, dtype=float, device=device), device)
     np.testing.assert_allclose(got, (img > 0).reshape(shape[0], -1).mean(axis=1), rtol=0, atol=1e-12)
+
+
+# ---- the IR dot projector (active stereo) ---------------------------------------------------
+def test_ir_dot_pattern_matches_numpy_reference(device):
+    import warp as wp
+
+    from rapid_kernels.stereo import DOT_FILL, ir_dots, ir_dots_reference
+
+    @wp.kernel
+    def pattern(a: wp.array(dtype=float), b: wp.array(dtype=float), out: wp.array(dtype=float)):
+        t = wp.tid()
+        out[t] = ir_dots(a[t], b[t])
+
+    rng = np.random.default_rng(0)
+    a, b = (rng.uniform(-300, 300, 200000).astype(np.float32) for _ in range(2))
+    out = wp.zeros(a.size, dtype=float, device=device)
+    wp.launch(pattern, dim=a.size, inputs=[wp.array(a, device=device), wp.array(b, device=device)], outputs=[out],
+              device=device)
+    ref = ir_dots_reference(a.astype(np.float64), b.astype(np.float64))
+    np.testing.assert_allclose(out.numpy(), ref, atol=1e-5)
+    # Dots in about DOT_FILL of the cells: the pattern's mean is fill * 2 pi sigma^2 (0.126).
+    assert abs(ref.mean() - DOT_FILL * 2 * np.pi * 0.2**2) < 0.01 and 0.05 < (ref > 0.5).mean() < 0.15
+
+
+def test_ir_dots_light_the_surface_as_the_projector_sees_it_in_both_eyes(device):
+    """A texture-free wall in ambient light: each grey pixel gains albedo * g cos / r^2 *
+    pattern, the pattern read at the pixel's surface point from the projector half a
+    baseline right of the left eye; the right eye sees the same dots one disparity over;
+    RGB (IR-cut filter) and a projector of 0 see none."""
+    from rapid_kernels.stereo import DOT_PITCH, ir_dots_reference
+
+    intr = Intrinsics.from_fov(256, 192, 72.0)
+    D = 6
+    z = intr.fx * 0.075 / D
+    r = StereoRenderer([BOX], [[z + 0.05, 0.0, 1.5]], [[0, 0, 0, 1.0]], [[0.05, 20, 20, 0]], [0], [0.5], [3],
+                       intr, tex_contrast=0.0, shading="lambert", device=device)
+    q = optical_quat_from_yaw([0.0])
+    g = 3.0  # relative irradiance at 1 m (m^2): dots of up to 80 grey levels at this 2.2 m wall
+    fr = r.render([[0.0, 0.0, 1.5]], q, rgb=True, ambient=1.0, ir_dots=g)
+    off = r.render([[0.0, 0.0, 1.5]], q, rgb=True, ambient=1.0)
+    np.testing.assert_allclose(off.left[0], 127.5, atol=1e-3)
+    np.testing.assert_array_equal(fr.rgb, off.rgb)
+    # Reference: surface points of the left pixels (optical +x = world -y, +y = world -z).
+    cam = np.array([0.0, 0.0, 1.5])
+    x = cam + intr.rays()[..., [2, 0, 1]] * np.array([1.0, -1.0, -1.0]) * z
+    prj = cam + np.array([0.0, -0.0375, 0.0])
+    d = x - prj
+    r2 = np.sum(d * d, -1)
+    cos = d[..., 0] / np.sqrt(r2)  # the wall's normal is -x, towards the projector
+    opt = np.stack([-d[..., 1], -d[..., 2], d[..., 0]], -1)
+    pat = ir_dots_reference(opt[..., 0] / (opt[..., 2] * DOT_PITCH), opt[..., 1] / (opt[..., 2] * DOT_PITCH))
+    want = 255.0 * np.clip(0.5 + 0.5 * g * cos / r2 * pat, 0, 1)
+    np.testing.assert_allclose(fr.left[0], want, atol=0.05)
+    assert fr.left[0].std() > 10.0
+    np.testing.assert_allclose(fr.right[0][:, : 256 - D], fr.left[0][:, D:], atol=0.05)

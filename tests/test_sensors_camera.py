@@ -260,7 +260,8 @@ def test_device_resident_capture_equals_the_host_chain(device, mode):
 
     pe, qe = extrapolate_pose(pos, q, vel, 0.3 * vel, cfg.rolling_shutter_s)
     fr = cam.stereo.render(pos, q, right=mode == "sgm", rgb=True, fog=cam.fog, rain=cam.rain,
-                           rain_params=cam.rain_params, seed=cam.seed, frame=2, cam_pos_end=pe, cam_quat_end=qe)
+                           rain_params=cam.rain_params, seed=cam.seed, frame=2, cam_pos_end=pe, cam_quat_end=qe,
+                           ir_dots=cam.ir_dots)
     assert isinstance(fr.left, np.ndarray) and fr.rgb.shape == (3, 120, 160, 3)
     np.testing.assert_array_equal(cam.last_truth_valid, (fr.depth > 0).mean(axis=(1, 2)))
     left = fr.left
@@ -387,7 +388,8 @@ def test_sgm_output_frame_carries_the_dropouts(device):
     """sgm mode: the matching noise stays SGM's at full resolution and the dropouts are
     drawn on the 64x64 frame: with 5 % random dropout the frame is the dropout-free frame
     (same render, image noise and SGM) with 5 % of its valid pixels emptied."""
-    kw = dict(depth_mode="sgm", width=320, height=240, specular_dropout=0.0, textureless_dropout=0.0)
+    kw = dict(depth_mode="sgm", width=320, height=240, specular_dropout=0.0, textureless_dropout=0.0,
+              sgm_dropouts="all")
     on, pos, q = _wall_camera(device, 2.0, 2, **kw)
     off, _, _ = _wall_camera(device, 2.0, 2, **{**kw, "dropout": 0.0})
     a, b = on.capture(pos, q, frame=2), off.capture(pos, q, frame=2)
@@ -422,3 +424,60 @@ def test_128_disparities_see_nearer_than_64(device):
     print(got)
     assert got[128][0] > 0.6 and abs(got[128][1] - 0.35) < 0.02, got
     assert got[64][0] < 0.2 or abs(got[64][1] - 0.35) > 0.05, got  # out of its range: no match or a wrong one
+
+
+def test_kept_share_counts_only_the_truths_returns():
+    """QC sensor_ok's measure: returns where the truth has none (SGM matching sky or space
+    past max range) do not make up for dropped truth returns; a frame whose truth returns
+    under 2 % of its pixels counts as kept."""
+    from rapid_app.sensors.depth_camera import kept_share
+
+    truth = np.zeros((3, 10, 10))
+    truth[0, :5] = 2.0  # half the view returns
+    truth[1] = 3.0
+    truth[2, 0, 0] = 4.0  # 1 % of the view
+    frame = np.zeros_like(truth)
+    frame[0, :4] = 2.0  # 40 of the 50 truth returns ...
+    frame[0, 5:] = 9.0  # ... and 50 spurious ones
+    frame[1] = np.where(np.arange(100).reshape(10, 10) % 10 < 9, 3.0, 0.0)
+    np.testing.assert_allclose(kept_share(frame, truth), [0.8, 0.9, 1.0])
+
+
+def test_sgm_mode_draws_only_the_specular_dropout_by_default(device):
+    """sgm mode matches its own failures on texture-poor surfaces, so by default
+    (sensor.sgm_dropouts = specular) the random and textureless dropouts are not drawn
+    again: the frame is the dropout-free one; the renderer has no reflections, so a
+    metallic wall still loses its 30 %; "none" draws no dropout at all."""
+    kw = dict(depth_mode="sgm", width=320, height=240)
+    cam, pos, q = _wall_camera(device, 2.0, 2, **kw)
+    quiet, _, _ = _wall_camera(device, 2.0, 2, **kw, dropout=0.0, textureless_dropout=0.0)
+    a, b = cam.capture(pos, q, frame=2), quiet.capture(pos, q, frame=2)
+    assert (b > 0).mean() > 0.9
+    np.testing.assert_array_equal(a, b)
+    kept = {}
+    for mode in ("specular", "none"):
+        metal, _, _ = _wall_camera(device, 2.0, 2, metallic=0.9, sgm_dropouts=mode, **kw)
+        plain, _, _ = _wall_camera(device, 2.0, 2, metallic=0.9, sgm_dropouts="none", **kw)
+        m, p = metal.capture(pos, q, frame=2), plain.capture(pos, q, frame=2)
+        kept[mode] = (m > 0).sum() / max((p > 0).sum(), 1)
+        assert not ((m > 0) & (p == 0)).any()
+    print(kept)
+    assert abs(kept["specular"] - 0.7) < 0.03 and kept["none"] == 1.0
+
+
+def test_ir_projector_lets_sgm_match_a_textureless_wall_in_the_dark(device):
+    """A texture-free wall 2.5 m away at 5 lux, one VGA camera: passive SGM finds little
+    (the shot noise is all there is to match), the Oak-D Pro's dot projector (30 lux m^2)
+    gives it the texture to return nearly the whole wall at the right depth."""
+    out = {}
+    for p in (0.0, 30.0):
+        cam, pos, q = _wall_camera(device, 2.5, 1, textureless=True, depth_mode="sgm", dropout=0.0,
+                                   specular_dropout=0.0, textureless_dropout=0.0, ir_projector_lux_m2=p)
+        cam.illuminance = 5.0
+        cam.ir_dots = p / 5.0
+        d = cam.capture(pos, q, frame=1)
+        out[p] = (float(cam.last_kept[0]), float(np.median(d[d > 0])) if (d > 0).any() else float("nan"),
+                  float(np.mean(np.abs(d[d > 0] - 2.5) < 0.1)) if (d > 0).any() else 0.0)
+    print(out)
+    assert out[30.0][0] > 0.9 and abs(out[30.0][1] - 2.5) < 0.05 and out[30.0][2] > 0.9
+    assert out[0.0][0] * out[0.0][2] < 0.5  # off: few returns, or returns at the wrong depth

@@ -345,7 +345,7 @@ class _MapCameras:
             o += c
         self.intr = self.cams[0].intr
         self.delay_frames = self.cams[0].delay.frames
-        self.valid = self.last_truth_valid = self.analytic_delayed = None
+        self.valid = self.last_truth_valid = self.last_kept = self.analytic_delayed = None
         # sgm mode, several maps: every map's pairs go through one Sgm over the whole fleet
         # (matching does not depend on the scene), so its passes run N pairs wide instead of
         # a map's few (32 drones a map at 1024 drones in flight).
@@ -366,7 +366,7 @@ class _MapCameras:
         velocities (N, 3) world; each map's moving obstacles at t (s)."""
         import warp as wp
 
-        out, valid, truth, ana = [], [], [], []
+        out, valid, truth, kept, ana = [], [], [], [], []
         states = []
         for plan, cam, sl in zip(self.plans, self.cams, self.slices):
             kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
@@ -382,9 +382,11 @@ class _MapCameras:
             out.append(np.asarray(cam.delay_frame(now)))
             valid.append(np.asarray(cam.delay.valid))
             truth.append(np.asarray(cam.last_truth_valid))
+            kept.append(np.asarray(cam.last_kept))
             if cam.keep_analytic:
                 ana.append(np.asarray(cam.analytic_delayed))
         self.valid, self.last_truth_valid = np.concatenate(valid), np.concatenate(truth)
+        self.last_kept = np.concatenate(kept)
         self.analytic_delayed = np.concatenate(ana) if ana else None
         return np.concatenate(out)
 
@@ -634,7 +636,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     plan_ok = np.zeros(n, bool)
     yaw_ref_prev = yaw0.copy()
     ref_tab = None
-    truth_hist = []
+    kept_hist = []
     pose_hist = []  # estimated camera pose per step, to place frames that arrive late
     clock[0] = time.perf_counter()  # set-up above is not a stage
     for k in range(max_steps + 1):
@@ -663,8 +665,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         cam_vel = v_true + np.cross(w_world, cp - p_true)
         depth = cam.step(cp, cq, t=t, frame=k, speed=speed, cam_vel=cam_vel, cam_omega=w_world)
         delayed_ok = cam.valid
-        truth_hist.append(cam.last_truth_valid.copy())
-        truth_valid = truth_hist[max(0, len(truth_hist) - 1 - cam.delay_frames)]  # truth of the delayed frame
+        kept_hist.append(cam.last_kept.copy())
+        kept = kept_hist[max(0, len(kept_hist) - 1 - cam.delay_frames)]  # of the delayed frame
+        del kept_hist[:-cam.delay_frames - 1]
         lap("sense")
         # 2. mapping at the estimated pose (VIO), 3. the temporal state. The frame that
         # arrives now was captured cam.delay_frames steps ago: it is placed with the
@@ -738,10 +741,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         e_p = np.linalg.norm(ref_p[np.arange(n), row] - p_true, axis=1)
         e_v = np.linalg.norm(ref_v[np.arange(n), row] - v_true, axis=1)
         e_y = np.abs(np.remainder(ref_yaw[np.arange(n), row] - yaw_of(q_true) + np.pi, 2 * np.pi) - np.pi)
-        # Sensor dropout (QC sensor_ok, < 20 %): measured returns relative to the pixels the
-        # scene could return (ray-cast truth), so sky and far space are not dropouts.
-        cur_valid = (depth > 0).mean(axis=(1, 2))
-        kept = np.where(truth_valid > 0.02, np.minimum(cur_valid / np.maximum(truth_valid, 1e-9), 1.0), 1.0)
+        # Sensor dropout (QC sensor_ok, < 20 %): the share of the delayed frame's true
+        # returns that it kept (DepthCamera.last_kept), so sky and far space are not
+        # dropouts, and SGM's returns where the truth has none do not hide real ones.
         frame_ok = delayed_ok & (kept >= 0.8)
         thrust = fleet.controller.thrust.numpy().copy()
         rates = fleet.controller.rate.numpy().copy()

@@ -83,6 +83,21 @@ def obstacle_args(dyn, t: float, readout_s: float = 0.0) -> dict:
                 dyn_pos_end=dyn.positions(t + readout_s) if readout_s > 0.0 else None)
 
 
+def kept_share(frame, truth, *, min_truth: float = 0.02) -> np.ndarray:
+    """Sensor dropout as QC sensor_ok reads it (9.1.2, < 20 %): the share (N,) of the
+    pixels where the ray-cast truth has a return that the stored frame also returns, on
+    the output grid; frame and truth (N, h, w) m, 0 = no return. Returns that the truth
+    lacks (SGM matching the sky or space past max range) do not make up for dropped ones;
+    a frame whose truth returns fewer than ``min_truth`` of its pixels (sky, open space)
+    counts as kept (1)."""
+    f = np.asarray(frame) > 0
+    t = np.asarray(truth) > 0
+    n_t = t.sum(axis=(1, 2))
+    both = (f & t).sum(axis=(1, 2))
+    share = n_t / float(t[0].size) if len(t) else n_t
+    return np.where(share >= min_truth, both / np.maximum(n_t, 1), 1.0)
+
+
 class DepthCamera:
     """Depth frames for N drones in one scene. capture(...) -> (N, out, out) m, 0 = no data."""
 
@@ -99,12 +114,17 @@ class DepthCamera:
         self.illuminance = float(scene.appearance.get("illuminance_lux", 1e4))
         self.fog = float(scene.appearance.get("fog_density", 0.0))
         self.rain = float(scene.appearance.get("rain_intensity", 0.0)) if c.rain else 0.0
+        # The IR dots' irradiance relative to the scene's (the image is exposed for the scene).
+        self.ir_dots = c.ir_projector_lux_m2 / max(self.illuminance, 1.0)
         self.rain_params = RainParams(drops=c.rain_drops, alpha=c.rain_alpha, exposure=c.rain_exposure_s)
         self._sgm = None  # built on first use: a multi-map fleet matches all maps' pairs in one Sgm
         self.delay = FrameDelay(self.n, c.output_size, c.output_size, delay_frames(c.frame_delay_s, c.rate_hz),
                                 device=device)
         self._rgb_dev = self._rgb_host = None  # the last capture's RGB (see the rgb property)
         self.last_truth_valid = None  # (N,) share of pixels with a true return in range, last capture
+        # (N,) share of the last frame's truth returns (on the output grid) that the frame
+        # returns; 1 where the truth returns fewer than 2 % of the grid (QC sensor_ok).
+        self.last_kept = None
         # keep_analytic: each capture also keeps the analytic-mode frame of the same render
         # (ray-cast depth + eq. 77 noise + the same artefacts) in last_analytic, and step()
         # delays it like the sensor frame (analytic_delayed): the expert's own map can use it.
@@ -167,7 +187,8 @@ class DepthCamera:
         # shares) come back (rapid_kernels.arrays).
         fr = self.stereo.render(cam_pos, cam_quat, right=c.depth_mode == "sgm", rgb=c.rgb, fog=self.fog,
                                 exclude_obj=exclude_obj, rain=self.rain, rain_params=self.rain_params, seed=self.seed,
-                                frame=frame, on_device=True, **shutter, **obstacle_args(dyn, t, rs))
+                                frame=frame, on_device=True, ir_dots=self.ir_dots, **shutter,
+                                **obstacle_args(dyn, t, rs))
         left, obj = fr.left, fr.objects
         # Share of pixels the scene can return at all (ray-cast truth within range): sensor
         # dropout is judged against it, not against sky or far space (QC sensor_ok, 9.1.2).
@@ -203,11 +224,14 @@ class DepthCamera:
             if self.keep_analytic:  # analytic mode's frame of this render, without its dropouts
                 self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution,
                                                      dropouts=False)
-            return self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution)
-        out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution)
-        if self.keep_analytic:
-            self.last_analytic = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution,
-                                                 dropouts=False)
+            out = self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution)
+        else:
+            out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution)
+            if self.keep_analytic:
+                self.last_analytic = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution,
+                                                     dropouts=False)
+        self.last_kept = None if full_resolution else kept_share(out, downsample_depth(fr.depth, c.output_size,
+                                                                                        device=dev, host=True))
         return out
 
     def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool, dropouts: bool = True):
@@ -240,6 +264,10 @@ class DepthCamera:
         p_tex = c.textureless_dropout
         if not dropouts:
             params = dataclasses.replace(params, p_drop=0.0, p_specular=0.0)
+            p_tex = 0.0
+        elif not sigma and c.sgm_dropouts != "all":  # a matched depth: SGM's own failures stand
+            params = dataclasses.replace(params, p_drop=0.0,
+                                         p_specular=params.p_specular if c.sgm_dropouts == "specular" else 0.0)
             p_tex = 0.0
         out = apply_noise_model(depth, textureless, specular, params=params, p_textureless=p_tex,
                                 illuminance_lux=self.illuminance, seed=self.seed, frame=frame, device=dev)
