@@ -25,7 +25,8 @@ def sort_prefix(vals: vec9, n: int) -> vec9:
 
 
 @wp.kernel
-def _count_positive(values: wp.array2d(dtype=float), lanes: int, counts: wp.array(dtype=wp.int32)):
+def _count_positive(values: wp.array2d(dtype=float), mask: wp.array2d(dtype=float), masked: int, lanes: int,
+                    counts: wp.array(dtype=wp.int32)):
     # Thread (c, i) counts pixels i, i + lanes, ... of image c (neighbouring threads read
     # neighbouring pixels) and adds its count once: an atomic per positive pixel on one
     # counter per image serialised 307 k atomics a VGA image (5.2 ms for 64 on an H100).
@@ -34,21 +35,26 @@ def _count_positive(values: wp.array2d(dtype=float), lanes: int, counts: wp.arra
     k = int(0)
     pix = i
     while pix < per:
-        if values[c, pix] > 0.0:
+        if values[c, pix] > 0.0 and (masked == 0 or mask[c, pix] > 0.0):
             k += 1
         pix += lanes
     if k > 0:
         wp.atomic_add(counts, c, k)
 
 
-def positive_share(images: wp.array, device: str):
+def positive_share(images: wp.array, device: str, *, mask: wp.array | None = None):
     """Share (N,) float64 of pixels > 0 in each image of a Warp stack (N, H, W), counted
-    on the device (only N integers come back)."""
+    on the device (only N integers come back); with ``mask`` (a stack of the same shape),
+    only pixels where the mask is > 0 too count."""
     n = int(images.shape[0])
     per = int(images.size // max(n, 1))
     counts = wp.zeros(n, dtype=wp.int32, device=device)
     if n and per:
+        if mask is not None and tuple(mask.shape) != tuple(images.shape):
+            raise ValueError(f"positive_share: mask {tuple(mask.shape)} and images {tuple(images.shape)} differ")
         lanes = min(per, 1024)
-        wp.launch(_count_positive, dim=(n, lanes), inputs=[images.reshape((n, per)), lanes], outputs=[counts],
-                  device=device)
+        flat = images.reshape((n, per))
+        wp.launch(_count_positive, dim=(n, lanes),
+                  inputs=[flat, flat if mask is None else mask.reshape((n, per)), int(mask is not None), lanes],
+                  outputs=[counts], device=device)
     return counts.numpy().astype(np.float64) / max(per, 1)

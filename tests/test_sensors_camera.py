@@ -443,6 +443,25 @@ def test_kept_share_counts_only_the_truths_returns():
     np.testing.assert_allclose(kept_share(frame, truth), [0.8, 0.9, 1.0])
 
 
+def test_kept_share_on_the_device_equals_numpy(device):
+    """The pipeline counts sensor_ok's share where the frames are (imageops.positive_share
+    with a mask): the same shares as the numpy path, on random frames with holes."""
+    import warp as wp
+
+    from rapid_app.sensors.depth_camera import kept_share
+
+    rng = np.random.default_rng(3)
+    truth = np.where(rng.random((5, 64, 64)) < rng.uniform(0.0, 1.0, (5, 1, 1)), 3.0, 0.0).astype(np.float32)
+    truth[0] = 0.0
+    truth[1] = 0.0
+    truth[1, :1, :40] = 2.0  # under 2 % of the grid
+    frame = np.where(rng.random(truth.shape) < 0.85, rng.uniform(0.5, 9.0, truth.shape), 0.0).astype(np.float32)
+    want = kept_share(frame, truth)
+    got = kept_share(wp.array(frame, device=device), wp.array(truth, device=device), device=device)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert want[0] == want[1] == 1.0 and (abs(want[2:] - 0.85) < 0.05).all()
+
+
 def test_sgm_mode_draws_only_the_specular_dropout_by_default(device):
     """sgm mode matches its own failures on texture-poor surfaces, so by default
     (sensor.sgm_dropouts = specular) the random and textureless dropouts are not drawn

@@ -409,10 +409,10 @@ class DatasetWriter:
             if k in meta:
                 v = meta[k]
                 rec[k] = v.item() if isinstance(v, np.generic) else v
-        flags = None if steps is None else steps.get("qc_flags")
-        if flags is not None and np.ndim(flags) == 2 and len(flags) and np.shape(flags)[1] == len(QC_FLAGS):
-            rec["qc_fail_share"] = {name: round(float(1.0 - np.mean(np.asarray(flags)[:, j])), 4)
-                                    for j, name in enumerate(QC_FLAGS)}
+        flags = None if steps is None else steps.get("qc_flags")  # (T, 5), checked by Schema.check_steps
+        if flags is not None and len(flags):
+            fail = 1.0 - np.asarray(flags, bool).mean(axis=0)
+            rec["qc_fail_share"] = {name: round(float(fail[j]), 4) for j, name in enumerate(QC_FLAGS)}
         with open(self.meta_dir / "rejected.jsonl", "a") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()

@@ -83,19 +83,23 @@ def obstacle_args(dyn, t: float, readout_s: float = 0.0) -> dict:
                 dyn_pos_end=dyn.positions(t + readout_s) if readout_s > 0.0 else None)
 
 
-def kept_share(frame, truth, *, min_truth: float = 0.02) -> np.ndarray:
+def kept_share(frame, truth, *, min_truth: float = 0.02, device: str = "cpu") -> np.ndarray:
     """Sensor dropout as QC sensor_ok reads it (9.1.2, < 20 %): the share (N,) of the
     pixels where the ray-cast truth has a return that the stored frame also returns, on
     the output grid; frame and truth (N, h, w) m, 0 = no return. Returns that the truth
     lacks (SGM matching the sky or space past max range) do not make up for dropped ones;
     a frame whose truth returns fewer than ``min_truth`` of its pixels (sky, open space)
-    counts as kept (1)."""
-    f = np.asarray(frame) > 0
-    t = np.asarray(truth) > 0
-    n_t = t.sum(axis=(1, 2))
-    both = (f & t).sum(axis=(1, 2))
-    share = n_t / float(t[0].size) if len(t) else n_t
-    return np.where(share >= min_truth, both / np.maximum(n_t, 1), 1.0)
+    counts as kept (1). Two Warp stacks are counted on ``device`` (N numbers come back);
+    numpy otherwise."""
+    if is_device(frame) and is_device(truth):
+        t = positive_share(truth, device)
+        both = positive_share(frame, device, mask=truth)
+    else:
+        f, tr = np.asarray(frame) > 0, np.asarray(truth) > 0
+        per = float(tr[0].size) if len(tr) else 1.0
+        t = tr.sum(axis=(1, 2)) / per
+        both = (f & tr).sum(axis=(1, 2)) / per
+    return np.where(t >= min_truth, both / np.maximum(t, 1e-12), 1.0)
 
 
 class DepthCamera:
@@ -224,20 +228,23 @@ class DepthCamera:
             if self.keep_analytic:  # analytic mode's frame of this render, without its dropouts
                 self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution,
                                                      dropouts=False)
-            out = self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution)
+            out = self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution, host=False)
         else:
-            out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution)
+            out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution, host=False)
             if self.keep_analytic:
                 self.last_analytic = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution,
                                                      dropouts=False)
+        # Counted where the frame is (on the device in the pipeline): N shares come back.
         self.last_kept = None if full_resolution else kept_share(out, downsample_depth(fr.depth, c.output_size,
-                                                                                        device=dev, host=True))
-        return out
+                                                                                        device=dev), device=dev)
+        return out.numpy() if is_device(out) else out
 
-    def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool, dropouts: bool = True):
+    def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool, dropouts: bool = True,
+                   host: bool = True):
         """The 10.2.2 model on a full-resolution depth (N, H, W) m (Warp arrays on the
         device, or numpy for a host chain; obj (N, H, W) hit ids, left (N, H, W) the left
-        image the textureless mask reads). Returns a host (N, out, out) array, or (N, H, W)
+        image the textureless mask reads). Returns a host (N, out, out) array (with ``host``
+        False, a Warp array when the inputs are), or (N, H, W)
         with full_resolution, m, 0 = no data.
 
         Edge fattening and motion blur act on the native pixels (10.2.2 states them in
@@ -271,7 +278,7 @@ class DepthCamera:
             p_tex = 0.0
         out = apply_noise_model(depth, textureless, specular, params=params, p_textureless=p_tex,
                                 illuminance_lux=self.illuminance, seed=self.seed, frame=frame, device=dev)
-        return out.numpy() if is_device(out) else out
+        return out.numpy() if host and is_device(out) else out
 
     def step(self, cam_pos, cam_quat, *, dyn=None, t: float = 0.0, **kw) -> np.ndarray:
         """capture(...) through the frame-delay ring: returns the (N, out, out) depth captured
