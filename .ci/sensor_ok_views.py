@@ -1,4 +1,5 @@
-"""Diagnostic (not a test): share of free views (1-3 m high) per family whose stored frame keeps < 80 % of its true returns (sensor_ok). Run: python .ci/sensor_ok_views.py urban,mine 8 [key=value ...]"""
+"""Diagnostic (not a test): share of free views (1-3 m high, or VIEW_Z=lo,hi) per family whose stored frame keeps < 80 % of its true returns (sensor_ok). Run: python .ci/sensor_ok_views.py urban,mine 8 [key=value ...]"""
+import os
 import sys
 
 import numpy as np
@@ -17,7 +18,8 @@ for fam in fams:
     for seed in range(2):
         sc = generate_scene(fam, seed, cfg.scenes)
         pos, q = free_camera_poses(sc, 4000, seed=seed)
-        pos = pos[(pos[:, 2] > 1.0) & (pos[:, 2] < 3.0)][:nview]
+        zlo, zhi = (float(v) for v in os.environ.get("VIEW_Z", "1,3").split(","))
+        pos = pos[(pos[:, 2] > zlo) & (pos[:, 2] < zhi)][:nview]
         q = optical_quat_from_yaw(np.random.default_rng(seed).uniform(0, 2*np.pi, len(pos)))
         cam = DepthCamera(sc, len(pos), cfg.sensor, seed=seed)
         d = cam.capture(pos, q, frame=3)

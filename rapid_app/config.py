@@ -118,10 +118,14 @@ class ScenesConfig:
     metallic_metal: list = _f([0.7, 1.0], pair=(0.0, 1.0),
                               doc="metallic of glass and metal categories (our extension of eq. 78: "
                                   "Table 3's glass reflections, Table 14's specular dropout)")
-    bare_metal_share: float = _f(0.3, range=(0.0, 1.0),
+    bare_metal_share: float = _f(0.1, range=(0.0, 1.0),
                                  doc="share of the metal-category objects (containers, tanks, cars, ...) that are bare "
-                                     "metal (metallic_metal); the rest are painted, a dielectric (eq. 78). Glass is "
-                                     "always metallic_metal")
+                                     "metal (metallic_metal); the rest are painted, a dielectric (eq. 78, which has no "
+                                     "specular material at all). Glass is always metallic_metal. 0.1: at 0.3 flights "
+                                     "past bare metal failed sensor_ok on 42 % of their steps (docs/sensors.md)")
+    glass_building_share: float = _f(0.1, range=(0.0, 1.0),
+                                     doc="share of urban buildings with a glass facade (Table 3's glass; metallic_metal); "
+                                         "0.1 (0.3 before 2026-12-21: see bare_metal_share)")
 
 
 @dataclass

@@ -237,7 +237,7 @@ def test_appearance_and_materials_in_ranges(family):
 
 def test_bare_metal_share_of_metal_objects_is_specular():
     """Of the metal-category objects (containers, tanks, cars, ...), scenes.bare_metal_share
-    (30 %) are bare metal (metallic in [0.7, 1.0]); the rest are painted, a dielectric
+    (10 % by default) are bare metal (metallic in [0.7, 1.0]); the rest are painted, a dielectric
     (eq. 78's U(0, 0.3)); 0 and 1 make all painted or all bare. Glass is always specular."""
     from rapid_app.config import ScenesConfig
     from rapid_app.scenes.appearance import sample_materials
@@ -256,6 +256,24 @@ def test_bare_metal_share_of_metal_objects_is_specular():
             for s in (0.0, 1.0))
     for k in ("albedo", "roughness", "texture_seed"):
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_glass_building_share_sets_the_urban_glass_facades():
+    """scenes.glass_building_share: 0 gives no glass facade, 1 makes every building one
+    (specular), and the geometry does not move (the draw is the same either way)."""
+    from rapid_app.scenes.generate import generate_scene
+
+    got = {}
+    for share in (0.0, 1.0):
+        sc = generate_scene("urban", 2, ScenesConfig(glass_building_share=share))
+        cats = np.array(sc.categories)
+        got[share] = sc
+        buildings = np.isin(cats, ["building", "glass_facade"])
+        assert buildings.sum() > 5
+        assert ((cats == "glass_facade") == (buildings & (share == 1.0))).all()
+        assert (sc.materials["metallic"][cats == "glass_facade"] >= 0.7).all()
+    np.testing.assert_array_equal(got[0.0].prim_pos, got[1.0].prim_pos)
+    assert got[0.0].scene_hash != got[1.0].scene_hash
 
 
 def test_registry_entry_replays_the_scene():

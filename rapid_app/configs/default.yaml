@@ -88,7 +88,8 @@ scenes:
   roughness: [0.2, 0.9]
   metallic: [0.0, 0.3]
   metallic_metal: [0.7, 1.0]
-  bare_metal_share: 0.3
+  bare_metal_share: 0.1
+  glass_building_share: 0.1
 planner:
   esdf_resolution: 0.2
   esdf_rate_hz: 20.0

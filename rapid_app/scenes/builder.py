@@ -276,6 +276,7 @@ class SceneBuilder:
     def __init__(self, rng: np.random.Generator, L: float, H: float, clearance: float,
                  scale_range=(0.7, 1.5), tilt_max_deg: float = 15.0):
         self.rng = rng
+        self.glass_share = 0.1  # urban buildings with a glass facade (scenes.glass_building_share)
         self.L = float(L)
         self.H = float(H)
         self.half = 0.5 * self.L

@@ -359,7 +359,7 @@ def forest(b: SceneBuilder, target: int):
 # ---------------------------------------------------------------- urban (medium)
 def _building(b, cx, cy, hx, hy, yaw):
     hgt = b.rng.uniform(4.0, b.H + 2.0)
-    glass = b.rng.random() < 0.3
+    glass = b.rng.random() < b.glass_share
     prims = [box((cx, cy, Z0 + 0.5 * hgt), (hx, hy, 0.5 * hgt), yaw=yaw)]
     if hgt > 6 and b.rng.random() < 0.5:  # set-back upper storey
         prims.append(box((cx, cy, Z0 + hgt + 1.0), (0.7 * hx, 0.7 * hy, 1.0), yaw=yaw))

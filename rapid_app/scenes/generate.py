@@ -180,6 +180,7 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
         rho = float(density)
     target = int(round(rho * L * L / 100.0))
     b.rho = rho
+    b.glass_share = cfg.glass_building_share
     b.rho_bounds = tuple(fp.density) if density is None else None
     if trap is None:
         trap_kind = TRAP_KINDS[int(rng.integers(len(TRAP_KINDS)))] if has_trap(int(seed), cfg.trap_share) else None
@@ -213,7 +214,8 @@ def generate_scene(family: str, seed: int, cfg: ScenesConfig | None = None, *, d
                           "fog": list(fp.fog), "rain_max": fp.rain_max, "times_of_day": list(fp.times_of_day)},
         "size": [L, L, H],
         "materials": {"albedo": list(cfg.albedo), "roughness": list(cfg.roughness), "metallic": list(cfg.metallic),
-                      "metallic_metal": list(cfg.metallic_metal), "bare_metal_share": cfg.bare_metal_share},
+                      "metallic_metal": list(cfg.metallic_metal), "bare_metal_share": cfg.bare_metal_share,
+                      "glass_building_share": cfg.glass_building_share},
         "lighting": {"sun_angular_diameter_deg": list(cfg.sun_angular_diameter_deg),
                      "dynamic_light_share": cfg.dynamic_light_share},
         "forced": {"density": density, "trap": trap},
