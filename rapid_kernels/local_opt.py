@@ -108,6 +108,13 @@ class LocalOptParams:
     # -M^-1 g is for rounding. Tests set it negative to keep negative-curvature pairs and
     # so reach the restart.
     curvature_min: float = 1.0e-12
+    # Approximate Armijo (Hager & Zhang 2005, the approximate Wolfe conditions): where the
+    # trial cost is within f_eps |f| of the current one, float32 rounding can hide the
+    # decrease, so the step is taken when its slope passes phi'(t) <= (2 armijo - 1) phi'(0),
+    # which is Armijo exactly on a quadratic. Without it an ill-conditioned quadratic (the
+    # smoothness term's condition number is ~2e4) stalls 1e-5 to 1e-3 above its minimum.
+    # 0 turns it off.
+    f_eps: float = 1.0e-5
 
     def row(self, lambda_obs: float = 1.0) -> np.ndarray:
         """The default parameter row (NPAR,) for a drone with this lambda_obs."""
@@ -137,6 +144,7 @@ class _Opt:
     gtol: float
     precond: float
     curvature_min: float
+    f_eps: float
 
 
 def _opt_struct(p: LocalOptParams) -> _Opt:
@@ -151,6 +159,7 @@ def _opt_struct(p: LocalOptParams) -> _Opt:
     s.gtol = float(p.gtol)
     s.precond = float(p.precond)
     s.curvature_min = float(p.curvature_min)
+    s.f_eps = float(p.f_eps)
     return s
 
 
@@ -500,6 +509,11 @@ def _lbfgs_kernel(
             ft, js_t, jc_t, jd_t, je_t = _cost_grad(Xt, Gt, b, n, par_in, tgt, tgv, esdf, org, res, dims, opt)
             if ft <= f + opt.armijo * t * gd:
                 ok = 1
+            elif wp.abs(ft - f) <= opt.f_eps * wp.abs(f):
+                # the decrease is at rounding level: read the slope (LocalOptParams.f_eps)
+                if _dot_free(Gt, Dir, b, n) <= (2.0 * opt.armijo - 1.0) * gd:
+                    ok = 1
+            if ok == 1:
                 js = js_t
                 jc = jc_t
                 jd = jd_t
@@ -1100,6 +1114,9 @@ def lbfgs_reference(Q0, par, target, target_v, esdf, origin, res: float, params:
             Xt[F:] += t * d
             ct, gt = cg(Xt)
             if ct[4] <= f + P.armijo * t * gd:
+                ok = True
+                break
+            if abs(ct[4] - f) <= P.f_eps * abs(f) and float((gt[F:] * d).sum()) <= (2.0 * P.armijo - 1.0) * gd:
                 ok = True
                 break
             t *= 0.5

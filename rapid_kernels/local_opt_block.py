@@ -412,6 +412,12 @@ def _lbfgs_block_kernel(
             ft, js_t, jc_t, jd_t, je_t, gt = _cost_grad_lane(i, xt, n, b, row, tgt, tgv, esdf, org, res, dims, opt)
             if ft <= f + opt.armijo * t * gd:
                 ok = 1
+            elif wp.abs(ft - f) <= opt.f_eps * wp.abs(f):
+                # the decrease is at rounding level: read the slope (LocalOptParams.f_eps;
+                # ft and f are block sums, so every lane takes this branch and the reduction)
+                if _bdot(gt, d, i, n) <= (2.0 * opt.armijo - 1.0) * gd:
+                    ok = 1
+            if ok == 1:
                 js = js_t
                 jc = jc_t
                 jd = jd_t

@@ -154,12 +154,13 @@ def test_block_layout_matches_the_thread_layout(device, n):
 def test_block_direction_is_the_two_loop_direction(device, precond):
     """The block kernel's compact-form direction is the thread kernel's two-loop one: on
     a smooth quadratic (no obstacle within reach, limits out of reach) their first
-    iterations agree to rounding, and run to convergence they reach the same minimum.
+    iterations agree to rounding, and run to convergence both reach the float64 minimum.
     precond > 0: the block kernel's rows of M^-1 (a dense product) and the thread
     kernel's banded solves round differently in float32, so the tolerances are wider."""
     B, n = 16, 18
     esdf, org, Q, par, tg, tv = _quadratic_problem(B, n)
-    steps = {0.0: ((1, 1e-6, 1e-7), (3, 1e-5, 1e-6), (8, 1e-4, 1e-5), (1000, None, 1e-3)),
+    fstar = _quadratic_minimum(esdf, org, Q, par, tg, tv)
+    steps = {0.0: ((1, 1e-6, 1e-7), (3, 1e-5, 1e-6), (8, 1e-4, 1e-5), (1000, None, None)),
              0.1: ((1, 1e-5, 1e-5), (3, 2e-3, 1e-4), (40, None, 1e-4))}[precond]
     for iters, q_tol, f_tol in steps:
         p = lo.LocalOptParams(iterations=iters, precond=precond)
@@ -169,9 +170,44 @@ def test_block_direction_is_the_two_loop_direction(device, precond):
         if q_tol is not None:
             assert (it == iters).all() and (ib == iters).all()
             np.testing.assert_allclose(Qb, Qt, rtol=0, atol=q_tol)
-        elif precond == 0.0:
-            assert (it < iters).mean() >= 0.9 and (ib < iters).mean() >= 0.9  # stopped on their own
-        np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
+        if f_tol is not None:
+            np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
+        else:
+            # the float64 minimum, to 1e-5 (the float32 kernels end 0-1e-5 from it)
+            np.testing.assert_allclose(ft[:, 4], fstar, rtol=1e-5)
+            np.testing.assert_allclose(fb[:, 4], fstar, rtol=1e-5)
+
+
+def test_plain_armijo_stalls_above_the_minimum(device):
+    """Why LocalOptParams.f_eps exists: with the approximate Armijo test off, both kernels
+    stop on their own (no decrease Armijo can see in float32) above the minimum of the
+    ill-conditioned quadratic; with it on (the default) they reach it (the test above)."""
+    B, n = 16, 18
+    esdf, org, Q, par, tg, tv = _quadratic_problem(B, n)
+    fstar = _quadratic_minimum(esdf, org, Q, par, tg, tv)
+    p = lo.LocalOptParams(iterations=1000, f_eps=0.0)
+    for m in METHODS:
+        _, f, it = lo.LocalOptimizer(B, n, map_shape=SHAPE, resolution=RES, device=device, method=m,
+                                     params=p).optimize(esdf, org, Q, par, tg, tv)
+        assert (it < 1000).mean() >= 0.9  # stopped on their own: the line search found no decrease
+        gap = (f[:, 4] - fstar) / fstar
+        assert gap.min() > -1e-6 and gap.max() > 1e-5, gap
+
+
+def _quadratic_minimum(esdf, org, Q, par, tg, tv):
+    """float64: the minimum of _quadratic_problem's cost per drone (one Newton step of the
+    exact quadratic from Q; the reference gradient after it is ~1e-13)."""
+    F, n = lo.N_FIXED, Q.shape[1]
+    out = []
+    for b in range(len(Q)):
+        args = (par[b].astype(np.float32), tg[b].astype(np.float32), tv[b].astype(np.float32), esdf[b], org[b], RES)
+        X = Q[b].astype(np.float32).astype(np.float64)
+        _, g = lo.cost_and_grad_reference(X, *args)
+        H = lo.quadratic_hessian_reference(n, float(par[b, lo.PAR_WS]), float(par[b, lo.PAR_WE]),
+                                           float(par[b, lo.PAR_WEV]))
+        X[F:] -= np.linalg.solve(H, g[F:])
+        out.append(lo.cost_and_grad_reference(X, *args)[0][4])
+    return np.array(out)
 
 
 def _quadratic_problem(B=16, n=18):
