@@ -67,10 +67,13 @@ def _inside(i: int, j: int, k: int, dims: wp.vec3i) -> bool:
 def _push(e: int, stamp: int, qmark: wp.array(dtype=wp.int32), q: wp.array(dtype=wp.int32),
           cnt: wp.array(dtype=wp.int32)):
     # One queue slot per entry and round: the first thread to stamp the entry enqueues it.
-    old = wp.atomic_max(qmark, e, stamp)
-    if old < stamp:
-        slot = wp.atomic_add(cnt, 0, 1)
-        q[slot] = e
+    # The plain read first skips the atomic where the entry is stamped already (stamps
+    # only grow): neighbouring voxels offer to the same few entries.
+    if qmark[e] < stamp:
+        old = wp.atomic_max(qmark, e, stamp)
+        if old < stamp:
+            slot = wp.atomic_add(cnt, 0, 1)
+            q[slot] = e
 
 
 @wp.func
@@ -214,8 +217,11 @@ def _mark_around(b: int, i: int, j: int, k: int, dims: wp.vec3i, u: int, nbmark:
             for dz in range(-1, 2):
                 if _inside(i + dx, j + dy, k + dz, dims):
                     e = _flat(b, i + dx, j + dy, k + dz, dims)
-                    if wp.atomic_max(nbmark, e, u) < u:
-                        cand[wp.atomic_add(ccnt, 0, 1)] = e
+                    # plain read first: a dropped region's voxels flag each other's
+                    # neighbours, so most of the 27 are flagged already (marks only grow)
+                    if nbmark[e] < u:
+                        if wp.atomic_max(nbmark, e, u) < u:
+                            cand[wp.atomic_add(ccnt, 0, 1)] = e
 
 
 @wp.func

@@ -63,7 +63,7 @@ def test_incremental_update_equals_full_recompute(device, unknown_occupied):
     assert inc.update(state) == 0
 
 
-@pytest.mark.parametrize("res", [0.4, 0.2])
+@pytest.mark.parametrize("res", [0.4, 0.2, 0.1])  # 0.2 and 0.1: the spec's two global resolutions
 def test_global_map_with_moving_obstacles_equals_full_recompute(device, res):
     from rapid_app.config import ScenesConfig
     from rapid_app.mapping.global_map import GlobalMap
