@@ -312,7 +312,8 @@ class SensorConfig:
     motion_blur_px_per_mps: float = _f(0.3, range=(0.0, 10.0), doc="blur sigma (px) per m/s of speed, ours")
     rolling_shutter_s: float = _f(0.03, range=(0.0, 0.2))
     shading: str = _f("pbr", choices=["pbr", "lambert"], doc="Lambert x (1 - metallic) + GGX specular, or Lambert only")
-    rgb: bool = _f(True, choices=[True, False], doc="render the left camera's RGB image (3.5.3) with each frame")
+    rgb: bool = _f(True, choices=[True, False], doc="render the left camera's RGB image (3.5.3) with each frame "
+                                                     "(generate renders it only where generate.log_rgb logs it)")
     rain: bool = _f(True, choices=[True, False], doc="rain streaks at the scene's rain intensity on both eyes (and RGB)")
     rain_drops: int = _f(1500, range=(0, 100000), doc="drops in 0.3-3 m per frame at rain intensity 1, ours")
     rain_alpha: float = _f(0.35, range=(0.0, 1.0), doc="max streak opacity, ours")
@@ -338,6 +339,10 @@ class GenerateConfig:
     depth_history_k: int = _f(4, range=(1, 16), doc="K depth frames in the state (Table 5: 3-5)")
     motion_history_l: int = _f(8, range=(1, 64), doc="L motion-history rows (Table 5: 5-10)")
     log_bev: bool = _f(True, choices=[True, False], doc="store the 100 x 100 local ESDF BEV per step")
+    log_rgb: bool = _f(False, choices=[True, False],
+                       doc="store the left camera's RGB per step (3.5.3; sensor.width x height x 3 uint8, synchronised "
+                           "with depth_seq's newest frame). Off by default: at 640x480 it is ~0.9 MB a step, about "
+                           "100x the rest of a step (Table 8's 150-750 GB has no room for it)")
     min_episode_s: float = _f(5.0, range=(0.0, 3600.0), doc="episode QC minimum duration (eq. 71)")
     min_valid_ratio: float = _f(0.95, range=(0.0, 1.0), doc="episode QC valid-step ratio (eq. 72)")
     cycle_families: bool = _f(False, choices=[True, False],
@@ -589,6 +594,8 @@ def _validate_cross(cfg: Config):
         raise ConfigError(f"sensor.imu_rate_hz: {cfg.sensor.imu_rate_hz!r} must be a whole multiple of data.logging_hz "
                           f"= {cfg.data.logging_hz!r} (a step logs the samples since the last) and at most "
                           f"data.physics_hz = {cfg.data.physics_hz!r}")
+    if cfg.generate.log_rgb and not cfg.sensor.rgb:
+        raise ConfigError("generate.log_rgb: true needs sensor.rgb: true (the RGB image is rendered only then)")
     d = cfg.device
     if not (d in ("auto", "cpu") or (d.startswith("cuda") and (d == "cuda" or d[5:].isdigit() and d[4] == ":"))):
         raise ConfigError(f"device: {d!r} is not allowed; use auto, cpu or cuda:N")

@@ -79,6 +79,12 @@ def test_fine_knots_load_without_the_local_preconditioner():
     assert c.planner.knot_dt == 0.02 and c.planner.local_opt_precondition == 0.0
 
 
+def test_logged_rgb_needs_the_rendered_rgb():
+    with pytest.raises(ConfigError, match="generate.log_rgb: true needs sensor.rgb: true"):
+        load_config(overrides=["generate.log_rgb=true", "sensor.rgb=false"])
+    assert load_config(overrides=["generate.log_rgb=true"]).generate.log_rgb
+
+
 def test_unknown_key_in_file(tmp_path):
     f = tmp_path / "c.yaml"
     f.write_text("planner:\n  v_maxx: 3\n")

@@ -111,6 +111,14 @@ def test_dataset_reads_back_with_h5py_and_pyarrow_alone(dataset):
             acc = g["imu/accel"][:]
             assert acc.shape == (T, 10, 3) and g["imu/gyro"].shape == (T, 10, 3) and (acc[0] == 0).all()
             assert 7.0 < np.median(acc[1:, :, 2]) < 13.0 and np.abs(np.median(acc[1:, :, :2])) < 1.0
+            # RGB (3.5.3, generate.log_rgb): the left camera at the sensor's 160x120, the
+            # capture of the newest depth frame, so none at step 0 (the 50 ms delay).
+            rgb = g["rgb"][:]
+            assert rgb.shape == (T, 120, 160, 3) and rgb.dtype == np.uint8
+            assert (rgb[0] == 0).all() and all(rgb[k].std() > 5.0 for k in range(1, T))
+            moving = np.linalg.norm(np.diff(g["ground_truth/position"][:], axis=0), axis=1) > 0.1
+            change = np.abs(np.diff(rgb[1:].astype(np.int16), axis=0)).mean(axis=(1, 2, 3))
+            assert np.median(change[moving[1:]]) > 1.0  # the view changes as the drone flies
 
 
 def test_generate_resumes_without_duplicates(dataset):

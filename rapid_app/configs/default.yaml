@@ -219,6 +219,7 @@ generate:
   depth_history_k: 4
   motion_history_l: 8
   log_bev: true
+  log_rgb: false
   min_episode_s: 5.0
   min_valid_ratio: 0.95
   cycle_families: false

@@ -75,7 +75,8 @@ class Dataset:
         self._by_id = {r["episode_id"]: r for r in self.rows}
         p = self.info
         self.schema = Schema(K=p["K"], M=p["M"], N=p["N"], depth_size=p["depth_size"], bev_size=p["bev_size"],
-                             with_bev=p["with_bev"], imu_samples=p.get("imu_samples", 0))
+                             with_bev=p["with_bev"], imu_samples=p.get("imu_samples", 0),
+                             rgb_hw=tuple(p.get("rgb_hw", (0, 0))))
 
     def __len__(self):
         return len(self.rows)

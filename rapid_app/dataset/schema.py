@@ -91,7 +91,8 @@ EPISODE_FIELDS = {
 class Schema:
     """Step-level layout for one dataset: K depth frames of ``depth_size``^2, motion
     history M x 9, N action waypoints (adaptive horizon padded to N), optional BEV,
-    ``imu_samples`` IMU samples a step (0: no IMU fields, as datasets before them)."""
+    ``imu_samples`` IMU samples a step (0: no IMU fields, as datasets before them),
+    ``rgb_hw`` (H, W) of the logged RGB image ((0, 0): none, the default)."""
 
     K: int = 4
     M: int = 8
@@ -100,6 +101,7 @@ class Schema:
     bev_size: int = 100
     with_bev: bool = True
     imu_samples: int = 0
+    rgb_hw: tuple = (0, 0)
 
     def fields(self) -> list[Field]:
         K, M, N, S, B = self.K, self.M, self.N, self.depth_size, self.bev_size
@@ -143,6 +145,10 @@ class Schema:
                                                         "the samples since the previous step, oldest first (zeros at "
                                                         "step 0)"),
                   Field("imu/gyro", (n, 3), "float32", "IMU body rates (rad/s, body FLU), as imu/accel")]
+        if self.rgb_hw[0]:
+            f.append(Field("rgb", (int(self.rgb_hw[0]), int(self.rgb_hw[1]), 3), "uint8",
+                           "left camera RGB (3.5.3), the capture of depth_seq's newest frame (delayed as it is; "
+                           "zeros before the first frame arrives)"))
         return f
 
     def field_map(self) -> dict[str, Field]:
@@ -153,7 +159,9 @@ class Schema:
         return {
             "schema_version": SCHEMA_VERSION,
             "parameters": {"K": self.K, "M": self.M, "N": self.N, "depth_size": self.depth_size,
-                           "bev_size": self.bev_size, "with_bev": self.with_bev, "imu_samples": self.imu_samples},
+                           "bev_size": self.bev_size, "with_bev": self.with_bev, "imu_samples": self.imu_samples,
+                           # only where set: datasets written before the key resume and read as before
+                           **({"rgb_hw": [int(v) for v in self.rgb_hw]} if self.rgb_hw[0] else {})},
             "layout": "/episodes/ep_{uuid}/{field} datasets [T, ...]; episode metadata as attributes",
             "episode_metadata": {k: {"type": t.__name__, "doc": d} for k, (t, d) in EPISODE_FIELDS.items()},
             "step_fields": {f.name: {"shape": ["T", *f.shape], "dtype": f.dtype, "doc": f.doc} for f in self.fields()},

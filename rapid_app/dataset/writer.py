@@ -232,6 +232,8 @@ class DatasetWriter:
             except (OSError, ValueError) as e:
                 raise DatasetError(f"{marker} is unreadable ({e})") from None
             diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
+            # optional schema keys (written only where set, e.g. rgb_hw) the run does not want
+            diff.update({k: (have[k], None) for k in ("rgb_hw",) if k in have and k not in want})
             if diff:
                 items = ", ".join(f"{k}: dataset has {a!r}, this run wants {b!r}" for k, (a, b) in diff.items())
                 raise DatasetError(f"{r} was written with other settings ({items}); use another directory")

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import shutil
 import time
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -324,7 +325,8 @@ class _MapCameras:
     stream (seed from the scene seed, keyed by the drone's place among its map's drones).
     A single-map fleet is exactly one camera. Arrays are concatenated over the maps in
     fleet order: depth (N, S, S) m, ``valid`` (N,) bool (a delayed frame exists),
-    ``last_truth_valid`` (N,), ``analytic_delayed`` (N, S, S) m.
+    ``last_truth_valid`` (N,), ``analytic_delayed`` (N, S, S) m, ``rgb()`` (N, H, W, 3)
+    uint8 of the last capture (fetched from the device on call).
 
     Why not one camera over one combined scene (maps side by side at offsets): the
     appearance is per scene (illuminance drives the image and low-light depth noise, fog,
@@ -389,6 +391,10 @@ class _MapCameras:
         self.last_kept = np.concatenate(kept)
         self.analytic_delayed = np.concatenate(ana) if ana else None
         return np.concatenate(out)
+
+    def rgb(self) -> np.ndarray:
+        """(N, H, W, 3) uint8: the last capture's left RGB image of every drone (sensor.rgb)."""
+        return np.concatenate([cam.rgb for cam in self.cams])
 
 
 class _PrivilegedClearance:
@@ -548,6 +554,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     if n == 0:
         return []
     d, p_cfg, s_cfg = cfg.data, cfg.planner, cfg.sensor
+    if s_cfg.rgb and "rgb" not in schema.field_map():
+        # the RGB image has its own noise stream and feeds nothing else: not logged, not rendered
+        s_cfg = dataclasses.replace(s_cfg, rgb=False)
     col = CollisionMonitor.exact(n, [p.scene.primitives(device) for p in plans], [p.dynamic for p in plans],
                                  set_index=owner, threshold=cfg.sim.collision_distance, cutoff=4.0, bin_size=2.0,
                                  device=device)
@@ -637,6 +646,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     yaw_ref_prev = yaw0.copy()
     ref_tab = None
     kept_hist = []
+    rgb_hist = []  # logged RGB (schema.rgb_hw): the captures of the frames still in the delay line
     pose_hist = []  # estimated camera pose per step, to place frames that arrive late
     clock[0] = time.perf_counter()  # set-up above is not a stage
     for k in range(max_steps + 1):
@@ -668,6 +678,10 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         kept_hist.append(cam.last_kept.copy())
         kept = kept_hist[max(0, len(kept_hist) - 1 - cam.delay_frames)]  # of the delayed frame
         del kept_hist[:-cam.delay_frames - 1]
+        rgb_now = None
+        if "rgb" in fm:  # synchronised with the delayed depth frame: the capture it came from
+            rgb_hist.append(cam.rgb())
+            rgb_now = rgb_hist.pop(0) if len(rgb_hist) > cam.delay_frames else np.zeros_like(rgb_hist[0])
         lap("sense")
         # 2. mapping at the estimated pose (VIO), 3. the temporal state. The frame that
         # arrives now was captured cam.delay_frames steps ago: it is placed with the
@@ -788,6 +802,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                 rec["local_esdf_bev"] = bev[i]
             if imu is not None:
                 rec["imu/accel"], rec["imu/gyro"] = imu_acc[i], imu_gyro[i]
+            if rgb_now is not None:
+                rec["rgb"] = rgb_now[i]
             row = len(tr.steps.get("t", ()))
             for name, v in rec.items():
                 if spill is not None and name in spill:

@@ -38,7 +38,8 @@ def schema_for(cfg: Config) -> Schema:
     g = cfg.generate
     return Schema(K=g.depth_history_k, M=g.motion_history_l, N=int(cfg.action.horizon_n_range[1]),
                   depth_size=cfg.sensor.output_size, bev_size=100, with_bev=g.log_bev,
-                  imu_samples=int(round(cfg.sensor.imu_rate_hz / cfg.data.logging_hz)))
+                  imu_samples=int(round(cfg.sensor.imu_rate_hz / cfg.data.logging_hz)),
+                  rgb_hw=(cfg.sensor.height, cfg.sensor.width) if g.log_rgb else (0, 0))
 
 
 def _flat(d, prefix=""):

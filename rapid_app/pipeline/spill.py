@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 # Fields moved to scratch files when a fleet's records would be large (schema names).
-SPILL_FIELDS = ("depth_seq", "local_esdf_bev")
+SPILL_FIELDS = ("depth_seq", "local_esdf_bev", "rgb")
 
 
 def default_spill_bytes() -> int:

@@ -1,5 +1,6 @@
 # The smallest real run: one easy map, one start-goal pair, one homotopy class, analytic
-# depth at 160x120 (same pipeline, cheaper camera). Used by tests/test_generate.py.
+# depth at 160x120 (same pipeline, cheaper camera), the RGB stream logged (off by default).
+# Used by tests/test_generate.py.
 scenes:
   num_maps: 1
   start_goal_distance: [30.0, 34.0]
@@ -13,3 +14,4 @@ sensor:
 generate:
   families: [warehouse]
   episodes_per_shard: 4
+  log_rgb: true
