@@ -135,6 +135,8 @@ def test_generate_refuses_another_config_and_bad_input(dataset, tmp_path):
     out, _ = dataset
     r = _generate("--out", str(out), "--set", "planner.v_max=5.0")
     assert r.returncode == 2 and "planner.v_max" in r.stderr
+    r = _generate("--out", str(out), "--set", "generate.log_rgb=false")  # the dataset's episodes have rgb
+    assert r.returncode == 2 and "generate.log_rgb" in r.stderr
     r = _generate("--out", str(tmp_path / "x"), "--maps", "0")
     assert r.returncode == 2 and "--maps" in r.stderr
     junk = tmp_path / "junk"

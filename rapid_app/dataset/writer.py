@@ -115,6 +115,13 @@ def _attr_value(v):
     return v
 
 
+# The config keys behind metadata/dataset.json's entries (named in a refused resume).
+_SET_BY = {"K": " (generate.depth_history_k)", "M": " (generate.motion_history_l)", "N": " (action.horizon_n_range)",
+           "depth_size": " (sensor.output_size)", "with_bev": " (generate.log_bev)",
+           "imu_samples": " (sensor.imu_rate_hz / data.logging_hz)",
+           "rgb_hw": " (generate.log_rgb, sensor.height x width)", "compression": " (generate.compression)"}
+
+
 def write_episode_group(g, ep: Episode, schema: Schema, comp: dict):
     """Write one episode into HDF5 group ``g``: attributes + chunked step datasets."""
     for k, v in ep.meta.items():
@@ -235,7 +242,8 @@ class DatasetWriter:
             # optional schema keys (written only where set, e.g. rgb_hw) the run does not want
             diff.update({k: (have[k], None) for k in ("rgb_hw",) if k in have and k not in want})
             if diff:
-                items = ", ".join(f"{k}: dataset has {a!r}, this run wants {b!r}" for k, (a, b) in diff.items())
+                items = ", ".join(f"{k}{_SET_BY.get(k, '')}: dataset has {a!r}, this run wants {b!r}"
+                                  for k, (a, b) in diff.items())
                 raise DatasetError(f"{r} was written with other settings ({items}); use another directory")
         for d in ("metadata", "staging", "documentation", *[f"shards/{b}" for b, _, _ in BUCKETS]):
             (r / d).mkdir(parents=True, exist_ok=True)
