@@ -46,11 +46,14 @@ def _scan_first_axis(
     occ_in: wp.array(dtype=wp.uint8),
     unknown_occupied: int,
     n: int,
+    reach_cap: int,
     # Out: signed squared distance to the nearest voxel of the other kind (see _scan_pass)
     g_out: wp.array(dtype=float),
 ):
     # One thread per voxel (line, k): scan outwards along z for the nearest voxel of the
-    # other kind (the nearest of the same kind is the voxel itself, distance 0).
+    # other kind (the nearest of the same kind is the voxel itself, distance 0), at most
+    # reach_cap voxels: with a truncated field nothing farther than sqrt(cap) matters
+    # (it reads "none", and both are clamped to the cap by the next pass).
     # Neighbouring threads read neighbouring bytes, which the GPU coalesces; lines are
     # short (nz <= a few 100). Branch-free steps: out-of-line offsets read the voxel
     # itself (never "other"), so every load is valid and no lane diverges on the ends.
@@ -59,7 +62,7 @@ def _scan_first_axis(
     t = base + k
     me = _is_occ(int(raw_u8(occ_in, t)), unknown_occupied)
     best = _NONE
-    reach = wp.max(k, n - 1 - k)
+    reach = wp.min(wp.max(k, n - 1 - k), reach_cap)
     for d in range(1, reach + 1):
         lo = k - d
         hi = k + d
@@ -269,6 +272,67 @@ def _scan_pass(
         g_out[t] = best
 
 
+QB = 4  # voxels a thread of _window_pass
+
+
+@wp.kernel
+def _window_pass(
+    # Data in: g as _scan_pass reads it
+    g_in: wp.array(dtype=float),
+    n: int,
+    inner: int,
+    reach: int,
+    cap: float,
+    final: int,
+    resolution: float,
+    far: float,
+    truncation: float,
+    # Out: as _scan_pass
+    g_out: wp.array(dtype=float),
+):
+    # _scan_pass for a truncated field, QB voxels q0 .. q0 + QB - 1 of a line a thread:
+    # every candidate q' within reach = floor(sqrt(cap)) of any of them is loaded once and
+    # offered to all QB (farther ones give more than the cap, which clamps everything), so
+    # a voxel costs (QB + 2 reach) / QB loads instead of up to 2 reach. No early exit:
+    # with small reach (the local maps' 11) and mostly saturated free space the scan runs
+    # to reach anyway. Same values as _scan_pass (the same min over the same candidates).
+    o, qb, i = wp.tid()
+    base = o * n * inner + i
+    q0 = qb * QB
+    best = wp.vec4(cap, cap, cap, cap)
+    me = wp.vec4(0.0, 0.0, 0.0, 0.0)  # 1: the voxel is of the negative kind
+    for j in range(QB):
+        if q0 + j < n:
+            f = raw_f32(g_in, base + (q0 + j) * inner)
+            if f < 0.0:
+                me[j] = 1.0
+            best[j] = wp.min(wp.abs(f), cap)
+    lo = wp.max(q0 - reach, 0)
+    hi = wp.min(q0 + QB - 1 + reach, n - 1)
+    for c in range(lo, hi + 1):
+        g = raw_f32(g_in, base + c * inner)
+        neg = g < 0.0
+        a = wp.abs(g)
+        for j in range(QB):
+            d = float(c - q0 - j)
+            h = wp.where(neg == (me[j] > 0.5), a, 0.0)
+            best[j] = wp.min(best[j], h + d * d)
+    for j in range(QB):
+        q = q0 + j
+        if q < n:
+            t = base + q * inner
+            neg = me[j] > 0.5
+            if final != 0:
+                if neg:
+                    g_out[t] = _signed(True, 0.0, best[j], resolution, far, truncation)
+                else:
+                    g_out[t] = _signed(False, best[j], 0.0, resolution, far, truncation)
+            elif neg:
+                g_out[t] = -best[j]
+            else:
+                g_out[t] = best[j]
+
+
 @wp.kernel
 def _combine(
     # Data in:
@@ -359,7 +423,7 @@ class ExactEsdf:
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
-                 first_axis: str = "sweep"):
+                 first_axis: str = "sweep", window: int = 0):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -384,6 +448,10 @@ class ExactEsdf:
         if first_axis not in ("scan", "sweep"):
             raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan or sweep")
         self.first_axis = first_axis
+        # The scan method's y and x passes for a truncated field whose reach floor(sqrt(cap))
+        # is at most ``window`` voxels: _window_pass (QB voxels a thread, each candidate
+        # loaded once) instead of _scan_pass. 0: never. Same values either way.
+        self.window = int(window)
         if self.method == "scan":
             self._g = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
         else:
@@ -413,15 +481,23 @@ class ExactEsdf:
             if self.first_axis == "sweep":
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
-            else:
-                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz],
-                          outputs=[g0], device=dev)
             # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
             cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
+            if self.first_axis == "scan":
+                reach = nz if not truncation else min(nz, int(math.floor(math.sqrt(cap))))
+                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz, reach],
+                          outputs=[g0], device=dev)
             out = wp.empty(self.total, dtype=float, device=dev) if out is None else out
             out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
             far = float(self.far if far is None else far)
             tail = [self.resolution, far, float(truncation or 0.0)]
+            reach = int(math.floor(math.sqrt(cap))) if truncation else 0
+            if truncation and reach <= self.window:
+                wp.launch(_window_pass, dim=(B * nx, -(-ny // QB), nz), inputs=[g0, ny, nz, reach, cap, 0] + tail,
+                          outputs=[g1], device=dev)
+                wp.launch(_window_pass, dim=(B, -(-nx // QB), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
+                          outputs=[out_flat], device=dev)
+                return out_flat.reshape((B, nx, ny, nz))
             wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
             # The x pass writes the signed metres directly (no separate combine pass).
             wp.launch(_scan_pass, dim=(B, nx, ny * nz), inputs=[g1, nx, ny * nz, cap, 1] + tail, outputs=[out_flat],

@@ -5,12 +5,15 @@ import pytest
 
 from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, esdf_reference
 
-# "scan+sweep": the scan method with its first pass as two sweeps per line
-METHODS = ["envelope", "scan", "scan+sweep"]
+# "scan+sweep": the scan method with its first pass as two sweeps per line; "scan+window":
+# with the y and x passes of truncated fields as _window_pass
+METHODS = ["envelope", "scan", "scan+sweep", "scan+window"]
 
 
 def _esdf(shape, res, batch, device, method):
     m, _, first = method.partition("+")
+    if first == "window":
+        return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="scan", window=32)
     return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first or "scan")
 
 
@@ -36,13 +39,20 @@ def test_exact_esdf_equals_scipy(device, shape, p, method):
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_truncated_scan_equals_clamped_reference(device, method):
+@pytest.mark.parametrize("p", [0.01, 0.1, 0.6])
+def test_truncated_scan_equals_clamped_reference(device, method, p):
+    """Truncated fields (the scan's z pass then looks no farther than sqrt(cap) voxels,
+    here 4 of 12 and 6 of 30), with unknown space either way."""
     rng = np.random.default_rng(8)
-    occ = (rng.random((2, 30, 25, 12)) < 0.01).astype(np.uint8)
-    e = _esdf((30, 25, 12), 0.2, 2, device, method)
-    got = e.compute(occ, truncation=0.6, far=0.6).numpy()
-    for b in range(2):
-        np.testing.assert_allclose(got[b], np.clip(esdf_reference(occ[b], 0.2), -0.6, 0.6), atol=1e-6)
+    for shape, trunc in (((30, 25, 12), 0.6), ((9, 7, 30), 1.0)):
+        occ = (rng.random((2,) + shape) < p).astype(np.uint8)
+        occ[1] = np.where(rng.random(shape) < 0.2, UNKNOWN, occ[1])
+        e = _esdf(shape, 0.2, 2, device, method)
+        for uo in (False, True):
+            got = e.compute(occ, truncation=trunc, far=trunc, unknown_occupied=uo).numpy()
+            for b in range(2):
+                want = np.clip(esdf_reference(occ[b], 0.2, unknown_occupied=uo), -trunc, trunc)
+                np.testing.assert_allclose(got[b], want, atol=1e-6)
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -125,7 +135,7 @@ def test_both_first_pass_kernels_agree(device):
     occ[0, 0] = 1  # a line with no free voxel: -NONE throughout
     flat = wp.array(occ.reshape(-1), dtype=wp.uint8, device=device)
     g = wp.empty(occ.size, dtype=float, device=device)
-    wp.launch(_scan_first_axis, dim=(6 * 7, 13), inputs=[flat, 1, 13], outputs=[g], device=device)
+    wp.launch(_scan_first_axis, dim=(6 * 7, 13), inputs=[flat, 1, 13, 13], outputs=[g], device=device)
     g2 = wp.empty(occ.size, dtype=float, device=device)
     wp.launch(_sweep_first_axis_g, dim=6 * 7, inputs=[flat, 1, 13], outputs=[g2], device=device)
     o = (occ != 0).reshape(-1, 13)  # unknown_occupied = 1
