@@ -1,6 +1,6 @@
 """Truncated exact ESDF A/B on a GPU (the local maps' "full" update and the global maps):
-ExactEsdf's z pass (sweep, or the capped per-voxel scan) x its y/x passes (_scan_pass, or
-_window_pass with window W). Every variant's field must equal the first one's.
+ExactEsdf's z pass (sweep, the capped per-voxel scan, or windowed) x its y/x passes
+(_scan_pass, or window passes of qb voxels a thread). Every variant's field must equal the first one's.
 Usage: python .ci/gpu_esdf_fleet.py cuda:0 [B]"""
 import math
 import sys
@@ -18,7 +18,9 @@ from rapid_kernels.shapes import optical_quat_from_yaw
 wp.config.quiet = True
 dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
 B = int(sys.argv[2]) if len(sys.argv) > 2 else 1024
-VARIANTS = [("sweep", 0), ("scan", 0), ("sweep", 32), ("scan", 32)]
+# (first_axis, window, window_qb, window_qb_z)
+VARIANTS = [("sweep", 0, 4, 8), ("scan", 32, 4, 8), ("scan", 32, 8, 8), ("window", 32, 4, 8), ("window", 32, 8, 8),
+            ("window", 32, 8, 16), ("window", 32, 16, 8)]
 
 
 def timed(f, reps=10):
@@ -35,14 +37,15 @@ def timed(f, reps=10):
 
 def ab(label, shape, res, batch, state, trunc):
     ref = None
-    for fa, w in VARIANTS:
-        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", first_axis=fa, window=w)
+    for fa, w, qb, qz in VARIANTS:
+        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", first_axis=fa, window=w, window_qb=qb,
+                      window_qb_z=qz)
         out = wp.empty(state.size, dtype=float, device=dev)
         ms = timed(lambda: e.compute(state, truncation=trunc, far=trunc, out=out))
         got = out.numpy()
         same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
         ref = got if ref is None else ref
-        print(f"{label} first_axis={fa} window={w}: {ms:.3f} ms{same}", flush=True)
+        print(f"{label} first_axis={fa} window={w} qb={qb} qb_z={qz}: {ms:.3f} ms{same}", flush=True)
 
 
 # The local-fleet bench's maps after a few updates (1024 drones, 64x64 frames, 2-voxel rolls).

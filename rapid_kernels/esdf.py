@@ -22,6 +22,7 @@ are integers below 2^24, so float32 holds them exactly; breakpoints use float64.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -272,65 +273,121 @@ def _scan_pass(
         g_out[t] = best
 
 
-QB = 4  # voxels a thread of _window_pass
+QB = 4  # default voxels a thread of the window pass
 
 
-@wp.kernel
-def _window_pass(
-    # Data in: g as _scan_pass reads it
-    g_in: wp.array(dtype=float),
-    n: int,
-    inner: int,
-    reach: int,
-    cap: float,
-    final: int,
-    resolution: float,
-    far: float,
-    truncation: float,
-    # Out: as _scan_pass
-    g_out: wp.array(dtype=float),
-):
-    # _scan_pass for a truncated field, QB voxels q0 .. q0 + QB - 1 of a line a thread:
-    # every candidate q' within reach = floor(sqrt(cap)) of any of them is loaded once and
-    # offered to all QB (farther ones give more than the cap, which clamps everything), so
-    # a voxel costs (QB + 2 reach) / QB loads instead of up to 2 reach. No early exit:
-    # with small reach (the local maps' 11) and mostly saturated free space the scan runs
-    # to reach anyway. Same values as _scan_pass (the same min over the same candidates).
-    o, qb, i = wp.tid()
-    base = o * n * inner + i
-    q0 = qb * QB
-    best = wp.vec4(cap, cap, cap, cap)
-    me = wp.vec4(0.0, 0.0, 0.0, 0.0)  # 1: the voxel is of the negative kind
-    for j in range(QB):
-        if q0 + j < n:
-            f = raw_f32(g_in, base + (q0 + j) * inner)
-            if f < 0.0:
-                me[j] = 1.0
-            best[j] = wp.min(wp.abs(f), cap)
-    lo = wp.max(q0 - reach, 0)
-    hi = wp.min(q0 + QB - 1 + reach, n - 1)
-    for c in range(lo, hi + 1):
-        g = raw_f32(g_in, base + c * inner)
-        neg = g < 0.0
-        a = wp.abs(g)
-        for j in range(QB):
-            d = float(c - q0 - j)
-            h = wp.where(neg == (me[j] > 0.5), a, 0.0)
-            best[j] = wp.min(best[j], h + d * d)
-    for j in range(QB):
-        q = q0 + j
-        if q < n:
-            t = base + q * inner
-            neg = me[j] > 0.5
-            if final != 0:
-                if neg:
-                    g_out[t] = _signed(True, 0.0, best[j], resolution, far, truncation)
+@functools.lru_cache(maxsize=None)
+def window_pass(qb: int = QB):
+    """The window pass kernel for ``qb`` voxels a thread (a compile-time constant: the
+    per-voxel accumulators live in registers)."""
+    vec = wp.types.vector(length=qb, dtype=float)
+
+    def window_pass(
+        # Data in: g as _scan_pass reads it
+        g_in: wp.array(dtype=float),
+        n: int,
+        inner: int,
+        reach: int,
+        cap: float,
+        final: int,
+        resolution: float,
+        far: float,
+        truncation: float,
+        # Out: as _scan_pass
+        g_out: wp.array(dtype=float),
+    ):
+        # _scan_pass for a truncated field, qb voxels q0 .. q0 + qb - 1 of a line a thread:
+        # every candidate q' within reach = floor(sqrt(cap)) of any of them is loaded once
+        # and offered to all qb (farther ones give more than the cap, which clamps
+        # everything), so a voxel costs (qb + 2 reach) / qb loads instead of up to 2 reach.
+        # No early exit: with small reach (the local maps' 11) and mostly saturated free
+        # space the scan runs to reach anyway. Same values as _scan_pass (the same min
+        # over the same candidates).
+        o, qi, i = wp.tid()
+        base = o * n * inner + i
+        q0 = qi * wp.static(qb)
+        best = vec()
+        me = vec()  # 1: the voxel is of the negative kind
+        for j in range(wp.static(qb)):
+            best[j] = cap
+            if q0 + j < n:
+                f = raw_f32(g_in, base + (q0 + j) * inner)
+                if f < 0.0:
+                    me[j] = 1.0
+                best[j] = wp.min(wp.abs(f), cap)
+        lo = wp.max(q0 - reach, 0)
+        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
+        for c in range(lo, hi + 1):
+            g = raw_f32(g_in, base + c * inner)
+            neg = g < 0.0
+            a = wp.abs(g)
+            for j in range(wp.static(qb)):
+                d = float(c - q0 - j)
+                h = wp.where(neg == (me[j] > 0.5), a, 0.0)
+                best[j] = wp.min(best[j], h + d * d)
+        for j in range(wp.static(qb)):
+            q = q0 + j
+            if q < n:
+                t = base + q * inner
+                neg = me[j] > 0.5
+                if final != 0:
+                    if neg:
+                        g_out[t] = _signed(True, 0.0, best[j], resolution, far, truncation)
+                    else:
+                        g_out[t] = _signed(False, best[j], 0.0, resolution, far, truncation)
+                elif neg:
+                    g_out[t] = -best[j]
                 else:
-                    g_out[t] = _signed(False, best[j], 0.0, resolution, far, truncation)
-            elif neg:
-                g_out[t] = -best[j]
-            else:
-                g_out[t] = best[j]
+                    g_out[t] = best[j]
+
+    window_pass.__name__ = window_pass.__qualname__ = f"esdf_window_pass_{qb}"
+    return wp.kernel(enable_backward=False, module="unique")(window_pass)
+
+
+@functools.lru_cache(maxsize=None)
+def first_window(qb: int = 8):
+    """The z pass of a truncated field, ``qb`` voxels of a line a thread (compile-time)."""
+    vec = wp.types.vector(length=qb, dtype=float)
+
+    def first_window(
+        # Data in (flat, contiguous):
+        occ_in: wp.array(dtype=wp.uint8),
+        unknown_occupied: int,
+        n: int,
+        reach: int,
+        # Out: as _scan_first_axis
+        g_out: wp.array(dtype=float),
+    ):
+        # _scan_first_axis with its reach cap, qb voxels a thread: each voxel within reach
+        # of any of them is read once. A site of the other kind beyond a voxel's own reach
+        # gives more than the cap, as "none" does, and the next pass clamps both to it.
+        line, qi = wp.tid()
+        base = line * n
+        q0 = qi * wp.static(qb)
+        best = vec()
+        me = vec()
+        for j in range(wp.static(qb)):
+            best[j] = _NONE
+            if q0 + j < n:
+                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
+                    me[j] = 1.0
+        lo = wp.max(q0 - reach, 0)
+        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
+        for c in range(lo, hi + 1):
+            o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
+            for j in range(wp.static(qb)):
+                if o != (me[j] > 0.5):
+                    d = float(c - q0 - j)
+                    best[j] = wp.min(best[j], d * d)
+        for j in range(wp.static(qb)):
+            if q0 + j < n:
+                if me[j] > 0.5:
+                    g_out[base + q0 + j] = -best[j]
+                else:
+                    g_out[base + q0 + j] = best[j]
+
+    first_window.__name__ = first_window.__qualname__ = f"esdf_first_window_{qb}"
+    return wp.kernel(enable_backward=False, module="unique")(first_window)
 
 
 @wp.kernel
@@ -423,7 +480,7 @@ class ExactEsdf:
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
-                 first_axis: str = "sweep", window: int = 0):
+                 first_axis: str = "sweep", window: int = 0, window_qb: int = QB, window_qb_z: int = 8):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -445,13 +502,15 @@ class ExactEsdf:
         # O(n) a voxel) or "sweep" (a thread per line, two sweeps, O(n) a line); same
         # values. Sweep by default: the whole transform 0.354 -> 0.268 ms at 250x250x50
         # and 3.22 -> 2.57 ms at 500x500x100 on an H200 (docs/benchmarks.md, 2026-12-17).
-        if first_axis not in ("scan", "sweep"):
-            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan or sweep")
+        if first_axis not in ("scan", "sweep", "window"):
+            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep or window")
         self.first_axis = first_axis
         # The scan method's y and x passes for a truncated field whose reach floor(sqrt(cap))
-        # is at most ``window`` voxels: _window_pass (QB voxels a thread, each candidate
+        # is at most ``window`` voxels: window_pass (window_qb voxels a thread, each candidate
         # loaded once) instead of _scan_pass. 0: never. Same values either way.
         self.window = int(window)
+        self.window_qb = int(window_qb)
+        self.window_qb_z = int(window_qb_z)  # first_axis="window": voxels of a z line a thread
         if self.method == "scan":
             self._g = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
         else:
@@ -483,9 +542,16 @@ class ExactEsdf:
                           outputs=[g0], device=dev)
             # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
             cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
-            if self.first_axis == "scan":
-                reach = nz if not truncation else min(nz, int(math.floor(math.sqrt(cap))))
-                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz, reach],
+            reach_z = nz if not truncation else min(nz, int(math.floor(math.sqrt(cap))))
+            if self.first_axis == "window" and not truncation:
+                wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
+                          outputs=[g0], device=dev)  # an untruncated line has no window
+            elif self.first_axis == "window":
+                qz = self.window_qb_z
+                wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
+                          inputs=[flat, int(unknown_occupied), nz, reach_z], outputs=[g0], device=dev)
+            elif self.first_axis == "scan":
+                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz, reach_z],
                           outputs=[g0], device=dev)
             out = wp.empty(self.total, dtype=float, device=dev) if out is None else out
             out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
@@ -493,9 +559,10 @@ class ExactEsdf:
             tail = [self.resolution, far, float(truncation or 0.0)]
             reach = int(math.floor(math.sqrt(cap))) if truncation else 0
             if truncation and reach <= self.window:
-                wp.launch(_window_pass, dim=(B * nx, -(-ny // QB), nz), inputs=[g0, ny, nz, reach, cap, 0] + tail,
-                          outputs=[g1], device=dev)
-                wp.launch(_window_pass, dim=(B, -(-nx // QB), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
+                k, qb = window_pass(self.window_qb), self.window_qb
+                wp.launch(k, dim=(B * nx, -(-ny // qb), nz), inputs=[g0, ny, nz, reach, cap, 0] + tail, outputs=[g1],
+                          device=dev)
+                wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
                           outputs=[out_flat], device=dev)
                 return out_flat.reshape((B, nx, ny, nz))
             wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)

@@ -6,14 +6,18 @@ import pytest
 from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, esdf_reference
 
 # "scan+sweep": the scan method with its first pass as two sweeps per line; "scan+window":
-# with the y and x passes of truncated fields as _window_pass
-METHODS = ["envelope", "scan", "scan+sweep", "scan+window"]
+# the y and x passes of truncated fields as window passes; "scan+zwindow": the z pass of
+# truncated fields windowed too (3 voxels a thread: lines of 5 and 6 end mid-window)
+METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow"]
 
 
 def _esdf(shape, res, batch, device, method):
     m, _, first = method.partition("+")
     if first == "window":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="scan", window=32)
+    if first == "zwindow":
+        return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="window", window=32,
+                         window_qb=3, window_qb_z=3)
     return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first or "scan")
 
 
