@@ -480,7 +480,7 @@ class ExactEsdf:
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
-                 first_axis: str = "sweep", window: int = 0, window_qb: int = QB, window_qb_z: int = 8):
+                 first_axis: str = "window", window: int = 32, window_qb: int = QB, window_qb_z: int = 8):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -499,18 +499,22 @@ class ExactEsdf:
             raise ValueError(f"ExactEsdf: method {method!r}; use auto, scan or envelope")
         self.method = ("scan" if str(device).startswith("cuda") else "envelope") if method == "auto" else method
         # The scan method's first (z) pass: "scan" (a thread per voxel scanning outwards,
-        # O(n) a voxel) or "sweep" (a thread per line, two sweeps, O(n) a line); same
-        # values. Sweep by default: the whole transform 0.354 -> 0.268 ms at 250x250x50
-        # and 3.22 -> 2.57 ms at 500x500x100 on an H200 (docs/benchmarks.md, 2026-12-17).
+        # O(n) a voxel, at most sqrt(cap) voxels for a truncated field), "sweep" (a thread
+        # per line, two sweeps, O(n) a line) or "window" (the default: a truncated field's
+        # z lines window_qb_z voxels a thread, each voxel within reach read once; an
+        # untruncated one sweeps); same values. Then the y and x passes: a truncated field
+        # whose reach floor(sqrt(cap)) is at most ``window`` voxels takes the window passes
+        # (window_qb voxels a thread, each candidate loaded once), others _scan_pass.
+        # Defaults measured on an H200 (docs/benchmarks.md, 2026-12-21; all variants
+        # bitwise equal): 1024 local maps 100x100x30 at T = 2 m 15.16 -> 8.84 ms, a 500 x
+        # 500 x 100 map at T = 4 m 2.12 -> 1.22 ms; qb 8 / 16 were slower. Untruncated
+        # (sweep, scan passes): 0.268 ms at 250x250x50 on an H200 (2026-12-17).
         if first_axis not in ("scan", "sweep", "window"):
             raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep or window")
         self.first_axis = first_axis
-        # The scan method's y and x passes for a truncated field whose reach floor(sqrt(cap))
-        # is at most ``window`` voxels: window_pass (window_qb voxels a thread, each candidate
-        # loaded once) instead of _scan_pass. 0: never. Same values either way.
-        self.window = int(window)
+        self.window = int(window)  # 0: never the window passes
         self.window_qb = int(window_qb)
-        self.window_qb_z = int(window_qb_z)  # first_axis="window": voxels of a z line a thread
+        self.window_qb_z = int(window_qb_z)
         if self.method == "scan":
             self._g = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
         else:

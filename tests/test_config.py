@@ -168,5 +168,5 @@ def test_local_map_keys_reach_the_fleet():
     # auto: the update measured fastest (docs/benchmarks.md); a named method stays itself.
     assert resolve_esdf_method("auto", "cpu", 4) == resolve_esdf_method("auto", "cpu", 1024) == "wavefront"
     assert resolve_esdf_method("auto", "cuda:0", 16) == "full"
-    assert resolve_esdf_method("auto", "cuda:0", 1024) == "wavefront"
+    assert resolve_esdf_method("auto", "cuda:0", 1024) == "full"
     assert resolve_esdf_method("windowed", "cuda:0", 16) == "windowed"

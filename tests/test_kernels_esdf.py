@@ -8,6 +8,7 @@ from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, es
 # "scan+sweep": the scan method with its first pass as two sweeps per line; "scan+window":
 # the y and x passes of truncated fields as window passes; "scan+zwindow": the z pass of
 # truncated fields windowed too (3 voxels a thread: lines of 5 and 6 end mid-window)
+# ("scan" and "scan+sweep" with the scan passes: window=0)
 METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow"]
 
 
@@ -18,7 +19,7 @@ def _esdf(shape, res, batch, device, method):
     if first == "zwindow":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="window", window=32,
                          window_qb=3, window_qb_z=3)
-    return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first or "scan")
+    return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first or "scan", window=0)
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -44,12 +44,14 @@ def resolve_esdf_method(method: str, device: str, batch: int) -> str:
     """``method`` as given, or for ``"auto"`` the update measured fastest for ``batch`` maps
     on ``device`` (docs/benchmarks.md, local-fleet: maps rolling 2 voxels and a 64x64 frame
     each update). CPU (2 cores, 2026-12-21): wavefront 163 / 387 ms against the full
-    recompute's 513 / 1933 and the windowed one's 361 / 2889 ms at 4 / 16 maps. CUDA
-    (H100, 2026-12-14): at 16 maps the full recompute (1.08 ms) beat the wavefront
-    (1.98 ms), at 1024 the wavefront (23.5 ms) beat it (41 ms)."""
+    recompute's 513 / 1933 and the windowed one's 361 / 2889 ms at 4 / 16 maps. CUDA: at
+    16 maps the full recompute (1.08 ms) beat the wavefront (1.98 ms, H100, 2026-12-14);
+    at 1024, with the exact transform's window passes, full 14.9 ms against the
+    wavefront's 18.3 (H200, 2026-12-21; 16.5 / 18.2 on an H100 with the windowed y and x
+    passes alone)."""
     if method != "auto":
         return method
-    if str(device).startswith("cuda") and int(batch) <= 16:
+    if str(device).startswith("cuda"):
         return "full"
     return "wavefront"
 
