@@ -317,28 +317,14 @@ def window_pass(qb: int = QB):
                 best[j] = wp.min(wp.abs(f), cap)
         lo = wp.max(q0 - reach, 0)
         hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
-        # Saturated space (most of a local map: unknown read as free, far from anything):
-        # every cell of the window of the voxels' one kind and at the cap leaves each best
-        # at the cap, so one compare a cell replaces qb min-plus steps.
-        busy = bool(False)
-        for j in range(wp.static(qb)):
-            if q0 + j < n and me[j] != me[0]:
-                busy = True
-        if not busy:
-            for c in range(lo, hi + 1):
-                g = raw_f32(g_in, base + c * inner)
-                if (g < 0.0) != (me[0] > 0.5) or wp.abs(g) < cap:
-                    busy = True
-                    break
-        if busy:
-            for c in range(lo, hi + 1):
-                g = raw_f32(g_in, base + c * inner)
-                neg = g < 0.0
-                a = wp.abs(g)
-                for j in range(wp.static(qb)):
-                    d = float(c - q0 - j)
-                    h = wp.where(neg == (me[j] > 0.5), a, 0.0)
-                    best[j] = wp.min(best[j], h + d * d)
+        for c in range(lo, hi + 1):
+            g = raw_f32(g_in, base + c * inner)
+            neg = g < 0.0
+            a = wp.abs(g)
+            for j in range(wp.static(qb)):
+                d = float(c - q0 - j)
+                h = wp.where(neg == (me[j] > 0.5), a, 0.0)
+                best[j] = wp.min(best[j], h + d * d)
         for j in range(wp.static(qb)):
             q = q0 + j
             if q < n:
@@ -387,20 +373,12 @@ def first_window(qb: int = 8):
                     me[j] = 1.0
         lo = wp.max(q0 - reach, 0)
         hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
-        # A window of one kind (most z lines of a local map) has no site for any voxel:
-        # one compare a cell, then nothing more.
-        mixed = bool(False)
         for c in range(lo, hi + 1):
-            if _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied) != (me[0] > 0.5):
-                mixed = True
-                break
-        if mixed:
-            for c in range(lo, hi + 1):
-                o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
-                for j in range(wp.static(qb)):
-                    if o != (me[j] > 0.5):
-                        d = float(c - q0 - j)
-                        best[j] = wp.min(best[j], d * d)
+            o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
+            for j in range(wp.static(qb)):
+                if o != (me[j] > 0.5):
+                    d = float(c - q0 - j)
+                    best[j] = wp.min(best[j], d * d)
         for j in range(wp.static(qb)):
             if q0 + j < n:
                 if me[j] > 0.5:
