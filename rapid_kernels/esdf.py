@@ -217,6 +217,22 @@ def _signed(o: bool, d_occ: float, d_free: float, resolution: float, far: float,
     return d
 
 
+@wp.func
+def _store_pass(t: int, me: bool, best: float, final: int, resolution: float, far: float, truncation: float,
+                g_out: wp.array(dtype=float)):
+    # A y or x pass's result for voxel t: the signed squared distance (its kind's sign),
+    # or, in the final pass, the signed distance in metres.
+    if final != 0:
+        if me:
+            g_out[t] = _signed(True, 0.0, best, resolution, far, truncation)
+        else:
+            g_out[t] = _signed(False, best, 0.0, resolution, far, truncation)
+    elif me:
+        g_out[t] = -best
+    else:
+        g_out[t] = best
+
+
 @wp.kernel
 def _scan_pass(
     # Data in (flat, contiguous): g = +(squared distance to the nearest occupied) at free
@@ -262,15 +278,7 @@ def _scan_pass(
         hhi = wp.where((ghi < 0.0) == me, wp.abs(ghi), 0.0)
         best = wp.min(best, wp.min(hlo, hhi) + dd)
         d += 1
-    if final != 0:
-        if me:
-            g_out[t] = _signed(True, 0.0, best, resolution, far, truncation)
-        else:
-            g_out[t] = _signed(False, best, 0.0, resolution, far, truncation)
-    elif me:
-        g_out[t] = -best
-    else:
-        g_out[t] = best
+    _store_pass(t, me, best, final, resolution, far, truncation, g_out)
 
 
 QB = 4  # default voxels a thread of the window pass
@@ -328,17 +336,7 @@ def window_pass(qb: int = QB):
         for j in range(wp.static(qb)):
             q = q0 + j
             if q < n:
-                t = base + q * inner
-                neg = me[j] > 0.5
-                if final != 0:
-                    if neg:
-                        g_out[t] = _signed(True, 0.0, best[j], resolution, far, truncation)
-                    else:
-                        g_out[t] = _signed(False, best[j], 0.0, resolution, far, truncation)
-                elif neg:
-                    g_out[t] = -best[j]
-                else:
-                    g_out[t] = best[j]
+                _store_pass(base + q * inner, me[j] > 0.5, best[j], final, resolution, far, truncation, g_out)
 
     window_pass.__name__ = window_pass.__qualname__ = f"esdf_window_pass_{qb}"
     return wp.kernel(enable_backward=False, module="unique")(window_pass)
