@@ -269,12 +269,6 @@ def _cost_grad_block_kernel(
 
 
 @wp.func
-def _slot(c: int, head: int, nh: int, m: int) -> int:
-    # History slot of the c-th held pair, oldest first.
-    return (head - nh + c + 2 * m) % m
-
-
-@wp.func
 def _hrow(H: _hist, j: int) -> wp.vec3:
     return wp.vec3(H[j, 0], H[j, 1], H[j, 2])
 
@@ -357,7 +351,6 @@ def _lbfgs_block_kernel(
         gh = _bdot(g, h, i, n)
         hh = _bdot(h, h, i, n)
     nh = int(0)     # history pairs held
-    head = int(0)   # slot the next pair goes to
     it = int(0)
     while it < opt.iterations:
         if gg <= opt.gtol * opt.gtol:
@@ -366,32 +359,35 @@ def _lbfgs_block_kernel(
         d = -h * s0
         gd = -gh * s0
         if nh > 0:
-            # w1 = R^-1 u (back substitution), top = R^-T ((D + gamma Y^T M^-1 Y) w1 - gamma v)
-            for cc in range(nh):
-                c = nh - 1 - cc
-                sc = _slot(c, head, nh, m)
-                acc = u[sc]
-                for c2 in range(c + 1, nh):
-                    s2 = _slot(c2, head, nh, m)
-                    acc -= SY[sc, s2] * w1[s2]
-                w1[sc] = acc / SY[sc, sc]
-            for c in range(nh):
-                sc = _slot(c, head, nh, m)
-                z = SY[sc, sc] * w1[sc] - gamma * v[sc]
-                for c2 in range(nh):
-                    s2 = _slot(c2, head, nh, m)
-                    z += gamma * YY[sc, s2] * w1[s2]
-                for c2 in range(c):
-                    s2 = _slot(c2, head, nh, m)
-                    z -= SY[s2, sc] * top[s2]
-                top[sc] = z / SY[sc, sc]
+            # w1 = R^-1 u (back substitution), top = R^-T ((D + gamma Y^T M^-1 Y) w1 - gamma v).
+            # Pairs are held oldest first (age c at index c), and every loop runs over the
+            # compile-time MAX_MEMORY with the held ones masked: constant indices keep the
+            # small matrices in registers (a runtime index puts them in local memory, and
+            # these loops were a chain of dependent local loads every iteration).
+            for cc in range(MAX_MEMORY):
+                c = MAX_MEMORY - 1 - cc
+                if c < nh:
+                    acc = u[c]
+                    for c2 in range(MAX_MEMORY):
+                        if c2 > c and c2 < nh:
+                            acc -= SY[c, c2] * w1[c2]
+                    w1[c] = acc / SY[c, c]
+            for c in range(MAX_MEMORY):
+                if c < nh:
+                    z = SY[c, c] * w1[c] - gamma * v[c]
+                    for c2 in range(MAX_MEMORY):
+                        if c2 < nh:
+                            z += gamma * YY[c, c2] * w1[c2]
+                        if c2 < c:
+                            z -= SY[c2, c] * top[c2]
+                    top[c] = z / SY[c, c]
             # H g = gamma M^-1 g + S top - gamma W w1; g^T H g from the same scalars
             hg = h * gamma
             ghg = gamma * gh
-            for c in range(nh):
-                sc = _slot(c, head, nh, m)
-                hg = hg + _hrow(S, sc) * top[sc] - _hrow(Y, sc) * (gamma * w1[sc])
-                ghg += u[sc] * top[sc] - gamma * v[sc] * w1[sc]
+            for c in range(MAX_MEMORY):
+                if c < nh:
+                    hg = hg + _hrow(S, c) * top[c] - _hrow(Y, c) * (gamma * w1[c])
+                    ghg += u[c] * top[c] - gamma * v[c] * w1[c]
             d = -hg
             gd = -ghg
             if gd >= 0.0:
@@ -451,7 +447,7 @@ def _lbfgs_block_kernel(
             r[_R_YG] = wp.dot(wv, gt)
             r[_R_GH] = wp.dot(gt, ht)
             r[_R_HH] = wp.dot(ht, ht)
-            for j in range(m):
+            for j in range(MAX_MEMORY):  # (entries past the held pairs are never read)
                 sj = _hrow(S, j)
                 yj = _hrow(Y, j)
                 r[_R_SJY + j] = wp.dot(sj, yv)
@@ -459,24 +455,46 @@ def _lbfgs_block_kernel(
                 r[_R_SJG + j] = wp.dot(sj, gt)
                 r[_R_YJG + j] = wp.dot(yj, gt)
         r = wp.tile_sum(wp.tile(r, preserve_type=True))[0]
-        for j in range(m):
+        for j in range(MAX_MEMORY):
             u[j] = r[_R_SJG + j]
             v[j] = r[_R_YJG + j]
         sy = r[_R_SY]
-        if sy > opt.curvature_min:  # curvature condition: keep the pair in slot head
-            for k in range(3):
-                S[head, k] = sv[k]
-                Y[head, k] = wv[k]
-            for j in range(m):
-                SY[j, head] = r[_R_SJY + j]
-                YY[j, head] = r[_R_YJY + j]
-                YY[head, j] = r[_R_YJY + j]
-            SY[head, head] = sy
-            YY[head, head] = r[_R_YY]
-            u[head] = r[_R_SG]
-            v[head] = r[_R_YG]
+        if sy > opt.curvature_min:  # curvature condition: keep the pair as the newest
+            full = nh == m
+            if full:  # drop the oldest: every held pair moves one age down
+                for c in range(MAX_MEMORY - 1):
+                    if c < m - 1:
+                        for k in range(3):
+                            S[c, k] = S[c + 1, k]
+                            Y[c, k] = Y[c + 1, k]
+                        u[c] = u[c + 1]
+                        v[c] = v[c + 1]
+                        for c2 in range(MAX_MEMORY - 1):
+                            if c2 < m - 1:
+                                SY[c, c2] = SY[c + 1, c2 + 1]
+                                YY[c, c2] = YY[c + 1, c2 + 1]
+            pos = wp.where(full, m - 1, nh)  # the new pair's age
+            for c in range(MAX_MEMORY):
+                if c == pos:
+                    for k in range(3):
+                        S[c, k] = sv[k]
+                        Y[c, k] = wv[k]
+                    SY[c, c] = sy
+                    YY[c, c] = r[_R_YY]
+                    u[c] = r[_R_SG]
+                    v[c] = r[_R_YG]
+                    for c2 in range(MAX_MEMORY):
+                        if c2 < c:
+                            # the products were taken before the move: pair c2 was at c2 + 1
+                            sjy = r[_R_SJY + c2]
+                            yjy = r[_R_YJY + c2]
+                            if full:
+                                sjy = r[_R_SJY + wp.min(c2 + 1, MAX_MEMORY - 1)]
+                                yjy = r[_R_YJY + wp.min(c2 + 1, MAX_MEMORY - 1)]
+                            SY[c2, c] = sjy
+                            YY[c2, c] = yjy
+                            YY[c, c2] = yjy
             gamma = sy / wp.max(r[_R_YY], 1.0e-30)
-            head = (head + 1) % m
             nh = wp.min(nh + 1, m)
         gg = r[_R_GG]
         gh = r[_R_GH]

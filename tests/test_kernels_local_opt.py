@@ -173,9 +173,10 @@ def test_block_direction_is_the_two_loop_direction(device, precond):
         if f_tol is not None:
             np.testing.assert_allclose(fb[:, 4], ft[:, 4], rtol=f_tol, atol=1e-6)
         else:
-            # the float64 minimum, to 1e-5 (the float32 kernels end 0-1e-5 from it)
-            np.testing.assert_allclose(ft[:, 4], fstar, rtol=1e-5)
-            np.testing.assert_allclose(fb[:, 4], fstar, rtol=1e-5)
+            # the float64 minimum, to 1e-5 or 1e-6 absolute (the float32 kernels end 0-1.5e-5
+            # from it; the smallest minimum here is 0.04)
+            np.testing.assert_allclose(ft[:, 4], fstar, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(fb[:, 4], fstar, rtol=1e-5, atol=1e-6)
 
 
 def test_plain_armijo_stalls_above_the_minimum(device):
