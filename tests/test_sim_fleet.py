@@ -294,3 +294,49 @@ def test_imu_log_reads_the_specific_force_and_rates_at_200_hz(device):
         f.advance_physics(25, imu=noisy)
         acc, _ = noisy.take()
         assert 0.003 < acc[..., 0].std() < 0.03
+
+
+_FIRST_IMPORT = '''
+import gc, sys, weakref
+class Big:
+    pass
+def first_import():
+    big = Big()  # stands for a fleet's buffers in the caller's frame
+    ref = weakref.ref(big)
+    from rapid_app.sim import import_newton
+    import_newton()
+    return ref
+assert "newton" not in sys.modules
+ref = first_import()
+gc.collect()
+print("freed" if ref() is None else "pinned")
+'''
+
+_FLY = '''
+import gc
+import warp as wp
+wp.config.quiet = True
+import rapid_app.bench.generate_cases
+from rapid_app.bench import REGISTRY
+from rapid_app.mapping.local_map import LocalMapFleet
+case = REGISTRY["generate"].prepare("analytic:160x120:4", "cpu")
+case.run()
+gc.collect()
+print(sum(isinstance(o, LocalMapFleet) for o in gc.get_objects()))
+'''
+
+
+def test_newton_imported_first_inside_a_function_does_not_pin_its_frame():
+    """Newton keeps the ImportError of its optional USD schemas, whose traceback held every
+    frame of the first import's stack: the first fleet's fly() frame and all its device
+    buffers stayed alive, and a 1024-drone GPU run ran out of memory on the next fleet.
+    rapid_app.sim.import_newton drops that traceback. Fresh interpreters, so that Newton
+    is first imported where the test says: a function holding a local, then fly() itself
+    (a 4-drone bench fleet: none of its local maps outlives it)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _FIRST_IMPORT], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.split()[-1] == "freed", r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "-c", _FLY], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0 and r.stdout.split()[-1] == "0", r.stderr[-2000:]

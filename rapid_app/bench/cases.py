@@ -324,7 +324,9 @@ class NewtonDepthPeer:
     covers z = max_range on the image corners). Newton is imported here, lazily."""
 
     def __init__(self, scene, intr, pos, quat, *, device: str, max_range: float = 10.0):
-        import newton
+        from ..sim import import_newton
+
+        newton = import_newton()
         import warp as wp
         from newton.sensors import SensorCamera
 

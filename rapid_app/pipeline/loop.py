@@ -850,7 +850,9 @@ def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg:
         nmov = int(near.sum())
     diff = difficulty(plan.job.family, avg, nmov, wind, v_max=cfg.planner.v_max)
     qc = steps["qc_flags"]
-    import newton
+    from ..sim import import_newton
+
+    newton = import_newton()
 
     q0 = yaw_quat(yaw_of(steps["ground_truth/quaternion"][0][[1, 2, 3, 0]]))
     meta = {

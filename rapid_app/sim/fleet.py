@@ -73,9 +73,10 @@ class QuadrotorFleet:
 
     def __init__(self, n: int, *, cfg=None, device: str = "cpu", collision: CollisionMonitor | None = None,
                  seed: int = 0):
-        import newton
-
         from ..config import Config
+        from . import import_newton
+
+        newton = import_newton()
 
         self.cfg = cfg = cfg or Config()
         s = cfg.sim

@@ -18,8 +18,11 @@ def add_scene_shapes(builder, scene, *, segments: int = 16, cfg=None) -> np.ndar
     Returns the Newton shape index of each primitive, shape (P,). ``cfg`` is a
     ``ShapeConfig``; its density is forced to 0 so static shapes add no mass.
     """
-    import newton
     import warp as wp
+
+    from . import import_newton
+
+    newton = import_newton()
 
     from ..scenes.mesh import tessellate
 
