@@ -170,3 +170,18 @@ def test_local_map_keys_reach_the_fleet():
     assert resolve_esdf_method("auto", "cuda:0", 16) == "full"
     assert resolve_esdf_method("auto", "cuda:0", 1024) == "full"
     assert resolve_esdf_method("windowed", "cuda:0", 16) == "windowed"
+
+
+def test_a_dataset_from_before_a_new_key_resumes_at_its_default(tmp_path):
+    """A stored generation config without a key added since (generate.log_rgb) is the same
+    config as one with the key at its default, and another one than the key set otherwise."""
+    from rapid_app.dataset.writer import DatasetError
+    from rapid_app.pipeline.run import _check_same_config
+
+    (tmp_path / "metadata").mkdir()
+    old = yaml.safe_load(dump_yaml(load_config()))
+    del old["generate"]["log_rgb"]
+    (tmp_path / "metadata" / "generation_config.yaml").write_text(yaml.safe_dump(old))
+    _check_same_config(tmp_path, load_config())
+    with pytest.raises(DatasetError, match="generate.log_rgb: False -> True"):
+        _check_same_config(tmp_path, load_config(overrides=["generate.log_rgb=true"]))

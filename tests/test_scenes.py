@@ -334,8 +334,10 @@ def test_dynamic_positions_kernel_matches_numpy(device):
 
 
 def test_newton_static_shapes_match_primitives():
-    import newton
+    from rapid_app.sim import import_newton
     from rapid_app.sim.static_scene import add_scene_shapes
+
+    newton = import_newton()
     sc = scene("cave", 3)  # boxes, spheres, cylinders and cones
     builder = newton.ModelBuilder()
     ids = add_scene_shapes(builder, sc)

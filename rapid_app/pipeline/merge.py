@@ -144,7 +144,9 @@ def merge(out, parts, *, log=print) -> dict:
         w = DatasetWriter(tmp_path, schema_for(cfg), compression=infos[0]["compression"],
                           max_shard_bytes=int(g.max_shard_gb * 1e9), episodes_per_shard=g.episodes_per_shard,
                           min_duration_s=g.min_episode_s, min_valid_ratio=g.min_valid_ratio)
-        if w.schema.as_dict()["parameters"] != {k: infos[0].get(k) for k in w.schema.as_dict()["parameters"]}:
+        params = w.schema.as_dict()["parameters"]
+        # (optional keys, written only where set, must be absent from the parts too)
+        if params != {k: infos[0].get(k) for k in params} or any(k in infos[0] and k not in params for k in ("rgb_hw",)):
             raise DatasetError(f"merge: the parts' schema {infos[0]} does not follow from their config")
         atomic_write_bytes(tmp_path / "metadata" / "generation_config.yaml",
                            yaml.safe_dump(merged_cfg, sort_keys=False).encode())

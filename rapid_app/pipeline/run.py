@@ -65,7 +65,10 @@ def _check_same_config(root: Path, cfg: Config):
     except (OSError, yaml.YAMLError) as e:
         raise DatasetError(f"{path} is unreadable ({e})") from None
     a, b = _flat(old), _flat(to_dict(cfg))
-    # a key removed since (it never acted) is no difference
+    # A key added since (e.g. generate.log_rgb) reads as its default in the old run: added
+    # keys default to what the code did before them. A key removed since (it never acted)
+    # is no difference.
+    a = {**{k: v for k, v in _flat(to_dict(Config())).items() if k not in a}, **a}
     diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in _MAY_CHANGE and k not in REMOVED_KEYS)
     if diff:
         shown = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
