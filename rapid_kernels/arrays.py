@@ -53,3 +53,13 @@ def result(out: wp.array, shape, on_device: bool):
     """The wrapper's return value: ``out`` reshaped on the device, or a host copy."""
     shape = tuple(int(s) for s in shape)
     return out.reshape(shape) if on_device else out.numpy().reshape(shape)
+
+
+def host_copy(a: wp.array):
+    """A numpy array of ``a`` that later launches cannot change. A CUDA array's
+    ``numpy()`` is already a fresh host copy (a second copy of a 1024-drone step's depth
+    sequences and BEVs is ~110 MB of memcpy a step); a CPU array's aliases its memory, so
+    that one is copied."""
+    h = a.numpy()
+    return h if a.device.is_cuda else h.copy()
+

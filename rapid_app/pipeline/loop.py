@@ -22,15 +22,16 @@ body x; quaternions xyzw inside, [w, x, y, z] in the dataset.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import time
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from rapid_kernels import bspline as bs
+from rapid_kernels.arrays import host_copy
 
 from ..config import Config
 from ..dataset.qc import difficulty
@@ -657,16 +658,16 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         # Moving obstacles reach the expert through its camera (local map), the exact
         # collision test and d_clear (analytically, _PrivilegedClearance); the global ESDF
         # itself stays the static one it planned on.
-        bq = fleet.state_0.body_q.numpy().copy()
-        bqd = fleet.state_0.body_qd.numpy().copy()
+        bq = host_copy(fleet.state_0.body_q)
+        bqd = host_copy(fleet.state_0.body_qd)
         p_true, q_true, v_true = bq[:, :3], bq[:, 3:7], bqd[:, :3]
         od = fleet.odometry
         # The estimate at this instant: the odometry otherwise updates only at the 50 Hz
         # control ticks, 10 or 20 ms before a 20 Hz log step. dt = 0 reads the current
         # truth with the drift so far and advances nothing the controller sees.
         od.update(fleet.state_0.body_q, fleet.state_0.body_qd, 0.0, fleet.controller.tick)
-        p_est, v_est, q_est = od.est_pos.numpy().copy(), od.est_vel.numpy().copy(), od.est_rot.numpy().copy()
-        omega = od.omega.numpy().copy()
+        p_est, v_est, q_est = host_copy(od.est_pos), host_copy(od.est_vel), host_copy(od.est_rot)
+        omega = host_copy(od.omega)
         speed = np.linalg.norm(v_true, axis=1)
         # 1. sensing: the camera sees from where the drone really is.
         cp, cq = camera_pose(p_true, q_true)
@@ -694,10 +695,10 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
             local.update(p_est, np.asarray(cam.analytic_delayed) if expert_analytic else depth, cap_p, cap_q, intr_s)
         lap("map")
         dh.push(depth, cap_p, cap_q)
-        seq = dh.aligned(cpe, cqe).numpy().copy()
+        seq = host_copy(dh.aligned(cpe, cqe))
         v_body = _quat_rotate_inv(q_est, v_est)
-        hist = mh.push(p_est, v_body, q_est).numpy().copy()
-        bev = local.bev.numpy().copy()
+        hist = host_copy(mh.push(p_est, v_body, q_est))
+        bev = host_copy(local.bev)
         lap("state")
         # 4. local replanning at 10 Hz on the local maps (batched).
         replanned = np.zeros(n, bool)
@@ -749,7 +750,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         lap("action")
         # 6. safety, tracking, QC.
         hit, _ = fleet.collisions()
-        dist_true = col.dist.numpy().copy()
+        dist_true = host_copy(col.dist)
         ref_p, ref_v, ref_yaw = ref_tab[0], ref_tab[1], ref_tab[4]
         row = np.clip(int(round(k * ticks_per_log)) - offsets, 0, k_ref - 1)
         e_p = np.linalg.norm(ref_p[np.arange(n), row] - p_true, axis=1)
@@ -759,8 +760,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         # returns that it kept (DepthCamera.last_kept), so sky and far space are not
         # dropouts, and SGM's returns where the truth has none do not hide real ones.
         frame_ok = delayed_ok & (kept >= 0.8)
-        thrust = fleet.controller.thrust.numpy().copy()
-        rates = fleet.controller.rate.numpy().copy()
+        thrust = host_copy(fleet.controller.thrust)
+        rates = host_copy(fleet.controller.rate)
         if imu is not None:  # the 200 Hz samples of the physics since the last step
             imu_acc, imu_gyro = imu.take()
         for i in np.flatnonzero(alive):
