@@ -539,15 +539,15 @@ class ExactEsdf:
             raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
             g0, g1 = self._g
-            if self.first_axis == "sweep":
+            # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later, so
+            # nothing beyond reach voxels matters (an untruncated field: the whole line).
+            cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
+            reach = int(math.floor(math.sqrt(cap))) if truncation else max(nx, ny, nz)
+            reach_z = min(nz, reach)
+            if self.first_axis == "sweep" or (self.first_axis == "window" and not truncation):
+                # (an untruncated line has no window)
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
-            # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later.
-            cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
-            reach_z = nz if not truncation else min(nz, int(math.floor(math.sqrt(cap))))
-            if self.first_axis == "window" and not truncation:
-                wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
-                          outputs=[g0], device=dev)  # an untruncated line has no window
             elif self.first_axis == "window":
                 qz = self.window_qb_z
                 wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
@@ -559,7 +559,6 @@ class ExactEsdf:
             out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
             far = float(self.far if far is None else far)
             tail = [self.resolution, far, float(truncation or 0.0)]
-            reach = int(math.floor(math.sqrt(cap))) if truncation else 0
             if truncation and reach <= self.window:
                 k, qb = window_pass(self.window_qb), self.window_qb
                 wp.launch(k, dim=(B * nx, -(-ny // qb), nz), inputs=[g0, ny, nz, reach, cap, 0] + tail, outputs=[g1],

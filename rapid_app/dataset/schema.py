@@ -87,6 +87,11 @@ EPISODE_FIELDS = {
 }
 
 
+# Schema parameters written to metadata/dataset.json only where set (older datasets have
+# none): a dataset with one and a run without it differ, as two values do.
+OPTIONAL_PARAMETERS = ("rgb_hw",)
+
+
 @dataclass(frozen=True)
 class Schema:
     """Step-level layout for one dataset: K depth frames of ``depth_size``^2, motion

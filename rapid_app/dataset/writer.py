@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from .qc import episode_qc
-from .schema import ABSORBING_REWARD, BUCKETS, EPISODE_FIELDS, QC_FLAGS, SCHEMA_VERSION, Schema, bucket_of
+from .schema import (ABSORBING_REWARD, BUCKETS, EPISODE_FIELDS, OPTIONAL_PARAMETERS, QC_FLAGS, SCHEMA_VERSION, Schema,
+                     bucket_of)
 
 INDEX_COLUMNS = ("episode_id", "shard_path", "shard_offset", "scene_family", "scene_seed", "pair_id", "homotopy_id",
                  "success", "terminal_reason", "difficulty_score", "duration", "avg_speed", "has_moving_obstacles",
@@ -239,8 +240,7 @@ class DatasetWriter:
             except (OSError, ValueError) as e:
                 raise DatasetError(f"{marker} is unreadable ({e})") from None
             diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
-            # optional schema keys (written only where set, e.g. rgb_hw) the run does not want
-            diff.update({k: (have[k], None) for k in ("rgb_hw",) if k in have and k not in want})
+            diff.update({k: (have[k], None) for k in OPTIONAL_PARAMETERS if k in have and k not in want})
             if diff:
                 items = ", ".join(f"{k}{_SET_BY.get(k, '')}: dataset has {a!r}, this run wants {b!r}"
                                   for k, (a, b) in diff.items())

@@ -23,6 +23,7 @@ import os
 import shutil
 from pathlib import Path
 
+from ..dataset.schema import OPTIONAL_PARAMETERS
 from ..dataset.writer import (_SHARD_RE, DatasetError, DatasetWriter, atomic_write_bytes, atomic_write_json,
                               read_rejected)
 from .run import _MAY_CHANGE, _flat, fleet_groups, read_devices, schema_for
@@ -145,8 +146,8 @@ def merge(out, parts, *, log=print) -> dict:
                           max_shard_bytes=int(g.max_shard_gb * 1e9), episodes_per_shard=g.episodes_per_shard,
                           min_duration_s=g.min_episode_s, min_valid_ratio=g.min_valid_ratio)
         params = w.schema.as_dict()["parameters"]
-        # (optional keys, written only where set, must be absent from the parts too)
-        if params != {k: infos[0].get(k) for k in params} or any(k in infos[0] and k not in params for k in ("rgb_hw",)):
+        extra = [k for k in OPTIONAL_PARAMETERS if k in infos[0] and k not in params]
+        if params != {k: infos[0].get(k) for k in params} or extra:
             raise DatasetError(f"merge: the parts' schema {infos[0]} does not follow from their config")
         atomic_write_bytes(tmp_path / "metadata" / "generation_config.yaml",
                            yaml.safe_dump(merged_cfg, sort_keys=False).encode())
