@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Any
 
 import numpy as np
 import warp as wp
 
-from .raw import raw_f32, raw_u8
+from .raw import lsb32, msb32, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
 
 wp.set_module_options({"enable_backward": False})
 
@@ -388,6 +389,208 @@ def first_window(qb: int = 8):
     return wp.kernel(enable_backward=False, module="unique")(first_window)
 
 
+# Compact storage of the signed squared distances g between the passes of a truncated
+# field: every |g| is an integer clamped to cap = (T / res + 1)^2, so int8 holds them for
+# cap <= 127 (the local maps: 121) and int16 for cap <= 32767; a quarter (a half) of
+# float32's bytes, and the same values (see ExactEsdf, ``compact``).
+_GTYPES = {"f32": float, "i16": wp.int16, "i8": wp.int8}
+
+
+def compact_store(cap: float) -> str:
+    """The narrowest of "i8", "i16", "f32" that holds +-cap exactly."""
+    return "i8" if cap <= 127 else "i16" if cap <= 32767 else "f32"
+
+
+@wp.func
+def _ldg(a: wp.array(dtype=float), i: int) -> float:
+    return raw_f32(a, i)
+
+
+@wp.func
+def _ldg(a: wp.array(dtype=wp.int16), i: int) -> float:  # noqa: F811  (an overload)
+    return small_int_to_float(int(raw_i16(a, i)))
+
+
+@wp.func
+def _ldg(a: wp.array(dtype=wp.int8), i: int) -> float:  # noqa: F811  (an overload)
+    return small_int_to_float(int(raw_i8(a, i)))
+
+
+@wp.func
+def _stg(a: wp.array(dtype=float), i: int, v: float):
+    a[i] = v
+
+
+@wp.func
+def _stg(a: wp.array(dtype=wp.int16), i: int, v: float):  # noqa: F811  (an overload)
+    a[i] = wp.int16(int(v))
+
+
+@wp.func
+def _stg(a: wp.array(dtype=wp.int8), i: int, v: float):  # noqa: F811  (an overload)
+    a[i] = wp.int8(int(v))
+
+
+@wp.func
+def z_row_store(mask: wp.uint32, n: int, cap: float, g_out: wp.array(dtype=Any), base: int):
+    """The z pass of one line of n <= 32 voxels from its occupancy bit mask (bit k: voxel
+    k counts as occupied): g_out[base + k] = +-min(d^2, cap), d the distance in voxels to
+    the nearest voxel of the other kind on the line (+ for free voxels, - for occupied;
+    cap where there is none). Two bit scans a voxel instead of a scan along the line."""
+    full = ~wp.uint32(0)
+    if n < 32:
+        full = (wp.uint32(1) << wp.uint32(n)) - wp.uint32(1)
+    for k in range(n):
+        bit = wp.uint32(1) << wp.uint32(k)
+        me = (mask & bit) != wp.uint32(0)
+        other = mask
+        if me:
+            other = (~mask) & full
+        best = cap
+        below = other & (bit - wp.uint32(1))
+        if below != wp.uint32(0):
+            d = float(k - msb32(below))
+            best = wp.min(best, d * d)
+        if k < 31:
+            above = other >> wp.uint32(k + 1)
+            if above != wp.uint32(0):
+                d = float(lsb32(above) + 1)
+                best = wp.min(best, d * d)
+        if me:
+            _stg(g_out, base + k, -best)
+        else:
+            _stg(g_out, base + k, best)
+
+
+@wp.kernel
+def _z_rows(
+    # Data in (flat, contiguous):
+    occ_in: wp.array(dtype=wp.uint8),
+    unknown_occupied: int,
+    n: int,
+    cap: float,
+    # Out: the first pass's g (compact or float)
+    g_out: wp.array(dtype=Any),
+):
+    # A thread a z line of n <= 32 voxels: its bit mask, then z_row_store.
+    line = wp.tid()
+    base = line * n
+    mask = wp.uint32(0)
+    for k in range(n):
+        if _is_occ(int(raw_u8(occ_in, base + k)), unknown_occupied):
+            mask = mask | (wp.uint32(1) << wp.uint32(k))
+    z_row_store(mask, n, cap, g_out, base)
+
+
+@functools.lru_cache(maxsize=None)
+def first_window_c(qb: int = 8):
+    """first_window for any g storage: values clamped to the cap (a compact type has no
+    room for "none"; the next pass clamps to the cap anyway, so the result is the same)."""
+    vec = wp.types.vector(length=qb, dtype=float)
+
+    def first_window_c(occ_in: wp.array(dtype=wp.uint8), unknown_occupied: int, n: int, reach: int, cap: float,
+                       g_out: wp.array(dtype=Any)):
+        line, qi = wp.tid()
+        base = line * n
+        q0 = qi * wp.static(qb)
+        best = vec()
+        me = vec()
+        for j in range(wp.static(qb)):
+            best[j] = cap
+            if q0 + j < n:
+                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
+                    me[j] = 1.0
+        lo = wp.max(q0 - reach, 0)
+        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
+        for c in range(lo, hi + 1):
+            o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
+            for j in range(wp.static(qb)):
+                if o != (me[j] > 0.5):
+                    d = float(c - q0 - j)
+                    best[j] = wp.min(best[j], d * d)
+        for j in range(wp.static(qb)):
+            if q0 + j < n:
+                if me[j] > 0.5:
+                    _stg(g_out, base + q0 + j, -best[j])
+                else:
+                    _stg(g_out, base + q0 + j, best[j])
+
+    first_window_c.__name__ = first_window_c.__qualname__ = f"esdf_first_window_c_{qb}"
+    return wp.kernel(enable_backward=False, module="unique")(first_window_c)
+
+
+@functools.lru_cache(maxsize=None)
+def window_pass_c(qb: int, reach: int):
+    """The window pass with its reach a compile-time constant (``reach`` voxels each side,
+    the loop unrolled, every offset and squared offset a constant) for any g storage
+    (float or compact)."""
+    vec = wp.types.vector(length=qb, dtype=float)
+
+    def window_pass_c(
+        # Data in: g as _scan_pass reads it (float or compact)
+        g_in: wp.array(dtype=Any),
+        n: int,
+        inner: int,
+        cap: float,
+        final: int,
+        resolution: float,
+        far: float,
+        truncation: float,
+        # Out: g after this pass (not final), or the signed distance in metres (final)
+        g_out: wp.array(dtype=Any),
+        m_out: wp.array(dtype=float),
+    ):
+        # window_pass's candidates and min, for a fixed reach. The loads at offsets outside
+        # the line read its end voxel instead, which is itself a candidate at a smaller
+        # offset, so the larger offset adds a value no smaller than one already offered
+        # (no bounds branch). A thread whose voxels are all free (most of them) takes a
+        # loop without the per-candidate kind select.
+        o, qi, i = wp.tid()
+        base = o * n * inner + i
+        q0 = qi * wp.static(qb)
+        best = vec()
+        me = vec()
+        occ = int(0)
+        for j in range(wp.static(qb)):
+            f = _ldg(g_in, base + wp.min(q0 + j, n - 1) * inner)
+            if f < 0.0:
+                me[j] = 1.0
+                occ = 1
+            best[j] = wp.min(wp.abs(f), cap)
+        if occ == 0:
+            for off in range(wp.static(-reach), wp.static(qb + reach)):
+                g = _ldg(g_in, base + wp.clamp(q0 + off, 0, n - 1) * inner)
+                h = wp.max(g, 0.0)
+                for j in range(wp.static(qb)):
+                    d = float(off - j)
+                    best[j] = wp.min(best[j], h + d * d)
+        else:
+            for off in range(wp.static(-reach), wp.static(qb + reach)):
+                g = _ldg(g_in, base + wp.clamp(q0 + off, 0, n - 1) * inner)
+                hp = wp.max(g, 0.0)
+                hn = wp.max(-g, 0.0)
+                for j in range(wp.static(qb)):
+                    d = float(off - j)
+                    best[j] = wp.min(best[j], wp.where(me[j] > 0.5, hn, hp) + d * d)
+        for j in range(wp.static(qb)):
+            q = q0 + j
+            if q < n:
+                t = base + q * inner
+                if final != 0:
+                    if me[j] > 0.5:
+                        m_out[t] = _signed(True, 0.0, best[j], resolution, far, truncation)
+                    else:
+                        m_out[t] = _signed(False, best[j], 0.0, resolution, far, truncation)
+                elif me[j] > 0.5:
+                    _stg(g_out, t, -best[j])
+                else:
+                    _stg(g_out, t, best[j])
+
+    window_pass_c.__name__ = window_pass_c.__qualname__ = f"esdf_window_pass_c_{qb}_{reach}"
+    return wp.kernel(enable_backward=False, module="unique",
+                     module_options={"max_unroll": 2 * reach + qb + 1})(window_pass_c)
+
+
 @wp.kernel
 def _combine(
     # Data in:
@@ -478,7 +681,8 @@ class ExactEsdf:
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
-                 first_axis: str = "window", window: int = 32, window_qb: int = QB, window_qb_z: int = 8):
+                 first_axis: str = "window", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
+                 passes: str = "compact"):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -507,14 +711,23 @@ class ExactEsdf:
         # bitwise equal): 1024 local maps 100x100x30 at T = 2 m 15.16 -> 8.84 ms, a 500 x
         # 500 x 100 map at T = 4 m 2.12 -> 1.22 ms; qb 8 / 16 were slower. Untruncated
         # (sweep, scan passes): 0.268 ms at 250x250x50 on an H200 (2026-12-17).
-        if first_axis not in ("scan", "sweep", "window"):
-            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep or window")
+        # "rows": a truncated field's z lines of at most 32 voxels a thread a line, from the
+        # line's occupancy bit mask (two bit scans a voxel; longer lines take "window").
+        if first_axis not in ("scan", "sweep", "window", "rows"):
+            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep, window or rows")
         self.first_axis = first_axis
         self.window = int(window)  # 0: never the window passes
         self.window_qb = int(window_qb)
         self.window_qb_z = int(window_qb_z)
+        # The window passes of a truncated field: "loop" (window_pass: float g, the reach a
+        # run-time loop bound), "unrolled" (window_pass_c: float g, the reach a compile-time
+        # constant) or "compact" (window_pass_c on int8 / int16 g, see compact_store); the
+        # same values.
+        if passes not in ("loop", "unrolled", "compact"):
+            raise ValueError(f"ExactEsdf: passes {passes!r}; use loop, unrolled or compact")
+        self.passes = passes
         if self.method == "scan":
-            self._g = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
+            self._gbuf: dict = {}  # g storage ("f32", "i16", "i8") -> the two pass buffers, made on first use
         else:
             self._a = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
             self._b = [wp.empty(total, dtype=float, device=device) for _ in range(2)]
@@ -538,39 +751,31 @@ class ExactEsdf:
             # Both methods then agree: voxels with no site and voxels farther than T read +-T.
             raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
-            g0, g1 = self._g
-            # Squared distances beyond (T / res + 1)^2 voxels are all clamped to T later, so
-            # nothing beyond reach voxels matters (an untruncated field: the whole line).
-            cap = _NONE if not truncation else float((truncation / self.resolution + 1.0) ** 2)
-            reach = int(math.floor(math.sqrt(cap))) if truncation else max(nx, ny, nz)
-            reach_z = min(nz, reach)
-            if self.first_axis == "sweep" or (self.first_axis == "window" and not truncation):
+            cap, reach = self._cap_reach(truncation)
+            store = self._store(truncation, reach, cap)
+            g0, _ = self._buffers(store)
+            fa = self.first_axis
+            if fa == "rows" and not self._rows_z(truncation):
+                fa = "window"
+            if fa == "sweep" or (fa in ("window", "rows") and not truncation):
                 # (an untruncated line has no window)
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
-            elif self.first_axis == "window":
+            elif fa == "rows":
+                wp.launch(_z_rows, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz, cap], outputs=[g0],
+                          device=dev)
+            elif fa == "window" and store == "f32" and self.passes == "loop":
                 qz = self.window_qb_z
                 wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
-                          inputs=[flat, int(unknown_occupied), nz, reach_z], outputs=[g0], device=dev)
-            elif self.first_axis == "scan":
-                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz), inputs=[flat, int(unknown_occupied), nz, reach_z],
-                          outputs=[g0], device=dev)
-            out = wp.empty(self.total, dtype=float, device=dev) if out is None else out
-            out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
-            far = float(self.far if far is None else far)
-            tail = [self.resolution, far, float(truncation or 0.0)]
-            if truncation and reach <= self.window:
-                k, qb = window_pass(self.window_qb), self.window_qb
-                wp.launch(k, dim=(B * nx, -(-ny // qb), nz), inputs=[g0, ny, nz, reach, cap, 0] + tail, outputs=[g1],
-                          device=dev)
-                wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
-                          outputs=[out_flat], device=dev)
-                return out_flat.reshape((B, nx, ny, nz))
-            wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
-            # The x pass writes the signed metres directly (no separate combine pass).
-            wp.launch(_scan_pass, dim=(B, nx, ny * nz), inputs=[g1, nx, ny * nz, cap, 1] + tail, outputs=[out_flat],
-                      device=dev)
-            return out_flat.reshape((B, nx, ny, nz))
+                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
+            elif fa == "window":
+                qz = self.window_qb_z
+                wp.launch(first_window_c(qz), dim=(B * nx * ny, -(-nz // qz)),
+                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach), cap], outputs=[g0], device=dev)
+            elif fa == "scan":
+                wp.launch(_scan_first_axis, dim=(B * nx * ny, nz),
+                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
+            return self.finish(truncation, far=far, out=out)
         a_o, a_f = self._a
         b_o, b_f = self._b
         # first pass: the signed field g (the scan method's) into a_o, read by the y pass
@@ -586,6 +791,73 @@ class ExactEsdf:
                   inputs=[b_o, b_f, 1.0, 1.0, nx, ny * nz, ny * nz, 1, nx * ny * nz, B * ny * nz, self._v, self._z],
                   outputs=[a_o, a_f], device=dev)
         return self._finish(flat, a_o, a_f, unknown_occupied, truncation, far, out)
+
+    def _cap_reach(self, truncation):
+        # Squared distances beyond cap = (T / res + 1)^2 voxels are all clamped to T later,
+        # so nothing beyond reach = floor(sqrt(cap)) voxels matters (untruncated: the whole line).
+        if not truncation:
+            return _NONE, max(self.shape)
+        cap = float((truncation / self.resolution + 1.0) ** 2)
+        return cap, int(math.floor(math.sqrt(cap)))
+
+    def _windowed(self, truncation, reach) -> bool:
+        return bool(truncation) and reach <= self.window
+
+    def _store(self, truncation, reach, cap) -> str:
+        # (the scan and sweep z passes write float g)
+        compact = self.passes == "compact" and self.first_axis in ("window", "rows")
+        return compact_store(cap) if compact and self._windowed(truncation, reach) else "f32"
+
+    def _buffers(self, store: str):
+        if store not in self._gbuf:
+            self._gbuf[store] = tuple(wp.empty(self.total, dtype=_GTYPES[store], device=self.device)
+                                      for _ in range(2))
+        return self._gbuf[store]
+
+    def _rows_z(self, truncation) -> bool:
+        return bool(truncation) and self.shape[2] <= 32
+
+    def z_target(self, truncation):
+        """(g, cap) where the z pass of a ``truncation`` field may be computed by the caller
+        (OccupancyMaps.integrate's fused pass writes it with ``z_row_store``, which
+        ``first_axis="rows"`` uses too), then :meth:`finish` does the rest; None where this
+        engine's z pass is not the rows pass (or the method is not "scan")."""
+        if self.method != "scan" or self.first_axis != "rows" or not self._rows_z(truncation):
+            return None
+        cap, reach = self._cap_reach(truncation)
+        return self._buffers(self._store(truncation, reach, cap))[0], cap
+
+    def finish(self, truncation=None, *, far=None, out=None):
+        """The y and x passes (scan method) on the z pass's g (from :meth:`compute` or the
+        caller's, see :meth:`z_target`); returns the ESDF (B, nx, ny, nz), metres."""
+        nx, ny, nz = self.shape
+        B = self.batch
+        dev = self.device
+        cap, reach = self._cap_reach(truncation)
+        g0, g1 = self._buffers(self._store(truncation, reach, cap))
+        out = wp.empty(self.total, dtype=float, device=dev) if out is None else out
+        out_flat = out.reshape((self.total,)) if out.ndim != 1 else out
+        far = float(self.far if far is None else far)
+        tail = [self.resolution, far, float(truncation or 0.0)]
+        qb = self.window_qb
+        if self._windowed(truncation, reach) and self.passes == "loop":
+            k = window_pass(qb)
+            wp.launch(k, dim=(B * nx, -(-ny // qb), nz), inputs=[g0, ny, nz, reach, cap, 0] + tail, outputs=[g1],
+                      device=dev)
+            wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
+                      outputs=[out_flat], device=dev)
+        elif self._windowed(truncation, reach):
+            k = window_pass_c(qb, reach)
+            wp.launch(k, dim=(B * nx, -(-ny // qb), nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1, out_flat],
+                      device=dev)
+            wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, cap, 1] + tail,
+                      outputs=[g1, out_flat], device=dev)
+        else:
+            wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
+            # The x pass writes the signed metres directly (no separate combine pass).
+            wp.launch(_scan_pass, dim=(B, nx, ny * nz), inputs=[g1, nx, ny * nz, cap, 1] + tail,
+                      outputs=[out_flat], device=dev)
+        return out_flat.reshape((B, nx, ny, nz))
 
     def _finish(self, flat, a_o, a_f, unknown_occupied, truncation, far, out):
         nx, ny, nz = self.shape

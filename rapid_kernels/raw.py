@@ -71,3 +71,52 @@ def raw2_store_u32w(a: wp.array2d(dtype=wp.uint8), r: int, i: int, v: wp.uint32)
 def raw2_store_u32h(a: wp.array2d(dtype=wp.uint16), r: int, i: int, v: wp.uint32):
     """Unchecked: 32-bit word i (uint16 elements 2 i, 2 i + 1) of row r of a uint16 array = v."""
     ...
+
+
+@wp.func_native("return reinterpret_cast<const int8_t*>(a.data)[i];")
+def raw_i8(a: wp.array(dtype=wp.int8), i: int) -> wp.int8:
+    """Unchecked a[i]."""
+    ...
+
+
+@wp.func_native("return reinterpret_cast<const int16_t*>(a.data)[i];")
+def raw_i16(a: wp.array(dtype=wp.int16), i: int) -> wp.int16:
+    """Unchecked a[i]."""
+    ...
+
+
+# Bit scans of a 32-bit mask (x != 0): the index of the highest and of the lowest set bit.
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return 31 - __clz((int)x);
+#else
+return 31 - __builtin_clz((unsigned int)x);
+#endif
+""")
+def msb32(x: wp.uint32) -> int:
+    """Index of the highest set bit of x (x != 0)."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __ffs((int)x) - 1;
+#else
+return __builtin_ctz((unsigned int)x);
+#endif
+""")
+def lsb32(x: wp.uint32) -> int:
+    """Index of the lowest set bit of x (x != 0)."""
+    ...
+
+
+# A small integer as float without the quarter-rate I2F conversion: for |v| < 2^22,
+# 1.5 * 2^23 + v is exact in float32, whose bits are 0x4B400000 + v.
+@wp.func_native("""
+union { int i; float f; } u;
+u.i = 0x4B400000 + v;
+return u.f - 12582912.0f;
+""")
+def small_int_to_float(v: int) -> float:
+    """float(v) for |v| < 2^22."""
+    ...

@@ -96,16 +96,30 @@ def test_global_map_with_moving_obstacles_equals_full_recompute(device, res):
         assert np.array_equal(state[~amb], (static | moving)[~amb])
 
 
-@pytest.mark.parametrize("method", ["full", "windowed", "wavefront"])
+def _local_fleet(batch, method, **kw):
+    """LocalMapFleet by test method name: "full+scan" is the full update with the exact
+    transform's scan method (the GPU's: on every device), its z pass fused into the
+    occupancy pass; "full+scan-unfused" the same with the z pass a pass of its own."""
+    from rapid_app.mapping.local_map import LocalMapFleet
+
+    name, _, variant = method.partition("+")
+    if variant:
+        kw.update(exact={"method": "scan"}, fuse_z=variant == "scan")
+    fleet = LocalMapFleet(batch, esdf_method=name, **kw)
+    if variant:  # the fused path is the one taken (z lines of 20 voxels)
+        assert fleet._full.z_target(fleet.trunc) is not None
+    return fleet
+
+
+@pytest.mark.parametrize("method", ["full", "full+scan", "full+scan-unfused", "windowed", "wavefront"])
 def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device, method):
     import math
 
     from scipy.spatial.transform import Rotation
 
-    from rapid_app.mapping.local_map import LocalMapFleet
     from rapid_kernels.occupancy import Intrinsics
 
-    fleet = LocalMapFleet(2, shape=(50, 50, 20), resolution=0.2, device=device, esdf_method=method)
+    fleet = _local_fleet(2, method, shape=(50, 50, 20), resolution=0.2, device=device)
     intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
     R = Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat()  # looking along +x
     rng = np.random.default_rng(0)
@@ -202,9 +216,9 @@ def test_local_map_rolls_once_the_drone_is_more_than_a_voxel_off_centre(device):
     np.testing.assert_array_equal(shift, [[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, -2, 0]])
 
 
-@pytest.mark.parametrize("method", ["wavefront", "full"])
+@pytest.mark.parametrize("method", ["wavefront", "full", "full+scan"])
 def test_pessimistic_local_map_reads_unknown_as_occupied_but_the_drone_free(device, method):
-    from rapid_app.mapping.local_map import FREE_RADIUS, LocalMapFleet
+    from rapid_app.mapping.local_map import FREE_RADIUS
     from rapid_kernels.occupancy import Intrinsics
 
     shape, res = (40, 40, 20), 0.2
@@ -214,8 +228,7 @@ def test_pessimistic_local_map_reads_unknown_as_occupied_but_the_drone_free(devi
     pos = np.array([[0.0, 0.0, 2.0], [3.0, -1.0, 2.1]])
     out = {}
     for pess in (False, True):
-        fleet = LocalMapFleet(2, shape=shape, resolution=res, device=device, esdf_method=method,
-                              unknown_occupied=pess)
+        fleet = _local_fleet(2, method, shape=shape, resolution=res, device=device, unknown_occupied=pess)
         fleet.update(pos, depth, pos, quat, intr)
         st = fleet.state.numpy().reshape((2,) + shape)
         e = fleet.esdf.numpy().reshape((2,) + shape)
@@ -233,3 +246,24 @@ def test_pessimistic_local_map_reads_unknown_as_occupied_but_the_drone_free(devi
         behind = (c[b, 0] - 10, c[b, 1], c[b, 2])  # 2 m behind the camera: never seen
         assert st[b][behind] == UNKNOWN and e[b][behind] < 0.0 < out[False][1][b][behind]
     assert (out[False][0] == UNKNOWN).sum() > (st == UNKNOWN).sum()  # only the cubes differ
+
+
+def test_fused_occupancy_z_pass_gives_the_unfused_state_and_field(device):
+    # Three updates with rolls, returns and carving: the fused pass's state and ESDF equal
+    # those of the separate passes (state pass, then the exact transform from the state).
+    from rapid_kernels.occupancy import Intrinsics
+
+    intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
+    quat = np.tile(_looking_along_x(), (3, 1))
+    rng = np.random.default_rng(21)
+    fused = _local_fleet(3, "full+scan", shape=(40, 36, 30), resolution=0.2, device=device)
+    plain = _local_fleet(3, "full+scan-unfused", shape=(40, 36, 30), resolution=0.2, device=device)
+    pos = np.array([[0.0, 0.0, 2.0], [5.0, 1.0, 2.5], [-3.0, 2.0, 1.5]])
+    for step in range(3):
+        depth = rng.uniform(1.0, 5.0, (3, 24, 32)).astype(np.float32)
+        depth[:, :4] = 0.0  # no returns: carving to max range
+        p = pos + step * np.array([[0.45, 0.0, 0.0], [0.0, -0.3, 0.0], [0.2, 0.2, 0.25]])
+        np.testing.assert_array_equal(fused.update(p, depth, p, quat, intr), plain.update(p, depth, p, quat, intr))
+        np.testing.assert_array_equal(fused.state.numpy(), plain.state.numpy())
+        np.testing.assert_array_equal(fused.esdf.numpy(), plain.esdf.numpy())
+    assert (fused.state.numpy() == 1).any()

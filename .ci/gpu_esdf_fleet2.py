@@ -1,0 +1,109 @@
+"""Compact ESDF passes A/B on a GPU: ExactEsdf's z pass (window, rows) x its y/x window
+passes (loop: float g and a run-time reach; unrolled: float g, compile-time reach;
+compact: int8 / int16 g, compile-time reach) on the local maps and the global maps, then
+the whole local-fleet "full" update with the z pass fused into the occupancy pass or not.
+Every variant's field must equal the first one's.
+Usage: python .ci/gpu_esdf_fleet2.py cuda:0 [B]"""
+import math
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+from rapid_app.bench.cases import _depth_frames, _scene_occupancy
+from rapid_app.mapping.local_map import LocalMapFleet
+from rapid_kernels.esdf import ExactEsdf
+from rapid_kernels.occupancy import Intrinsics
+from rapid_kernels.shapes import optical_quat_from_yaw
+
+wp.config.quiet = True
+dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
+B = int(sys.argv[2]) if len(sys.argv) > 2 else 1024
+# (first_axis, passes, window_qb)
+VARIANTS = [("window", "loop", 4), ("window", "unrolled", 4), ("window", "compact", 4), ("rows", "unrolled", 4),
+            ("rows", "compact", 4), ("rows", "compact", 8), ("rows", "compact", 2)]
+
+
+def timed(f, reps=10):
+    f()
+    wp.synchronize_device(dev)
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        wp.synchronize_device(dev)
+        ts.append(time.perf_counter() - t)
+    return np.median(ts) * 1e3
+
+
+def ab(label, shape, res, batch, state, trunc, variants):
+    ref = None
+    for fa, passes, qb in variants:
+        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", first_axis=fa, passes=passes, window_qb=qb)
+        out = wp.empty(state.size, dtype=float, device=dev)
+        ms = timed(lambda: e.compute(state, truncation=trunc, far=trunc, out=out))
+        got = out.numpy()
+        same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
+        ref = got if ref is None else ref
+        print(f"{label} first_axis={fa} passes={passes} qb={qb} g={list(e._gbuf)}: {ms:.3f} ms{same}", flush=True)
+        del e
+
+
+def fleet_setup(fleet):
+    w = h = 64
+    f = 0.5 * w / math.tan(math.radians(36.0))
+    intr = Intrinsics(f, f, 0.5 * w, 0.5 * h, w, h)
+    depths = [wp.array(_depth_frames(B, h, w, dev, seed=s).reshape(-1), dtype=float, device=dev) for s in (0, 1)]
+    rng = np.random.default_rng(3)
+    pos0 = rng.uniform(-20, 20, (B, 3))
+    quat = wp.array(optical_quat_from_yaw(rng.uniform(0, 2 * math.pi, B)).astype(np.float32), dtype=wp.quat,
+                    device=dev)
+    poses = [pos0, pos0 + np.array([0.4, 0.0, 0.0])]
+    cams = [wp.array(p.astype(np.float32), dtype=wp.vec3, device=dev) for p in poses]
+    k = {"i": 0}
+
+    def step():
+        k["i"] ^= 1
+        i = k["i"]
+        fleet.update(poses[i], depths[i], cams[i], quat, intr)
+    for _ in range(6):
+        step()
+    return step
+
+
+# The local-fleet bench's maps after a few updates (1024 drones, 64x64 frames, 2-voxel rolls).
+fleet = LocalMapFleet(B, device=dev, esdf_method="full")
+fleet_setup(fleet)
+st = fleet.state
+codes = np.bincount(st.numpy(), minlength=3) / st.size
+print(f"local maps {B} x 100x100x30: free {codes[0]:.3f} occupied {codes[1]:.4f} unknown {codes[2]:.3f}", flush=True)
+ab(f"local {B}x100x100x30 T=2", fleet.shape, fleet.res, B, st, 2.0, VARIANTS)
+del fleet
+for size in ("250x250x50", "500x500x100"):
+    grid, occ, fam = _scene_occupancy(size, dev)
+    ab(f"global {size} ({fam}, {grid.resolution} m) T=4", grid.shape, grid.resolution, 1, occ, 4.0,
+       [v for v in VARIANTS if v[0] == "window"])
+
+# The whole update (integrate + ESDF + BEV), "full" method; the wavefront for scale.
+FLEETS = [("old: window z, loop passes, unfused", dict(exact={"first_axis": "window", "passes": "loop"}, fuse_z=False)),
+          ("rows z, compact, unfused", dict(exact={"passes": "compact"}, fuse_z=False)),
+          ("rows z, compact, fused (default)", dict()),
+          ("rows z, unrolled float, fused", dict(exact={"passes": "unrolled"})),
+          ("rows z, compact qb 8, fused", dict(exact={"window_qb": 8}))]
+for rnd in (1, 2):
+    ref = None
+    for label, kw in FLEETS:
+        fl = LocalMapFleet(B, device=dev, esdf_method="full", **kw)
+        step = fleet_setup(fl)
+        ms = timed(step)
+        e = fl.esdf.numpy()
+        same = "" if ref is None else f", max diff to the first {np.abs(e - ref).max():.2e}"
+        ref = e if ref is None else ref
+        print(f"fleet update round {rnd} {label}: {ms:.2f} ms{same}", flush=True)
+        del fl, step
+    if rnd == 1:
+        fl = LocalMapFleet(B, device=dev, esdf_method="wavefront")
+        step = fleet_setup(fl)
+        print(f"fleet update wavefront: {timed(step):.2f} ms", flush=True)
+        del fl, step
