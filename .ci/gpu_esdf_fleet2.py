@@ -47,7 +47,6 @@ def ab(label, shape, res, batch, state, trunc, variants):
         same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
         ref = got if ref is None else ref
         print(f"{label} first_axis={fa} passes={passes} qb={qb} g={list(e._gbuf)}: {ms:.3f} ms{same}", flush=True)
-        del e
 
 
 def fleet_setup(fleet):
