@@ -1,7 +1,7 @@
 """Compact ESDF passes A/B on a GPU: ExactEsdf's z pass (window, rows) x its y/x window
 passes (loop: float g and a run-time reach; unrolled: float g, compile-time reach;
 compact: int8 / int16 g, compile-time reach) on the local maps and the global maps, then
-the whole local-fleet "full" update with the z pass fused into the occupancy pass or not.
+the whole local-fleet "full" update.
 Every variant's field must equal the first one's.
 Usage: python .ci/gpu_esdf_fleet2.py cuda:0 [B]"""
 import math
@@ -21,8 +21,8 @@ wp.config.quiet = True
 dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
 B = int(sys.argv[2]) if len(sys.argv) > 2 else 1024
 # (first_axis, passes, window_qb)
-VARIANTS = [("window", "loop", 4), ("window", "unrolled", 4), ("window", "compact", 4), ("rows", "unrolled", 4),
-            ("rows", "compact", 4), ("rows", "compact", 8), ("rows", "compact", 2)]
+VARIANTS = [("window", "loop", 4), ("window", "unrolled", 4), ("window", "compact", 4), ("window", "compact", 8),
+            ("window", "compact", 2), ("rows", "compact", 4)]
 
 
 def timed(f, reps=10):
@@ -85,11 +85,10 @@ for size in ("250x250x50", "500x500x100"):
        [v for v in VARIANTS if v[0] == "window"])
 
 # The whole update (integrate + ESDF + BEV), "full" method; the wavefront for scale.
-FLEETS = [("old: window z, loop passes, unfused", dict(exact={"first_axis": "window", "passes": "loop"}, fuse_z=False)),
-          ("rows z, compact, unfused", dict(exact={"passes": "compact"}, fuse_z=False)),
-          ("rows z, compact, fused (default)", dict()),
-          ("rows z, unrolled float, fused", dict(exact={"passes": "unrolled"})),
-          ("rows z, compact qb 8, fused", dict(exact={"window_qb": 8}))]
+FLEETS = [("old: window z, loop passes", dict(exact={"first_axis": "window", "passes": "loop"})),
+          ("window z, compact (default)", dict()),
+          ("window z, compact qb 8", dict(exact={"window_qb": 8})),
+          ("rows z, compact", dict(exact={"first_axis": "rows"}))]
 for rnd in (1, 2):
     ref = None
     for label, kw in FLEETS:

@@ -483,25 +483,28 @@ def _z_rows(
 
 
 @functools.lru_cache(maxsize=None)
-def first_window_c(qb: int = 8):
-    """first_window for any g storage: values clamped to the cap (a compact type has no
-    room for "none"; the next pass clamps to the cap anyway, so the result is the same)."""
+def first_window_c(qb: int, n: int, reach: int):
+    """first_window for any g storage, for lines of ``n`` voxels (contiguous) with the
+    reach a compile-time constant, a 1D launch of lines * ceil(n / qb) threads. Values are
+    clamped to the cap (a compact type has no room for "none"; the next pass clamps to the
+    cap anyway, so the result is the same)."""
     vec = wp.types.vector(length=qb, dtype=float)
+    nq = -(-n // qb)
 
-    def first_window_c(occ_in: wp.array(dtype=wp.uint8), unknown_occupied: int, n: int, reach: int, cap: float,
+    def first_window_c(occ_in: wp.array(dtype=wp.uint8), unknown_occupied: int, cap: float,
                        g_out: wp.array(dtype=Any)):
-        line, qi = wp.tid()
-        base = line * n
-        q0 = qi * wp.static(qb)
+        t = wp.tid()
+        line = t // wp.static(nq)
+        q0 = (t - line * wp.static(nq)) * wp.static(qb)
+        base = line * wp.static(n)
         best = vec()
         me = vec()
         for j in range(wp.static(qb)):
             best[j] = cap
-            if q0 + j < n:
-                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
-                    me[j] = 1.0
-        lo = wp.max(q0 - reach, 0)
-        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
+            if _is_occ(int(raw_u8(occ_in, base + wp.min(q0 + j, wp.static(n - 1)))), unknown_occupied):
+                me[j] = 1.0
+        lo = wp.max(q0 - wp.static(reach), 0)
+        hi = wp.min(q0 + wp.static(qb - 1 + reach), wp.static(n - 1))
         for c in range(lo, hi + 1):
             o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
             for j in range(wp.static(qb)):
@@ -509,28 +512,59 @@ def first_window_c(qb: int = 8):
                     d = float(c - q0 - j)
                     best[j] = wp.min(best[j], d * d)
         for j in range(wp.static(qb)):
-            if q0 + j < n:
+            if q0 + j < wp.static(n):
                 if me[j] > 0.5:
                     _stg(g_out, base + q0 + j, -best[j])
                 else:
                     _stg(g_out, base + q0 + j, best[j])
 
-    first_window_c.__name__ = first_window_c.__qualname__ = f"esdf_first_window_c_{qb}"
+    first_window_c.__name__ = first_window_c.__qualname__ = f"esdf_first_window_c_{qb}_{n}_{reach}"
     return wp.kernel(enable_backward=False, module="unique")(first_window_c)
 
 
 @functools.lru_cache(maxsize=None)
-def window_pass_c(qb: int, reach: int):
-    """The window pass with its reach a compile-time constant (``reach`` voxels each side,
-    the loop unrolled, every offset and squared offset a constant) for any g storage
-    (float or compact)."""
+def _window_acc(qb: int):
+    """Helpers of window_pass_c for qb voxels a thread: offer candidate value g at offset
+    ``off`` from the thread's first voxel to all qb (inlined; a constant ``off`` at the
+    call site makes every squared offset a constant)."""
     vec = wp.types.vector(length=qb, dtype=float)
+
+    def acc_free(best: vec, g: float, off: int):
+        # All qb voxels free: a candidate offers max(g, 0) (its own distance if free, 0 if occupied).
+        b = vec(best)
+        h = wp.max(g, 0.0)
+        for j in range(wp.static(qb)):
+            d = float(off - j)
+            b[j] = wp.min(b[j], h + d * d)
+        return b
+
+    def acc_mixed(best: vec, me: vec, g: float, off: int):
+        b = vec(best)
+        hp = wp.max(g, 0.0)
+        hn = wp.max(-g, 0.0)
+        for j in range(wp.static(qb)):
+            d = float(off - j)
+            b[j] = wp.min(b[j], wp.where(me[j] > 0.5, hn, hp) + d * d)
+        return b
+
+    for f in (acc_free, acc_mixed):
+        f.__name__ = f.__qualname__ = f"esdf_{f.__name__}_{qb}"
+    return vec, wp.func(acc_free), wp.func(acc_mixed)
+
+
+@functools.lru_cache(maxsize=None)
+def window_pass_c(qb: int, reach: int, n: int, inner: int):
+    """The window pass for lines of ``n`` voxels ``inner`` apart, with the reach, the
+    shape and the offsets compile-time constants, a 1D launch of outer * ceil(n / qb) *
+    inner threads (thread (o, qi, i): voxels qi * qb .. + qb - 1 of line (o, i)), for any
+    g storage (float or compact). Warp's multi-dimensional launches unravel the thread
+    index with 64-bit divisions; here the divisors are constants."""
+    vec, acc_free, acc_mixed = _window_acc(qb)
+    nq = -(-n // qb)
 
     def window_pass_c(
         # Data in: g as _scan_pass reads it (float or compact)
         g_in: wp.array(dtype=Any),
-        n: int,
-        inner: int,
         cap: float,
         final: int,
         resolution: float,
@@ -540,53 +574,60 @@ def window_pass_c(qb: int, reach: int):
         g_out: wp.array(dtype=Any),
         m_out: wp.array(dtype=float),
     ):
-        # window_pass's candidates and min, for a fixed reach. The loads at offsets outside
-        # the line read its end voxel instead, which is itself a candidate at a smaller
-        # offset, so the larger offset adds a value no smaller than one already offered
-        # (no bounds branch). A thread whose voxels are all free (most of them) takes a
-        # loop without the per-candidate kind select.
-        o, qi, i = wp.tid()
-        base = o * n * inner + i
+        # window_pass's candidates and min, for a fixed reach, unrolled. A thread whose
+        # window lies inside the line loads at constant offsets from its first voxel; one
+        # at an end reads the end voxel for offsets outside the line, itself a candidate
+        # at a smaller offset, so the larger offset adds a value no smaller than one
+        # already offered. Threads whose voxels are all free (most) skip the kind select.
+        t = wp.tid()
+        i = t % wp.static(inner)
+        r = t // wp.static(inner)
+        qi = r % wp.static(nq)
+        o = r // wp.static(nq)
+        base = o * wp.static(n * inner) + i
         q0 = qi * wp.static(qb)
+        p0 = base + q0 * wp.static(inner)
         best = vec()
         me = vec()
         occ = int(0)
         for j in range(wp.static(qb)):
-            f = _ldg(g_in, base + wp.min(q0 + j, n - 1) * inner)
+            f = _ldg(g_in, base + wp.min(q0 + j, wp.static(n - 1)) * wp.static(inner))
             if f < 0.0:
                 me[j] = 1.0
                 occ = 1
             best[j] = wp.min(wp.abs(f), cap)
-        if occ == 0:
-            for off in range(wp.static(-reach), wp.static(qb + reach)):
-                g = _ldg(g_in, base + wp.clamp(q0 + off, 0, n - 1) * inner)
-                h = wp.max(g, 0.0)
-                for j in range(wp.static(qb)):
-                    d = float(off - j)
-                    best[j] = wp.min(best[j], h + d * d)
+        inside = q0 >= wp.static(reach) and q0 <= wp.static(n - qb - reach)
+        if inside:
+            if occ == 0:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    best = acc_free(best, _ldg(g_in, p0 + off * wp.static(inner)), off)
+            else:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    best = acc_mixed(best, me, _ldg(g_in, p0 + off * wp.static(inner)), off)
         else:
-            for off in range(wp.static(-reach), wp.static(qb + reach)):
-                g = _ldg(g_in, base + wp.clamp(q0 + off, 0, n - 1) * inner)
-                hp = wp.max(g, 0.0)
-                hn = wp.max(-g, 0.0)
-                for j in range(wp.static(qb)):
-                    d = float(off - j)
-                    best[j] = wp.min(best[j], wp.where(me[j] > 0.5, hn, hp) + d * d)
+            if occ == 0:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    c = wp.clamp(q0 + off, 0, wp.static(n - 1))
+                    best = acc_free(best, _ldg(g_in, base + c * wp.static(inner)), off)
+            else:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    c = wp.clamp(q0 + off, 0, wp.static(n - 1))
+                    best = acc_mixed(best, me, _ldg(g_in, base + c * wp.static(inner)), off)
         for j in range(wp.static(qb)):
             q = q0 + j
-            if q < n:
-                t = base + q * inner
+            if q < wp.static(n):
+                tt = p0 + j * wp.static(inner)
                 if final != 0:
                     if me[j] > 0.5:
-                        m_out[t] = _signed(True, 0.0, best[j], resolution, far, truncation)
+                        m_out[tt] = _signed(True, 0.0, best[j], resolution, far, truncation)
                     else:
-                        m_out[t] = _signed(False, best[j], 0.0, resolution, far, truncation)
+                        m_out[tt] = _signed(False, best[j], 0.0, resolution, far, truncation)
                 elif me[j] > 0.5:
-                    _stg(g_out, t, -best[j])
+                    _stg(g_out, tt, -best[j])
                 else:
-                    _stg(g_out, t, best[j])
+                    _stg(g_out, tt, best[j])
 
-    window_pass_c.__name__ = window_pass_c.__qualname__ = f"esdf_window_pass_c_{qb}_{reach}"
+    window_pass_c.__name__ = window_pass_c.__qualname__ = f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
     return wp.kernel(enable_backward=False, module="unique",
                      module_options={"max_unroll": 2 * reach + qb + 1})(window_pass_c)
 
@@ -770,8 +811,8 @@ class ExactEsdf:
                           inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
             elif fa == "window":
                 qz = self.window_qb_z
-                wp.launch(first_window_c(qz), dim=(B * nx * ny, -(-nz // qz)),
-                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach), cap], outputs=[g0], device=dev)
+                wp.launch(first_window_c(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
+                          inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
             elif fa == "scan":
                 wp.launch(_scan_first_axis, dim=(B * nx * ny, nz),
                           inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
@@ -817,19 +858,9 @@ class ExactEsdf:
     def _rows_z(self, truncation) -> bool:
         return bool(truncation) and self.shape[2] <= 32
 
-    def z_target(self, truncation):
-        """(g, cap) where the z pass of a ``truncation`` field may be computed by the caller
-        (OccupancyMaps.integrate's fused pass writes it with ``z_row_store``, which
-        ``first_axis="rows"`` uses too), then :meth:`finish` does the rest; None where this
-        engine's z pass is not the rows pass (or the method is not "scan")."""
-        if self.method != "scan" or self.first_axis != "rows" or not self._rows_z(truncation):
-            return None
-        cap, reach = self._cap_reach(truncation)
-        return self._buffers(self._store(truncation, reach, cap))[0], cap
-
     def finish(self, truncation=None, *, far=None, out=None):
-        """The y and x passes (scan method) on the z pass's g (from :meth:`compute` or the
-        caller's, see :meth:`z_target`); returns the ESDF (B, nx, ny, nz), metres."""
+        """The y and x passes (scan method) on the z pass's g; returns the ESDF (B, nx, ny,
+        nz), metres."""
         nx, ny, nz = self.shape
         B = self.batch
         dev = self.device
@@ -847,11 +878,10 @@ class ExactEsdf:
             wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
                       outputs=[out_flat], device=dev)
         elif self._windowed(truncation, reach):
-            k = window_pass_c(qb, reach)
-            wp.launch(k, dim=(B * nx, -(-ny // qb), nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1, out_flat],
-                      device=dev)
-            wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, cap, 1] + tail,
+            wp.launch(window_pass_c(qb, reach, ny, nz), dim=B * nx * -(-ny // qb) * nz, inputs=[g0, cap, 0] + tail,
                       outputs=[g1, out_flat], device=dev)
+            wp.launch(window_pass_c(qb, reach, nx, ny * nz), dim=B * -(-nx // qb) * ny * nz,
+                      inputs=[g1, cap, 1] + tail, outputs=[g1, out_flat], device=dev)
         else:
             wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
             # The x pass writes the signed metres directly (no separate combine pass).

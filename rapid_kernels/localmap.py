@@ -76,12 +76,14 @@ def _bev_kernel(
     # Out:
     bev_out: wp.array(dtype=float),
 ):
-    b, i, j = wp.tid()
-    base = ((b * dims[0] + i) * dims[1] + j) * dims[2]
+    # A thread a z row (map, i, j): a 1D launch (Warp unravels multi-dimensional thread
+    # indices with 64-bit divisions).
+    row = wp.tid()
+    base = row * dims[2]
     m = esdf_in[base]
     for k in range(1, dims[2]):
         m = wp.min(m, esdf_in[base + k])
-    bev_out[(b * dims[0] + i) * dims[1] + j] = m
+    bev_out[row] = m
 
 
 @wp.func
@@ -195,7 +197,7 @@ def bev_min(esdf, shape, batch, *, device="cpu", out=None):
         raise ValueError(f"bev_min: ESDF holds {esdf.size} voxels, expected {batch * int(np.prod(shape))}")
     out = wp.empty(batch * nx * ny, dtype=float, device=device) if out is None else out
     flat = esdf.reshape((esdf.size,)) if esdf.ndim != 1 else esdf
-    wp.launch(_bev_kernel, dim=(batch, nx, ny), inputs=[wp.vec3i(*shape), flat], outputs=[out], device=device)
+    wp.launch(_bev_kernel, dim=batch * nx * ny, inputs=[wp.vec3i(*shape), flat], outputs=[out], device=device)
     return out.reshape((batch, nx, ny))
 
 

@@ -20,13 +20,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import warp as wp
 
 from .camera import Intrinsics  # noqa: F401  (re-exported: the one camera model)
-from .esdf import _is_occ, z_row_store
 from .indexing import Grid, by_rows, entering, make_grid, ring_flat, ring_row, roll_offsets, row_of, voxel_of, wrap_add
 
 wp.set_module_options({"enable_backward": False})
@@ -276,45 +274,6 @@ def _apply_flags_state(
 
 
 @wp.kernel
-def _apply_flags_state_z(
-    g: Grid,
-    ring: wp.array(dtype=wp.vec3i),
-    l_hit: float,
-    l_miss: float,
-    l_min: float,
-    l_max: float,
-    l_occ: float,
-    unknown_occupied: int,
-    cap: float,
-    # Data in/out:
-    flags: wp.array(dtype=wp.int32),
-    logodds: wp.array(dtype=float),
-    observed: wp.array(dtype=wp.uint8),
-    # Out:
-    state_out: wp.array(dtype=wp.uint8),
-    g_out: wp.array(dtype=Any),
-):
-    # _apply_flags_state a thread a logical z row (nz <= 32), which then also writes the
-    # exact ESDF's z pass of the row (esdf.z_row_store) from the new codes it holds: the
-    # ESDF's first pass needs no read of the state.
-    tid = wp.tid()
-    v = row_of(tid, g)
-    dims = g.dims
-    off = ring[v[0]]
-    pbase = ring_row(v[0], v[1], v[2], dims, off)
-    mask = wp.uint32(0)
-    for k in range(dims[2]):
-        t = tid * dims[2] + k
-        p = pbase + wrap_add(k, off[2], dims[2])
-        lo = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
-        c = _code(observed[p], lo, l_occ)
-        state_out[t] = c
-        if _is_occ(int(c), unknown_occupied):
-            mask = mask | (wp.uint32(1) << wp.uint32(k))
-    z_row_store(mask, dims[2], cap, g_out, tid * dims[2])
-
-
-@wp.kernel
 def _state(
     g: Grid,
     ringed: int,
@@ -432,27 +391,16 @@ class OccupancyMaps:
         wp.launch(_mark_free_box, dim=(self.batch, n, n, n),
                   inputs=[self.origins, self.res, self.dims, c, half], outputs=[self.flags], device=self.device)
 
-    def integrate(self, depth, cam_pos, cam_quat, intr: Intrinsics, *, state_out=None, z_out=None):
+    def integrate(self, depth, cam_pos, cam_quat, intr: Intrinsics, *, state_out=None):
         """One depth image per map: depth (B, H, W) m (z-depth), cam_pos (B, 3) m, cam_quat
         (B, 4) xyzw of the optical frame in the world. Arrays may be numpy or Warp.
         ``state_out`` (B*nx*ny*nz,) uint8, where given, receives ``state()`` of the updated
-        maps from the same pass. ``z_out`` (g, cap, unknown_occupied), with state_out and
-        nz <= 32: the same pass also writes the exact ESDF's z pass of the new state into g
-        (``ExactEsdf.z_target``; then ``ExactEsdf.finish``)."""
+        maps from the same pass."""
         if state_out is not None and (state_out.size != self.size or state_out.dtype != wp.uint8):
             raise ValueError(f"integrate: state_out must be {self.size} uint8 codes")  # before any flag is cast
-        if z_out is not None and (state_out is None or self.shape[2] > 32 or z_out[0].size != self.size):
-            raise ValueError(f"integrate: z_out needs state_out, nz <= 32 (nz is {self.shape[2]}) and {self.size} "
-                             f"entries")
         self.cast(depth, cam_pos, cam_quat, intr)
         p = self.params
         dev = self.device
-        if z_out is not None:
-            g_z, cap, uo = z_out
-            wp.launch(_apply_flags_state_z, dim=self.size // self.shape[2],
-                      inputs=[self.grid, self.ring, p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ, int(uo), float(cap)],
-                      outputs=[self.flags, self.logodds, self.observed, state_out, g_z], device=dev)
-            return
         if state_out is not None:
             rows = int(self._ringed and self.rows)  # a ring lookup a row on the CPU once maps roll
             wp.launch(_apply_flags_state, dim=self.size // self.shape[2] if rows else self.size,

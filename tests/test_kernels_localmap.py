@@ -98,20 +98,16 @@ def test_global_map_with_moving_obstacles_equals_full_recompute(device, res):
 
 def _local_fleet(batch, method, **kw):
     """LocalMapFleet by test method name: "full+scan" is the full update with the exact
-    transform's scan method (the GPU's: on every device), its z pass fused into the
-    occupancy pass; "full+scan-unfused" the same with the z pass a pass of its own."""
+    transform's scan method (the GPU's, with compact g: on every device)."""
     from rapid_app.mapping.local_map import LocalMapFleet
 
     name, _, variant = method.partition("+")
     if variant:
-        kw.update(exact={"method": "scan"}, fuse_z=variant == "scan")
-    fleet = LocalMapFleet(batch, esdf_method=name, **kw)
-    if variant:  # the fused path is the one taken (z lines of 20 voxels)
-        assert fleet._full.z_target(fleet.trunc) is not None
-    return fleet
+        kw.update(exact={"method": "scan"})
+    return LocalMapFleet(batch, esdf_method=name, **kw)
 
 
-@pytest.mark.parametrize("method", ["full", "full+scan", "full+scan-unfused", "windowed", "wavefront"])
+@pytest.mark.parametrize("method", ["full", "full+scan", "windowed", "wavefront"])
 def test_local_map_fleet_rolls_keeps_world_content_and_matches_reference(device, method):
     import math
 
@@ -247,23 +243,3 @@ def test_pessimistic_local_map_reads_unknown_as_occupied_but_the_drone_free(devi
         assert st[b][behind] == UNKNOWN and e[b][behind] < 0.0 < out[False][1][b][behind]
     assert (out[False][0] == UNKNOWN).sum() > (st == UNKNOWN).sum()  # only the cubes differ
 
-
-def test_fused_occupancy_z_pass_gives_the_unfused_state_and_field(device):
-    # Three updates with rolls, returns and carving: the fused pass's state and ESDF equal
-    # those of the separate passes (state pass, then the exact transform from the state).
-    from rapid_kernels.occupancy import Intrinsics
-
-    intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
-    quat = np.tile(_looking_along_x(), (3, 1))
-    rng = np.random.default_rng(21)
-    fused = _local_fleet(3, "full+scan", shape=(40, 36, 30), resolution=0.2, device=device)
-    plain = _local_fleet(3, "full+scan-unfused", shape=(40, 36, 30), resolution=0.2, device=device)
-    pos = np.array([[0.0, 0.0, 2.0], [5.0, 1.0, 2.5], [-3.0, 2.0, 1.5]])
-    for step in range(3):
-        depth = rng.uniform(1.0, 5.0, (3, 24, 32)).astype(np.float32)
-        depth[:, :4] = 0.0  # no returns: carving to max range
-        p = pos + step * np.array([[0.45, 0.0, 0.0], [0.0, -0.3, 0.0], [0.2, 0.2, 0.25]])
-        np.testing.assert_array_equal(fused.update(p, depth, p, quat, intr), plain.update(p, depth, p, quat, intr))
-        np.testing.assert_array_equal(fused.state.numpy(), plain.state.numpy())
-        np.testing.assert_array_equal(fused.esdf.numpy(), plain.esdf.numpy())
-    assert (fused.state.numpy() == 1).any()

@@ -65,7 +65,7 @@ class LocalMapFleet:
 
     def __init__(self, batch: int, *, shape=(100, 100, 30), resolution: float = 0.2, truncation: float = 2.0,
                  device: str = "cpu", unknown_occupied: bool = False, esdf_method: str = "wavefront",
-                 params: OccupancyParams | None = None, exact: dict | None = None, fuse_z: bool = True):
+                 params: OccupancyParams | None = None, exact: dict | None = None):
         self.batch = int(batch)
         self.shape = tuple(int(s) for s in shape)
         self.res = float(resolution)
@@ -84,12 +84,9 @@ class LocalMapFleet:
             self._inc = IncrementalEsdf(self.shape, self.res, self.trunc, batch=self.batch, device=device,
                                         unknown_occupied=self.unknown_occupied)
         else:
-            # exact: ExactEsdf's options (its defaults where not given; A/B timing). With the
-            # rows z pass, the occupancy pass writes it too (fuse_z; see OccupancyMaps.integrate).
-            opts = {"first_axis": "rows", **(exact or {})}
-            self._full = ExactEsdf(self.shape, self.res, batch=self.batch, device=device, **opts)
+            # exact: ExactEsdf's options (its defaults where not given; A/B timing)
+            self._full = ExactEsdf(self.shape, self.res, batch=self.batch, device=device, **(exact or {}))
             self._esdf = wp.empty(self.occ.size, dtype=float, device=device)
-        self.fuse_z = bool(fuse_z)
         self._state = wp.empty(self.occ.size, dtype=wp.uint8, device=device)
         self._bev = wp.empty(self.batch * self.shape[0] * self.shape[1], dtype=float, device=device)
         self.origins = None
@@ -127,16 +124,12 @@ class LocalMapFleet:
             self.occ.set_origins(self.origins)
         if self.unknown_occupied:
             self.occ.mark_free(pos, FREE_RADIUS)
-        zt = self._full.z_target(self.trunc) if self.esdf_method == "full" and self.fuse_z else None
-        self.occ.integrate(depth, cam_pos, cam_quat, intr, state_out=self._state,
-                           z_out=None if zt is None else (zt[0], zt[1], self.unknown_occupied))
+        self.occ.integrate(depth, cam_pos, cam_quat, intr, state_out=self._state)
         if self.esdf_method == "wavefront":
             self._inc.update(self._state, shifts=shift)
         elif self.esdf_method == "windowed":
             # A roll moves every voxel of that map: recompute those maps whole, window the rest.
             self._inc.update(self._state, full=shift.any(axis=1))
-        elif zt is not None:
-            self._full.finish(self.trunc, far=self.trunc, out=self._esdf)
         else:
             self._full.compute(self._state, unknown_occupied=self.unknown_occupied, truncation=self.trunc,
                                far=self.trunc, out=self._esdf)
