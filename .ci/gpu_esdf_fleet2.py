@@ -20,9 +20,9 @@ from rapid_kernels.shapes import optical_quat_from_yaw
 wp.config.quiet = True
 dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
 B = int(sys.argv[2]) if len(sys.argv) > 2 else 1024
-# (first_axis, passes, window_qb)
-VARIANTS = [("window", "loop", 4), ("window", "unrolled", 4), ("window", "compact", 4), ("window", "compact", 8),
-            ("window", "compact", 2), ("rows", "compact", 4)]
+# (first_axis, passes, window_qb, window_qb_z)
+VARIANTS = [("window", "loop", 4, 8), ("window", "compact", 4, 8), ("mask", "compact", 4, 8), ("mask", "compact", 4, 4),
+            ("mask", "compact", 4, 16), ("rows", "compact", 4, 8)]
 
 
 def timed(f, reps=10):
@@ -39,14 +39,16 @@ def timed(f, reps=10):
 
 def ab(label, shape, res, batch, state, trunc, variants):
     ref = None
-    for fa, passes, qb in variants:
-        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", first_axis=fa, passes=passes, window_qb=qb)
+    for fa, passes, qb, qz in variants:
+        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", first_axis=fa, passes=passes, window_qb=qb,
+                      window_qb_z=qz)
         out = wp.empty(state.size, dtype=float, device=dev)
         ms = timed(lambda: e.compute(state, truncation=trunc, far=trunc, out=out))
         got = out.numpy()
         same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
         ref = got if ref is None else ref
-        print(f"{label} first_axis={fa} passes={passes} qb={qb} g={list(e._gbuf)}: {ms:.3f} ms{same}", flush=True)
+        print(f"{label} first_axis={fa} passes={passes} qb={qb} qb_z={qz} g={list(e._gbuf)}: {ms:.3f} ms{same}",
+              flush=True)
 
 
 def fleet_setup(fleet):
@@ -82,13 +84,12 @@ del fleet
 for size in ("250x250x50", "500x500x100"):
     grid, occ, fam = _scene_occupancy(size, dev)
     ab(f"global {size} ({fam}, {grid.resolution} m) T=4", grid.shape, grid.resolution, 1, occ, 4.0,
-       [v for v in VARIANTS if v[0] == "window"])
+       VARIANTS[:3])
 
 # The whole update (integrate + ESDF + BEV), "full" method; the wavefront for scale.
 FLEETS = [("old: window z, loop passes", dict(exact={"first_axis": "window", "passes": "loop"})),
-          ("window z, compact (default)", dict()),
-          ("window z, compact qb 8", dict(exact={"window_qb": 8})),
-          ("rows z, compact", dict(exact={"first_axis": "rows"}))]
+          ("window z, compact", dict(exact={"first_axis": "window"})),
+          ("mask z, compact (default)", dict())]
 for rnd in (1, 2):
     ref = None
     for label, kw in FLEETS:

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .raw import lsb32, msb32, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
+from .raw import lsb32, lsb64, msb32, msb64, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
 
 wp.set_module_options({"enable_backward": False})
 
@@ -523,6 +523,60 @@ def first_window_c(qb: int, n: int, reach: int):
 
 
 @functools.lru_cache(maxsize=None)
+def first_mask(qb: int, n: int, reach: int):
+    """The z pass of a truncated field from bit masks: thread (line, qi) of a 1D launch
+    reads the voxels of its window [q0 - reach, q0 + qb - 1 + reach] (at most 64, clipped
+    to the line) into a 64-bit occupancy mask, then finds each of its qb voxels' nearest
+    voxel of the other kind by two bit scans (first_window_c compares every voxel of the
+    window with each of the qb). A site beyond the window is beyond reach: the cap."""
+    assert qb + 2 * reach <= 64
+    nq = -(-n // qb)
+
+    def first_mask(occ_in: wp.array(dtype=wp.uint8), unknown_occupied: int, cap: float, g_out: wp.array(dtype=Any)):
+        t = wp.tid()
+        line = t // wp.static(nq)
+        q0 = (t - line * wp.static(nq)) * wp.static(qb)
+        base = line * wp.static(n)
+        lo = wp.max(q0 - wp.static(reach), 0)
+        hi = wp.min(q0 + wp.static(qb - 1 + reach), wp.static(n - 1))
+        one = wp.uint64(1)
+        mask = wp.uint64(0)
+        for c in range(lo, hi + 1):
+            if _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied):
+                mask = mask | (one << wp.uint64(c - lo))
+        width = hi - lo + 1
+        win = ~wp.uint64(0)
+        if width < 64:
+            win = (one << wp.uint64(width)) - one
+        for j in range(wp.static(qb)):
+            q = q0 + j
+            if q < wp.static(n):
+                r = q - lo
+                bit = one << wp.uint64(r)
+                me = (mask & bit) != wp.uint64(0)
+                other = mask
+                if me:
+                    other = (~mask) & win
+                best = cap
+                below = other & (bit - one)
+                if below != wp.uint64(0):
+                    d = float(r - msb64(below))
+                    best = wp.min(best, d * d)
+                if r < 63:
+                    above = other >> wp.uint64(r + 1)
+                    if above != wp.uint64(0):
+                        d = float(lsb64(above) + 1)
+                        best = wp.min(best, d * d)
+                if me:
+                    _stg(g_out, base + q, -best)
+                else:
+                    _stg(g_out, base + q, best)
+
+    first_mask.__name__ = first_mask.__qualname__ = f"esdf_first_mask_{qb}_{n}_{reach}"
+    return wp.kernel(enable_backward=False, module="unique")(first_mask)
+
+
+@functools.lru_cache(maxsize=None)
 def _window_acc(qb: int):
     """Helpers of window_pass_c for qb voxels a thread: offer candidate value g at offset
     ``off`` from the thread's first voxel to all qb (inlined; a constant ``off`` at the
@@ -722,7 +776,7 @@ class ExactEsdf:
     """
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
-                 first_axis: str = "window", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
+                 first_axis: str = "mask", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
                  passes: str = "compact"):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
@@ -754,8 +808,10 @@ class ExactEsdf:
         # (sweep, scan passes): 0.268 ms at 250x250x50 on an H200 (2026-12-17).
         # "rows": a truncated field's z lines of at most 32 voxels a thread a line, from the
         # line's occupancy bit mask (two bit scans a voxel; longer lines take "window").
-        if first_axis not in ("scan", "sweep", "window", "rows"):
-            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep, window or rows")
+        # "mask": the window's voxels as a bit mask, two bit scans a voxel (windows of up to 64
+        # voxels: qb_z + 2 reach <= 64; wider ones take "window").
+        if first_axis not in ("scan", "sweep", "window", "rows", "mask"):
+            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep, window, rows or mask")
         self.first_axis = first_axis
         self.window = int(window)  # 0: never the window passes
         self.window_qb = int(window_qb)
@@ -798,7 +854,7 @@ class ExactEsdf:
             fa = self.first_axis
             if fa == "rows" and not self._rows_z(truncation):
                 fa = "window"
-            if fa == "sweep" or (fa in ("window", "rows") and not truncation):
+            if fa == "sweep" or (fa in ("window", "rows", "mask") and not truncation):
                 # (an untruncated line has no window)
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
@@ -809,7 +865,11 @@ class ExactEsdf:
                 qz = self.window_qb_z
                 wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
                           inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
-            elif fa == "window":
+            elif fa == "mask" and self.window_qb_z + 2 * min(nz, reach) <= 64:
+                qz = self.window_qb_z
+                wp.launch(first_mask(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
+                          inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
+            elif fa in ("window", "mask"):
                 qz = self.window_qb_z
                 wp.launch(first_window_c(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
                           inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
@@ -846,7 +906,7 @@ class ExactEsdf:
 
     def _store(self, truncation, reach, cap) -> str:
         # (the scan and sweep z passes write float g)
-        compact = self.passes == "compact" and self.first_axis in ("window", "rows")
+        compact = self.passes == "compact" and self.first_axis in ("window", "rows", "mask")
         return compact_store(cap) if compact and self._windowed(truncation, reach) else "f32"
 
     def _buffers(self, store: str):

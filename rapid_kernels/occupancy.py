@@ -10,7 +10,7 @@ is walked voxel by voxel (Amanatides-Woo); voxels it passes are *missed*, the vo
 and hits nothing. Pixels nearer than min_range, and NaN pixels, are ignored.
 
 Like OctoMap, each voxel is updated at most once per frame, hit winning over miss: a
-first pass marks per-frame flags with atomic max, a second pass applies
+first pass marks per-frame flags (a byte a voxel, set by atomic OR), a second pass applies
 ``L += l_hit`` or ``L += l_miss``, clamps to [l_min, l_max] and clears the flag. The
 result does not depend on thread order. ``observed`` marks voxels ever updated;
 never-observed voxels are UNKNOWN. State: OCCUPIED when L > l_occ, else FREE.
@@ -25,6 +25,7 @@ import numpy as np
 import warp as wp
 
 from .camera import Intrinsics  # noqa: F401  (re-exported: the one camera model)
+from .raw import raw_byte, raw_store_byte
 from .indexing import Grid, by_rows, entering, make_grid, ring_flat, ring_row, roll_offsets, row_of, voxel_of, wrap_add
 
 wp.set_module_options({"enable_backward": False})
@@ -59,13 +60,16 @@ def _dda_axis(start: float, delta: float, cell: int, step: int):
 
 @wp.func
 def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int) -> bool:
-    # Returns whether (i, j, k) lies in the grid. The plain read first skips the atomic
-    # where the flag is already at least value (flags only grow within a frame): near the
-    # camera every ray of a frame crosses the same few voxels, and their atomics serialised.
+    # Returns whether (i, j, k) lies in the grid. A voxel's flag is byte e of the flag
+    # words (raw_byte), set by an atomic OR of its word (MISS 1, HIT 2: a byte >= 2 is a
+    # hit, so hit wins whatever the order); a byte per voxel instead of an int32 quarters
+    # the flag pass's reads. The plain read first skips the atomic where the flag is
+    # already at least value: near the camera every ray of a frame crosses the same few
+    # voxels, and their atomics serialised.
     if i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]:
         e = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
-        if flags[e] < value:
-            wp.atomic_max(flags, e, value)
+        if raw_byte(flags, e) < value:
+            wp.atomic_or(flags, e >> 2, value << ((e & 3) * 8))
         return True
     return False
 
@@ -203,17 +207,17 @@ def _apply_flag(t: int, p: int, l_hit: float, l_miss: float, l_min: float, l_max
                 observed: wp.array(dtype=wp.uint8)) -> float:
     # Logical voxel t's ray flag (2 hit, 1 miss) applied once to its stored voxel p and
     # cleared; returns its log-odds.
-    f = flags[t]
+    f = raw_byte(flags, t)
     lo = logodds[p]
     if f != 0:
-        if f == 2:
+        if f >= 2:
             lo += l_hit
         else:
             lo += l_miss
         lo = wp.clamp(lo, l_min, l_max)
         logodds[p] = lo
         observed[p] = wp.uint8(1)
-        flags[t] = 0
+        raw_store_byte(flags, t, 0)
     return lo
 
 
@@ -341,7 +345,7 @@ class OccupancyMaps:
         self.size = n
         self.logodds = wp.zeros(n, dtype=float, device=device)
         self.observed = wp.zeros(n, dtype=wp.uint8, device=device)
-        self.flags = wp.zeros(n, dtype=wp.int32, device=device)
+        self.flags = wp.zeros((n + 3) // 4, dtype=wp.int32, device=device)  # a byte a voxel (see _mark)
         self.origins = wp.array(np.zeros((self.batch, 3)) if origins is None else
                                 np.asarray(origins, np.float32).reshape(self.batch, 3), dtype=wp.vec3, device=device)
         self.dims = wp.vec3i(*self.shape)

@@ -120,3 +120,41 @@ return u.f - 12582912.0f;
 def small_int_to_float(v: int) -> float:
     """float(v) for |v| < 2^22."""
     ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return 63 - __clzll((long long)x);
+#else
+return 63 - __builtin_clzll((unsigned long long)x);
+#endif
+""")
+def msb64(x: wp.uint64) -> int:
+    """Index of the highest set bit of x (x != 0)."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __ffsll((long long)x) - 1;
+#else
+return __builtin_ctzll((unsigned long long)x);
+#endif
+""")
+def lsb64(x: wp.uint64) -> int:
+    """Index of the lowest set bit of x (x != 0)."""
+    ...
+
+
+# Byte i of an int32 array seen as bytes (little-endian: byte i lies in word i // 4), for
+# per-voxel byte flags that atomics set a word at a time (occupancy's ray flags).
+@wp.func_native("return (int)reinterpret_cast<const uint8_t*>(a.data)[i];")
+def raw_byte(a: wp.array(dtype=wp.int32), i: int) -> int:
+    """Unchecked byte i of a's data."""
+    ...
+
+
+@wp.func_native("reinterpret_cast<uint8_t*>(a.data)[i] = (uint8_t)v;")
+def raw_store_byte(a: wp.array(dtype=wp.int32), i: int, v: int):
+    """Unchecked: byte i of a's data = v (0-255)."""
+    ...

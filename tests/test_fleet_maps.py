@@ -137,3 +137,18 @@ def test_two_map_fleet_logs_each_episode_in_its_own_map(two_plans, two_map_fligh
         col.update(wp.array(q, dtype=wp.transform, device="cpu"), wp.zeros(1, dtype=wp.int32, device="cpu"))
         np.testing.assert_allclose(s["safety/min_distance"], col.dist.numpy(), atol=1e-4)
         assert (s["depth_seq"][-1] > 0).any()  # the drone sees something of its map
+
+
+def test_logged_rows_are_each_steps_own_values(two_map_flight):
+    """Each logged row holds its step's value, not a view of a buffer the loop overwrites
+    later: the plan costs change from replan to replan (10 Hz, every second 20 Hz step) and
+    equal rows come in the replan's pairs; the replan flag marks those steps."""
+    for ep in two_map_flight:
+        s = ep.steps
+        costs = s["planning/costs"]
+        trig = s["planning/replan_triggered"]
+        assert trig[0] and trig.sum() >= 2 and ep.meta["num_replans"] == trig.sum()
+        starts = np.flatnonzero(trig)
+        assert len(np.unique(costs[starts], axis=0)) > 1  # (the old per-drone record logged the last replan's)
+        for a, b in zip(starts, np.r_[starts[1:], len(costs)]):
+            assert (costs[a:b] == costs[a]).all()  # held between replans

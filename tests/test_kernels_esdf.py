@@ -9,15 +9,17 @@ from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, es
 # the y and x passes of truncated fields as window passes (float g, unrolled);
 # "scan+zwindow": the z pass of truncated fields windowed too (3 voxels a thread: lines of
 # 5 and 6 end mid-window), g compact (int8 / int16); "scan+rows": the z pass from each
-# line's bit mask (lines of up to 32 voxels), g compact; "scan+loop": the window passes
+# line's bit mask (lines of up to 32 voxels), g compact; "scan+mask": the z pass from bit
+# masks of each thread's window (up to 64 voxels); "scan+loop": the window passes
 # with a run-time reach on float g ("scan" and "scan+sweep" with the scan passes: window=0)
-METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+rows", "scan+loop"]
+METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+rows", "scan+mask", "scan+loop"]
 
 
 def _esdf(shape, res, batch, device, method):
     m, _, first = method.partition("+")
-    if first == "rows":
-        return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="rows", window=32)
+    if first in ("rows", "mask"):  # mask: 3 voxels a thread (lines of 5 and 6 end mid-window)
+        return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first, window=32,
+                         window_qb_z=3 if first == "mask" else 8)
     if first == "loop":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="window", window=32,
                          passes="loop")
@@ -67,7 +69,7 @@ def test_truncated_scan_equals_clamped_reference(device, method, p):
                 np.testing.assert_allclose(got[b], want, atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["scan+zwindow", "scan+rows"])
+@pytest.mark.parametrize("method", ["scan+zwindow", "scan+rows", "scan+mask"])
 def test_compact_storage_int16_and_full_width_rows(device, method):
     """T = 3 m at 0.2 m: cap 256 needs int16 g; lines of exactly 32 voxels fill the rows
     pass's whole bit mask; a line longer than 32 takes the windowed z pass."""

@@ -261,19 +261,66 @@ def _unguided_class(emap, start, goal, cfg: Config, lam: float, device: str) -> 
 
 @dataclass
 class _Track:
-    """Per-drone episode record (host lists, one entry per logging step)."""
+    """One drone's episode record for _episode: its step arrays (field -> (T, ...)) and
+    what the fleet loop counted."""
 
-    steps: dict = field(default_factory=dict)
-    active: bool = True
+    steps: dict
     terminal: str = "NONE"
     replans: int = 0
     rescaled: int = 0  # logged actions whose eq. 33-37 profile failed the gate (ExpertActions.extract_gated)
-    bad_tracking: int = 0
-    estop: bool = False  # the last replan ended in an emergency stop
-    frame_ok: list = field(default_factory=list)
 
-    def add(self, name, value):
-        self.steps.setdefault(name, []).append(np.asarray(value))
+
+class _FleetRecord:
+    """The fleet's episode state and step record, batched over drones.
+
+    Per drone: active, terminal (TERMINAL_TYPES index), replans, rescaled, bad_tracking
+    (consecutive steps off the reference), ok_run (consecutive frames passing the depth
+    check), estop (the last replan ended in an emergency stop). The record keeps, per
+    logging step, the ids of the drones logged and one (m, ...) array a field for them;
+    :meth:`track` reorders a field's rows by drone once (a stable sort, so each drone's
+    rows stay in step order) and hands out each drone's slice. A Python loop per drone
+    and field each step cost ~1 s of host time per 1024 drone-seconds."""
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self.active = np.ones(n, bool)
+        self.terminal = np.zeros(n, np.int64)  # TERMINAL_TYPES.index("NONE") == 0
+        self.replans = np.zeros(n, np.int64)
+        self.rescaled = np.zeros(n, np.int64)
+        self.bad_tracking = np.zeros(n, np.int64)
+        self.ok_run = np.zeros(n, np.int64)
+        self.estop = np.zeros(n, bool)
+        self.count = np.zeros(n, np.int64)  # rows logged a drone
+        self._ids: list = []
+        self._cols: dict = {}
+        self._by_drone: dict = {}
+
+    def add(self, ids, rec: dict):
+        """One step's rows: ids (m,) drones, rec field -> (m, ...) values."""
+        self._ids.append(np.asarray(ids, np.int64))
+        for name, v in rec.items():
+            self._cols.setdefault(name, []).append(np.asarray(v))
+        self.count[ids] += 1
+
+    def columns(self, fields: dict):
+        """Each field's rows in drone order (cast to the field's dtype), built once; the
+        per-step arrays are released as each field is reordered."""
+        if self._by_drone or not self._ids:
+            return
+        ids = np.concatenate(self._ids)
+        order = np.argsort(ids, kind="stable")
+        self._bounds = np.searchsorted(ids[order], np.arange(self.n + 1))
+        for name in list(self._cols):
+            col = np.concatenate(self._cols.pop(name))
+            dt = fields[name].dtype if name in fields else col.dtype
+            self._by_drone[name] = col[order].astype(dt, copy=False)
+        self._ids = []
+
+    def track(self, i: int) -> _Track:
+        lo, hi = (self._bounds[i], self._bounds[i + 1]) if self._by_drone else (0, 0)
+        return _Track(steps={name: col[lo:hi] for name, col in self._by_drone.items()},
+                      terminal=TERMINAL_TYPES[int(self.terminal[i])], replans=int(self.replans[i]),
+                      rescaled=int(self.rescaled[i]))
 
 
 def _plan_reference(ctrl, dt, t, yaw_prev, v_min=0.5):
@@ -626,7 +673,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     max_steps = steps_cap if max_steps is None else min(int(max_steps) - 1, steps_cap)
     k_ref = int(round(p_cfg.horizon_s * d.controller_hz)) + 10
     log_dt = 1.0 / d.logging_hz
-    tracks = [_Track() for _ in range(n)]
+    rec_log = _FleetRecord(n)
     fm = schema.field_map()
     spill = None
     if scratch is not None:
@@ -652,7 +699,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     clock[0] = time.perf_counter()  # set-up above is not a stage
     for k in range(max_steps + 1):
         t = k * log_dt
-        alive = np.array([tr.active for tr in tracks])
+        alive = rec_log.active.copy()
         if not alive.any():
             break
         # Moving obstacles reach the expert through its camera (local map), the exact
@@ -729,9 +776,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
                 dst[a_idx] = src
             yaw_ref_prev[a_idx] = rows[4][:, 0]
             offsets[a_idx] = tick
-            for i in a_idx:
-                tracks[i].replans += 1
-                tracks[i].estop = bool(res.status[i] == EMERGENCY_STOP)
+            rec_log.replans[a_idx] += 1
+            rec_log.estop[a_idx] = np.asarray(res.status)[a_idx] == EMERGENCY_STOP
             fleet.set_reference(ref_tab[0], ref_tab[1], ref_tab[2], ref_tab[4], jerk=ref_tab[3],
                                 yaw_rate=ref_tab[5], offset=offsets)
         lap("replan")
@@ -764,61 +810,59 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         rates = host_copy(fleet.controller.rate)
         if imu is not None:  # the 200 Hz samples of the physics since the last step
             imu_acc, imu_gyro = imu.take()
-        for i in np.flatnonzero(alive):
-            tr = tracks[i]
-            tr.frame_ok.append(bool(frame_ok[i]))
-            tr.rescaled += bool(rescaled[i])
-            tracking_ok = e_p[i] < 0.5 and e_v[i] < 1.0
-            tr.bad_tracking = 0 if tracking_ok else tr.bad_tracking + 1
-            # One decision, in order of precedence: a collision or a reached goal is what
-            # happened even on a step where the replanner also gave up. The goal test reads
-            # the estimate, as the logged goal vector does (Algorithm 5).
-            if hit[i] >= 0:
-                tr.terminal = "COLLISION"
-            elif np.linalg.norm(goals[i] - p_est[i]) < 1.0:
-                tr.terminal = "GOAL_REACHED"
-            elif tr.estop or tr.bad_tracking > 5:
-                tr.terminal = "EMERGENCY_STOP"
-            elif t >= d.timeout_s:
-                tr.terminal = "TIMEOUT"
-            # temporal_ok (9.1.2): the K frames all present and passing the depth check.
-            temporal_ok = len(tr.frame_ok) >= schema.K and all(tr.frame_ok[-schema.K:])
-            qc = [temporal_ok, bool(act_ok[i]), bool(frame_ok[i]), tracking_ok, bool(np.isfinite(bev[i]).all())]
-            rec = {
-                "t": t, "timestep": k, "depth_seq": seq[i], "odom/position": p_est[i], "odom/velocity_body": v_body[i],
-                "odom/quaternion": quat_wxyz(q_est[i]), "odom/angular_vel": omega[i],
-                "ground_truth/position": p_true[i], "ground_truth/velocity_world": v_true[i],
-                "ground_truth/quaternion": quat_wxyz(q_true[i]), "delta_history": hist[i],
-                "goal_vector": goals[i] - p_est[i], "action/delta_r": ab.dr[i], "action/delta_psi": ab.dpsi[i],
-                "action/waypoints": ab.waypoints_body[i], "action/num_valid": ab.n[i],
-                "action/valid": bool(act_ok[i]),
-                "planning/costs": plan_costs[i], "planning/clearance_min": plan_clear[i],
-                "planning/replan_triggered": bool(replanned[i]), "control/body_rates": rates[i],
-                "control/thrust": thrust[i], "control/tracking_error": [e_p[i], e_v[i], e_y[i]],
-                "safety/min_distance": dist_true[i], "safety/collision_count": int(hit[i] >= 0),
-                "safety/collision_detected": bool(hit[i] >= 0), "qc_flags": qc,
-                "terminal_flags": tr.terminal != "NONE", "terminal_type": TERMINAL_TYPES.index(tr.terminal),
-            }
-            if schema.with_bev:
-                rec["local_esdf_bev"] = bev[i]
-            if imu is not None:
-                rec["imu/accel"], rec["imu/gyro"] = imu_acc[i], imu_gyro[i]
-            if rgb_now is not None:
-                rec["rgb"] = rgb_now[i]
-            row = len(tr.steps.get("t", ()))
-            for name, v in rec.items():
-                if spill is not None and name in spill:
-                    spill.put(name, i, row, v)
-                else:
-                    tr.add(name, v)
-            if tr.terminal != "NONE":
-                tr.active = False
+        a = np.flatnonzero(alive)
+        r = rec_log
+        r.ok_run[a] = np.where(frame_ok[a], r.ok_run[a] + 1, 0)
+        r.rescaled[a] += np.asarray(rescaled, bool)[a]
+        tracking_ok = (e_p[a] < 0.5) & (e_v[a] < 1.0)
+        r.bad_tracking[a] = np.where(tracking_ok, 0, r.bad_tracking[a] + 1)
+        # One decision, in order of precedence: a collision or a reached goal is what
+        # happened even on a step where the replanner also gave up. The goal test reads
+        # the estimate, as the logged goal vector does (Algorithm 5).
+        hit_a = np.asarray(hit)[a] >= 0
+        term = np.select([hit_a, np.linalg.norm(goals[a] - p_est[a], axis=1) < 1.0,
+                          r.estop[a] | (r.bad_tracking[a] > 5), np.full(a.size, t >= d.timeout_s)],
+                         [TERMINAL_TYPES.index(x) for x in ("COLLISION", "GOAL_REACHED", "EMERGENCY_STOP", "TIMEOUT")],
+                         0)
+        r.terminal[a] = term
+        # temporal_ok (9.1.2): the K frames all present and passing the depth check.
+        qc = np.stack([r.ok_run[a] >= schema.K, act_ok[a], frame_ok[a], tracking_ok,
+                       np.isfinite(bev[a].reshape(a.size, -1)).all(axis=1)], axis=1)
+        rec = {
+            "t": np.full(a.size, t), "timestep": np.full(a.size, k), "depth_seq": seq[a], "odom/position": p_est[a],
+            "odom/velocity_body": v_body[a], "odom/quaternion": quat_wxyz(q_est[a]), "odom/angular_vel": omega[a],
+            "ground_truth/position": p_true[a], "ground_truth/velocity_world": v_true[a],
+            "ground_truth/quaternion": quat_wxyz(q_true[a]), "delta_history": hist[a],
+            "goal_vector": goals[a] - p_est[a], "action/delta_r": np.asarray(ab.dr)[a],
+            "action/delta_psi": np.asarray(ab.dpsi)[a], "action/waypoints": np.asarray(ab.waypoints_body)[a],
+            "action/num_valid": np.asarray(ab.n)[a], "action/valid": act_ok[a],
+            "planning/costs": plan_costs[a], "planning/clearance_min": plan_clear[a],
+            "planning/replan_triggered": replanned[a], "control/body_rates": rates[a],
+            "control/thrust": thrust[a], "control/tracking_error": np.stack([e_p[a], e_v[a], e_y[a]], axis=1),
+            "safety/min_distance": dist_true[a], "safety/collision_count": hit_a.astype(np.int64),
+            "safety/collision_detected": hit_a, "qc_flags": qc,
+            "terminal_flags": term != 0, "terminal_type": term,
+        }
+        if schema.with_bev:
+            rec["local_esdf_bev"] = bev[a]
+        if imu is not None:
+            rec["imu/accel"], rec["imu/gyro"] = imu_acc[a], imu_gyro[a]
+        if rgb_now is not None:
+            rec["rgb"] = rgb_now[a]
+        if spill is not None:  # the heavy fields go to the scratch files, a row a drone
+            for name in [x for x in rec if x in spill]:
+                v = rec.pop(name)
+                for m, i in enumerate(a):
+                    spill.put(name, int(i), int(r.count[i]), v[m])
+        r.add(a, rec)
+        r.active[a] = term == 0
         lap("record")
         fleet.advance_physics(phys_per_log, imu=imu)
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
-    out = [_episode(plans[owner[i]], eps[i], tracks[i], params, i, cfg, schema, device, pert[i], spill)
+    rec_log.columns(fm)
+    out = [_episode(plans[owner[i]], eps[i], rec_log.track(i), params, i, cfg, schema, device, pert[i], spill)
            for i in range(n)]
     if spill is not None:
         spill.close()  # the episodes' maps stay valid
@@ -831,7 +875,7 @@ def _episode(plan: MapPlan, pe: PlannedEpisode, tr: _Track, params, i: int, cfg:
     fm = schema.field_map()
     T = len(tr.steps["t"])
     steps = {name: spill.get(name, i, T) if spill is not None and name in spill else
-             np.stack(tr.steps[name]).astype(f.dtype) for name, f in fm.items()}
+             tr.steps[name].astype(f.dtype, copy=False) for name, f in fm.items()}
     if tr.terminal == "NONE":  # ran out of steps without a terminal state: QC rejects it
         steps["terminal_flags"][-1] = False
     pos = steps["ground_truth/position"].astype(np.float64)
