@@ -18,7 +18,9 @@ never-observed voxels are UNKNOWN. State: OCCUPIED when L > l_occ, else FREE.
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -277,6 +279,45 @@ def _apply_flags_state(
         state_out[tid] = _code(observed[p], lo, l_occ)
 
 
+@functools.lru_cache(maxsize=None)
+def _apply_flags_state_chunks(nz: int, qz: int):
+    """_apply_flags_state a thread per qz consecutive voxels of a logical z row (a 1D
+    launch of rows * ceil(nz / qz) threads, the divisor a constant): one row
+    decomposition and ring lookup per qz voxels instead of per voxel."""
+    nq = -(-nz // qz)
+
+    def apply_flags_state_chunks(g: Grid, ring: wp.array(dtype=wp.vec3i), l_hit: float, l_miss: float,
+                                 l_min: float, l_max: float, l_occ: float, flags: wp.array(dtype=wp.int32),
+                                 logodds: wp.array(dtype=float), observed: wp.array(dtype=wp.uint8),
+                                 state_out: wp.array(dtype=wp.uint8)):
+        tid = wp.tid()
+        row = tid // wp.static(nq)
+        k0 = (tid - row * wp.static(nq)) * wp.static(qz)
+        v = row_of(row, g)
+        off = ring[v[0]]
+        pbase = ring_row(v[0], v[1], v[2], g.dims, off)
+        for j in range(wp.static(qz)):
+            k = k0 + j
+            if k < wp.static(nz):
+                t = row * wp.static(nz) + k
+                p = pbase + wrap_add(k, off[2], wp.static(nz))
+                lo = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
+                state_out[t] = _code(observed[p], lo, l_occ)
+
+    apply_flags_state_chunks.__name__ = apply_flags_state_chunks.__qualname__ = f"occ_apply_flags_state_{nz}_{qz}"
+    return wp.kernel(enable_backward=False, module="unique")(apply_flags_state_chunks)
+
+
+def _zchunk(device) -> int:
+    """Voxels of a z row a thread of the flag pass with state output, 0 for
+    _apply_flags_state (a thread a voxel on CUDA, a row on the CPU: indexing.by_rows);
+    ``RAPID_FLAG_ZCHUNK`` overrides it for A/B timing."""
+    env = os.environ.get("RAPID_FLAG_ZCHUNK", "")
+    if env.isdigit():
+        return int(env)
+    return 0
+
+
 @wp.kernel
 def _state(
     g: Grid,
@@ -405,6 +446,13 @@ class OccupancyMaps:
         self.cast(depth, cam_pos, cam_quat, intr)
         p = self.params
         dev = self.device
+        qz = _zchunk(dev)
+        if state_out is not None and qz > 0:
+            k = _apply_flags_state_chunks(self.shape[2], qz)
+            wp.launch(k, dim=(self.size // self.shape[2]) * -(-self.shape[2] // qz),
+                      inputs=[self.grid, self.ring, p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
+                      outputs=[self.flags, self.logodds, self.observed, state_out], device=dev)
+            return
         if state_out is not None:
             rows = int(self._ringed and self.rows)  # a ring lookup a row on the CPU once maps roll
             wp.launch(_apply_flags_state, dim=self.size // self.shape[2] if rows else self.size,

@@ -193,3 +193,32 @@ def test_ring_roll_equals_a_copying_roll(device, shifts_seq, rows):
     assert (ring.ring_offsets != 0).any()
     with pytest.raises(ValueError, match="shifts"):
         ring.roll(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("qz", [3, 4])
+def test_flag_pass_in_row_chunks_equals_the_per_voxel_pass(device, qz, monkeypatch):
+    """The flag pass a thread per qz voxels of a z row (rows of 30: a short last chunk)
+    gives the same state and log-odds as the default pass, over rolls and carving."""
+    import rapid_kernels.occupancy as occ
+    from rapid_app.mapping.local_map import LocalMapFleet
+
+    R = Rotation.from_matrix(np.array([[0, 0, 1.0], [-1, 0, 0], [0, -1, 0]])).as_quat()
+    intr = Intrinsics(30.0, 30.0, 16.0, 12.0, 32, 24)
+    out = []
+    for q in (0, qz):
+        monkeypatch.setattr(occ, "_zchunk", lambda dev, q=q: q)
+        fleet = LocalMapFleet(3, shape=(40, 36, 30), resolution=0.2, device=device, esdf_method="full")
+        rng = np.random.default_rng(5)
+        pos = np.array([[0.0, 0, 2], [5, 1, 2.5], [-3, 2, 1.5]])
+        states = []
+        for step in range(3):
+            d = rng.uniform(1, 5, (3, 24, 32)).astype(np.float32)
+            d[:, :3] = 0.0  # no returns: carving
+            p = pos + step * np.array([[0.45, 0, 0], [0, -0.3, 0], [0.2, 0.2, 0.25]])
+            fleet.update(p, d, p, np.tile(R, (3, 1)), intr)
+            states.append(fleet.state.numpy().copy())
+        out.append((np.stack(states), fleet.occ.logodds.numpy().copy(), fleet.occ.flags.numpy().copy()))
+    assert (out[0][0] == 1).any()
+    for a, b in zip(out[0], out[1]):
+        np.testing.assert_array_equal(a, b)
+    assert not out[1][2].any()  # every flag cleared
