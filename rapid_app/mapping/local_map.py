@@ -48,7 +48,8 @@ def resolve_esdf_method(method: str, device: str, batch: int) -> str:
     16 maps the full recompute (1.08 ms) beat the wavefront (1.98 ms, H100, 2026-12-14);
     at 1024, with the exact transform's window passes, full 14.9 ms against the
     wavefront's 18.3 (H200, 2026-12-21; 16.5 / 18.2 on an H100 with the windowed y and x
-    passes alone)."""
+    passes alone), and with its compact passes 10.8-11.0 against 17.5 (H200, 2026-12-21,
+    nineteenth session)."""
     if method != "auto":
         return method
     if str(device).startswith("cuda"):
