@@ -309,13 +309,14 @@ def _apply_flags_state_chunks(nz: int, qz: int):
 
 
 def _zchunk(device) -> int:
-    """Voxels of a z row a thread of the flag pass with state output, 0 for
-    _apply_flags_state (a thread a voxel on CUDA, a row on the CPU: indexing.by_rows);
-    ``RAPID_FLAG_ZCHUNK`` overrides it for A/B timing."""
+    """Voxels of a z row a thread of the flag pass with state output: 4 on CUDA, 0 on the
+    CPU (_apply_flags_state, a thread a row there: indexing.by_rows). 1024 local maps on an
+    H200 (2026-12-21, the whole update): a thread a voxel 10.43 ms, 2 / 4 / 8 voxels 9.82
+    / 9.48 / 9.74 ms. ``RAPID_FLAG_ZCHUNK`` overrides it for A/B timing."""
     env = os.environ.get("RAPID_FLAG_ZCHUNK", "")
     if env.isdigit():
         return int(env)
-    return 0
+    return 4 if str(device).startswith("cuda") else 0
 
 
 @wp.kernel

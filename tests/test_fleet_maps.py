@@ -152,3 +152,29 @@ def test_logged_rows_are_each_steps_own_values(two_map_flight):
         assert len(np.unique(costs[starts], axis=0)) > 1  # (the old per-drone record logged the last replan's)
         for a, b in zip(starts, np.r_[starts[1:], len(costs)]):
             assert (costs[a:b] == costs[a]).all()  # held between replans
+
+
+def test_fleet_record_rows_grow_and_each_drone_keeps_its_steps():
+    """The batched step record: drones leave at different steps, the buffers grow past
+    their first 32 rows, values are cast to the field's dtype, and each drone's episode is
+    its own rows in step order; a row past the flight's rows is refused."""
+    from types import SimpleNamespace
+
+    from rapid_app.pipeline.loop import _FleetRecord
+
+    fields = {"t": SimpleNamespace(dtype="float32"), "v": SimpleNamespace(dtype="int16")}
+    rec = _FleetRecord(3, 80, fields)
+    ends = [80, 5, 47]  # rows logged per drone
+    for k in range(80):
+        ids = np.array([i for i in range(3) if k < ends[i]])
+        rec.add(ids, {"t": np.full(ids.size, k * 0.05), "v": np.stack([ids * 1000 + k, -ids], axis=1)})
+    rec.terminal[:] = [1, 2, 3]
+    for i in range(3):
+        tr = rec.track(i)
+        assert tr.steps["t"].dtype == np.float32 and tr.steps["v"].dtype == np.int16
+        np.testing.assert_array_equal(tr.steps["t"], (np.arange(ends[i]) * 0.05).astype(np.float32))
+        np.testing.assert_array_equal(tr.steps["v"][:, 0], i * 1000 + np.arange(ends[i]))
+        assert (tr.steps["v"][:, 1] == -i).all()
+    assert [rec.track(i).terminal for i in range(3)] == ["GOAL_REACHED", "COLLISION", "TIMEOUT"]
+    with pytest.raises(IndexError, match="past the 80 rows"):
+        rec.add(np.array([0]), {"t": np.zeros(1), "v": np.zeros((1, 2))})

@@ -275,14 +275,19 @@ class _FleetRecord:
 
     Per drone: active, terminal (TERMINAL_TYPES index), replans, rescaled, bad_tracking
     (consecutive steps off the reference), ok_run (consecutive frames passing the depth
-    check), estop (the last replan ended in an emergency stop). The record keeps, per
-    logging step, the ids of the drones logged and one (m, ...) array a field for them;
-    :meth:`track` reorders a field's rows by drone once (a stable sort, so each drone's
-    rows stay in step order) and hands out each drone's slice. A Python loop per drone
-    and field each step cost ~1 s of host time per 1024 drone-seconds."""
+    check), estop (the last replan ended in an emergency stop). The record holds a field
+    as one (n, rows, ...) buffer in the field's dtype; a step's values for the drones
+    logged then go to their row (a drone is logged from step 0 until its terminal step,
+    so its row is the step), and a drone's episode is the view of its first count rows:
+    no per-drone loop a step and no reordering at the end. The buffers start at 32 rows
+    and double as the flight goes on (up to ``rows``), so a fleet whose episodes end early
+    never holds its worst case. A Python loop per drone and field each step had cost
+    ~1.5 s of host time per 1024 drone-seconds, and reordering the rows at the end another
+    1.5 s (H200, 2026-12-21)."""
 
-    def __init__(self, n: int):
-        self.n = int(n)
+    def __init__(self, n: int, rows: int, fields: dict):
+        self.n, self.rows = int(n), int(rows)
+        self.fields = fields
         self.active = np.ones(n, bool)
         self.terminal = np.zeros(n, np.int64)  # TERMINAL_TYPES.index("NONE") == 0
         self.replans = np.zeros(n, np.int64)
@@ -291,34 +296,36 @@ class _FleetRecord:
         self.ok_run = np.zeros(n, np.int64)
         self.estop = np.zeros(n, bool)
         self.count = np.zeros(n, np.int64)  # rows logged a drone
-        self._ids: list = []
-        self._cols: dict = {}
-        self._by_drone: dict = {}
+        self._cap = min(self.rows, 32)
+        self._buf: dict = {}
 
     def add(self, ids, rec: dict):
-        """One step's rows: ids (m,) drones, rec field -> (m, ...) values."""
-        self._ids.append(np.asarray(ids, np.int64))
+        """One step's rows: ids (m,) drones, rec field -> (m, ...) values (cast to the
+        field's dtype)."""
+        ids = np.asarray(ids, np.int64)
+        row = self.count[ids]
+        top = int(row.max()) if row.size else -1
+        if top >= self.rows:
+            raise IndexError(f"_FleetRecord: row {top} past the {self.rows} rows of the flight")
+        if top >= self._cap:
+            cap = min(self.rows, max(2 * self._cap, top + 1))
+            for name, b in self._buf.items():
+                grown = np.empty((self.n, cap) + b.shape[2:], b.dtype)
+                grown[:, :self._cap] = b
+                self._buf[name] = grown
+            self._cap = cap
         for name, v in rec.items():
-            self._cols.setdefault(name, []).append(np.asarray(v))
+            v = np.asarray(v)
+            if name not in self._buf:
+                f = self.fields.get(name)
+                dt = np.dtype(f.dtype) if f is not None else v.dtype
+                self._buf[name] = np.empty((self.n, self._cap) + v.shape[1:], dt)
+            self._buf[name][ids, row] = v
         self.count[ids] += 1
 
-    def columns(self, fields: dict):
-        """Each field's rows in drone order (cast to the field's dtype), built once; the
-        per-step arrays are released as each field is reordered."""
-        if self._by_drone or not self._ids:
-            return
-        ids = np.concatenate(self._ids)
-        order = np.argsort(ids, kind="stable")
-        self._bounds = np.searchsorted(ids[order], np.arange(self.n + 1))
-        for name in list(self._cols):
-            col = np.concatenate(self._cols.pop(name))
-            dt = fields[name].dtype if name in fields else col.dtype
-            self._by_drone[name] = col[order].astype(dt, copy=False)
-        self._ids = []
-
     def track(self, i: int) -> _Track:
-        lo, hi = (self._bounds[i], self._bounds[i + 1]) if self._by_drone else (0, 0)
-        return _Track(steps={name: col[lo:hi] for name, col in self._by_drone.items()},
+        c = int(self.count[i])
+        return _Track(steps={name: b[i, :c] for name, b in self._buf.items()},
                       terminal=TERMINAL_TYPES[int(self.terminal[i])], replans=int(self.replans[i]),
                       rescaled=int(self.rescaled[i]))
 
@@ -673,8 +680,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     max_steps = steps_cap if max_steps is None else min(int(max_steps) - 1, steps_cap)
     k_ref = int(round(p_cfg.horizon_s * d.controller_hz)) + 10
     log_dt = 1.0 / d.logging_hz
-    rec_log = _FleetRecord(n)
     fm = schema.field_map()
+    rec_log = _FleetRecord(n, max_steps + 1, fm)
     spill = None
     if scratch is not None:
         limit = default_spill_bytes() if spill_bytes is None else int(spill_bytes)
@@ -861,7 +868,6 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
-    rec_log.columns(fm)
     out = [_episode(plans[owner[i]], eps[i], rec_log.track(i), params, i, cfg, schema, device, pert[i], spill)
            for i in range(n)]
     if spill is not None:
