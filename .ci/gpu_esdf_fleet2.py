@@ -1,4 +1,4 @@
-"""Compact ESDF passes A/B on a GPU: ExactEsdf's z pass (window, rows) x its y/x window
+"""Compact ESDF passes A/B on a GPU: ExactEsdf's z pass (window, mask) x its y/x window
 passes (loop: float g and a run-time reach; unrolled: float g, compile-time reach;
 compact: int8 / int16 g, compile-time reach) on the local maps and the global maps, then
 the whole local-fleet "full" update.
@@ -22,7 +22,7 @@ dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
 B = int(sys.argv[2]) if len(sys.argv) > 2 else 1024
 # (first_axis, passes, window_qb, window_qb_z)
 VARIANTS = [("window", "loop", 4, 8), ("window", "compact", 4, 8), ("mask", "compact", 4, 8), ("mask", "compact", 4, 4),
-            ("mask", "compact", 4, 16), ("rows", "compact", 4, 8)]
+            ("mask", "compact", 4, 16)]
 
 
 def timed(f, reps=10):

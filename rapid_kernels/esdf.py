@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .raw import lsb32, lsb64, msb32, msb64, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
+from .raw import lsb64, msb64, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
 
 wp.set_module_options({"enable_backward": False})
 
@@ -431,57 +431,6 @@ def _stg(a: wp.array(dtype=wp.int8), i: int, v: float):  # noqa: F811  (an overl
     a[i] = wp.int8(int(v))
 
 
-@wp.func
-def z_row_store(mask: wp.uint32, n: int, cap: float, g_out: wp.array(dtype=Any), base: int):
-    """The z pass of one line of n <= 32 voxels from its occupancy bit mask (bit k: voxel
-    k counts as occupied): g_out[base + k] = +-min(d^2, cap), d the distance in voxels to
-    the nearest voxel of the other kind on the line (+ for free voxels, - for occupied;
-    cap where there is none). Two bit scans a voxel instead of a scan along the line."""
-    full = ~wp.uint32(0)
-    if n < 32:
-        full = (wp.uint32(1) << wp.uint32(n)) - wp.uint32(1)
-    for k in range(n):
-        bit = wp.uint32(1) << wp.uint32(k)
-        me = (mask & bit) != wp.uint32(0)
-        other = mask
-        if me:
-            other = (~mask) & full
-        best = cap
-        below = other & (bit - wp.uint32(1))
-        if below != wp.uint32(0):
-            d = float(k - msb32(below))
-            best = wp.min(best, d * d)
-        if k < 31:
-            above = other >> wp.uint32(k + 1)
-            if above != wp.uint32(0):
-                d = float(lsb32(above) + 1)
-                best = wp.min(best, d * d)
-        if me:
-            _stg(g_out, base + k, -best)
-        else:
-            _stg(g_out, base + k, best)
-
-
-@wp.kernel
-def _z_rows(
-    # Data in (flat, contiguous):
-    occ_in: wp.array(dtype=wp.uint8),
-    unknown_occupied: int,
-    n: int,
-    cap: float,
-    # Out: the first pass's g (compact or float)
-    g_out: wp.array(dtype=Any),
-):
-    # A thread a z line of n <= 32 voxels: its bit mask, then z_row_store.
-    line = wp.tid()
-    base = line * n
-    mask = wp.uint32(0)
-    for k in range(n):
-        if _is_occ(int(raw_u8(occ_in, base + k)), unknown_occupied):
-            mask = mask | (wp.uint32(1) << wp.uint32(k))
-    z_row_store(mask, n, cap, g_out, base)
-
-
 @functools.lru_cache(maxsize=None)
 def first_window_c(qb: int, n: int, reach: int):
     """first_window for any g storage, for lines of ``n`` voxels (contiguous) with the
@@ -806,12 +755,12 @@ class ExactEsdf:
         # bitwise equal): 1024 local maps 100x100x30 at T = 2 m 15.16 -> 8.84 ms, a 500 x
         # 500 x 100 map at T = 4 m 2.12 -> 1.22 ms; qb 8 / 16 were slower. Untruncated
         # (sweep, scan passes): 0.268 ms at 250x250x50 on an H200 (2026-12-17).
-        # "rows": a truncated field's z lines of at most 32 voxels a thread a line, from the
-        # line's occupancy bit mask (two bit scans a voxel; longer lines take "window").
-        # "mask": the window's voxels as a bit mask, two bit scans a voxel (windows of up to 64
-        # voxels: qb_z + 2 reach <= 64; wider ones take "window").
-        if first_axis not in ("scan", "sweep", "window", "rows", "mask"):
-            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep, window, rows or mask")
+        # "mask" (the default): a truncated field's z window of window_qb_z voxels as a bit
+        # mask, two bit scans a voxel (windows of up to 64 voxels: qb_z + 2 reach <= 64;
+        # wider ones take "window"). H200, 1024 local maps (2026-12-21): the whole
+        # transform 6.65 ms with "window", 5.56 with "mask".
+        if first_axis not in ("scan", "sweep", "window", "mask"):
+            raise ValueError(f"ExactEsdf: first_axis {first_axis!r}; use scan, sweep, window or mask")
         self.first_axis = first_axis
         self.window = int(window)  # 0: never the window passes
         self.window_qb = int(window_qb)
@@ -852,15 +801,10 @@ class ExactEsdf:
             store = self._store(truncation, reach, cap)
             g0, _ = self._buffers(store)
             fa = self.first_axis
-            if fa == "rows" and not self._rows_z(truncation):
-                fa = "window"
-            if fa == "sweep" or (fa in ("window", "rows", "mask") and not truncation):
+            if fa == "sweep" or (fa in ("window", "mask") and not truncation):
                 # (an untruncated line has no window)
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
-            elif fa == "rows":
-                wp.launch(_z_rows, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz, cap], outputs=[g0],
-                          device=dev)
             elif fa == "window" and store == "f32" and self.passes == "loop":
                 qz = self.window_qb_z
                 wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
@@ -906,7 +850,7 @@ class ExactEsdf:
 
     def _store(self, truncation, reach, cap) -> str:
         # (the scan and sweep z passes write float g)
-        compact = self.passes == "compact" and self.first_axis in ("window", "rows", "mask")
+        compact = self.passes == "compact" and self.first_axis in ("window", "mask")
         return compact_store(cap) if compact and self._windowed(truncation, reach) else "f32"
 
     def _buffers(self, store: str):
@@ -914,9 +858,6 @@ class ExactEsdf:
             self._gbuf[store] = tuple(wp.empty(self.total, dtype=_GTYPES[store], device=self.device)
                                       for _ in range(2))
         return self._gbuf[store]
-
-    def _rows_z(self, truncation) -> bool:
-        return bool(truncation) and self.shape[2] <= 32
 
     def finish(self, truncation=None, *, far=None, out=None):
         """The y and x passes (scan method) on the z pass's g; returns the ESDF (B, nx, ny,

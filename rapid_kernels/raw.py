@@ -85,31 +85,6 @@ def raw_i16(a: wp.array(dtype=wp.int16), i: int) -> wp.int16:
     ...
 
 
-# Bit scans of a 32-bit mask (x != 0): the index of the highest and of the lowest set bit.
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-return 31 - __clz((int)x);
-#else
-return 31 - __builtin_clz((unsigned int)x);
-#endif
-""")
-def msb32(x: wp.uint32) -> int:
-    """Index of the highest set bit of x (x != 0)."""
-    ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-return __ffs((int)x) - 1;
-#else
-return __builtin_ctz((unsigned int)x);
-#endif
-""")
-def lsb32(x: wp.uint32) -> int:
-    """Index of the lowest set bit of x (x != 0)."""
-    ...
-
-
 # A small integer as float without the quarter-rate I2F conversion: for |v| < 2^22,
 # 1.5 * 2^23 + v is exact in float32, whose bits are 0x4B400000 + v.
 @wp.func_native("""
@@ -122,6 +97,7 @@ def small_int_to_float(v: int) -> float:
     ...
 
 
+# Bit scans of a 64-bit mask (x != 0): the index of the highest and of the lowest set bit.
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
 return 63 - __clzll((long long)x);

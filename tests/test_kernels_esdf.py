@@ -8,18 +8,17 @@ from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, es
 # "scan+sweep": the scan method with its first pass as two sweeps per line; "scan+window":
 # the y and x passes of truncated fields as window passes (float g, unrolled);
 # "scan+zwindow": the z pass of truncated fields windowed too (3 voxels a thread: lines of
-# 5 and 6 end mid-window), g compact (int8 / int16); "scan+rows": the z pass from each
-# line's bit mask (lines of up to 32 voxels), g compact; "scan+mask": the z pass from bit
+# 5 and 6 end mid-window), g compact (int8 / int16); "scan+mask": the z pass from bit
 # masks of each thread's window (up to 64 voxels); "scan+loop": the window passes
 # with a run-time reach on float g ("scan" and "scan+sweep" with the scan passes: window=0)
-METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+rows", "scan+mask", "scan+loop"]
+METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+mask", "scan+loop"]
 
 
 def _esdf(shape, res, batch, device, method):
     m, _, first = method.partition("+")
-    if first in ("rows", "mask"):  # mask: 3 voxels a thread (lines of 5 and 6 end mid-window)
-        return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis=first, window=32,
-                         window_qb_z=3 if first == "mask" else 8)
+    if first == "mask":  # 3 voxels a thread (lines of 5 and 6 end mid-window)
+        return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="mask", window=32,
+                         window_qb_z=3)
     if first == "loop":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="window", window=32,
                          passes="loop")
@@ -69,10 +68,10 @@ def test_truncated_scan_equals_clamped_reference(device, method, p):
                 np.testing.assert_allclose(got[b], want, atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["scan+zwindow", "scan+rows", "scan+mask"])
-def test_compact_storage_int16_and_full_width_rows(device, method):
-    """T = 3 m at 0.2 m: cap 256 needs int16 g; lines of exactly 32 voxels fill the rows
-    pass's whole bit mask; a line longer than 32 takes the windowed z pass."""
+@pytest.mark.parametrize("method", ["scan+zwindow", "scan+mask"])
+def test_compact_storage_int16(device, method):
+    """T = 3 m at 0.2 m: cap 256 needs int16 g (lines of 32 and 37 voxels, whole lines of
+    one kind and lines half and half)."""
     from rapid_kernels.esdf import compact_store
 
     assert compact_store((3.0 / 0.2 + 1) ** 2) == "i16" and compact_store((2.0 / 0.2 + 1) ** 2) == "i8"
@@ -81,11 +80,14 @@ def test_compact_storage_int16_and_full_width_rows(device, method):
         occ = (rng.random((2,) + shape) < 0.02).astype(np.uint8)
         occ[1, :, :, :16] = OCCUPIED  # whole lines of one kind and lines half and half
         e = _esdf(shape, 0.2, 2, device, method)
-        got = e.compute(occ, truncation=3.0, far=3.0).numpy()
-        assert list(e._gbuf) == ["i16"]
-        for b in range(2):
-            want = np.clip(esdf_reference(occ[b], 0.2), -3.0, 3.0)
-            np.testing.assert_allclose(got[b], want, atol=1e-6)
+        # (T = 6.2 m: reach 32, so the mask's window of 3 + 64 voxels is too wide: the
+        # windowed z pass takes it)
+        for trunc in (3.0, 6.2):
+            got = e.compute(occ, truncation=trunc, far=trunc).numpy()
+            assert list(e._gbuf) == ["i16"]
+            for b in range(2):
+                want = np.clip(esdf_reference(occ[b], 0.2), -trunc, trunc)
+                np.testing.assert_allclose(got[b], want, atol=1e-6)
 
 
 @pytest.mark.parametrize("method", METHODS)
