@@ -343,52 +343,6 @@ def window_pass(qb: int = QB):
     return wp.kernel(enable_backward=False, module="unique")(window_pass)
 
 
-@functools.lru_cache(maxsize=None)
-def first_window(qb: int = 8):
-    """The z pass of a truncated field, ``qb`` voxels of a line a thread (compile-time)."""
-    vec = wp.types.vector(length=qb, dtype=float)
-
-    def first_window(
-        # Data in (flat, contiguous):
-        occ_in: wp.array(dtype=wp.uint8),
-        unknown_occupied: int,
-        n: int,
-        reach: int,
-        # Out: as _scan_first_axis
-        g_out: wp.array(dtype=float),
-    ):
-        # _scan_first_axis with its reach cap, qb voxels a thread: each voxel within reach
-        # of any of them is read once. A site of the other kind beyond a voxel's own reach
-        # gives more than the cap, as "none" does, and the next pass clamps both to it.
-        line, qi = wp.tid()
-        base = line * n
-        q0 = qi * wp.static(qb)
-        best = vec()
-        me = vec()
-        for j in range(wp.static(qb)):
-            best[j] = _NONE
-            if q0 + j < n:
-                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
-                    me[j] = 1.0
-        lo = wp.max(q0 - reach, 0)
-        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
-        for c in range(lo, hi + 1):
-            o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
-            for j in range(wp.static(qb)):
-                if o != (me[j] > 0.5):
-                    d = float(c - q0 - j)
-                    best[j] = wp.min(best[j], d * d)
-        for j in range(wp.static(qb)):
-            if q0 + j < n:
-                if me[j] > 0.5:
-                    g_out[base + q0 + j] = -best[j]
-                else:
-                    g_out[base + q0 + j] = best[j]
-
-    first_window.__name__ = first_window.__qualname__ = f"esdf_first_window_{qb}"
-    return wp.kernel(enable_backward=False, module="unique")(first_window)
-
-
 # Compact storage of the signed squared distances g between the passes of a truncated
 # field: every |g| is an integer clamped to cap = (T / res + 1)^2, so int8 holds them for
 # cap <= 127 (the local maps: 121) and int16 for cap <= 32767; a quarter (a half) of
@@ -433,10 +387,12 @@ def _stg(a: wp.array(dtype=wp.int8), i: int, v: float):  # noqa: F811  (an overl
 
 @functools.lru_cache(maxsize=None)
 def first_window_c(qb: int, n: int, reach: int):
-    """first_window for any g storage, for lines of ``n`` voxels (contiguous) with the
-    reach a compile-time constant, a 1D launch of lines * ceil(n / qb) threads. Values are
-    clamped to the cap (a compact type has no room for "none"; the next pass clamps to the
-    cap anyway, so the result is the same)."""
+    """The z pass of a truncated field, ``qb`` voxels of a line a thread: each voxel within
+    reach of any of them is read once (a site of the other kind beyond a voxel's reach
+    gives more than the cap, as "none" does). For any g storage, lines of ``n`` voxels
+    (contiguous), the reach a compile-time constant, a 1D launch of lines * ceil(n / qb)
+    threads. Values are clamped to the cap (a compact type has no room for "none"; the
+    next pass clamps to the cap anyway, so the result is the same)."""
     vec = wp.types.vector(length=qb, dtype=float)
     nq = -(-n // qb)
 
@@ -798,17 +754,12 @@ class ExactEsdf:
             raise ValueError(f"ExactEsdf: far {far!r} must be >= truncation {truncation!r}")
         if self.method == "scan":
             cap, reach = self._cap_reach(truncation)
-            store = self._store(truncation, reach, cap)
-            g0, _ = self._buffers(store)
+            g0, _ = self._buffers(self._store(truncation, reach, cap))
             fa = self.first_axis
             if fa == "sweep" or (fa in ("window", "mask") and not truncation):
                 # (an untruncated line has no window)
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
-            elif fa == "window" and store == "f32" and self.passes == "loop":
-                qz = self.window_qb_z
-                wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
-                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
             elif fa == "mask" and self.window_qb_z + 2 * min(nz, reach) <= 64:
                 qz = self.window_qb_z
                 wp.launch(first_mask(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
