@@ -343,10 +343,60 @@ def window_pass(qb: int = QB):
     return wp.kernel(enable_backward=False, module="unique")(window_pass)
 
 
+@functools.lru_cache(maxsize=None)
+def first_window(qb: int = 8):
+    """The z pass of a truncated field, ``qb`` voxels of a line a thread (compile-time),
+    the line length and reach at run time: one module for every shape (the "loop" passes,
+    which engines of many shapes take, see ExactEsdf)."""
+    vec = wp.types.vector(length=qb, dtype=float)
+
+    def first_window(
+        # Data in (flat, contiguous):
+        occ_in: wp.array(dtype=wp.uint8),
+        unknown_occupied: int,
+        n: int,
+        reach: int,
+        # Out: as _scan_first_axis
+        g_out: wp.array(dtype=float),
+    ):
+        # _scan_first_axis with its reach cap, qb voxels a thread: each voxel within reach
+        # of any of them is read once. A site of the other kind beyond a voxel's own reach
+        # gives more than the cap, as "none" does, and the next pass clamps both to it.
+        line, qi = wp.tid()
+        base = line * n
+        q0 = qi * wp.static(qb)
+        best = vec()
+        me = vec()
+        for j in range(wp.static(qb)):
+            best[j] = _NONE
+            if q0 + j < n:
+                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
+                    me[j] = 1.0
+        lo = wp.max(q0 - reach, 0)
+        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
+        for c in range(lo, hi + 1):
+            o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
+            for j in range(wp.static(qb)):
+                if o != (me[j] > 0.5):
+                    d = float(c - q0 - j)
+                    best[j] = wp.min(best[j], d * d)
+        for j in range(wp.static(qb)):
+            if q0 + j < n:
+                if me[j] > 0.5:
+                    g_out[base + q0 + j] = -best[j]
+                else:
+                    g_out[base + q0 + j] = best[j]
+
+    first_window.__name__ = first_window.__qualname__ = f"esdf_first_window_{qb}"
+    return wp.kernel(enable_backward=False, module="unique")(first_window)
+
+
 # Compact storage of the signed squared distances g between the passes of a truncated
 # field: every |g| is an integer clamped to cap = (T / res + 1)^2, so int8 holds them for
 # cap <= 127 (the local maps: 121) and int16 for cap <= 32767; a quarter (a half) of
-# float32's bytes, and the same values (see ExactEsdf, ``compact``).
+# float32's bytes. A cap that is not an integer is stored as floor(cap): min(floor(cap), .)
+# commutes with the passes and res * sqrt(floor(cap)) > T still clamps to T, so the output
+# is the same (see ExactEsdf, ``compact``).
 _GTYPES = {"f32": float, "i16": wp.int16, "i8": wp.int8}
 
 
@@ -721,10 +771,13 @@ class ExactEsdf:
         self.window = int(window)  # 0: never the window passes
         self.window_qb = int(window_qb)
         self.window_qb_z = int(window_qb_z)
-        # The window passes of a truncated field: "loop" (window_pass: float g, the reach a
-        # run-time loop bound), "unrolled" (window_pass_c: float g, the reach a compile-time
-        # constant) or "compact" (window_pass_c on int8 / int16 g, see compact_store); the
-        # same values.
+        # The passes of a truncated field: "loop" (first_window, window_pass: float g, the
+        # shape and reach run-time values, so one module serves every shape: the
+        # incremental update's windows of many sizes take it), "unrolled" (window_pass_c:
+        # float g, shape and reach compile-time constants, a module each) or "compact"
+        # (those on int8 / int16 g, see compact_store); the same output. The compile-time
+        # kernels cost a JIT compile per grid shape (seconds), paid once per shape and
+        # cached on disk.
         if passes not in ("loop", "unrolled", "compact"):
             raise ValueError(f"ExactEsdf: passes {passes!r}; use loop, unrolled or compact")
         self.passes = passes
@@ -760,10 +813,14 @@ class ExactEsdf:
                 # (an untruncated line has no window)
                 wp.launch(_sweep_first_axis_g, dim=B * nx * ny, inputs=[flat, int(unknown_occupied), nz],
                           outputs=[g0], device=dev)
-            elif fa == "mask" and self.window_qb_z + 2 * min(nz, reach) <= 64:
+            elif fa == "mask" and self.passes != "loop" and self.window_qb_z + 2 * min(nz, reach) <= 64:
                 qz = self.window_qb_z
                 wp.launch(first_mask(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
                           inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
+            elif fa in ("window", "mask") and self.passes == "loop":
+                qz = self.window_qb_z
+                wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
+                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
             elif fa in ("window", "mask"):
                 qz = self.window_qb_z
                 wp.launch(first_window_c(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),

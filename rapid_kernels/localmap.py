@@ -241,7 +241,10 @@ class IncrementalEsdf:
         key = (n, sub)
         if key not in self._sub:
             total = n * int(np.prod(sub))
-            self._sub[key] = (ExactEsdf(sub, self.res, batch=n, device=self.device),
+            # passes="loop": run-time shapes, one module for every window size (the
+            # compile-time passes would JIT a module per window shape mid-flight)
+            self._sub[key] = (ExactEsdf(sub, self.res, batch=n, device=self.device, first_axis="window",
+                                        passes="loop"),
                               wp.zeros(total, dtype=wp.uint8, device=self.device),
                               wp.empty(total, dtype=float, device=self.device))
         return self._sub[key]

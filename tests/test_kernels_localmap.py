@@ -63,6 +63,28 @@ def test_incremental_update_equals_full_recompute(device, unknown_occupied):
     assert inc.update(state) == 0
 
 
+def test_incremental_windows_of_many_shapes_build_no_shape_specific_kernels(device):
+    """The windowed update's engines take the run-time-shape passes: windows of new sizes
+    (as moving obstacles give, tick after tick) build no new kernel module mid-flight."""
+    import rapid_kernels.esdf as esdf_mod
+
+    rng = np.random.default_rng(9)
+    shape, res, trunc = (64, 60, 24), 0.2, 1.0
+    occ = (rng.random((1,) + shape) < 0.02).astype(np.uint8)
+    inc = IncrementalEsdf(shape, res, trunc, device=device)
+    inc.update(wp.array(occ.reshape(-1), dtype=wp.uint8, device=device))
+    before = [f.cache_info().currsize for f in (esdf_mod.window_pass_c, esdf_mod.first_window_c, esdf_mod.first_mask)]
+    for half in (1, 4, 9):  # change boxes of three sizes: three window shapes
+        occ[0, 20 - half:20 + half + 1, 30 - half:30 + half + 1, 10:12] ^= OCCUPIED
+        inc.update(wp.array(occ.reshape(-1), dtype=wp.uint8, device=device))
+    assert len(inc._sub) >= 3
+    assert all(e.passes == "loop" for e, *_ in inc._sub.values())
+    after = [f.cache_info().currsize for f in (esdf_mod.window_pass_c, esdf_mod.first_window_c, esdf_mod.first_mask)]
+    assert after == before
+    want = np.clip(esdf_reference(occ[0], res), -trunc, trunc)
+    np.testing.assert_allclose(inc.esdf.numpy().reshape(shape), want, atol=1e-6)
+
+
 @pytest.mark.parametrize("res", [0.4, 0.2, 0.1])  # 0.2 and 0.1: the spec's two global resolutions
 def test_global_map_with_moving_obstacles_equals_full_recompute(device, res):
     from rapid_app.config import ScenesConfig

@@ -280,8 +280,10 @@ class _FleetRecord:
     logged then go to their row (a drone is logged from step 0 until its terminal step,
     so its row is the step), and a drone's episode is the view of its first count rows:
     no per-drone loop a step and no reordering at the end. The buffers start at 32 rows
-    and double as the flight goes on (up to ``rows``), so a fleet whose episodes end early
-    never holds its worst case. A Python loop per drone and field each step had cost
+    and double as the flight goes on (up to ``rows``): they hold n x (at most twice the
+    longest episode so far) rows a field, where the per-drone lists held the sum of the
+    episodes' lengths (the image fields' worst case decides the scratch spill, fly).
+    Episodes keep views of the buffers, which live until the last of them is dropped. A Python loop per drone and field each step had cost
     ~1.5 s of host time per 1024 drone-seconds, and reordering the rows at the end another
     1.5 s (H200, 2026-12-21)."""
 
