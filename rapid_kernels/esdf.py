@@ -343,54 +343,6 @@ def window_pass(qb: int = QB):
     return wp.kernel(enable_backward=False, module="unique")(window_pass)
 
 
-@functools.lru_cache(maxsize=None)
-def first_window(qb: int = 8):
-    """The z pass of a truncated field, ``qb`` voxels of a line a thread (compile-time),
-    the line length and reach at run time: one module for every shape (the "loop" passes,
-    which engines of many shapes take, see ExactEsdf)."""
-    vec = wp.types.vector(length=qb, dtype=float)
-
-    def first_window(
-        # Data in (flat, contiguous):
-        occ_in: wp.array(dtype=wp.uint8),
-        unknown_occupied: int,
-        n: int,
-        reach: int,
-        # Out: as _scan_first_axis
-        g_out: wp.array(dtype=float),
-    ):
-        # _scan_first_axis with its reach cap, qb voxels a thread: each voxel within reach
-        # of any of them is read once. A site of the other kind beyond a voxel's own reach
-        # gives more than the cap, as "none" does, and the next pass clamps both to it.
-        line, qi = wp.tid()
-        base = line * n
-        q0 = qi * wp.static(qb)
-        best = vec()
-        me = vec()
-        for j in range(wp.static(qb)):
-            best[j] = _NONE
-            if q0 + j < n:
-                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
-                    me[j] = 1.0
-        lo = wp.max(q0 - reach, 0)
-        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
-        for c in range(lo, hi + 1):
-            o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
-            for j in range(wp.static(qb)):
-                if o != (me[j] > 0.5):
-                    d = float(c - q0 - j)
-                    best[j] = wp.min(best[j], d * d)
-        for j in range(wp.static(qb)):
-            if q0 + j < n:
-                if me[j] > 0.5:
-                    g_out[base + q0 + j] = -best[j]
-                else:
-                    g_out[base + q0 + j] = best[j]
-
-    first_window.__name__ = first_window.__qualname__ = f"esdf_first_window_{qb}"
-    return wp.kernel(enable_backward=False, module="unique")(first_window)
-
-
 # Compact storage of the signed squared distances g between the passes of a truncated
 # field: every |g| is an integer clamped to cap = (T / res + 1)^2, so int8 holds them for
 # cap <= 127 (the local maps: 121) and int16 for cap <= 32767; a quarter (a half) of
@@ -436,30 +388,29 @@ def _stg(a: wp.array(dtype=wp.int8), i: int, v: float):  # noqa: F811  (an overl
 
 
 @functools.lru_cache(maxsize=None)
-def first_window_c(qb: int, n: int, reach: int):
-    """The z pass of a truncated field, ``qb`` voxels of a line a thread: each voxel within
-    reach of any of them is read once (a site of the other kind beyond a voxel's reach
-    gives more than the cap, as "none" does). For any g storage, lines of ``n`` voxels
-    (contiguous), the reach a compile-time constant, a 1D launch of lines * ceil(n / qb)
-    threads. Values are clamped to the cap (a compact type has no room for "none"; the
-    next pass clamps to the cap anyway, so the result is the same)."""
+def first_window(qb: int = 8):
+    """The z pass of a truncated field, ``qb`` voxels of a line a thread (compile-time):
+    each voxel within reach of any of them is read once (a site of the other kind beyond
+    a voxel's reach gives more than the cap, as "none" does). Line length and reach are
+    run-time values (one module for every shape: the "loop" passes and the mask pass's
+    fall-back), g of any storage. Values are clamped to the cap (a compact type has no
+    room for "none"; the next pass clamps to the cap anyway, so the output is the same)."""
     vec = wp.types.vector(length=qb, dtype=float)
-    nq = -(-n // qb)
 
-    def first_window_c(occ_in: wp.array(dtype=wp.uint8), unknown_occupied: int, cap: float,
-                       g_out: wp.array(dtype=Any)):
-        t = wp.tid()
-        line = t // wp.static(nq)
-        q0 = (t - line * wp.static(nq)) * wp.static(qb)
-        base = line * wp.static(n)
+    def first_window(occ_in: wp.array(dtype=wp.uint8), unknown_occupied: int, n: int, reach: int, cap: float,
+                     g_out: wp.array(dtype=Any)):
+        line, qi = wp.tid()
+        base = line * n
+        q0 = qi * wp.static(qb)
         best = vec()
         me = vec()
         for j in range(wp.static(qb)):
             best[j] = cap
-            if _is_occ(int(raw_u8(occ_in, base + wp.min(q0 + j, wp.static(n - 1)))), unknown_occupied):
-                me[j] = 1.0
-        lo = wp.max(q0 - wp.static(reach), 0)
-        hi = wp.min(q0 + wp.static(qb - 1 + reach), wp.static(n - 1))
+            if q0 + j < n:
+                if _is_occ(int(raw_u8(occ_in, base + q0 + j)), unknown_occupied):
+                    me[j] = 1.0
+        lo = wp.max(q0 - reach, 0)
+        hi = wp.min(q0 + wp.static(qb) - 1 + reach, n - 1)
         for c in range(lo, hi + 1):
             o = _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied)
             for j in range(wp.static(qb)):
@@ -467,14 +418,14 @@ def first_window_c(qb: int, n: int, reach: int):
                     d = float(c - q0 - j)
                     best[j] = wp.min(best[j], d * d)
         for j in range(wp.static(qb)):
-            if q0 + j < wp.static(n):
+            if q0 + j < n:
                 if me[j] > 0.5:
                     _stg(g_out, base + q0 + j, -best[j])
                 else:
                     _stg(g_out, base + q0 + j, best[j])
 
-    first_window_c.__name__ = first_window_c.__qualname__ = f"esdf_first_window_c_{qb}_{n}_{reach}"
-    return wp.kernel(enable_backward=False, module="unique")(first_window_c)
+    first_window.__name__ = first_window.__qualname__ = f"esdf_first_window_{qb}"
+    return wp.kernel(enable_backward=False, module="unique")(first_window)
 
 
 @functools.lru_cache(maxsize=None)
@@ -482,7 +433,7 @@ def first_mask(qb: int, n: int, reach: int):
     """The z pass of a truncated field from bit masks: thread (line, qi) of a 1D launch
     reads the voxels of its window [q0 - reach, q0 + qb - 1 + reach] (at most 64, clipped
     to the line) into a 64-bit occupancy mask, then finds each of its qb voxels' nearest
-    voxel of the other kind by two bit scans (first_window_c compares every voxel of the
+    voxel of the other kind by two bit scans (first_window compares every voxel of the
     window with each of the qb). A site beyond the window is beyond reach: the cap."""
     assert qb + 2 * reach <= 64
     nq = -(-n // qb)
@@ -817,14 +768,10 @@ class ExactEsdf:
                 qz = self.window_qb_z
                 wp.launch(first_mask(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
                           inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
-            elif fa in ("window", "mask") and self.passes == "loop":
-                qz = self.window_qb_z
-                wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
-                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)
             elif fa in ("window", "mask"):
                 qz = self.window_qb_z
-                wp.launch(first_window_c(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
-                          inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
+                wp.launch(first_window(qz), dim=(B * nx * ny, -(-nz // qz)),
+                          inputs=[flat, int(unknown_occupied), nz, min(nz, reach), cap], outputs=[g0], device=dev)
             elif fa == "scan":
                 wp.launch(_scan_first_axis, dim=(B * nx * ny, nz),
                           inputs=[flat, int(unknown_occupied), nz, min(nz, reach)], outputs=[g0], device=dev)

@@ -73,13 +73,13 @@ def test_incremental_windows_of_many_shapes_build_no_shape_specific_kernels(devi
     occ = (rng.random((1,) + shape) < 0.02).astype(np.uint8)
     inc = IncrementalEsdf(shape, res, trunc, device=device)
     inc.update(wp.array(occ.reshape(-1), dtype=wp.uint8, device=device))
-    before = [f.cache_info().currsize for f in (esdf_mod.window_pass_c, esdf_mod.first_window_c, esdf_mod.first_mask)]
+    before = [f.cache_info().currsize for f in (esdf_mod.window_pass_c, esdf_mod.first_mask)]
     for half in (1, 4, 9):  # change boxes of three sizes: three window shapes
         occ[0, 20 - half:20 + half + 1, 30 - half:30 + half + 1, 10:12] ^= OCCUPIED
         inc.update(wp.array(occ.reshape(-1), dtype=wp.uint8, device=device))
     assert len(inc._sub) >= 3
     assert all(e.passes == "loop" for e, *_ in inc._sub.values())
-    after = [f.cache_info().currsize for f in (esdf_mod.window_pass_c, esdf_mod.first_window_c, esdf_mod.first_mask)]
+    after = [f.cache_info().currsize for f in (esdf_mod.window_pass_c, esdf_mod.first_mask)]
     assert after == before
     want = np.clip(esdf_reference(occ[0], res), -trunc, trunc)
     np.testing.assert_allclose(inc.esdf.numpy().reshape(shape), want, atol=1e-6)
