@@ -513,14 +513,23 @@ def _window_acc(qb: int):
 
 
 @functools.lru_cache(maxsize=None)
-def window_pass_c(qb: int, reach: int, n: int, inner: int):
+def window_pass_c(qb: int, reach: int, n: int, inner: int, skip: bool = True):
     """The window pass for lines of ``n`` voxels ``inner`` apart, with the reach, the
     shape and the offsets compile-time constants, a 1D launch of outer * ceil(n / qb) *
     inner threads (thread (o, qi, i): voxels qi * qb .. + qb - 1 of line (o, i)), for any
     g storage (float or compact). Warp's multi-dimensional launches unravel the thread
-    index with 64-bit divisions; here the divisors are constants."""
+    index with 64-bit divisions; here the divisors are constants.
+
+    ``skip``: a thread whose voxels are all free loads its window first and keeps its own
+    values when no candidate can beat them: every candidate at a nonzero offset is at
+    least (the window's least max(g, 0)) + 1, so when that is no less than the largest of
+    its own values, none of them changes (exact, the same output). Far from obstacles,
+    and where g does not fall along the line (a flat floor's rows), most threads take it:
+    a min a candidate instead of a min and an add per candidate and voxel."""
     vec, acc_free, acc_mixed = _window_acc(qb)
     nq = -(-n // qb)
+    nw = qb + 2 * reach
+    wvec = wp.types.vector(length=nw, dtype=float)
 
     def window_pass_c(
         # Data in: g as _scan_pass reads it (float or compact)
@@ -550,14 +559,39 @@ def window_pass_c(qb: int, reach: int, n: int, inner: int):
         best = vec()
         me = vec()
         occ = int(0)
+        top = float(0.0)
         for j in range(wp.static(qb)):
             f = _ldg(g_in, base + wp.min(q0 + j, wp.static(n - 1)) * wp.static(inner))
             if f < 0.0:
                 me[j] = 1.0
                 occ = 1
             best[j] = wp.min(wp.abs(f), cap)
+            top = wp.max(top, best[j])
         inside = q0 >= wp.static(reach) and q0 <= wp.static(n - qb - reach)
-        if inside:
+        if wp.static(skip):
+            if occ == 0:
+                w = wvec()
+                low = cap
+                if inside:
+                    for off in range(wp.static(-reach), wp.static(qb + reach)):
+                        w[off + wp.static(reach)] = _ldg(g_in, p0 + off * wp.static(inner))
+                else:
+                    for off in range(wp.static(-reach), wp.static(qb + reach)):
+                        c = wp.clamp(q0 + off, 0, wp.static(n - 1))
+                        w[off + wp.static(reach)] = _ldg(g_in, base + c * wp.static(inner))
+                for m in range(wp.static(nw)):
+                    low = wp.min(low, w[m])
+                if low + 1.0 < top:  # (low < 0: an occupied candidate, max(g, 0) = 0)
+                    for off in range(wp.static(-reach), wp.static(qb + reach)):
+                        best = acc_free(best, w[off + wp.static(reach)], off)
+            elif inside:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    best = acc_mixed(best, me, _ldg(g_in, p0 + off * wp.static(inner)), off)
+            else:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    c = wp.clamp(q0 + off, 0, wp.static(n - 1))
+                    best = acc_mixed(best, me, _ldg(g_in, base + c * wp.static(inner)), off)
+        elif inside:
             if occ == 0:
                 for off in range(wp.static(-reach), wp.static(qb + reach)):
                     best = acc_free(best, _ldg(g_in, p0 + off * wp.static(inner)), off)
@@ -587,7 +621,8 @@ def window_pass_c(qb: int, reach: int, n: int, inner: int):
                 else:
                     _stg(g_out, tt, best[j])
 
-    window_pass_c.__name__ = window_pass_c.__qualname__ = f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
+    window_pass_c.__name__ = window_pass_c.__qualname__ = (f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
+                                                           f"{'_skip' if skip else ''}")
     return wp.kernel(enable_backward=False, module="unique",
                      module_options={"max_unroll": 2 * reach + qb + 1})(window_pass_c)
 
@@ -683,7 +718,7 @@ class ExactEsdf:
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
                  first_axis: str = "mask", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
-                 passes: str = "compact"):
+                 passes: str = "compact", window_skip: bool = True):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -732,6 +767,8 @@ class ExactEsdf:
         if passes not in ("loop", "unrolled", "compact"):
             raise ValueError(f"ExactEsdf: passes {passes!r}; use loop, unrolled or compact")
         self.passes = passes
+        # window_pass_c's skip of threads no candidate can improve (same output; False for A/B)
+        self.window_skip = bool(window_skip)
         if self.method == "scan":
             self._gbuf: dict = {}  # g storage ("f32", "i16", "i8") -> the two pass buffers, made on first use
         else:
@@ -834,9 +871,10 @@ class ExactEsdf:
             wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
                       outputs=[out_flat], device=dev)
         elif self._windowed(truncation, reach):
-            wp.launch(window_pass_c(qb, reach, ny, nz), dim=B * nx * -(-ny // qb) * nz, inputs=[g0, cap, 0] + tail,
+            sk = self.window_skip
+            wp.launch(window_pass_c(qb, reach, ny, nz, sk), dim=B * nx * -(-ny // qb) * nz, inputs=[g0, cap, 0] + tail,
                       outputs=[g1, out_flat], device=dev)
-            wp.launch(window_pass_c(qb, reach, nx, ny * nz), dim=B * -(-nx // qb) * ny * nz,
+            wp.launch(window_pass_c(qb, reach, nx, ny * nz, sk), dim=B * -(-nx // qb) * ny * nz,
                       inputs=[g1, cap, 1] + tail, outputs=[g1, out_flat], device=dev)
         else:
             wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
