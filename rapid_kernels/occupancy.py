@@ -12,8 +12,9 @@ and hits nothing. Pixels nearer than min_range, and NaN pixels, are ignored.
 Like OctoMap, each voxel is updated at most once per frame, hit winning over miss: a
 first pass marks per-frame flags (a byte a voxel, set by atomic OR), a second pass applies
 ``L += l_hit`` or ``L += l_miss``, clamps to [l_min, l_max] and clears the flag. The
-result does not depend on thread order. ``observed`` marks voxels ever updated;
-never-observed voxels are UNKNOWN. State: OCCUPIED when L > l_occ, else FREE.
+result does not depend on thread order. ``observed`` marks voxels ever updated (0: never,
+UNKNOWN; else 1 + the voxel's state code as of its last update, so that the state of
+a voxel no ray touched is read from one byte). State: OCCUPIED when L > l_occ, else FREE.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ from .indexing import Grid, by_rows, entering, make_grid, ring_flat, ring_row, r
 wp.set_module_options({"enable_backward": False})
 
 MISS, HIT = 1, 2
+# observed: 0 never, else the code of the last update + 1 (see _apply_flag)
+OBS_FREE = wp.constant(wp.uint8(1))
+OBS_OCC = wp.constant(wp.uint8(2))
 
 
 @dataclass(frozen=True)
@@ -61,16 +65,23 @@ def _dda_axis(start: float, delta: float, cell: int, step: int):
 
 
 @wp.func
-def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int) -> bool:
+def _mark(flags: wp.array(dtype=wp.int32), b: int, i: int, j: int, k: int, dims: wp.vec3i, value: int,
+          store: int) -> bool:
     # Returns whether (i, j, k) lies in the grid. A voxel's flag is byte e of the flag
-    # words (raw_byte), set by an atomic OR of its word (MISS 1, HIT 2: a byte >= 2 is a
-    # hit, so hit wins whatever the order); a byte per voxel instead of an int32 quarters
-    # the flag pass's reads. The plain read first skips the atomic where the flag is
-    # already at least value: near the camera every ray of a frame crosses the same few
-    # voxels, and their atomics serialised.
+    # words (raw_byte); a byte per voxel instead of an int32 quarters the flag pass's
+    # reads. MISS 1, HIT 2: a byte >= 2 is a hit. Two ways to make hit win whatever the
+    # order (the same flags):
+    # - store 0: an atomic OR of its word, after a plain read that skips the atomic where
+    #   the flag is already at least value (near the camera every ray of a frame crosses
+    #   the same few voxels, and their atomics serialised);
+    # - store 1: a plain byte store; the rays' misses and their hits are separate
+    #   launches (_cast_rays, then _cast_hits), so within a launch every thread writes the
+    #   same value and no read or atomic is needed.
     if i >= 0 and j >= 0 and k >= 0 and i < dims[0] and j < dims[1] and k < dims[2]:
         e = ((b * dims[0] + i) * dims[1] + j) * dims[2] + k
-        if raw_byte(flags, e) < value:
+        if store != 0:
+            raw_store_byte(flags, e, value)
+        elif raw_byte(flags, e) < value:
             wp.atomic_or(flags, e >> 2, value << ((e & 3) * 8))
         return True
     return False
@@ -91,7 +102,41 @@ def _mark_free_box(
     b, i, j, k = wp.tid()
     c = (centres[b] - origins[b]) / res
     _mark(flags_out, b, int(wp.floor(c[0])) - half + i, int(wp.floor(c[1])) - half + j,
-          int(wp.floor(c[2])) - half + k, dims, MISS)
+          int(wp.floor(c[2])) - half + k, dims, MISS, 0)
+
+
+@wp.func
+def _ray_ends(b: int, pix: int, origins: wp.array(dtype=wp.vec3), res: float, fx: float, fy: float, cx: float,
+              cy: float, width: int, npix: int, min_range: float, max_range: float,
+              depth_in: wp.array(dtype=float), cam_pos_in: wp.array(dtype=wp.vec3),
+              cam_rot_in: wp.array(dtype=wp.quat)):
+    # Pixel pix of map b's frame: (kind, a, e) with kind 0 (the pixel says nothing: NaN,
+    # or nearer than min_range), 1 (no return: carve to max_range) or 2 (a return at e),
+    # a and e the ray's ends in grid coordinates (voxel units).
+    v = pix // width
+    u = pix - v * width
+    d = depth_in[b * npix + pix]
+    kind = int(0)
+    a = wp.vec3()
+    e = wp.vec3()
+    # (NaN: an invalid pixel says nothing, it must not carve free space)
+    if d == d and not (d > 0.0 and d < min_range):
+        hit = d > 0.0 and d <= max_range
+        kind = 1
+        dz = max_range
+        if hit:
+            kind = 2
+            dz = d
+        ray_c = wp.vec3((float(u) + 0.5 - cx) / fx, (float(v) + 0.5 - cy) / fy, 1.0)
+        t0 = cam_pos_in[b]
+        p = wp.quat_rotate(cam_rot_in[b], ray_c * dz) + t0
+        if not hit:
+            # No return: carve along the ray up to max_range (Euclidean) only.
+            p = t0 + wp.normalize(p - t0) * max_range
+        org = origins[b]
+        a = (t0 - org) / res
+        e = (p - org) / res
+    return kind, a, e
 
 
 @wp.kernel
@@ -108,37 +153,25 @@ def _cast_rays(
     npix: int,
     min_range: float,
     max_range: float,
+    store: int,
     # Data in:
     depth_in: wp.array(dtype=float),
     cam_pos_in: wp.array(dtype=wp.vec3),
     cam_rot_in: wp.array(dtype=wp.quat),
     # Out:
     flags_out: wp.array(dtype=wp.int32),
+    hits_out: wp.array(dtype=wp.int32),
 ):
+    # store 0: misses and the hit in this launch; 1: misses here, and the hit's voxel
+    # index (-1: none or outside the grid) into hits_out for _cast_hits, which follows
+    # (the voxel the walk stopped at, not one recomputed by another kernel).
     b, pix = wp.tid()
-    v = pix // width
-    u = pix - v * width
-    d = depth_in[b * npix + pix]
-    if d != d:
-        return  # NaN: an invalid pixel says nothing, it must not carve free space
-    if d > 0.0 and d < min_range:
+    if store != 0:
+        hits_out[b * npix + pix] = -1
+    kind, a, e = _ray_ends(b, pix, origins, res, fx, fy, cx, cy, width, npix, min_range, max_range, depth_in,
+                           cam_pos_in, cam_rot_in)
+    if kind == 0:
         return
-    hit = d > 0.0 and d <= max_range
-    dz = d
-    if not hit:
-        dz = max_range
-    ray_c = wp.vec3((float(u) + 0.5 - cx) / fx, (float(v) + 0.5 - cy) / fy, 1.0)
-    rot = cam_rot_in[b]
-    t0 = cam_pos_in[b]
-    p = wp.quat_rotate(rot, ray_c * dz) + t0
-    if not hit:
-        # No return: carve along the ray up to max_range (Euclidean) only.
-        dirn = wp.normalize(p - t0)
-        p = t0 + dirn * max_range
-    # Grid coordinates (voxel units) of both ends.
-    org = origins[b]
-    a = (t0 - org) / res
-    e = (p - org) / res
     i = int(wp.floor(a[0]))
     j = int(wp.floor(a[1]))
     k = int(wp.floor(a[2]))
@@ -163,7 +196,7 @@ def _cast_rays(
     for _s in range(steps):
         if i == ie and j == je and k == ke:
             break
-        if _mark(flags_out, b, i, j, k, dims, 1):
+        if _mark(flags_out, b, i, j, k, dims, MISS, store):
             entered = True
         elif entered:
             break  # the grid is convex: a ray that has left it does not come back
@@ -176,10 +209,22 @@ def _cast_rays(
         else:
             k += sk
             tmz += tdz
-    if hit:
-        _mark(flags_out, b, ie, je, ke, dims, 2)
+    if kind == 2:
+        if store == 0:
+            _mark(flags_out, b, ie, je, ke, dims, HIT, 0)
+        elif ie >= 0 and je >= 0 and ke >= 0 and ie < dims[0] and je < dims[1] and ke < dims[2]:
+            hits_out[b * npix + pix] = ((b * dims[0] + ie) * dims[1] + je) * dims[2] + ke
     else:
-        _mark(flags_out, b, ie, je, ke, dims, 1)
+        _mark(flags_out, b, ie, je, ke, dims, MISS, store)
+
+
+@wp.kernel
+def _cast_hits(hits_in: wp.array(dtype=wp.int32), flags_out: wp.array(dtype=wp.int32)):
+    # The frame's hits (voxel indices from _cast_rays(store=1), -1: none), after its misses:
+    # hit wins.
+    e = hits_in[wp.tid()]
+    if e >= 0:
+        raw_store_byte(flags_out, e, HIT)
 
 
 @wp.func
@@ -204,23 +249,32 @@ def _phys(t: int, g: Grid, ringed: int, ring: wp.array(dtype=wp.vec3i)) -> int:
 
 
 @wp.func
-def _apply_flag(t: int, p: int, l_hit: float, l_miss: float, l_min: float, l_max: float,
+def _apply_flag(t: int, p: int, l_hit: float, l_miss: float, l_min: float, l_max: float, l_occ: float,
                 flags: wp.array(dtype=wp.int32), logodds: wp.array(dtype=float),
-                observed: wp.array(dtype=wp.uint8)) -> float:
+                observed: wp.array(dtype=wp.uint8)) -> wp.uint8:
     # Logical voxel t's ray flag (2 hit, 1 miss) applied once to its stored voxel p and
-    # cleared; returns its log-odds.
+    # cleared; returns its state code (_code). ``observed`` holds the code of the last
+    # update, 1 + (L > l_occ) once observed (OBS_FREE, OBS_OCC), so an unflagged voxel (most
+    # of them) costs a byte read, not its log-odds too: 3 bytes a voxel instead of 7.
     f = raw_byte(flags, t)
-    lo = logodds[p]
+    o = observed[p]
     if f != 0:
+        lo = logodds[p]
         if f >= 2:
             lo += l_hit
         else:
             lo += l_miss
         lo = wp.clamp(lo, l_min, l_max)
         logodds[p] = lo
-        observed[p] = wp.uint8(1)
+        o = OBS_FREE
+        if lo > l_occ:
+            o = OBS_OCC
+        observed[p] = o
         raw_store_byte(flags, t, 0)
-    return lo
+    s = wp.uint8(2)
+    if o != wp.uint8(0):
+        s = o - wp.uint8(1)
+    return s
 
 
 @wp.kernel
@@ -232,13 +286,14 @@ def _apply_flags(
     l_miss: float,
     l_min: float,
     l_max: float,
+    l_occ: float,
     # Data in/out:
     flags: wp.array(dtype=wp.int32),
     logodds: wp.array(dtype=float),
     observed: wp.array(dtype=wp.uint8),
 ):
     t = wp.tid()
-    _apply_flag(t, _phys(t, g, ringed, ring), l_hit, l_miss, l_min, l_max, flags, logodds, observed)
+    _apply_flag(t, _phys(t, g, ringed, ring), l_hit, l_miss, l_min, l_max, l_occ, flags, logodds, observed)
 
 
 @wp.kernel
@@ -271,12 +326,10 @@ def _apply_flags_state(
         for k in range(dims[2]):
             t = tid * dims[2] + k
             p = pbase + wrap_add(k, off[2], dims[2])
-            lo = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
-            state_out[t] = _code(observed[p], lo, l_occ)
+            state_out[t] = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, l_occ, flags, logodds, observed)
     else:
         p = _phys(tid, g, ringed, ring)
-        lo = _apply_flag(tid, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
-        state_out[tid] = _code(observed[p], lo, l_occ)
+        state_out[tid] = _apply_flag(tid, p, l_hit, l_miss, l_min, l_max, l_occ, flags, logodds, observed)
 
 
 @functools.lru_cache(maxsize=None)
@@ -301,8 +354,7 @@ def _apply_flags_state_chunks(nz: int, qz: int):
             if k < wp.static(nz):
                 t = row * wp.static(nz) + k
                 p = pbase + wrap_add(k, off[2], wp.static(nz))
-                lo = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, flags, logodds, observed)
-                state_out[t] = _code(observed[p], lo, l_occ)
+                state_out[t] = _apply_flag(t, p, l_hit, l_miss, l_min, l_max, l_occ, flags, logodds, observed)
 
     apply_flags_state_chunks.__name__ = apply_flags_state_chunks.__qualname__ = f"occ_apply_flags_state_{nz}_{qz}"
     return wp.kernel(enable_backward=False, module="unique")(apply_flags_state_chunks)
@@ -317,6 +369,16 @@ def _zchunk(device) -> int:
     if env.isdigit():
         return int(env)
     return 4 if str(device).startswith("cuda") else 0
+
+
+def _cast_store(device) -> int:
+    """How the ray cast sets flags (_mark): 1, plain byte stores with the hits in a second
+    launch, or 0, atomic ORs after a read; the same flags. ``RAPID_CAST_STORE`` (0 / 1)
+    overrides the default for A/B timing."""
+    env = os.environ.get("RAPID_CAST_STORE", "")
+    if env in ("0", "1"):
+        return int(env)
+    return 1
 
 
 @wp.kernel
@@ -366,7 +428,8 @@ def _ring_reset(
 class OccupancyMaps:
     """B log-odds occupancy grids of one shape, resident on a device.
 
-    logodds (B*nx*ny*nz,) float32, observed (B*nx*ny*nz,) uint8, origins (B, 3) m.
+    logodds (B*nx*ny*nz,) float32, observed (B*nx*ny*nz,) uint8 (0 never observed, 1
+    free, 2 occupied as of the last update), origins (B, 3) m.
     Maps that roll (:meth:`roll`) are ring buffers: logical voxel (i, j, k) of map b is
     stored at its ring offset ``ring_offsets[b]`` from (i, j, k), modulo the shape (see
     :mod:`rapid_kernels.indexing`), so ``logodds`` and ``observed`` are in storage order;
@@ -397,6 +460,7 @@ class OccupancyMaps:
         self._shift = wp.zeros(self.batch, dtype=wp.vec3i, device=device)  # the last roll (no allocation a roll)
         self._ringed = 0  # 1 once any map has rolled
         self.rows = by_rows(device)
+        self._hits = None  # (rays,) int32 hit voxels of the store cast (made on first use)
 
     def _ring_args(self):
         return [self.grid, self._ringed, self.ring]
@@ -460,7 +524,7 @@ class OccupancyMaps:
                       inputs=self._ring_args() + [rows, p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
                       outputs=[self.flags, self.logodds, self.observed, state_out], device=dev)
             return
-        wp.launch(_apply_flags, dim=self.size, inputs=self._ring_args() + [p.l_hit, p.l_miss, p.l_min, p.l_max],
+        wp.launch(_apply_flags, dim=self.size, inputs=self._ring_args() + [p.l_hit, p.l_miss, p.l_min, p.l_max, p.l_occ],
                   outputs=[self.flags, self.logodds, self.observed], device=dev)
 
     def cast(self, depth, cam_pos, cam_quat, intr: Intrinsics):
@@ -482,10 +546,17 @@ class OccupancyMaps:
         if depth.size != self.batch * npix or cam_pos.shape[0] != self.batch or cam_quat.shape[0] != self.batch:
             raise ValueError(f"integrate: need {self.batch} frames of {intr.width}x{intr.height} and {self.batch} "
                              f"poses, got {depth.size} depth values, {cam_pos.shape[0]} / {cam_quat.shape[0]} poses")
+        store = _cast_store(dev)
+        nray = self.batch * npix
+        if store and (self._hits is None or self._hits.size < nray):
+            self._hits = wp.empty(nray, dtype=wp.int32, device=dev)
+        hits = self._hits if store else self.flags  # (unused without store)
         wp.launch(_cast_rays, dim=(self.batch, npix),
                   inputs=[self.origins, self.res, self.dims, intr.fx, intr.fy, intr.cx, intr.cy, intr.width, npix,
-                          p.min_range, p.max_range, depth.reshape((depth.size,)), cam_pos, cam_quat],
-                  outputs=[self.flags], device=dev)
+                          p.min_range, p.max_range, store, depth.reshape((depth.size,)), cam_pos, cam_quat],
+                  outputs=[self.flags, hits], device=dev)
+        if store:
+            wp.launch(_cast_hits, dim=nray, inputs=[hits], outputs=[self.flags], device=dev)
 
     def state(self, out=None):
         """uint8 codes (B*nx*ny*nz,): 0 free, 1 occupied, 2 unknown (never observed)."""

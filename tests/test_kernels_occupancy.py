@@ -151,6 +151,41 @@ def test_fused_state_equals_integrate_then_state(device):
         b.integrate(depth, cam_pos, cam_q, intr, state_out=wp.zeros(7, dtype=wp.uint8, device=device))
 
 
+def test_store_cast_equals_atomic_cast(device, monkeypatch):
+    """The ray cast by plain byte stores (misses, then the hits in a second launch) sets
+    the same flags as by atomic ORs (hit wins over any ray's miss either way), frame
+    after frame: random depths (returns behind other rays' paths, no-return pixels,
+    NaN and nearer-than-min-range pixels), a pessimistic free cube first, rays leaving
+    the grid."""
+    rng = np.random.default_rng(4)
+    intr = Intrinsics(fx=30.0, fy=30.0, cx=16.0, cy=12.0, width=32, height=24)
+    maps = {m: OccupancyMaps(SHAPE, RES, batch=3, device=device, origins=[ORIGIN, ORIGIN + 0.3, ORIGIN - 1.0])
+            for m in ("0", "1")}
+    outs = {m: wp.zeros(maps[m].size, dtype=wp.uint8, device=device) for m in maps}
+    for k in range(4):
+        cam_pos = np.array([[-2.0, 0.2, 1.3], [-1.5, -0.4, 1.0], [0.0, 0.0, 1.5]]) + rng.normal(0, 0.2, (3, 3))
+        cam_q = np.stack([optical_to_world(rng.uniform(-np.pi, np.pi)) for _ in range(3)])
+        depth = rng.uniform(0.5, 4.5, (3, intr.height, intr.width)).astype(np.float32)
+        depth[rng.random(depth.shape) < 0.1] = 0.0
+        depth[rng.random(depth.shape) < 0.05] = np.nan
+        depth[rng.random(depth.shape) < 0.05] = 0.1  # nearer than min_range
+        for m, om in maps.items():
+            monkeypatch.setenv("RAPID_CAST_STORE", m)
+            om.mark_free(cam_pos, 0.4)
+            om.cast(depth, cam_pos, cam_q, intr)
+        # (a byte >= 2 is a hit: the atomic OR leaves 3 where a miss came first)
+        f0, f1 = (np.minimum(maps[m].flags.numpy().view(np.uint8), 2) for m in ("0", "1"))
+        np.testing.assert_array_equal(f1, f0)
+        assert {0, 1, 2} <= set(np.unique(f0).tolist())
+        for m, om in maps.items():
+            monkeypatch.setenv("RAPID_CAST_STORE", m)
+            # (the flag pass of the flags cast above; then a whole integrate of the same frame)
+            om.integrate(np.zeros_like(depth) + np.nan, cam_pos, cam_q, intr)
+            om.integrate(depth, cam_pos, cam_q, intr, state_out=outs[m])
+        np.testing.assert_array_equal(maps["1"].logodds.numpy(), maps["0"].logodds.numpy())
+        np.testing.assert_array_equal(outs["1"].numpy(), outs["0"].numpy())
+
+
 @pytest.mark.parametrize("rows", [0, 1])
 @pytest.mark.parametrize("shifts_seq", [
     [[[2, 0, 0], [0, 0, 0]], [[-1, 3, 2], [5, -6, 0]], [[0, 0, 0], [40, 0, -3]]],
