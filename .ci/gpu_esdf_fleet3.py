@@ -1,6 +1,7 @@
-"""Twentieth-session A/B on a GPU: the window passes' skip (ExactEsdf window_skip) on the
-local and global maps, then the whole local-fleet "full" update with the ray cast's
-plain stores (RAPID_CAST_STORE=1, default) or atomics (0) x the skip on or off. Every
+"""Twentieth-session A/B on a GPU: the y / x window passes (one line a thread with or
+without the skip, or int8 g's packed passes: window_vi lines a thread, window_qb_v voxels
+each) on the local and global maps, then the whole local-fleet "full" update with the ray
+cast's plain stores (RAPID_CAST_STORE=1, default) or atomics (0) x the passes. Every
 variant's field must equal the first one's.
 Usage: python .ci/gpu_esdf_fleet3.py cuda:0 [B]"""
 import math
@@ -34,17 +35,22 @@ def timed(f, reps=20):
     return np.median(ts) * 1e3
 
 
+# (window_skip, window_vi, window_qb_v)
+PASSES = [(False, 1, 4), (True, 1, 4), (True, 4, 4), (True, 4, 2), (True, 2, 4), (True, 4, 8), (False, 1, 4),
+          (True, 4, 4)]
+
+
 def ab(label, shape, res, batch, state, trunc):
     ref = None
-    for skip in (False, True, False, True):
-        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", window_skip=skip)
+    for skip, vi, qv in PASSES:
+        e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", window_skip=skip, window_vi=vi,
+                      window_qb_v=qv)
         out = wp.empty(state.size, dtype=float, device=dev)
         ms = timed(lambda: e.compute(state, truncation=trunc, far=trunc, out=out))
         got = out.numpy()
         same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
         ref = got if ref is None else ref
-        print(f"{label} window_skip={skip}: {ms:.3f} ms{same}", flush=True)
-        del e, out
+        print(f"{label} window_skip={skip} window_vi={vi} window_qb_v={qv}: {ms:.3f} ms{same}", flush=True)
 
 
 def fleet_setup(fleet):
@@ -82,15 +88,16 @@ for size in ("250x250x50", "500x500x100"):
 
 for rnd in (1, 2):
     ref = None
-    for store in ("0", "1"):
+    for store, vi in (("0", 1), ("1", 1), ("1", 4)):
         for skip in (False, True):
             os.environ["RAPID_CAST_STORE"] = store
-            fl = LocalMapFleet(B, device=dev, esdf_method="full", exact={"window_skip": skip})
+            fl = LocalMapFleet(B, device=dev, esdf_method="full", exact={"window_skip": skip, "window_vi": vi})
             step = fleet_setup(fl)
             ms = timed(step)
             e = fl.esdf.numpy()
             same = "" if ref is None else f", max diff to the first {np.abs(e - ref).max():.2e}"
             ref = e if ref is None else ref
-            print(f"fleet update round {rnd} cast_store={store} window_skip={skip}: {ms:.2f} ms{same}", flush=True)
+            print(f"fleet update round {rnd} cast_store={store} window_skip={skip} window_vi={vi}: {ms:.2f} ms{same}",
+                  flush=True)
             del fl, step
 os.environ.pop("RAPID_CAST_STORE")
