@@ -1,7 +1,9 @@
 """SGM matching-cost experiment on the numpy reference (CPU): the census cost against
 variants (raw-bit weight, grid step, an AD term on the 3x3 box sums: AD-census), after the
 3x3 median, against cv2.StereoSGBM on the test pairs (tests/test_kernels_sgm.py).
-Usage: python .ci/sgm_cost_experiment.py [vga]   (2026-12-21: docs/sensors.md)"""
+Usage: python .ci/sgm_cost_experiment.py [kernels] [vga]   (2026-12-21: docs/sensors.md)
+``kernels``: only the built costs (SgmParams.cost census and ad_census) through the real
+Sgm kernels on the CPU (equal to the reference's, tested), as a table per row."""
 import inspect
 import sys
 import warnings
@@ -71,14 +73,20 @@ def run(variants, sizes=((320, 240), (160, 120)), fams=("forest", "warehouse"), 
                 else:
                     l = add_image_noise(L, light, seed=0, frame=0, device="cpu"); r = add_image_noise(R, light, seed=0, frame=1, device="cpu")
                 data.append((f"{W} {fam} {name}", np.asarray(l), np.asarray(r), gt, bad_pixel_rate(opencv_disparity(l, r), gt)[0]))
+    table = {}
     for vname, fn, p12 in variants:
         line = []; worse = 0
         for key, l, r, gt, cv in data:
-            d = ref_cost(fn, l, r, P12=p12)["disp"]
+            if isinstance(fn, S.SgmParams):  # a built cost: the real kernels (CPU)
+                d = S.Sgm(len(l), l.shape[1], l.shape[2], params=fn, device="cpu").disparity(l, r)
+            else:
+                d = ref_cost(fn, l, r, P12=p12)["disp"]
             ours = median_disparity(d, device="cpu")
             a = bad_pixel_rate(ours, gt)[0]; line.append(f"{100*a:5.2f}/{100*cv:5.2f}{'*' if a > cv else ' '}"); worse += a > cv
+            table.setdefault(key, {"OpenCV": cv})[vname] = a
         print(f"{vname:28s} worse {worse:2d}: " + " ".join(line), flush=True)
     print("cols:", [k for k, *_ in data])
+    return table
 
 
 def make_adc(q=18.0, tau=8, raw_w=1, step=2):
@@ -97,6 +105,15 @@ def make_adc(q=18.0, tau=8, raw_w=1, step=2):
 
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["kernels"]:  # the built costs, through the kernels: a markdown table
+        names = ("census", "ad_census")
+        kv = [(c, S.SgmParams(cost=c), None) for c in names]
+        table = run(kv, sizes=((640, 480),), n=2) if sys.argv[2:] == ["vga"] else run(kv)
+        print("| row | ours census | ours ad_census | OpenCV |\n|---|---|---|---|")
+        for key, r in table.items():
+            cells = [f"{100 * r[c]:.2f}{' (worse)' if r[c] > r['OpenCV'] else ''}" for c in names]
+            print(f"| {key} | " + " | ".join(cells) + f" | {100 * r['OpenCV']:.2f} |")
+        sys.exit(0)
     variants = [("census (ours)", make_cost(), None), ("census, 1-px grid", make_cost(step=1), None),
                 ("census, raw bits x2", make_cost(raw_w=2), None),
                 ("AD-census q18 t16 P30/120", make_adc(tau=16), (30, 120)), ("AD-census q27 t16", make_adc(q=27.0, tau=16), None)]

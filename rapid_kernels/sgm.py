@@ -11,22 +11,28 @@ contrast (median under 1 grey level), so a plain 5x5 census of the raw image is 
 noise (VGA, forest / warehouse at their own light: 4.1 / 17.8 % bad pixels against
 OpenCV's 0.8 / 8.1 %); the box sums cut the noise 3x and the wider grid sees larger
 differences, while the raw 3x3 bits keep depth edges sharp (docs/sensors.md has the
-variants measured). Aggregation along each of the 8 directions r:
+variants measured). Optionally (``SgmParams.cost = "ad_census"``) the cost adds an
+absolute difference of the 3x3 box sums, min(|box_L(p) - box_R(p - d)| / 27, 16) rounded
+down (float32, a correctly rounded division as the reference's), C in 0..48: fewer bad
+pixels than the census alone on most test rows (docs/sensors.md). Its kernels are
+separate (cost_ad, aggregate_otf_ad: they also take the box sums), so the census' are
+unchanged. Aggregation along each of the 8 directions r:
 L_r(p, d) = C(p, d) + min(L_r(p-r, d), L_r(p-r, d+-1) + P1, min_k L_r(p-r, k) + P2)
 - min_k L_r(p-r, k), and S(p, d) = sum_r L_r(p, d). P1 = 8*3*5^2 and P2 = 32*3*5^2 are
 OpenCV's SAD-scaled penalties from the spec; census costs get them rescaled by
 ``penalty_scale`` and rounded to integers (25 and 100 by default, P2/P1 = 4), see
 ``SgmParams``.
 
-Everything after the census is integer, so every stage is exact and deterministic, and
-small: C and L_r are uint8 (0 <= L_r <= 32 + P2 <= 255: the subtraction of the previous
-minimum bounds it), S is uint16 (<= 8 * 255). The box sums are float sums of 9 pixels in
-a fixed order (no division: the census compares are scale-free), which the reference
-rounds identically. Work per pair at W x H, D disparities:
-W H D cost cells, 8 W H D path updates (a thread walks a path line with the previous
-pixel's D costs in registers: no cross-thread traffic), and the bytes are
-W H D (cost, written once, read 8x) + 8 W H D (one uint8 volume per direction, written
-once, no read-modify-write) + 2 W H D (S, uint16) -- see docs/benchmarks.md.
+Everything after the census (and ad_census' AD term) is integer, so every stage is exact
+and deterministic, and small: C and L_r are uint8 (0 <= L_r <= max C + P2 <= 255, max C =
+32, 48 with ad_census: the subtraction of the previous minimum bounds it), S is uint16
+(<= 8 * 255). The box sums are float sums of 9 pixels in a fixed order (no division: the
+census compares are scale-free), which the reference rounds identically. Work per pair
+at W x H, D disparities: W H D cost cells, 8 W H D path updates (a thread walks a path
+line with the previous pixel's D costs in registers: no cross-thread traffic), and the
+bytes are W H D (cost, written once, read 8x) + 8 W H D (one uint8 volume per
+direction, written once, no read-modify-write) + 2 W H D (S, uint16) -- see
+docs/benchmarks.md.
 Pipeline: 3x3 box sums and census (both eyes, a launch each) -> cost -> 8 path launches ->
 WTA + subpixel (writes S) -> LR check with the right-image WTA computed on the fly from S
 (OpenCV's rule: a pixel passes if the right disparity at u - floor(d) or at u - ceil(d)
@@ -48,6 +54,7 @@ H100 timings of each: docs/benchmarks.md.
 from __future__ import annotations
 
 import functools
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +83,8 @@ assert len(CENSUS_RAW) + len(CENSUS_BOX) == CENSUS_MAX
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1))
 # The planar layout's transposed horizontal volume holds slots 0-1 (Sgm.paths_t).
 assert [s for s, (du, dv) in enumerate(DIRECTIONS) if dv == 0] == [0, 1]
+# Matching costs (SgmParams.cost).
+COSTS = ("census", "ad_census")
 
 
 @dataclass(frozen=True)
@@ -97,14 +106,42 @@ class SgmParams:
     penalty_scale: float = CENSUS_MAX / (3 * 5**2 * 255.0) * 5**2
     lr_max_diff: float = 1.0
     uniqueness: float = 0.0
+    # The matching cost (COSTS): "census", the Hamming distance above (0-32), or
+    # "ad_census", that plus an absolute-difference term on the 3x3 box sums,
+    # min(|box_L(u, v) - box_R(u - d, v)| / ad_unit, ad_cap) rounded down (0-16 by
+    # default: ad_unit = 27 is 3 grey levels of the window mean per cost unit); where
+    # u - d leaves the image the cost is CENSUS_MAX for both. Measured on the CPU
+    # (docs/sensors.md): fewer bad pixels than the census on most small-image rows.
+    cost: str = "census"
+    ad_unit: float = 27.0
+    ad_cap: int = 16
+
+    def __post_init__(self):
+        if self.cost not in COSTS:
+            raise ValueError(f"SgmParams.cost={self.cost!r}: expected one of {COSTS}")
+        if not (np.isfinite(self.ad_unit) and self.ad_unit > 0):
+            raise ValueError(f"SgmParams.ad_unit={self.ad_unit!r}: must be a finite number > 0")
+        if isinstance(self.ad_cap, bool) or not isinstance(self.ad_cap, (int, np.integer)) or self.ad_cap < 0:
+            raise ValueError(f"SgmParams.ad_cap={self.ad_cap!r}: must be an integer >= 0")
+
+    def max_cost(self) -> int:
+        """The largest matching cost C(p, d): CENSUS_MAX, plus ad_cap for ad_census."""
+        return CENSUS_MAX + (int(self.ad_cap) if self.cost == "ad_census" else 0)
+
+    def ad_term(self) -> tuple[float, int] | None:
+        """(ad_unit, ad_cap) for ad_census, None for the census alone (the kernels'
+        compile-time selection, see _kernels)."""
+        return (float(self.ad_unit), int(self.ad_cap)) if self.cost == "ad_census" else None
 
     def int_penalties(self) -> tuple[int, int]:
         """(P1, P2) in census-cost units, rounded to integers (default 25, 100)."""
         p1 = int(round(self.p1 * self.penalty_scale))
         p2 = int(round(self.p2 * self.penalty_scale))
-        if not 0 <= p1 <= p2 or CENSUS_MAX + p2 > 255:
+        cmax = self.max_cost()
+        if not 0 <= p1 <= p2 or cmax + p2 > 255:
             raise ValueError(f"SgmParams: scaled penalties P1={p1}, P2={p2} must satisfy 0 <= P1 <= P2 <= "
-                             f"{255 - CENSUS_MAX} (path costs are uint8)")
+                             f"{255 - cmax} (path costs are uint8: the largest cost, {cmax} for "
+                             f"cost={self.cost!r}, plus P2 must be <= 255)")
         if not 1 <= self.num_disp <= 256:
             raise ValueError(f"SgmParams.num_disp={self.num_disp}: allowed 1-256")
         return p1, p2
@@ -295,6 +332,14 @@ def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp
     dst[c, u, v] = src[c, v, u]
 
 
+@wp.kernel(enable_backward=False, module="unique")
+def _transpose_box(src: wp.array3d(dtype=float), dst: wp.array3d(dtype=float)):
+    # ad_census on the fly: the box sums (pair, v, u) -> (pair, u, v) for the horizontal
+    # passes, as _transpose_census (its own module: the census-only modules stay as they were).
+    c, v, u = wp.tid()
+    dst[c, u, v] = src[c, v, u]
+
+
 class _Kernels:
     """The stages specialised to nd disparities (a compile-time constant: the loops over
     disparities unroll, so per-disparity values live in registers, not local memory) and
@@ -303,8 +348,12 @@ class _Kernels:
     4w..4w+3 of one pixel (the last word's spare bytes, where nd % 4 != 0, unused). In
     both the volume of a pair is viewed as (pair, R, C) with ``at`` giving the index."""
 
-    def __init__(self, nd: int, layout: str, unroll: bool):
-        self.nd, self.layout, self.unroll = nd, layout, unroll
+    def __init__(self, nd: int, layout: str, unroll: bool, ad: tuple[float, int] | None = None):
+        # ad: None (the census cost) or SgmParams.ad_term()'s (unit, cap) of ad_census,
+        # compile-time constants: the census kernels are the same code as without it, and
+        # ad_census gets its own cost and on-the-fly path kernels (cost_ad,
+        # aggregate_otf_ad), which also take the two eyes' box sums.
+        self.nd, self.layout, self.unroll, self.ad = nd, layout, unroll, ad
         vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
         nw = num_words(nd)
         vec_nw = wp.types.vector(length=nw, dtype=wp.uint32)
@@ -337,6 +386,44 @@ class _Kernels:
                 x = int(CENSUS_MAX)  # no match possible: the worst census cost
                 if u - d >= 0:
                     x = wp.bit_count(sl ^ cr_in[c, v, u - d])
+                i = at(c, d, pix)
+                cost_out[i[0], i[1], i[2]] = wp.uint8(x)
+
+        self._ad_cost = None
+        # kernel name suffix of ad_census' kernels: the AD term's constants
+        self._ad_name = "" if ad is None else re.sub(r"\W", "_", f"_ad_{float(ad[0])!r}_{int(ad[1])}")
+        if ad is not None:
+            ad_unit, ad_cap = float(ad[0]), float(ad[1])
+
+            @wp.func
+            def ad_cost(bl: float, br: float) -> int:
+                # ad_census' AD term: min(|box_L - box_R| / unit, cap) in float32, rounded
+                # down (as sgm_reference: a correctly rounded division, no reciprocal).
+                return int(wp.min(wp.abs(bl - br) / wp.static(ad_unit), wp.static(ad_cap)))
+
+            self._ad_cost = ad_cost
+
+        def cost_ad(
+            # Data in: census signatures, and the 3x3 box sums (_box3) flat (pair, v, u)
+            cl_in: wp.array3d(dtype=wp.uint32),
+            cr_in: wp.array3d(dtype=wp.uint32),
+            bl_in: wp.array(dtype=float),
+            br_in: wp.array(dtype=float),
+            # Out:
+            cost_out: wp.array3d(dtype=wp.uint8),
+        ):
+            # As cost, plus the AD term where u - d lies inside the image.
+            c, pix = wp.tid()
+            width = cl_in.shape[2]
+            v = pix // width
+            u = pix - v * width
+            sl = cl_in[c, v, u]
+            bi = c * cl_in.shape[1] * width + pix
+            bx = bl_in[bi]
+            for d in range(wp.static(nd)):
+                x = int(CENSUS_MAX)  # no match possible: the census' worst (no AD term)
+                if u - d >= 0:
+                    x = wp.bit_count(sl ^ cr_in[c, v, u - d]) + ad_cost(bx, br_in[bi - d])
                 i = at(c, d, pix)
                 cost_out[i[0], i[1], i[2]] = wp.uint8(x)
 
@@ -519,7 +606,7 @@ class _Kernels:
                             res = d
             disp_out[c, v, u] = res
 
-        self.cost = self._make(cost, "cost")
+        self.cost = self._make(cost, "cost") if ad is None else self._make(cost_ad, "cost" + self._ad_name)
         self.aggregate = self._make(aggregate, "aggregate")
         self.wta = self._make(wta, "wta")
         # The LR check keeps its loop: unrolled it ran 6.6x slower on an H100 (0.25 vs 0.038
@@ -544,7 +631,11 @@ class _Kernels:
         so that the nd right-census loads of a step are one base address and immediate
         offsets; 0 passes it at run time (the CPU's rolled loops gain nothing from it)."""
         if dstep not in self._otf:
-            self._otf[dstep] = self._make(self._aggregate_otf(int(dstep)), f"aggregate_otf_s{dstep}")
+            if self.ad is None:
+                self._otf[dstep] = self._make(self._aggregate_otf(int(dstep)), f"aggregate_otf_s{dstep}")
+            else:  # ad_census: its own kernel (it also reads the box sums)
+                f = self._aggregate_otf_ad(int(dstep))
+                self._otf[dstep] = self._make(f, f"aggregate_otf{self._ad_name}_s{dstep}")
         return self._otf[dstep]
 
     def _aggregate_otf(self, dstep_static: int):
@@ -635,22 +726,107 @@ class _Kernels:
 
         return aggregate_otf
 
+    def _aggregate_otf_ad(self, dstep_static: int):
+        # aggregate_otf with ad_census' cost: the same step, plus the AD term from the box
+        # sums in the walk frame (flat (pair, b, a) as the census; the right one padded in
+        # front as the right census). A copy rather than a static branch of aggregate_otf:
+        # its kernel arguments differ, and the census kernel stays the code it was.
+        nd, planar, vec_nd, ad_cost = self.nd, self._planar, self._vec_nd, self._ad_cost
+
+        def aggregate_otf_ad(
+            # Data in: census signatures and box sums in the walk frame, flat (pair, b, a),
+            # contiguous; the right ones with nd * max(H, W) readable words in front
+            cl_in: wp.array(dtype=wp.uint32),
+            cr_in: wp.array(dtype=wp.uint32),
+            bl_in: wp.array(dtype=float),
+            br_in: wp.array(dtype=float),
+            lanes: int,
+            steps: int,
+            stride_a: int,
+            stride_b: int,
+            dirs_in: wp.array(dtype=wp.vec3i),
+            oa: int,
+            ob: int,
+            nslots: int,
+            p1: int,
+            p2: int,
+            # Out: (pair * nslots, volume bytes) of the layout, rows contiguous
+            paths_out: wp.array2d(dtype=wp.uint8),
+        ):
+            c, t0 = wp.tid()
+            a, da, db, slot = _path_thread(t0, lanes, dirs_in)
+            hw = lanes * steps
+            cbase = c * hw
+            orow = c * nslots + slot
+            dstep = oa + ob * lanes
+            if wp.static(dstep_static > 0):
+                dstep = wp.static(dstep_static)
+            prev = vec_nd()
+            prev_min = int(0)
+            for t in range(steps):
+                a, b, keep = _walk_step(t, a, lanes, steps, da, db)
+                pix = a * stride_a + b * stride_b
+                u = a * oa + b * ob
+                ci = cbase + b * lanes + a
+                sl = raw_u32(cl_in, ci)
+                bx = raw_f32(bl_in, ci)
+                jump = prev_min + keep * p2
+                cur_min = int(1 << 30)
+                ua = int(0)
+                ub = prev[0] + p1
+                word = wp.uint32(0)
+                wi = pix
+                oi = pix * nd
+                for j in range(wp.static(nd)):
+                    here = prev[j]
+                    best = wp.min(here, jump)
+                    if j > 0:
+                        best = wp.min(best, ua)
+                    uc = int(0)
+                    if j < nd - 1:
+                        uc = prev[wp.min(j + 1, nd - 1)] + p1
+                        best = wp.min(best, uc)
+                    r = raw_u32(cr_in, ci - j * dstep)  # valid addresses for every j (front padding)
+                    y = raw_f32(br_in, ci - j * dstep)
+                    cd = wp.where(u >= j, wp.bit_count(sl ^ r) + ad_cost(bx, y), int(CENSUS_MAX))
+                    x = cd + best - prev_min
+                    prev[j] = x
+                    cur_min = wp.min(cur_min, x)
+                    ua = ub
+                    ub = uc
+                    if wp.static(planar):
+                        q = j & 3
+                        if q == 0:
+                            word = wp.uint32(x)
+                        else:
+                            word = word | (wp.uint32(x) << wp.uint32(8 * q))
+                        if q == 3 or j == nd - 1:
+                            raw2_store_u32w(paths_out, orow, wi, word)
+                            wi += hw
+                    else:
+                        raw2_store_u8(paths_out, orow, oi, wp.uint8(x))
+                        oi += 1
+                prev_min = cur_min
+
+        return aggregate_otf_ad
+
 
 @functools.lru_cache(maxsize=None)
-def _kernels(nd: int, layout: str, unroll: bool) -> _Kernels:
-    return _Kernels(nd, layout, unroll)
+def _kernels(nd: int, layout: str, unroll: bool, ad: tuple[float, int] | None = None) -> _Kernels:
+    return _Kernels(nd, layout, unroll, ad)
 
-def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = True) -> int:
+def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = True, ad: bool = False) -> int:
     # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity (planar:
     # nd rounded up to whole words); planar adds the transposed cost and the two transposed
     # horizontal path volumes; without a cost volume both costs go and two transposed
-    # census images come; the right census' front padding is nd * max(H, W) words. Per
-    # pixel: census and box sums of both eyes (4 x 4 bytes), images in, WTA and out (4 x 4).
+    # census images come (and with ad_census two transposed box sums); the right census'
+    # front padding is nd * max(H, W) words. Per pixel: census and box sums of both eyes
+    # (4 x 4 bytes), images in, WTA and out (4 x 4).
     if layout == "planar":
         nd = 4 * num_words(nd)
     cost = (2 if layout == "planar" else 1) if cost_volume else 0
     per_cell = cost + 8 + 2 + (2 if layout == "planar" else 0)
-    return h * w * nd * per_cell + h * w * (4 * 4 + 4 * 4 + (0 if cost_volume else 8))
+    return h * w * nd * per_cell + h * w * (4 * 4 + 4 * 4 + (0 if cost_volume else (16 if ad else 8)))
 
 
 class Sgm:
@@ -683,7 +859,8 @@ class Sgm:
         # the fly (CUDA's: 1.9x faster on an H100, less memory); same results.
         cuda = str(device).startswith("cuda")
         self.cost_volume = (not cuda) if cost_volume is None else bool(cost_volume)
-        per = _bytes_per_pair(self.h, self.w, nd, self.layout, self.cost_volume)
+        ad = self.p.ad_term()  # None: the census cost; else ad_census' (unit, cap)
+        per = _bytes_per_pair(self.h, self.w, nd, self.layout, self.cost_volume, ad is not None)
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"Sgm: chunk={chunk} must be >= 1")
         most = int(chunk) if chunk else max(1, min(self.n, max_bytes // per))
@@ -716,7 +893,12 @@ class Sgm:
         self._pad = nd * max(h, w)
         self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
         self.bl = wp.empty(k * h * w, dtype=float, device=device)  # 3x3 box sums of each eye (census input)
-        self.br = wp.empty(k * h * w, dtype=float, device=device)
+        ad_otf = ad is not None and not self.cost_volume
+        if ad_otf:  # ad_census on the fly loads the right box sums as the right census: padded in front
+            self._br_buf = wp.zeros(self._pad + k * h * w, dtype=float, device=device)
+            self.br = self._br_buf[self._pad:]
+        else:
+            self.br = wp.empty(k * h * w, dtype=float, device=device)
         self._cr_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
         self.cr = self._cr_buf[self._pad:].reshape((k, h, w))
         self.paths = wp.empty((k, 8) + vol[1:], dtype=wp.uint8, device=device)
@@ -729,6 +911,10 @@ class Sgm:
             self.cl_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
             self._cr_t_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
             self.cr_t = self._cr_t_buf[self._pad:].reshape((k, w, h))
+            if ad_otf:  # and ad_census' box sums, transposed the same way
+                self.bl_t = wp.empty(k * h * w, dtype=float, device=device)
+                self._br_t_buf = wp.zeros(self._pad + k * h * w, dtype=float, device=device)
+                self.br_t = self._br_t_buf[self._pad:]
         if planar:
             self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
@@ -739,7 +925,7 @@ class Sgm:
         self.out = wp.empty((self.n, h, w), dtype=float, device=device)
         # unroll: code generation only (same results), default per device, see _Kernels._make
         unroll = cuda if unroll is None else bool(unroll)
-        self.kernels = _kernels(nd, self.layout, unroll)
+        self.kernels = _kernels(nd, self.layout, unroll, ad)
         if not self.cost_volume:  # census steps per disparity: 1 (vertical group), H (horizontal)
             self._otf_v = self.kernels.aggregate_otf(1 if unroll else 0)
             self._otf_h = self.kernels.aggregate_otf(h if unroll else 0)
@@ -771,6 +957,7 @@ class Sgm:
         planar = self.layout == "planar"
         nd = self.p.num_disp
         nw = num_words(nd)
+        ad = self.p.cost == "ad_census"
         for i0 in range(0, self.n, self.chunk):
             i1 = min(self.n, i0 + self.chunk)
             k = i1 - i0
@@ -785,7 +972,8 @@ class Sgm:
             paths_t = (self.paths_t if k == self.chunk else self.paths_t[:k]) if planar else None
             if self.cost_volume:
                 cost = self.cost if k == self.chunk else self.cost[:k]
-                wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr], outputs=[cost], device=dev)
+                wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr] + ([bl, br] if ad else []), outputs=[cost],
+                          device=dev)
                 if planar:
                     cost_t = self.cost_t if k == self.chunk else self.cost_t[:k]
                     _transpose(_words(cost, (k, nw, h, w)), 1, _words(cost_t, (k, nw, w, h)), 1, dev)
@@ -793,6 +981,11 @@ class Sgm:
                 cl_t, cr_t = (a if k == self.chunk else a[:k] for a in (self.cl_t, self.cr_t))
                 for a, b in ((cl, cl_t), (cr, cr_t)):
                     wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
+                if ad:  # ad_census: the box sums too
+                    bl_t, br_t = (a[:k * h * w] for a in (self.bl_t, self.br_t))
+                    for a, b in ((bl, bl_t), (br, br_t)):
+                        wp.launch(_transpose_box, dim=(k, h, w), inputs=[a.reshape((k, h, w))],
+                                  outputs=[b.reshape((k, w, h))], device=dev)
             # Two launches: the horizontal directions (lanes over rows) and the other six
             # (lanes over columns); one launch per direction left the GPU a third full (a
             # chunk of 64-86 pairs is only 30-55k line threads).
@@ -812,6 +1005,8 @@ class Sgm:
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
                     sig, shift = ((cl_t, cr_t), (0, 1)) if horizontal else ((cl, cr), (1, 0))
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
+                    if ad:  # ad_census: the box sums in the same frame (flat already)
+                        sig += (bl_t, br_t) if horizontal else (bl, br)
                     wp.launch(self._otf_h if horizontal else self._otf_v, dim=(k, ng * args[0]),
                               inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
                               outputs=[dst.reshape((k * dst.shape[1], dst.shape[2] * dst.shape[3]))], device=dev)
@@ -841,8 +1036,9 @@ class Sgm:
 
 def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     """Numpy reference of every stage above, same integer arithmetic: census (N, H, W)
-    uint32 of both eyes, cost (N, H*W, D) uint8, paths (N, 8, H*W, D) uint8 (slots as in
-    DIRECTIONS), total (N, H*W, D), the right image's WTA ("disp_right", (N, H, W) int)
+    uint32 of both eyes, cost (N, H*W, D) uint8 (params.cost: the census' Hamming
+    distance, plus the AD term of the box sums for ad_census), paths (N, 8, H*W, D)
+    uint8 (slots as in DIRECTIONS), total (N, H*W, D), the right image's WTA ("disp_right", (N, H, W) int)
     and disparities before ("wta") and after ("disp") the LR check, (N, H, W) float32 px
     with -1 invalid."""
     p = params or SgmParams()
@@ -852,12 +1048,16 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     R = np.asarray(right, np.float32)
     n, h, w = L.shape
 
-    def census(img):
+    def box3(img):
         pad = np.pad(img, ((0, 0), (1, 1), (1, 1)), mode="edge")
         box = np.zeros((n, h, w), np.float32)  # 3x3 sums, float32 adds in _box_at's order
         for dv in range(-1, 2):
             for du in range(-1, 2):
                 box = box + pad[:, 1 + dv:1 + dv + h, 1 + du:1 + du + w]
+        return pad, box
+
+    def census(img):
+        pad, box = box3(img)
         pad_box = np.pad(box, ((0, 0), (4, 4), (4, 4)), mode="edge")
         sig = np.zeros((n, h, w), np.uint32)
         for bit, (du, dv) in enumerate(CENSUS_RAW + CENSUS_BOX):
@@ -870,6 +1070,12 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     for d in range(min(nd, w)):
         x = cl[:, :, d:] ^ cr[:, :, :w - d]
         cost[:, :, d:, d] = np.unpackbits(x.view(np.uint8).reshape(*x.shape, 4), axis=-1).sum(-1)
+    ad = p.ad_term()
+    if ad is not None:  # + min(|box_L - box_R| / unit, cap), float32, rounded down; not where u < d
+        unit, cap = np.float32(ad[0]), np.float32(ad[1])
+        bl, br = box3(L)[1], box3(R)[1]
+        for d in range(min(nd, w)):
+            cost[:, :, d:, d] += np.minimum(np.abs(bl[:, :, d:] - br[:, :, :w - d]) / unit, cap).astype(np.int32)
 
     def step(c, prev):
         # prev (..., D) path costs of the predecessors, c (..., D) costs here

@@ -24,13 +24,16 @@ def _sgm_stage_modules():
     built on first use), so they are not module-level kernels: the instance the camera
     runs on CUDA by default (64 disparities, planar words, unrolled, costs on the fly with
     the census step 1 and H = 480 a compile-time constant; the stored-cost pair too), and
-    10 disparities (a last word with spare bytes)."""
+    10 disparities (a last word with spare bytes); and the ad_census cost's own kernels
+    (SgmParams.cost: the stored cost, the on-the-fly path steps, the box-sum transpose)."""
     from rapid_kernels import sgm
 
     k64 = sgm._kernels(64, "planar", True)
     k10 = sgm._kernels(10, "planar", True)
+    ad64 = sgm._kernels(64, "planar", True, sgm.SgmParams(cost="ad_census").ad_term())
     ks = {"64": [k64.aggregate_otf(1), k64.aggregate_otf(480), k64.wta, k64.lr_check, k64.cost, k64.aggregate],
-          "10": [k10.aggregate_otf(1), k10.wta]}
+          "10": [k10.aggregate_otf(1), k10.wta],
+          "64 ad_census": [ad64.aggregate_otf(1), ad64.aggregate_otf(480), ad64.cost, sgm._transpose_box]}
     return {f"{k.module.name} (sgm {nd})": k.module for nd, kk in ks.items() for k in kk}
 
 
@@ -51,7 +54,7 @@ CASES = [(name, bd) for name in sorted(MODULES) for bd in _BLOCK_DIM.get(name, (
 
 def test_every_kernel_module_is_listed():
     assert len(MODULES) >= 38 and "rapid_kernels.local_opt_block" in MODULES and "rapid_kernels.sgm" in MODULES
-    assert sum("aggregate_otf" in n for n in MODULES) == 3
+    assert sum("aggregate_otf" in n for n in MODULES) == 5
 
 
 @pytest.mark.parametrize("name,block_dim", CASES)

@@ -9,7 +9,8 @@ import pytest
 from rapid_app.scenes import generate_scene
 from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_kernels.camera import Intrinsics
-from rapid_kernels.sgm import LAYOUTS, Sgm, SgmParams, disparity_to_depth, median_disparity, sgm_reference
+from rapid_kernels.sgm import (CENSUS_MAX, COSTS, LAYOUTS, Sgm, SgmParams, disparity_to_depth, median_disparity,
+                               sgm_reference)
 from rapid_kernels.stereo import StereoRenderer, add_image_noise
 
 INTR = Intrinsics.from_fov(160, 120, 72.0)
@@ -46,33 +47,80 @@ def opencv_disparity(L, R):
     return np.stack([cv.compute(u8(L[c]), u8(R[c])).astype(np.float32) / 16.0 for c in range(len(L))])
 
 
-@pytest.mark.parametrize("family", ["forest", "warehouse"])
-def test_sgm_against_ground_truth_and_opencv_on_noisy_vga(device, family):
-    """640x480 pairs rendered from the scene, noise-free and with the camera's image noise
-    (add_image_noise, as DepthCamera applies it) at the scene's own light and at 50 lux:
-    our bad-pixel rate, after the spec's 3x3 median (median_disparity; OpenCV's output has
-    its own), is no worse than OpenCV StereoSGBM's with the same P1, P2, block and range.
-    No tolerance: on these pairs ours is 0.3-9.6 points better (docs/sensors.md); the
-    noise is seeded, so the rates are deterministic for a given noise stream."""
-    L, R, gt = pairs(family, device, n=2, intr=VGA)
+def noisy_rows(L, R, family, device):
+    """(name, left, right) of the accuracy rows: noise-free, and with the camera's image
+    noise (add_image_noise, as DepthCamera applies it, distinct streams for the two eyes)
+    at the scene's own light and at 50 lux."""
     lux = float(generate_scene(family, 2).appearance["illuminance_lux"])
-    sgm = Sgm(len(L), 480, 640, device=device)
+    out = [("noise-free", L, R)]
+    for name, light in (("own light", lux), ("50 lux", 50.0)):
+        out.append((name, add_image_noise(L, light, seed=0, frame=0, device=device),
+                    add_image_noise(R, light, seed=0, frame=1, device=device)))
+    return out
+
+
+@pytest.mark.parametrize("family", ["forest", "warehouse"])
+@pytest.mark.parametrize("cost", COSTS)
+def test_sgm_against_ground_truth_and_opencv_on_noisy_vga(device, family, cost):
+    """640x480 pairs rendered from the scene, noise-free and with the camera's image noise
+    at the scene's own light and at 50 lux (noisy_rows): our bad-pixel rate, after the
+    spec's 3x3 median (median_disparity; OpenCV's output has its own), is no worse than
+    OpenCV StereoSGBM's with the same P1, P2, block and range, with either matching cost.
+    No tolerance: on these pairs ours is 0.3-9.6 points better with the census, 0.25-10.7
+    with ad_census (docs/sensors.md); the noise is seeded, so the rates are deterministic
+    for a given noise stream."""
+    L, R, gt = pairs(family, device, n=2, intr=VGA)
+    sgm = Sgm(len(L), 480, 640, params=SgmParams(cost=cost), device=device)
     rates = {}
-    for name, light in (("noise-free", None), (f"{lux:.0f} lux", lux), ("50 lux", 50.0)):
-        if light is None:
-            left, right = L, R
-        else:  # distinct streams for the two eyes, as the camera's
-            left = add_image_noise(L, light, seed=0, frame=0, device=device)
-            right = add_image_noise(R, light, seed=0, frame=1, device=device)
+    for name, left, right in noisy_rows(L, R, family, device):
         raw = sgm.disparity(left, right)
         ours = median_disparity(raw, device=device)
         (rate_ours, total), (rate_cv, _) = bad_pixel_rate(ours, gt), bad_pixel_rate(opencv_disparity(left, right), gt)
         rates[name] = (rate_ours, rate_cv)
-        print(f"{family} {name}: bad-pixel rate (>1 px or invalid) ours {rate_ours:.4f} (before the median "
+        print(f"{cost} {family} {name}: bad-pixel rate (>1 px or invalid) ours {rate_ours:.4f} (before the median "
               f"{bad_pixel_rate(raw, gt)[0]:.4f}), OpenCV {rate_cv:.4f}")
         assert total > 100000
         assert rate_ours <= rate_cv, name
     assert rates["noise-free"][0] < 0.05
+
+
+# Small-image rows where ours is still worse than OpenCV (measured on the CPU, 2026-12-21,
+# docs/sensors.md "SGM at small images"), each with the most it may lose (bad-pixel
+# points, about 1.5x what it loses now); every other row must be no worse than OpenCV.
+# The extra bad pixels lie within 3 px of depth edges (the census' 11 x 11 support).
+SMALL_WORSE = {
+    ("census", 320, "forest", "noise-free"): 0.15,  # 0.34 vs 0.25 %
+    ("census", 320, "forest", "own light"): 0.15,  # 0.41 vs 0.30
+    ("census", 160, "warehouse", "noise-free"): 0.6,  # 2.76 vs 2.37
+    ("census", 160, "warehouse", "own light"): 0.6,  # 3.06 vs 2.66
+    ("census", 160, "warehouse", "50 lux"): 1.1,  # 4.65 vs 3.91
+    ("ad_census", 320, "forest", "noise-free"): 0.1,  # 0.31 vs 0.25
+    ("ad_census", 320, "forest", "own light"): 0.1,  # 0.35 vs 0.30
+}
+
+
+@pytest.mark.parametrize("family", ["forest", "warehouse"])
+@pytest.mark.parametrize("width,height", [(320, 240), (160, 120)])
+def test_sgm_costs_against_opencv_at_small_images(device, width, height, family):
+    """The noisy rows (noisy_rows) of 3 pairs at 320x240 and 160x120 with both matching
+    costs: ad_census (census + the AD term on the box sums) is no worse than the census on
+    every row, and each cost is no worse than OpenCV StereoSGBM except on the rows
+    SMALL_WORSE lists, where it may lose at most that many points (ad_census: 2 of the 12
+    rows, the census: 5)."""
+    intr = Intrinsics.from_fov(width, height, 72.0)
+    L, R, gt = pairs(family, device, n=3, intr=intr)
+    sgms = {c: Sgm(len(L), height, width, params=SgmParams(cost=c), device=device) for c in COSTS}
+    for name, left, right in noisy_rows(L, R, family, device):
+        rate_cv, total = bad_pixel_rate(opencv_disparity(left, right), gt)
+        assert total > 2000
+        rates = {c: bad_pixel_rate(median_disparity(s.disparity(left, right), device=device), gt)[0]
+                 for c, s in sgms.items()}
+        print(f"{width}x{height} {family} {name}: bad-pixel rate census {100 * rates['census']:.3f} %, "
+              f"ad_census {100 * rates['ad_census']:.3f} %, OpenCV {100 * rate_cv:.3f} %")
+        for c, rate in rates.items():
+            slack = SMALL_WORSE.get((c, width, family, name), 0.0)
+            assert rate <= rate_cv + slack / 100, (c, name)
+        assert rates["ad_census"] <= rates["census"] + 1e-4, name  # (160x120 forest noise-free: 2 bad pixels each)
 
 
 def test_disparity_to_depth_median_clip_and_downsample(device):
@@ -131,13 +179,15 @@ def _check_stages(sgm, ref):
 @pytest.mark.parametrize("layout,cost_volume", [(lay, cv) for lay in LAYOUTS for cv in (True, False)])
 @pytest.mark.parametrize("nd,h,w,uniq,seed", [(8, 12, 20, 0.0, 0), (16, 21, 30, 0.1, 1), (64, 30, 80, 0.0, 2),
                                               (8, 40, 33, 0.0, 3)])
-def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout, cost_volume):
+@pytest.mark.parametrize("cost", COSTS)
+def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout, cost_volume, cost):
     """Every stage (census, cost, 8 path volumes, S, WTA + subpixel, LR) against the
-    numpy reference on fresh random pairs: a textured image shifted by a few pixels plus noise."""
+    numpy reference on fresh random pairs: a textured image shifted by a few pixels plus
+    noise; with either matching cost."""
     rng = np.random.default_rng(seed)
     L = rng.uniform(0, 255, (2, h, w)).astype(np.float32)
     R = np.roll(L, -rng.integers(1, min(nd, 6)), axis=2) + rng.normal(0, 8, L.shape).astype(np.float32)
-    params = SgmParams(num_disp=nd, uniqueness=uniq)
+    params = SgmParams(num_disp=nd, uniqueness=uniq, cost=cost)
     sgm = Sgm(2, h, w, params=params, device=device, layout=layout, cost_volume=cost_volume)
     disp = sgm.disparity(L, R)
     ref = sgm_reference(L, R, params)
@@ -151,39 +201,48 @@ def test_sgm_stages_equal_numpy_reference(device, nd, h, w, uniq, seed, layout, 
         assert ((disp >= 0) & ~first).sum() > 0
 
 
-def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device):
+@pytest.mark.parametrize("cost", COSTS)
+def test_sgm_rendered_pair_equals_reference_and_chunks_agree(device, cost):
     """A rendered 160x120 pair at the default 64 disparities equals the reference, and
-    processing pairs in chunks of 2 gives the same disparities as one batch."""
+    processing pairs in chunks of 2 gives the same disparities as one batch; with either
+    matching cost."""
     L, R, _ = pairs("forest", device, n=3)
-    ref = sgm_reference(L[:1], R[:1])
-    one = Sgm(1, 120, 160, device=device)
+    params = SgmParams(cost=cost)
+    ref = sgm_reference(L[:1], R[:1], params)
+    one = Sgm(1, 120, 160, params=params, device=device)
     d1 = one.disparity(L[:1], R[:1])
     _check_stages(one, ref)
     np.testing.assert_allclose(d1, ref["disp"], rtol=0, atol=1e-5)
-    full = Sgm(3, 120, 160, device=device).disparity(L, R)
-    chunked = Sgm(3, 120, 160, device=device, chunk=2)
+    full = Sgm(3, 120, 160, params=params, device=device).disparity(L, R)
+    chunked = Sgm(3, 120, 160, params=params, device=device, chunk=2)
     assert chunked.chunk == 2
     np.testing.assert_array_equal(chunked.disparity(L, R), full)
     np.testing.assert_array_equal(full[:1], d1)
     other = "pixel" if one.layout == "planar" else "planar"  # the other layout, chunked: same bits
-    np.testing.assert_array_equal(Sgm(3, 120, 160, device=device, chunk=2, layout=other).disparity(L, R), full)
+    np.testing.assert_array_equal(Sgm(3, 120, 160, params=params, device=device, chunk=2, layout=other)
+                                  .disparity(L, R), full)
     # the other code generation (unrolled disparity loops on the CPU, rolled on CUDA), and
     # costs on the fly: same bits
     unroll = not str(device).startswith("cuda")
-    np.testing.assert_array_equal(Sgm(3, 120, 160, device=device, unroll=unroll, cost_volume=False).disparity(L, R),
-                                  full)
+    np.testing.assert_array_equal(Sgm(3, 120, 160, params=params, device=device, unroll=unroll, cost_volume=False)
+                                  .disparity(L, R), full)
+    if cost == "ad_census":  # the AD term changed the result (it is not silently the census)
+        census = sgm_reference(L[:1], R[:1])
+        assert (ref["cost"] > census["cost"]).mean() > 0.3 and (ref["disp"] != census["disp"]).any()
 
 
 @pytest.mark.parametrize("nd,cost_volume", [(10, False), (10, True), (64, False)])
-def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume):
+@pytest.mark.parametrize("cost", COSTS)
+def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume, cost):
     """The planar layout packs 4 disparities a word: nd = 10 leaves a partial last word,
     61 x 83 ends the transposes in partial tiles, and the unrolled step (CUDA's code, here
     on every device) takes the census step per disparity as a compile-time constant (1 and
     H). Every stage equals the reference, for the pair at the chunk's start and the one
-    after it (the right census' front padding and the pair offsets)."""
+    after it (the right census' and, with ad_census, the right box sums' front padding and
+    the pair offsets)."""
     L, R, _ = pairs("warehouse", device, n=2, seed=3)
     Ls, Rs = np.ascontiguousarray(L[:, 20:81, 30:113]), np.ascontiguousarray(R[:, 20:81, 30:113])
-    params = SgmParams(num_disp=nd)
+    params = SgmParams(num_disp=nd, cost=cost)
     ref = sgm_reference(Ls, Rs, params)
     for unroll in (True, False):
         sgm = Sgm(2, 61, 83, params=params, device=device, layout="planar", cost_volume=cost_volume, unroll=unroll)
@@ -193,9 +252,61 @@ def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume):
         assert (d >= 0).mean() > 0.3
 
 
+@pytest.mark.parametrize("layout,cost_volume", [(lay, cv) for lay in LAYOUTS for cv in (True, False)])
+def test_sgm_ad_census_on_whole_grey_levels_equals_reference(device, layout, cost_volume):
+    """ad_census on images of whole grey levels: box-sum differences are whole numbers,
+    so many are exact multiples of ad_unit = 27, where the AD term's quotient is a whole
+    number (a division by multiplying with 1/27 would round some of them down: the
+    kernels must divide as the reference does); and a small cap (5) that the AD term
+    reaches. Both code generations (rolled, unrolled) of the layout, nd = 10 (a partial
+    planar word), two pairs (the pair offsets of the box sums and their front padding)."""
+    rng = np.random.default_rng(7)
+    L = np.round(rng.uniform(0, 255, (2, 23, 37))).astype(np.float32)
+    R = np.round(np.roll(L, -3, axis=2) + rng.normal(0, 6, L.shape)).astype(np.float32)
+    for cap in (16, 5):
+        params = SgmParams(num_disp=10, cost="ad_census", ad_cap=cap)
+        ref = sgm_reference(L, R, params)
+        cost = ref["cost"].astype(int)
+        census = sgm_reference(L, R, SgmParams(num_disp=10))["cost"].astype(int)
+        ad = cost - census
+        assert ad.max() == cap and (ad == 0).any() and cost.max() <= CENSUS_MAX + cap
+        if cap == 16:  # the exact quotients occur (the reference's box sums, as the kernels')
+            pad = np.pad(L, ((0, 0), (1, 1), (1, 1)), mode="edge")
+            bl = sum(pad[:, 1 + dv:24 + dv, 1 + du:38 + du] for dv in (-1, 0, 1) for du in (-1, 0, 1))
+            pad = np.pad(R, ((0, 0), (1, 1), (1, 1)), mode="edge")
+            br = sum(pad[:, 1 + dv:24 + dv, 1 + du:38 + du] for dv in (-1, 0, 1) for du in (-1, 0, 1))
+            diff = np.concatenate([np.abs(bl[:, :, d:] - br[:, :, :37 - d]).ravel() for d in range(10)])
+            assert ((diff % 27 == 0) & (diff > 0) & (diff < 27 * 16)).sum() > 5
+        for unroll in (False, True):
+            sgm = Sgm(2, 23, 37, params=params, device=device, layout=layout, cost_volume=cost_volume, unroll=unroll)
+            d = sgm.disparity(L, R)
+            _check_stages(sgm, ref)
+            np.testing.assert_allclose(d, ref["disp"], rtol=0, atol=1e-5)
+            assert (d >= 0).mean() > 0.3
+
+
 def test_sgm_rejects_penalties_that_overflow_uint8():
     with pytest.raises(ValueError, match="P2"):
         Sgm(1, 8, 8, params=SgmParams(p2=32 * 3 * 5**2 * 4))
+    # the bound counts the largest cost: 32 for the census, 32 + ad_cap for ad_census
+    # (P2 = 100 by default: a cap of 123 reaches 255, 124 passes it)
+    Sgm(1, 8, 8, params=SgmParams(num_disp=4, cost="ad_census", ad_cap=123))
+    with pytest.raises(ValueError, match=r"P2=100 .*<= 99 .*156 for cost='ad_census'"):
+        Sgm(1, 8, 8, params=SgmParams(num_disp=4, cost="ad_census", ad_cap=124))
+    with pytest.raises(ValueError, match="P2"):
+        sgm_reference(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)), SgmParams(num_disp=4, cost="ad_census", ad_cap=124))
+
+
+@pytest.mark.parametrize("kw, words", [({"cost": "adcensus"}, ["cost='adcensus'", "census", "ad_census"]),
+                                       ({"cost": "AD_census"}, ["cost='AD_census'"]),
+                                       ({"cost": "ad_census", "ad_unit": 0.0}, ["ad_unit=0.0", "> 0"]),
+                                       ({"cost": "ad_census", "ad_cap": 2.5}, ["ad_cap=2.5", "integer"]),
+                                       ({"cost": "ad_census", "ad_cap": -1}, ["ad_cap=-1", ">= 0"])])
+def test_sgm_params_reject_a_bad_cost(kw, words):
+    with pytest.raises(ValueError) as e:
+        SgmParams(**kw)
+    for w in words:
+        assert w in str(e.value)
 
 
 def test_sgm_refuses_a_stored_cost_volume_past_int32_strides():
