@@ -179,7 +179,7 @@ randomization:
 sensor: {width: 640, height: 480, hfov_deg: 72.0, baseline: 0.075, min_range: 0.3, max_range: 10.0, rate_hz: 20.0,
   output_size: 64, depth_mode: sgm, num_disparities: 64, sigma0: 0.02, k_d: 0.001, sigma0_low_light: 0.05, low_light_lux: 100.0,
   dropout: 0.05, specular_dropout: 0.3, specular_metallic: 0.7, textureless_dropout: 0.1, textureless_gradient: 5.0,
-  ir_projector_lux_m2: 30.0, sgm_dropouts: specular,
+  ir_projector_lux_m2: 30.0, sgm_cost: census, sgm_dropouts: specular,
   edge_jump_m: 2.0, frame_delay_s: 0.05, motion_blur_px_per_mps: 0.3, rolling_shutter_s: 0.03, shading: pbr,
   rgb: true, rain: true, rain_drops: 1500, rain_alpha: 0.35, rain_exposure_s: 0.008, imu_rate_hz: 200.0,
   sigma_acc: 0.01, sigma_gyro: 0.001, bias_acc_rw: 0.001, bias_gyro_rw: 0.0001}

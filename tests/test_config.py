@@ -59,6 +59,7 @@ def test_spec_table_values():
     ("scenes.scale=[1.5, 0.7]", ["scenes.scale", "min > max"]),
     ("device=gpu", ["device", "gpu", "cuda:N"]),
     ("sensor.depth_mode=lidar", ["sensor.depth_mode", "lidar", "sgm"]),
+    ("sensor.sgm_cost=adcensus", ["sensor.sgm_cost", "adcensus", "census", "ad_census"]),
     ("generate.drones=4096", ["generate.drones", "4096", "int32", "at most 3579"]),
     ("planner.knot_dt=0.02", ["planner.local_opt_precondition", "at most 64", "= 78", "knot_dt to >= 0.025"]),
     ("planner.esdf_rate_hz=7", ["planner.esdf_rate_hz", "7", "divide data.logging_hz", "20.0"]),

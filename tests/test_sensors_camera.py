@@ -426,6 +426,23 @@ def test_128_disparities_see_nearer_than_64(device):
     assert got[64][0] < 0.2 or abs(got[64][1] - 0.35) > 0.05, got  # out of its range: no match or a wrong one
 
 
+def test_sgm_cost_reaches_the_matcher(device):
+    """sensor.sgm_cost selects the camera's SGM matching cost (SgmParams.cost, default the
+    census): the camera's matcher has it, and ad_census changes the depth frame."""
+    from rapid_kernels.sgm import COSTS
+
+    assert SensorConfig().sgm_cost == "census"
+    assert SensorConfig.__dataclass_fields__["sgm_cost"].metadata["choices"] == list(COSTS)
+    kw = dict(depth_mode="sgm", width=160, height=120, dropout=0.0, specular_dropout=0.0, textureless_dropout=0.0)
+    frames = {}
+    for cost in COSTS:
+        cam, pos, q = _wall_camera(device, 2.0, 2, sgm_cost=cost, **kw)
+        assert cam.sgm.p.cost == cost
+        frames[cost] = cam.capture(pos, q, frame=1)
+        assert (frames[cost] > 0).mean() > 0.5
+    assert not np.array_equal(frames["census"], frames["ad_census"])
+
+
 def test_kept_share_counts_only_the_truths_returns():
     """QC sensor_ok's measure: returns where the truth has none (SGM matching sky or space
     past max range) do not make up for dropped truth returns; a frame whose truth returns

@@ -461,26 +461,32 @@ def _opencv_peer(L, R, n: int):
 def _sgm_case(size: str, device: str) -> Case:
     import warp as wp
 
-    from rapid_kernels.sgm import Sgm
+    from rapid_kernels.sgm import Sgm, SgmParams
 
-    n, h, w, r, cams, quat = _stereo_inputs(size, device)
+    parts = size.split(":")  # WxH:N, or WxH:N:COST (SgmParams.cost; census by default)
+    base, cost = ":".join(parts[:2]), (parts[2] if len(parts) > 2 else "census")
+    n, h, w, r, cams, quat = _stereo_inputs(base, device)
     L, R, _ = r.render_pair(cams, quat)
-    sgm = Sgm(n, h, w, device=device)
+    sgm = Sgm(n, h, w, params=SgmParams(cost=cost), device=device)
     Lw = wp.array(L.astype(np.float32), dtype=float, device=device)
     Rw = wp.array(R.astype(np.float32), dtype=float, device=device)
     peer, k = _opencv_peer(L, R, n)
+    what = "census" if cost == "census" else "census + AD of the box sums (ad_census)"
     return Case(size=size, work=f"{n} pair(s) {w}x{h}, 64 disparities, 8 paths (3x3 + sampled 9x9 box-sum "
-                                f"census), chunks of {sgm.chunk}; OpenCV on {k} pair(s)",
+                                f"{what}), chunks of {sgm.chunk}; OpenCV on {k} pair(s)",
                 run=lambda: sgm.disparity_device(Lw, Rw), peer=peer, items=n, unit="pairs", peer_items=k)
 
 
 register(Benchmark(
     name="sgm",
     description="semi-global matching of device-resident pairs, batched, vs OpenCV StereoSGBM (8 paths, same "
-                "P1/P2/block/range) on the CPU, per pair",
-    sizes=["160x120:4", "640x480:1", "640x480:64", "640x480:512"],
+                "P1/P2/block/range) on the CPU, per pair; sizes WxH:N use the default census cost, "
+                "WxH:N:ad_census the census + AD cost (SgmParams.cost, sensor.sgm_cost)",
+    sizes=["160x120:4", "640x480:1", "640x480:64", "640x480:512", "160x120:4:ad_census", "640x480:1:ad_census",
+           "640x480:64:ad_census", "640x480:512:ad_census"],
     quick_sizes=["160x120:4"],
-    heavy=["640x480:1", "640x480:64", "640x480:512"],
+    heavy=["640x480:1", "640x480:64", "640x480:512", "640x480:1:ad_census", "640x480:64:ad_census",
+           "640x480:512:ad_census"],
     peer_name="cv2 StereoSGBM",
     prepare=_sgm_case,
 ))

@@ -415,8 +415,8 @@ class _MapCameras:
             from rapid_kernels.sgm import Sgm, SgmParams
 
             n = o
-            self.sgm = Sgm(n, s_cfg.height, s_cfg.width, params=SgmParams(num_disp=s_cfg.num_disparities),
-                           device=device)
+            self.sgm = Sgm(n, s_cfg.height, s_cfg.width,
+                           params=SgmParams(num_disp=s_cfg.num_disparities, cost=s_cfg.sgm_cost), device=device)
             self.pairs = tuple(wp.empty((n, s_cfg.height, s_cfg.width), dtype=float, device=device)
                                for _ in range(2))
 

@@ -170,7 +170,7 @@ class DepthCamera:
         """The camera's own matcher (N pairs), None in analytic mode."""
         if self._sgm is None and self.cfg.depth_mode == "sgm":
             c = self.cfg
-            self._sgm = Sgm(self.n, c.height, c.width, params=SgmParams(num_disp=c.num_disparities),
+            self._sgm = Sgm(self.n, c.height, c.width, params=SgmParams(num_disp=c.num_disparities, cost=c.sgm_cost),
                             device=self.device)
         return self._sgm
 
