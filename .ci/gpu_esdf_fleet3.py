@@ -35,22 +35,23 @@ def timed(f, reps=20):
     return np.median(ts) * 1e3
 
 
-# (window_skip, window_vi, window_qb_v)
-PASSES = [(False, 1, 4), (True, 1, 4), (True, 4, 4), (True, 4, 2), (True, 2, 4), (True, 4, 8), (False, 1, 4),
-          (True, 4, 4)]
+# (window_skip, window_vi, window_qb_v, mask_words)
+PASSES = [(False, 1, 4, False), (True, 1, 4, False), (True, 1, 4, True), (True, 4, 4, True), (True, 4, 2, True),
+          (True, 2, 4, True), (True, 4, 8, True), (False, 1, 4, False), (True, 4, 4, True)]
 
 
 def ab(label, shape, res, batch, state, trunc):
     ref = None
-    for skip, vi, qv in PASSES:
+    for skip, vi, qv, words in PASSES:
         e = ExactEsdf(shape, res, batch=batch, device=dev, method="scan", window_skip=skip, window_vi=vi,
-                      window_qb_v=qv)
+                      window_qb_v=qv, mask_words=words)
         out = wp.empty(state.size, dtype=float, device=dev)
         ms = timed(lambda: e.compute(state, truncation=trunc, far=trunc, out=out))
         got = out.numpy()
         same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
         ref = got if ref is None else ref
-        print(f"{label} window_skip={skip} window_vi={vi} window_qb_v={qv}: {ms:.3f} ms{same}", flush=True)
+        print(f"{label} window_skip={skip} window_vi={vi} window_qb_v={qv} mask_words={words}: {ms:.3f} ms{same}",
+              flush=True)
 
 
 def fleet_setup(fleet):
@@ -91,7 +92,8 @@ for rnd in (1, 2):
     for store, vi in (("0", 1), ("1", 1), ("1", 4)):
         for skip in (False, True):
             os.environ["RAPID_CAST_STORE"] = store
-            fl = LocalMapFleet(B, device=dev, esdf_method="full", exact={"window_skip": skip, "window_vi": vi})
+            fl = LocalMapFleet(B, device=dev, esdf_method="full",
+                               exact={"window_skip": skip, "window_vi": vi, "mask_words": vi > 1})
             step = fleet_setup(fl)
             ms = timed(step)
             e = fl.esdf.numpy()

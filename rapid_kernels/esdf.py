@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from .raw import (lsb64, msb64, raw_f32, raw_i8, raw_i8x2, raw_i8x4, raw_i16, raw_store_f32x4, raw_store_i8x2,
-                  raw_store_i8x4, raw_u8, small_int_to_float)
+                  raw_store_i8x4, raw_u8, raw_u8w, small_int_to_float)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -430,7 +430,7 @@ def first_window(qb: int = 8):
 
 
 @functools.lru_cache(maxsize=None)
-def first_mask(qb: int, n: int, reach: int):
+def first_mask(qb: int, n: int, reach: int, words: bool = False):
     """The z pass of a truncated field from bit masks: thread (line, qi) of a 1D launch
     reads the voxels of its window [q0 - reach, q0 + qb - 1 + reach] (at most 64, clipped
     to the line) into a 64-bit occupancy mask, then finds each of its qb voxels' nearest
@@ -448,9 +448,22 @@ def first_mask(qb: int, n: int, reach: int):
         hi = wp.min(q0 + wp.static(qb - 1 + reach), wp.static(n - 1))
         one = wp.uint64(1)
         mask = wp.uint64(0)
-        for c in range(lo, hi + 1):
-            if _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied):
-                mask = mask | (one << wp.uint64(c - lo))
+        if wp.static(words):
+            # The window's bytes from the aligned 32-bit words that hold them (a quarter
+            # of the loads; the caller guarantees a 4-byte aligned array of whole words).
+            s0 = base + lo
+            s1 = base + hi
+            for wi in range(s0 >> 2, (s1 >> 2) + 1):
+                w = int(raw_u8w(occ_in, wi))
+                for ln in range(4):
+                    p = wi * 4 + ln
+                    if p >= s0 and p <= s1:
+                        if _is_occ((w >> (8 * ln)) & 255, unknown_occupied):
+                            mask = mask | (one << wp.uint64(p - s0))
+        else:
+            for c in range(lo, hi + 1):
+                if _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied):
+                    mask = mask | (one << wp.uint64(c - lo))
         width = hi - lo + 1
         win = ~wp.uint64(0)
         if width < 64:
@@ -479,7 +492,7 @@ def first_mask(qb: int, n: int, reach: int):
                 else:
                     _stg(g_out, base + q, best)
 
-    first_mask.__name__ = first_mask.__qualname__ = f"esdf_first_mask_{qb}_{n}_{reach}"
+    first_mask.__name__ = first_mask.__qualname__ = f"esdf_first_mask_{qb}_{n}_{reach}{'_w' if words else ''}"
     return wp.kernel(enable_backward=False, module="unique")(first_mask)
 
 
@@ -831,7 +844,8 @@ class ExactEsdf:
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
                  first_axis: str = "mask", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
-                 passes: str = "compact", window_skip: bool = True, window_vi: int = 4, window_qb_v: int = 4):
+                 passes: str = "compact", window_skip: bool = True, window_vi: int = 4, window_qb_v: int = 4,
+                 mask_words: bool = True):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -886,6 +900,7 @@ class ExactEsdf:
         # (window_pass_v, window_qb_v voxels of each), where the line spacing allows; 1: off
         self.window_vi = int(window_vi)
         self.window_qb_v = int(window_qb_v)
+        self.mask_words = bool(mask_words)  # the mask z pass reads 32-bit words (False: bytes; A/B)
         if self.method == "scan":
             self._gbuf: dict = {}  # g storage ("f32", "i16", "i8") -> the two pass buffers, made on first use
         else:
@@ -920,7 +935,9 @@ class ExactEsdf:
                           outputs=[g0], device=dev)
             elif fa == "mask" and self.passes != "loop" and self.window_qb_z + 2 * min(nz, reach) <= 64:
                 qz = self.window_qb_z
-                wp.launch(first_mask(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
+                # (word loads need whole, aligned words)
+                words = self.mask_words and flat.ptr % 4 == 0 and self.total % 4 == 0
+                wp.launch(first_mask(qz, nz, min(nz, reach), words), dim=B * nx * ny * -(-nz // qz),
                           inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
             elif fa in ("window", "mask"):
                 qz = self.window_qb_z

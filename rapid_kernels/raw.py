@@ -24,6 +24,12 @@ def raw_u32(a: wp.array(dtype=wp.uint32), i: int) -> wp.uint32:
     ...
 
 
+@wp.func_native("return reinterpret_cast<const uint32_t*>(a.data)[i];")
+def raw_u8w(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint32:
+    """Unchecked 32-bit word i of a byte array (its bytes 4 i .. 4 i + 3)."""
+    ...
+
+
 @wp.func_native("return reinterpret_cast<const float*>(a.data)[i];")
 def raw_f32(a: wp.array(dtype=float), i: int) -> float:
     """Unchecked a[i]."""

@@ -24,7 +24,8 @@ def _esdf(shape, res, batch, device, method):
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="mask", window=32,
                          window_qb_z=3)
     if first == "noskip":
-        return ExactEsdf(shape, res, batch=batch, device=device, method=m, window_skip=False, window_vi=1)
+        return ExactEsdf(shape, res, batch=batch, device=device, method=m, window_skip=False, window_vi=1,
+                         mask_words=False)
     if first == "v2":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, window_vi=2, window_qb_v=3)
     if first == "loop":
