@@ -29,8 +29,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .raw import (lsb64, msb64, raw_f32, raw_i8, raw_i8x2, raw_i8x4, raw_i16, raw_store_f32x4, raw_store_i8x2,
-                  raw_store_i8x4, raw_u8, raw_u8w, small_int_to_float)
+from .raw import lsb64, msb64, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
 
 wp.set_module_options({"enable_backward": False})
 
@@ -430,7 +429,7 @@ def first_window(qb: int = 8):
 
 
 @functools.lru_cache(maxsize=None)
-def first_mask(qb: int, n: int, reach: int, words: bool = False):
+def first_mask(qb: int, n: int, reach: int):
     """The z pass of a truncated field from bit masks: thread (line, qi) of a 1D launch
     reads the voxels of its window [q0 - reach, q0 + qb - 1 + reach] (at most 64, clipped
     to the line) into a 64-bit occupancy mask, then finds each of its qb voxels' nearest
@@ -448,22 +447,9 @@ def first_mask(qb: int, n: int, reach: int, words: bool = False):
         hi = wp.min(q0 + wp.static(qb - 1 + reach), wp.static(n - 1))
         one = wp.uint64(1)
         mask = wp.uint64(0)
-        if wp.static(words):
-            # The window's bytes from the aligned 32-bit words that hold them (a quarter
-            # of the loads; the caller guarantees a 4-byte aligned array of whole words).
-            s0 = base + lo
-            s1 = base + hi
-            for wi in range(s0 >> 2, (s1 >> 2) + 1):
-                w = int(raw_u8w(occ_in, wi))
-                for ln in range(4):
-                    p = wi * 4 + ln
-                    if p >= s0 and p <= s1:
-                        if _is_occ((w >> (8 * ln)) & 255, unknown_occupied):
-                            mask = mask | (one << wp.uint64(p - s0))
-        else:
-            for c in range(lo, hi + 1):
-                if _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied):
-                    mask = mask | (one << wp.uint64(c - lo))
+        for c in range(lo, hi + 1):
+            if _is_occ(int(raw_u8(occ_in, base + c)), unknown_occupied):
+                mask = mask | (one << wp.uint64(c - lo))
         width = hi - lo + 1
         win = ~wp.uint64(0)
         if width < 64:
@@ -492,7 +478,7 @@ def first_mask(qb: int, n: int, reach: int, words: bool = False):
                 else:
                     _stg(g_out, base + q, best)
 
-    first_mask.__name__ = first_mask.__qualname__ = f"esdf_first_mask_{qb}_{n}_{reach}{'_w' if words else ''}"
+    first_mask.__name__ = first_mask.__qualname__ = f"esdf_first_mask_{qb}_{n}_{reach}"
     return wp.kernel(enable_backward=False, module="unique")(first_mask)
 
 
@@ -527,23 +513,14 @@ def _window_acc(qb: int):
 
 
 @functools.lru_cache(maxsize=None)
-def window_pass_c(qb: int, reach: int, n: int, inner: int, skip: bool = True):
+def window_pass_c(qb: int, reach: int, n: int, inner: int):
     """The window pass for lines of ``n`` voxels ``inner`` apart, with the reach, the
     shape and the offsets compile-time constants, a 1D launch of outer * ceil(n / qb) *
     inner threads (thread (o, qi, i): voxels qi * qb .. + qb - 1 of line (o, i)), for any
     g storage (float or compact). Warp's multi-dimensional launches unravel the thread
-    index with 64-bit divisions; here the divisors are constants.
-
-    ``skip``: a thread whose voxels are all free loads its window first and keeps its own
-    values when no candidate can beat them: every candidate at a nonzero offset is at
-    least (the window's least max(g, 0)) + 1, so when that is no less than the largest of
-    its own values, none of them changes (exact, the same output). Far from obstacles,
-    and where g does not fall along the line (a flat floor's rows), most threads take it:
-    a min a candidate instead of a min and an add per candidate and voxel."""
+    index with 64-bit divisions; here the divisors are constants."""
     vec, acc_free, acc_mixed = _window_acc(qb)
     nq = -(-n // qb)
-    nw = qb + 2 * reach
-    wvec = wp.types.vector(length=nw, dtype=float)
 
     def window_pass_c(
         # Data in: g as _scan_pass reads it (float or compact)
@@ -573,39 +550,14 @@ def window_pass_c(qb: int, reach: int, n: int, inner: int, skip: bool = True):
         best = vec()
         me = vec()
         occ = int(0)
-        top = float(0.0)
         for j in range(wp.static(qb)):
             f = _ldg(g_in, base + wp.min(q0 + j, wp.static(n - 1)) * wp.static(inner))
             if f < 0.0:
                 me[j] = 1.0
                 occ = 1
             best[j] = wp.min(wp.abs(f), cap)
-            top = wp.max(top, best[j])
         inside = q0 >= wp.static(reach) and q0 <= wp.static(n - qb - reach)
-        if wp.static(skip):
-            if occ == 0:
-                w = wvec()
-                low = cap
-                if inside:
-                    for off in range(wp.static(-reach), wp.static(qb + reach)):
-                        w[off + wp.static(reach)] = _ldg(g_in, p0 + off * wp.static(inner))
-                else:
-                    for off in range(wp.static(-reach), wp.static(qb + reach)):
-                        c = wp.clamp(q0 + off, 0, wp.static(n - 1))
-                        w[off + wp.static(reach)] = _ldg(g_in, base + c * wp.static(inner))
-                for m in range(wp.static(nw)):
-                    low = wp.min(low, w[m])
-                if low + 1.0 < top:  # (low < 0: an occupied candidate, max(g, 0) = 0)
-                    for off in range(wp.static(-reach), wp.static(qb + reach)):
-                        best = acc_free(best, w[off + wp.static(reach)], off)
-            elif inside:
-                for off in range(wp.static(-reach), wp.static(qb + reach)):
-                    best = acc_mixed(best, me, _ldg(g_in, p0 + off * wp.static(inner)), off)
-            else:
-                for off in range(wp.static(-reach), wp.static(qb + reach)):
-                    c = wp.clamp(q0 + off, 0, wp.static(n - 1))
-                    best = acc_mixed(best, me, _ldg(g_in, base + c * wp.static(inner)), off)
-        elif inside:
+        if inside:
             if occ == 0:
                 for off in range(wp.static(-reach), wp.static(qb + reach)):
                     best = acc_free(best, _ldg(g_in, p0 + off * wp.static(inner)), off)
@@ -635,122 +587,9 @@ def window_pass_c(qb: int, reach: int, n: int, inner: int, skip: bool = True):
                 else:
                     _stg(g_out, tt, best[j])
 
-    window_pass_c.__name__ = window_pass_c.__qualname__ = (f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
-                                                           f"{'_skip' if skip else ''}")
+    window_pass_c.__name__ = window_pass_c.__qualname__ = f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
     return wp.kernel(enable_backward=False, module="unique",
                      module_options={"max_unroll": 2 * reach + qb + 1})(window_pass_c)
-
-
-@wp.func
-def _sx8(w: int, ln: int) -> float:
-    # Signed byte ln of the packed word w, as float.
-    b = (w >> (8 * ln)) & 255
-    return small_int_to_float(b - ((b & 128) << 1))
-
-
-@wp.func
-def _ld_i8v(a: wp.array(dtype=wp.int8), vi: int, i: int) -> int:
-    # vi (2 or 4, a constant at the call) packed int8 elements from i.
-    if vi == 4:
-        return raw_i8x4(a, i)
-    return raw_i8x2(a, i)
-
-
-def lanes_for(inner: int, most: int) -> int:
-    """The packed lanes of window_pass_v for a pass whose lines lie ``inner`` apart: the
-    largest of 4, 2 (at most ``most``) that divides inner, else 1 (window_pass_c)."""
-    for vi in (4, 2):
-        if vi <= most and inner % vi == 0:
-            return vi
-    return 1
-
-
-@functools.lru_cache(maxsize=None)
-def window_pass_v(qb: int, reach: int, n: int, inner: int, vi: int):
-    """window_pass_c on int8 g with ``vi`` (2 or 4) neighbouring lines a thread: thread
-    (o, qi, il) of a 1D launch handles voxels qi * qb .. + qb - 1 of the lines (o, il * vi
-    .. il * vi + vi - 1), which lie side by side in memory (inner % vi == 0), so a window
-    row is one 2- or 4-byte load and a result row one store (a float4 in the final pass)
-    instead of vi of each: a quarter of the load and store instructions at vi = 4, and
-    each warp's row one 128-byte line. Same candidates and output as window_pass_c."""
-    assert vi in (2, 4) and inner % vi == 0
-    nb = vi * qb
-    vec = wp.types.vector(length=nb, dtype=float)
-    nq = -(-n // qb)
-    ni = inner // vi
-
-    def window_pass_v(g_in: wp.array(dtype=wp.int8), cap: float, final: int, resolution: float, far: float,
-                      truncation: float, g_out: wp.array(dtype=wp.int8), m_out: wp.array(dtype=float)):
-        t = wp.tid()
-        il = t % wp.static(ni)
-        r = t // wp.static(ni)
-        qi = r % wp.static(nq)
-        o = r // wp.static(nq)
-        base = o * wp.static(n * inner) + il * wp.static(vi)
-        q0 = qi * wp.static(qb)
-        best = vec()
-        me = vec()
-        occ = int(0)
-        for j in range(wp.static(qb)):
-            w = _ld_i8v(g_in, wp.static(vi), base + wp.min(q0 + j, wp.static(n - 1)) * wp.static(inner))
-            for ln in range(wp.static(vi)):
-                f = _sx8(w, ln)
-                if f < 0.0:
-                    me[ln * wp.static(qb) + j] = 1.0
-                    occ = 1
-                best[ln * wp.static(qb) + j] = wp.min(wp.abs(f), cap)
-        # (offsets outside the line read the end row: itself a candidate at a smaller offset)
-        if occ == 0:
-            for off in range(wp.static(-reach), wp.static(qb + reach)):
-                w = _ld_i8v(g_in, wp.static(vi), base + wp.clamp(q0 + off, 0, wp.static(n - 1)) * wp.static(inner))
-                for ln in range(wp.static(vi)):
-                    h = wp.max(_sx8(w, ln), 0.0)
-                    for j in range(wp.static(qb)):
-                        d = float(off - j)
-                        best[ln * wp.static(qb) + j] = wp.min(best[ln * wp.static(qb) + j], h + d * d)
-        else:
-            for off in range(wp.static(-reach), wp.static(qb + reach)):
-                w = _ld_i8v(g_in, wp.static(vi), base + wp.clamp(q0 + off, 0, wp.static(n - 1)) * wp.static(inner))
-                for ln in range(wp.static(vi)):
-                    g = _sx8(w, ln)
-                    hp = wp.max(g, 0.0)
-                    hn = wp.max(-g, 0.0)
-                    for j in range(wp.static(qb)):
-                        d = float(off - j)
-                        k = ln * wp.static(qb) + j
-                        best[k] = wp.min(best[k], wp.where(me[k] > 0.5, hn, hp) + d * d)
-        for j in range(wp.static(qb)):
-            if q0 + j < wp.static(n):
-                tt = base + (q0 + j) * wp.static(inner)
-                if final != 0:
-                    m = wp.vec4()
-                    for ln in range(wp.static(vi)):
-                        k = ln * wp.static(qb) + j
-                        if me[k] > 0.5:
-                            m[ln] = _signed(True, 0.0, best[k], resolution, far, truncation)
-                        else:
-                            m[ln] = _signed(False, best[k], 0.0, resolution, far, truncation)
-                    if wp.static(vi == 4):
-                        raw_store_f32x4(m_out, tt, m[0], m[1], m[2], m[3])
-                    else:
-                        m_out[tt] = m[0]
-                        m_out[tt + 1] = m[1]
-                else:
-                    word = int(0)
-                    for ln in range(wp.static(vi)):
-                        k = ln * wp.static(qb) + j
-                        v = int(best[k])
-                        if me[k] > 0.5:
-                            v = -v
-                        word = word | ((v & 255) << (8 * ln))
-                    if wp.static(vi == 4):
-                        raw_store_i8x4(g_out, tt, word)
-                    else:
-                        raw_store_i8x2(g_out, tt, word)
-
-    window_pass_v.__name__ = window_pass_v.__qualname__ = f"esdf_window_pass_v_{qb}_{reach}_{n}_{inner}_{vi}"
-    return wp.kernel(enable_backward=False, module="unique",
-                     module_options={"max_unroll": 2 * reach + qb + 1})(window_pass_v)
 
 
 @wp.kernel
@@ -844,8 +683,7 @@ class ExactEsdf:
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
                  first_axis: str = "mask", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
-                 passes: str = "compact", window_skip: bool = True, window_vi: int = 4, window_qb_v: int = 4,
-                 mask_words: bool = True):
+                 passes: str = "compact"):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -894,13 +732,6 @@ class ExactEsdf:
         if passes not in ("loop", "unrolled", "compact"):
             raise ValueError(f"ExactEsdf: passes {passes!r}; use loop, unrolled or compact")
         self.passes = passes
-        # window_pass_c's skip of threads no candidate can improve (same output; False for A/B)
-        self.window_skip = bool(window_skip)
-        # int8 g: the y and x passes with up to window_vi neighbouring lines a thread
-        # (window_pass_v, window_qb_v voxels of each), where the line spacing allows; 1: off
-        self.window_vi = int(window_vi)
-        self.window_qb_v = int(window_qb_v)
-        self.mask_words = bool(mask_words)  # the mask z pass reads 32-bit words (False: bytes; A/B)
         if self.method == "scan":
             self._gbuf: dict = {}  # g storage ("f32", "i16", "i8") -> the two pass buffers, made on first use
         else:
@@ -935,9 +766,7 @@ class ExactEsdf:
                           outputs=[g0], device=dev)
             elif fa == "mask" and self.passes != "loop" and self.window_qb_z + 2 * min(nz, reach) <= 64:
                 qz = self.window_qb_z
-                # (word loads need whole, aligned words)
-                words = self.mask_words and flat.ptr % 4 == 0 and self.total % 4 == 0
-                wp.launch(first_mask(qz, nz, min(nz, reach), words), dim=B * nx * ny * -(-nz // qz),
+                wp.launch(first_mask(qz, nz, min(nz, reach)), dim=B * nx * ny * -(-nz // qz),
                           inputs=[flat, int(unknown_occupied), cap], outputs=[g0], device=dev)
             elif fa in ("window", "mask"):
                 qz = self.window_qb_z
@@ -1005,20 +834,10 @@ class ExactEsdf:
             wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
                       outputs=[out_flat], device=dev)
         elif self._windowed(truncation, reach):
-            sk = self.window_skip
-            packed = self._store(truncation, reach, cap) == "i8"
-            # y pass: lines (b, x, z) of ny voxels nz apart; x pass: lines (b, y, z) of nx, ny nz apart
-            for final, (n, inner, gi, go) in enumerate(((ny, nz, g0, g1), (nx, ny * nz, g1, g1))):
-                vi = lanes_for(inner, self.window_vi) if packed else 1
-                if vi > 1:
-                    qv = self.window_qb_v
-                    wp.launch(window_pass_v(qv, reach, n, inner, vi), dim=(B * nx * ny * nz // (n * inner)) *
-                              -(-n // qv) * (inner // vi), inputs=[gi, cap, final] + tail, outputs=[go, out_flat],
-                              device=dev)
-                else:
-                    wp.launch(window_pass_c(qb, reach, n, inner, sk), dim=(B * nx * ny * nz // (n * inner)) *
-                              -(-n // qb) * inner, inputs=[gi, cap, final] + tail, outputs=[go, out_flat],
-                              device=dev)
+            wp.launch(window_pass_c(qb, reach, ny, nz), dim=B * nx * -(-ny // qb) * nz, inputs=[g0, cap, 0] + tail,
+                      outputs=[g1, out_flat], device=dev)
+            wp.launch(window_pass_c(qb, reach, nx, ny * nz), dim=B * -(-nx // qb) * ny * nz,
+                      inputs=[g1, cap, 1] + tail, outputs=[g1, out_flat], device=dev)
         else:
             wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)
             # The x pass writes the signed metres directly (no separate combine pass).

@@ -24,12 +24,6 @@ def raw_u32(a: wp.array(dtype=wp.uint32), i: int) -> wp.uint32:
     ...
 
 
-@wp.func_native("return reinterpret_cast<const uint32_t*>(a.data)[i];")
-def raw_u8w(a: wp.array(dtype=wp.uint8), i: int) -> wp.uint32:
-    """Unchecked 32-bit word i of a byte array (its bytes 4 i .. 4 i + 3)."""
-    ...
-
-
 @wp.func_native("return reinterpret_cast<const float*>(a.data)[i];")
 def raw_f32(a: wp.array(dtype=float), i: int) -> float:
     """Unchecked a[i]."""
@@ -139,44 +133,4 @@ def raw_byte(a: wp.array(dtype=wp.int32), i: int) -> int:
 @wp.func_native("reinterpret_cast<uint8_t*>(a.data)[i] = (uint8_t)v;")
 def raw_store_byte(a: wp.array(dtype=wp.int32), i: int, v: int):
     """Unchecked: byte i of a's data = v (0-255)."""
-    ...
-
-
-# Packed int8 fields (the compact ESDF's g): the 2 or 4 int8 elements i .. i + 1 / i + 3 as
-# one load (i a multiple of 2 / 4), as an int holding their bytes (little-endian), and the
-# matching packed stores; float32 elements i .. i + 3 (i a multiple of 4) as one 16-byte store.
-@wp.func_native("return (int)reinterpret_cast<const uint16_t*>(reinterpret_cast<const int8_t*>(a.data) + i)[0];")
-def raw_i8x2(a: wp.array(dtype=wp.int8), i: int) -> int:
-    """Unchecked: int8 elements i, i + 1 of a (i even) as the bytes of an int."""
-    ...
-
-
-@wp.func_native("return (int)reinterpret_cast<const uint32_t*>(reinterpret_cast<const int8_t*>(a.data) + i)[0];")
-def raw_i8x4(a: wp.array(dtype=wp.int8), i: int) -> int:
-    """Unchecked: int8 elements i .. i + 3 of a (i a multiple of 4) as the bytes of an int."""
-    ...
-
-
-@wp.func_native("reinterpret_cast<uint16_t*>(reinterpret_cast<int8_t*>(a.data) + i)[0] = (uint16_t)v;")
-def raw_store_i8x2(a: wp.array(dtype=wp.int8), i: int, v: int):
-    """Unchecked: int8 elements i, i + 1 of a (i even) = the low two bytes of v."""
-    ...
-
-
-@wp.func_native("reinterpret_cast<uint32_t*>(reinterpret_cast<int8_t*>(a.data) + i)[0] = (uint32_t)v;")
-def raw_store_i8x4(a: wp.array(dtype=wp.int8), i: int, v: int):
-    """Unchecked: int8 elements i .. i + 3 of a (i a multiple of 4) = the bytes of v."""
-    ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-reinterpret_cast<float4*>(reinterpret_cast<float*>(a.data) + i)[0] = make_float4(x, y, z, w);
-#else
-float* p = reinterpret_cast<float*>(a.data) + i;
-p[0] = x; p[1] = y; p[2] = z; p[3] = w;
-#endif
-""")
-def raw_store_f32x4(a: wp.array(dtype=float), i: int, x: float, y: float, z: float, w: float):
-    """Unchecked: float elements i .. i + 3 of a (i a multiple of 4) = x, y, z, w."""
     ...

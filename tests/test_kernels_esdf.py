@@ -10,12 +10,8 @@ from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, es
 # "scan+zwindow": the z pass of truncated fields windowed too (3 voxels a thread: lines of
 # 5 and 6 end mid-window), g compact (int8 / int16); "scan+mask": the z pass from bit
 # masks of each thread's window (up to 64 voxels); "scan+loop": the window passes
-# with a run-time reach on float g; "scan+noskip": the default (compact, mask) with the
-# one-line-a-thread window passes and without their skip of threads no candidate
-# improves; "scan+v2": int8 g's packed window passes at 2 lines a thread, 3 voxels each
-# (the default: 4 lines, 4 voxels; "scan" and "scan+sweep" with the scan passes: window=0)
-METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+mask", "scan+loop", "scan+noskip",
-           "scan+v2"]
+# with a run-time reach on float g ("scan" and "scan+sweep" with the scan passes: window=0)
+METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+mask", "scan+loop"]
 
 
 def _esdf(shape, res, batch, device, method):
@@ -23,11 +19,6 @@ def _esdf(shape, res, batch, device, method):
     if first == "mask":  # 3 voxels a thread (lines of 5 and 6 end mid-window)
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="mask", window=32,
                          window_qb_z=3)
-    if first == "noskip":
-        return ExactEsdf(shape, res, batch=batch, device=device, method=m, window_skip=False, window_vi=1,
-                         mask_words=False)
-    if first == "v2":
-        return ExactEsdf(shape, res, batch=batch, device=device, method=m, window_vi=2, window_qb_v=3)
     if first == "loop":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="window", window=32,
                          passes="loop")
@@ -99,12 +90,12 @@ def test_compact_storage_int16(device, method):
                 np.testing.assert_allclose(got[b], want, atol=1e-6)
 
 
-def test_window_skip_changes_nothing_on_floors_walls_and_pillars(device):
-    """The window passes' skip (a thread keeps its values when no candidate can beat
-    them) against the same passes without it and against scipy, at the local maps' reach
-    (T = 2 m at 0.2 m: 10 voxels): a floor (g constant along y and x: most threads skip),
-    a wall, a pillar, a floating slab, free space beyond reach and scattered voxels, lines
-    of 40 and 38 voxels (threads at both ends and inside)."""
+@pytest.mark.parametrize("method", ["scan+mask", "scan+loop"])
+def test_truncated_floors_walls_and_pillars(device, method):
+    """Structured scenes at the local maps' reach (T = 2 m at 0.2 m: 10 voxels) against
+    scipy: a floor (g constant along y and x), a wall, a pillar, a floating slab, free
+    space beyond reach, scattered voxels and unknown space either way; lines of 40 and
+    38 voxels (threads at both ends and inside)."""
     shape = (40, 38, 30)
     occ = np.zeros((3,) + shape, np.uint8)
     occ[:, :, :, :3] = OCCUPIED  # floor
@@ -115,19 +106,12 @@ def test_window_skip_changes_nothing_on_floors_walls_and_pillars(device):
     rng = np.random.default_rng(5)
     occ[2][rng.random(shape) < 0.002] = OCCUPIED
     occ[2, :, 30:, :] = UNKNOWN
-    fast = ExactEsdf(shape, 0.2, batch=3, device=device, window_vi=1)
-    plain = ExactEsdf(shape, 0.2, batch=3, device=device, window_skip=False, window_vi=1)
-    packed = {vi: ExactEsdf(shape, 0.2, batch=3, device=device, window_vi=vi) for vi in (2, 4)}
+    e = _esdf(shape, 0.2, 3, device, method)
     for uo in (False, True):
-        a = fast.compute(occ, truncation=2.0, far=2.0, unknown_occupied=uo).numpy()
-        b = plain.compute(occ, truncation=2.0, far=2.0, unknown_occupied=uo).numpy()
-        np.testing.assert_array_equal(a, b)
-        for vi in (2, 4):  # the packed passes (nz = 30: 2 lines a thread in y; 38 * 30: 4 in x)
-            np.testing.assert_array_equal(packed[vi].compute(occ, truncation=2.0, far=2.0,
-                                                             unknown_occupied=uo).numpy(), a)
+        got = e.compute(occ, truncation=2.0, far=2.0, unknown_occupied=uo).numpy()
         for k in range(3):
             want = np.clip(esdf_reference(occ[k], 0.2, unknown_occupied=uo), -2.0, 2.0)
-            np.testing.assert_allclose(a[k], want, atol=1e-6)
+            np.testing.assert_allclose(got[k], want, atol=1e-6)
 
 
 @pytest.mark.parametrize("method", METHODS)
