@@ -673,6 +673,22 @@ def _bytes(n: int) -> str:
     return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
 
 
+def cap_reach(truncation, resolution: float, longest: int):
+    """(cap, reach) of a field truncated at ``truncation`` m: squared distances (voxel^2)
+    are integers, and every one above (T / res)^2 reads T after the clamp, so the passes
+    may clamp g at cap, the least integer above (T / res)^2 (kept clear of it: the clamp
+    must see res * sqrt(cap) > T in float32), and look no farther than reach =
+    floor(sqrt(cap)) voxels ((reach + 1)^2 > cap). T = 2 m at 0.2 m: cap 101, reach 10.
+    Untruncated: no cap, the longest line."""
+    if not truncation:
+        return _NONE, int(longest)
+    k2 = (float(truncation) / float(resolution)) ** 2
+    cap = math.floor(k2) + 1.0
+    if cap - k2 < 1.0e-3:
+        cap += 1.0
+    return cap, int(math.floor(math.sqrt(cap)))
+
+
 class ExactEsdf:
     """Exact signed distance for a batch of B grids of shape (nx, ny, nz) on one device.
 
@@ -793,12 +809,7 @@ class ExactEsdf:
         return self._finish(flat, a_o, a_f, unknown_occupied, truncation, far, out)
 
     def _cap_reach(self, truncation):
-        # Squared distances beyond cap = (T / res + 1)^2 voxels are all clamped to T later,
-        # so nothing beyond reach = floor(sqrt(cap)) voxels matters (untruncated: the whole line).
-        if not truncation:
-            return _NONE, max(self.shape)
-        cap = float((truncation / self.resolution + 1.0) ** 2)
-        return cap, int(math.floor(math.sqrt(cap)))
+        return cap_reach(truncation, self.resolution, max(self.shape))
 
     def _windowed(self, truncation, reach) -> bool:
         return bool(truncation) and reach <= self.window

@@ -70,11 +70,11 @@ def test_truncated_scan_equals_clamped_reference(device, method, p):
 
 @pytest.mark.parametrize("method", ["scan+zwindow", "scan+mask"])
 def test_compact_storage_int16(device, method):
-    """T = 3 m at 0.2 m: cap 256 needs int16 g (lines of 32 and 37 voxels, whole lines of
+    """T = 3 m at 0.2 m: cap 226 needs int16 g (lines of 32 and 37 voxels, whole lines of
     one kind and lines half and half)."""
-    from rapid_kernels.esdf import compact_store
+    from rapid_kernels.esdf import cap_reach, compact_store
 
-    assert compact_store((3.0 / 0.2 + 1) ** 2) == "i16" and compact_store((2.0 / 0.2 + 1) ** 2) == "i8"
+    assert compact_store(cap_reach(3.0, 0.2, 1)[0]) == "i16" and compact_store(cap_reach(2.0, 0.2, 1)[0]) == "i8"
     rng = np.random.default_rng(12)
     for shape in ((24, 20, 32), (10, 9, 37)):
         occ = (rng.random((2,) + shape) < 0.02).astype(np.uint8)
@@ -88,6 +88,26 @@ def test_compact_storage_int16(device, method):
             for b in range(2):
                 want = np.clip(esdf_reference(occ[b], 0.2), -trunc, trunc)
                 np.testing.assert_allclose(got[b], want, atol=1e-6)
+
+
+def test_cap_and_reach_of_truncated_fields():
+    """The passes clamp squared distances at the least integer above (T / res)^2 and look
+    no farther than floor(sqrt(cap)) voxels: every clamped value must still read T after
+    the final clamp (res * sqrt(cap) > T in float32), every smaller integer stays exact,
+    and a site beyond reach is beyond cap."""
+    from rapid_kernels.esdf import cap_reach
+
+    assert cap_reach(2.0, 0.2, 1) == (101.0, 10)
+    assert cap_reach(3.0, 0.2, 1) == (226.0, 15)
+    assert cap_reach(2.0, 0.15, 1) == (178.0, 13)
+    assert cap_reach(None, 0.2, 77)[1] == 77
+    for t in np.linspace(0.05, 6.0, 397):
+        for res in (0.05, 0.1, 0.15, 0.2, 0.25, 0.3):
+            cap, reach = cap_reach(float(t), res, 1)
+            k2 = (t / res) ** 2
+            assert cap == int(cap) and k2 < cap <= k2 + 1.001
+            assert np.float32(res) * np.sqrt(np.float32(cap)) > np.float32(t)
+            assert reach * reach <= cap < (reach + 1) ** 2
 
 
 @pytest.mark.parametrize("method", ["scan+mask", "scan+loop"])
