@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from .raw import lsb64, msb64, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
+from .raw import addmin16x2, lsb64, msb64, raw_f32, raw_i8, raw_i16, raw_u8, small_int_to_float
 
 wp.set_module_options({"enable_backward": False})
 
@@ -373,6 +373,16 @@ def _ldg(a: wp.array(dtype=wp.int8), i: int) -> float:  # noqa: F811  (an overlo
 
 
 @wp.func
+def _ldi(a: wp.array(dtype=wp.int16), i: int) -> int:
+    return int(raw_i16(a, i))
+
+
+@wp.func
+def _ldi(a: wp.array(dtype=wp.int8), i: int) -> int:  # noqa: F811  (an overload)
+    return int(raw_i8(a, i))
+
+
+@wp.func
 def _stg(a: wp.array(dtype=float), i: int, v: float):
     a[i] = v
 
@@ -513,14 +523,43 @@ def _window_acc(qb: int):
 
 
 @functools.lru_cache(maxsize=None)
-def window_pass_c(qb: int, reach: int, n: int, inner: int):
+def _pair_acc(qh: int):
+    """window_pass_c's packed helper for 2 qh voxels a thread: offer candidate g (an
+    integer) at offset ``off`` from the thread's first voxel to its qh pairs (lanes
+    voxel 2 m and 2 m + 1, squared offsets as constants where ``off`` is one)."""
+    ivec = wp.types.vector(length=qh, dtype=int)
+
+    def acc_pairs(pk: ivec, g: int, off: int):
+        p = ivec(pk)
+        hh = wp.max(g, 0) * 65537  # max(g, 0) in both lanes
+        for m in range(wp.static(qh)):
+            d0 = off - 2 * m
+            d1 = d0 - 1
+            p[m] = addmin16x2(hh, d0 * d0 | ((d1 * d1) << 16), p[m])
+        return p
+
+    acc_pairs.__name__ = acc_pairs.__qualname__ = f"esdf_acc_pairs_{qh}"
+    return ivec, wp.func(acc_pairs)
+
+
+@functools.lru_cache(maxsize=None)
+def window_pass_c(qb: int, reach: int, n: int, inner: int, packed: bool = False):
     """The window pass for lines of ``n`` voxels ``inner`` apart, with the reach, the
     shape and the offsets compile-time constants, a 1D launch of outer * ceil(n / qb) *
     inner threads (thread (o, qi, i): voxels qi * qb .. + qb - 1 of line (o, i)), for any
     g storage (float or compact). Warp's multi-dimensional launches unravel the thread
-    index with 64-bit divisions; here the divisors are constants."""
+    index with 64-bit divisions; here the divisors are constants.
+
+    ``packed`` (compact g, even qb, cap + (reach + qb - 1)^2 < 2^15): a thread whose voxels
+    are all free (most) keeps its squared distances as integer pairs, two 16-bit lanes an
+    int, and offers each candidate to two voxels at once with one lane-wise add and min
+    (addmin16x2: an add and a min.s16x2 on sm_90) instead of a float add and min each:
+    ncu put the float pass at 85 % of the SM's issue rate. Same integers, same output."""
     vec, acc_free, acc_mixed = _window_acc(qb)
     nq = -(-n // qb)
+    assert not packed or qb % 2 == 0
+    qh = max(qb // 2, 1)
+    ivec, acc_pairs = _pair_acc(qh)
 
     def window_pass_c(
         # Data in: g as _scan_pass reads it (float or compact)
@@ -557,7 +596,26 @@ def window_pass_c(qb: int, reach: int, n: int, inner: int):
                 occ = 1
             best[j] = wp.min(wp.abs(f), cap)
         inside = q0 >= wp.static(reach) and q0 <= wp.static(n - qb - reach)
-        if inside:
+        if wp.static(packed):
+            if occ == 0:
+                pk = ivec()
+                for m in range(wp.static(qh)):
+                    pk[m] = int(best[2 * m]) | (int(best[2 * m + 1]) << 16)
+                if inside:
+                    for off in range(wp.static(-reach), wp.static(qb + reach)):
+                        pk = acc_pairs(pk, _ldi(g_in, p0 + off * wp.static(inner)), off)
+                else:
+                    for off in range(wp.static(-reach), wp.static(qb + reach)):
+                        c = wp.clamp(q0 + off, 0, wp.static(n - 1))
+                        pk = acc_pairs(pk, _ldi(g_in, base + c * wp.static(inner)), off)
+                for m in range(wp.static(qh)):
+                    best[2 * m] = small_int_to_float(pk[m] & 65535)
+                    best[2 * m + 1] = small_int_to_float(pk[m] >> 16)
+            else:
+                for off in range(wp.static(-reach), wp.static(qb + reach)):
+                    c = wp.clamp(q0 + off, 0, wp.static(n - 1))
+                    best = acc_mixed(best, me, _ldg(g_in, base + c * wp.static(inner)), off)
+        elif inside:
             if occ == 0:
                 for off in range(wp.static(-reach), wp.static(qb + reach)):
                     best = acc_free(best, _ldg(g_in, p0 + off * wp.static(inner)), off)
@@ -587,7 +645,8 @@ def window_pass_c(qb: int, reach: int, n: int, inner: int):
                 else:
                     _stg(g_out, tt, best[j])
 
-    window_pass_c.__name__ = window_pass_c.__qualname__ = f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
+    window_pass_c.__name__ = window_pass_c.__qualname__ = (f"esdf_window_pass_c_{qb}_{reach}_{n}_{inner}"
+                                                           f"{'_p' if packed else ''}")
     return wp.kernel(enable_backward=False, module="unique",
                      module_options={"max_unroll": 2 * reach + qb + 1})(window_pass_c)
 
@@ -699,7 +758,7 @@ class ExactEsdf:
 
     def __init__(self, shape, resolution: float, *, batch: int = 1, device: str = "cpu", method: str = "auto",
                  first_axis: str = "mask", window: int = 32, window_qb: int = QB, window_qb_z: int = 8,
-                 passes: str = "compact"):
+                 passes: str = "compact", window_packed: bool = True):
         self.shape = tuple(int(s) for s in shape)
         self.batch = int(batch)
         self.resolution = float(resolution)
@@ -748,6 +807,8 @@ class ExactEsdf:
         if passes not in ("loop", "unrolled", "compact"):
             raise ValueError(f"ExactEsdf: passes {passes!r}; use loop, unrolled or compact")
         self.passes = passes
+        # compact g: window_pass_c's all-free threads on 16-bit integer pairs (False: floats; A/B)
+        self.window_packed = bool(window_packed)
         if self.method == "scan":
             self._gbuf: dict = {}  # g storage ("f32", "i16", "i8") -> the two pass buffers, made on first use
         else:
@@ -845,9 +906,12 @@ class ExactEsdf:
             wp.launch(k, dim=(B, -(-nx // qb), ny * nz), inputs=[g1, nx, ny * nz, reach, cap, 1] + tail,
                       outputs=[out_flat], device=dev)
         elif self._windowed(truncation, reach):
-            wp.launch(window_pass_c(qb, reach, ny, nz), dim=B * nx * -(-ny // qb) * nz, inputs=[g0, cap, 0] + tail,
-                      outputs=[g1, out_flat], device=dev)
-            wp.launch(window_pass_c(qb, reach, nx, ny * nz), dim=B * -(-nx // qb) * ny * nz,
+            # (16-bit lanes: every candidate cap + the largest squared offset fits)
+            pk = (self.window_packed and self._store(truncation, reach, cap) != "f32" and qb % 2 == 0
+                  and cap + (reach + qb - 1) ** 2 < 2**15)
+            wp.launch(window_pass_c(qb, reach, ny, nz, pk), dim=B * nx * -(-ny // qb) * nz,
+                      inputs=[g0, cap, 0] + tail, outputs=[g1, out_flat], device=dev)
+            wp.launch(window_pass_c(qb, reach, nx, ny * nz, pk), dim=B * -(-nx // qb) * ny * nz,
                       inputs=[g1, cap, 1] + tail, outputs=[g1, out_flat], device=dev)
         else:
             wp.launch(_scan_pass, dim=(B * nx, ny, nz), inputs=[g0, ny, nz, cap, 0] + tail, outputs=[g1], device=dev)

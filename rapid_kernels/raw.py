@@ -134,3 +134,24 @@ def raw_byte(a: wp.array(dtype=wp.int32), i: int) -> int:
 def raw_store_byte(a: wp.array(dtype=wp.int32), i: int, v: int):
     """Unchecked: byte i of a's data = v (0-255)."""
     ...
+
+
+# Two 16-bit lanes of an int (the ESDF window passes' packed pairs of squared distances,
+# each lane 0 .. 32767, and so is each lane's sum): min(a + b, c) lane by lane. The add is
+# a plain 32-bit add (no lane carries into the next); sm_90 has min.s16x2.
+@wp.func_native("""
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
+int r = a + b;  // lane-wise: no lane's sum reaches 2^16, so no carry crosses lanes
+asm("min.s16x2 %0, %0, %1;" : "+r"(r) : "r"(c));
+return r;
+#else
+int lo = (a & 0xffff) + (b & 0xffff);
+int hi = ((a >> 16) & 0xffff) + ((b >> 16) & 0xffff);
+int clo = c & 0xffff;
+int chi = (c >> 16) & 0xffff;
+return (lo < clo ? lo : clo) | ((hi < chi ? hi : chi) << 16);
+#endif
+""")
+def addmin16x2(a: int, b: int, c: int) -> int:
+    """Lane-wise min(a + b, c) of two 16-bit lanes (each 0 .. 32767, sums too)."""
+    ...

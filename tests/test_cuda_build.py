@@ -25,7 +25,7 @@ def _sgm_stage_modules():
     runs on CUDA by default (64 disparities, planar words, unrolled, costs on the fly with
     the census step 1 and H = 480 a compile-time constant; the stored-cost pair too), and
     10 disparities (a last word with spare bytes); and the ad_census cost's own kernels
-    (SgmParams.cost: the stored cost, the on-the-fly path steps, the box-sum transpose)."""
+    (SgmParams.cost: the stored cost, the on-the-fly path steps, the q words of the box sums)."""
     from rapid_kernels import sgm
 
     k64 = sgm._kernels(64, "planar", True)
@@ -33,8 +33,21 @@ def _sgm_stage_modules():
     ad64 = sgm._kernels(64, "planar", True, sgm.SgmParams(cost="ad_census").ad_term())
     ks = {"64": [k64.aggregate_otf(1), k64.aggregate_otf(480), k64.wta, k64.lr_check, k64.cost, k64.aggregate],
           "10": [k10.aggregate_otf(1), k10.wta],
-          "64 ad_census": [ad64.aggregate_otf(1), ad64.aggregate_otf(480), ad64.cost, sgm._transpose_box]}
+          "64 ad_census": [ad64.aggregate_otf(1), ad64.aggregate_otf(480), ad64.cost, sgm._ad_q_words]}
     return {f"{k.module.name} (sgm {nd})": k.module for nd, kk in ks.items() for k in kk}
+
+
+def _esdf_modules():
+    """The exact ESDF's compile-time-shape passes (``module="unique"``, generic in the g
+    storage): the local maps' instances (100 x 100 x 30, T = 2 m at 0.2 m: reach 10, int8
+    g), the y and x window passes with their packed 16-bit pairs (inline PTX
+    add.s16x2 / min.s16x2) and the mask z pass."""
+    from rapid_kernels import esdf
+
+    i8 = wp.array(dtype=wp.int8)
+    ks = [wp.overload(esdf.window_pass_c(4, 10, 100, inner, True), {"g_in": i8, "g_out": i8}) for inner in (30, 3000)]
+    ks.append(wp.overload(esdf.first_mask(8, 30, 10), {"g_out": i8}))
+    return {f"{k.module.name} (esdf)": k.module for k in ks}
 
 
 def _modules():
@@ -45,6 +58,7 @@ def _modules():
             if isinstance(v, wp.Kernel) and v.module.name.startswith("rapid_kernels."):
                 mods[v.module.name] = v.module
     mods.update(_sgm_stage_modules())
+    mods.update(_esdf_modules())
     return mods
 
 

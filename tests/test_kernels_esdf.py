@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import warp as wp
 
 from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, esdf_reference
 
@@ -11,7 +12,9 @@ from rapid_kernels.esdf import OCCUPIED, UNKNOWN, ExactEsdf, check_grid_size, es
 # 5 and 6 end mid-window), g compact (int8 / int16); "scan+mask": the z pass from bit
 # masks of each thread's window (up to 64 voxels); "scan+loop": the window passes
 # with a run-time reach on float g ("scan" and "scan+sweep" with the scan passes: window=0)
-METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+mask", "scan+loop"]
+# "scan+mask" takes the packed 16-bit pairs of all-free threads (qb 4, compact g), "scan+float"
+# the same passes on floats (window_packed=False)
+METHODS = ["envelope", "scan", "scan+sweep", "scan+window", "scan+zwindow", "scan+mask", "scan+loop", "scan+float"]
 
 
 def _esdf(shape, res, batch, device, method):
@@ -19,6 +22,8 @@ def _esdf(shape, res, batch, device, method):
     if first == "mask":  # 3 voxels a thread (lines of 5 and 6 end mid-window)
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="mask", window=32,
                          window_qb_z=3)
+    if first == "float":
+        return ExactEsdf(shape, res, batch=batch, device=device, method=m, window_packed=False)
     if first == "loop":
         return ExactEsdf(shape, res, batch=batch, device=device, method=m, first_axis="window", window=32,
                          passes="loop")
@@ -90,6 +95,28 @@ def test_compact_storage_int16(device, method):
                 np.testing.assert_allclose(got[b], want, atol=1e-6)
 
 
+def test_addmin16x2_is_a_lane_wise_min_of_sums(device):
+    """The packed pairs' helper against numpy: two 16-bit lanes, every lane and every
+    lane's sum in 0 .. 32767 (the window pass's precondition)."""
+    from rapid_kernels.raw import addmin16x2
+
+    @wp.kernel
+    def k(a: wp.array(dtype=int), b: wp.array(dtype=int), c: wp.array(dtype=int), out: wp.array(dtype=int)):
+        i = wp.tid()
+        out[i] = addmin16x2(a[i], b[i], c[i])
+
+    rng = np.random.default_rng(3)
+    n = 4096
+    lanes = [rng.integers(0, 16384, (n, 2)) for _ in range(2)] + [rng.integers(0, 32768, (n, 2))]
+    lanes[0][:8] = [[0, 0], [16383, 16383], [0, 16383], [16383, 0], [1, 2], [3, 4], [5, 6], [7, 8]]
+    pack = [(x[:, 0] | (x[:, 1] << 16)).astype(np.int32) for x in lanes]
+    out = wp.zeros(n, dtype=int, device=device)
+    wp.launch(k, dim=n, inputs=[wp.array(v, dtype=int, device=device) for v in pack], outputs=[out], device=device)
+    got = out.numpy().astype(np.int64)
+    want = np.minimum(lanes[0] + lanes[1], lanes[2])
+    np.testing.assert_array_equal(np.stack([got & 0xFFFF, (got >> 16) & 0xFFFF], axis=1), want)
+
+
 def test_cap_and_reach_of_truncated_fields():
     """The passes clamp squared distances at the least integer above (T / res)^2 and look
     no farther than floor(sqrt(cap)) voxels: every clamped value must still read T after
@@ -110,7 +137,7 @@ def test_cap_and_reach_of_truncated_fields():
             assert reach * reach <= cap < (reach + 1) ** 2
 
 
-@pytest.mark.parametrize("method", ["scan+mask", "scan+loop"])
+@pytest.mark.parametrize("method", ["scan+mask", "scan+loop", "scan+float"])
 def test_truncated_floors_walls_and_pillars(device, method):
     """Structured scenes at the local maps' reach (T = 2 m at 0.2 m: 10 voxels) against
     scipy: a floor (g constant along y and x), a wall, a pillar, a floating slab, free
