@@ -178,3 +178,9 @@ def test_fleet_record_rows_grow_and_each_drone_keeps_its_steps():
     assert [rec.track(i).terminal for i in range(3)] == ["GOAL_REACHED", "COLLISION", "TIMEOUT"]
     with pytest.raises(IndexError, match="past the 80 rows"):
         rec.add(np.array([0]), {"t": np.zeros(1), "v": np.zeros((1, 2))})
+    # consecutive drones at different rows (not a block): each still gets its own next row
+    r2 = _FleetRecord(2, 8, fields)
+    r2.add(np.array([0]), {"t": [1.0], "v": [[1, 1]]})
+    r2.add(np.array([0, 1]), {"t": [2.0, 3.0], "v": [[2, 2], [3, 3]]})
+    np.testing.assert_array_equal(r2.track(0).steps["t"], [1.0, 2.0])
+    np.testing.assert_array_equal(r2.track(1).steps["t"], [3.0])

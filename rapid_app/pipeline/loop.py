@@ -316,13 +316,18 @@ class _FleetRecord:
                 grown[:, :self._cap] = b
                 self._buf[name] = grown
             self._cap = cap
+        # A run of consecutive drones at one row (every drone alive: most steps) is a basic
+        # slice, a strided block copy; others scatter by fancy indexing.
+        block = (ids.size > 0 and int(ids[-1]) - int(ids[0]) == ids.size - 1 and bool((row == row[0]).all())
+                 and bool((np.diff(ids) == 1).all()))
+        at = (slice(int(ids[0]), int(ids[-1]) + 1), int(row[0])) if block else (ids, row)
         for name, v in rec.items():
             v = np.asarray(v)
             if name not in self._buf:
                 f = self.fields.get(name)
                 dt = np.dtype(f.dtype) if f is not None else v.dtype
                 self._buf[name] = np.empty((self.n, self._cap) + v.shape[1:], dt)
-            self._buf[name][ids, row] = v
+            self._buf[name][at] = v
         self.count[ids] += 1
 
     def track(self, i: int) -> _Track:
@@ -837,27 +842,31 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         # temporal_ok (9.1.2): the K frames all present and passing the depth check.
         qc = np.stack([r.ok_run[a] >= schema.K, act_ok[a], frame_ok[a], tracking_ok,
                        np.isfinite(bev[a].reshape(a.size, -1)).all(axis=1)], axis=1)
+        # (all drones alive, the common case: views, not fancy-indexed copies of the image fields)
+        sel = slice(None) if a.size == n else a
         rec = {
-            "t": np.full(a.size, t), "timestep": np.full(a.size, k), "depth_seq": seq[a], "odom/position": p_est[a],
-            "odom/velocity_body": v_body[a], "odom/quaternion": quat_wxyz(q_est[a]), "odom/angular_vel": omega[a],
-            "ground_truth/position": p_true[a], "ground_truth/velocity_world": v_true[a],
-            "ground_truth/quaternion": quat_wxyz(q_true[a]), "delta_history": hist[a],
-            "goal_vector": goals[a] - p_est[a], "action/delta_r": np.asarray(ab.dr)[a],
-            "action/delta_psi": np.asarray(ab.dpsi)[a], "action/waypoints": np.asarray(ab.waypoints_body)[a],
-            "action/num_valid": np.asarray(ab.n)[a], "action/valid": act_ok[a],
-            "planning/costs": plan_costs[a], "planning/clearance_min": plan_clear[a],
-            "planning/replan_triggered": replanned[a], "control/body_rates": rates[a],
-            "control/thrust": thrust[a], "control/tracking_error": np.stack([e_p[a], e_v[a], e_y[a]], axis=1),
-            "safety/min_distance": dist_true[a], "safety/collision_count": hit_a.astype(np.int64),
+            "t": np.full(a.size, t), "timestep": np.full(a.size, k), "depth_seq": seq[sel],
+            "odom/position": p_est[sel], "odom/velocity_body": v_body[sel], "odom/quaternion": quat_wxyz(q_est[sel]),
+            "odom/angular_vel": omega[sel],
+            "ground_truth/position": p_true[sel], "ground_truth/velocity_world": v_true[sel],
+            "ground_truth/quaternion": quat_wxyz(q_true[sel]), "delta_history": hist[sel],
+            "goal_vector": goals[sel] - p_est[sel], "action/delta_r": np.asarray(ab.dr)[sel],
+            "action/delta_psi": np.asarray(ab.dpsi)[sel], "action/waypoints": np.asarray(ab.waypoints_body)[sel],
+            "action/num_valid": np.asarray(ab.n)[sel], "action/valid": act_ok[sel],
+            "planning/costs": plan_costs[sel], "planning/clearance_min": plan_clear[sel],
+            "planning/replan_triggered": replanned[sel], "control/body_rates": rates[sel],
+            "control/thrust": thrust[sel],
+            "control/tracking_error": np.stack([e_p[sel], e_v[sel], e_y[sel]], axis=1),
+            "safety/min_distance": dist_true[sel], "safety/collision_count": hit_a.astype(np.int64),
             "safety/collision_detected": hit_a, "qc_flags": qc,
             "terminal_flags": term != 0, "terminal_type": term,
         }
         if schema.with_bev:
-            rec["local_esdf_bev"] = bev[a]
+            rec["local_esdf_bev"] = bev[sel]
         if imu is not None:
-            rec["imu/accel"], rec["imu/gyro"] = imu_acc[a], imu_gyro[a]
+            rec["imu/accel"], rec["imu/gyro"] = imu_acc[sel], imu_gyro[sel]
         if rgb_now is not None:
-            rec["rgb"] = rgb_now[a]
+            rec["rgb"] = rgb_now[sel]
         if spill is not None:  # the heavy fields go to the scratch files, a row a drone
             for name in [x for x in rec if x in spill]:
                 v = rec.pop(name)
