@@ -109,7 +109,7 @@ if __name__ == "__main__":
         names = ("census", "ad_census")
         kv = [(c, S.SgmParams(cost=c), None) for c in names]
         table = run(kv, sizes=((640, 480),), n=2) if sys.argv[2:] == ["vga"] else run(kv)
-        print("| row | ours census | ours ad_census | OpenCV |\n|---|---|---|---|")
+        print("| row | ours census | ours ad_census (integer) | OpenCV |\n|---|---|---|---|")
         for key, r in table.items():
             cells = [f"{100 * r[c]:.2f}{' (worse)' if r[c] > r['OpenCV'] else ''}" for c in names]
             print(f"| {key} | " + " | ".join(cells) + f" | {100 * r['OpenCV']:.2f} |")

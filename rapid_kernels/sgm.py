@@ -12,10 +12,13 @@ noise (VGA, forest / warehouse at their own light: 4.1 / 17.8 % bad pixels again
 OpenCV's 0.8 / 8.1 %); the box sums cut the noise 3x and the wider grid sees larger
 differences, while the raw 3x3 bits keep depth edges sharp (docs/sensors.md has the
 variants measured). Optionally (``SgmParams.cost = "ad_census"``) the cost adds an
-absolute difference of the 3x3 box sums, min(|box_L(p) - box_R(p - d)| / 27, 16) rounded
-down (float32, a correctly rounded division as the reference's), C in 0..48: fewer bad
-pixels than the census alone on most test rows (docs/sensors.md). Its kernels are
-separate (cost_ad, aggregate_otf_ad: they also take the box sums), so the census' are
+absolute difference of quantised 3x3 box sums, min(|q_L(p) - q_R(p - d)|, 16) with
+q = floor(box / 27) clamped to 0..255 (``ad_level``: one float32 division a pixel, in a
+launch of its own, ``_ad_q_words``; integers from there on), C in 0..48: fewer bad pixels
+than the census alone on most test rows (docs/sensors.md). q is stored 4 a 32-bit word,
+the word of pixel u holding q(u), q(u - 1), q(u - 2), q(u - 3), so that the right eye's
+word at u - d gives disparities d..d+3 of left pixel u in one load. Its kernels are
+separate (cost_adq, aggregate_otf_adq: they also take the q words), so the census' are
 unchanged. Aggregation along each of the 8 directions r:
 L_r(p, d) = C(p, d) + min(L_r(p-r, d), L_r(p-r, d+-1) + P1, min_k L_r(p-r, k) + P2)
 - min_k L_r(p-r, k), and S(p, d) = sum_r L_r(p, d). P1 = 8*3*5^2 and P2 = 32*3*5^2 are
@@ -23,17 +26,19 @@ OpenCV's SAD-scaled penalties from the spec; census costs get them rescaled by
 ``penalty_scale`` and rounded to integers (25 and 100 by default, P2/P1 = 4), see
 ``SgmParams``.
 
-Everything after the census (and ad_census' AD term) is integer, so every stage is exact
-and deterministic, and small: C and L_r are uint8 (0 <= L_r <= max C + P2 <= 255, max C =
-32, 48 with ad_census: the subtraction of the previous minimum bounds it), S is uint16
-(<= 8 * 255). The box sums are float sums of 9 pixels in a fixed order (no division: the
-census compares are scale-free), which the reference rounds identically. Work per pair
+Everything after the census (and ad_census' quantised box sums) is integer, so every
+stage is exact and deterministic, and small: C and L_r are uint8 (0 <= L_r <= max C + P2
+<= 255, max C = 32, 48 with ad_census: the subtraction of the previous minimum bounds
+it), S is uint16 (<= 8 * 255). The box sums are float sums of 9 pixels in a fixed order
+(no division: the census compares are scale-free), which the reference rounds
+identically, as it does ad_census' one correctly rounded division a pixel. Work per pair
 at W x H, D disparities: W H D cost cells, 8 W H D path updates (a thread walks a path
 line with the previous pixel's D costs in registers: no cross-thread traffic), and the
 bytes are W H D (cost, written once, read 8x) + 8 W H D (one uint8 volume per
 direction, written once, no read-modify-write) + 2 W H D (S, uint16) -- see
 docs/benchmarks.md.
-Pipeline: 3x3 box sums and census (both eyes, a launch each) -> cost -> 8 path launches ->
+Pipeline: 3x3 box sums and census (both eyes, a launch each; ad_census: then their q
+words, a launch) -> cost -> 8 path launches ->
 WTA + subpixel (writes S) -> LR check with the right-image WTA computed on the fly from S
 (OpenCV's rule: a pixel passes if the right disparity at u - floor(d) or at u - ceil(d)
 agrees). The 3x3 median is ``median_disparity`` (disparities) or part of
@@ -73,6 +78,37 @@ def raw2_u16(a: wp.array2d(dtype=wp.uint16), r: int, i: int) -> wp.uint16:
     """Unchecked a[r, i] of a 2D uint16 array with contiguous rows (the raw2_* of .raw)."""
     ...
 
+# ad_census' packed q words (see _Kernels._aggregate_otf_adq): bytewise |a - b| (CUDA: one
+# VABSDIFF4 on sm_90) and byte i zero-extended (CUDA: one PRMT), portable code on the CPU.
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __vabsdiffu4(a, b);
+#else
+uint32_t r = 0;
+for (int k = 0; k < 32; k += 8) {
+    const int32_t x = static_cast<int32_t>((a >> k) & 0xFFu) - static_cast<int32_t>((b >> k) & 0xFFu);
+    r |= static_cast<uint32_t>(x < 0 ? -x : x) << k;
+}
+return r;
+#endif
+""")
+def absdiff_u8x4(a: wp.uint32, b: wp.uint32) -> wp.uint32:
+    """|a_k - b_k| of the 4 unsigned bytes k of a and b, byte k of the result."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __byte_perm(w, 0u, 0x4440u + (uint32_t)i);
+#else
+return (w >> (8 * i)) & 0xFFu;
+#endif
+""")
+def byte_u32(w: wp.uint32, i: int) -> wp.uint32:
+    """Byte i (0-3) of w, zero-extended."""
+    ...
+
+
 INVALID = -1.0
 CENSUS_MAX = 32  # bits in a census signature: 8 (raw 3x3) + 24 (9x9 grid of every other pixel, box sums)
 # (du, dv) of the census bits: 0-7 compare the raw image, 8-31 the 3x3 box sums.
@@ -85,6 +121,8 @@ DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 
 assert [s for s, (du, dv) in enumerate(DIRECTIONS) if dv == 0] == [0, 1]
 # Matching costs (SgmParams.cost).
 COSTS = ("census", "ad_census")
+# ad_census' quantised box sums q (ad_level) are clamped to 0..AD_LEVEL_MAX: a byte each.
+AD_LEVEL_MAX = 255
 
 
 @dataclass(frozen=True)
@@ -107,11 +145,12 @@ class SgmParams:
     lr_max_diff: float = 1.0
     uniqueness: float = 0.0
     # The matching cost (COSTS): "census", the Hamming distance above (0-32), or
-    # "ad_census", that plus an absolute-difference term on the 3x3 box sums,
-    # min(|box_L(u, v) - box_R(u - d, v)| / ad_unit, ad_cap) rounded down (0-16 by
-    # default: ad_unit = 27 is 3 grey levels of the window mean per cost unit); where
-    # u - d leaves the image the cost is CENSUS_MAX for both. Measured on the CPU
-    # (docs/sensors.md): fewer bad pixels than the census on most small-image rows.
+    # "ad_census", that plus an absolute-difference term on quantised 3x3 box sums,
+    # min(|q_L(u, v) - q_R(u - d, v)|, ad_cap), q = floor(box / ad_unit) clamped to
+    # 0..AD_LEVEL_MAX (ad_level; 0-16 by default: ad_unit = 27 is 3 grey levels of the
+    # window mean per level, so 0-255 images give q in 0..85); where u - d leaves the
+    # image the cost is CENSUS_MAX for both. Measured on the CPU (docs/sensors.md): fewer
+    # bad pixels than the census on most small-image rows.
     cost: str = "census"
     ad_unit: float = 27.0
     ad_cap: int = 16
@@ -235,6 +274,52 @@ def _census(
         cr_out[c, v, u] = _census_at(right_in, br_in, base, u, v, width, height)
 
 
+@wp.func
+def ad_level(box: float, unit: float) -> wp.uint32:
+    """ad_census' quantised box sum: floor(box / unit) (a correctly rounded float32
+    division, truncated: sgm_reference's), clamped to 0..AD_LEVEL_MAX (0 for NaN). The
+    images are 0-255 nominally but may leave that range (image noise is not clipped)."""
+    t = box / unit
+    q = wp.uint32(0)
+    if t >= 0.0:
+        q = wp.uint32(wp.min(t, float(AD_LEVEL_MAX)))
+    return q
+
+
+@wp.func
+def _ad_word(box: wp.array(dtype=float), i: int, u: int, unit: float) -> wp.uint32:
+    # q of pixels u, u - 1, u - 2, u - 3 of a row in bytes 0-3 (0 where u - k < 0); box
+    # flat (pair, v, u), i the index of pixel u.
+    w = wp.uint32(0)
+    for k in range(4):
+        if u - k >= 0:
+            w = w | (ad_level(raw_f32(box, i - k), unit) << wp.uint32(8 * k))
+    return w
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def _ad_q_words(
+    # Data in: the 3x3 box sums (_box3), flat (pair, v, u)
+    bl_in: wp.array(dtype=float),
+    br_in: wp.array(dtype=float),
+    width: int,
+    unit: float,
+    # Out: the q words (_ad_word), same layout
+    ql_out: wp.array(dtype=wp.uint32),
+    qr_out: wp.array(dtype=wp.uint32),
+):
+    # ad_census only (its own module: the census-only modules stay as they were). Both
+    # eyes in one launch (eye = 0 left, 1 right); 4 divisions a pixel (its own q and its
+    # 3 left neighbours'), none in the cost or path kernels. The left eye's words are
+    # read for byte 0 only; both are made alike so that one transpose serves both.
+    eye, i = wp.tid()
+    u = i - (i // width) * width
+    if eye == 0:
+        ql_out[i] = _ad_word(bl_in, i, u, unit)
+    else:
+        qr_out[i] = _ad_word(br_in, i, u, unit)
+
+
 def num_lines(du: int, dv: int, width: int, height: int) -> int:
     """Path lines of direction (du, dv) in a W x H image (each pixel lies on exactly one)."""
     if dv == 0:
@@ -332,14 +417,6 @@ def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp
     dst[c, u, v] = src[c, v, u]
 
 
-@wp.kernel(enable_backward=False, module="unique")
-def _transpose_box(src: wp.array3d(dtype=float), dst: wp.array3d(dtype=float)):
-    # ad_census on the fly: the box sums (pair, v, u) -> (pair, u, v) for the horizontal
-    # passes, as _transpose_census (its own module: the census-only modules stay as they were).
-    c, v, u = wp.tid()
-    dst[c, u, v] = src[c, v, u]
-
-
 class _Kernels:
     """The stages specialised to nd disparities (a compile-time constant: the loops over
     disparities unroll, so per-disparity values live in registers, not local memory) and
@@ -349,10 +426,11 @@ class _Kernels:
     both the volume of a pair is viewed as (pair, R, C) with ``at`` giving the index."""
 
     def __init__(self, nd: int, layout: str, unroll: bool, ad: tuple[float, int] | None = None):
-        # ad: None (the census cost) or SgmParams.ad_term()'s (unit, cap) of ad_census,
-        # compile-time constants: the census kernels are the same code as without it, and
-        # ad_census gets its own cost and on-the-fly path kernels (cost_ad,
-        # aggregate_otf_ad), which also take the two eyes' box sums.
+        # ad: None (the census cost) or SgmParams.ad_term()'s (unit, cap) of ad_census:
+        # the census kernels are the same code as without it, and ad_census gets its own
+        # cost and on-the-fly path kernels (cost_adq, aggregate_otf_adq), which also take
+        # the two eyes' q words (_ad_q_words, which divides by the unit: the cap is these
+        # kernels' compile-time constant, the unit only names them).
         self.nd, self.layout, self.unroll, self.ad = nd, layout, unroll, ad
         vec_nd = wp.types.vector(length=nd, dtype=wp.int32)
         nw = num_words(nd)
@@ -390,40 +468,41 @@ class _Kernels:
                 cost_out[i[0], i[1], i[2]] = wp.uint8(x)
 
         self._ad_cost = None
-        # kernel name suffix of ad_census' kernels: the AD term's constants
-        self._ad_name = "" if ad is None else re.sub(r"\W", "_", f"_ad_{float(ad[0])!r}_{int(ad[1])}")
+        # kernel name suffix of ad_census' kernels: the AD term's constants (adq: the
+        # integer term on quantised box sums)
+        self._ad_name = "" if ad is None else re.sub(r"\W", "_", f"_adq_{float(ad[0])!r}_{int(ad[1])}")
         if ad is not None:
-            ad_unit, ad_cap = float(ad[0]), float(ad[1])
+            ad_cap = int(ad[1])
 
             @wp.func
-            def ad_cost(bl: float, br: float) -> int:
-                # ad_census' AD term: min(|box_L - box_R| / unit, cap) in float32, rounded
-                # down (as sgm_reference: a correctly rounded division, no reciprocal).
-                return int(wp.min(wp.abs(bl - br) / wp.static(ad_unit), wp.static(ad_cap)))
+            def ad_cost(ql: int, qr: int) -> int:
+                # ad_census' AD term of two q levels (ad_level): min(|q_L - q_R|, cap)
+                return wp.min(wp.abs(ql - qr), wp.static(ad_cap))
 
             self._ad_cost = ad_cost
 
-        def cost_ad(
-            # Data in: census signatures, and the 3x3 box sums (_box3) flat (pair, v, u)
+        def cost_adq(
+            # Data in: census signatures, and the q words (_ad_q_words), (pair, v, u) each
             cl_in: wp.array3d(dtype=wp.uint32),
             cr_in: wp.array3d(dtype=wp.uint32),
-            bl_in: wp.array(dtype=float),
-            br_in: wp.array(dtype=float),
+            ql_in: wp.array3d(dtype=wp.uint32),
+            qr_in: wp.array3d(dtype=wp.uint32),
             # Out:
             cost_out: wp.array3d(dtype=wp.uint8),
         ):
-            # As cost, plus the AD term where u - d lies inside the image.
+            # As cost, plus the AD term where u - d lies inside the image (the CPU's path:
+            # each pixel's own q, byte 0 of its word).
             c, pix = wp.tid()
             width = cl_in.shape[2]
             v = pix // width
             u = pix - v * width
             sl = cl_in[c, v, u]
-            bi = c * cl_in.shape[1] * width + pix
-            bx = bl_in[bi]
+            ql = int(ql_in[c, v, u] & wp.uint32(0xFF))
             for d in range(wp.static(nd)):
                 x = int(CENSUS_MAX)  # no match possible: the census' worst (no AD term)
                 if u - d >= 0:
-                    x = wp.bit_count(sl ^ cr_in[c, v, u - d]) + ad_cost(bx, br_in[bi - d])
+                    qr = int(qr_in[c, v, u - d] & wp.uint32(0xFF))
+                    x = wp.bit_count(sl ^ cr_in[c, v, u - d]) + ad_cost(ql, qr)
                 i = at(c, d, pix)
                 cost_out[i[0], i[1], i[2]] = wp.uint8(x)
 
@@ -606,7 +685,7 @@ class _Kernels:
                             res = d
             disp_out[c, v, u] = res
 
-        self.cost = self._make(cost, "cost") if ad is None else self._make(cost_ad, "cost" + self._ad_name)
+        self.cost = self._make(cost, "cost") if ad is None else self._make(cost_adq, "cost" + self._ad_name)
         self.aggregate = self._make(aggregate, "aggregate")
         self.wta = self._make(wta, "wta")
         # The LR check keeps its loop: unrolled it ran 6.6x slower on an H100 (0.25 vs 0.038
@@ -633,8 +712,8 @@ class _Kernels:
         if dstep not in self._otf:
             if self.ad is None:
                 self._otf[dstep] = self._make(self._aggregate_otf(int(dstep)), f"aggregate_otf_s{dstep}")
-            else:  # ad_census: its own kernel (it also reads the box sums)
-                f = self._aggregate_otf_ad(int(dstep))
+            else:  # ad_census: its own kernel (it also reads the q words)
+                f = self._aggregate_otf_adq(int(dstep))
                 self._otf[dstep] = self._make(f, f"aggregate_otf{self._ad_name}_s{dstep}")
         return self._otf[dstep]
 
@@ -726,20 +805,30 @@ class _Kernels:
 
         return aggregate_otf
 
-    def _aggregate_otf_ad(self, dstep_static: int):
-        # aggregate_otf with ad_census' cost: the same step, plus the AD term from the box
-        # sums in the walk frame (flat (pair, b, a) as the census; the right one padded in
-        # front as the right census). A copy rather than a static branch of aggregate_otf:
-        # its kernel arguments differ, and the census kernel stays the code it was.
+    def _aggregate_otf_adq(self, dstep_static: int):
+        # aggregate_otf with ad_census' cost: the same step, plus the integer AD term from
+        # the q words (_ad_q_words) in the walk frame (flat (pair, b, a) as the census; the
+        # right one padded in front as the right census). The right eye's word at pixel
+        # p - d holds q_R(p - d - i) in byte i, so one load and one bytewise |q_L - q_R|
+        # (absdiff_u8x4 against q_L in all 4 bytes) at d = 0, 4, 8, ... serve disparities
+        # d..d+3, leaving a byte extract, the cap (min) and an add a disparity (sm_90: 3.6
+        # instructions a disparity over the census step's 16, by the SASS of the unrolled
+        # kernel). The rolled loop (the CPU's) reads byte 0 of the word at p - d instead,
+        # q_R(p - d) itself: its loop is latency-bound, and the word's reuse (a branch, or a
+        # recomputed address) cost it more than the load (CPU, VGA: 0.7-1.1 s against 0.31 s
+        # a pair). A copy rather than a static branch of aggregate_otf: its kernel arguments
+        # differ, and the census kernel stays the code it was.
         nd, planar, vec_nd, ad_cost = self.nd, self._planar, self._vec_nd, self._ad_cost
+        ad_cap = int(self.ad[1])
+        unrolled = bool(self.unroll)  # as _make compiles it
 
-        def aggregate_otf_ad(
-            # Data in: census signatures and box sums in the walk frame, flat (pair, b, a),
+        def aggregate_otf_adq(
+            # Data in: census signatures and q words in the walk frame, flat (pair, b, a),
             # contiguous; the right ones with nd * max(H, W) readable words in front
             cl_in: wp.array(dtype=wp.uint32),
             cr_in: wp.array(dtype=wp.uint32),
-            bl_in: wp.array(dtype=float),
-            br_in: wp.array(dtype=float),
+            ql_in: wp.array(dtype=wp.uint32),
+            qr_in: wp.array(dtype=wp.uint32),
             lanes: int,
             steps: int,
             stride_a: int,
@@ -769,12 +858,14 @@ class _Kernels:
                 u = a * oa + b * ob
                 ci = cbase + b * lanes + a
                 sl = raw_u32(cl_in, ci)
-                bx = raw_f32(bl_in, ci)
+                ql = int(raw_u32(ql_in, ci) & wp.uint32(0xFF))  # this pixel's own q: byte 0 of its word
+                ql4 = wp.uint32(ql) * wp.uint32(0x01010101)  # and in all 4 bytes
                 jump = prev_min + keep * p2
                 cur_min = int(1 << 30)
                 ua = int(0)
                 ub = prev[0] + p1
                 word = wp.uint32(0)
+                qd = wp.uint32(0)  # |q_L - q_R| of disparities (j & ~3)..(j | 3), a byte each
                 wi = pix
                 oi = pix * nd
                 for j in range(wp.static(nd)):
@@ -787,8 +878,13 @@ class _Kernels:
                         uc = prev[wp.min(j + 1, nd - 1)] + p1
                         best = wp.min(best, uc)
                     r = raw_u32(cr_in, ci - j * dstep)  # valid addresses for every j (front padding)
-                    y = raw_f32(br_in, ci - j * dstep)
-                    cd = wp.where(u >= j, wp.bit_count(sl ^ r) + ad_cost(bx, y), int(CENSUS_MAX))
+                    if wp.static(unrolled):  # the right q word at p - j: disparities j..j+3
+                        if (j & 3) == 0:
+                            qd = absdiff_u8x4(ql4, raw_u32(qr_in, ci - j * dstep))
+                        ad = wp.min(int(byte_u32(qd, j & 3)), wp.static(ad_cap))
+                    else:  # rolled (the CPU's): q_R(p - j) alone, byte 0 of its word (see above)
+                        ad = ad_cost(ql, int(raw_u32(qr_in, ci - j * dstep) & wp.uint32(0xFF)))
+                    cd = wp.where(u >= j, wp.bit_count(sl ^ r) + ad, int(CENSUS_MAX))
                     x = cd + best - prev_min
                     prev[j] = x
                     cur_min = wp.min(cur_min, x)
@@ -808,7 +904,7 @@ class _Kernels:
                         oi += 1
                 prev_min = cur_min
 
-        return aggregate_otf_ad
+        return aggregate_otf_adq
 
 
 @functools.lru_cache(maxsize=None)
@@ -819,14 +915,15 @@ def _bytes_per_pair(h: int, w: int, nd: int, layout: str, cost_volume: bool = Tr
     # cost (uint8) + 8 path volumes (uint8) + S (uint16) per pixel and disparity (planar:
     # nd rounded up to whole words); planar adds the transposed cost and the two transposed
     # horizontal path volumes; without a cost volume both costs go and two transposed
-    # census images come (and with ad_census two transposed box sums); the right census'
-    # front padding is nd * max(H, W) words. Per pixel: census and box sums of both eyes
-    # (4 x 4 bytes), images in, WTA and out (4 x 4).
+    # census images come (and with ad_census two transposed q word images); the right
+    # census' front padding is nd * max(H, W) words. Per pixel: census and box sums of both
+    # eyes (4 x 4 bytes; ad_census: + both eyes' q words, 2 x 4), images in, WTA and out (4 x 4).
     if layout == "planar":
         nd = 4 * num_words(nd)
     cost = (2 if layout == "planar" else 1) if cost_volume else 0
     per_cell = cost + 8 + 2 + (2 if layout == "planar" else 0)
-    return h * w * nd * per_cell + h * w * (4 * 4 + 4 * 4 + (0 if cost_volume else (16 if ad else 8)))
+    per_pixel = 4 * 4 + 4 * 4 + (8 if ad else 0) + (0 if cost_volume else (16 if ad else 8))
+    return h * w * nd * per_cell + h * w * per_pixel
 
 
 class Sgm:
@@ -893,12 +990,13 @@ class Sgm:
         self._pad = nd * max(h, w)
         self.cl = wp.empty((k, h, w), dtype=wp.uint32, device=device)
         self.bl = wp.empty(k * h * w, dtype=float, device=device)  # 3x3 box sums of each eye (census input)
+        self.br = wp.empty(k * h * w, dtype=float, device=device)
         ad_otf = ad is not None and not self.cost_volume
-        if ad_otf:  # ad_census on the fly loads the right box sums as the right census: padded in front
-            self._br_buf = wp.zeros(self._pad + k * h * w, dtype=float, device=device)
-            self.br = self._br_buf[self._pad:]
-        else:
-            self.br = wp.empty(k * h * w, dtype=float, device=device)
+        if ad is not None:  # ad_census: both eyes' q words (_ad_q_words), (pair, v, u)
+            self.ql = wp.empty((k, h, w), dtype=wp.uint32, device=device)
+            # on the fly the right words are loaded as the right census: padded in front
+            self._qr_buf = wp.zeros(self._pad + k * h * w if ad_otf else k * h * w, dtype=wp.uint32, device=device)
+            self.qr = self._qr_buf[self._pad if ad_otf else 0:].reshape((k, h, w))
         self._cr_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
         self.cr = self._cr_buf[self._pad:].reshape((k, h, w))
         self.paths = wp.empty((k, 8) + vol[1:], dtype=wp.uint8, device=device)
@@ -911,10 +1009,10 @@ class Sgm:
             self.cl_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
             self._cr_t_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
             self.cr_t = self._cr_t_buf[self._pad:].reshape((k, w, h))
-            if ad_otf:  # and ad_census' box sums, transposed the same way
-                self.bl_t = wp.empty(k * h * w, dtype=float, device=device)
-                self._br_t_buf = wp.zeros(self._pad + k * h * w, dtype=float, device=device)
-                self.br_t = self._br_t_buf[self._pad:]
+            if ad_otf:  # and ad_census' q words, transposed the same way
+                self.ql_t = wp.empty((k, w, h), dtype=wp.uint32, device=device)
+                self._qr_t_buf = wp.zeros(self._pad + k * h * w, dtype=wp.uint32, device=device)
+                self.qr_t = self._qr_t_buf[self._pad:].reshape((k, w, h))
         if planar:
             self.paths_t = wp.empty((k, 2) + vol[1:], dtype=wp.uint8, device=device)
         self.dl = wp.empty((k, h, w), dtype=float, device=device)
@@ -968,11 +1066,15 @@ class Sgm:
             bl, br = (a[:k * h * w] for a in (self.bl, self.br))
             wp.launch(_box3, dim=(2, k, h * w), inputs=[*imgs, w, h], outputs=[bl, br], device=dev)
             wp.launch(_census, dim=(2, k, h * w), inputs=[*imgs, bl, br, w, h], outputs=[cl, cr], device=dev)
+            if ad:  # ad_census: the q words of both eyes (the only float division of its AD term)
+                ql, qr = (a if k == self.chunk else a[:k] for a in (self.ql, self.qr))
+                wp.launch(_ad_q_words, dim=(2, k * h * w), inputs=[bl, br, w, float(self.p.ad_unit)],
+                          outputs=[ql.reshape((k * h * w,)), qr.reshape((k * h * w,))], device=dev)
             kn = self.kernels
             paths_t = (self.paths_t if k == self.chunk else self.paths_t[:k]) if planar else None
             if self.cost_volume:
                 cost = self.cost if k == self.chunk else self.cost[:k]
-                wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr] + ([bl, br] if ad else []), outputs=[cost],
+                wp.launch(kn.cost, dim=(k, h * w), inputs=[cl, cr] + ([ql, qr] if ad else []), outputs=[cost],
                           device=dev)
                 if planar:
                     cost_t = self.cost_t if k == self.chunk else self.cost_t[:k]
@@ -981,11 +1083,10 @@ class Sgm:
                 cl_t, cr_t = (a if k == self.chunk else a[:k] for a in (self.cl_t, self.cr_t))
                 for a, b in ((cl, cl_t), (cr, cr_t)):
                     wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
-                if ad:  # ad_census: the box sums too
-                    bl_t, br_t = (a[:k * h * w] for a in (self.bl_t, self.br_t))
-                    for a, b in ((bl, bl_t), (br, br_t)):
-                        wp.launch(_transpose_box, dim=(k, h, w), inputs=[a.reshape((k, h, w))],
-                                  outputs=[b.reshape((k, w, h))], device=dev)
+                if ad:  # ad_census: the q words too (the same transpose: 32-bit words)
+                    ql_t, qr_t = (a if k == self.chunk else a[:k] for a in (self.ql_t, self.qr_t))
+                    for a, b in ((ql, ql_t), (qr, qr_t)):
+                        wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
             # Two launches: the horizontal directions (lanes over rows) and the other six
             # (lanes over columns); one launch per direction left the GPU a third full (a
             # chunk of 64-86 pairs is only 30-55k line threads).
@@ -1004,9 +1105,9 @@ class Sgm:
                               outputs=[dst], device=dev)
                 else:  # census in the walk frame [c, b, a]: transposed for the horizontal passes
                     sig, shift = ((cl_t, cr_t), (0, 1)) if horizontal else ((cl, cr), (1, 0))
+                    if ad:  # ad_census: the q words in the same frame
+                        sig += (ql_t, qr_t) if horizontal else (ql, qr)
                     sig = tuple(x.reshape((x.size,)) for x in sig)  # flat views (contiguous: asserted by reshape)
-                    if ad:  # ad_census: the box sums in the same frame (flat already)
-                        sig += (bl_t, br_t) if horizontal else (bl, br)
                     wp.launch(self._otf_h if horizontal else self._otf_v, dim=(k, ng * args[0]),
                               inputs=[*sig, *args, dirs, *shift, dst.shape[1], self.p1, self.p2],
                               outputs=[dst.reshape((k * dst.shape[1], dst.shape[2] * dst.shape[3]))], device=dev)
@@ -1034,10 +1135,31 @@ class Sgm:
         return self.disparity_device(self.left, self.right).numpy().copy()
 
 
+def ad_levels(box, unit: float) -> np.ndarray:
+    """ad_census' q levels of box sums (float32, any shape), as the kernels' ad_level:
+    floor(box / unit) (a correctly rounded float32 division, truncated), clamped to
+    0..AD_LEVEL_MAX (0 for NaN); uint8."""
+    t = np.asarray(box, np.float32) / np.float32(unit)
+    with np.errstate(invalid="ignore"):
+        keep = t >= 0
+    return np.where(keep, np.minimum(np.where(keep, t, 0), np.float32(AD_LEVEL_MAX)), 0).astype(np.uint8)
+
+
+def ad_words(q) -> np.ndarray:
+    """The kernels' q words (_ad_q_words) of q levels (N, H, W): byte i of the word at u is
+    q(u - i), 0 where u - i < 0; uint32."""
+    q = np.asarray(q, np.uint32)
+    w = q.copy()
+    for i in range(1, 4):
+        w[..., i:] |= q[..., :-i] << np.uint32(8 * i)
+    return w
+
+
 def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     """Numpy reference of every stage above, same integer arithmetic: census (N, H, W)
     uint32 of both eyes, cost (N, H*W, D) uint8 (params.cost: the census' Hamming
-    distance, plus the AD term of the box sums for ad_census), paths (N, 8, H*W, D)
+    distance, plus the AD term of the quantised box sums for ad_census, whose q levels,
+    (N, H, W) uint8, are "q_left" and "q_right"), paths (N, 8, H*W, D)
     uint8 (slots as in DIRECTIONS), total (N, H*W, D), the right image's WTA ("disp_right", (N, H, W) int)
     and disparities before ("wta") and after ("disp") the LR check, (N, H, W) float32 px
     with -1 invalid."""
@@ -1071,11 +1193,13 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
         x = cl[:, :, d:] ^ cr[:, :, :w - d]
         cost[:, :, d:, d] = np.unpackbits(x.view(np.uint8).reshape(*x.shape, 4), axis=-1).sum(-1)
     ad = p.ad_term()
-    if ad is not None:  # + min(|box_L - box_R| / unit, cap), float32, rounded down; not where u < d
-        unit, cap = np.float32(ad[0]), np.float32(ad[1])
-        bl, br = box3(L)[1], box3(R)[1]
+    out = {}
+    if ad is not None:  # + min(|q_L - q_R|, cap) of the quantised box sums; not where u < d
+        ql, qr = (ad_levels(box3(img)[1], ad[0]) for img in (L, R))
+        out = {"q_left": ql, "q_right": qr}
+        ql, qr = ql.astype(np.int32), qr.astype(np.int32)
         for d in range(min(nd, w)):
-            cost[:, :, d:, d] += np.minimum(np.abs(bl[:, :, d:] - br[:, :, :w - d]) / unit, cap).astype(np.int32)
+            cost[:, :, d:, d] += np.minimum(np.abs(ql[:, :, d:] - qr[:, :, :w - d]), ad[1])
 
     def step(c, prev):
         # prev (..., D) path costs of the predecessors, c (..., D) costs here
@@ -1138,7 +1262,7 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
     disp = np.where(valid, wta, np.float32(INVALID)).astype(np.float32)
     return {"census_left": cl, "census_right": cr, "cost": cost.reshape(n, h * w, nd).astype(np.uint8),
             "paths": paths.reshape(n, 8, h * w, nd).astype(np.uint8), "total": total.reshape(n, h * w, nd),
-            "wta": wta, "disp_right": disp_r, "disp": disp}
+            "wta": wta, "disp_right": disp_r, "disp": disp, **out}
 
 
 @wp.func

@@ -9,8 +9,11 @@ import pytest
 from rapid_app.scenes import generate_scene
 from rapid_app.scenes.startgoal import free_camera_poses
 from rapid_kernels.camera import Intrinsics
-from rapid_kernels.sgm import (CENSUS_MAX, COSTS, LAYOUTS, Sgm, SgmParams, disparity_to_depth, median_disparity,
-                               sgm_reference)
+import warp as wp
+
+from rapid_kernels import sgm as sgm_module
+from rapid_kernels.sgm import (AD_LEVEL_MAX, CENSUS_MAX, COSTS, LAYOUTS, Sgm, SgmParams, ad_levels, ad_words,
+                               disparity_to_depth, median_disparity, sgm_reference)
 from rapid_kernels.stereo import StereoRenderer, add_image_noise
 
 INTR = Intrinsics.from_fov(160, 120, 72.0)
@@ -66,7 +69,7 @@ def test_sgm_against_ground_truth_and_opencv_on_noisy_vga(device, family, cost):
     at the scene's own light and at 50 lux (noisy_rows): our bad-pixel rate, after the
     spec's 3x3 median (median_disparity; OpenCV's output has its own), is no worse than
     OpenCV StereoSGBM's with the same P1, P2, block and range, with either matching cost.
-    No tolerance: on these pairs ours is 0.3-9.6 points better with the census, 0.25-10.7
+    No tolerance: on these pairs ours is 0.3-9.6 points better with the census, 0.26-10.7
     with ad_census (docs/sensors.md); the noise is seeded, so the rates are deterministic
     for a given noise stream."""
     L, R, gt = pairs(family, device, n=2, intr=VGA)
@@ -84,18 +87,20 @@ def test_sgm_against_ground_truth_and_opencv_on_noisy_vga(device, family, cost):
     assert rates["noise-free"][0] < 0.05
 
 
-# Small-image rows where ours is still worse than OpenCV (measured on the CPU, 2026-12-21,
-# docs/sensors.md "SGM at small images"), each with the most it may lose (bad-pixel
-# points, about 1.5x what it loses now); every other row must be no worse than OpenCV.
-# The extra bad pixels lie within 3 px of depth edges (the census' 11 x 11 support).
+# Small-image rows where ours is still worse than OpenCV (measured on the CPU, 2026-12-21;
+# ad_census re-measured with its integer AD term of quantised box sums; docs/sensors.md
+# "SGM at small images"), each with the most it may lose (bad-pixel points, about 1.5x
+# what it loses now); every other row must be no worse than OpenCV. The extra bad pixels
+# lie within 3 px of depth edges (the census' 11 x 11 support).
 SMALL_WORSE = {
     ("census", 320, "forest", "noise-free"): 0.15,  # 0.34 vs 0.25 %
     ("census", 320, "forest", "own light"): 0.15,  # 0.41 vs 0.30
     ("census", 160, "warehouse", "noise-free"): 0.6,  # 2.76 vs 2.37
     ("census", 160, "warehouse", "own light"): 0.6,  # 3.06 vs 2.66
     ("census", 160, "warehouse", "50 lux"): 1.1,  # 4.65 vs 3.91
-    ("ad_census", 320, "forest", "noise-free"): 0.1,  # 0.31 vs 0.25
-    ("ad_census", 320, "forest", "own light"): 0.1,  # 0.35 vs 0.30
+    ("ad_census", 320, "forest", "noise-free"): 0.1,  # 0.310 vs 0.248
+    ("ad_census", 320, "forest", "own light"): 0.08,  # 0.350 vs 0.299
+    ("ad_census", 160, "warehouse", "50 lux"): 0.02,  # 3.917 vs 3.905 (the float AD term had 3.78)
 }
 
 
@@ -103,10 +108,10 @@ SMALL_WORSE = {
 @pytest.mark.parametrize("width,height", [(320, 240), (160, 120)])
 def test_sgm_costs_against_opencv_at_small_images(device, width, height, family):
     """The noisy rows (noisy_rows) of 3 pairs at 320x240 and 160x120 with both matching
-    costs: ad_census (census + the AD term on the box sums) is no worse than the census on
-    every row, and each cost is no worse than OpenCV StereoSGBM except on the rows
-    SMALL_WORSE lists, where it may lose at most that many points (ad_census: 2 of the 12
-    rows, the census: 5)."""
+    costs: ad_census (census + the AD term on the quantised box sums) is no worse than the
+    census on every row, and each cost is no worse than OpenCV StereoSGBM except on the
+    rows SMALL_WORSE lists, where it may lose at most that many points (ad_census: 3 of
+    the 12 rows, the census: 5)."""
     intr = Intrinsics.from_fov(width, height, 72.0)
     L, R, gt = pairs(family, device, n=3, intr=intr)
     sgms = {c: Sgm(len(L), height, width, params=SgmParams(cost=c), device=device) for c in COSTS}
@@ -169,6 +174,9 @@ def _check_stages(sgm, ref):
     # both sides (same operands), so equal to float32 rounding.
     np.testing.assert_array_equal(sgm.cl.numpy()[:len(ref["cost"])], ref["census_left"])
     np.testing.assert_array_equal(sgm.cr.numpy()[:len(ref["cost"])], ref["census_right"])
+    if "q_left" in ref:  # ad_census: both eyes' q words (byte i: the level of pixel u - i)
+        for q, key in ((sgm.ql, "q_left"), (sgm.qr, "q_right")):
+            np.testing.assert_array_equal(q.numpy()[:len(ref["cost"])], ad_words(ref[key]), err_msg=key)
     vol = sgm.volumes(len(ref["cost"]))
     assert ("cost" in vol) == sgm.cost_volume
     for key in vol:
@@ -238,7 +246,7 @@ def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume, 
     61 x 83 ends the transposes in partial tiles, and the unrolled step (CUDA's code, here
     on every device) takes the census step per disparity as a compile-time constant (1 and
     H). Every stage equals the reference, for the pair at the chunk's start and the one
-    after it (the right census' and, with ad_census, the right box sums' front padding and
+    after it (the right census' and, with ad_census, the right q words' front padding and
     the pair offsets)."""
     L, R, _ = pairs("warehouse", device, n=2, seed=3)
     Ls, Rs = np.ascontiguousarray(L[:, 20:81, 30:113]), np.ascontiguousarray(R[:, 20:81, 30:113])
@@ -252,31 +260,49 @@ def test_sgm_planar_words_odd_sizes_and_unrolled_steps(device, nd, cost_volume, 
         assert (d >= 0).mean() > 0.3
 
 
+def test_ad_levels_kernel_equals_reference_at_the_rounding_edges(device):
+    """ad_census' q levels: the kernels' (_ad_q_words, which packs 4 a word) equal
+    ad_levels, floor(box / unit) of a correctly rounded float32 division, at every
+    multiple of the unit and the floats next to it (where a division by multiplying with
+    1 / unit, or a fast division, would round differently: checked to happen), and
+    clamped to 0..AD_LEVEL_MAX for negative, huge, infinite and NaN box sums."""
+    for unit in (27.0, 10.0, 3.7):
+        m = np.arange(0, 300, dtype=np.float32) * np.float32(unit)
+        box = np.concatenate([m, np.nextafter(m, np.float32(-np.inf)), np.nextafter(m, np.float32(np.inf)),
+                              np.float32([-1e-30, -5, -1e30, 1e30, np.inf, -np.inf, np.nan, 2295.0, 254.9])])
+        box = box.astype(np.float32)
+        q = ad_levels(box, unit)
+        assert q.dtype == np.uint8 and q[-9:-2].tolist() == [0, 0, 0, AD_LEVEL_MAX, AD_LEVEL_MAX, 0, 0]
+        if unit == 27.0:
+            assert q[-2] == 85  # the largest 3x3 box sum of 0-255 images: 9 * 255 / 27 = 85
+            with np.errstate(invalid="ignore", over="ignore"):  # the differing roundings occur here
+                assert (np.floor(box * (np.float32(1) / np.float32(unit))) != np.floor(box / np.float32(unit))).any()
+        bx = wp.array(box, dtype=float, device=device)
+        words = [wp.empty(box.size, dtype=wp.uint32, device=device) for _ in range(2)]
+        wp.launch(sgm_module._ad_q_words, dim=(2, box.size), inputs=[bx, bx, box.size, float(unit)],
+                  outputs=words, device=device)
+        for w in words:  # one row of box.size pixels
+            np.testing.assert_array_equal(w.numpy(), ad_words(q[None])[0])
+
+
 @pytest.mark.parametrize("layout,cost_volume", [(lay, cv) for lay in LAYOUTS for cv in (True, False)])
-def test_sgm_ad_census_on_whole_grey_levels_equals_reference(device, layout, cost_volume):
-    """ad_census on images of whole grey levels: box-sum differences are whole numbers,
-    so many are exact multiples of ad_unit = 27, where the AD term's quotient is a whole
-    number (a division by multiplying with 1/27 would round some of them down: the
-    kernels must divide as the reference does); and a small cap (5) that the AD term
-    reaches. Both code generations (rolled, unrolled) of the layout, nd = 10 (a partial
-    planar word), two pairs (the pair offsets of the box sums and their front padding)."""
+def test_sgm_ad_census_on_out_of_range_images_equals_reference(device, layout, cost_volume):
+    """ad_census on images beyond 0-255 (the camera's image noise is not clipped: here
+    -300..600, so q levels clamp at 0 and run past 85), with a cap that the AD term
+    reaches (16) and a small one (5): every stage equals the reference, in both code
+    generations (rolled, unrolled) of the layout, nd = 10 (a partial planar word, the q
+    words' last load serves 2 disparities), two pairs (the pair offsets of the q words and
+    their front padding)."""
     rng = np.random.default_rng(7)
-    L = np.round(rng.uniform(0, 255, (2, 23, 37))).astype(np.float32)
-    R = np.round(np.roll(L, -3, axis=2) + rng.normal(0, 6, L.shape)).astype(np.float32)
+    L = rng.uniform(-300, 600, (2, 23, 37)).astype(np.float32)
+    R = (np.roll(L, -3, axis=2) + rng.normal(0, 20, L.shape)).astype(np.float32)
     for cap in (16, 5):
         params = SgmParams(num_disp=10, cost="ad_census", ad_cap=cap)
         ref = sgm_reference(L, R, params)
+        assert ref["q_left"].min() == 0 and ref["q_left"].max() > 85
         cost = ref["cost"].astype(int)
-        census = sgm_reference(L, R, SgmParams(num_disp=10))["cost"].astype(int)
-        ad = cost - census
-        assert ad.max() == cap and (ad == 0).any() and cost.max() <= CENSUS_MAX + cap
-        if cap == 16:  # the exact quotients occur (the reference's box sums, as the kernels')
-            pad = np.pad(L, ((0, 0), (1, 1), (1, 1)), mode="edge")
-            bl = sum(pad[:, 1 + dv:24 + dv, 1 + du:38 + du] for dv in (-1, 0, 1) for du in (-1, 0, 1))
-            pad = np.pad(R, ((0, 0), (1, 1), (1, 1)), mode="edge")
-            br = sum(pad[:, 1 + dv:24 + dv, 1 + du:38 + du] for dv in (-1, 0, 1) for du in (-1, 0, 1))
-            diff = np.concatenate([np.abs(bl[:, :, d:] - br[:, :, :37 - d]).ravel() for d in range(10)])
-            assert ((diff % 27 == 0) & (diff > 0) & (diff < 27 * 16)).sum() > 5
+        ad = cost - sgm_reference(L, R, SgmParams(num_disp=10))["cost"].astype(int)
+        assert ad.max() == cap and (ad == 0).any() and (ad > 0).mean() > 0.3 and cost.max() <= CENSUS_MAX + cap
         for unroll in (False, True):
             sgm = Sgm(2, 23, 37, params=params, device=device, layout=layout, cost_volume=cost_volume, unroll=unroll)
             d = sgm.disparity(L, R)
