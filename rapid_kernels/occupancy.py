@@ -10,11 +10,13 @@ is walked voxel by voxel (Amanatides-Woo); voxels it passes are *missed*, the vo
 and hits nothing. Pixels nearer than min_range, and NaN pixels, are ignored.
 
 Like OctoMap, each voxel is updated at most once per frame, hit winning over miss: a
-first pass marks per-frame flags (a byte a voxel, set by atomic OR), a second pass applies
-``L += l_hit`` or ``L += l_miss``, clamps to [l_min, l_max] and clears the flag. The
-result does not depend on thread order. ``observed`` marks voxels ever updated (0: never,
+first pass marks per-frame flags (a byte a voxel: the rays' misses by plain byte stores,
+then their hits in a second launch, or atomic ORs where flags of an earlier cast are
+still pending; see _mark), a second pass applies ``L += l_hit`` or ``L += l_miss``,
+clamps to [l_min, l_max] and clears the flag. The result does not depend on thread order. ``observed`` marks voxels ever updated (0: never,
 UNKNOWN; else 1 + the voxel's state code as of its last update, so that the state of
-a voxel no ray touched is read from one byte). State: OCCUPIED when L > l_occ, else FREE.
+a voxel no ray touched is read from one byte; so ``params`` are fixed for the life of the
+maps). State: OCCUPIED when L > l_occ, else FREE.
 """
 
 from __future__ import annotations
@@ -97,8 +99,8 @@ def _mark_free_box(
     # Out:
     flags_out: wp.array(dtype=wp.int32),
 ):
-    # A miss flag on every voxel of the (2 half + 1)^3 cube around each map's centre point
-    # (flags only grow within a frame, so a hit of the same frame still wins).
+    # A miss flag on every voxel of the (2 half + 1)^3 cube around each map's centre point,
+    # by atomic OR (a hit of the same frame still wins, in whichever order they come).
     b, i, j, k = wp.tid()
     c = (centres[b] - origins[b]) / res
     _mark(flags_out, b, int(wp.floor(c[0])) - half + i, int(wp.floor(c[1])) - half + j,
@@ -461,6 +463,7 @@ class OccupancyMaps:
         self._ringed = 0  # 1 once any map has rolled
         self.rows = by_rows(device)
         self._hits = None  # (rays,) int32 hit voxels of the store cast (made on first use)
+        self._pending = False  # a cast's flags wait for the flag pass (integrate's second half)
 
     def _ring_args(self):
         return [self.grid, self._ringed, self.ring]
@@ -509,6 +512,7 @@ class OccupancyMaps:
         if state_out is not None and (state_out.size != self.size or state_out.dtype != wp.uint8):
             raise ValueError(f"integrate: state_out must be {self.size} uint8 codes")  # before any flag is cast
         self.cast(depth, cam_pos, cam_quat, intr)
+        self._pending = False  # (the flag pass below applies and clears every flag)
         p = self.params
         dev = self.device
         qz = _zchunk(dev)
@@ -546,7 +550,9 @@ class OccupancyMaps:
         if depth.size != self.batch * npix or cam_pos.shape[0] != self.batch or cam_quat.shape[0] != self.batch:
             raise ValueError(f"integrate: need {self.batch} frames of {intr.width}x{intr.height} and {self.batch} "
                              f"poses, got {depth.size} depth values, {cam_pos.shape[0]} / {cam_quat.shape[0]} poses")
-        store = _cast_store(dev)
+        # Plain stores of misses would overwrite the hits of an earlier cast whose flags
+        # are not applied yet (cast twice before the flag pass): that cast takes the atomics.
+        store = int(_cast_store(dev) and not self._pending)
         nray = self.batch * npix
         if store and (self._hits is None or self._hits.size < nray):
             self._hits = wp.empty(nray, dtype=wp.int32, device=dev)
@@ -557,6 +563,7 @@ class OccupancyMaps:
                   outputs=[self.flags, hits], device=dev)
         if store:
             wp.launch(_cast_hits, dim=nray, inputs=[hits], outputs=[self.flags], device=dev)
+        self._pending = True
 
     def state(self, out=None):
         """uint8 codes (B*nx*ny*nz,): 0 free, 1 occupied, 2 unknown (never observed)."""

@@ -156,7 +156,7 @@ def test_store_cast_equals_atomic_cast(device, monkeypatch):
     the same flags as by atomic ORs (hit wins over any ray's miss either way), frame
     after frame: random depths (returns behind other rays' paths, no-return pixels,
     NaN and nearer-than-min-range pixels), a pessimistic free cube first, rays leaving
-    the grid."""
+    the grid; then two casts before one flag pass."""
     rng = np.random.default_rng(4)
     intr = Intrinsics(fx=30.0, fy=30.0, cx=16.0, cy=12.0, width=32, height=24)
     maps = {m: OccupancyMaps(SHAPE, RES, batch=3, device=device, origins=[ORIGIN, ORIGIN + 0.3, ORIGIN - 1.0])
@@ -184,6 +184,15 @@ def test_store_cast_equals_atomic_cast(device, monkeypatch):
             om.integrate(depth, cam_pos, cam_q, intr, state_out=outs[m])
         np.testing.assert_array_equal(maps["1"].logodds.numpy(), maps["0"].logodds.numpy())
         np.testing.assert_array_equal(outs["1"].numpy(), outs["0"].numpy())
+    # Two casts before one flag pass: the second one's misses must not overwrite the first
+    # one's hits (plain stores would; a cast with flags pending takes the atomics).
+    wall = np.full((3, intr.height, intr.width), 1.0, np.float32)
+    for m, om in maps.items():
+        monkeypatch.setenv("RAPID_CAST_STORE", m)
+        om.cast(wall, cam_pos, cam_q, intr)
+        om.integrate(wall * 3.0, cam_pos, cam_q, intr, state_out=outs[m])
+    np.testing.assert_array_equal(outs["1"].numpy(), outs["0"].numpy())
+    np.testing.assert_array_equal(maps["1"].logodds.numpy(), maps["0"].logodds.numpy())
 
 
 @pytest.mark.parametrize("rows", [0, 1])
