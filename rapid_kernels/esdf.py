@@ -309,7 +309,7 @@ def window_pass(qb: int = QB):
         # every candidate q' within reach = floor(sqrt(cap)) of any of them is loaded once
         # and offered to all qb (farther ones give more than the cap, which clamps
         # everything), so a voxel costs (qb + 2 reach) / qb loads instead of up to 2 reach.
-        # No early exit: with small reach (the local maps' 11) and mostly saturated free
+        # No early exit: with small reach (the local maps' 10) and mostly saturated free
         # space the scan runs to reach anyway. Same values as _scan_pass (the same min
         # over the same candidates).
         o, qi, i = wp.tid()
@@ -344,11 +344,9 @@ def window_pass(qb: int = QB):
 
 
 # Compact storage of the signed squared distances g between the passes of a truncated
-# field: every |g| is an integer clamped to cap = (T / res + 1)^2, so int8 holds them for
-# cap <= 127 (the local maps: 121) and int16 for cap <= 32767; a quarter (a half) of
-# float32's bytes. A cap that is not an integer is stored as floor(cap): min(floor(cap), .)
-# commutes with the passes and res * sqrt(floor(cap)) > T still clamps to T, so the output
-# is the same (see ExactEsdf, ``compact``).
+# field: every |g| is an integer clamped to the integer cap of cap_reach, so int8 holds
+# them for cap <= 127 (the local maps: 101) and int16 for cap <= 32767; a quarter (a half)
+# of float32's bytes (see ExactEsdf, ``compact``).
 _GTYPES = {"f32": float, "i16": wp.int16, "i8": wp.int8}
 
 
@@ -735,15 +733,17 @@ def _bytes(n: int) -> str:
 def cap_reach(truncation, resolution: float, longest: int):
     """(cap, reach) of a field truncated at ``truncation`` m: squared distances (voxel^2)
     are integers, and every one above (T / res)^2 reads T after the clamp, so the passes
-    may clamp g at cap, the least integer above (T / res)^2 (kept clear of it: the clamp
-    must see res * sqrt(cap) > T in float32), and look no farther than reach =
+    may clamp g at cap, the least integer above (T / res)^2 (raised where float32 would
+    see res * sqrt(cap) < T: the clamp must read T), and look no farther than reach =
     floor(sqrt(cap)) voxels ((reach + 1)^2 > cap). T = 2 m at 0.2 m: cap 101, reach 10.
     Untruncated: no cap, the longest line."""
     if not truncation:
         return _NONE, int(longest)
     k2 = (float(truncation) / float(resolution)) ** 2
     cap = math.floor(k2) + 1.0
-    if cap - k2 < 1.0e-3:
+    # (the kernels clamp res * sqrt(g) in float32: a cap just above k2 can round below T)
+    res32, t32 = np.float32(resolution), np.float32(truncation)
+    while res32 * np.sqrt(np.float32(cap)) < t32:
         cap += 1.0
     return cap, int(math.floor(math.sqrt(cap)))
 

@@ -40,8 +40,8 @@ def _sgm_stage_modules():
 def _esdf_modules():
     """The exact ESDF's compile-time-shape passes (``module="unique"``, generic in the g
     storage): the local maps' instances (100 x 100 x 30, T = 2 m at 0.2 m: reach 10, int8
-    g), the y and x window passes with their packed 16-bit pairs (inline PTX
-    add.s16x2 / min.s16x2) and the mask z pass."""
+    g), the y and x window passes with their packed 16-bit pairs (inline PTX min.s16x2)
+    and the mask z pass."""
     from rapid_kernels import esdf
 
     i8 = wp.array(dtype=wp.int8)

@@ -117,6 +117,25 @@ def test_addmin16x2_is_a_lane_wise_min_of_sums(device):
     np.testing.assert_array_equal(np.stack([got & 0xFFFF, (got >> 16) & 0xFFFF], axis=1), want)
 
 
+@pytest.mark.parametrize("qb", [2, 3, 6, 8])
+def test_packed_pairs_at_other_thread_widths(device, qb):
+    """The window passes' packed 16-bit pairs at 2, 6 and 8 voxels a thread (3: odd, the
+    float path) equal the float passes and scipy, int8 g (T = 2 m at 0.2 m) and int16 g
+    (T = 3 m)."""
+    rng = np.random.default_rng(qb)
+    shape = (37, 34, 30)
+    occ = (rng.random((2,) + shape) < 0.01).astype(np.uint8)
+    occ[1, :, :, :2] = OCCUPIED
+    occ[1, 10:14, 3:9, :] = OCCUPIED
+    for trunc in (2.0, 3.0):
+        got = [ExactEsdf(shape, 0.2, batch=2, device=device, window_qb=qb, window_packed=pk)
+               .compute(occ, truncation=trunc, far=trunc).numpy() for pk in (True, False)]
+        np.testing.assert_array_equal(got[0], got[1])
+        for b in range(2):
+            want = np.clip(esdf_reference(occ[b], 0.2), -trunc, trunc)
+            np.testing.assert_allclose(got[0][b], want, atol=1e-6)
+
+
 def test_cap_and_reach_of_truncated_fields():
     """The passes clamp squared distances at the least integer above (T / res)^2 and look
     no farther than floor(sqrt(cap)) voxels: every clamped value must still read T after
@@ -128,12 +147,14 @@ def test_cap_and_reach_of_truncated_fields():
     assert cap_reach(3.0, 0.2, 1) == (226.0, 15)
     assert cap_reach(2.0, 0.15, 1) == (178.0, 13)
     assert cap_reach(None, 0.2, 77)[1] == 77
-    for t in np.linspace(0.05, 6.0, 397):
-        for res in (0.05, 0.1, 0.15, 0.2, 0.25, 0.3):
+    # (T = 37.22 m at 0.265 m: the least integer above (T / res)^2 reads 37.219997 in float32)
+    assert np.float32(0.265) * np.sqrt(np.float32(np.floor((37.22 / 0.265) ** 2) + 1)) < np.float32(37.22)
+    for t in np.concatenate([np.linspace(0.05, 6.0, 397), np.arange(30.0, 40.0, 0.01)]):
+        for res in (0.05, 0.1, 0.15, 0.2, 0.25, 0.265, 0.3):
             cap, reach = cap_reach(float(t), res, 1)
             k2 = (t / res) ** 2
-            assert cap == int(cap) and k2 < cap <= k2 + 1.001
-            assert np.float32(res) * np.sqrt(np.float32(cap)) > np.float32(t)
+            assert cap == int(cap) and k2 < cap <= k2 + 2.001
+            assert np.float32(res) * np.sqrt(np.float32(cap)) >= np.float32(t)
             assert reach * reach <= cap < (reach + 1) ** 2
 
 
