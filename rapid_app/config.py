@@ -305,8 +305,9 @@ class SensorConfig:
                                         "gives SGM texture in the dark to a few metres and fades in daylight; 0 = off")
     sgm_cost: str = _f("census", choices=["census", "ad_census"],
                        doc="SGM matching cost (rapid_kernels.sgm.SgmParams.cost): the 32-bit census, or census + "
-                           "min(|3x3 box-sum difference| / 27, 16) (fewer bad pixels on most test rows, CPU-measured "
-                           "in docs/sensors.md; its GPU speed is not yet measured)")
+                           "min(|floor(boxL / 27) - floor(boxR / 27)|, 16) on the 3x3 box sums (fewer bad pixels on "
+                           "most test rows, CPU-measured in docs/sensors.md; the integer term's GPU speed is not yet "
+                           "measured, the float term it replaced ran 2.7x the census's time on an H200)")
     sgm_dropouts: str = _f("specular", choices=["specular", "all", "none"],
                            doc="which of the emulated dropouts (10.2.2) sgm mode also draws: SGM itself fails on "
                                "texture-poor surfaces (the random and textureless terms emulate it for the analytic "
