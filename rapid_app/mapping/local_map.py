@@ -49,7 +49,7 @@ def resolve_esdf_method(method: str, device: str, batch: int) -> str:
     at 1024, with the exact transform's window passes, full 14.9 ms against the
     wavefront's 18.3 (H200, 2026-12-21; 16.5 / 18.2 on an H100 with the windowed y and x
     passes alone), and with its compact passes 10.8-11.0 against 17.5 (H200, 2026-12-21,
-    nineteenth session)."""
+    nineteenth session); 7.6 ms with the store cast and the packed pairs (twentieth)."""
     if method != "auto":
         return method
     if str(device).startswith("cuda"):
