@@ -3,35 +3,31 @@ pairs (ExactEsdf window_packed), 4 or 8 voxels a thread (window_qb), on the loca
 global maps, then the whole local-fleet "full" update. Every variant's field must equal
 the first one's.
 Usage: python .ci/gpu_esdf_fleet4.py cuda:0 [B]"""
-import math
 import sys
-import time
 
 import numpy as np
 import warp as wp
+from esdf_ab_common import fleet_setup as _fleet_setup
+from esdf_ab_common import timed as _timed
 
-from rapid_app.bench.cases import _depth_frames, _scene_occupancy
+from rapid_app.bench.cases import _scene_occupancy
 from rapid_app.mapping.local_map import LocalMapFleet
 from rapid_kernels.esdf import ExactEsdf
-from rapid_kernels.occupancy import Intrinsics
-from rapid_kernels.shapes import optical_quat_from_yaw
 
 wp.config.quiet = True
 dev = sys.argv[1] if len(sys.argv) > 1 else "cuda:0"
 B = int(sys.argv[2]) if len(sys.argv) > 2 else 1024
-VARIANTS = [(False, 4), (True, 4), (True, 8), (False, 4), (True, 4)]  # (window_packed, window_qb)
 
 
 def timed(f, reps=20):
-    f()
-    wp.synchronize_device(dev)
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        f()
-        wp.synchronize_device(dev)
-        ts.append(time.perf_counter() - t)
-    return np.median(ts) * 1e3
+    return _timed(dev, f, reps)
+
+
+def fleet_setup(fleet):
+    return _fleet_setup(fleet, dev, B)
+
+
+VARIANTS = [(False, 4), (True, 4), (True, 8), (False, 4), (True, 4)]  # (window_packed, window_qb)
 
 
 def ab(label, shape, res, batch, state, trunc):
@@ -44,28 +40,6 @@ def ab(label, shape, res, batch, state, trunc):
         same = "" if ref is None else f", max diff to the first {np.abs(got - ref).max():.2e}"
         ref = got if ref is None else ref
         print(f"{label} window_packed={packed} window_qb={qb}: {ms:.3f} ms{same}", flush=True)
-
-
-def fleet_setup(fleet):
-    w = h = 64
-    f = 0.5 * w / math.tan(math.radians(36.0))
-    intr = Intrinsics(f, f, 0.5 * w, 0.5 * h, w, h)
-    depths = [wp.array(_depth_frames(B, h, w, dev, seed=s).reshape(-1), dtype=float, device=dev) for s in (0, 1)]
-    rng = np.random.default_rng(3)
-    pos0 = rng.uniform(-20, 20, (B, 3))
-    quat = wp.array(optical_quat_from_yaw(rng.uniform(0, 2 * math.pi, B)).astype(np.float32), dtype=wp.quat,
-                    device=dev)
-    poses = [pos0, pos0 + np.array([0.4, 0.0, 0.0])]
-    cams = [wp.array(p.astype(np.float32), dtype=wp.vec3, device=dev) for p in poses]
-    k = {"i": 0}
-
-    def step():
-        k["i"] ^= 1
-        i = k["i"]
-        fleet.update(poses[i], depths[i], cams[i], quat, intr)
-    for _ in range(6):
-        step()
-    return step
 
 
 fleet = LocalMapFleet(B, device=dev, esdf_method="full")
