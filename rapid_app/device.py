@@ -50,12 +50,16 @@ def keep_memory_pool(device: str, fraction: float = 0.9) -> None:
         wp.set_mempool_release_threshold(device, float(fraction))
 
 
-def synchronize(device: str) -> None:
-    """Wait for all work queued on ``device`` (a no-op on the CPU)."""
+def synchronize(device: str, *, default_stream_only: bool = False) -> None:
+    """Wait for all work queued on ``device`` (a no-op on the CPU); with
+    default_stream_only, for its default stream's only (not a side stream's)."""
     import warp as wp
 
     if device.startswith("cuda"):
-        wp.synchronize_device(device)
+        if default_stream_only:
+            wp.synchronize_stream(wp.get_stream(device))
+        else:
+            wp.synchronize_device(device)
 
 
 def available_devices() -> list[str]:

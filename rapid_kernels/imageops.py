@@ -42,10 +42,9 @@ def _count_positive(values: wp.array2d(dtype=float), mask: wp.array2d(dtype=floa
         wp.atomic_add(counts, c, k)
 
 
-def positive_share(images: wp.array, device: str, *, mask: wp.array | None = None):
-    """Share (N,) float64 of pixels > 0 in each image of a Warp stack (N, H, W), counted
-    on the device (only N integers come back); with ``mask`` (a stack of the same shape),
-    only pixels where the mask is > 0 too count."""
+def positive_counts(images: wp.array, device: str, *, mask: wp.array | None = None) -> tuple[wp.array, int]:
+    """``positive_share`` left on the device: the (N,) int32 counts and the pixels an image
+    (no host round trip: a pipelined caller reads them later)."""
     n = int(images.shape[0])
     per = int(images.size // max(n, 1))
     counts = wp.zeros(n, dtype=wp.int32, device=device)
@@ -57,4 +56,12 @@ def positive_share(images: wp.array, device: str, *, mask: wp.array | None = Non
         wp.launch(_count_positive, dim=(n, lanes),
                   inputs=[flat, flat if mask is None else mask.reshape((n, per)), int(mask is not None), lanes],
                   outputs=[counts], device=device)
+    return counts, per
+
+
+def positive_share(images: wp.array, device: str, *, mask: wp.array | None = None):
+    """Share (N,) float64 of pixels > 0 in each image of a Warp stack (N, H, W), counted
+    on the device (only N integers come back); with ``mask`` (a stack of the same shape),
+    only pixels where the mask is > 0 too count."""
+    counts, per = positive_counts(images, device, mask=mask)
     return counts.numpy().astype(np.float64) / max(per, 1)

@@ -57,6 +57,49 @@ def test_map_cameras_render_each_drones_own_map(two_plans, mode):
     assert not np.array_equal(np.asarray(other.capture(cp[:1], cq[:1])), fleet_depth[:1])
 
 
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.1])
+def test_map_cameras_delay_line_matches_the_cameras_own(two_plans, delay_s):
+    """The fleet camera keeps the delay line itself (collect capture k - 1, then submit k:
+    the order the CUDA side stream runs in). Frame, valid, kept share, analytic twin and RGB
+    of each step are those of the capture delay_s earlier, as DepthCamera.step's ring and
+    its own last_kept / rgb of that capture give them, with moving poses."""
+    import dataclasses
+
+    from rapid_app.pipeline.loop import _MapCameras, camera_pose, yaw_quat
+    from rapid_app.sensors.depth_camera import DepthCamera
+
+    cfg, plans = two_plans
+    s_cfg = dataclasses.replace(cfg.sensor, depth_mode="sgm", frame_delay_s=delay_s, rgb=True)
+    d = int(round(delay_s * s_cfg.rate_hz))
+    starts = np.stack([p.episodes[0].start for p in plans])
+    cams = _MapCameras(plans, [1, 1], s_cfg, device="cpu", keep_analytic=True)
+    assert cams.delay_frames == d and (cams.side is None) == (d == 0)
+    ones = [DepthCamera(p.scene, 1, s_cfg, device="cpu", seed=p.job.scene_seed % (2**31 - 2)) for p in plans]
+    for cam in ones:
+        cam.keep_analytic = True
+    hist = []  # per step: each map's (kept, rgb) of that step's capture
+    z = np.zeros((2, 3))
+    for k in range(4):
+        cp, cq = camera_pose(starts + [0.3 * k, 0.0, 0.0], yaw_quat(np.full(2, 0.2 * k)))
+        kw = dict(frame=k, speed=np.full(2, 2.0), cam_vel=z + [2.0, 0.0, 0.0], cam_omega=z)
+        got = cams.step(cp, cq, t=0.05 * k, **kw)
+        hist.append([])
+        for j, cam in enumerate(ones):
+            one = {a: b[j:j + 1] for a, b in kw.items() if a != "frame"}
+            want = np.asarray(cam.step(cp[j:j + 1], cq[j:j + 1], frame=k, **one))
+            hist[-1].append((cam.last_kept.copy(), cam.rgb.copy()))
+            np.testing.assert_array_equal(got[j], want[0])
+            np.testing.assert_array_equal(cams.analytic_delayed[j], np.asarray(cam.analytic_delayed)[0])
+            assert cams.valid[j] == cam.delay.valid[0] == (k >= d)
+            if k >= d:  # (before a frame exists the kept share is not read: valid is False)
+                np.testing.assert_array_equal(cams.kept[j:j + 1], hist[k - d][j][0])
+                np.testing.assert_array_equal(cams.rgb_delayed[j], hist[k - d][j][1][0])
+            else:
+                assert not cams.rgb_delayed[j].any()
+    assert (got > 0).any()
+    cams.close()
+
+
 def test_privileged_clearance_reads_each_drones_own_map(two_plans):
     """d_clear of a two-map fleet equals each map's own one-map query."""
     from rapid_app.pipeline.loop import _PrivilegedClearance

@@ -29,9 +29,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import warp as wp
 
 from rapid_kernels import bspline as bs
-from rapid_kernels.arrays import host_copy
+from rapid_kernels.arrays import host_copy, is_device
+from rapid_kernels.sidestream import InOrder, SideStream
 
 from ..config import Config
 from ..dataset.qc import difficulty
@@ -380,20 +382,31 @@ def _quat_rotate_inv(q, v):
     return quat_rotate(qc, v)
 
 
+def _host(a) -> np.ndarray:
+    return a.numpy() if is_device(a) else np.asarray(a)
+
+
 class _MapCameras:
     """The depth camera of a multi-map fleet: one :class:`DepthCamera` per map over that
     map's drones (consecutive slices of the fleet), so each drone sees its own map in the
     map's own frame, with the map's lighting, fog, rain and materials and the map's noise
     stream (seed from the scene seed, keyed by the drone's place among its map's drones).
-    A single-map fleet is exactly one camera. Arrays are concatenated over the maps in
-    fleet order: depth (N, S, S) m, ``valid`` (N,) bool (a delayed frame exists),
-    ``last_truth_valid`` (N,), ``analytic_delayed`` (N, S, S) m, ``rgb()`` (N, H, W, 3)
-    uint8 of the last capture (fetched from the device on call).
+    A single-map fleet is exactly one camera. ``step`` returns the delayed frames (N, S, S)
+    m concatenated over the maps in fleet order and sets, for that delayed frame,
+    ``valid`` (N,) bool (a delayed frame exists), ``kept`` (N,) (its kept share,
+    DepthCamera.last_kept), ``analytic_delayed`` (N, S, S) m and ``rgb_delayed`` (N, H, W, 3)
+    uint8 (zeros until a frame exists; with keep_analytic / sensor.rgb).
 
     Why not one camera over one combined scene (maps side by side at offsets): the
     appearance is per scene (illuminance drives the image and low-light depth noise, fog,
     rain, the metallic table indexed by object id), and the renderer and noise kernels take
-    it as scalars; each per-map render is still one launch over all of that map's drones."""
+    it as scalars; each per-map render is still one launch over all of that map's drones.
+
+    Pipelined on CUDA (frame delay of at least one tick): the frame step k uses was captured
+    at k - delay, so capture k is rendered and matched on a side stream
+    (:class:`rapid_kernels.sidestream.SideStream`) while the host and the default stream fly
+    step k; step k + 1 collects it. Same frames, same order, same values: only the waiting
+    moves. The delay line is therefore kept here, on the host, not in DepthCamera.step."""
 
     def __init__(self, plans, counts, s_cfg, *, device: str, keep_analytic: bool):
         from ..sensors.depth_camera import DepthCamera
@@ -407,31 +420,57 @@ class _MapCameras:
             self.cams.append(cam)
             self.slices.append(slice(o, o + c))
             o += c
+        self.n, self.keep_analytic, self.rgb_on = o, keep_analytic, bool(s_cfg.rgb)
+        self.out_shape, self.rgb_shape = (o, s_cfg.output_size, s_cfg.output_size), (o, s_cfg.height, s_cfg.width, 3)
         self.intr = self.cams[0].intr
         self.delay_frames = self.cams[0].delay.frames
-        self.valid = self.last_truth_valid = self.last_kept = self.analytic_delayed = None
+        self.valid = self.kept = self.analytic_delayed = self.rgb_delayed = None
         # sgm mode, several maps: every map's pairs go through one Sgm over the whole fleet
         # (matching does not depend on the scene), so its passes run N pairs wide instead of
         # a map's few (32 drones a map at 1024 drones in flight).
         self.sgm = self.pairs = None
         if s_cfg.depth_mode == "sgm" and len(self.cams) > 1:
-            import warp as wp
-
             from rapid_kernels.sgm import Sgm, SgmParams
 
-            n = o
-            self.sgm = Sgm(n, s_cfg.height, s_cfg.width,
+            self.sgm = Sgm(o, s_cfg.height, s_cfg.width,
                            params=SgmParams(num_disp=s_cfg.num_disparities, cost=s_cfg.sgm_cost), device=device)
-            self.pairs = tuple(wp.empty((n, s_cfg.height, s_cfg.width), dtype=float, device=device)
+            self.pairs = tuple(wp.empty((o, s_cfg.height, s_cfg.width), dtype=float, device=device)
                                for _ in range(2))
+        # (InOrder on the CPU: the same collect-then-submit order, nothing runs ahead)
+        self.side = (SideStream.for_device(device) or InOrder()) if self.delay_frames >= 1 else None
+        self._calls = 0
+        self._pending = None  # (index, per-map device frames) of the capture in flight
+        self._done = {}  # collected captures by index: host depth, kept, analytic, rgb
 
     def step(self, cam_pos, cam_quat, *, t: float, speed, cam_vel, cam_omega, frame: int) -> np.ndarray:
-        """DepthCamera.step for every map's drones: poses (N, 3) m / (N, 4) xyzw and
-        velocities (N, 3) world; each map's moving obstacles at t (s)."""
-        import warp as wp
+        """Capture every map's drones at poses (N, 3) m / (N, 4) xyzw with velocities (N, 3)
+        world (each map's moving obstacles at t, s) and return the frames captured
+        ``delay_frames`` calls ago (see the class docstring)."""
+        k = self._calls
+        self._calls += 1
+        kw = dict(t=t, speed=speed, cam_vel=cam_vel, cam_omega=cam_omega, frame=frame)
+        if self.side is not None:
+            self._collect()
+            with self.side.scope():
+                self._submit(k, cam_pos, cam_quat, **kw)
+        else:
+            self._submit(k, cam_pos, cam_quat, **kw)
+            self._collect()
+        j = k - self.delay_frames
+        for i in [i for i in self._done if i < j]:
+            del self._done[i]
+        got = self._done.get(j)
+        self.valid = np.full(self.n, got is not None)
+        if got is None:  # no delayed frame yet (the delay line's zeros)
+            got = dict(depth=np.zeros(self.out_shape, np.float32), kept=np.ones(self.n),
+                       analytic=np.zeros(self.out_shape, np.float32) if self.keep_analytic else None,
+                       rgb=np.zeros(self.rgb_shape, np.uint8) if self.rgb_on else None)
+        self.kept, self.analytic_delayed, self.rgb_delayed = got["kept"], got["analytic"], got["rgb"]
+        return got["depth"]
 
-        out, valid, truth, kept, ana = [], [], [], [], []
-        states = []
+    def _submit(self, k, cam_pos, cam_quat, *, t, speed, cam_vel, cam_omega, frame):
+        # Everything stays on the device (no host read): on the side stream nothing waits.
+        outs, states = [], []
         for plan, cam, sl in zip(self.plans, self.cams, self.slices):
             kw = {"dyn": plan.dynamic, "t": t} if plan.dynamic.count else {}
             st = cam.begin_capture(cam_pos[sl], cam_quat[sl], frame=frame, speed=speed[sl], cam_vel=cam_vel[sl],
@@ -442,21 +481,35 @@ class _MapCameras:
             states.append(st)
         disp = self.sgm.disparity(*self.pairs) if self.sgm is not None else None
         for cam, sl, st in zip(self.cams, self.slices, states):
-            now = cam.finish_capture(st, None if disp is None else disp[sl])
-            out.append(np.asarray(cam.delay_frame(now)))
-            valid.append(np.asarray(cam.delay.valid))
-            truth.append(np.asarray(cam.last_truth_valid))
-            kept.append(np.asarray(cam.last_kept))
-            if cam.keep_analytic:
-                ana.append(np.asarray(cam.analytic_delayed))
-        self.valid, self.last_truth_valid = np.concatenate(valid), np.concatenate(truth)
-        self.last_kept = np.concatenate(kept)
-        self.analytic_delayed = np.concatenate(ana) if ana else None
-        return np.concatenate(out)
+            outs.append(cam.finish_capture(st, None if disp is None else disp[sl], host=False))
+        self._pending = (k, outs)
 
-    def rgb(self) -> np.ndarray:
-        """(N, H, W, 3) uint8: the last capture's left RGB image of every drone (sensor.rgb)."""
-        return np.concatenate([cam.rgb for cam in self.cams])
+    def _collect(self):
+        # The capture in flight to the host: frames, kept shares, analytic twins, RGB. The
+        # cameras' "last" attributes are this capture's (nothing was submitted since).
+        if self._pending is None:
+            return
+        k, outs = self._pending
+        self._pending = None
+        side = self.side or InOrder()
+        side.wait()
+        with side.scope():
+            self._done[k] = dict(
+                depth=np.concatenate([_host(o) for o in outs]),
+                kept=np.concatenate([cam.last_kept for cam in self.cams]),
+                analytic=np.concatenate([_host(cam.last_analytic) for cam in self.cams]) if self.keep_analytic else None,
+                rgb=np.concatenate([cam.rgb for cam in self.cams]) if self.rgb_on else None)
+
+    def close(self):
+        """Wait for a capture still in flight and give the side stream's spare memory back."""
+        self._pending = None
+        if self.side is not None:
+            self.side.trim()
+
+    def __del__(self):
+        # The side stream may still read this object's buffers (an exception mid-flight).
+        if getattr(self, "side", None) is not None:
+            self.side.wait()
 
 
 class _PrivilegedClearance:
@@ -590,7 +643,8 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
 
     def lap(stage):
         if timers is not None:
-            synchronize(device)
+            # the default stream only: the camera's side stream runs on across stages
+            synchronize(device, default_stream_only=True)
             now = time.perf_counter()
             timers[stage] = timers.get(stage, 0.0) + now - clock[0]
             clock[0] = now
@@ -707,8 +761,6 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
     plan_ok = np.zeros(n, bool)
     yaw_ref_prev = yaw0.copy()
     ref_tab = None
-    kept_hist = []
-    rgb_hist = []  # logged RGB (schema.rgb_hw): the captures of the frames still in the delay line
     pose_hist = []  # estimated camera pose per step, to place frames that arrive late
     clock[0] = time.perf_counter()  # set-up above is not a stage
     for k in range(max_steps + 1):
@@ -736,14 +788,9 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         w_world = quat_rotate(q_true, omega)
         cam_vel = v_true + np.cross(w_world, cp - p_true)
         depth = cam.step(cp, cq, t=t, frame=k, speed=speed, cam_vel=cam_vel, cam_omega=w_world)
-        delayed_ok = cam.valid
-        kept_hist.append(cam.last_kept.copy())
-        kept = kept_hist[max(0, len(kept_hist) - 1 - cam.delay_frames)]  # of the delayed frame
-        del kept_hist[:-cam.delay_frames - 1]
-        rgb_now = None
-        if "rgb" in fm:  # synchronised with the delayed depth frame: the capture it came from
-            rgb_hist.append(cam.rgb())
-            rgb_now = rgb_hist.pop(0) if len(rgb_hist) > cam.delay_frames else np.zeros_like(rgb_hist[0])
+        delayed_ok, kept = cam.valid, cam.kept  # of the delayed frame
+        # synchronised with the delayed depth frame: the capture it came from
+        rgb_now = cam.rgb_delayed if "rgb" in fm else None
         lap("sense")
         # 2. mapping at the estimated pose (VIO), 3. the temporal state. The frame that
         # arrives now was captured cam.delay_frames steps ago: it is placed with the
@@ -879,6 +926,7 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
+    cam.close()
     out = [_episode(plans[owner[i]], eps[i], rec_log.track(i), params, i, cfg, schema, device, pert[i], spill)
            for i in range(n)]
     if spill is not None:

@@ -47,7 +47,7 @@ import warp as wp
 from rapid_kernels.arrays import is_device
 from rapid_kernels.camera import Intrinsics
 from rapid_kernels.delay import FrameDelay, delay_frames
-from rapid_kernels.imageops import positive_share
+from rapid_kernels.imageops import positive_counts
 from rapid_kernels.noise import NoiseParams, apply_noise_model, edge_fatten, footprint_shares, motion_blur
 from rapid_kernels.sgm import Sgm, SgmParams, disparity_to_depth, downsample_depth
 from rapid_kernels.rain import RainParams
@@ -83,23 +83,51 @@ def obstacle_args(dyn, t: float, readout_s: float = 0.0) -> dict:
                 dyn_pos_end=dyn.positions(t + readout_s) if readout_s > 0.0 else None)
 
 
-def kept_share(frame, truth, *, min_truth: float = 0.02, device: str = "cpu") -> np.ndarray:
+def kept_share(frame, truth, *, min_truth: float = 0.02, device: str = "cpu", lazy: bool = False):
     """Sensor dropout as QC sensor_ok reads it (9.1.2, < 20 %): the share (N,) of the
     pixels where the ray-cast truth has a return that the stored frame also returns, on
     the output grid; frame and truth (N, h, w) m, 0 = no return. Returns that the truth
     lacks (SGM matching the sky or space past max range) do not make up for dropped ones;
     a frame whose truth returns fewer than ``min_truth`` of its pixels (sky, open space)
     counts as kept (1). Two Warp stacks are counted on ``device`` (N numbers come back);
-    numpy otherwise."""
+    numpy otherwise. lazy: a :class:`Deferred` whose ``get()`` reads the counts (the
+    pipelined camera reads them once its frame is done)."""
     if is_device(frame) and is_device(truth):
-        t = positive_share(truth, device)
-        both = positive_share(frame, device, mask=truth)
+        (tc, per), (bc, _) = positive_counts(truth, device), positive_counts(frame, device, mask=truth)
+
+        def shares():
+            return tc.numpy().astype(np.float64) / max(per, 1), bc.numpy().astype(np.float64) / max(per, 1)
     else:
         f, tr = np.asarray(frame) > 0, np.asarray(truth) > 0
         per = float(tr[0].size) if len(tr) else 1.0
-        t = tr.sum(axis=(1, 2)) / per
-        both = (f & tr).sum(axis=(1, 2)) / per
-    return np.where(t >= min_truth, both / np.maximum(t, 1e-12), 1.0)
+        t0, b0 = tr.sum(axis=(1, 2)) / per, (f & tr).sum(axis=(1, 2)) / per
+
+        def shares():
+            return t0, b0
+
+    def value():
+        t, both = shares()
+        return np.where(t >= min_truth, both / np.maximum(t, 1e-12), 1.0)
+
+    d = Deferred(value)
+    return d if lazy else d.get()
+
+
+class Deferred:
+    """A host value computed from device results on first ``get()`` (then kept)."""
+
+    def __init__(self, fn):
+        self._fn, self._value = fn, None
+
+    def get(self):
+        if self._fn is not None:
+            self._value, self._fn = self._fn(), None
+        return self._value
+
+
+def _shares(counts_per) -> Deferred:
+    counts, per = counts_per
+    return Deferred(lambda: counts.numpy().astype(np.float64) / max(per, 1))
 
 
 class DepthCamera:
@@ -125,10 +153,9 @@ class DepthCamera:
         self.delay = FrameDelay(self.n, c.output_size, c.output_size, delay_frames(c.frame_delay_s, c.rate_hz),
                                 device=device)
         self._rgb_dev = self._rgb_host = None  # the last capture's RGB (see the rgb property)
-        self.last_truth_valid = None  # (N,) share of pixels with a true return in range, last capture
-        # (N,) share of the last frame's truth returns (on the output grid) that the frame
-        # returns; 1 where the truth returns fewer than 2 % of the grid (QC sensor_ok).
-        self.last_kept = None
+        # Deferred shares of the last capture (see the last_truth_valid / last_kept properties):
+        # read from the device only when asked, so a capture can run ahead of the host.
+        self._truth = self._kept = None
         # keep_analytic: each capture also keeps the analytic-mode frame of the same render
         # (ray-cast depth + eq. 77 noise + the same artefacts) in last_analytic, and step()
         # delays it like the sensor frame (analytic_delayed): the expert's own map can use it.
@@ -155,6 +182,17 @@ class DepthCamera:
         return self.finish_capture(self.begin_capture(cam_pos, cam_quat, frame=frame, speed=speed,
                                                       exclude_obj=exclude_obj, full_resolution=full_resolution,
                                                       dyn=dyn, t=t, cam_vel=cam_vel, cam_omega=cam_omega))
+
+    @property
+    def last_truth_valid(self) -> np.ndarray | None:
+        """(N,) share of pixels with a true return in range, last capture."""
+        return None if self._truth is None else self._truth.get()
+
+    @property
+    def last_kept(self) -> np.ndarray | None:
+        """(N,) share of the last frame's truth returns (on the output grid) that the frame
+        returns; 1 where the truth returns fewer than 2 % of the grid (QC sensor_ok)."""
+        return None if self._kept is None else self._kept.get()
 
     @property
     def rgb(self) -> np.ndarray | None:
@@ -196,7 +234,7 @@ class DepthCamera:
         left, obj = fr.left, fr.objects
         # Share of pixels the scene can return at all (ray-cast truth within range): sensor
         # dropout is judged against it, not against sky or far space (QC sensor_ok, 9.1.2).
-        self.last_truth_valid = positive_share(fr.depth, dev)
+        self._truth = _shares(positive_counts(fr.depth, dev))
         if c.rgb:
             # Its own noise stream (eye 2): the RGB sensor is not the left mono sensor.
             # The noisy image stays on the device; ``rgb`` fetches it only when read (the
@@ -213,10 +251,11 @@ class DepthCamera:
             st["right"] = add_image_noise(fr.right, self.illuminance, seed=self.seed, frame=frame, eye=1, device=dev)
         return st
 
-    def finish_capture(self, st: dict, disp=None):
+    def finish_capture(self, st: dict, disp=None, *, host: bool = True):
         """The second half of ``capture``: ``disp`` (N, H, W) px, the SGM disparity of
         ``st["left"], st["right"]`` (matched here by the camera's own Sgm when None; sgm mode
-        only), then depth, artefacts and the downsample. Returns what ``capture`` returns."""
+        only), then depth, artefacts and the downsample. Returns what ``capture`` returns
+        (with ``host`` False, the Warp array on the device: nothing waits for the frame)."""
         c = self.cfg
         dev = self.device
         fr, obj, frame, speed, full_resolution = (st[k] for k in ("fr", "obj", "frame", "speed", "full_resolution"))
@@ -227,17 +266,17 @@ class DepthCamera:
                                        out_size=None, device=dev)
             if self.keep_analytic:  # analytic mode's frame of this render, without its dropouts
                 self.last_analytic = self._artefacts(fr.depth, obj, fr.left, frame, speed, True, full_resolution,
-                                                     dropouts=False)
+                                                     dropouts=False, host=host)
             out = self._artefacts(depth, obj, st["left"], frame, speed, False, full_resolution, host=False)
         else:
             out = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution, host=False)
             if self.keep_analytic:
                 self.last_analytic = self._artefacts(fr.depth, obj, st["left"], frame, speed, True, full_resolution,
-                                                     dropouts=False)
+                                                     dropouts=False, host=host)
         # Counted where the frame is (on the device in the pipeline): N shares come back.
-        self.last_kept = None if full_resolution else kept_share(out, downsample_depth(fr.depth, c.output_size,
-                                                                                        device=dev), device=dev)
-        return out.numpy() if is_device(out) else out
+        self._kept = None if full_resolution else kept_share(out, downsample_depth(fr.depth, c.output_size,
+                                                                                     device=dev), device=dev, lazy=True)
+        return out.numpy() if host and is_device(out) else out
 
     def _artefacts(self, depth, obj, left, frame, speed, sigma: bool, full_resolution: bool, dropouts: bool = True,
                    host: bool = True):
