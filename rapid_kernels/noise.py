@@ -29,7 +29,6 @@ import numpy as np
 import warp as wp
 
 from .arrays import flat, images, is_device, result, shape_of
-from .imageops import sort_prefix, vec9
 
 wp.set_module_options({"enable_backward": False})
 
@@ -141,6 +140,85 @@ def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, 
     return result(out, shape, is_device(depth))
 
 
+# ---- 3x3 medians on registers ----------------------------------------------------------------
+# Edge fattening here and SGM's median of the valid disparities (rapid_kernels.sgm) read the
+# nine values of a window into registers and select the median with a fixed exchange
+# network: gathering them into a dynamically indexed vector and insertion-sorting it put
+# the vector in local memory and diverged.
+@wp.func
+def _cx(a: float, b: float):
+    return wp.min(a, b), wp.max(a, b)
+
+
+@wp.func
+def median9(p0: float, p1: float, p2: float, p3: float, p4: float, p5: float, p6: float, p7: float,
+            p8: float) -> float:
+    """The median of nine values: 19 compare-exchanges (Devillard's opt_med9). Of equal
+    values either may come out, which only -0 and +0 tell apart: the callers key zeros."""
+    p1, p2 = _cx(p1, p2)
+    p4, p5 = _cx(p4, p5)
+    p7, p8 = _cx(p7, p8)
+    p0, p1 = _cx(p0, p1)
+    p3, p4 = _cx(p3, p4)
+    p6, p7 = _cx(p6, p7)
+    p1, p2 = _cx(p1, p2)
+    p4, p5 = _cx(p4, p5)
+    p7, p8 = _cx(p7, p8)
+    p0, p3 = _cx(p0, p3)
+    p5, p8 = _cx(p5, p8)
+    p4, p7 = _cx(p4, p7)
+    p3, p6 = _cx(p3, p6)
+    p1, p4 = _cx(p1, p4)
+    p2, p5 = _cx(p2, p5)
+    p4, p7 = _cx(p4, p7)
+    p4, p2 = _cx(p4, p2)
+    p6, p4 = _cx(p6, p4)
+    p4, p2 = _cx(p4, p2)
+    return p4
+
+
+@wp.func
+def window_value(img: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int, i: int) -> float:
+    """Value i (0..8, row-major) of the 3x3 window around (u, v), edges replicated."""
+    return img[base + wp.clamp(v - 1 + i // 3, 0, height - 1) * width + wp.clamp(u - 1 + i % 3, 0, width - 1)]
+
+
+@wp.func
+def unkey(img: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int, key: float) -> float:
+    """A median network's result as the window value it stands for: a key i - 9 < 0 is the
+    zero at window index i (its sign is the one the stable sort picked)."""
+    if key < 0.0:
+        return window_value(img, base, u, v, width, height, int(key) + 9)
+    return key
+
+
+@wp.func
+def valid_keys(x: float, inside: bool, i: int, pad: float, n: int):
+    """Window value i of the median over valid values (>= 0, inside the image) as the
+    networks of the lower and the upper middle see it, then the next pad and count. A
+    valid zero is the key i - 9: below every valid value, zeros in scan order, the order
+    the stable sort kept. A missing value is the pad, -inf and +inf in turn from -inf (of m
+    missing, ceil(m/2) are -inf: the median is the valid one, or the lower middle of an
+    even count), swapped for the upper middle (floor(m/2) -inf)."""
+    ok = inside and x >= 0.0
+    k = wp.where(x == 0.0, float(i - 9), x)
+    return wp.where(ok, k, pad), wp.where(ok, k, -pad), wp.where(ok, pad, -pad), wp.where(ok, n + 1, n)
+
+
+@wp.func
+def _zero_key(z: float, i: int) -> float:
+    # Window value i where the median of all nine is a zero: the zeros keyed i - 9 in scan
+    # order between the negatives and the positives, as the stable sort kept them.
+    return wp.where(z < 0.0, -wp.inf, wp.where(z == 0.0, float(i - 9), wp.inf))
+
+
+@wp.func
+def _positive_span(z: float, lo: float, hi: float):
+    if z > 0.0:
+        return wp.min(lo, z), wp.max(hi, z)
+    return lo, hi
+
+
 @wp.kernel
 def _edge_fatten_kernel(
     width: int,
@@ -151,27 +229,36 @@ def _edge_fatten_kernel(
 ):
     # Where the valid depths of a pixel's 3x3 window differ by more than ``jump`` (m), the
     # pixel takes the window's median (edges replicated): SGM's edge fattening (10.2.2).
+    # Depth never holds NaN (the ray cast keeps a hit only where t < best).
     c, pix = wp.tid()
     v = pix // width
     u = pix - v * width
     base = c * width * height
-    vals = vec9()
-    lo = float(1.0e30)
-    hi = float(-1.0e30)
-    n = int(0)
-    for dv in range(-1, 2):
-        for du in range(-1, 2):
-            vv = wp.clamp(v + dv, 0, height - 1)
-            uu = wp.clamp(u + du, 0, width - 1)
-            z = depth_in[base + vv * width + uu]
-            vals[n] = z
-            n += 1
-            if z > 0.0:
-                lo = wp.min(lo, z)
-                hi = wp.max(hi, z)
-    out = depth_in[base + pix]
+    ul = wp.max(u - 1, 0)
+    ur = wp.min(u + 1, width - 1)
+    t = base + wp.max(v - 1, 0) * width
+    m = base + v * width
+    b = base + wp.min(v + 1, height - 1) * width
+    z0, z1, z2 = depth_in[t + ul], depth_in[t + u], depth_in[t + ur]
+    z3, z4, z5 = depth_in[m + ul], depth_in[m + u], depth_in[m + ur]
+    z6, z7, z8 = depth_in[b + ul], depth_in[b + u], depth_in[b + ur]
+    lo, hi = _positive_span(z0, 1.0e30, -1.0e30)
+    lo, hi = _positive_span(z1, lo, hi)
+    lo, hi = _positive_span(z2, lo, hi)
+    lo, hi = _positive_span(z3, lo, hi)
+    lo, hi = _positive_span(z4, lo, hi)
+    lo, hi = _positive_span(z5, lo, hi)
+    lo, hi = _positive_span(z6, lo, hi)
+    lo, hi = _positive_span(z7, lo, hi)
+    lo, hi = _positive_span(z8, lo, hi)
+    out = z4
     if hi - lo > jump:
-        out = sort_prefix(vals, 9)[4]  # the median of the nine
+        out = median9(z0, z1, z2, z3, z4, z5, z6, z7, z8)
+        if out == 0.0:  # which zero: the network may swap -0 and +0
+            out = unkey(depth_in, base, u, v, width, height,
+                        median9(_zero_key(z0, 0), _zero_key(z1, 1), _zero_key(z2, 2), _zero_key(z3, 3),
+                                _zero_key(z4, 4), _zero_key(z5, 5), _zero_key(z6, 6), _zero_key(z7, 7),
+                                _zero_key(z8, 8)))
     depth_out[base + pix] = out
 
 

@@ -66,7 +66,7 @@ import numpy as np
 import warp as wp
 
 from .arrays import images, is_device, result
-from .imageops import sort_prefix, vec9
+from .noise import median9, unkey, valid_keys
 from .raw import raw2_store_u8, raw2_store_u16, raw2_store_u32h, raw2_store_u32w, raw2_u8, raw2_u32w, raw_f32, raw_u32
 
 wp.set_module_options({"enable_backward": False})
@@ -1268,25 +1268,34 @@ def sgm_reference(left, right, params: SgmParams | None = None) -> dict:
 @wp.func
 def _median_valid(disp: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int) -> float:
     # 3x3 median over the valid disparities of the window (needs 5 of 9; else the pixel
-    # keeps its own value); invalid pixels stay invalid.
-    vals = vec9()
+    # keeps its own value); invalid pixels stay invalid. The nine values in registers, the
+    # missing ones padded with -inf and +inf so that the network's median of nine is the
+    # valid median, or the lower and then the upper middle of an even count (valid_keys).
+    ul = wp.max(u - 1, 0)
+    ur = wp.min(u + 1, width - 1)
+    t = base + wp.max(v - 1, 0) * width
+    m = base + v * width
+    b = base + wp.min(v + 1, height - 1) * width
+    it = v > 0
+    ib = v + 1 < height
+    il = u > 0
+    ir = u + 1 < width
+    d = disp[m + u]
+    pad = -wp.inf
     n = int(0)
-    for dv in range(-1, 2):
-        for du in range(-1, 2):
-            vv = v + dv
-            uu = u + du
-            if vv >= 0 and vv < height and uu >= 0 and uu < width:
-                x = disp[base + vv * width + uu]
-                if x >= 0.0:
-                    vals[n] = x
-                    n += 1
-    d = disp[base + v * width + u]
+    a0, b0, pad, n = valid_keys(disp[t + ul], it and il, 0, pad, n)
+    a1, b1, pad, n = valid_keys(disp[t + u], it, 1, pad, n)
+    a2, b2, pad, n = valid_keys(disp[t + ur], it and ir, 2, pad, n)
+    a3, b3, pad, n = valid_keys(disp[m + ul], il, 3, pad, n)
+    a4, b4, pad, n = valid_keys(d, True, 4, pad, n)
+    a5, b5, pad, n = valid_keys(disp[m + ur], ir, 5, pad, n)
+    a6, b6, pad, n = valid_keys(disp[b + ul], ib and il, 6, pad, n)
+    a7, b7, pad, n = valid_keys(disp[b + u], ib, 7, pad, n)
+    a8, b8, pad, n = valid_keys(disp[b + ur], ib and ir, 8, pad, n)
     if d >= 0.0 and n >= 5:
-        vals = sort_prefix(vals, n)
-        if n % 2 == 1:
-            d = vals[n // 2]
-        else:
-            d = 0.5 * (vals[n // 2 - 1] + vals[n // 2])
+        d = unkey(disp, base, u, v, width, height, median9(a0, a1, a2, a3, a4, a5, a6, a7, a8))
+        if n % 2 == 0:
+            d = 0.5 * (d + unkey(disp, base, u, v, width, height, median9(b0, b1, b2, b3, b4, b5, b6, b7, b8)))
     return d
 
 

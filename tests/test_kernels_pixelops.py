@@ -250,6 +250,24 @@ def disparity_cases(seed):
 
 
 # ---- tests ---------------------------------------------------------------------------------
+@wp.kernel
+def _median9_of(vals: wp.array2d(dtype=float), out: wp.array(dtype=float)):
+    i = wp.tid()
+    out[i] = noise.median9(vals[i, 0], vals[i, 1], vals[i, 2], vals[i, 3], vals[i, 4], vals[i, 5], vals[i, 6],
+                           vals[i, 7], vals[i, 8])
+
+
+def test_median9_network_selects_the_median():
+    """The exchange network is a median selector: right on all 2^9 0-1 inputs (the 0-1
+    principle then covers every input) and on every permutation of nine distinct values."""
+    bits = ((np.arange(512)[:, None] >> np.arange(9)) & 1).astype(np.float32)
+    perms = np.array(list(itertools.permutations(range(9))), np.float32)
+    vals = np.concatenate([bits, perms])
+    out = wp.empty(len(vals), dtype=float)
+    wp.launch(_median9_of, dim=len(vals), inputs=[wp.array(vals, dtype=float)], outputs=[out])
+    np.testing.assert_array_equal(out.numpy(), np.median(vals, axis=1))
+
+
 def test_inputs_cover_every_valid_count():
     """The disparity cases hold valid pixels with every count 1..9 of valid values in
     their window (their own included)."""
