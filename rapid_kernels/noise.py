@@ -263,11 +263,33 @@ def _edge_fatten_kernel(
 
 
 @wp.kernel
+def _blur_taps(sigma_in: wp.array(dtype=float), rmax: int, taps_out: wp.array2d(dtype=float),
+               sum_out: wp.array(dtype=float)):
+    # Per camera, the Gaussian weights of taps 0..r (w(-k) = w(k)) and their sum over -r..r
+    # in the pass's order: the pass evaluated an exp per tap of every pixel; it reads these,
+    # the same float32 expression, so the blur is bitwise what it was.
+    c = wp.tid()
+    sigma = sigma_in[c]
+    if sigma <= 0.0:
+        return  # the pass copies
+    r = wp.clamp(int(3.0 * sigma + 0.5), 0, rmax)
+    sw = float(0.0)
+    for k in range(-r, r + 1):
+        w = wp.exp(-0.5 * float(k * k) / (sigma * sigma))
+        if k >= 0:
+            taps_out[c, k] = w
+        sw += w
+    sum_out[c] = sw
+
+
+@wp.kernel
 def _blur_pass(
     width: int,
     height: int,
     horizontal: int,
     sigma_in: wp.array(dtype=float),
+    taps_in: wp.array2d(dtype=float),
+    sum_in: wp.array(dtype=float),
     num_in: wp.array(dtype=float),
     den_in: wp.array(dtype=float),
     num_out: wp.array(dtype=float),
@@ -275,6 +297,7 @@ def _blur_pass(
 ):
     # One separable Gaussian pass (edges replicated) of a normalised convolution: numerator
     # (valid depth) and denominator (validity) are blurred alike, so holes stay holes.
+    # Weights from _blur_taps.
     c, pix = wp.tid()
     v = pix // width
     u = pix - v * width
@@ -284,12 +307,11 @@ def _blur_pass(
         num_out[base + pix] = num_in[base + pix]
         den_out[base + pix] = den_in[base + pix]
         return
-    r = int(3.0 * sigma + 0.5)
+    r = wp.clamp(int(3.0 * sigma + 0.5), 0, taps_in.shape[1] - 1)
     sn = float(0.0)
     sd = float(0.0)
-    sw = float(0.0)
     for k in range(-r, r + 1):
-        w = wp.exp(-0.5 * float(k * k) / (sigma * sigma))
+        w = taps_in[c, wp.abs(k)]
         uu = u
         vv = v
         if horizontal != 0:
@@ -299,7 +321,7 @@ def _blur_pass(
         q = base + vv * width + uu
         sn += w * num_in[q]
         sd += w * den_in[q]
-        sw += w
+    sw = sum_in[c]
     num_out[base + pix] = sn / sw
     den_out[base + pix] = sd / sw
 
@@ -339,13 +361,22 @@ def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu"):
     width proportional to speed), as a normalised convolution over valid pixels.
     depth (N, H, W) m (numpy or Warp, rapid_kernels.arrays), speed (N,) m/s (host)."""
     z, (n, h, w) = images(depth, "motion_blur: depth", device)
-    sig = wp.array((px_per_mps * np.abs(np.asarray(speed, np.float32).reshape(n))).astype(np.float32), dtype=float,
-                   device=device)
+    sigma = (px_per_mps * np.abs(np.asarray(speed, np.float32).reshape(n))).astype(np.float32)
+    sig = wp.array(sigma, dtype=float, device=device)
+    # The widest camera's radius, one more for a fused multiply-add on the device; the
+    # kernels clamp to the table (a non-finite sigma).
+    finite = sigma[np.isfinite(sigma)]
+    rmax = int(np.float32(3.0) * finite.max(initial=np.float32(0.0)) + np.float32(0.5)) + 1
+    taps = wp.empty((n, rmax + 1), dtype=float, device=device)
+    wsum = wp.empty(n, dtype=float, device=device)
+    wp.launch(_blur_taps, dim=n, inputs=[sig, rmax], outputs=[taps, wsum], device=device)
     num, den = wp.empty_like(z), wp.empty_like(z)
     wp.launch(_blur_init, dim=z.size, inputs=[z], outputs=[num, den], device=device)
     tn, td = wp.empty_like(num), wp.empty_like(den)
-    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, num, den], outputs=[tn, td], device=device)
-    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, tn, td], outputs=[num, den], device=device)
+    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, taps, wsum, num, den], outputs=[tn, td],
+              device=device)
+    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, taps, wsum, tn, td], outputs=[num, den],
+              device=device)
     out = wp.empty_like(z)
     wp.launch(_blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
     return result(out, (n, h, w), is_device(depth))
