@@ -347,6 +347,7 @@ def num_words(nd: int) -> int:
 
 
 TILE = 32  # transpose tile (words per side)
+TILE_ROW = TILE + 1  # a shared tile row, padded (see _transpose_planes)
 
 
 @wp.kernel(enable_backward=False)
@@ -361,10 +362,12 @@ def _transpose_planes(src: wp.array4d(dtype=wp.uint32), group_src: int, group_ds
     p = pw // nw
     w = pw - p * nw
     q = (p // group_src) * group_dst + p - (p // group_src) * group_src
-    t = wp.tile_load(src[p, w], shape=(TILE, TILE), offset=(i * TILE, j * TILE), storage="shared")
-    tt = wp.tile_zeros(shape=(TILE, TILE), dtype=wp.uint32, storage="shared")
-    wp.tile_assign(tt, wp.tile_transpose(t), offset=(0, 0))
-    wp.tile_store(dst[q, w], tt, offset=(j * TILE, i * TILE))
+    # One padding column (TILE + 1 words a row): the transposed read walks a column of the
+    # shared tile, which without it hits one bank 32 times. Stored straight from the
+    # transposed view (no second shared tile).
+    t = wp.tile_load(src[p, w], shape=(TILE, TILE_ROW), offset=(i * TILE, j * TILE), storage="shared")
+    tv = wp.tile_view(t, offset=(0, 0), shape=(TILE, TILE))
+    wp.tile_store(dst[q, w], wp.tile_transpose(tv), offset=(j * TILE, i * TILE))
 
 
 def _words(a: wp.array, shape: tuple) -> wp.array:
