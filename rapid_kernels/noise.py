@@ -282,6 +282,20 @@ def _blur_taps(sigma_in: wp.array(dtype=float), rmax: int, taps_out: wp.array2d(
     sum_out[c] = sw
 
 
+@wp.func
+def _blur_in(first: int, depth: wp.array(dtype=float), num: wp.array(dtype=float), den: wp.array(dtype=float),
+             q: int):
+    # A pass's (numerator, denominator) input at q: the first pass makes them from the
+    # depth itself (valid depth, validity), the second reads the first's.
+    if first != 0:
+        z = depth[q]
+        valid = float(0.0)
+        if z > 0.0:
+            valid = 1.0
+        return z * valid, valid
+    return num[q], den[q]
+
+
 @wp.kernel
 def _blur_pass(
     width: int,
@@ -290,50 +304,54 @@ def _blur_pass(
     sigma_in: wp.array(dtype=float),
     taps_in: wp.array2d(dtype=float),
     sum_in: wp.array(dtype=float),
+    depth_in: wp.array(dtype=float),
     num_in: wp.array(dtype=float),
     den_in: wp.array(dtype=float),
     num_out: wp.array(dtype=float),
     den_out: wp.array(dtype=float),
+    depth_out: wp.array(dtype=float),
 ):
     # One separable Gaussian pass (edges replicated) of a normalised convolution: numerator
     # (valid depth) and denominator (validity) are blurred alike, so holes stay holes.
-    # Weights from _blur_taps.
+    # Weights from _blur_taps. The horizontal pass (first) reads the depth; the vertical
+    # (last) writes the blurred depth, num / den where the input depth was valid: one
+    # launch and two image stacks fewer than separate init and finish kernels.
     c, pix = wp.tid()
     v = pix // width
     u = pix - v * width
     base = c * width * height
+    t = base + pix
     sigma = sigma_in[c]
+    n = float(0.0)
+    d = float(0.0)
     if sigma <= 0.0:
-        num_out[base + pix] = num_in[base + pix]
-        den_out[base + pix] = den_in[base + pix]
-        return
-    r = wp.clamp(int(3.0 * sigma + 0.5), 0, taps_in.shape[1] - 1)
-    sn = float(0.0)
-    sd = float(0.0)
-    for k in range(-r, r + 1):
-        w = taps_in[c, wp.abs(k)]
-        uu = u
-        vv = v
-        if horizontal != 0:
-            uu = wp.clamp(u + k, 0, width - 1)
-        else:
-            vv = wp.clamp(v + k, 0, height - 1)
-        q = base + vv * width + uu
-        sn += w * num_in[q]
-        sd += w * den_in[q]
-    sw = sum_in[c]
-    num_out[base + pix] = sn / sw
-    den_out[base + pix] = sd / sw
-
-
-@wp.kernel
-def _blur_finish(depth_in: wp.array(dtype=float), num_in: wp.array(dtype=float), den_in: wp.array(dtype=float),
-                 depth_out: wp.array(dtype=float)):
-    t = wp.tid()
-    z = float(0.0)
-    if depth_in[t] > 0.0 and den_in[t] > 1.0e-6:
-        z = num_in[t] / den_in[t]
-    depth_out[t] = z
+        n, d = _blur_in(horizontal, depth_in, num_in, den_in, t)
+    else:
+        r = wp.clamp(int(3.0 * sigma + 0.5), 0, taps_in.shape[1] - 1)
+        sn = float(0.0)
+        sd = float(0.0)
+        for k in range(-r, r + 1):
+            w = taps_in[c, wp.abs(k)]
+            uu = u
+            vv = v
+            if horizontal != 0:
+                uu = wp.clamp(u + k, 0, width - 1)
+            else:
+                vv = wp.clamp(v + k, 0, height - 1)
+            x, y = _blur_in(horizontal, depth_in, num_in, den_in, base + vv * width + uu)
+            sn += w * x
+            sd += w * y
+        sw = sum_in[c]
+        n = sn / sw
+        d = sd / sw
+    if horizontal != 0:
+        num_out[t] = n
+        den_out[t] = d
+    else:
+        z = float(0.0)
+        if depth_in[t] > 0.0 and d > 1.0e-6:
+            z = n / d
+        depth_out[t] = z
 
 
 def edge_fatten(depth, *, jump: float = 2.0, device: str = "cpu"):
@@ -343,17 +361,6 @@ def edge_fatten(depth, *, jump: float = 2.0, device: str = "cpu"):
     out = wp.empty_like(src)
     wp.launch(_edge_fatten_kernel, dim=(n, h * w), inputs=[w, h, float(jump), src], outputs=[out], device=device)
     return result(out, (n, h, w), is_device(depth))
-
-
-@wp.kernel
-def _blur_init(depth_in: wp.array(dtype=float), num_out: wp.array(dtype=float), den_out: wp.array(dtype=float)):
-    t = wp.tid()
-    z = depth_in[t]
-    valid = float(0.0)
-    if z > 0.0:
-        valid = 1.0
-    num_out[t] = z * valid
-    den_out[t] = valid
 
 
 def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu"):
@@ -370,15 +377,11 @@ def motion_blur(depth, speed, *, px_per_mps: float = 0.3, device: str = "cpu"):
     taps = wp.empty((n, rmax + 1), dtype=float, device=device)
     wsum = wp.empty(n, dtype=float, device=device)
     wp.launch(_blur_taps, dim=n, inputs=[sig, rmax], outputs=[taps, wsum], device=device)
-    num, den = wp.empty_like(z), wp.empty_like(z)
-    wp.launch(_blur_init, dim=z.size, inputs=[z], outputs=[num, den], device=device)
-    tn, td = wp.empty_like(num), wp.empty_like(den)
-    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, taps, wsum, num, den], outputs=[tn, td],
+    num, den, out = wp.empty_like(z), wp.empty_like(z), wp.empty_like(z)
+    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, taps, wsum, z, z, z], outputs=[num, den, z],
+              device=device)  # (the unused slots get z: the first pass writes no depth)
+    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, taps, wsum, z, num, den], outputs=[num, den, out],
               device=device)
-    wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, taps, wsum, tn, td], outputs=[num, den],
-              device=device)
-    out = wp.empty_like(z)
-    wp.launch(_blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
     return result(out, (n, h, w), is_device(depth))
 
 

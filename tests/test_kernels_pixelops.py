@@ -157,6 +157,27 @@ def _blur_pass(
     den_out[base + pix] = sd / sw
 
 
+@wp.kernel
+def _blur_init(depth_in: wp.array(dtype=float), num_out: wp.array(dtype=float), den_out: wp.array(dtype=float)):
+    t = wp.tid()
+    z = depth_in[t]
+    valid = float(0.0)
+    if z > 0.0:
+        valid = 1.0
+    num_out[t] = z * valid
+    den_out[t] = valid
+
+
+@wp.kernel
+def _blur_finish(depth_in: wp.array(dtype=float), num_in: wp.array(dtype=float), den_in: wp.array(dtype=float),
+                 depth_out: wp.array(dtype=float)):
+    t = wp.tid()
+    z = float(0.0)
+    if depth_in[t] > 0.0 and den_in[t] > 1.0e-6:
+        z = num_in[t] / den_in[t]
+    depth_out[t] = z
+
+
 # ---- the reference wrappers -------------------------------------------------------------------
 def ref_median(d, device="cpu"):
     n, h, w = d.shape
@@ -188,12 +209,12 @@ def ref_motion_blur(d, speed, px_per_mps, device="cpu"):
     sig = wp.array((px_per_mps * np.abs(np.asarray(speed, np.float32).reshape(n))).astype(np.float32), dtype=float,
                    device=device)
     num, den = wp.empty_like(z), wp.empty_like(z)
-    wp.launch(noise._blur_init, dim=z.size, inputs=[z], outputs=[num, den], device=device)
+    wp.launch(_blur_init, dim=z.size, inputs=[z], outputs=[num, den], device=device)
     tn, td = wp.empty_like(num), wp.empty_like(den)
     wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 1, sig, num, den], outputs=[tn, td], device=device)
     wp.launch(_blur_pass, dim=(n, h * w), inputs=[w, h, 0, sig, tn, td], outputs=[num, den], device=device)
     out = wp.empty_like(z)
-    wp.launch(noise._blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
+    wp.launch(_blur_finish, dim=n * h * w, inputs=[z, num, den], outputs=[out], device=device)
     return out.numpy().reshape(d.shape)
 
 
