@@ -503,6 +503,8 @@ class _MapCameras:
     def close(self):
         """Wait for a capture still in flight and give the side stream's spare memory back."""
         self._pending = None
+        for cam in self.cams:
+            cam.drop_last()
         if self.side is not None:
             self.side.trim()
 

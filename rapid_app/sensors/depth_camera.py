@@ -342,6 +342,11 @@ class DepthCamera:
             self.analytic_delayed = self._analytic_delay.push(self.last_analytic)
         return out
 
+    def drop_last(self) -> None:
+        """Forget the last capture's device results (shares, analytic twin, RGB), so that
+        their memory can go back to its pool now (the pipelined fleet camera's close)."""
+        self._truth = self._kept = self.last_analytic = self._rgb_dev = self._rgb_host = None
+
     def reset(self, mask=None) -> None:
         """Start drones over (mask (N,) bool, all when None): their delayed frames are dropped."""
         self.delay.reset(mask)
