@@ -29,6 +29,7 @@ import numpy as np
 import warp as wp
 
 from .arrays import flat, images, is_device, result, shape_of
+from .imageops import median9, unkey
 
 wp.set_module_options({"enable_backward": False})
 
@@ -140,71 +141,7 @@ def add_depth_noise(depth, obj, metallic, *, params: NoiseParams | None = None, 
     return result(out, shape, is_device(depth))
 
 
-# ---- 3x3 medians on registers ----------------------------------------------------------------
-# Edge fattening here and SGM's median of the valid disparities (rapid_kernels.sgm) read the
-# nine values of a window into registers and select the median with a fixed exchange
-# network: gathering them into a dynamically indexed vector and insertion-sorting it put
-# the vector in local memory and diverged.
-@wp.func
-def _cx(a: float, b: float):
-    return wp.min(a, b), wp.max(a, b)
-
-
-@wp.func
-def median9(p0: float, p1: float, p2: float, p3: float, p4: float, p5: float, p6: float, p7: float,
-            p8: float) -> float:
-    """The median of nine values: 19 compare-exchanges (Devillard's opt_med9). Of equal
-    values either may come out, which only -0 and +0 tell apart: the callers key zeros."""
-    p1, p2 = _cx(p1, p2)
-    p4, p5 = _cx(p4, p5)
-    p7, p8 = _cx(p7, p8)
-    p0, p1 = _cx(p0, p1)
-    p3, p4 = _cx(p3, p4)
-    p6, p7 = _cx(p6, p7)
-    p1, p2 = _cx(p1, p2)
-    p4, p5 = _cx(p4, p5)
-    p7, p8 = _cx(p7, p8)
-    p0, p3 = _cx(p0, p3)
-    p5, p8 = _cx(p5, p8)
-    p4, p7 = _cx(p4, p7)
-    p3, p6 = _cx(p3, p6)
-    p1, p4 = _cx(p1, p4)
-    p2, p5 = _cx(p2, p5)
-    p4, p7 = _cx(p4, p7)
-    p4, p2 = _cx(p4, p2)
-    p6, p4 = _cx(p6, p4)
-    p4, p2 = _cx(p4, p2)
-    return p4
-
-
-@wp.func
-def window_value(img: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int, i: int) -> float:
-    """Value i (0..8, row-major) of the 3x3 window around (u, v), edges replicated."""
-    return img[base + wp.clamp(v - 1 + i // 3, 0, height - 1) * width + wp.clamp(u - 1 + i % 3, 0, width - 1)]
-
-
-@wp.func
-def unkey(img: wp.array(dtype=float), base: int, u: int, v: int, width: int, height: int, key: float) -> float:
-    """A median network's result as the window value it stands for: a key i - 9 < 0 is the
-    zero at window index i (its sign is the one the stable sort picked)."""
-    if key < 0.0:
-        return window_value(img, base, u, v, width, height, int(key) + 9)
-    return key
-
-
-@wp.func
-def valid_keys(x: float, inside: bool, i: int, pad: float, n: int):
-    """Window value i of the median over valid values (>= 0, inside the image) as the
-    networks of the lower and the upper middle see it, then the next pad and count. A
-    valid zero is the key i - 9: below every valid value, zeros in scan order, the order
-    the stable sort kept. A missing value is the pad, -inf and +inf in turn from -inf (of m
-    missing, ceil(m/2) are -inf: the median is the valid one, or the lower middle of an
-    even count), swapped for the upper middle (floor(m/2) -inf)."""
-    ok = inside and x >= 0.0
-    k = wp.where(x == 0.0, float(i - 9), x)
-    return wp.where(ok, k, pad), wp.where(ok, k, -pad), wp.where(ok, pad, -pad), wp.where(ok, n + 1, n)
-
-
+# 3x3 medians: the register networks of rapid_kernels.imageops (median9, valid_keys, unkey).
 @wp.func
 def _zero_key(z: float, i: int) -> float:
     # Window value i where the median of all nine is a zero: the zeros keyed i - 9 in scan

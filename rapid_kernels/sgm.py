@@ -66,7 +66,7 @@ import numpy as np
 import warp as wp
 
 from .arrays import images, is_device, result
-from .noise import median9, unkey, valid_keys
+from .imageops import median9, unkey, valid_keys
 from .raw import raw2_store_u8, raw2_store_u16, raw2_store_u32h, raw2_store_u32w, raw2_u8, raw2_u32w, raw_f32, raw_u32
 
 wp.set_module_options({"enable_backward": False})

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from rapid_kernels import noise
+from rapid_kernels import imageops, noise
 from rapid_kernels.sgm import disparity_to_depth, median_disparity
 
 # ---- the reference: the kernels as they were ------------------------------------------------
@@ -274,7 +274,7 @@ def disparity_cases(seed):
 @wp.kernel
 def _median9_of(vals: wp.array2d(dtype=float), out: wp.array(dtype=float)):
     i = wp.tid()
-    out[i] = noise.median9(vals[i, 0], vals[i, 1], vals[i, 2], vals[i, 3], vals[i, 4], vals[i, 5], vals[i, 6],
+    out[i] = imageops.median9(vals[i, 0], vals[i, 1], vals[i, 2], vals[i, 3], vals[i, 4], vals[i, 5], vals[i, 6],
                            vals[i, 7], vals[i, 8])
 
 
