@@ -10,8 +10,10 @@ def begin(self, cam_pos, cam_quat, **kw):
     st["_q"] = np.asarray(cam_quat).copy()
     st["_speed"] = kw.get("speed")
     return st
-def finish(self, st, disp=None):
-    out = _finish(self, st, disp)
+def finish(self, st, disp=None, host=True):
+    # (a diagnostic: reading the frame and its shares here waits for a pipelined capture)
+    res = _finish(self, st, disp, host=host)
+    out = res if host else res.numpy()
     sp = st["_speed"]
     for i in range(len(out)):
         # optical z axis in world: rotate (0,0,1)
@@ -21,7 +23,7 @@ def finish(self, st, disp=None):
                               "kept": float(self.last_kept[i]), "truth": float(self.last_truth_valid[i]),
                               "speed": float(sp[i]) if sp is not None else None, "z": float(st["_pos"][i][2]),
                               "fz_z": float(fz[2]), "ret": float((out[i] > 0).mean())}) + "\n")
-    return out
+    return res
 dc.DepthCamera.begin_capture, dc.DepthCamera.finish_capture = begin, finish
 if __name__ == "__main__":
     sys.exit(cli.main(sys.argv[1:]))

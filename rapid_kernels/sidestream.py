@@ -75,6 +75,7 @@ class _PoolAllocator:
         return int(ptr.value)
 
     def deallocate(self, ptr: int, size_in_bytes: int) -> None:
+        # (no raise: called from array.__del__, where Warp swallows errors anyway)
         self.cuda.cuMemFreeAsync(ctypes.c_uint64(ptr), self.stream)
 
 
@@ -101,14 +102,20 @@ class SideStream:
 
     @staticmethod
     def for_device(device: str) -> SideStream | None:
-        """The device's side stream; None on the CPU, where mempools are unsupported, or
-        with RAPID_SIDE_STREAM=0 (everything then runs on the default stream)."""
+        """The device's side stream; None on the CPU, where Warp's memory pool is unsupported
+        or off (its frees would then be cudaFree, which waits for every stream), where the
+        driver library cannot be loaded, or with RAPID_SIDE_STREAM=0 (everything then runs
+        on the default stream)."""
         if not str(device).startswith("cuda") or os.environ.get("RAPID_SIDE_STREAM", "1") == "0":
             return None
-        if not wp.is_mempool_supported(device):
+        if not (wp.is_mempool_supported(device) and wp.is_mempool_enabled(device)):
             return None
         key = str(wp.get_device(device))
         if key not in _cache:
+            try:
+                _driver()
+            except OSError:
+                return None
             _cache[key] = SideStream(key)
         return _cache[key]
 
@@ -123,7 +130,8 @@ class SideStream:
     def trim(self) -> None:
         """Wait, then hand the pool's unused memory back to the driver (after a fleet)."""
         self.wait()
-        _check(_driver().cuMemPoolTrimTo(self.pool, ctypes.c_size_t(0)), "cuMemPoolTrimTo")
+        with self.device.context_guard:
+            _check(_driver().cuMemPoolTrimTo(self.pool, ctypes.c_size_t(0)), "cuMemPoolTrimTo")
 
 
 class _Scope:

@@ -58,11 +58,12 @@ def test_map_cameras_render_each_drones_own_map(two_plans, mode):
 
 
 @pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.1])
-def test_map_cameras_delay_line_matches_the_cameras_own(two_plans, delay_s):
+def test_map_cameras_delay_line_matches_the_cameras_own(two_plans, delay_s, device):
     """The fleet camera keeps the delay line itself (collect capture k - 1, then submit k:
     the order the CUDA side stream runs in). Frame, valid, kept share, analytic twin and RGB
     of each step are those of the capture delay_s earlier, as DepthCamera.step's ring and
-    its own last_kept / rgb of that capture give them, with moving poses."""
+    its own last_kept / rgb of that capture give them, with moving poses. On CUDA the fleet
+    camera's captures run on the side stream, the one-map cameras' on the default one."""
     import dataclasses
 
     from rapid_app.pipeline.loop import _MapCameras, camera_pose, yaw_quat
@@ -72,9 +73,9 @@ def test_map_cameras_delay_line_matches_the_cameras_own(two_plans, delay_s):
     s_cfg = dataclasses.replace(cfg.sensor, depth_mode="sgm", frame_delay_s=delay_s, rgb=True)
     d = int(round(delay_s * s_cfg.rate_hz))
     starts = np.stack([p.episodes[0].start for p in plans])
-    cams = _MapCameras(plans, [1, 1], s_cfg, device="cpu", keep_analytic=True)
+    cams = _MapCameras(plans, [1, 1], s_cfg, device=device, keep_analytic=True)
     assert cams.delay_frames == d and (cams.side is None) == (d == 0)
-    ones = [DepthCamera(p.scene, 1, s_cfg, device="cpu", seed=p.job.scene_seed % (2**31 - 2)) for p in plans]
+    ones = [DepthCamera(p.scene, 1, s_cfg, device=device, seed=p.job.scene_seed % (2**31 - 2)) for p in plans]
     for cam in ones:
         cam.keep_analytic = True
     hist = []  # per step: each map's (kept, rgb) of that step's capture

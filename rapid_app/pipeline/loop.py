@@ -438,6 +438,8 @@ class _MapCameras:
                                for _ in range(2))
         # (InOrder on the CPU: the same collect-then-submit order, nothing runs ahead)
         self.side = (SideStream.for_device(device) or InOrder()) if self.delay_frames >= 1 else None
+        if s_cfg.depth_mode == "sgm" and len(self.cams) == 1:
+            self.cams[0].sgm  # built now, in the default pool: built in a capture, it would be the side pool's
         self._calls = 0
         self._pending = None  # (index, per-map device frames) of the capture in flight
         self._done = {}  # collected captures by index: host depth, kept, analytic, rgb
@@ -501,17 +503,21 @@ class _MapCameras:
                 rgb=np.concatenate([cam.rgb for cam in self.cams]) if self.rgb_on else None)
 
     def close(self):
-        """Wait for a capture still in flight and give the side stream's spare memory back."""
+        """Wait for a capture still in flight and drop every capture's device results; the
+        caller trims the side stream's pool once this object is gone too."""
         self._pending = None
         for cam in self.cams:
             cam.drop_last()
         if self.side is not None:
-            self.side.trim()
+            self.side.wait()
 
     def __del__(self):
         # The side stream may still read this object's buffers (an exception mid-flight).
-        if getattr(self, "side", None) is not None:
-            self.side.wait()
+        try:
+            if getattr(self, "side", None) is not None:
+                self.side.wait()
+        except Exception:  # interpreter teardown: nothing left to protect
+            pass
 
 
 class _PrivilegedClearance:
@@ -928,7 +934,11 @@ def fly(plan, cfg: Config, schema: Schema, *, device: str = "cpu", log=print, pr
         lap("physics")
         if progress is not None:
             progress(int(alive.sum()))
+    side = cam.side
     cam.close()
+    del cam  # its buffers back to their pools, then the side pool's spare memory to the driver
+    if side is not None:
+        side.trim()
     out = [_episode(plans[owner[i]], eps[i], rec_log.track(i), params, i, cfg, schema, device, pert[i], spill)
            for i in range(n)]
     if spill is not None:

@@ -346,6 +346,8 @@ class DepthCamera:
         """Forget the last capture's device results (shares, analytic twin, RGB), so that
         their memory can go back to its pool now (the pipelined fleet camera's close)."""
         self._truth = self._kept = self.last_analytic = self._rgb_dev = self._rgb_host = None
+        r = self.stereo.depth  # the last eye's full-resolution cast, kept for shading
+        r.last_depth = r.last_objs = r.last_prims = r.last_poses = r.last_obstacles = None
 
     def reset(self, mask=None) -> None:
         """Start drones over (mask (N,) bool, all when None): their delayed frames are dropped."""
