@@ -412,14 +412,6 @@ def _path_thread(t: int, lanes: int, dirs: wp.array(dtype=wp.vec3i)):
     return t - g * lanes, r[0], r[1], r[2]
 
 
-@wp.kernel(enable_backward=False)
-def _transpose_census(src: wp.array3d(dtype=wp.uint32), dst: wp.array3d(dtype=wp.uint32)):
-    # (pair, v, u) -> (pair, u, v); census images are small (4 bytes a pixel), so plain
-    # per-pixel copies do.
-    c, v, u = wp.tid()
-    dst[c, u, v] = src[c, v, u]
-
-
 class _Kernels:
     """The stages specialised to nd disparities (a compile-time constant: the loops over
     disparities unroll, so per-disparity values live in registers, not local memory) and
@@ -1084,12 +1076,12 @@ class Sgm:
                     _transpose(_words(cost, (k, nw, h, w)), 1, _words(cost_t, (k, nw, w, h)), 1, dev)
             else:
                 cl_t, cr_t = (a if k == self.chunk else a[:k] for a in (self.cl_t, self.cr_t))
-                for a, b in ((cl, cl_t), (cr, cr_t)):
-                    wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
+                pairs = [(cl, cl_t), (cr, cr_t)]
                 if ad:  # ad_census: the q words too (the same transpose: 32-bit words)
                     ql_t, qr_t = (a if k == self.chunk else a[:k] for a in (self.ql_t, self.qr_t))
-                    for a, b in ((ql, ql_t), (qr, qr_t)):
-                        wp.launch(_transpose_census, dim=(k, h, w), inputs=[a], outputs=[b], device=dev)
+                    pairs += [(ql, ql_t), (qr, qr_t)]
+                for a, b in pairs:  # through the shared tiles of the planes' transpose (one plane a pair)
+                    _transpose(a.reshape((k, 1, h, w)), 1, b.reshape((k, 1, w, h)), 1, dev)
             # Two launches: the horizontal directions (lanes over rows) and the other six
             # (lanes over columns); one launch per direction left the GPU a third full (a
             # chunk of 64-86 pairs is only 30-55k line threads).
