@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
@@ -91,25 +90,19 @@ def _count_positive(values: wp.array2d(dtype=float), mask: wp.array2d(dtype=floa
 
 
 def positive_counts(images: wp.array, device: str, *, mask: wp.array | None = None) -> tuple[wp.array, int]:
-    """``positive_share`` left on the device: the (N,) int32 counts and the pixels an image
-    (no host round trip: a pipelined caller reads them later)."""
+    """Pixels > 0 in each image of a Warp stack (N, H, W), counted on the device: the (N,)
+    int32 counts and the pixels an image (counts / pixels is the share); with ``mask`` (a
+    stack of the same shape), only pixels where the mask is > 0 too count. Nothing comes
+    back to the host: a pipelined caller reads the counts later."""
     n = int(images.shape[0])
     per = int(images.size // max(n, 1))
     counts = wp.zeros(n, dtype=wp.int32, device=device)
     if n and per:
         if mask is not None and tuple(mask.shape) != tuple(images.shape):
-            raise ValueError(f"positive_share: mask {tuple(mask.shape)} and images {tuple(images.shape)} differ")
+            raise ValueError(f"positive_counts: mask {tuple(mask.shape)} and images {tuple(images.shape)} differ")
         lanes = min(per, 1024)
         flat = images.reshape((n, per))
         wp.launch(_count_positive, dim=(n, lanes),
                   inputs=[flat, flat if mask is None else mask.reshape((n, per)), int(mask is not None), lanes],
                   outputs=[counts], device=device)
     return counts, per
-
-
-def positive_share(images: wp.array, device: str, *, mask: wp.array | None = None):
-    """Share (N,) float64 of pixels > 0 in each image of a Warp stack (N, H, W), counted
-    on the device (only N integers come back); with ``mask`` (a stack of the same shape),
-    only pixels where the mask is > 0 too count."""
-    counts, per = positive_counts(images, device, mask=mask)
-    return counts.numpy().astype(np.float64) / max(per, 1)

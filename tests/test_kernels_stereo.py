@@ -294,12 +294,13 @@ def test_rolling_shutter_right_eye_rows_follow_the_rotated_baseline(device):
 def test_positive_share_counts_like_numpy(device, shape):
     import warp as wp
 
-    from rapid_kernels.imageops import positive_share
+    from rapid_kernels.imageops import positive_counts
 
     rng = np.random.default_rng(sum(shape))
     img = np.where(rng.random(shape) < 0.37, rng.uniform(0.1, 9.0, shape), 0.0).astype(np.float32)
     img[0, 0, 0] = -1.0  # negative: not a return
-    got = positive_share(wp.array(img, dtype=float, device=device), device)
+    counts, per = positive_counts(wp.array(img, dtype=float, device=device), device)
+    got = counts.numpy().astype(np.float64) / per
     np.testing.assert_allclose(got, (img > 0).reshape(shape[0], -1).mean(axis=1), rtol=0, atol=1e-12)
 
 

@@ -461,7 +461,7 @@ def test_kept_share_counts_only_the_truths_returns():
 
 
 def test_kept_share_on_the_device_equals_numpy(device):
-    """The pipeline counts sensor_ok's share where the frames are (imageops.positive_share
+    """The pipeline counts sensor_ok's share where the frames are (imageops.positive_counts
     with a mask): the same shares as the numpy path, on random frames with holes."""
     import warp as wp
 

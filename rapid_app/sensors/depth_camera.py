@@ -93,10 +93,10 @@ def kept_share(frame, truth, *, min_truth: float = 0.02, device: str = "cpu", la
     numpy otherwise. lazy: a :class:`Deferred` whose ``get()`` reads the counts (the
     pipelined camera reads them once its frame is done)."""
     if is_device(frame) and is_device(truth):
-        (tc, per), (bc, _) = positive_counts(truth, device), positive_counts(frame, device, mask=truth)
+        t_d, both_d = _shares(positive_counts(truth, device)), _shares(positive_counts(frame, device, mask=truth))
 
         def shares():
-            return tc.numpy().astype(np.float64) / max(per, 1), bc.numpy().astype(np.float64) / max(per, 1)
+            return t_d.get(), both_d.get()
     else:
         f, tr = np.asarray(frame) > 0, np.asarray(truth) > 0
         per = float(tr[0].size) if len(tr) else 1.0
